@@ -1,0 +1,1 @@
+"""CasADi least-squares planner (paper Sec. 4.6, eq. 34)."""

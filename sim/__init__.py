@@ -1,0 +1,1 @@
+"""Runs highway-env: scene extraction, datasets, closed-loop episodes, metrics, reports, CLI."""

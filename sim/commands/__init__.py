@@ -1,0 +1,1 @@
+"""Small CLI subcommands that have no module of their own."""
