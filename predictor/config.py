@@ -1,0 +1,104 @@
+"""Typed configuration of Pioformer and its training, with the paper's defaults (Sec. 4, 5.1)."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Mapping
+
+from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, NUM_MODES
+
+#: Model variants: the full model, the CTN alone (stage 1 / HiVT baseline), and the
+#: ablations of paper Table 5 (without TPN, without PRN) and Table 6 (pairwise GNN).
+VARIANTS = ("pioformer", "ctn", "no-tpn", "no-prn", "gnn")
+#: Hyperedge search methods for eq. 10; "auto" = exhaustive up to `exhaustive_max_agents`, greedy above.
+HYPEREDGE_SEARCHES = ("auto", "exhaustive", "greedy", "topk")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture. Defaults: Pioformer-64 (HiVT-64 hyperparameters for the CTN)."""
+
+    variant: str = "pioformer"
+    embed_dim: int = 64  #: 64 for Pioformer, 128 for Pioformer-L
+    num_heads: int = 8
+    dropout: float = 0.1
+    num_temporal_layers: int = 4
+    num_global_layers: int = 3
+    local_radius: float = 50.0  #: [m] agent-agent and agent-lane edges
+    history_steps: int = HISTORY_STEPS
+    future_steps: int = FUTURE_STEPS
+    num_modes: int = NUM_MODES
+    min_scale: float = 1e-3  #: Laplace scale = ELU + 1 + min_scale (HiVT)
+    # TPN, Hyper-Interactor (eq. 9-15)
+    hyperedge_size: int = 4  #: S, agents per hyperedge
+    hyperedge_search: str = "auto"
+    exhaustive_max_agents: int = 12  #: "auto" searches exhaustively up to this many agents per scene
+    # PRN (eq. 17-23)
+    refine_neighbours: int = 8  #: the reused GI runs per mode over each agent's nearest neighbours only
+    refine_global_layers: int = 1  #: how many of the GI's layers the PRN reuses (shared weights)
+    position_scale: float = 10.0  #: [m] positions are divided by this before the bi-GRU
+
+    @property
+    def use_tpn(self) -> bool:
+        return self.variant in ("pioformer", "no-prn", "gnn")
+
+    @property
+    def use_prn(self) -> bool:
+        return self.variant in ("pioformer", "no-tpn", "gnn")
+
+    @property
+    def interactor(self) -> str:
+        """"hgnn" (hypergraph, eq. 11-12) or "gnn" (pairwise graph, paper Table 6)."""
+        return "gnn" if self.variant == "gnn" else "hgnn"
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant {self.variant!r} unknown; choose from {', '.join(VARIANTS)}")
+        if self.hyperedge_search not in HYPEREDGE_SEARCHES:
+            raise ValueError(
+                f"hyperedge_search {self.hyperedge_search!r} unknown; choose from {', '.join(HYPEREDGE_SEARCHES)}"
+            )
+        if self.embed_dim % self.num_heads:
+            raise ValueError(f"embed_dim {self.embed_dim} must be divisible by num_heads {self.num_heads}")
+        if self.hyperedge_size < 2:
+            raise ValueError(f"hyperedge_size must be >= 2, got {self.hyperedge_size}")
+        if not 0 <= self.refine_global_layers <= self.num_global_layers:
+            raise ValueError(
+                f"refine_global_layers must be in [0, {self.num_global_layers}], got {self.refine_global_layers}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "ModelConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"model config has unknown fields {sorted(unknown)}; is it from another version?")
+        return cls(**dict(data))
+
+    def with_(self, **changes: Any) -> "ModelConfig":
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights (eq. 27, 33): lambda1 = 1, lambda2 = 5 (paper Sec. 5.1)."""
+
+    lambda1: float = 1.0
+    lambda2: float = 5.0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation (paper Sec. 5.1 and HiVT): AdamW, cosine annealing, batch 32."""
+
+    lr: float = 5e-4
+    weight_decay: float = 1e-4
+    batch_size: int = 32
+    epochs: int = 64
+    seed: int = 0
+    num_workers: int = 0
+    checkpoint_every_steps: int = 0  #: 0 = only at epoch ends
+    max_steps: int = 0  #: 0 = no cap; otherwise stop each stage after this many steps
+    loss: LossConfig = field(default_factory=LossConfig)
