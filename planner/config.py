@@ -1,0 +1,194 @@
+"""Planner configuration: horizon, vehicle model, control bounds, cost weights, solver settings.
+
+Every field is validated at construction (`PlannerConfig.__post_init__`), so a bad
+configuration fails before any CasADi graph is built, with a message naming the field.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+
+#: highway-env ContinuousAction defaults (notes/highway-env.md, "Ego control").
+HIGHWAY_ENV_ACCELERATION_BOUND = 5.0  # [m/s^2]
+HIGHWAY_ENV_STEERING_BOUND = math.pi / 4  # [rad] front-wheel angle
+#: highway-env's kinematic Vehicle: LENGTH 5 m, reference point at the centre.
+HIGHWAY_ENV_WHEELBASE = 5.0  # [m]
+
+#: Safety neighbour selection modes (DESIGN.md section 5).
+SAFETY_ALL_MODES = "all_modes"  #: every neighbour, every mode, weighted by probability
+SAFETY_DIPP_CLOSEST_AHEAD = "dipp_closest_ahead"  #: DIPP: closest interactive neighbour ahead, top mode
+SAFETY_SELECTIONS = (SAFETY_ALL_MODES, SAFETY_DIPP_CLOSEST_AHEAD)
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """The weights xi_i of paper eq. 34 (residual = xi_i * C_i, cost = 1/2 sum ||xi_i C_i||^2).
+
+    Units: each weight multiplies a residual in the unit named, so the squared weight is
+    the price of one unit squared of that quantity per step.
+    """
+
+    # Ride comfort.
+    acceleration: float = 0.3  #: per m/s^2
+    jerk: float = 0.1  #: per m/s^3
+    steering: float = 1.0  #: per rad
+    steering_rate: float = 1.0  #: per rad/s
+    lateral_acceleration: float = 0.3  #: per m/s^2
+    # Lane adherence (distance and heading to the route's centre line, exact on arcs).
+    lane_lateral: float = 0.7  #: per m
+    lane_heading: float = 2.0  #: per sin(rad)
+    # Progress: speed towards min(speed limit, sqrt(a_lat_max / |curvature|)).
+    speed: float = 0.5  #: per m/s
+    # Safety: penetration into the size-dependent margin around each neighbour mode.
+    safety: float = 10.0  #: per m, times sqrt(mode probability)
+    # v >= 0 as a stiff residual (DESIGN.md section 5: weight >= 1e3).
+    nonnegative_speed: float = 1.0e3  #: per m/s of negative speed
+
+
+#: The minimum stiffness of the v >= 0 residual (notes/planner.md: weight 10 reverses).
+MIN_NONNEGATIVE_SPEED_WEIGHT = 1.0e3
+
+
+@dataclass(frozen=True)
+class SafetyMargins:
+    """Size-dependent safety region around a neighbour's predicted centre.
+
+    The region is an ellipse in the neighbour's frame (its direction of motion) with
+    semi-axes (L_ego + L_nbr)/2 + longitudinal_buffer and (W_ego + W_nbr)/2 + lateral_buffer,
+    so a car in the adjacent lane (4 m away) is not penalised while one ahead is kept at
+    a car length plus the buffer. The residual is the longitudinal semi-axis minus the
+    ellipse-scaled distance, when positive (a hinge, as DIPP's s_eps - d).
+    """
+
+    longitudinal_buffer: float = 3.0  #: [m] beyond bumper-to-bumper contact
+    lateral_buffer: float = 0.6  #: [m] beyond side-to-side contact
+    smoothing: float = 0.1  #: [m] eps of the smooth distance sqrt(d^2 + eps^2): finite at d = 0
+    #: Below this predicted displacement per step [m] a neighbour's direction is taken from
+    #: its given heading (or its other steps) rather than from noise.
+    min_motion: float = 0.05
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Projected Levenberg-Marquardt on the condensed Gauss-Newton model (solver.py)."""
+
+    max_iterations: int = 60
+    #: Stop when the infinity norm of the projected gradient is below this times (1 + cost).
+    gradient_tolerance: float = 1e-6
+    #: Stop when a step reduces the cost by less than this fraction.
+    relative_cost_tolerance: float = 1e-10
+    initial_damping: float = 1e-3  #: mu_0, relative to max(diag(H))
+    max_damping: float = 1e12  #: give up above this (no descent step found)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Everything the planner needs besides its per-step inputs."""
+
+    horizon_steps: int = 30  #: T, as the predictor's FUTURE_STEPS
+    step_s: float = 0.1  #: dt, equal to highway-env's 1 / simulation_frequency at 10 Hz
+    wheelbase: float = HIGHWAY_ENV_WHEELBASE  #: L of highway-env's kinematic bicycle [m]
+    #: (min, max) acceleration [m/s^2], highway-env ContinuousAction's acceleration_range.
+    acceleration_range: tuple[float, float] = (-HIGHWAY_ENV_ACCELERATION_BOUND, HIGHWAY_ENV_ACCELERATION_BOUND)
+    #: (min, max) front-wheel steering [rad], highway-env ContinuousAction's steering_range.
+    steering_range: tuple[float, float] = (-HIGHWAY_ENV_STEERING_BOUND, HIGHWAY_ENV_STEERING_BOUND)
+    #: Lateral acceleration allowed when choosing the reference speed on a curve [m/s^2].
+    max_lateral_acceleration: float = 3.0
+    #: Neighbour slots of the compiled problem; beyond this the closest to the initial plan are kept.
+    max_neighbours: int = 10
+    num_modes: int = 6  #: K prediction modes per neighbour
+    safety_selection: str = SAFETY_ALL_MODES
+    #: Half-width of the corridor [m] in which DIPP's selection counts a neighbour as interactive.
+    dipp_corridor_half_width: float = 2.0
+    weights: CostWeights = field(default_factory=CostWeights)
+    margins: SafetyMargins = field(default_factory=SafetyMargins)
+    solver: SolverSettings = field(default_factory=SolverSettings)
+    #: A returned plan whose speed dips below this [m/s] is rejected (DESIGN.md section 5).
+    min_plan_speed: float = -0.05
+    #: Re-project the solution on the centre line and re-solve when the reference points
+    #: moved by more than this [m] (curve transitions); 0 disables re-projection.
+    reprojection_threshold: float = 0.5
+
+    def __post_init__(self) -> None:
+        _positive_int(self, "horizon_steps", "e.g. 30 (the predictor's 3 s at 10 Hz)")
+        _positive_int(self, "max_neighbours", "e.g. 10")
+        _positive_int(self, "num_modes", "e.g. 6 (the predictor's K)")
+        for name in ("step_s", "wheelbase", "max_lateral_acceleration", "dipp_corridor_half_width"):
+            _positive_float(self, name)
+        _range(self, "acceleration_range", math.inf, "highway-env's default is (-5, 5)")
+        _range(self, "steering_range", math.pi / 2, "highway-env's default is (-pi/4, pi/4); "
+               "|delta| must stay below pi/2 where tan(delta) diverges")
+        if self.safety_selection not in SAFETY_SELECTIONS:
+            raise ValueError(
+                f"PlannerConfig.safety_selection={self.safety_selection!r} is unknown; "
+                f"choose one of {SAFETY_SELECTIONS}")
+        if not (math.isfinite(self.min_plan_speed) and self.min_plan_speed <= 0):
+            raise ValueError(f"PlannerConfig.min_plan_speed={self.min_plan_speed} must be <= 0")
+        if not (math.isfinite(self.reprojection_threshold) and self.reprojection_threshold >= 0):
+            raise ValueError(
+                f"PlannerConfig.reprojection_threshold={self.reprojection_threshold} must be >= 0")
+        for f in fields(self.weights):
+            value = getattr(self.weights, f.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(
+                    f"PlannerConfig.weights.{f.name}={value!r} must be a finite number >= 0")
+        if self.weights.nonnegative_speed < MIN_NONNEGATIVE_SPEED_WEIGHT:
+            raise ValueError(
+                f"PlannerConfig.weights.nonnegative_speed={self.weights.nonnegative_speed} must be "
+                f">= {MIN_NONNEGATIVE_SPEED_WEIGHT:g}: a softer v >= 0 residual lets the plan reverse")
+        for name in ("longitudinal_buffer", "lateral_buffer"):
+            value = getattr(self.margins, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"PlannerConfig.margins.{name}={value} must be >= 0")
+        for name in ("smoothing", "min_motion"):
+            value = getattr(self.margins, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"PlannerConfig.margins.{name}={value} must be > 0")
+        s = self.solver
+        if not (isinstance(s.max_iterations, int) and s.max_iterations >= 1):
+            raise ValueError(f"PlannerConfig.solver.max_iterations={s.max_iterations!r} must be an int >= 1")
+        for name in ("gradient_tolerance", "relative_cost_tolerance", "initial_damping", "max_damping"):
+            value = getattr(s, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"PlannerConfig.solver.{name}={value} must be > 0")
+
+    @property
+    def control_lower(self) -> tuple[float, float]:
+        """Lower bounds of one control (a, delta)."""
+        return (float(self.acceleration_range[0]), float(self.steering_range[0]))
+
+    @property
+    def control_upper(self) -> tuple[float, float]:
+        """Upper bounds of one control (a, delta)."""
+        return (float(self.acceleration_range[1]), float(self.steering_range[1]))
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _positive_int(cfg: PlannerConfig, name: str, hint: str) -> None:
+    value = getattr(cfg, name)
+    if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+        raise ValueError(f"PlannerConfig.{name}={value!r} must be a positive int, {hint}")
+
+
+def _positive_float(cfg: PlannerConfig, name: str) -> None:
+    value = getattr(cfg, name)
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(
+            f"PlannerConfig.{name}={value!r} must be a finite number > 0")
+
+
+def _range(cfg: PlannerConfig, name: str, magnitude_limit: float, hint: str) -> None:
+    value = getattr(cfg, name)
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"PlannerConfig.{name}={value!r} must be a (min, max) pair; {hint}") from None
+    if not (math.isfinite(low) and math.isfinite(high)):
+        raise ValueError(f"PlannerConfig.{name}={value!r} must be finite; {hint}")
+    if not low < 0 < high:
+        raise ValueError(
+            f"PlannerConfig.{name}={value!r} is inverted or excludes 0: need min < 0 < max; {hint}")
+    if max(-low, high) >= magnitude_limit:
+        raise ValueError(f"PlannerConfig.{name}={value!r} is too wide; {hint}")

@@ -1,0 +1,455 @@
+"""`Planner.plan`: inputs -> sanitised problem -> warm-started solve -> checked plan or a fallback.
+
+One Planner builds its CasADi Functions once (about 4 s for 10 neighbours x 6 modes) and
+is then called every step. Warm starts are kept per `warm_start_key`, so one planner can
+plan against several reference lines in one step (the ego's lane and its neighbours)
+without one line's solution warm-starting another's: call
+`plan(inp, warm_start_key="left")` etc. and `reset()` at a new episode.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import SAFETY_DIPP_CLOSEST_AHEAD, PlannerConfig
+from .dynamics import CONTROL_DIM, STATE_DIM, rollout
+from .initial_plan import braking_in_lane, constant_velocity, inverse_kinematics
+from .reference import (LaneReference, clean_polyline, lane_reference, project_on_polyline, reference_speed,
+                        speed_limit_at, vertex_arclength)
+from .residuals import TERMS, ProblemFunctions, build_problem
+from .solver import CONVERGED_STATUSES, ProjectedLevenbergMarquardt, SolveResult
+
+#: Fallbacks in the order they are tried (notes/planner.md, "Degenerate inputs").
+FALLBACK_PREVIOUS = "previous_shifted"
+FALLBACK_INITIAL = "initial_clipped"
+FALLBACK_BRAKE = "brake_in_lane"
+#: Default warm-start slot.
+DEFAULT_WARM_START_KEY = "default"
+#: A solution may exceed its start's cost by this relative amount (round-off) and still count as no worse.
+COST_ACCEPT_SLACK = 1e-9
+
+
+@dataclass
+class PlanningInput:
+    """One step's planning problem, world frame (highway-env's), SI units."""
+
+    ego_state: np.ndarray  #: [4] x, y, heading psi, speed v (centre reference point)
+    ego_size: tuple[float, float]  #: length, width [m]
+    reference_line: np.ndarray  #: [P, 2] the route's lane centre line, covering the horizon ahead
+    speed_limit: float | np.ndarray  #: scalar or [P] per reference point [m/s]
+    neighbour_traj: np.ndarray  #: [M, K, T, 2] predicted centres, T steps of dt starting dt ahead
+    neighbour_probs: np.ndarray  #: [M, K]
+    neighbour_size: np.ndarray  #: [M, 2] length, width
+    initial_traj: np.ndarray | None = None  #: [T, 2] ego top-mode prediction; None -> constant velocity
+    previous_control: np.ndarray | None = None  #: [2] control applied last step; None -> the warm start's
+    neighbour_heading: np.ndarray | None = None  #: [M] current headings, used where a prediction stands still
+
+
+@dataclass
+class Plan:
+    controls: np.ndarray  #: [T, 2] acceleration [m/s^2], front-wheel steering [rad]
+    states: np.ndarray  #: [T, 4] x, y, psi, v after each step
+    costs: dict[str, float]  #: 1/2 ||xi_i C_i||^2 per term (residuals.TERMS)
+    total_cost: float
+    status: str  #: solver status (solver.py), or why no solve ran
+    success: bool  #: the solver converged and its plan was accepted
+    iterations: int
+    solve_time_s: float  #: whole plan() call
+    fallback: str | None = None  #: "previous_shifted" | "initial_clipped" | "brake_in_lane"
+    fallback_reason: str | None = None
+    start: str = "initial"  #: which start the solver used: "initial" (inverse kinematics) or "warm"
+    projected_gradient: float = float("nan")
+    notes: tuple[str, ...] = ()  #: input sanitation: dropped modes, masked neighbours
+    reference: LaneReference | None = field(default=None, repr=False)
+
+
+@dataclass
+class _Neighbours:
+    """Sanitised neighbours, before slot selection."""
+
+    traj: np.ndarray  #: [M, K, T, 2] finite (invalid modes zeroed)
+    probs: np.ndarray  #: [M, K] renormalised over valid modes, 0 on invalid
+    size: np.ndarray  #: [M, 2]
+    heading: np.ndarray | None  #: [M]
+    valid: np.ndarray  #: [M] bool: at least one valid mode
+
+
+@dataclass
+class ProblemInstance:
+    """One step's box-bounded least-squares problem: min 1/2 ||r(U, params)||^2, lower <= U <= upper.
+
+    U is the flat [2T] control vector (a_0, delta_0, a_1, ...); `residual_vector(U, instance)`
+    evaluates r, so any solver (scipy.optimize.least_squares in the tests) can solve the
+    very problem the planner solves.
+    """
+
+    problem: ProblemFunctions
+    params: np.ndarray  #: [P] (residuals.ProblemLayout)
+    lower: np.ndarray  #: [2T]
+    upper: np.ndarray  #: [2T]
+    state0: np.ndarray  #: [4]
+    initial: np.ndarray  #: [T, 2] inverse-kinematics plan
+    warm: np.ndarray | None  #: [T, 2] previous plan shifted, or None
+    reference: LaneReference
+    line: np.ndarray
+    speed_limit: float | np.ndarray
+    previous_control: np.ndarray | None
+    ego_size: tuple[float, float]
+    neighbours: _Neighbours
+    slots: list
+    notes: tuple[str, ...]
+
+
+def residual_vector(U: np.ndarray, instance: ProblemInstance) -> np.ndarray:
+    """r(U) [R] of the instance's problem (residuals.TERMS order); U is [2T] or [T, 2]."""
+    return np.array(instance.problem.residual(np.asarray(U, dtype=float).reshape(-1), instance.params)).ravel()
+
+
+def residual_jacobian(U: np.ndarray, instance: ProblemInstance) -> np.ndarray:
+    """dr/dU [R, 2T] of the instance's problem."""
+    return np.array(instance.problem.jacobian(np.asarray(U, dtype=float).reshape(-1), instance.params))
+
+
+def total_cost(U: np.ndarray, instance: ProblemInstance) -> float:
+    """1/2 ||r(U)||^2."""
+    return float(instance.problem.cost(np.asarray(U, dtype=float).reshape(-1), instance.params))
+
+
+class Planner:
+    """The CasADi least-squares planner (paper eq. 34), built once, called per step."""
+
+    def __init__(self, config: PlannerConfig | None = None) -> None:
+        self.config = PlannerConfig() if config is None else config
+        if not isinstance(self.config, PlannerConfig):
+            raise ValueError(f"Planner expects a PlannerConfig, got {type(self.config).__name__}")
+        cfg = self.config
+        self.problem: ProblemFunctions = build_problem(cfg)
+        T = cfg.horizon_steps
+        self.lower = np.tile(np.array(cfg.control_lower), T)
+        self.upper = np.tile(np.array(cfg.control_upper), T)
+        self.solver = ProjectedLevenbergMarquardt(self.problem, self.lower, self.upper, cfg.solver)
+        self._warm: dict[str, np.ndarray] = {}  # key -> [T, 2] last returned controls
+
+    # ------------------------------------------------------------------ warm starts
+    def reset(self, warm_start_key: str | None = None) -> None:
+        """Forget the warm start of one key, or of all keys (a new episode)."""
+        if warm_start_key is None:
+            self._warm.clear()
+        else:
+            self._warm.pop(warm_start_key, None)
+
+    def warm_start(self, warm_start_key: str = DEFAULT_WARM_START_KEY) -> np.ndarray | None:
+        """The previous plan of this key shifted by one step (last control repeated), or None."""
+        prev = self._warm.get(warm_start_key)
+        if prev is None:
+            return None
+        return np.vstack([prev[1:], prev[-1:]])
+
+    # ------------------------------------------------------------------ the step
+    def build_instance(self, inp: PlanningInput, warm_start_key: str = DEFAULT_WARM_START_KEY) -> ProblemInstance:
+        """The least-squares problem plan() would solve for this input (no solve, no state change)."""
+        cfg = self.config
+        T = cfg.horizon_steps
+        state0 = _ego_state(inp.ego_state)
+        ego_size = _ego_size(inp.ego_size)
+        line = clean_polyline(inp.reference_line)
+        neighbours, notes = self._sanitise_neighbours(inp)
+
+        # Initial plan: inverse kinematics of the ego's top-mode prediction.
+        initial_traj = None if inp.initial_traj is None else np.asarray(inp.initial_traj, dtype=float)
+        if initial_traj is not None:
+            if initial_traj.ndim != 2 or initial_traj.shape[1] != 2 or initial_traj.shape[0] < T:
+                raise ValueError(
+                    f"PlanningInput.initial_traj has shape {initial_traj.shape}; expected [T>={T}, 2] "
+                    "ego positions (or None for constant velocity)")
+            initial_traj = initial_traj[:T]
+            if not np.all(np.isfinite(initial_traj)):
+                notes.append("initial_traj not finite: constant velocity used")
+                initial_traj = None
+        if initial_traj is None:
+            initial_traj = constant_velocity(state0, T, cfg.step_s)
+        lo, hi = cfg.control_lower, cfg.control_upper
+        initial = _no_reverse(
+            inverse_kinematics(state0, initial_traj, cfg.step_s, cfg.wheelbase, lo, hi), state0, cfg.step_s)
+        warm = self.warm_start(warm_start_key)
+        if warm is not None:
+            warm = _no_reverse(np.clip(warm, lo, hi), state0, cfg.step_s)
+
+        previous = self._previous_control(inp, warm_start_key)
+        # The lane reference from the start whose path we trust most: the warm plan if any.
+        query_controls = warm if warm is not None else initial
+        query = rollout(state0, query_controls, cfg.step_s, cfg.wheelbase)[:, :2]
+        ref = lane_reference(line, query)
+        slots = self._select_neighbours(neighbours, query, line, state0)
+        instance = ProblemInstance(
+            problem=self.problem, params=np.zeros(0), lower=self.lower, upper=self.upper,
+            state0=state0, initial=initial, warm=warm, reference=ref, line=line,
+            speed_limit=inp.speed_limit, previous_control=previous, ego_size=ego_size,
+            neighbours=neighbours, slots=slots, notes=tuple(notes))
+        instance.params = self._pack(instance, ref)
+        return instance
+
+    def plan(self, inp: PlanningInput, warm_start_key: str = DEFAULT_WARM_START_KEY) -> Plan:
+        """Plan T steps from inp.ego_state; warm-starts from this key's previous plan shifted."""
+        t_start = time.perf_counter()
+        cfg = self.config
+        T = cfg.horizon_steps
+        inst = self.build_instance(inp, warm_start_key)
+        state0, warm, initial, line, ref, params = (inst.state0, inst.warm, inst.initial, inst.line,
+                                                    inst.reference, inst.params)
+        notes = list(inst.notes)
+        starts = {"initial": initial.reshape(-1)}
+        if warm is not None:
+            starts["warm"] = warm.reshape(-1)
+        start_costs = {k: float(self.problem.cost(u, params)) for k, u in starts.items()}
+        finite_starts = {k: c for k, c in start_costs.items() if np.isfinite(c)}
+        start_name = min(finite_starts, key=finite_starts.get) if finite_starts else "initial"
+        u0 = starts[start_name]
+
+        result = self.solver.solve(u0, params)
+        iterations = result.iterations
+        # Re-project on the centre line where the solution left the reference points (curve transitions).
+        if (cfg.reprojection_threshold > 0 and np.all(np.isfinite(result.controls))
+                and result.status in CONVERGED_STATUSES):
+            path = rollout(state0, result.controls.reshape(T, CONTROL_DIM), cfg.step_s, cfg.wheelbase)[:, :2]
+            new_ref = lane_reference(line, path)
+            if np.max(np.linalg.norm(new_ref.points - ref.points, axis=1)) > cfg.reprojection_threshold:
+                ref = new_ref
+                params = self._pack(inst, ref)
+                second = self.solver.solve(result.controls, params)
+                iterations += second.iterations
+                result = second
+        start_cost_final = float(self.problem.cost(u0, params))
+
+        accepted, reason = self._accept(result, start_cost_final, state0)
+        if accepted:
+            controls = result.controls.reshape(T, CONTROL_DIM)
+            fallback = None
+        else:
+            controls, fallback, fb_reason = self._fallback(state0, warm, initial, line, ref)
+            reason = f"{reason}; {fb_reason}" if fb_reason else reason
+        states = rollout(state0, controls, cfg.step_s, cfg.wheelbase)
+        term_values = np.array(self.problem.term_costs(controls.reshape(-1), params)).ravel()
+        costs = {name: float(v) for name, v in zip(TERMS, term_values)}
+        self._warm[warm_start_key] = controls.copy()
+        return Plan(
+            controls=controls, states=states, costs=costs, total_cost=float(np.sum(term_values)),
+            status=result.status, success=accepted, iterations=iterations,
+            solve_time_s=time.perf_counter() - t_start, fallback=fallback,
+            fallback_reason=None if accepted else reason, start=start_name,
+            projected_gradient=result.projected_gradient, notes=tuple(notes), reference=ref)
+
+    # ------------------------------------------------------------------ pieces
+    def _accept(self, result: SolveResult, start_cost: float, state0: np.ndarray) -> tuple[bool, str]:
+        cfg = self.config
+        if not np.all(np.isfinite(result.controls)) or not np.isfinite(result.cost):
+            return False, f"solver returned a non-finite solution (status {result.status})"
+        if result.status not in CONVERGED_STATUSES:
+            # Not converged but improved: still a usable plan only if it descended; we stay strict.
+            return False, f"solver did not converge (status {result.status}, {result.iterations} iterations)"
+        if np.isfinite(start_cost) and result.cost > start_cost * (1 + COST_ACCEPT_SLACK) + COST_ACCEPT_SLACK:
+            return False, f"solution cost {result.cost:.6g} is worse than its start's {start_cost:.6g}"
+        states = rollout(state0, result.controls.reshape(-1, CONTROL_DIM), cfg.step_s, cfg.wheelbase)
+        if not np.all(np.isfinite(states)):
+            return False, "solution rollout is not finite"
+        if states[:, 3].min() < cfg.min_plan_speed:
+            return False, f"solution reverses (min speed {states[:, 3].min():.3f} m/s < {cfg.min_plan_speed})"
+        return True, ""
+
+    def _fallback(self, state0: np.ndarray, warm: np.ndarray | None, initial: np.ndarray, line: np.ndarray,
+                  ref: LaneReference) -> tuple[np.ndarray, str, str]:
+        cfg = self.config
+        for name, candidate in ((FALLBACK_PREVIOUS, warm), (FALLBACK_INITIAL, initial)):
+            if candidate is None:
+                continue
+            states = rollout(state0, candidate, cfg.step_s, cfg.wheelbase)
+            if np.all(np.isfinite(candidate)) and np.all(np.isfinite(states)) \
+                    and states[:, 3].min() >= cfg.min_plan_speed:
+                skipped = "" if name == FALLBACK_PREVIOUS or warm is None else "previous plan unusable"
+                return candidate, name, skipped
+        s_vertex = vertex_arclength(line)
+        seg, frac = project_on_polyline(line, state0[None, :2])
+        s0 = float(s_vertex[seg[0]] + frac[0] * (s_vertex[seg[0] + 1] - s_vertex[seg[0]]))
+        controls = braking_in_lane(state0, line, s_vertex, s0, cfg.horizon_steps, cfg.step_s, cfg.wheelbase,
+                                   cfg.control_lower, cfg.control_upper)
+        return controls, FALLBACK_BRAKE, "previous and initial plans unusable"
+
+    def _previous_control(self, inp: PlanningInput, key: str) -> np.ndarray | None:
+        if inp.previous_control is not None:
+            prev = np.asarray(inp.previous_control, dtype=float)
+            if prev.shape != (CONTROL_DIM,) or not np.all(np.isfinite(prev)):
+                raise ValueError(
+                    f"PlanningInput.previous_control={inp.previous_control!r} must be 2 finite numbers "
+                    "(acceleration, steering) or None")
+            return prev
+        last = self._warm.get(key)
+        return None if last is None else last[0].copy()
+
+    def _sanitise_neighbours(self, inp: PlanningInput) -> tuple[_Neighbours, list[str]]:
+        cfg = self.config
+        T, K = cfg.horizon_steps, cfg.num_modes
+        traj = np.asarray(inp.neighbour_traj, dtype=float)
+        probs = np.asarray(inp.neighbour_probs, dtype=float)
+        size = np.asarray(inp.neighbour_size, dtype=float)
+        notes: list[str] = []
+        if traj.size == 0 and traj.ndim != 4:
+            traj = np.zeros((0, K, T, 2))
+            probs = np.zeros((0, K))
+            size = np.zeros((0, 2))
+        if traj.ndim != 4 or traj.shape[3] != 2 or traj.shape[2] < T:
+            raise ValueError(
+                f"PlanningInput.neighbour_traj has shape {traj.shape}; expected [M, K, T>={T}, 2] "
+                "(use np.zeros((0, K, T, 2)) for no neighbours)")
+        M, k_in = traj.shape[:2]
+        if probs.shape != (M, k_in):
+            raise ValueError(f"PlanningInput.neighbour_probs has shape {probs.shape}; expected [M, K]=({M}, {k_in})")
+        if size.shape != (M, 2):
+            raise ValueError(f"PlanningInput.neighbour_size has shape {size.shape}; expected [M, 2]=({M}, 2)")
+        heading = None
+        if inp.neighbour_heading is not None:
+            heading = np.asarray(inp.neighbour_heading, dtype=float)
+            if heading.shape != (M,):
+                raise ValueError(f"PlanningInput.neighbour_heading has shape {heading.shape}; expected [M]=({M},)")
+        traj = traj[:, :, :T]
+        mode_ok = np.all(np.isfinite(traj), axis=(2, 3)) & np.isfinite(probs) & (probs >= 0)
+        dropped = int(np.sum(~mode_ok))
+        if dropped:
+            notes.append(f"dropped {dropped} non-finite neighbour modes")
+        size_ok = np.all(np.isfinite(size), axis=1) & np.all(size > 0, axis=1)
+        if np.any(~size_ok):
+            notes.append(f"masked {int(np.sum(~size_ok))} neighbours with invalid size")
+        p = np.where(mode_ok, probs, 0.0)
+        total = p.sum(axis=1)
+        # Valid modes but all-zero probabilities: spread uniformly over the valid modes.
+        uniform = (total <= 0) & mode_ok.any(axis=1)
+        p[uniform] = mode_ok[uniform].astype(float)
+        total = p.sum(axis=1)
+        valid = (total > 0) & size_ok
+        p = np.where(valid[:, None], p / np.where(total > 0, total, 1.0)[:, None], 0.0)
+        masked = int(np.sum(~valid & size_ok))
+        if masked:
+            notes.append(f"masked {masked} neighbours with no valid mode")
+        traj = np.where(mode_ok[:, :, None, None], traj, 0.0)
+        if k_in > K:  # keep the K most probable modes
+            order = np.argsort(-p, axis=1)[:, :K]
+            traj = np.take_along_axis(traj, order[:, :, None, None], axis=1)
+            p = np.take_along_axis(p, order, axis=1)
+            s = p.sum(axis=1, keepdims=True)
+            p = np.where(s > 0, p / np.where(s > 0, s, 1.0), 0.0)
+            notes.append(f"kept the {K} most probable of {k_in} modes")
+        elif k_in < K:
+            traj = np.concatenate([traj, np.zeros((M, K - k_in, T, 2))], axis=1)
+            p = np.concatenate([p, np.zeros((M, K - k_in))], axis=1)
+        size = np.where(size_ok[:, None], size, 0.0)
+        if heading is not None:
+            heading = np.where(np.isfinite(heading), heading, np.nan)
+        return _Neighbours(traj=traj, probs=p, size=size, heading=heading, valid=valid), notes
+
+    def _select_neighbours(self, nb: _Neighbours, ego_path: np.ndarray, line: np.ndarray,
+                           state0: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """(neighbour index, per-mode weight [K]) for each occupied slot."""
+        cfg = self.config
+        idx = np.flatnonzero(nb.valid)
+        if len(idx) == 0:
+            return []
+        if cfg.safety_selection == SAFETY_DIPP_CLOSEST_AHEAD:
+            top = np.argmax(nb.probs[idx], axis=1)
+            start = nb.traj[idx, top, 0]  # [m, 2] top mode's first step
+            both = lane_reference(line, np.vstack([state0[None, :2], start]))
+            s_ego, s_nbr, l_nbr = both.arclength[0], both.arclength[1:], both.lateral[1:]
+            ahead = (s_nbr > s_ego) & (np.abs(l_nbr) <= cfg.dipp_corridor_half_width)
+            if not np.any(ahead):
+                return []
+            j = int(np.argmin(np.where(ahead, s_nbr, np.inf)))
+            w = np.zeros(cfg.num_modes)
+            w[top[j]] = 1.0
+            return [(int(idx[j]), w)]
+        if len(idx) > cfg.max_neighbours:
+            d = np.linalg.norm(nb.traj[idx] - ego_path[None, None], axis=3)  # [m, K, T]
+            d = np.where(nb.probs[idx][:, :, None] > 0, d, np.inf).min(axis=(1, 2))
+            idx = idx[np.argsort(d, kind="stable")[:cfg.max_neighbours]]
+        return [(int(j), nb.probs[j]) for j in idx]
+
+    def _pack(self, inst: ProblemInstance, ref: LaneReference) -> np.ndarray:
+        cfg = self.config
+        state0, previous, line, speed_limit = inst.state0, inst.previous_control, inst.line, inst.speed_limit
+        nb, slots, ego_size = inst.neighbours, inst.slots, inst.ego_size
+        layout = self.problem.layout
+        T, M, K = layout.steps, layout.neighbours, layout.modes
+        limit = speed_limit_at(line, speed_limit, ref.arclength)
+        v_ref = reference_speed(limit, ref.curvature, cfg.max_lateral_acceleration)
+        pos = np.zeros((M, K, T, 2))
+        direction = np.zeros((M, K, T, 2))
+        direction[..., 0] = 1.0
+        sqrt_w = np.zeros((M, K))
+        margin = np.ones((M, 2))
+        for slot, (j, w) in enumerate(slots):
+            pos[slot] = nb.traj[j]
+            fallback_heading = None if nb.heading is None else nb.heading[j]
+            for k in range(K):
+                if w[k] > 0:
+                    direction[slot, k] = _motion_direction(nb.traj[j, k], fallback_heading, line,
+                                                           cfg.margins.min_motion)
+            sqrt_w[slot] = np.sqrt(w)
+            m_lon = 0.5 * (ego_size[0] + nb.size[j, 0]) + cfg.margins.longitudinal_buffer
+            m_lat = 0.5 * (ego_size[1] + nb.size[j, 1]) + cfg.margins.lateral_buffer
+            margin[slot] = (m_lon, m_lon / m_lat)
+        return layout.pack(
+            state0=state0,
+            previous_control=np.zeros(CONTROL_DIM) if previous is None else previous,
+            previous_valid=np.array([0.0 if previous is None else 1.0]),
+            ref_xy=ref.points, ref_heading=ref.heading, ref_curvature=ref.curvature, ref_speed=v_ref,
+            nbr_pos=pos, nbr_dir=direction, nbr_sqrt_weight=sqrt_w, nbr_margin=margin)
+
+
+def _motion_direction(traj: np.ndarray, heading: float | None, line: np.ndarray, min_motion: float) -> np.ndarray:
+    """[T, 2] unit direction of motion of one predicted mode [T, 2].
+
+    From central differences where the mode moves more than min_motion per step; elsewhere
+    the nearest moving step's, else the given heading, else the centre line's heading there.
+    """
+    T = len(traj)
+    diff = np.gradient(traj, axis=0) if T > 1 else np.zeros_like(traj)
+    norm = np.linalg.norm(diff, axis=1)
+    moving = norm > min_motion
+    out = np.zeros((T, 2))
+    if np.any(moving):
+        where = np.flatnonzero(moving)
+        nearest = where[np.abs(np.arange(T)[:, None] - where[None, :]).argmin(axis=1)]
+        return diff[nearest] / norm[nearest, None]
+    if heading is not None and np.isfinite(heading):
+        psi = float(heading)
+    else:
+        psi = float(lane_reference(line, traj[:1]).heading[0])
+    out[:] = (np.cos(psi), np.sin(psi))
+    return out
+
+
+def _no_reverse(controls: np.ndarray, state0: np.ndarray, step_s: float) -> np.ndarray:
+    """Raise accelerations where they would drive the speed below zero (a >= -v / dt)."""
+    controls = np.array(controls, dtype=float)
+    v = float(state0[3])
+    for t in range(len(controls)):
+        controls[t, 0] = max(controls[t, 0], -max(v, 0.0) / step_s)
+        v = v + controls[t, 0] * step_s
+    return controls
+
+
+def _ego_state(state) -> np.ndarray:
+    state = np.asarray(state, dtype=float)
+    if state.shape != (STATE_DIM,) or not np.all(np.isfinite(state)):
+        raise ValueError(
+            f"PlanningInput.ego_state={state!r} must be 4 finite numbers (x, y, heading, speed)")
+    return state
+
+
+def _ego_size(size) -> tuple[float, float]:
+    try:
+        length, width = (float(v) for v in size)
+    except (TypeError, ValueError):
+        raise ValueError(f"PlanningInput.ego_size={size!r} must be (length, width) in metres") from None
+    if not (np.isfinite(length) and np.isfinite(width) and length > 0 and width > 0):
+        raise ValueError(f"PlanningInput.ego_size={size!r} must be positive (length, width) in metres")
+    return length, width

@@ -1,0 +1,175 @@
+"""The route's lane centre line: projection, local osculating circle, reference speed.
+
+For each planned step the lane residuals (residuals.py) need a reference point
+(x_r, y_r, psi_r) and a signed curvature k_r; the lateral and heading residuals are then
+measured to the circle of curvature k_r tangent at that point, which is exact on arcs
+and lines (notes/planner.md, "Lane adherence on curved lanes"). We take that circle
+through three consecutive polyline vertices around the projection, so a centre line
+sampled from a highway-env CircularLane gives its exact radius, and project the query
+point onto that circle (not onto the chord, which sits up to the sagitta inside it).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Below this |curvature| [1/m] (radius 1 km) the three vertices count as collinear.
+STRAIGHT_CURVATURE = 1e-4
+#: Polyline vertices closer than this [m] are merged (duplicates break segment directions).
+MIN_VERTEX_SPACING = 1e-6
+
+
+@dataclass(frozen=True)
+class LaneReference:
+    """Per-step reference of the lane residuals.
+
+    points: [T, 2] (x_r, y_r) on the local circle; heading: [T] psi_r; curvature: [T] k_r
+    (positive when the line turns towards increasing psi); arclength: [T] s along the
+    polyline; lateral: [T] signed offset of the query points (left of the line positive,
+    in the frame where psi is measured).
+    """
+
+    points: np.ndarray
+    heading: np.ndarray
+    curvature: np.ndarray
+    arclength: np.ndarray
+    lateral: np.ndarray
+
+
+def clean_polyline(line: np.ndarray) -> np.ndarray:
+    """Validate a [P, 2] centre line and drop repeated vertices; raise ValueError if unusable."""
+    line = np.asarray(line, dtype=float)
+    if line.ndim != 2 or line.shape[1] != 2:
+        raise ValueError(
+            f"PlanningInput.reference_line has shape {line.shape}; expected [P, 2] centre-line points")
+    if not np.all(np.isfinite(line)):
+        raise ValueError("PlanningInput.reference_line contains NaN or inf; pass finite centre-line points")
+    keep = np.ones(len(line), dtype=bool)
+    keep[1:] = np.linalg.norm(np.diff(line, axis=0), axis=1) > MIN_VERTEX_SPACING
+    line = line[keep]
+    if len(line) < 2:
+        raise ValueError(
+            "PlanningInput.reference_line needs at least 2 distinct points covering the horizon")
+    return line
+
+
+def vertex_arclength(line: np.ndarray) -> np.ndarray:
+    """[P] cumulative arc length of the polyline vertices."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+
+
+def vertex_curvature(line: np.ndarray) -> np.ndarray:
+    """[P] signed curvature of the circle through each vertex and its neighbours (ends copied)."""
+    p = len(line)
+    k = np.zeros(p)
+    if p >= 3:
+        a, b, c = line[:-2], line[1:-1], line[2:]
+        ab, bc, ac = b - a, c - b, c - a
+        cross = ab[:, 0] * bc[:, 1] - ab[:, 1] * bc[:, 0]
+        denom = np.linalg.norm(ab, axis=1) * np.linalg.norm(bc, axis=1) * np.linalg.norm(ac, axis=1)
+        k[1:-1] = 2.0 * cross / np.maximum(denom, 1e-12)  # Menger curvature
+        k[0], k[-1] = k[1], k[-2]
+    return k
+
+
+def project_on_polyline(line: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest segment of each query point: (segment index [Q], fraction along it [Q] in [0, 1])."""
+    start = line[:-1]  # [S, 2]
+    seg = np.diff(line, axis=0)  # [S, 2]
+    seg_len2 = np.sum(seg * seg, axis=1)  # [S]
+    rel = query[:, None, :] - start[None, :, :]  # [Q, S, 2]
+    frac = np.clip(np.sum(rel * seg[None], axis=2) / seg_len2[None], 0.0, 1.0)  # [Q, S]
+    nearest = start[None] + frac[..., None] * seg[None]  # [Q, S, 2]
+    dist2 = np.sum((query[:, None, :] - nearest) ** 2, axis=2)
+    idx = np.argmin(dist2, axis=1)
+    return idx, frac[np.arange(len(query)), idx]
+
+
+def lane_reference(line: np.ndarray, query: np.ndarray) -> LaneReference:
+    """Reference point, heading and curvature on the centre line for each query point [Q, 2]."""
+    line = clean_polyline(line)
+    query = np.asarray(query, dtype=float)
+    seg_idx, frac = project_on_polyline(line, query)
+    s_vertex = vertex_arclength(line)
+    seg_len = np.diff(s_vertex)
+    arclength = s_vertex[seg_idx] + frac * seg_len[seg_idx]
+    n = len(line)
+    # Centre vertex of the local circle: the nearer end of the segment, kept interior.
+    centre = np.where(frac < 0.5, seg_idx, seg_idx + 1)
+    centre = np.clip(centre, 1, n - 2) if n >= 3 else np.zeros_like(centre)
+    points = np.empty_like(query)
+    heading = np.empty(len(query))
+    curvature = np.empty(len(query))
+    lateral = np.empty(len(query))
+    k_vertex = vertex_curvature(line)
+    for q, (pt, i) in enumerate(zip(query, centre)):
+        if n < 3:
+            a, c = line[0], line[1]
+            k = 0.0
+        else:
+            a, c = line[i - 1], line[i + 1]
+            k = k_vertex[i]
+        if abs(k) < STRAIGHT_CURVATURE:
+            # Line through the segment containing the projection (exact for a polyline).
+            s0 = line[seg_idx[q]]
+            d = line[seg_idx[q] + 1] - s0
+            u = d / np.linalg.norm(d)
+            foot = s0 + np.dot(pt - s0, u) * u
+            psi = np.arctan2(u[1], u[0])
+            k = 0.0
+        else:
+            b = line[i]
+            centre_pt = _circumcentre(a, b, c)
+            radial = pt - centre_pt
+            r = np.linalg.norm(radial)
+            radius = 1.0 / abs(k)
+            if r < 1e-9:  # the query sits on the circle's centre: any foot will do
+                radial = b - centre_pt
+                r = np.linalg.norm(radial)
+            foot = centre_pt + radial * (radius / r)
+            # Tangent: radial rotated by +90 deg for a left (k > 0) turn, -90 deg for right.
+            tangent = np.array([-radial[1], radial[0]]) * np.sign(k)
+            psi = np.arctan2(tangent[1], tangent[0])
+        points[q] = foot
+        heading[q] = psi
+        curvature[q] = k
+        normal = np.array([-np.sin(psi), np.cos(psi)])
+        lateral[q] = float(np.dot(pt - foot, normal))
+    return LaneReference(points=points, heading=heading, curvature=curvature,
+                         arclength=arclength, lateral=lateral)
+
+
+def _circumcentre(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    d = 2.0 * (a[0] * (b[1] - c[1]) + b[0] * (c[1] - a[1]) + c[0] * (a[1] - b[1]))
+    a2, b2, c2 = a @ a, b @ b, c @ c
+    ux = (a2 * (b[1] - c[1]) + b2 * (c[1] - a[1]) + c2 * (a[1] - b[1])) / d
+    uy = (a2 * (c[0] - b[0]) + b2 * (a[0] - c[0]) + c2 * (b[0] - a[0])) / d
+    return np.array([ux, uy])
+
+
+def speed_limit_at(line: np.ndarray, speed_limit, arclength: np.ndarray) -> np.ndarray:
+    """Speed limit [m/s] at the given arc lengths; `speed_limit` is a scalar or [P] per vertex."""
+    limit = np.asarray(speed_limit, dtype=float)
+    if limit.ndim == 0:
+        if not (np.isfinite(limit) and limit >= 0):
+            raise ValueError(f"PlanningInput.speed_limit={float(limit)} must be finite and >= 0 [m/s]")
+        return np.full(arclength.shape, float(limit))
+    line = np.asarray(line, dtype=float)
+    if limit.shape != (len(line),):
+        raise ValueError(
+            f"PlanningInput.speed_limit has shape {limit.shape}; expected a scalar or "
+            f"[P]={len(line)} values, one per reference_line point")
+    if not (np.all(np.isfinite(limit)) and np.all(limit >= 0)):
+        raise ValueError("PlanningInput.speed_limit must be finite and >= 0 [m/s] at every point")
+    keep = np.ones(len(line), dtype=bool)
+    keep[1:] = np.linalg.norm(np.diff(line, axis=0), axis=1) > MIN_VERTEX_SPACING
+    s_vertex = vertex_arclength(line[keep])
+    return np.interp(arclength, s_vertex, limit[keep])
+
+
+def reference_speed(speed_limit: np.ndarray, curvature: np.ndarray, max_lateral_acceleration: float) -> np.ndarray:
+    """min(speed limit, sqrt(a_lat_max / |k|)) per step (DESIGN.md section 5, progress)."""
+    with np.errstate(divide="ignore"):
+        curve_speed = np.sqrt(max_lateral_acceleration / np.maximum(np.abs(curvature), 1e-12))
+    return np.minimum(speed_limit, curve_speed)
