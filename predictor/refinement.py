@@ -2,7 +2,11 @@
 
 eta (eq. 17): a bi-GRU over [observed positions, proposal positions] of each mode, both
 in the agent's local frame and both as positions relative to the last observed one (one
-frame, one representation), with a validity flag; consistency MLP (eq. 18); the reused
+frame, one representation), with a validity flag. Each GRU token holds GRU_CHUNK_STEPS
+consecutive steps (0.5 s: 4 history + 6 future tokens), so the recurrence runs 10 steps
+instead of 50 over K x N sequences: every position is still seen, at a fifth of the
+sequential cost (a recorded design choice; the paper does not say how it feeds the GRU).
+The two directions' final states (D/2 each) are concatenated. Consistency MLP (eq. 18); the reused
 Global Interactor (eq. 19) and offset heads (eq. 20-21); refined outputs (eq. 22-23).
 
 Cost design of eq. 19: the GI layers (shared weights) run over the K modes at once, but
@@ -26,6 +30,10 @@ from predictor.geometry import rotate
 from predictor.global_interactor import GlobalInteractor
 from predictor.layers import mlp
 
+#: Steps per bi-GRU token (must divide both the history and the future length).
+GRU_CHUNK_STEPS = 5
+#: Values per step in a GRU token: x, y, valid flag.
+STEP_FEATURES = 3
 #: Inputs of the refinement heads: psi_local, psi_global, psi_hyper, psi_consist, psi_post-int.
 NUM_HEAD_INPUTS = 5
 
@@ -48,8 +56,10 @@ class ProposalRefinementNetwork(nn.Module):
         super().__init__()
         d = cfg.embed_dim
         self.cfg = cfg
-        self.encoder = nn.GRU(3, d, batch_first=True, bidirectional=True)  # f_encode, eq. 17
-        self.eta_proj = nn.Linear(2 * d, d)  # both directions' final states -> eta
+        if cfg.history_steps % GRU_CHUNK_STEPS or cfg.future_steps % GRU_CHUNK_STEPS or d % 2:
+            raise ValueError(f"history/future steps must be multiples of {GRU_CHUNK_STEPS} and embed_dim even")
+        self.encoder = nn.GRU(STEP_FEATURES * GRU_CHUNK_STEPS, d // 2, batch_first=True, bidirectional=True)  # eq. 17
+        self.eta_proj = nn.Linear(d, d)  # both directions' final states -> eta
         self.phi_consist = mlp(d, d, d, layers=3)  # eq. 18
         self.phi_refine_traj = mlp(NUM_HEAD_INPUTS * d, d, 2 * cfg.future_steps, layers=3)  # eq. 20
         self.phi_refine_conf = mlp(NUM_HEAD_INPUTS * d, d, 1, layers=3)  # eq. 21
@@ -66,8 +76,10 @@ class ProposalRefinementNetwork(nn.Module):
         hist = torch.cat((hist * hist_valid / cfg.position_scale, hist_valid), -1)  # [N, H, 3]
         fut = proposal.loc / cfg.position_scale  # [K, N, F, 2]
         fut = torch.cat((fut, torch.ones_like(fut[..., :1])), -1)
-        seq = torch.cat((hist.unsqueeze(0).expand(k, -1, -1, -1), fut), 2).reshape(k * n, h + cfg.future_steps, 3)
-        _, h_n = self.encoder(seq)  # h_n [2, K*N, D]
+        steps = h + cfg.future_steps
+        seq = torch.cat((hist.unsqueeze(0).expand(k, -1, -1, -1), fut), 2)  # [K, N, H+F, 3]
+        seq = seq.reshape(k * n, steps // GRU_CHUNK_STEPS, GRU_CHUNK_STEPS * STEP_FEATURES)
+        _, h_n = self.encoder(seq)  # h_n [2, K*N, D/2]
         eta = self.eta_proj(torch.cat((h_n[0], h_n[1]), -1))  # [K*N, D]
         consist = self.phi_consist(eta)  # eq. 18
 
