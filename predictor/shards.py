@@ -193,7 +193,8 @@ def shard_bytes(samples: Sequence[Mapping[str, Any]], meta: Mapping[str, Any] | 
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
             payload = io.BytesIO()
-            np.lib.format.write_array(payload, np.ascontiguousarray(arr), allow_pickle=False)
+            arr = np.asarray(arr)  # (np.ascontiguousarray would turn 0-d scalars into [1])
+            np.lib.format.write_array(payload, arr if arr.flags.c_contiguous else arr.copy(), allow_pickle=False)
             zf.writestr(info, payload.getvalue(), compress_type=zipfile.ZIP_DEFLATED, compresslevel=6)
     return buf.getvalue()
 
@@ -206,6 +207,7 @@ def write_shard(path: str | os.PathLike, samples: Sequence[Mapping[str, Any]], m
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

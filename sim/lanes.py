@@ -1,0 +1,172 @@
+"""Lane centre lines of a highway-env road network as fixed-length segments, once per episode.
+
+`LaneMap(road.network)` samples every lane of `network.lanes_dict()` into segments of about
+`SEGMENT_LENGTH_M` (each lane is cut into `ceil(length / SEGMENT_LENGTH_M)` equal pieces, so
+segments end exactly at the lane ends), with the attributes of `predictor/sample.py`
+`LANE_ATTRS`:
+
+* `is_intersection`: the lane leaves a node that branches to more than one road (the
+  intersection's `ir*` -> `il*` connectors, the roundabout's exits), or it turns and touches a
+  branching or merging node (the whole roundabout ring);
+* `turn_direction`: from the heading change along the lane, TURN_RIGHT when it exceeds
+  +TURN_THRESHOLD_RAD (highway-env's y axis points down, so a right turn is +pi/2),
+  TURN_LEFT below -TURN_THRESHOLD_RAD, TURN_NONE otherwise;
+* `forbidden`, `speed_limit` [m/s], `priority` (clipped to 0..3): the lane's own fields.
+
+Each segment keeps its lane (`seg_lane`, a code into `LaneMap.keys`), so closed-loop code can
+go from a segment back to the highway-env lane object (`LaneMap.lane(index)`), which has the
+exact `position`, `heading_at`, `local_coordinates` the route polylines are built on.
+
+`LaneMap.crop(points, radius)` returns the segments whose midpoint lies within `radius` of any
+point: a sort-and-search prefilter on x and then exact distances, so a 10 km highway map
+(~20,000 segments) crops in well under a millisecond.
+"""
+from __future__ import annotations
+
+import math
+from typing import Hashable
+
+import numpy as np
+
+from predictor.sample import LANE_ATTR_DIM, LANE_ATTRS, TURN_LEFT, TURN_NONE, TURN_RIGHT
+
+#: Target length of a lane segment [m]. Chord error on highway-env's tightest curve (the
+#: intersection's 9 m right turn) is s^2 / (8 r) = 0.056 m at 2 m; see README "Lane segments".
+SEGMENT_LENGTH_M = 2.0
+#: |heading change| along a lane above which it is a turn [rad] (30 degrees).
+TURN_THRESHOLD_RAD = math.pi / 6
+#: Priority values are clipped to 0..MAX_PRIORITY (predictor/sample.py cardinality 4).
+MAX_PRIORITY = 3
+
+_COL = {name: i for i, name in enumerate(LANE_ATTRS)}
+
+LaneIndex = tuple[Hashable, Hashable, int]
+
+
+def _wrap(angle: np.ndarray | float) -> np.ndarray | float:
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def sample_lane(lane, segment_length: float = SEGMENT_LENGTH_M) -> np.ndarray:
+    """[n + 1, 2] points of the lane centre line at equal spacing <= segment_length, ends included."""
+    length = float(lane.length)
+    n = max(1, int(math.ceil(length / segment_length - 1e-9)))
+    s = np.linspace(0.0, length, n + 1)
+    if type(lane).__name__ == "StraightLane":  # exact and vectorised; subclasses (SineLane) bend
+        return np.asarray(lane.start, float)[None, :] + s[:, None] * np.asarray(lane.direction, float)[None, :]
+    return np.array([lane.position(float(si), 0.0) for si in s], dtype=float)
+
+
+def lane_turn_direction(lane, threshold: float = TURN_THRESHOLD_RAD) -> int:
+    """TURN_LEFT / TURN_RIGHT / TURN_NONE from the heading change along the lane (y axis down:
+    a right turn has a positive change)."""
+    length = float(lane.length)
+    s = np.linspace(0.0, length, 9)
+    headings = np.array([lane.heading_at(float(x)) for x in s])
+    change = float(np.sum(_wrap(np.diff(headings))))
+    if change > threshold:
+        return TURN_RIGHT
+    if change < -threshold:
+        return TURN_LEFT
+    return TURN_NONE
+
+
+class LaneMap:
+    """All lanes of a road network, sampled into segments (see the module docstring).
+
+    Attributes (L segments, float32 unless said):
+      keys: list of lane indices (from, to, id) in `lanes_dict()` order; `code[key]` -> int
+      seg_start [L, 2], seg_vec [L, 2], seg_attr [L, LANE_ATTR_DIM]
+      seg_lane [L] int32: lane code of each segment; seg_s [L] float64: its start along the lane
+      lane_attr [num_lanes, LANE_ATTR_DIM]: the attributes per lane code
+      lane_group [num_lanes] int32: one code per (from, to) road, for lane-change detection
+    """
+
+    def __init__(self, network, segment_length: float = SEGMENT_LENGTH_M) -> None:
+        self.network = network
+        self.segment_length = float(segment_length)
+        lanes = network.lanes_dict()
+        self.keys: list[LaneIndex] = list(lanes.keys())
+        self.code: dict[LaneIndex, int] = {k: i for i, k in enumerate(self.keys)}
+        self._lanes = [lanes[k] for k in self.keys]
+        groups: dict[tuple, int] = {}
+        self.lane_group = np.array([groups.setdefault((k[0], k[1]), len(groups)) for k in self.keys], np.int32)
+
+        branching = {node for node, targets in network.graph.items() if len(targets) > 1}
+        incoming: dict = {}
+        for node, targets in network.graph.items():
+            for target in targets:
+                incoming.setdefault(target, set()).add(node)
+        junction = branching | {node for node, sources in incoming.items() if len(sources) > 1}
+        attr = np.zeros((len(self.keys), LANE_ATTR_DIM), np.float32)
+        starts, vecs, seg_lane, seg_s = [], [], [], []
+        for code, (key, lane) in enumerate(zip(self.keys, self._lanes)):
+            turn = lane_turn_direction(lane)
+            in_junction = key[0] in branching or (turn != TURN_NONE and (key[0] in junction or key[1] in junction))
+            attr[code, _COL["is_intersection"]] = float(in_junction)
+            attr[code, _COL["turn_direction"]] = float(turn)
+            attr[code, _COL["forbidden"]] = float(bool(lane.forbidden))
+            speed_limit = lane.speed_limit if lane.speed_limit is not None else 0.0
+            attr[code, _COL["speed_limit"]] = float(speed_limit)
+            attr[code, _COL["priority"]] = float(min(max(int(lane.priority), 0), MAX_PRIORITY))
+            pts = sample_lane(lane, self.segment_length)
+            starts.append(pts[:-1])
+            vecs.append(np.diff(pts, axis=0))
+            seg_lane.append(np.full(len(pts) - 1, code, np.int32))
+            seg_s.append(np.linspace(0.0, float(lane.length), len(pts))[:-1])
+        self.lane_attr = attr
+        self.seg_start = np.concatenate(starts).astype(np.float32) if starts else np.zeros((0, 2), np.float32)
+        self.seg_vec = np.concatenate(vecs).astype(np.float32) if vecs else np.zeros((0, 2), np.float32)
+        self.seg_lane = np.concatenate(seg_lane) if seg_lane else np.zeros(0, np.int32)
+        self.seg_s = np.concatenate(seg_s) if seg_s else np.zeros(0)
+        self.seg_attr = attr[self.seg_lane] if len(self.seg_lane) else np.zeros((0, LANE_ATTR_DIM), np.float32)
+        # Crop index: midpoints sorted by x.
+        mid = self.seg_start.astype(np.float64) + 0.5 * self.seg_vec.astype(np.float64)
+        self._order = np.argsort(mid[:, 0], kind="stable")
+        self._mid_sorted = mid[self._order]
+
+    # -- lookups
+    def __len__(self) -> int:
+        return int(self.seg_start.shape[0])
+
+    @property
+    def num_lanes(self) -> int:
+        return len(self.keys)
+
+    def lane(self, index: LaneIndex | int):
+        """The highway-env lane object (StraightLane / CircularLane / SineLane) for a lane index
+        `(from, to, id)` or a lane code."""
+        if isinstance(index, (int, np.integer)):
+            return self._lanes[int(index)]
+        return self._lanes[self.code[tuple(index)]]
+
+    def attributes(self, index: LaneIndex | int) -> dict[str, float]:
+        """The LANE_ATTRS of one lane as a dict."""
+        code = int(index) if isinstance(index, (int, np.integer)) else self.code[tuple(index)]
+        return {name: float(self.lane_attr[code, i]) for i, name in enumerate(LANE_ATTRS)}
+
+    # -- crop
+    def crop(self, points: np.ndarray, radius: float) -> np.ndarray:
+        """Indices (ascending) of segments whose midpoint is within `radius` of any of `points` [P, 2]."""
+        pts = np.asarray(points, np.float64).reshape(-1, 2)
+        if pts.shape[0] == 0 or len(self) == 0:
+            return np.zeros(0, np.int64)
+        xs = self._mid_sorted[:, 0]
+        lo = np.searchsorted(xs, pts[:, 0].min() - radius, side="left")
+        hi = np.searchsorted(xs, pts[:, 0].max() + radius, side="right")
+        cand = self._mid_sorted[lo:hi]
+        if cand.shape[0] == 0:
+            return np.zeros(0, np.int64)
+        ymask = (cand[:, 1] >= pts[:, 1].min() - radius) & (cand[:, 1] <= pts[:, 1].max() + radius)
+        idx = np.flatnonzero(ymask)
+        cand = cand[idx]
+        r2 = radius * radius
+        keep = np.zeros(cand.shape[0], bool)
+        for start in range(0, pts.shape[0], 64):  # bounded memory for many points
+            d = cand[:, None, :] - pts[None, start:start + 64, :]
+            keep |= ((d * d).sum(-1) <= r2).any(axis=1)
+        return np.sort(self._order[lo + idx[keep]])
+
+    def segments(self, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(start [K, 2], vec [K, 2], attr [K, A]) float32 for segment indices."""
+        return self.seg_start[indices], self.seg_vec[indices], self.seg_attr[indices]
