@@ -261,22 +261,21 @@ def route_length(line: np.ndarray) -> float:
 def _project_along_route(xy: np.ndarray, line: np.ndarray) -> np.ndarray:
     """Arc lengths of a trajectory on a route that may pass near itself (roundabout):
     each point is projected within a window ahead of the previous one."""
-    s_all, _ = project_on_polyline(xy, line)
+    s_line = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
     out = np.empty(len(xy))
     prev = None
     for i, p in enumerate(xy):
         if prev is None:
-            out[i] = s_all[i]
+            out[i] = project_on_polyline(p[None], line)[0][0]
         else:
             # Search only near the previous arc length: a vehicle moves < 10 m per step.
-            s_line = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
             lo = max(0, int(np.searchsorted(s_line, prev - 20.0)) - 1)
             hi = min(len(line), int(np.searchsorted(s_line, prev + 20.0)) + 2)
             if hi - lo >= 2:
                 s_loc, _ = project_on_polyline(p[None], line[lo:hi])
                 out[i] = s_line[lo] + s_loc[0]
             else:
-                out[i] = s_all[i]
+                out[i] = project_on_polyline(p[None], line)[0][0]
         prev = out[i]
     return out
 

@@ -1,0 +1,148 @@
+"""Ego policies of the closed loop. A policy is one `PolicySpec`; adding one is one definition in `_DEFINITIONS`.
+
+Planner policies drive the ego with the CasADi planner from a predictor's forecasts of every
+agent in range; each initialises the planner from its own predictor's top mode for the ego
+(paper Sec. 4.6). `idm` leaves the ego on highway-env's own IDM/MOBIL model.
+
+This module imports neither torch nor highway-env at import time (the report lists policy
+names without them); predictors are built on demand by `build_predictor`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+#: The command that trains the checkpoints the learned policies need.
+TRAIN_COMMAND = "pioformer generate --out data/highway && pioformer train --data data/highway --stage all"
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """One ego policy."""
+
+    name: str
+    description: str
+    #: Which predictor forecasts the agents: "pioformer" / "ctn" (shipped checkpoints via
+    #: predictor.load_pretrained), "cv" (constant velocity); None for no planner (IDM ego).
+    predictor: str | None
+    #: Neighbours held still at their current position (the ego's own forecast is kept as
+    #: the planner's initial plan).
+    hold_neighbours_still: bool = False
+
+    @property
+    def uses_planner(self) -> bool:
+        return self.predictor is not None
+
+
+_DEFINITIONS: tuple[PolicySpec, ...] = (
+    PolicySpec("pioformer-planner", "CasADi planner on Pioformer's forecasts (shipped checkpoint)", "pioformer"),
+    PolicySpec("ctn-planner", "CasADi planner on the CTN (stage-1 / HiVT) baseline's forecasts", "ctn"),
+    PolicySpec("cv-planner", "CasADi planner on constant-velocity forecasts", "cv"),
+    PolicySpec("static-planner", "CasADi planner with neighbours held still; ego initial plan from constant velocity",
+               "cv", hold_neighbours_still=True),
+    PolicySpec("idm", "highway-env's own IDM/MOBIL ego along its route", None),
+)
+
+POLICIES: dict[str, PolicySpec] = {p.name: p for p in _DEFINITIONS}
+POLICY_NAMES: tuple[str, ...] = tuple(POLICIES)
+#: What `pioformer run` runs with no arguments, and its fallback while no checkpoint ships.
+DEFAULT_POLICIES: tuple[str, ...] = ("pioformer-planner", "idm")
+FALLBACK_POLICIES: tuple[str, ...] = ("cv-planner", "idm")
+
+
+def get_policy(name: str) -> PolicySpec:
+    try:
+        return POLICIES[name]
+    except KeyError:
+        raise ValueError(f"unknown policy {name!r}; known policies: {', '.join(POLICY_NAMES)}") from None
+
+
+def parse_policies(spec: str | None, default: tuple[str, ...] = DEFAULT_POLICIES) -> list[PolicySpec]:
+    """A comma-separated list of policy names (None/empty/"all" handled), each checked."""
+    if spec is None or not spec.strip():
+        return [POLICIES[n] for n in default]
+    if spec.strip() == "all":
+        return list(POLICIES.values())
+    names = [n.strip() for n in spec.split(",") if n.strip()]
+    out = [get_policy(n) for n in names]
+    if len({p.name for p in out}) != len(out):
+        raise ValueError(f"--policy lists a policy twice: {spec!r}")
+    return out
+
+
+class StationaryNeighbours:
+    """Wraps a predictor: every agent but the ego is predicted standing at its last position.
+
+    The ego row keeps the wrapped predictor's forecast (the planner's initial plan).
+    """
+
+    def __init__(self, base: Any) -> None:
+        self.base = base
+        self.name = f"{getattr(base, 'name', 'predictor')}-static"
+
+    def predict(self, scene: Mapping[str, Any]):
+        from predictor.prediction import Prediction
+
+        pred = self.base.predict(scene)
+        ego = int(scene["ego"])
+        pos = np.asarray(scene["agent_pos"], np.float64)
+        valid = np.asarray(scene["agent_valid"], bool)
+        last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)  # [N] last valid step
+        here = pos[np.arange(len(pos)), last]  # [N, 2]
+        traj = np.broadcast_to(here[:, None, None, :], pred.traj.shape).astype(np.float32).copy()
+        probs = np.full(pred.probs.shape, 1.0 / pred.probs.shape[1], np.float32)
+        traj[~pred.predicted] = np.nan
+        probs[~pred.predicted] = np.nan
+        if 0 <= ego < len(traj):
+            traj[ego], probs[ego] = pred.traj[ego], pred.probs[ego]
+        return Prediction(traj=traj, probs=probs, predicted=pred.predicted.copy(), scales=None)
+
+
+def _load_learned(kind: str) -> Callable[[], Any]:
+    def load() -> Any:
+        import predictor
+
+        try:
+            return predictor.load_pretrained(kind)
+        except (ImportError, FileNotFoundError) as exc:
+            raise FileNotFoundError(
+                f"no shipped '{kind}' checkpoint could be loaded ({exc}); train one with `{TRAIN_COMMAND}`"
+                + (" (the CTN baseline with `--model ctn`)" if kind == "ctn" else "")
+                + ", or run the cv-planner / idm policies"
+            ) from None
+
+    return load
+
+
+def _load_cv() -> Any:
+    from predictor.baselines import ConstantVelocityPredictor
+
+    return ConstantVelocityPredictor()
+
+
+_LOADERS: dict[str, Callable[[], Any]] = {
+    "pioformer": _load_learned("pioformer"),
+    "ctn": _load_learned("ctn"),
+    "cv": _load_cv,
+}
+
+
+def build_predictor(spec: PolicySpec) -> Any:
+    """The TrajectoryPredictor the policy plans on (None for IDM)."""
+    if spec.predictor is None:
+        return None
+    predictor = _LOADERS[spec.predictor]()
+    return StationaryNeighbours(predictor) if spec.hold_neighbours_still else predictor
+
+
+def checkpoint_checksum(predictor: Any) -> str | None:
+    """The predictor's checkpoint checksum if it exposes one (learned predictors), else None."""
+    for attr in ("checkpoint_sha256", "checksum", "sha256"):
+        value = getattr(predictor, attr, None)
+        if value is None and hasattr(predictor, "base"):
+            value = getattr(predictor.base, attr, None)
+        if isinstance(value, str):
+            return value
+    return None
