@@ -74,9 +74,9 @@ class SolverSettings:
 
     max_iterations: int = 60
     #: Stop when the infinity norm of the projected gradient is below this times (1 + cost).
-    gradient_tolerance: float = 1e-6
+    gradient_tolerance: float = 1e-5
     #: Stop when a step reduces the cost by less than this fraction.
-    relative_cost_tolerance: float = 1e-10
+    relative_cost_tolerance: float = 1e-12
     initial_damping: float = 1e-3  #: mu_0, relative to max(diag(H))
     max_damping: float = 1e12  #: give up above this (no descent step found)
 
@@ -105,9 +105,11 @@ class PlannerConfig:
     solver: SolverSettings = field(default_factory=SolverSettings)
     #: A returned plan whose speed dips below this [m/s] is rejected (DESIGN.md section 5).
     min_plan_speed: float = -0.05
-    #: Re-project the solution on the centre line and re-solve when the reference points
-    #: moved by more than this [m] (curve transitions); 0 disables re-projection.
-    reprojection_threshold: float = 0.5
+    #: Re-project the solution on the centre line and re-solve (warm) when the local circle's
+    #: curvature at some step changed by more than this [1/m]: on lines and arcs the lane
+    #: residual is exact wherever the reference point sits, so only curve transitions re-solve.
+    reproject: bool = True
+    reprojection_curvature_tolerance: float = 1e-3
 
     def __post_init__(self) -> None:
         _positive_int(self, "horizon_steps", "e.g. 30 (the predictor's 3 s at 10 Hz)")
@@ -124,9 +126,11 @@ class PlannerConfig:
                 f"choose one of {SAFETY_SELECTIONS}")
         if not (math.isfinite(self.min_plan_speed) and self.min_plan_speed <= 0):
             raise ValueError(f"PlannerConfig.min_plan_speed={self.min_plan_speed} must be <= 0")
-        if not (math.isfinite(self.reprojection_threshold) and self.reprojection_threshold >= 0):
+        if not (math.isfinite(self.reprojection_curvature_tolerance)
+                and self.reprojection_curvature_tolerance > 0):
             raise ValueError(
-                f"PlannerConfig.reprojection_threshold={self.reprojection_threshold} must be >= 0")
+                f"PlannerConfig.reprojection_curvature_tolerance={self.reprojection_curvature_tolerance} "
+                "must be > 0 [1/m]")
         for f in fields(self.weights):
             value = getattr(self.weights, f.name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):

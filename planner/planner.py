@@ -203,7 +203,7 @@ class Planner:
         starts = {"initial": initial.reshape(-1)}
         if warm is not None:
             starts["warm"] = warm.reshape(-1)
-        start_costs = {k: float(self.problem.cost(u, params)) for k, u in starts.items()}
+        start_costs = {k: self.solver.cost(u, params) for k, u in starts.items()}
         finite_starts = {k: c for k, c in start_costs.items() if np.isfinite(c)}
         start_name = min(finite_starts, key=finite_starts.get) if finite_starts else "initial"
         u0 = starts[start_name]
@@ -211,17 +211,17 @@ class Planner:
         result = self.solver.solve(u0, params)
         iterations = result.iterations
         # Re-project on the centre line where the solution left the reference points (curve transitions).
-        if (cfg.reprojection_threshold > 0 and np.all(np.isfinite(result.controls))
+        if (cfg.reproject and np.all(np.isfinite(result.controls))
                 and result.status in CONVERGED_STATUSES):
             path = rollout(state0, result.controls.reshape(T, CONTROL_DIM), cfg.step_s, cfg.wheelbase)[:, :2]
             new_ref = lane_reference(line, path)
-            if np.max(np.linalg.norm(new_ref.points - ref.points, axis=1)) > cfg.reprojection_threshold:
+            if np.max(np.abs(new_ref.curvature - ref.curvature)) > cfg.reprojection_curvature_tolerance:
                 ref = new_ref
                 params = self._pack(inst, ref)
                 second = self.solver.solve(result.controls, params)
                 iterations += second.iterations
                 result = second
-        start_cost_final = float(self.problem.cost(u0, params))
+        start_cost_final = self.solver.cost(u0, params)
 
         accepted, reason = self._accept(result, start_cost_final, state0)
         if accepted:
@@ -388,10 +388,7 @@ class Planner:
         for slot, (j, w) in enumerate(slots):
             pos[slot] = nb.traj[j]
             fallback_heading = None if nb.heading is None else nb.heading[j]
-            for k in range(K):
-                if w[k] > 0:
-                    direction[slot, k] = _motion_direction(nb.traj[j, k], fallback_heading, line,
-                                                           cfg.margins.min_motion)
+            direction[slot] = _motion_direction(nb.traj[j], fallback_heading, line, cfg.margins.min_motion)
             sqrt_w[slot] = np.sqrt(w)
             m_lon = 0.5 * (ego_size[0] + nb.size[j, 0]) + cfg.margins.longitudinal_buffer
             m_lat = 0.5 * (ego_size[1] + nb.size[j, 1]) + cfg.margins.lateral_buffer
@@ -405,25 +402,30 @@ class Planner:
 
 
 def _motion_direction(traj: np.ndarray, heading: float | None, line: np.ndarray, min_motion: float) -> np.ndarray:
-    """[T, 2] unit direction of motion of one predicted mode [T, 2].
+    """[K, T, 2] unit directions of motion of the predicted modes traj [K, T, 2].
 
-    From central differences where the mode moves more than min_motion per step; elsewhere
-    the nearest moving step's, else the given heading, else the centre line's heading there.
+    From central differences where a mode moves more than min_motion per step; elsewhere
+    that mode's nearest moving step, else the given heading, else the centre line's heading
+    at the neighbour (a car standing in a lane is aligned with it).
     """
-    T = len(traj)
-    diff = np.gradient(traj, axis=0) if T > 1 else np.zeros_like(traj)
-    norm = np.linalg.norm(diff, axis=1)
+    K, T, _ = traj.shape
+    diff = np.gradient(traj, axis=1) if T > 1 else np.zeros_like(traj)
+    norm = np.linalg.norm(diff, axis=2)  # [K, T]
     moving = norm > min_motion
-    out = np.zeros((T, 2))
-    if np.any(moving):
-        where = np.flatnonzero(moving)
-        nearest = where[np.abs(np.arange(T)[:, None] - where[None, :]).argmin(axis=1)]
-        return diff[nearest] / norm[nearest, None]
-    if heading is not None and np.isfinite(heading):
-        psi = float(heading)
-    else:
-        psi = float(lane_reference(line, traj[:1]).heading[0])
-    out[:] = (np.cos(psi), np.sin(psi))
+    steps = np.arange(T)
+    # Index of the nearest moving step of each mode (ties to the earlier one).
+    gap = np.where(moving[:, None, :], np.abs(steps[None, :, None] - steps[None, None, :]), T + 1)  # [K, T, T]
+    nearest = gap.argmin(axis=2)  # [K, T]
+    chosen = np.take_along_axis(diff, nearest[..., None], axis=1)
+    chosen_norm = np.take_along_axis(norm, nearest, axis=1)
+    out = chosen / np.maximum(chosen_norm, 1e-300)[..., None]
+    still = ~moving.any(axis=1)
+    if np.any(still):
+        if heading is not None and np.isfinite(heading):
+            psi = float(heading)
+        else:
+            psi = float(lane_reference(line, traj[np.flatnonzero(still)[0], :1]).heading[0])
+        out[still] = (np.cos(psi), np.sin(psi))
     return out
 
 

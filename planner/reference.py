@@ -98,54 +98,43 @@ def lane_reference(line: np.ndarray, query: np.ndarray) -> LaneReference:
     # Centre vertex of the local circle: the nearer end of the segment, kept interior.
     centre = np.where(frac < 0.5, seg_idx, seg_idx + 1)
     centre = np.clip(centre, 1, n - 2) if n >= 3 else np.zeros_like(centre)
-    points = np.empty_like(query)
-    heading = np.empty(len(query))
-    curvature = np.empty(len(query))
-    lateral = np.empty(len(query))
     k_vertex = vertex_curvature(line)
-    for q, (pt, i) in enumerate(zip(query, centre)):
-        if n < 3:
-            a, c = line[0], line[1]
-            k = 0.0
-        else:
-            a, c = line[i - 1], line[i + 1]
-            k = k_vertex[i]
-        if abs(k) < STRAIGHT_CURVATURE:
-            # Line through the segment containing the projection (exact for a polyline).
-            s0 = line[seg_idx[q]]
-            d = line[seg_idx[q] + 1] - s0
-            u = d / np.linalg.norm(d)
-            foot = s0 + np.dot(pt - s0, u) * u
-            psi = np.arctan2(u[1], u[0])
-            k = 0.0
-        else:
-            b = line[i]
-            centre_pt = _circumcentre(a, b, c)
-            radial = pt - centre_pt
-            r = np.linalg.norm(radial)
-            radius = 1.0 / abs(k)
-            if r < 1e-9:  # the query sits on the circle's centre: any foot will do
-                radial = b - centre_pt
-                r = np.linalg.norm(radial)
-            foot = centre_pt + radial * (radius / r)
-            # Tangent: radial rotated by +90 deg for a left (k > 0) turn, -90 deg for right.
-            tangent = np.array([-radial[1], radial[0]]) * np.sign(k)
-            psi = np.arctan2(tangent[1], tangent[0])
-        points[q] = foot
-        heading[q] = psi
-        curvature[q] = k
-        normal = np.array([-np.sin(psi), np.cos(psi)])
-        lateral[q] = float(np.dot(pt - foot, normal))
-    return LaneReference(points=points, heading=heading, curvature=curvature,
+    k = k_vertex[centre] if n >= 3 else np.zeros(len(query))
+    curved = np.abs(k) >= STRAIGHT_CURVATURE
+    # Straight: the line through the segment containing the projection (exact for a polyline).
+    s0 = line[seg_idx]
+    d = line[seg_idx + 1] - s0
+    u = d / np.linalg.norm(d, axis=1, keepdims=True)
+    foot = s0 + np.sum((query - s0) * u, axis=1, keepdims=True) * u
+    heading = np.arctan2(u[:, 1], u[:, 0])
+    if np.any(curved):
+        i = centre[curved]
+        centre_pt = _circumcentre(line[i - 1], line[i], line[i + 1])  # [C, 2]
+        radial = query[curved] - centre_pt
+        r = np.linalg.norm(radial, axis=1)
+        degenerate = r < 1e-9  # the query sits on the circle's centre: any foot will do
+        radial[degenerate] = line[i][degenerate] - centre_pt[degenerate]
+        r = np.linalg.norm(radial, axis=1)
+        radius = 1.0 / np.abs(k[curved])
+        foot[curved] = centre_pt + radial * (radius / r)[:, None]
+        # Tangent: radial rotated by +90 deg for a left (k > 0) turn, -90 deg for a right one.
+        sign = np.sign(k[curved])
+        heading[curved] = np.arctan2(radial[:, 0] * sign, -radial[:, 1] * sign)
+    curvature = np.where(curved, k, 0.0)
+    normal = np.stack([-np.sin(heading), np.cos(heading)], axis=1)
+    lateral = np.sum((query - foot) * normal, axis=1)
+    return LaneReference(points=foot, heading=heading, curvature=curvature,
                          arclength=arclength, lateral=lateral)
 
 
 def _circumcentre(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    d = 2.0 * (a[0] * (b[1] - c[1]) + b[0] * (c[1] - a[1]) + c[0] * (a[1] - b[1]))
-    a2, b2, c2 = a @ a, b @ b, c @ c
-    ux = (a2 * (b[1] - c[1]) + b2 * (c[1] - a[1]) + c2 * (a[1] - b[1])) / d
-    uy = (a2 * (c[0] - b[0]) + b2 * (a[0] - c[0]) + c2 * (b[0] - a[0])) / d
-    return np.array([ux, uy])
+    """Centres [C, 2] of the circles through rows of a, b, c [C, 2], relative to b (round-off)."""
+    a, c = a - b, c - b
+    d = 2.0 * (a[:, 0] * c[:, 1] - a[:, 1] * c[:, 0])
+    a2, c2 = np.sum(a * a, axis=1), np.sum(c * c, axis=1)
+    ux = (c[:, 1] * a2 - a[:, 1] * c2) / d
+    uy = (a[:, 0] * c2 - c[:, 0] * a2) / d
+    return b + np.stack([ux, uy], axis=1)
 
 
 def speed_limit_at(line: np.ndarray, speed_limit, arclength: np.ndarray) -> np.ndarray:

@@ -180,24 +180,55 @@ class ProblemFunctions:
 
     layout: ProblemLayout
     residual: ca.Function  #: (U, P) -> r [R]
-    gauss_newton: ca.Function  #: (U, P) -> cost [1], g [2T], H [2T, 2T] (condensed)
+    #: (U, P) -> cost [1], A^T r [4T], B^T r [2T], A^T A blocks [4, 4T], A^T B [4T, 2T],
+    #: B^T B [2T, 2T], Js [4T, 2T]: the condensed Gauss-Newton pieces (assemble_gauss_newton)
+    gauss_newton_pieces: ca.Function
     cost: ca.Function  #: (U, P) -> cost [1]
     term_costs: ca.Function  #: (U, P) -> [len(TERMS)] 1/2 ||r_i||^2 per term
     states: ca.Function  #: (U, P) -> S [4T]
-    _symbols: tuple = ()  #: (U, P, r) expressions, for the Functions built on first use
+    _symbols: tuple = ()  #: (U, P, r, SX cost, SX g, SX H), for the Functions built on first use
     _jacobian: ca.Function | None = None
+    _gauss_newton: ca.Function | None = None
 
     @property
     def jacobian(self) -> ca.Function:
         """(U, P) -> J [R, 2T] dense, for the scipy reference; built on first use (seconds)."""
         if self._jacobian is None:
-            U, P, r = self._symbols
+            U, P, r = self._symbols[:3]
             self._jacobian = ca.Function("jacobian", [U, P], [ca.densify(ca.jacobian(r, U))])
         return self._jacobian
 
+    @property
+    def gauss_newton(self) -> ca.Function:
+        """(U, P) -> cost, g [2T], H [2T, 2T] with H assembled symbolically (for sqpmethod's hess_lag).
+
+        The planner's own solver assembles H in numpy from `gauss_newton_pieces` instead:
+        the symbolic assembly triples the instruction count.
+        """
+        if self._gauss_newton is None:
+            U, P, _, cost, g, H = self._symbols
+            self._gauss_newton = ca.Function("gauss_newton", [U, P], [cost, g, ca.densify(H)], {"cse": True})
+        return self._gauss_newton
+
+
+def assemble_gauss_newton(atr: np.ndarray, btr: np.ndarray, ata_blocks: np.ndarray, atb: np.ndarray,
+                          btb: np.ndarray, js: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """g [2T] and H [2T, 2T] from the condensed pieces (module docstring).
+
+    ata_blocks [4, 4T] holds the T diagonal 4x4 blocks of A^T A side by side; js is [4T, 2T].
+    """
+    T = ata_blocks.shape[1] // STATE_DIM
+    blocks = ata_blocks.reshape(STATE_DIM, T, STATE_DIM).transpose(1, 0, 2)  # [T, 4, 4]
+    js_t = js.reshape(T, STATE_DIM, -1)  # [T, 4, 2T]
+    ata_js = np.einsum("tij,tjk->tik", blocks, js_t).reshape(T * STATE_DIM, -1)  # [4T, 2T]
+    cross = js.T @ atb
+    H = js.T @ ata_js + cross + cross.T + btb
+    g = js.T @ atr + btr
+    return g, H
+
 
 def build_problem(config: PlannerConfig, neighbours: int | None = None) -> ProblemFunctions:
-    """Build the symbolic problem and its Functions (about a second for 10 neighbours x 6 modes)."""
+    """Build the symbolic problem and its Functions (seconds for 10 neighbours x 6 modes)."""
     layout = ProblemLayout(steps=config.horizon_steps,
                            neighbours=config.max_neighbours if neighbours is None else neighbours,
                            modes=config.num_modes)
@@ -210,19 +241,23 @@ def build_problem(config: PlannerConfig, neighbours: int | None = None) -> Probl
     A = ca.jacobian(r_of_s, S)
     B = ca.jacobian(r_of_s, U)
     At = A.T
+    AtA = ca.mtimes(At, A)
+    blocks = ca.horzcat(*(AtA[STATE_DIM * t:STATE_DIM * (t + 1), STATE_DIM * t:STATE_DIM * (t + 1)]
+                          for t in range(T)))
+    if AtA.nnz() != blocks.nnz():
+        raise RuntimeError("A^T A is not block-diagonal: a residual touches two steps' states")
     pieces = ca.Function("gn_pieces", [S, U, P],
-                         [r_of_s, ca.mtimes(At, A), ca.mtimes(At, B), ca.mtimes(B.T, B),
-                          ca.mtimes(At, r_of_s), ca.mtimes(B.T, r_of_s)])
+                         [r_of_s, ca.mtimes(At, r_of_s), ca.mtimes(B.T, r_of_s), blocks,
+                          ca.mtimes(At, B), ca.mtimes(B.T, B), AtA])
     state0 = P[layout.slices["state0"][0]]
     U_rows = ca.reshape(U, CONTROL_DIM, T).T
     S_of_u = ca.vertcat(*rollout_symbolic(state0, U_rows, config.step_s, config.wheelbase))
     Js = ca.jacobian(S_of_u, U)
-    r, AtA, AtB, BtB, Atr, Btr = pieces(S_of_u, U, P)
+    r_u, Atr, Btr, ata_blocks, AtB, BtB, AtA_u = pieces(S_of_u, U, P)
+    cost = 0.5 * ca.sumsqr(r_u)
     cross = ca.mtimes(Js.T, AtB)
-    H = ca.mtimes(ca.mtimes(Js.T, AtA), Js) + cross + cross.T + BtB
+    H = ca.mtimes(ca.mtimes(Js.T, AtA_u), Js) + cross + cross.T + BtB
     g = ca.mtimes(Js.T, Atr) + Btr
-    cost = 0.5 * ca.sumsqr(r)
-    r_u = ca.Function("residual_pieces", [S, U, P], [r_of_s])(S_of_u, U, P)
     sizes = layout.term_sizes
     term_list, at = [], 0
     for name in TERMS:
@@ -233,9 +268,11 @@ def build_problem(config: PlannerConfig, neighbours: int | None = None) -> Probl
     return ProblemFunctions(
         layout=layout,
         residual=ca.Function("residual", [U, P], [r_u]),
-        gauss_newton=ca.Function("gauss_newton", [U, P], [cost, g, ca.densify(H)], opts),
-        cost=ca.Function("cost", [U, P], [0.5 * ca.sumsqr(r_u)], opts),
+        gauss_newton_pieces=ca.Function(
+            "gauss_newton_pieces", [U, P],
+            [cost, Atr, Btr, ca.densify(ata_blocks), ca.densify(AtB), ca.densify(BtB), ca.densify(Js)], opts),
+        cost=ca.Function("cost", [U, P], [cost], opts),
         term_costs=ca.Function("term_costs", [U, P], [ca.vertcat(*term_list)]),
         states=ca.Function("states", [U, P], [S_of_u]),
-        _symbols=(U, P, r_u),
+        _symbols=(U, P, r_u, cost, g, H),
     )

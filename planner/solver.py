@@ -15,7 +15,8 @@ import casadi as ca
 import numpy as np
 
 from .config import SolverSettings
-from .residuals import ProblemFunctions
+from .dynamics import STATE_DIM
+from .residuals import ProblemFunctions, assemble_gauss_newton
 
 #: Statuses of `ProjectedLevenbergMarquardt.solve`; the first two count as converged.
 CONVERGED_GRADIENT = "converged_gradient"  #: projected gradient below tolerance
@@ -64,29 +65,44 @@ class ProjectedLevenbergMarquardt:
         self.settings = settings
         self.lower = np.asarray(lower, dtype=float)
         self.upper = np.asarray(upper, dtype=float)
-        n = problem.layout.num_controls
+        layout = problem.layout
+        n, ns = layout.num_controls, STATE_DIM * layout.steps
         self._u = np.zeros(n)
-        self._p = np.zeros(problem.layout.size)
-        self._cost = np.zeros(1)
-        self._g = np.zeros(n)
-        self._h = np.zeros((n, n), order="F")
-        self._buffer, self._trigger = problem.gauss_newton.buffer()
+        self._p = np.zeros(layout.size)
+        # Outputs of gauss_newton_pieces, column-major as CasADi writes them.
+        self._outputs = (np.zeros(1), np.zeros(ns), np.zeros(n), np.zeros((STATE_DIM, ns), order="F"),
+                         np.zeros((ns, n), order="F"), np.zeros((n, n), order="F"), np.zeros((ns, n), order="F"))
+        self._buffer, self._trigger = problem.gauss_newton_pieces.buffer()
         self._buffer.set_arg(0, memoryview(self._u))
         self._buffer.set_arg(1, memoryview(self._p))
-        self._buffer.set_res(0, memoryview(self._cost))
-        self._buffer.set_res(1, memoryview(self._g))
-        self._buffer.set_res(2, memoryview(self._h.reshape(-1, order="F")))
-        self._cost_only_u = np.zeros(n)
+        for i, out in enumerate(self._outputs):
+            self._buffer.set_res(i, memoryview(out.reshape(-1, order="F")))
+        self._cost_out = np.zeros(1)
+        self._cost_buffer, self._cost_trigger = problem.cost.buffer()
+        self._cost_buffer.set_arg(0, memoryview(self._u))
+        self._cost_buffer.set_arg(1, memoryview(self._p))
+        self._cost_buffer.set_res(0, memoryview(self._cost_out))
+        self.evaluations = 0  #: Gauss-Newton evaluations since construction
 
     def evaluate(self, u: np.ndarray, params: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        """(cost, gradient [2T], Gauss-Newton Hessian [2T, 2T]) at u; copies out of the buffers."""
+        """(cost, gradient [2T], Gauss-Newton Hessian [2T, 2T]) at u."""
         self._p[:] = params
         return self._evaluate(u)
+
+    def cost(self, u: np.ndarray, params: np.ndarray) -> float:
+        """1/2 ||r(u)||^2 through a preallocated buffer."""
+        self._p[:] = params
+        self._u[:] = u
+        self._cost_trigger()
+        return float(self._cost_out[0])
 
     def _evaluate(self, u: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         self._u[:] = u
         self._trigger()
-        return float(self._cost[0]), self._g.copy(), self._h.copy()
+        self.evaluations += 1
+        cost, atr, btr, ata, atb, btb, js = self._outputs
+        g, H = assemble_gauss_newton(atr, btr, ata, atb, btb, js)
+        return float(cost[0]), g, H
 
     def solve(self, u0: np.ndarray, params: np.ndarray) -> SolveResult:
         """Minimise 1/2 ||r(U, P)||^2 over lower <= U <= upper from u0."""
