@@ -147,5 +147,8 @@ def paired_differences(
                 diffs.append(None)
             else:
                 diffs.append(float(a) - float(b) if not boolean else float(bool(a)) - float(bool(b)))
-        out.append(PairedDifference(key, mean(diffs)))
+        est = mean(diffs)
+        if boolean and est.low is not None:  # a difference of rates lies in [-1, 1]
+            est = Estimate(est.value, max(-1.0, est.low), min(1.0, est.high), est.n, est.missing)
+        out.append(PairedDifference(key, est))
     return out
