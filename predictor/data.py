@@ -19,7 +19,7 @@ import torch
 
 from predictor.geometry import agent_headings, rotate, rotation_matrices
 from predictor.sample import (
-    FUTURE_STEPS, HISTORY_STEPS, LANE_ATTR_CARDINALITY, LANE_ATTRS, SampleError, validate_sample,
+    FUTURE_STEPS, HISTORY_STEPS, LANE_ATTR_CARDINALITY, LANE_ATTRS, validate_sample,
 )
 
 #: Categorical lane attributes embedded by the agent-lane encoder, in this order.
@@ -97,9 +97,11 @@ def scene_tensors(sample: Mapping[str, Any], local_radius: float, validate: bool
     n, total, _ = pos64.shape
     h = HISTORY_STEPS
     focal = int(sample["focal"])
-    if not valid_np[focal, h - 1]:
-        raise SampleError(f"focal agent {focal} is not observed at the last history step {h - 1}")
-    origin = pos64[focal, h - 1].copy()
+    # The scene is centred on the focal agent's last observed position (any agent observed at
+    # the last history step if the focal one is not; the origin only affects precision).
+    observed_last = np.flatnonzero(valid_np[:, h - 1])
+    centre = focal if valid_np[focal, h - 1] else (int(observed_last[0]) if observed_last.size else -1)
+    origin = pos64[centre, h - 1].copy() if centre >= 0 else np.zeros(2)
     centred = np.where(valid_np[..., None], pos64 - origin, 0.0)
     centred = np.nan_to_num(centred, nan=0.0, posinf=0.0, neginf=0.0)  # invalid steps may hold anything
     pos = torch.from_numpy(centred.astype(np.float32))
@@ -222,10 +224,22 @@ def read_manifest(data_dir: str | Path) -> dict[str, Any]:
 
 
 def load_split(data_dir: str | Path, split: str) -> list[dict[str, Any]]:
-    """All samples of one split of a dataset folder (manifest.json + shards, predictor/shards.py)."""
-    from predictor import shards
+    """All samples of one split of a dataset folder: manifest.json's "shards" entries of that
+    split, read with predictor/shards.py, in manifest order."""
+    from predictor.shards import read_shard
 
-    return list(shards.iter_split(data_dir, split))
+    manifest = read_manifest(data_dir)
+    entries = manifest.get("shards")
+    if not isinstance(entries, list):
+        raise ValueError(f"{Path(data_dir) / 'manifest.json'} has no 'shards' list; re-generate the dataset")
+    splits = sorted({e.get("split") for e in entries})
+    if split not in splits:
+        raise ValueError(f"dataset {data_dir} has no split {split!r}; it has {', '.join(map(str, splits))}")
+    samples: list[dict[str, Any]] = []
+    for entry in entries:
+        if entry.get("split") == split:
+            samples.extend(read_shard(Path(data_dir) / entry["path"]))
+    return samples
 
 
 def focal_complete(samples: Iterable[Mapping[str, Any]]) -> list[int]:

@@ -50,12 +50,14 @@ def per_agent_metrics(traj: np.ndarray, probs: np.ndarray, gt: np.ndarray, valid
     }
 
 
-def summarise(per_agent: Mapping[str, np.ndarray], k: int) -> dict[str, float]:
-    """Means of the per-agent metrics, named with the mode count (minADE6 ...), and the count."""
+def summarise(per_agent: Mapping[str, np.ndarray], k: int) -> dict[str, float | None]:
+    """Means of the per-agent metrics, named with the mode count (minADE6 ...), and the count.
+
+    An empty group has count 0 and None for every metric (never a silent NaN)."""
     count = int(len(per_agent["minFDE"]))
-    out: dict[str, float] = {"count": count}
+    out: dict[str, float | None] = {"count": count}
     for name in ("minADE", "minFDE", "MR", "brier_minFDE"):
-        out[f"{name}{k}"] = float(np.mean(per_agent[name])) if count else float("nan")
+        out[f"{name}{k}"] = float(np.mean(per_agent[name])) if count else None
     return out
 
 

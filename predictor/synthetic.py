@@ -58,3 +58,32 @@ def synthetic_scene(num_agents: int, seed: int = 0, num_lanes: int = 4, steps: i
         focal=np.int64(0), ego=np.int64(-1), lane_start=starts.astype(np.float32), lane_vec=vecs.astype(np.float32),
         lane_attr=attr, level=np.int64(seed % 3), scene="synthetic", seed=np.int64(seed), t0=np.int64(0),
     )
+
+
+def write_synthetic_dataset(folder, samples_per_split: dict[str, int], agents: tuple[int, int] = (4, 12),
+                            seed: int = 0, per_shard: int = 16) -> dict:
+    """A dataset folder of synthetic samples in the real on-disk format (manifest.json + shards)."""
+    import json
+    from pathlib import Path
+
+    from predictor.shards import write_shard
+
+    folder = Path(folder)
+    (folder / "shards").mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    entries = []
+    k = 0
+    for split, count in samples_per_split.items():
+        for start in range(0, count, per_shard):
+            samples = []
+            for _ in range(min(per_shard, count - start)):
+                n = int(rng.integers(agents[0], agents[1] + 1))
+                samples.append(synthetic_scene(n, seed=seed * 100_000 + k, heading=float(rng.uniform(-np.pi, np.pi)),
+                                               offset=tuple(rng.uniform(-500, 500, 2))))
+                k += 1
+            name = f"shards/synthetic-{split}-{start}.npz"
+            write_shard(folder / name, samples, {"split": split})
+            entries.append({"path": name, "scene": "synthetic", "split": split, "samples": len(samples)})
+    manifest = {"format_version": 1, "shards": entries}
+    (folder / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    return manifest

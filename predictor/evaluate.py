@@ -1,0 +1,159 @@
+"""`pioformer evaluate`: open-loop Argoverse metrics of a predictor on a dataset split.
+
+Metrics are computed for the focal agent of each sample whose 30 future steps are all
+observed (DESIGN.md section 2), overall, per interaction level and per scene.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from predictor.data import LEVEL_NAMES, focal_complete, load_split
+from predictor.metrics import grouped_metrics, per_agent_metrics, summarise
+from predictor.sample import HISTORY_STEPS, NUM_MODES, history_only
+
+PREDICTORS = ("pioformer", "ctn", "cv")
+METRIC_KEYS = ("minADE6", "minFDE6", "MR6", "brier_minFDE6")
+
+
+def model_focal_outputs(model, samples: Sequence[Mapping[str, Any]], stage: int | None = None, batch_size: int = 32,
+                        device: str = "cpu") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Focal-agent predictions of a Pioformer on samples (local frame, matching the targets).
+
+    -> traj [S, K, F, 2], probs [S, K], gt [S, F, 2]. Runs in eval mode without the
+    auxiliary decoder unless the stage needs it.
+    """
+    import torch
+
+    from predictor.data import collate, scene_tensors
+
+    was_training = model.training
+    model.eval()
+    trajs, probs, gts = [], [], []
+    radius = model.cfg.local_radius
+    with torch.inference_mode():
+        for start in range(0, len(samples), batch_size):
+            batch = collate([scene_tensors(s, radius, validate=False) for s in samples[start:start + batch_size]]).to(device)
+            loc, logits, _ = model(batch, stage=stage, need_aux=False).final()
+            trajs.append(loc[:, batch.focal].transpose(0, 1).float().cpu().numpy())
+            probs.append(torch.softmax(logits[batch.focal].float(), -1).cpu().numpy())
+            gts.append(batch.y[batch.focal].float().cpu().numpy())
+    model.train(was_training)
+    return np.concatenate(trajs), np.concatenate(probs), np.concatenate(gts)
+
+
+def cv_focal_outputs(samples: Sequence[Mapping[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Constant-velocity predictions of the focal agents, world frame: traj, probs, gt."""
+    from predictor.baselines import ConstantVelocityPredictor
+
+    cv = ConstantVelocityPredictor()
+    trajs, probs, gts = [], [], []
+    for s in samples:
+        f = int(s["focal"])
+        pred = cv.predict(history_only(s))
+        trajs.append(pred.traj[f])
+        probs.append(pred.probs[f])
+        gts.append(np.asarray(s["agent_pos"], np.float64)[f, HISTORY_STEPS:])
+    return np.stack(trajs), np.stack(probs), np.stack(gts)
+
+
+def metric_table(samples: Sequence[Mapping[str, Any]], traj: np.ndarray, probs: np.ndarray, gt: np.ndarray) -> dict[str, Any]:
+    per_agent = per_agent_metrics(traj, probs, gt, np.ones(gt.shape[:2], bool))
+    levels = np.array([int(s.get("level", -1)) for s in samples])
+    out = grouped_metrics(per_agent, levels, NUM_MODES, LEVEL_NAMES)
+    scenes = np.array([str(s.get("scene", "")) for s in samples])
+    out["by_scene"] = {name: summarise({k: v[scenes == name] for k, v in per_agent.items()}, NUM_MODES)
+                       for name in sorted(set(scenes))}
+    return out
+
+
+def evaluate_samples(samples: Sequence[Mapping[str, Any]], predictor: str, checkpoint: str | None = None,
+                     batch_size: int = 32) -> dict[str, Any]:
+    keep = focal_complete(samples)
+    if not keep:
+        raise ValueError("no sample of this split has a focal agent with all 30 future steps observed")
+    chosen = [samples[i] for i in keep]
+    info: dict[str, Any] = {"predictor": predictor}
+    if predictor == "cv":
+        traj, probs, gt = cv_focal_outputs(chosen)
+    else:
+        from predictor.inference import load_predictor_model
+
+        model, meta = load_predictor_model(predictor, checkpoint)
+        info.update(meta)
+        traj, probs, gt = model_focal_outputs(model, chosen, stage=meta["stage"], batch_size=batch_size)
+    info.update(metric_table(chosen, traj, probs, gt))
+    return info
+
+
+def format_table(result: Mapping[str, Any]) -> str:
+    header = f"{'group':<22}{'count':>7}" + "".join(f"{k:>15}" for k in METRIC_KEYS)
+    lines = [header, "-" * len(header)]
+
+    def row(name: str, m: Mapping[str, float]) -> str:
+        return f"{name:<22}{m['count']:>7}" + "".join(
+            f"{m[k]:>15.4f}" if m[k] is not None else f"{'-':>15}" for k in METRIC_KEYS)
+
+    lines.append(row("overall", result["overall"]))
+    for name, m in result["by_level"].items():
+        lines.append(row(f"level {name}", m))
+    for name, m in result.get("by_scene", {}).items():
+        lines.append(row(f"scene {name}", m))
+    return "\n".join(lines)
+
+
+def write_json_atomic(path: str | os.PathLike, data: Any) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2, allow_nan=False)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="dataset folder (manifest.json + shards)")
+    parser.add_argument("--split", default="test", help="split to evaluate (default test)")
+    parser.add_argument("--predictor", choices=PREDICTORS, default="pioformer")
+    parser.add_argument("--checkpoint", default=None,
+                        help="checkpoint .pt (default: the shipped weights of --predictor)")
+    parser.add_argument("--json", default=None, help="write the result JSON here")
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.predictor == "cv" and args.checkpoint:
+        raise ValueError("--checkpoint does not apply to --predictor cv")
+    if args.predictor != "cv":
+        import torch
+
+        torch.set_num_threads(max(1, args.threads))
+    t0 = time.perf_counter()
+    samples = load_split(args.data, args.split)
+    result = evaluate_samples(samples, args.predictor, args.checkpoint, args.batch_size)
+    result.update({"data": str(args.data), "split": args.split, "samples_in_split": len(samples),
+                   "seconds": round(time.perf_counter() - t0, 2)})
+    for group in [result["overall"], *result["by_level"].values(), *result["by_scene"].values()]:
+        if group["count"] and any(group[k] is None or not np.isfinite(group[k]) for k in METRIC_KEYS):
+            raise ValueError(f"non-finite metric in {group}; the predictions contain NaN")
+    print(f"{args.predictor} on {args.data} [{args.split}]: {result['overall']['count']} focal agents")
+    print(format_table(result))
+    if args.json:
+        write_json_atomic(args.json, result)
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0

@@ -1,0 +1,111 @@
+"""Inference: a trained Pioformer (or its CTN) behind the closed-loop `TrajectoryPredictor`
+interface, and the shipped weights (`load_pretrained`)."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+from predictor.checkpoint import CheckpointError, load_model
+from predictor.config import ModelConfig
+from predictor.data import collate, scene_tensors
+from predictor.geometry import unrotate
+from predictor.pioformer import Pioformer
+from predictor.prediction import Prediction
+from predictor.sample import HISTORY_STEPS, validate_sample
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+#: Shipped checkpoints: kind -> (weights file stem, variant, evaluation stage).
+SHIPPED = {"pioformer": ("pioformer-64", "pioformer", 3), "ctn": ("ctn-64", "ctn", 1)}
+
+
+@dataclass
+class PioformerPredictor:
+    """`predict(scene)` -> world-frame Prediction; the auxiliary decoder is not run (unless the
+    model is the CTN, whose auxiliary decoder is its output).
+
+    `scales` are the Laplace scales of the proposals (main decoder, or the CTN's decoder) along
+    each agent's own heading and its left normal, not rotated into the world frame.
+    """
+
+    model: Pioformer
+    stage: int
+    name: str = "pioformer"
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        self.model.eval().to(self.device)
+
+    @torch.inference_mode()
+    def predict(self, scene: Mapping[str, Any]) -> Prediction:
+        validate_sample(scene)  # NaN / inf at a valid step -> SampleError naming agent and step
+        cfg = self.model.cfg
+        tensors = scene_tensors(scene, cfg.local_radius, validate=False)
+        n, k, f = tensors["positions"].shape[0], cfg.num_modes, cfg.future_steps
+        traj = np.full((n, k, f, 2), np.nan)
+        probs = np.full((n, k), np.nan)
+        scales = np.full((n, k, f, 2), np.nan)
+        predicted = tensors["predictable"].numpy().copy()
+        if predicted.any():
+            batch = collate([tensors]).to(self.device)
+            loc, logits, scale = self.model(batch, stage=self.stage, need_aux=False).final()
+            local = loc.transpose(0, 1).double().cpu()  # [N, K, F, 2]
+            world = unrotate(local, batch.rot.double().cpu()) + batch.positions[:, HISTORY_STEPS - 1].double().cpu()[:, None, None]
+            world = world.numpy() + tensors["origin"].numpy()
+            p = torch.softmax(logits.double(), -1).cpu().numpy()
+            s = scale.transpose(0, 1).double().cpu().numpy()
+            traj[predicted], probs[predicted], scales[predicted] = world[predicted], p[predicted], s[predicted]
+            if not (np.isfinite(traj[predicted]).all() and np.isfinite(probs[predicted]).all()):
+                raise FloatingPointError("the model produced non-finite predictions for a finite scene")
+        return Prediction(traj=traj, probs=probs, predicted=predicted, scales=scales)
+
+
+def shipped_paths(kind: str) -> tuple[Path, Path]:
+    if kind not in SHIPPED:
+        raise ValueError(f"unknown predictor kind {kind!r}; choose from {', '.join(SHIPPED)}")
+    stem = SHIPPED[kind][0]
+    return WEIGHTS_DIR / f"{stem}.pt", WEIGHTS_DIR / f"{stem}.json"
+
+
+def load_shipped_model(kind: str) -> tuple[Pioformer, dict[str, Any]]:
+    """The shipped model of `kind`: its JSON's config and sha256 are checked against the file."""
+    pt, meta_path = shipped_paths(kind)
+    if not meta_path.is_file() or not pt.is_file():
+        raise FileNotFoundError(f"shipped weights {pt.name} / {meta_path.name} not found in {WEIGHTS_DIR}; "
+                                "train them (see README) or pass --checkpoint")
+    meta = json.loads(meta_path.read_text())
+    expected = ModelConfig.from_dict(meta["model_config"])
+    if expected.variant != SHIPPED[kind][1]:
+        raise CheckpointError(f"{meta_path} describes variant {expected.variant!r}, expected {SHIPPED[kind][1]!r}")
+    model, data = load_model(pt, expected=expected, expected_sha256=meta["sha256"])
+    return model, {"checkpoint": str(pt), "sha256": meta["sha256"], "stage": int(data.get("stage", SHIPPED[kind][2]))}
+
+
+def load_predictor_model(kind: str, checkpoint: str | None = None) -> tuple[Pioformer, dict[str, Any]]:
+    """(model, info) for `pioformer evaluate`: the shipped weights, or a checkpoint file."""
+    if checkpoint is None:
+        return load_shipped_model(kind)
+    from predictor.checkpoint import sha256_of
+
+    model, data = load_model(checkpoint)
+    if kind == "pioformer" and model.cfg.variant == "ctn":
+        raise CheckpointError(f"{checkpoint} is a CTN (variant 'ctn'); evaluate it with --predictor ctn")
+    stage = 1 if kind == "ctn" else int(data.get("stage", model.max_stage))
+    return model, {"checkpoint": str(checkpoint), "sha256": sha256_of(checkpoint), "stage": stage}
+
+
+def load_pretrained(kind: str = "pioformer", device: str = "cpu", threads: int | None = None) -> PioformerPredictor:
+    """The shipped Pioformer-64 ("pioformer") or the equal-budget CTN baseline ("ctn")."""
+    if threads:
+        torch.set_num_threads(threads)
+    model, info = load_shipped_model(kind)
+    return PioformerPredictor(model=model, stage=info["stage"], name=kind, device=device)
+
+
+def predictor_from_checkpoint(path: str, kind: str = "pioformer", device: str = "cpu") -> PioformerPredictor:
+    model, info = load_predictor_model(kind, path)
+    return PioformerPredictor(model=model, stage=info["stage"], name=kind, device=device)

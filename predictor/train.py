@@ -1,0 +1,330 @@
+"""`pioformer train`: the three-stage training scheme (paper Sec. 4.5) or end-to-end training.
+
+Run layout (RUN = --out):
+  RUN/run.json                 arguments and model config of the run
+  RUN/stage<s>/last.pt         resume state after every epoch (and every --checkpoint-every steps)
+  RUN/stage<s>/best.pt         weights with the best validation minFDE6 of that stage
+  RUN/stage<s>/history.jsonl   one line per epoch: losses, val metrics, wall time
+  RUN/stage<s>/done.json       written when the stage has finished
+  RUN/final.json               which checkpoint is the run's result
+Stage 2 starts from stage 1's best weights and copies the auxiliary decoder into the main
+decoder; stage 3 starts from stage 2's best. `--resume` continues a killed run where its
+last checkpoint left it (the shuffling of each epoch is a function of seed, stage and
+epoch, so a resumed epoch sees the same batches). CPU by default, CUDA when present;
+multi-GPU with `torchrun --nproc_per_node G -m sim.cli train ...` (DistributedDataParallel).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from predictor.checkpoint import atomic_torch_save, load_weights, read_checkpoint, save_checkpoint
+from predictor.config import VARIANTS, LossConfig, ModelConfig, TrainConfig
+from predictor.data import SampleDataset, collate, focal_complete, load_split
+from predictor.losses import pioformer_loss
+from predictor.metrics import per_agent_metrics, summarise
+from predictor.pioformer import Pioformer
+
+#: Stage label of end-to-end training (all parts at once from scratch, paper Table 4).
+END_TO_END = "e2e"
+STATE_FILE, BEST_FILE, DONE_FILE, HISTORY_FILE = "last.pt", "best.pt", "done.json", "history.jsonl"
+
+
+def param_groups(model: nn.Module, parts: Sequence[str], weight_decay: float) -> list[dict[str, Any]]:
+    """AdamW groups: weight decay on Linear / GRU / attention weight matrices only (HiVT), not on
+    biases, norms, embeddings or raw parameters (tokens, attribute tables)."""
+    decay, no_decay = [], []
+    seen: set[int] = set()
+    for part in parts:
+        for module in getattr(model, part).modules():
+            for name, p in module.named_parameters(recurse=False):
+                if id(p) in seen:
+                    continue
+                seen.add(id(p))
+                is_matrix = isinstance(module, (nn.Linear, nn.GRU, nn.MultiheadAttention)) and "weight" in name
+                (decay if is_matrix else no_decay).append(p)
+    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+
+
+class Distributed:
+    """torchrun / DistributedDataParallel set-up, a no-op for a single process."""
+
+    def __init__(self, device_arg: str) -> None:
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        if device_arg == "auto":
+            device_arg = "cuda" if torch.cuda.is_available() else "cpu"
+        if device_arg == "cuda":
+            if not torch.cuda.is_available():
+                raise ValueError("--device cuda but no CUDA device is available; use --device cpu")
+            torch.cuda.set_device(local)
+            self.device = torch.device("cuda", local)
+        else:
+            self.device = torch.device(device_arg)
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.init_process_group("nccl" if self.device.type == "cuda" else "gloo")
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def wrap(self, model: nn.Module) -> nn.Module:
+        if self.world == 1:
+            return model
+        from torch.nn.parallel import DistributedDataParallel
+
+        ids = [self.device.index] if self.device.type == "cuda" else None
+        return DistributedDataParallel(model, device_ids=ids, find_unused_parameters=True)
+
+    def barrier(self) -> None:
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.barrier()
+
+
+def epoch_order(n: int, seed: int, stage: int | str, epoch: int) -> list[int]:
+    """The sample order of one epoch: a function of (seed, stage, epoch) only."""
+    stage_code = 0 if stage == END_TO_END else int(stage)
+    g = torch.Generator().manual_seed((int(seed) * 1_000_003 + stage_code * 10_007 + int(epoch)) % (2 ** 63))
+    return torch.randperm(n, generator=g).tolist()
+
+
+def validate(model: Pioformer, samples: Sequence[dict], stage: int, device: torch.device, batch_size: int) -> dict[str, Any]:
+    """Validation metrics of the stage's final output for focal agents with complete futures."""
+    from predictor.evaluate import model_focal_outputs
+
+    if not samples:
+        return {"count": 0}
+    traj, probs, gt = model_focal_outputs(model, samples, stage=stage, batch_size=batch_size, device=str(device))
+    return summarise(per_agent_metrics(traj, probs, gt, np.ones(gt.shape[:2], bool)), traj.shape[1])
+
+
+def _stage_list(model: Pioformer, stage_arg: str, end_to_end: bool) -> list[int | str]:
+    if end_to_end:
+        return [END_TO_END]
+    available = [1] + ([2] if model.cfg.use_tpn else []) + ([3] if model.cfg.use_prn else [])
+    if stage_arg == "all":
+        return available
+    s = int(stage_arg)
+    if s not in available:
+        raise ValueError(f"--stage {s} does not exist for --variant {model.cfg.variant} (stages {available})")
+    return [s]
+
+
+def _previous(stages_available: list[int], stage: int) -> int | None:
+    before = [s for s in stages_available if s < stage]
+    return before[-1] if before else None
+
+
+def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig, train_samples: Sequence[dict],
+                val_samples: Sequence[dict], dist: Distributed, resume: bool, progress: bool) -> Path:
+    """Train one stage; returns the path of its best checkpoint."""
+    sdir = run / f"stage{stage}"
+    best_path = sdir / BEST_FILE
+    if resume and (sdir / DONE_FILE).exists() and best_path.exists():
+        if dist.main:
+            print(f"stage {stage}: already done, skipping ({best_path})", file=sys.stderr)
+        return best_path
+    sdir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(tcfg.seed * 1000 + (0 if stage == END_TO_END else int(stage)))
+    model = Pioformer(cfg)
+    forward_stage = model.max_stage if stage == END_TO_END else int(stage)
+    stages_available = [1] + ([2] if cfg.use_tpn else []) + ([3] if cfg.use_prn else [])
+    prev = None if stage == END_TO_END else _previous(stages_available, int(stage))
+    if prev is not None:  # reload the previous stage's best weights (Sec. 4.5)
+        prev_path = run / f"stage{prev}" / BEST_FILE
+        if not prev_path.exists():
+            raise FileNotFoundError(f"stage {stage} needs {prev_path}; train stage {prev} first (or --stage all)")
+        load_weights(model, read_checkpoint(prev_path)["state_dict"], prev_path)
+        if int(stage) == 2:
+            model.init_main_decoder_from_aux()
+    model.to(dist.device)
+    parts = model.stage_parts(forward_stage)
+    optimizer = torch.optim.AdamW(param_groups(model, parts, tcfg.weight_decay), lr=tcfg.lr)
+    world = dist.world
+    steps_per_epoch = max(1, math.ceil(len(train_samples) / (tcfg.batch_size * world)))
+    total_steps = tcfg.epochs * steps_per_epoch
+    if tcfg.max_steps:
+        total_steps = min(total_steps, tcfg.max_steps)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(1, total_steps))
+    start_epoch, skip_steps, step, best, wall = 0, 0, 0, math.inf, 0.0
+    state_path = sdir / STATE_FILE
+    if resume and state_path.exists():
+        st = read_checkpoint(state_path)
+        load_weights(model, st["state_dict"], state_path)
+        optimizer.load_state_dict(st["optimizer"])
+        scheduler.load_state_dict(st["scheduler"])
+        start_epoch, skip_steps, step = int(st["epoch"]), int(st["step_in_epoch"]), int(st["step"])
+        best, wall = float(st["best"]), float(st["wall_s"])
+        torch.set_rng_state(st["rng"])
+        if dist.main:
+            print(f"stage {stage}: resuming at epoch {start_epoch + 1}, step {step}", file=sys.stderr)
+    net = dist.wrap(model)
+    dataset = SampleDataset(train_samples, cfg.local_radius)
+
+    def save_state(epoch: int, step_in_epoch: int) -> None:
+        if not dist.main:
+            return
+        save_checkpoint(state_path, model, forward_stage, extra={
+            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
+            "step_in_epoch": step_in_epoch, "step": step, "best": best, "wall_s": wall, "rng": torch.get_rng_state(),
+        })
+
+    stop = False
+    for epoch in range(start_epoch, tcfg.epochs):
+        order = epoch_order(len(dataset), tcfg.seed, stage, epoch)[dist.rank::world]
+        batches = [order[i:i + tcfg.batch_size] for i in range(0, len(order), tcfg.batch_size)]
+        first = skip_steps if epoch == start_epoch else 0
+        bar = None
+        if progress and dist.main:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(batches), initial=first, desc=f"stage {stage} epoch {epoch + 1}/{tcfg.epochs}",
+                       unit="batch", dynamic_ncols=True, file=sys.stderr, mininterval=1.0 if sys.stderr.isatty() else 30.0)
+        net.train()
+        sums: dict[str, float] = {}
+        count = 0
+        t_epoch = time.perf_counter()
+        for b_idx in range(first, len(batches)):
+            t0 = time.perf_counter()
+            batch = collate([dataset[i] for i in batches[b_idx]]).to(dist.device)
+            out = net(batch, stage=forward_stage, need_aux=True)
+            loss, parts_log = pioformer_loss(out, batch.y, batch.y_valid, tcfg.loss)
+            if not torch.isfinite(loss):
+                raise ValueError(f"stage {stage}: loss became {float(loss)} at step {step}; lower --lr or check the data")
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            scheduler.step()
+            step += 1
+            count += 1
+            for k, v in {"loss": float(loss.detach()), **parts_log}.items():
+                sums[k] = sums.get(k, 0.0) + v
+            dt = time.perf_counter() - t0
+            wall += dt
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{sums['loss'] / count:.3f}", samples_s=f"{len(batches[b_idx]) * world / dt:.1f}",
+                                refresh=False)
+            if tcfg.checkpoint_every_steps and step % tcfg.checkpoint_every_steps == 0:
+                save_state(epoch, b_idx + 1)
+            if tcfg.max_steps and step >= tcfg.max_steps:
+                stop = True
+                break
+        if bar is not None:
+            bar.close()
+        if dist.main:
+            val = validate(model, val_samples, forward_stage, dist.device, tcfg.batch_size)
+            fde = val.get("minFDE6")
+            improved = fde is not None and fde < best
+            if improved:
+                best = float(fde)
+                save_checkpoint(best_path, model, forward_stage, metrics={k: v for k, v in val.items() if v is not None},
+                                extra={"epoch": epoch + 1, "step": step})
+            elif not best_path.exists():
+                save_checkpoint(best_path, model, forward_stage, extra={"epoch": epoch + 1, "step": step})
+            record = {"stage": stage, "epoch": epoch + 1, "step": step, "train": {k: v / max(count, 1) for k, v in sums.items()},
+                      "val": val, "best_minFDE6": best, "epoch_s": round(time.perf_counter() - t_epoch, 1),
+                      "lr": scheduler.get_last_lr()[0]}
+            with open(sdir / HISTORY_FILE, "a") as f:
+                f.write(json.dumps(record) + "\n")
+            print(f"stage {stage} epoch {epoch + 1}: loss {record['train'].get('loss', float('nan')):.4f}  "
+                  f"val minFDE6 {fde if fde is None else round(fde, 4)}  best {best:.4f}  ({record['epoch_s']} s)",
+                  file=sys.stderr)
+            save_state(epoch + 1, 0)
+        dist.barrier()
+        if stop:
+            break
+    if dist.main:
+        with open(sdir / DONE_FILE, "w") as f:
+            json.dump({"stage": stage, "steps": step, "best_minFDE6": best, "train_wall_s": round(wall, 1)}, f)
+    dist.barrier()
+    return best_path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    t = TrainConfig()
+    parser.add_argument("--data", required=True, help="dataset folder (manifest.json + shards)")
+    parser.add_argument("--stage", default="all", choices=("1", "2", "3", "all"), help="stage to train (default all: 1, 2, 3 in sequence)")
+    parser.add_argument("--epochs", type=int, default=t.epochs, help=f"epochs per stage (default {t.epochs})")
+    parser.add_argument("--out", required=True, help="run folder")
+    parser.add_argument("--resume", action="store_true", help="continue a killed run from its checkpoints")
+    parser.add_argument("--dim", type=int, default=64, help="embedding dim: 64 (Pioformer) or 128 (Pioformer-L)")
+    parser.add_argument("--variant", default="pioformer", choices=VARIANTS, help="model variant / ablation")
+    parser.add_argument("--end-to-end", action="store_true", help="train every part at once from scratch (paper Table 4)")
+    parser.add_argument("--seed", type=int, default=t.seed)
+    parser.add_argument("--max-steps", type=int, default=0, help="stop each stage after this many optimisation steps")
+    parser.add_argument("--batch-size", type=int, default=t.batch_size)
+    parser.add_argument("--lr", type=float, default=t.lr)
+    parser.add_argument("--weight-decay", type=float, default=t.weight_decay)
+    parser.add_argument("--checkpoint-every", type=int, default=0, help="also save the resume state every M steps")
+    parser.add_argument("--val-samples", type=int, default=0, help="validate on the first M val samples (default all)")
+    parser.add_argument("--train-samples", type=int, default=0, help="train on the first M train samples (default all)")
+    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (default: torch's choice)")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.epochs < 1:
+        raise ValueError(f"--epochs must be >= 1, got {args.epochs}")
+    cfg = ModelConfig(variant=args.variant, embed_dim=args.dim)
+    tcfg = TrainConfig(lr=args.lr, weight_decay=args.weight_decay, batch_size=args.batch_size, epochs=args.epochs,
+                       seed=args.seed, checkpoint_every_steps=args.checkpoint_every, max_steps=args.max_steps,
+                       loss=LossConfig())
+    run = Path(args.out)
+    run_file = run / "run.json"
+    settings = {"model": cfg.to_dict(), "train": asdict(tcfg), "data": str(args.data), "stage": args.stage,
+                "end_to_end": args.end_to_end, "train_samples": args.train_samples, "val_samples": args.val_samples}
+    if run_file.exists():
+        old = json.loads(run_file.read_text())
+        if not args.resume:
+            raise FileExistsError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
+        if old.get("model") != settings["model"]:
+            raise ValueError(f"{run} was trained with another model config ({old.get('model')}); use a new --out")
+    dist = Distributed(args.device)
+    if dist.main:
+        run.mkdir(parents=True, exist_ok=True)
+        tmp = run_file.with_suffix(".tmp")
+        tmp.write_text(json.dumps(settings, indent=2))
+        os.replace(tmp, run_file)
+    train_samples = load_split(args.data, "train")
+    val_samples = load_split(args.data, "val")
+    if args.train_samples:
+        train_samples = train_samples[: args.train_samples]
+    val_samples = [val_samples[i] for i in focal_complete(val_samples)]
+    if args.val_samples:
+        val_samples = val_samples[: args.val_samples]
+    if not train_samples:
+        raise ValueError(f"dataset {args.data} has no training samples")
+    if dist.main:
+        print(f"train {len(train_samples)} samples, val {len(val_samples)} focal agents; device {dist.device}; "
+              f"variant {cfg.variant}, dim {cfg.embed_dim}", file=sys.stderr)
+    stages = _stage_list(Pioformer(cfg), args.stage, args.end_to_end)
+    t0 = time.perf_counter()
+    best = None
+    for stage in stages:
+        best = train_stage(run, stage, cfg, tcfg, train_samples, val_samples, dist, args.resume, not args.no_progress)
+    if dist.main and best is not None:
+        final = {"checkpoint": str(best.relative_to(run)), "stages": [str(s) for s in stages],
+                 "metrics": read_checkpoint(best).get("metrics", {}), "wall_s_this_invocation": round(time.perf_counter() - t0, 1)}
+        (run / "final.json").write_text(json.dumps(final, indent=2))
+        print(f"done: {run / final['checkpoint']}  val {final['metrics']}", file=sys.stderr)
+    return 0
