@@ -4,9 +4,9 @@ A route is a sequence of highway-env lanes. It starts at the ego's lane; with a 
 (intersection exit "o1", roundabout exit "nxs") the roads are the network's shortest path
 to it, otherwise ("follow the road": highway, merge) each road's single successor road is
 taken until the network ends or ROUTE_MAX_LENGTH_M is reached. On each next road the lane
-that continues the current one is kept: the same lane id if the road has it, else the lane
-whose start is nearest to the current lane's end (a merge lane joining the road, a
-roundabout entry joining the ring).
+that continues the current one is kept: the lane whose start is nearest to the current
+lane's end (the same id among equally near ones), so a merge lane joins the road and a
+roundabout entry joins the ring where they really meet.
 
 On multi-lane roads without a destination, `EgoRoute.reference_lines` also offers the
 adjacent lanes (id - 1, id + 1) as alternative reference lines, each continued the same way,
@@ -32,6 +32,8 @@ WINDOW_BEHIND_M = 10.0
 WINDOW_AHEAD_M = 160.0
 #: When tracking the ego along a line, search this far around its previous arc length [m].
 TRACK_SEARCH_M = 30.0
+#: Lanes starting within this distance of each other count as equally near [m].
+CONTINUITY_TOLERANCE_M = 0.05
 #: Speed limit used where a lane has none [m/s].
 DEFAULT_SPEED_LIMIT_MPS = 20.0
 
@@ -84,12 +86,15 @@ def _sample(lane, spacing: float) -> np.ndarray:
 
 
 def _continuing_lane(network, current: LaneIndex, road: tuple[Hashable, Hashable]) -> LaneIndex:
-    """The lane of `road` that continues lane `current`: same id if present, else nearest start."""
+    """The lane of `road` that continues lane `current`: the one starting nearest to where
+    `current` ends (the same id among equally near ones), so the line has no jumps (a
+    roundabout entry joins the outer ring, and the outer ring leads to the exit)."""
     lanes = network.graph[road[0]][road[1]]
-    if current[2] < len(lanes):
-        return (road[0], road[1], current[2])
-    end = network.get_lane(current).position(network.get_lane(current).length, 0.0)
-    best = int(np.argmin([np.linalg.norm(lane.position(0.0, 0.0) - end) for lane in lanes]))
+    here = network.get_lane(current)
+    end = here.position(here.length, 0.0)
+    gaps = np.array([np.linalg.norm(lane.position(0.0, 0.0) - end) for lane in lanes])
+    near = np.flatnonzero(gaps <= gaps.min() + CONTINUITY_TOLERANCE_M)
+    best = int(current[2]) if int(current[2]) in near else int(near[0])
     return (road[0], road[1], best)
 
 
