@@ -14,8 +14,9 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-#: The command that trains the checkpoints the learned policies need.
-TRAIN_COMMAND = "pioformer generate --out data/highway && pioformer train --data data/highway --stage all"
+#: The commands that train the checkpoints the learned policies need (predictor/train.py).
+TRAIN_COMMAND = "pioformer generate --out data/sim && pioformer train --data data/sim --out runs/train --stage all"
+CTN_TRAIN_COMMAND = "pioformer train --data data/sim --out runs/train-ctn --variant ctn"
 
 
 @dataclass(frozen=True)
@@ -104,16 +105,32 @@ def _load_learned(kind: str) -> Callable[[], Any]:
     def load() -> Any:
         import predictor
 
+        command = CTN_TRAIN_COMMAND if kind == "ctn" else TRAIN_COMMAND
         try:
-            return predictor.load_pretrained(kind)
-        except (ImportError, FileNotFoundError) as exc:
+            model = predictor.load_pretrained(kind)
+        except (ImportError, FileNotFoundError, ValueError) as exc:
             raise FileNotFoundError(
-                f"no shipped '{kind}' checkpoint could be loaded ({exc}); train one with `{TRAIN_COMMAND}`"
-                + (" (the CTN baseline with `--model ctn`)" if kind == "ctn" else "")
-                + ", or run the cv-planner / idm policies"
+                f"the '{kind}' policy needs the shipped {kind} checkpoint, which could not be loaded ({exc}); "
+                f"train one with `{command}` and ship its best.pt as predictor/weights/ (see README), "
+                "or run the cv-planner / idm policies"
             ) from None
+        model.checkpoint_sha256 = _shipped_sha256(kind)
+        return model
 
     return load
+
+
+def _shipped_sha256(kind: str) -> str | None:
+    """sha256 of the shipped checkpoint file of `kind` (provenance)."""
+    import hashlib
+
+    try:
+        from predictor.inference import shipped_paths
+
+        path = shipped_paths(kind)[0]
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except (ImportError, OSError, ValueError):
+        return None
 
 
 def _load_cv() -> Any:

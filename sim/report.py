@@ -174,7 +174,9 @@ def choose_gif_episodes(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, Ma
     if comfort:
         chosen.append(("worst comfort", max(comfort, key=lambda r: r["comfort_worst_excess"])))
     main = [r for r in ok if r.get("policy") == MAIN_POLICY] or [r for r in ok if r.get("policy") != BASELINE_POLICY] or ok
-    with_progress = [r for r in main if r.get("progress_m") is not None and not r.get("ego_collision")]
+    taken = {r["log"] for _, r in chosen}
+    with_progress = [r for r in main if r.get("progress_m") is not None and not r.get("ego_collision")
+                     and r["log"] not in taken]
     if with_progress:
         med = float(np.median([r["progress_m"] for r in with_progress]))
         chosen.append(("typical (median progress)", min(with_progress, key=lambda r: abs(r["progress_m"] - med))))
