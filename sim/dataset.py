@@ -222,20 +222,18 @@ def plan_tasks(
 
 
 def _check_writable(out: Path) -> None:
-    probe_parent = out
-    while not probe_parent.exists():
-        probe_parent = probe_parent.parent
-    if not probe_parent.is_dir():
-        raise NotADirectoryError(f"output folder {out}: {probe_parent} is not a folder")
-    if not os.access(probe_parent, os.W_OK | os.X_OK):
-        raise PermissionError(f"output folder {out} is not writable ({probe_parent} denies writing)")
-    if out.exists():
-        try:
-            fd, name = tempfile.mkstemp(dir=out, prefix=".probe")
-            os.close(fd)
-            os.unlink(name)
-        except OSError as exc:
-            raise PermissionError(f"output folder {out} is not writable ({exc.strerror})") from None
+    """Fail before anything is written when `out` cannot be created or written."""
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise PermissionError(f"output folder {out} cannot be created: {parent} is a file, not a folder")
+    try:  # a real write, since permission bits alone do not tell (root, read-only mounts, /proc)
+        fd, name = tempfile.mkstemp(dir=parent, prefix=".pioformer-probe-")
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        raise PermissionError(f"output folder {out} is not writable ({parent}: {exc.strerror or exc})") from None
 
 
 def _existing_meta(path: Path, task: Task) -> dict | None:

@@ -18,8 +18,8 @@ go from a segment back to the highway-env lane object (`LaneMap.lane(index)`), w
 exact `position`, `heading_at`, `local_coordinates` the route polylines are built on.
 
 `LaneMap.crop(points, radius)` returns the segments whose midpoint lies within `radius` of any
-point: a sort-and-search prefilter on x and then exact distances, so a 10 km highway map
-(~20,000 segments) crops in well under a millisecond.
+point: midpoints are sorted by x once, each point is compared with its own x-window only, so a
+10 km highway map (20,000 segments) crops in well under a millisecond.
 """
 from __future__ import annotations
 
@@ -152,20 +152,18 @@ class LaneMap:
         if pts.shape[0] == 0 or len(self) == 0:
             return np.zeros(0, np.int64)
         xs = self._mid_sorted[:, 0]
-        lo = np.searchsorted(xs, pts[:, 0].min() - radius, side="left")
-        hi = np.searchsorted(xs, pts[:, 0].max() + radius, side="right")
-        cand = self._mid_sorted[lo:hi]
-        if cand.shape[0] == 0:
-            return np.zeros(0, np.int64)
-        ymask = (cand[:, 1] >= pts[:, 1].min() - radius) & (cand[:, 1] <= pts[:, 1].max() + radius)
-        idx = np.flatnonzero(ymask)
-        cand = cand[idx]
+        los = np.searchsorted(xs, pts[:, 0] - radius, side="left")
+        his = np.searchsorted(xs, pts[:, 0] + radius, side="right")
         r2 = radius * radius
-        keep = np.zeros(cand.shape[0], bool)
-        for start in range(0, pts.shape[0], 64):  # bounded memory for many points
-            d = cand[:, None, :] - pts[None, start:start + 64, :]
-            keep |= ((d * d).sum(-1) <= r2).any(axis=1)
-        return np.sort(self._order[lo + idx[keep]])
+        hits = []
+        for p, lo, hi in zip(pts, los, his):  # each point against its own x-window only
+            if hi <= lo:
+                continue
+            d = self._mid_sorted[lo:hi] - p
+            hits.append(lo + np.flatnonzero((d * d).sum(-1) <= r2))
+        if not hits:
+            return np.zeros(0, np.int64)
+        return np.sort(self._order[np.unique(np.concatenate(hits))])
 
     def segments(self, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(start [K, 2], vec [K, 2], attr [K, A]) float32 for segment indices."""
