@@ -226,6 +226,7 @@ def run_episode(
             bounds = env.control_bounds()
         timings: dict[str, float] = {}
         action = None
+        t_step = time.perf_counter()
         if active and spec.uses_planner:
             t0 = time.perf_counter()
             scene = scene_from_env(env)
@@ -272,6 +273,8 @@ def run_episode(
             recorder.record_decision(step, control=np.array([act.get("acceleration", np.nan),
                                                              act.get("steering", np.nan)], np.float64))
         recorder.record_state(step + 1, _vehicle_states(env), policy_active=step + 1 >= TAKEOVER_STEP)
+        if active:
+            recorder.record_step_time(step, time.perf_counter() - t_step)
         ego = env.ego
         if ego.crashed and active:
             recorder.add_event(step + 1, "ego_collision")

@@ -33,6 +33,7 @@ K modes, T predicted steps, P plan steps):
 | `plan_iterations`| [S] int16      | solver iterations (-1 if no plan) |
 | `plan_reference` | [S] int8       | which reference line the kept plan followed (0 = route lane, -1 none) |
 | `time_sim`, `time_extract`, `time_predict`, `time_plan` | [S] f32 | wall time [s] of each part of the decision at step s (sim: the env step that applied it) |
+| `time_step`      | [S] f32        | wall time [s] of the whole closed-loop step s (the parts + logging) |
 | `lane_points`    | [Q, 2] f32     | all lane centre lines, concatenated |
 | `lane_offsets`   | [L + 1] int32  | lane i is `lane_points[lane_offsets[i]:lane_offsets[i + 1]]` |
 | `lane_width`     | [L] f32        | lane widths [m] |
@@ -64,7 +65,7 @@ NO_PLAN, SOLVER_PLAN = -1, 0
 #: Suffix of episode log files.
 LOG_SUFFIX = ".npz"
 
-_STEP_FLOAT_KEYS = ("plan_cost", "time_sim", "time_extract", "time_predict", "time_plan")
+_STEP_FLOAT_KEYS = ("plan_cost", "time_sim", "time_extract", "time_predict", "time_plan", "time_step")
 _REQUIRED_KEYS = (
     "vehicle_id", "vehicle_size", "state", "present", "crashed", "on_road", "policy_active",
     "ego_control", "pred_step", "pred_vehicle", "pred_origin", "pred_delta_cm", "pred_probs",
@@ -224,6 +225,7 @@ class EpisodeRecorder:
         self._active: list[bool] = []
         self._decisions: dict[int, _Decision] = {}
         self._sim_time: dict[int, float] = {}
+        self._step_time: dict[int, float] = {}
         self.events: list[dict[str, Any]] = []
         self._fallback_names: list[str] = [""]
 
@@ -249,6 +251,10 @@ class EpisodeRecorder:
     def record_sim_time(self, step: int, seconds: float) -> None:
         """Wall time of the env step that applied the decision of `step`."""
         self._sim_time[int(step)] = float(seconds)
+
+    def record_step_time(self, step: int, seconds: float) -> None:
+        """Wall time of the whole closed-loop step `step` (extraction to the next state recorded)."""
+        self._step_time[int(step)] = float(seconds)
 
     def record_decision(
         self,
@@ -326,9 +332,10 @@ class EpisodeRecorder:
         }
         for key in _STEP_FLOAT_KEYS:
             arrays[key] = np.full(s, np.nan, np.float32)
-        for step, sec in self._sim_time.items():
-            if 0 <= step < s:
-                arrays["time_sim"][step] = sec
+        for key, times in (("time_sim", self._sim_time), ("time_step", self._step_time)):
+            for step, sec in times.items():
+                if 0 <= step < s:
+                    arrays[key][step] = sec
         pred_step, pred_vehicle, pred_origin, pred_delta, pred_probs = [], [], [], [], []
         for step, d in sorted(self._decisions.items()):
             if not 0 <= step < s:

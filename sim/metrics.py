@@ -469,6 +469,6 @@ def episode_metrics(log: EpisodeLog) -> dict[str, Any]:
         out.update({f"comfort_{c}_ok": None for c in COMFORT_CHECKS} | {"comfortable": None})
     out.update(online_prediction_error(log))
     out.update(planner_statistics(log))
-    for part in ("sim", "extract", "predict", "plan"):
+    for part in ("sim", "extract", "predict", "plan", "step"):
         out.update(_timing_stats(log[f"time_{part}"][active], f"time_{part}"))
     return {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in out.items()}
