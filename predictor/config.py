@@ -28,6 +28,10 @@ class ModelConfig:
     future_steps: int = FUTURE_STEPS
     num_modes: int = NUM_MODES
     min_scale: float = 1e-3  #: Laplace scale = ELU + 1 + min_scale (HiVT)
+    #: "position": the decoders output positions directly (HiVT); "displacement": they output
+    #: per-step displacements whose cumulative sum gives the positions (a recorded deviation
+    #: that lets a short training budget reach the 30-90 m of a 3 s horizon).
+    trajectory_param: str = "displacement"
     # TPN, Hyper-Interactor (eq. 9-15)
     hyperedge_size: int = 4  #: S, agents per hyperedge
     hyperedge_search: str = "auto"
@@ -57,6 +61,8 @@ class ModelConfig:
             raise ValueError(
                 f"hyperedge_search {self.hyperedge_search!r} unknown; choose from {', '.join(HYPEREDGE_SEARCHES)}"
             )
+        if self.trajectory_param not in ("position", "displacement"):
+            raise ValueError(f"trajectory_param must be 'position' or 'displacement', got {self.trajectory_param!r}")
         if self.embed_dim % self.num_heads:
             raise ValueError(f"embed_dim {self.embed_dim} must be divisible by num_heads {self.num_heads}")
         if self.hyperedge_size < 2:

@@ -25,6 +25,7 @@ class LaplaceMixtureDecoder(nn.Module):
         super().__init__()
         d = cfg.embed_dim
         self.future_steps, self.min_scale = cfg.future_steps, cfg.min_scale
+        self.cumulative = cfg.trajectory_param == "displacement"
         self.aggr_embed = nn.Sequential(nn.Linear(2 * d, d), nn.LayerNorm(d), nn.ReLU(inplace=True))
         self.loc = nn.Sequential(nn.Linear(d, d), nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, 2 * cfg.future_steps))
         self.scale = nn.Sequential(nn.Linear(d, d), nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, 2 * cfg.future_steps))
@@ -40,5 +41,7 @@ class LaplaceMixtureDecoder(nn.Module):
         logits = self.pi(torch.cat((local_k, modes), -1)).squeeze(-1).t()
         out = self.aggr_embed(torch.cat((modes, local_k), -1))
         loc = self.loc(out).view(k, n, self.future_steps, 2)
+        if self.cumulative:  # per-step displacements -> positions (config.trajectory_param)
+            loc = loc.cumsum(2)
         scale = F.elu(self.scale(out), alpha=1.0).view(k, n, self.future_steps, 2) + 1.0 + self.min_scale
         return ModeOutput(loc=loc, scale=scale, logits=logits)

@@ -9,7 +9,8 @@ from predictor.sample import LANE_ATTR_DIM, STEP_S, TOTAL_STEPS
 #: Road layout of the synthetic scenes.
 LANE_WIDTH = 4.0  # [m]
 SEGMENT_LENGTH = 2.0  # [m] lane centre-line segment length
-ROAD_LENGTH = 240.0  # [m]
+AGENT_SPACING = 15.0  # [m] mean gap between agents along one lane (density independent of N)
+ROAD_MARGIN = 60.0  # [m] lane beyond the first / last agent
 SPEED_LIMIT = 30.0  # [m/s]
 LANE_CHANGE_S = 2.0  # [s] duration of a synthetic lane change
 
@@ -20,7 +21,8 @@ def synthetic_scene(num_agents: int, seed: int = 0, num_lanes: int = 4, steps: i
     rng = np.random.default_rng(seed)
     t = np.arange(steps) * STEP_S
     lane = rng.integers(0, num_lanes, num_agents)
-    x0 = rng.uniform(-ROAD_LENGTH / 3, ROAD_LENGTH / 3, num_agents)
+    span = num_agents * AGENT_SPACING / num_lanes
+    x0 = rng.uniform(-span / 2, span / 2, num_agents)
     x0[0] = 0.0
     speed = rng.uniform(15.0, 30.0, num_agents)
     accel = rng.uniform(-1.5, 1.5, num_agents)
@@ -40,7 +42,7 @@ def synthetic_scene(num_agents: int, seed: int = 0, num_lanes: int = 4, steps: i
     late[0] = False
     valid[late, : rng.integers(1, 15)] = False
     # lanes: centre lines of every lane, SEGMENT_LENGTH segments
-    xs = np.arange(-ROAD_LENGTH / 2, ROAD_LENGTH, SEGMENT_LENGTH)
+    xs = np.arange(-span / 2 - ROAD_MARGIN, span / 2 + ROAD_MARGIN + 100.0, SEGMENT_LENGTH)
     starts = np.concatenate([np.stack((xs, np.full_like(xs, k * LANE_WIDTH)), -1) for k in range(num_lanes)])
     vecs = np.tile([SEGMENT_LENGTH, 0.0], (starts.shape[0], 1))
     attr = np.zeros((starts.shape[0], LANE_ATTR_DIM), np.float32)

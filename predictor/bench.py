@@ -1,0 +1,105 @@
+"""Predictor latency (eval forward, CTN vs full Pioformer) and training-step time, as JSON."""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+
+import numpy as np
+
+#: Agents per scene of the training-step batch (notes/predictor.md times HiVT on about 20).
+TRAIN_SCENE_AGENTS = 20
+WARMUP = 3
+
+
+def _timed(fn, repeats: int) -> dict[str, float]:
+    for _ in range(WARMUP):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1000.0)
+    return {"median": round(statistics.median(times), 2), "p90": round(float(np.percentile(times, 90)), 2),
+            "min": round(min(times), 2)}
+
+
+def bench(agents: list[int], repeats: int, threads: int, train_batch: int, train_repeats: int, dim: int) -> dict:
+    import torch  # heavy imports here: `pioformer bench --help` imports this module
+
+    from predictor.config import LossConfig, ModelConfig
+    from predictor.data import collate, scene_tensors
+    from predictor.inference import PioformerPredictor
+    from predictor.losses import pioformer_loss
+    from predictor.pioformer import Pioformer
+    from predictor.sample import history_only
+    from predictor.synthetic import synthetic_scene
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model = Pioformer(ModelConfig(embed_dim=dim)).eval()
+    out: dict = {"threads": threads, "dim": dim, "torch": torch.__version__, "machine": platform.processor() or platform.machine(),
+                 "repeats": repeats, "scenes": "predictor/synthetic.py straight 4-lane road, 15 m per agent per lane",
+                 "inference": {}}
+    for n in agents:
+        scene = synthetic_scene(n, seed=n)
+        batch = collate([scene_tensors(scene, model.cfg.local_radius)])
+        with torch.inference_mode():
+            ctn = _timed(lambda: model(batch, stage=1, need_aux=False), repeats)
+            full = _timed(lambda: model(batch, stage=3, need_aux=False), repeats)
+        predictor = PioformerPredictor(model=model, stage=3)
+        closed = history_only(scene)
+        predict = _timed(lambda: predictor.predict(closed), repeats)
+        out["inference"][str(n)] = {
+            "ctn_ms": ctn, "full_ms": full, "full_over_ctn": round(full["median"] / ctn["median"], 3),
+            "predict_call_ms": predict,
+            "edges": {"agent_agent": int(batch.aa_src.numel()), "agent_lane": int(batch.al_lane.numel()),
+                      "global": int(batch.gi_src.numel())},
+        }
+    scenes = [scene_tensors(synthetic_scene(TRAIN_SCENE_AGENTS, seed=1000 + i), model.cfg.local_radius)
+              for i in range(train_batch)]
+    batch = collate(scenes)
+    train = {}
+    for label, stage in (("ctn", 1), ("full", 3)):
+        model.train()
+        opt = torch.optim.AdamW(model.parameters(), lr=5e-4)
+
+        def step() -> None:
+            loss, _ = pioformer_loss(model(batch, stage=stage, need_aux=True), batch.y, batch.y_valid, LossConfig())
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+        t = _timed(step, train_repeats)
+        train[label] = {"median_s": round(t["median"] / 1000, 3), "p90_s": round(t["p90"] / 1000, 3)}
+    out["train_step"] = {"batch_scenes": train_batch, "agents_per_scene": TRAIN_SCENE_AGENTS, **train}
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--agents", default="16,64,128", help="comma-separated scene sizes")
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--train-batch", type=int, default=32)
+    parser.add_argument("--train-repeats", type=int, default=5)
+    parser.add_argument("--dim", type=int, default=64)
+    parser.add_argument("--json", default=None, help="also write the JSON here")
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        agents = [int(a) for a in args.agents.split(",") if a]
+    except ValueError:
+        raise ValueError(f"--agents must be comma-separated integers, got {args.agents!r}") from None
+    if not agents or min(agents) < 1:
+        raise ValueError("--agents needs at least one positive scene size")
+    result = bench(agents, args.repeats, args.threads, args.train_batch, args.train_repeats, args.dim)
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.json:
+        from predictor.evaluate import write_json_atomic
+
+        write_json_atomic(args.json, result)
+    return 0
