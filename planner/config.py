@@ -33,10 +33,10 @@ class CostWeights:
     jerk: float = 0.1  #: per m/s^3
     steering: float = 1.0  #: per rad
     steering_rate: float = 1.0  #: per rad/s
-    lateral_acceleration: float = 0.3  #: per m/s^2
+    lateral_acceleration: float = 0.1  #: per m/s^2
     # Lane adherence (distance and heading to the route's centre line, exact on arcs).
-    lane_lateral: float = 0.7  #: per m
-    lane_heading: float = 2.0  #: per sin(rad)
+    lane_lateral: float = 1.0  #: per m
+    lane_heading: float = 3.0  #: per sin(rad)
     # Progress: speed towards min(speed limit, sqrt(a_lat_max / |curvature|)).
     speed: float = 0.5  #: per m/s
     # Safety: penetration into the size-dependent margin around each neighbour mode.

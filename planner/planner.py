@@ -57,6 +57,7 @@ class Plan:
     success: bool  #: the solver converged and its plan was accepted
     iterations: int
     solve_time_s: float  #: whole plan() call
+    solver_time_s: float = 0.0  #: inside the solver (both solves when re-projected)
     fallback: str | None = None  #: "previous_shifted" | "initial_clipped" | "brake_in_lane"
     fallback_reason: str | None = None
     start: str = "initial"  #: which start the solver used: "initial" (inverse kinematics) or "warm"
@@ -210,6 +211,7 @@ class Planner:
 
         result = self.solver.solve(u0, params)
         iterations = result.iterations
+        solver_time = result.solve_time_s
         # Re-project on the centre line where the solution left the reference points (curve transitions).
         if (cfg.reproject and np.all(np.isfinite(result.controls))
                 and result.status in CONVERGED_STATUSES):
@@ -220,6 +222,7 @@ class Planner:
                 params = self._pack(inst, ref)
                 second = self.solver.solve(result.controls, params)
                 iterations += second.iterations
+                solver_time += second.solve_time_s
                 result = second
         start_cost_final = self.solver.cost(u0, params)
 
@@ -237,7 +240,7 @@ class Planner:
         return Plan(
             controls=controls, states=states, costs=costs, total_cost=float(np.sum(term_values)),
             status=result.status, success=accepted, iterations=iterations,
-            solve_time_s=time.perf_counter() - t_start, fallback=fallback,
+            solve_time_s=time.perf_counter() - t_start, solver_time_s=solver_time, fallback=fallback,
             fallback_reason=None if accepted else reason, start=start_name,
             projected_gradient=result.projected_gradient, notes=tuple(notes), reference=ref)
 

@@ -21,7 +21,9 @@ The condensed Gauss-Newton Function (notes/planner.md): with r(S, U), A = dr/dS,
 B = dr/dU, Js = dS/dU through the rollout,
     g = Js^T A^T r + B^T r,   H = Js^T (A^T A) Js + Js^T A^T B + B^T A Js + B^T B,
 where A^T A is block-diagonal (every residual touches one step's state), so H costs
-far fewer operations than forming J = A Js + B and J^T J.
+far fewer operations than forming J = A Js + B and J^T J. The hinge rows (v >= 0 and
+safety: sign * max(0, z)) are kept out of these pieces: the Function returns their
+arguments z and dz/dS_t, and the solver models them piecewise (solver.py).
 """
 from __future__ import annotations
 
@@ -108,9 +110,27 @@ def _block(p: ca.SX, layout: ProblemLayout, name: str) -> ca.SX:
     return p[sl]
 
 
+#: The hinge terms: residual = sign * max(0, z) with z a smooth function of one step's state.
+HINGE_TERMS = {"nonnegative_speed": -1.0, "safety": 1.0}
+
+
 def build_residuals(config: PlannerConfig, layout: ProblemLayout, states: ca.SX, controls_flat: ca.SX,
                     params: ca.SX) -> ca.SX:
-    """Residual column [R] as an expression of states [4T], controls [2T] and parameters [P]."""
+    """Residual column [R] (TERMS order) as an expression of states [4T], controls [2T], parameters [P]."""
+    smooth, hinge_args = build_residual_blocks(config, layout, states, controls_flat, params)
+    blocks = dict(smooth)
+    for name, sign in HINGE_TERMS.items():
+        blocks[name] = sign * ca.fmax(0, hinge_args[name])
+    return ca.vertcat(*(blocks[name] for name in TERMS))
+
+
+def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: ca.SX, controls_flat: ca.SX,
+                          params: ca.SX) -> tuple[dict[str, ca.SX], dict[str, ca.SX]]:
+    """The smooth residual blocks, and the hinge arguments z of HINGE_TERMS (residual sign * max(0, z)).
+
+    Every hinge argument depends on one step's state only: z_nonneg,t = -w_0 v_t,
+    z_safety,jkt = w_s sqrt(p_jk) (m_lon - d_jkt).
+    """
     T, M, K = layout.steps, layout.neighbours, layout.modes
     w = config.weights
     dt, half_l = config.step_s, 0.5 * config.wheelbase
@@ -153,7 +173,7 @@ def build_residuals(config: PlannerConfig, layout: ProblemLayout, states: ca.SX,
     blocks["lane_lateral"] = w.lane_lateral * (2 * l_loc - ref_k * rho2) / (1 + ca.sqrt(q))
     blocks["lane_heading"] = w.lane_heading * ca.sin(psi - ref_psi - ca.atan2(ref_k * s_loc, 1 - ref_k * l_loc))
     blocks["speed"] = w.speed * (v - ref_v)
-    blocks["nonnegative_speed"] = w.nonnegative_speed * ca.fmin(0, v)
+    hinge_args = {"nonnegative_speed": -w.nonnegative_speed * v}
 
     eps2 = config.margins.smoothing ** 2
     safety = []
@@ -169,9 +189,17 @@ def build_residuals(config: PlannerConfig, layout: ProblemLayout, states: ca.SX,
                 lon = c * ddx + s * ddy
                 lat = -s * ddx + c * ddy
                 dist = ca.sqrt(lon ** 2 + (ratio * lat) ** 2 + eps2)
-                safety.append(weight * ca.fmax(0, m_lon - dist))
-    blocks["safety"] = ca.vertcat(*safety) if safety else ca.SX(0, 1)
-    return ca.vertcat(*(blocks[name] for name in TERMS))
+                safety.append(weight * (m_lon - dist))
+    hinge_args["safety"] = ca.vertcat(*safety) if safety else ca.SX(0, 1)
+    return blocks, hinge_args
+
+
+def hinge_steps(layout: ProblemLayout) -> np.ndarray:
+    """[Nh] the step whose state each hinge row (HINGE_TERMS order) depends on."""
+    T = layout.steps
+    steps = [np.arange(T)]  # nonnegative_speed
+    steps.append(np.tile(np.arange(T), layout.neighbours * layout.modes))  # safety, (j, k, t) order
+    return np.concatenate(steps)
 
 
 @dataclass
@@ -180,13 +208,16 @@ class ProblemFunctions:
 
     layout: ProblemLayout
     residual: ca.Function  #: (U, P) -> r [R]
-    #: (U, P) -> cost [1], A^T r [4T], B^T r [2T], A^T A blocks [4, 4T], A^T B [4T, 2T],
-    #: B^T B [2T, 2T], Js [4T, 2T]: the condensed Gauss-Newton pieces (assemble_gauss_newton)
+    #: (U, P) -> cost [1], then the condensed Gauss-Newton pieces of the smooth rows:
+    #: g [2T], A^T A blocks [4, 4T], Js^T A^T B [2T, 2T], B^T B [2T, 2T], Js [4T, 2T];
+    #: then the hinge rows: z [Nh] and dz/dS_t [4, Nh] (each row's own step t = hinge_steps)
     gauss_newton_pieces: ca.Function
+    hinge_steps: np.ndarray  #: [Nh]
+    hinge_signs: np.ndarray  #: [Nh] residual = sign * max(0, z)
     cost: ca.Function  #: (U, P) -> cost [1]
     term_costs: ca.Function  #: (U, P) -> [len(TERMS)] 1/2 ||r_i||^2 per term
     states: ca.Function  #: (U, P) -> S [4T]
-    _symbols: tuple = ()  #: (U, P, r, SX cost, SX g, SX H), for the Functions built on first use
+    _symbols: tuple = ()  #: (U, P, r), for the Functions built on first use
     _jacobian: ca.Function | None = None
     _gauss_newton: ca.Function | None = None
 
@@ -194,37 +225,44 @@ class ProblemFunctions:
     def jacobian(self) -> ca.Function:
         """(U, P) -> J [R, 2T] dense, for the scipy reference; built on first use (seconds)."""
         if self._jacobian is None:
-            U, P, r = self._symbols[:3]
+            U, P, r = self._symbols
             self._jacobian = ca.Function("jacobian", [U, P], [ca.densify(ca.jacobian(r, U))])
         return self._jacobian
 
     @property
     def gauss_newton(self) -> ca.Function:
-        """(U, P) -> cost, g [2T], H [2T, 2T] with H assembled symbolically (for sqpmethod's hess_lag).
+        """(U, P) -> cost, g [2T], H = J^T J [2T, 2T] all symbolic (for sqpmethod's hess_lag).
 
-        The planner's own solver assembles H in numpy from `gauss_newton_pieces` instead:
-        the symbolic assembly triples the instruction count.
+        The planner's own solver assembles H in numpy from `gauss_newton_pieces` instead
+        (solver.py), which costs a third of the CasADi instructions.
         """
         if self._gauss_newton is None:
-            U, P, _, cost, g, H = self._symbols
-            self._gauss_newton = ca.Function("gauss_newton", [U, P], [cost, g, ca.densify(H)], {"cse": True})
+            U, P, r = self._symbols
+            J = ca.jacobian(r, U)
+            self._gauss_newton = ca.Function("gauss_newton", [U, P],
+                                             [0.5 * ca.sumsqr(r), ca.mtimes(J.T, r), ca.densify(ca.mtimes(J.T, J))],
+                                             {"cse": True})
         return self._gauss_newton
 
 
-def assemble_gauss_newton(atr: np.ndarray, btr: np.ndarray, ata_blocks: np.ndarray, atb: np.ndarray,
-                          btb: np.ndarray, js: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """g [2T] and H [2T, 2T] from the condensed pieces (module docstring).
+def assemble_smooth_gauss_newton(g_smooth: np.ndarray, ata_blocks: np.ndarray, cross: np.ndarray,
+                                 btb: np.ndarray, js: np.ndarray) -> np.ndarray:
+    """H [2T, 2T] of the smooth rows: Js^T (A^T A) Js + Js^T A^T B + B^T A Js + B^T B (module docstring).
 
-    ata_blocks [4, 4T] holds the T diagonal 4x4 blocks of A^T A side by side; js is [4T, 2T].
+    ata_blocks [4, 4T] holds the T diagonal 4x4 blocks of A^T A side by side, cross is
+    Js^T A^T B [2T, 2T] and js is Js [4T, 2T]; the dense product runs in numpy (BLAS).
     """
     T = ata_blocks.shape[1] // STATE_DIM
     blocks = ata_blocks.reshape(STATE_DIM, T, STATE_DIM).transpose(1, 0, 2)  # [T, 4, 4]
-    js_t = js.reshape(T, STATE_DIM, -1)  # [T, 4, 2T]
-    ata_js = np.einsum("tij,tjk->tik", blocks, js_t).reshape(T * STATE_DIM, -1)  # [4T, 2T]
-    cross = js.T @ atb
-    H = js.T @ ata_js + cross + cross.T + btb
-    g = js.T @ atr + btr
-    return g, H
+    ata_js = np.matmul(blocks, js.reshape(T, STATE_DIM, -1)).reshape(T * STATE_DIM, -1)  # [4T, 2T]
+    return js.T @ ata_js + cross + cross.T + btb
+
+
+def hinge_jacobian(gz: np.ndarray, js: np.ndarray, steps: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """dz/dU [len(rows), 2T] of the chosen hinge rows: dz/dS_t (gz [4, Nh]) times dS_t/dU (js [4T, 2T])."""
+    T = js.shape[0] // STATE_DIM
+    js_t = js.reshape(T, STATE_DIM, -1)
+    return np.matmul(gz[:, rows].T[:, None, :], js_t[steps[rows]])[:, 0, :]
 
 
 def build_problem(config: PlannerConfig, neighbours: int | None = None) -> ProblemFunctions:
@@ -236,28 +274,43 @@ def build_problem(config: PlannerConfig, neighbours: int | None = None) -> Probl
     U = ca.SX.sym("U", layout.num_controls)
     P = ca.SX.sym("P", layout.size)
     S = ca.SX.sym("S", STATE_DIM * T)
-    r_of_s = build_residuals(config, layout, S, U, P)
-    # Condensed Gauss-Newton pieces as functions of (S, U, P).
-    A = ca.jacobian(r_of_s, S)
-    B = ca.jacobian(r_of_s, U)
+    smooth, hinge_args = build_residual_blocks(config, layout, S, U, P)
+    r_smooth = ca.vertcat(*(smooth[name] for name in TERMS if name not in HINGE_TERMS))
+    z = ca.vertcat(*(hinge_args[name] for name in HINGE_TERMS))
+    signs = np.concatenate([np.full(layout.term_sizes[name], sign) for name, sign in HINGE_TERMS.items()])
+    steps = hinge_steps(layout)
+    # dz/dS_t per hinge row, [4, Nh], grouped by step to keep the Jacobians small.
+    gz_cols: list = [None] * len(steps)
+    for t in range(T):
+        rows = np.flatnonzero(steps == t)
+        jt = ca.jacobian(z[rows.tolist()], S[STATE_DIM * t:STATE_DIM * (t + 1)])  # [|rows|, 4]
+        for n, i in enumerate(rows):
+            gz_cols[i] = jt[n, :].T
+    gz = ca.horzcat(*gz_cols)
+    full_jz = ca.jacobian(z, S)
+    if full_jz.nnz() > ca.densify(gz).numel():
+        raise RuntimeError("a hinge row depends on more than one step's state")
+    # Condensed Gauss-Newton pieces of the smooth rows, as functions of (S, U, P).
+    A = ca.jacobian(r_smooth, S)
+    B = ca.jacobian(r_smooth, U)
     At = A.T
     AtA = ca.mtimes(At, A)
     blocks = ca.horzcat(*(AtA[STATE_DIM * t:STATE_DIM * (t + 1), STATE_DIM * t:STATE_DIM * (t + 1)]
                           for t in range(T)))
     if AtA.nnz() != blocks.nnz():
         raise RuntimeError("A^T A is not block-diagonal: a residual touches two steps' states")
+    r_full = build_residuals(config, layout, S, U, P)
     pieces = ca.Function("gn_pieces", [S, U, P],
-                         [r_of_s, ca.mtimes(At, r_of_s), ca.mtimes(B.T, r_of_s), blocks,
-                          ca.mtimes(At, B), ca.mtimes(B.T, B), AtA])
+                         [r_full, ca.mtimes(At, r_smooth), ca.mtimes(B.T, r_smooth), blocks,
+                          ca.mtimes(At, B), ca.mtimes(B.T, B), z, gz])
     state0 = P[layout.slices["state0"][0]]
     U_rows = ca.reshape(U, CONTROL_DIM, T).T
     S_of_u = ca.vertcat(*rollout_symbolic(state0, U_rows, config.step_s, config.wheelbase))
     Js = ca.jacobian(S_of_u, U)
-    r_u, Atr, Btr, ata_blocks, AtB, BtB, AtA_u = pieces(S_of_u, U, P)
-    cost = 0.5 * ca.sumsqr(r_u)
+    r_u, Atr, Btr, ata_blocks, AtB, BtB, z_u, gz_u = pieces(S_of_u, U, P)
+    g_smooth = ca.mtimes(Js.T, Atr) + Btr  # sparse products: cheap in CasADi
     cross = ca.mtimes(Js.T, AtB)
-    H = ca.mtimes(ca.mtimes(Js.T, AtA_u), Js) + cross + cross.T + BtB
-    g = ca.mtimes(Js.T, Atr) + Btr
+    cost = 0.5 * ca.sumsqr(r_u)
     sizes = layout.term_sizes
     term_list, at = [], 0
     for name in TERMS:
@@ -270,9 +323,12 @@ def build_problem(config: PlannerConfig, neighbours: int | None = None) -> Probl
         residual=ca.Function("residual", [U, P], [r_u]),
         gauss_newton_pieces=ca.Function(
             "gauss_newton_pieces", [U, P],
-            [cost, Atr, Btr, ca.densify(ata_blocks), ca.densify(AtB), ca.densify(BtB), ca.densify(Js)], opts),
+            [cost, g_smooth, ca.densify(ata_blocks), ca.densify(cross), ca.densify(BtB), ca.densify(Js),
+             z_u, ca.densify(gz_u)], opts),
+        hinge_steps=steps,
+        hinge_signs=signs,
         cost=ca.Function("cost", [U, P], [cost], opts),
         term_costs=ca.Function("term_costs", [U, P], [ca.vertcat(*term_list)]),
         states=ca.Function("states", [U, P], [S_of_u]),
-        _symbols=(U, P, r_u, cost, g, H),
+        _symbols=(U, P, r_u),
     )

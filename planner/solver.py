@@ -16,7 +16,7 @@ import numpy as np
 
 from .config import SolverSettings
 from .dynamics import STATE_DIM
-from .residuals import ProblemFunctions, assemble_gauss_newton
+from .residuals import ProblemFunctions, assemble_smooth_gauss_newton, hinge_jacobian
 
 #: Statuses of `ProjectedLevenbergMarquardt.solve`; the first two count as converged.
 CONVERGED_GRADIENT = "converged_gradient"  #: projected gradient below tolerance
@@ -30,6 +30,8 @@ CONVERGED_STATUSES = (CONVERGED_GRADIENT, CONVERGED_COST)
 MIN_DAMPING_SHRINK = 1.0 / 3.0
 #: A variable within this of a bound counts as on the bound.
 BOUND_SLACK = 1e-12
+#: Active-set rounds of the hinge model per step (it settles in 1-3).
+MAX_HINGE_ROUNDS = 6
 
 
 @dataclass
@@ -55,6 +57,12 @@ def projected_gradient(u: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: n
 class ProjectedLevenbergMarquardt:
     """Box-bounded Levenberg-Marquardt over the flat control vector, with Nielsen's damping.
 
+    The hinge rows (v >= 0, safety) enter the step's model piecewise: each row's argument
+    is linearised, z + Jz d, and the model keeps 1/2 max(0, z + Jz d)^2, its active set
+    found by re-solving with the rows the last step predicted active. A plain Gauss-Newton
+    model sees a hinge only where it is already active, so its steps run into a neighbour
+    (or below v = 0) and get rejected, and the damping it then needs slows every later step.
+
     Holds preallocated input/output buffers of the Gauss-Newton Function: build one per
     planner and call `solve` each step.
     """
@@ -62,6 +70,7 @@ class ProjectedLevenbergMarquardt:
     def __init__(self, problem: ProblemFunctions, lower: np.ndarray, upper: np.ndarray,
                  settings: SolverSettings) -> None:
         self.problem = problem
+        self._steps = problem.hinge_steps
         self.settings = settings
         self.lower = np.asarray(lower, dtype=float)
         self.upper = np.asarray(upper, dtype=float)
@@ -70,8 +79,10 @@ class ProjectedLevenbergMarquardt:
         self._u = np.zeros(n)
         self._p = np.zeros(layout.size)
         # Outputs of gauss_newton_pieces, column-major as CasADi writes them.
-        self._outputs = (np.zeros(1), np.zeros(ns), np.zeros(n), np.zeros((STATE_DIM, ns), order="F"),
-                         np.zeros((ns, n), order="F"), np.zeros((n, n), order="F"), np.zeros((ns, n), order="F"))
+        nh = len(problem.hinge_steps)
+        self._outputs = (np.zeros(1), np.zeros(n), np.zeros((STATE_DIM, ns), order="F"),
+                         np.zeros((n, n), order="F"), np.zeros((n, n), order="F"), np.zeros((ns, n), order="F"),
+                         np.zeros(nh), np.zeros((STATE_DIM, nh), order="F"))
         self._buffer, self._trigger = problem.gauss_newton_pieces.buffer()
         self._buffer.set_arg(0, memoryview(self._u))
         self._buffer.set_arg(1, memoryview(self._p))
@@ -85,9 +96,10 @@ class ProjectedLevenbergMarquardt:
         self.evaluations = 0  #: Gauss-Newton evaluations since construction
 
     def evaluate(self, u: np.ndarray, params: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        """(cost, gradient [2T], Gauss-Newton Hessian [2T, 2T]) at u."""
+        """(cost, gradient [2T], Gauss-Newton Hessian J^T J [2T, 2T]) at u."""
         self._p[:] = params
-        return self._evaluate(u)
+        point = self._evaluate(u)
+        return point.cost, point.g, point.H
 
     def cost(self, u: np.ndarray, params: np.ndarray) -> float:
         """1/2 ||r(u)||^2 through a preallocated buffer."""
@@ -96,13 +108,20 @@ class ProjectedLevenbergMarquardt:
         self._cost_trigger()
         return float(self._cost_out[0])
 
-    def _evaluate(self, u: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    def _evaluate(self, u: np.ndarray) -> "_Point":
         self._u[:] = u
         self._trigger()
         self.evaluations += 1
-        cost, atr, btr, ata, atb, btb, js = self._outputs
-        g, H = assemble_gauss_newton(atr, btr, ata, atb, btb, js)
-        return float(cost[0]), g, H
+        cost, g_out, ata, cross, btb, js_out, z, gz = self._outputs
+        js = js_out.copy()
+        g_s = g_out.copy()
+        H_s = assemble_smooth_gauss_newton(g_s, ata, cross, btb, js)
+        active = np.flatnonzero(z > 0)
+        jz = hinge_jacobian(gz, js, self._steps, active)
+        g = g_s + jz.T @ z[active]
+        H = H_s + jz.T @ jz
+        return _Point(cost=float(cost[0]), g=g, H=H, g_smooth=g_s, H_smooth=H_s, z=z.copy(), gz=gz.copy(),
+                      js=js, active=active, jz_active=jz)
 
     def solve(self, u0: np.ndarray, params: np.ndarray) -> SolveResult:
         """Minimise 1/2 ||r(U, P)||^2 over lower <= U <= upper from u0."""
@@ -110,39 +129,31 @@ class ProjectedLevenbergMarquardt:
         s = self.settings
         self._p[:] = params
         u = np.clip(np.asarray(u0, dtype=float), self.lower, self.upper)
-        cost, g, H = self._evaluate(u)
-        start_cost = cost
-        if not (np.isfinite(cost) and np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
+        point = self._evaluate(u)
+        cost = start_cost = point.cost
+        if not point.finite:
             return SolveResult(u, cost, cost, 0, NON_FINITE, float("nan"), time.perf_counter() - t_start)
-        mu = s.initial_damping * max(float(np.max(np.diag(H))), 1.0)
+        mu = s.initial_damping * max(float(np.max(np.diag(point.H))), 1.0)
         nu = 2.0
         status = MAX_ITERATIONS
         iterations = 0
-        pg = projected_gradient(u, g, self.lower, self.upper)
+        pg = projected_gradient(u, point.g, self.lower, self.upper)
         for iterations in range(1, s.max_iterations + 1):
             if np.max(np.abs(pg)) <= s.gradient_tolerance * (1.0 + cost):
                 status = CONVERGED_GRADIENT
                 iterations -= 1
                 break
+            g = point.g
             at_lower = (u <= self.lower + BOUND_SLACK) & (g > 0)
             at_upper = (u >= self.upper - BOUND_SLACK) & (g < 0)
             free = ~(at_lower | at_upper)
             accepted = False
             while not accepted:
-                step = np.zeros_like(u)
-                Hf = H[np.ix_(free, free)]
-                Hf[np.diag_indices_from(Hf)] += mu
-                try:
-                    step[free] = np.linalg.solve(Hf, -g[free])
-                except np.linalg.LinAlgError:
-                    step[:] = 0.0
-                u_new = np.clip(u + step, self.lower, self.upper)
-                d = u_new - u
-                predicted = -(g @ d + 0.5 * d @ (H @ d))
-                cost_new, g_new, H_new = self._evaluate(u_new)
-                actual = cost - cost_new
-                finite = np.isfinite(cost_new) and np.all(np.isfinite(g_new)) and np.all(np.isfinite(H_new))
-                if finite and predicted > 0 and actual > 0:
+                d, predicted = self._step(u, free, point, mu)
+                u_new = u + d
+                new = self._evaluate(u_new)
+                actual = cost - new.cost
+                if new.finite and predicted > 0 and actual > 0:
                     rho = actual / predicted
                     mu *= max(MIN_DAMPING_SHRINK, 1.0 - (2.0 * rho - 1.0) ** 3)
                     nu = 2.0
@@ -155,8 +166,8 @@ class ProjectedLevenbergMarquardt:
             if not accepted:
                 status = NO_DESCENT
                 break
-            u, cost, g, H = u_new, cost_new, g_new, H_new
-            pg = projected_gradient(u, g, self.lower, self.upper)
+            u, point, cost = u_new, new, new.cost
+            pg = projected_gradient(u, point.g, self.lower, self.upper)
             if actual <= s.relative_cost_tolerance * max(cost, 1e-300):
                 status = CONVERGED_COST
                 break
@@ -166,6 +177,66 @@ class ProjectedLevenbergMarquardt:
         return SolveResult(
             controls=u, cost=cost, start_cost=start_cost, iterations=iterations, status=status,
             projected_gradient=float(np.max(np.abs(pg))), solve_time_s=time.perf_counter() - t_start)
+
+
+    def _step(self, u: np.ndarray, free: np.ndarray, point: "_Point", mu: float) -> tuple[np.ndarray, float]:
+        """Damped Gauss-Newton step d (projected on the box) and the model's predicted decrease.
+
+        Model: g_s d + 1/2 d^T H_s d + 1/2 sum_i (max(0, z_i + Jz_i d)^2 - max(0, z_i)^2),
+        smooth rows Gauss-Newton, hinge rows linearised; the hinge active set is re-guessed
+        from the step's predicted z until it repeats.
+        """
+        n = len(u)
+        idx = np.ix_(free, free)
+        z, gz, steps = point.z, point.gz, self._steps
+        T = point.js.shape[0] // STATE_DIM
+        js_t = point.js.reshape(T, STATE_DIM, n)
+        active = point.active
+        jz = point.jz_active
+        d = np.zeros(n)
+        for _ in range(MAX_HINGE_ROUNDS):
+            Hm = point.H_smooth + jz.T @ jz
+            gm = point.g_smooth + jz.T @ z[active]
+            Hf = Hm[idx]
+            Hf[np.diag_indices_from(Hf)] += mu
+            step = np.zeros(n)
+            try:
+                step[free] = np.linalg.solve(Hf, -gm[free])
+            except np.linalg.LinAlgError:
+                step[:] = 0.0
+            d = np.clip(u + step, self.lower, self.upper) - u
+            dz = np.sum(gz * (js_t @ d)[steps].T, axis=0)  # [Nh] predicted change of z
+            new_active = np.flatnonzero(z + dz > 0)
+            if np.array_equal(new_active, active):
+                break
+            active = new_active
+            jz = hinge_jacobian(gz, point.js, steps, active)
+        dz = np.sum(gz * (js_t @ d)[steps].T, axis=0)
+        before = np.maximum(0.0, z)
+        after = np.maximum(0.0, z + dz)
+        predicted = -(point.g_smooth @ d + 0.5 * d @ (point.H_smooth @ d)) \
+            - 0.5 * (after @ after - before @ before)
+        return d, predicted
+
+
+@dataclass
+class _Point:
+    """Everything the solver keeps about one evaluated control vector."""
+
+    cost: float
+    g: np.ndarray  #: full gradient [2T]
+    H: np.ndarray  #: full Gauss-Newton Hessian at the current hinge active set
+    g_smooth: np.ndarray
+    H_smooth: np.ndarray
+    z: np.ndarray  #: hinge arguments [Nh]
+    gz: np.ndarray  #: dz/dS_t [4, Nh]
+    js: np.ndarray  #: dS/dU [4T, 2T]
+    active: np.ndarray  #: indices with z > 0
+    jz_active: np.ndarray  #: dz/dU of the active rows
+
+    @property
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.cost) and np.all(np.isfinite(self.g)) and np.all(np.isfinite(self.H)))
 
 
 class SqpReference:
@@ -182,8 +253,8 @@ class SqpReference:
         cost, _, H = problem.gauss_newton(U, P)
         sigma = ca.MX.sym("sigma")
         lam_g = ca.MX.sym("lam_g", 0)
-        hess = ca.Function("hess_lag", [U, P, sigma, lam_g], [ca.triu(sigma * H)],
-                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        hess = ca.Function("hess_lag", [U, P, sigma, lam_g], [sigma * H],
+                           ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
         nlp = {"x": U, "p": P, "f": problem.cost(U, P)}
         opts = {
             "qpsol": "qrqp",

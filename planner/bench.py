@@ -1,0 +1,197 @@
+"""Planner solve times cold and warm (ours vs CasADi sqpmethod vs scipy least_squares) on random instances.
+
+Instances (random_inputs.py): 10 neighbours x 6 modes, alternately straight and curved
+lanes. Per instance: a cold plan (from the inverse-kinematics start), then the next
+cycle (ego moved along its plan, predictions shifted one step and perturbed) planned warm.
+On exactly those two problems, from exactly the starts our planner used, the benchmark
+times our projected Levenberg-Marquardt, CasADi's sqpmethod (Gauss-Newton Hessian,
+qrqp) and scipy's least_squares (trf, the cost reference), in one run, interleaved.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+#: Targets of issue #3 (2 cores): warm median <= half of sqpmethod's, <= 10 ms, p95 <= 30 ms.
+TARGET_WARM_MEDIAN_S = 0.010
+TARGET_WARM_P95_S = 0.030
+TARGET_SQP_RATIO = 0.5
+#: The relative cost gap to the reference counted as "the same optimum".
+SAME_OPTIMUM_GAP = 1e-3
+#: scipy least_squares settings of the reference (tight; capped so one bad instance cannot stall).
+REFERENCE_TOLERANCE = 1e-12
+REFERENCE_MAX_EVALUATIONS = 400
+DEFAULT_INSTANCES = 50
+DEFAULT_SEED = 0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", metavar="OUT", help="also write the result JSON to this file (atomically)")
+    parser.add_argument("--instances", type=int, default=DEFAULT_INSTANCES,
+                        help=f"random instances, half straight and half curved (default {DEFAULT_INSTANCES}, "
+                             "at least 2)")
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help="random seed of the instances")
+    parser.add_argument("--no-reference", action="store_true",
+                        help="skip scipy least_squares (no cost gaps; much faster)")
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.instances < 2:
+        raise ValueError(f"--instances={args.instances} must be at least 2 (one straight, one curved)")
+    result = run_benchmark(args.instances, args.seed, reference=not args.no_reference)
+    text = json.dumps(result, indent=2)
+    if args.json:
+        write_json_atomic(args.json, text)
+    print(text)
+    return 0
+
+
+def write_json_atomic(path: str, text: str) -> None:
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(directory):
+        raise FileNotFoundError(f"--json {path}: directory {directory} does not exist; create it first")
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as fh:
+        fh.write(text + "\n")
+    os.replace(tmp, path)
+
+
+def run_benchmark(instances: int, seed: int, reference: bool = True) -> dict:
+    import casadi
+    import scipy
+    from scipy.optimize import least_squares
+
+    from .config import PlannerConfig
+    from .planner import Planner, residual_jacobian, residual_vector, total_cost
+    from .random_inputs import next_cycle, random_input
+    from .solver import SqpReference
+
+    config = PlannerConfig()
+    t0 = time.perf_counter()
+    planner = Planner(config)
+    build_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sqp = SqpReference(planner.problem, planner.lower, planner.upper)
+    sqp_build_s = time.perf_counter() - t0
+    rng = np.random.default_rng(seed)
+    rows: dict[str, list] = {f"{who}_{phase}": [] for who in ("plan", "ours", "sqp", "reference")
+                             for phase in ("cold", "warm")}
+    curved_flags = []
+    for n in range(instances):
+        curved = n % 2 == 1
+        curved_flags.append(curved)
+        inp = random_input(rng, curved=curved)
+        planner.reset()
+        cold_inst = planner.build_instance(inp)
+        cold = planner.plan(inp)
+        nxt = next_cycle(inp, cold, rng)
+        warm_inst = planner.build_instance(nxt)
+        warm = planner.plan(nxt)
+        for phase, inst, plan in (("cold", cold_inst, cold), ("warm", warm_inst, warm)):
+            u0 = (inst.warm if plan.start == "warm" else inst.initial).reshape(-1)
+            rows[f"plan_{phase}"].append({"time_s": plan.solve_time_s, "solver_time_s": plan.solver_time_s,
+                                          "iterations": plan.iterations, "success": plan.success,
+                                          "fallback": plan.fallback})
+            ours = planner.solver.solve(u0, inst.params)
+            rows[f"ours_{phase}"].append({"time_s": ours.solve_time_s, "iterations": ours.iterations,
+                                          "cost": ours.cost, "converged": ours.converged})
+            theirs = sqp.solve(u0, inst.params)
+            rows[f"sqp_{phase}"].append({"time_s": theirs.solve_time_s, "iterations": theirs.iterations,
+                                         "cost": total_cost(theirs.controls, inst),
+                                         "converged": theirs.status == "Solve_Succeeded"})
+            if reference:
+                t0 = time.perf_counter()
+                ref = least_squares(residual_vector, u0, jac=residual_jacobian, bounds=(inst.lower, inst.upper),
+                                    args=(inst,), method="trf", xtol=REFERENCE_TOLERANCE,
+                                    ftol=REFERENCE_TOLERANCE, gtol=REFERENCE_TOLERANCE,
+                                    max_nfev=REFERENCE_MAX_EVALUATIONS)
+                rows[f"reference_{phase}"].append({"time_s": time.perf_counter() - t0, "iterations": int(ref.nfev),
+                                                   "cost": total_cost(ref.x, inst),
+                                                   "converged": bool(ref.status > 0)})
+
+    summary: dict = {
+        "benchmark": "planner",
+        "instances": instances,
+        "straight": int(instances - sum(curved_flags)),
+        "curved": int(sum(curved_flags)),
+        "neighbours": config.max_neighbours,
+        "modes": config.num_modes,
+        "steps": config.horizon_steps,
+        "seed": seed,
+        "build_s": round(build_s, 3),
+        "sqpmethod_build_s": round(sqp_build_s, 3),
+        "setups": {
+            "plan": "Planner.plan() whole call (sanitise, inverse kinematics, projection, solve, checks)",
+            "ours": "projected Levenberg-Marquardt on the condensed Gauss-Newton pieces, interpreted CasADi",
+            "sqp": "CasADi sqpmethod, Gauss-Newton hess_lag, qrqp, same start",
+            "reference": "scipy.optimize.least_squares trf, exact Jacobian, same start",
+        },
+        "results": {},
+        "environment": {"python": platform.python_version(), "casadi": casadi.__version__,
+                        "scipy": scipy.__version__, "numpy": np.__version__, "cpus": os.cpu_count(),
+                        "omp_num_threads": os.environ.get("OMP_NUM_THREADS")},
+    }
+    for key, values in rows.items():
+        if values:
+            summary["results"][key] = _stats(values)
+    if reference:
+        for who in ("ours", "sqp"):
+            for phase in ("cold", "warm"):
+                gap = np.array([_gap(a["cost"], b["cost"])
+                                for a, b in zip(rows[f"{who}_{phase}"], rows[f"reference_{phase}"])])
+                summary["results"][f"{who}_{phase}"]["gap_to_reference"] = {
+                    "median": float(np.median(gap)), "p95": float(np.percentile(gap, 95)),
+                    "max": float(np.max(gap)), "min": float(np.min(gap)),
+                    "fraction_within_1e-3": float(np.mean(gap <= SAME_OPTIMUM_GAP)),
+                }
+    res = summary["results"]
+    ours_warm, sqp_warm = res["ours_warm"]["time_ms"], res["sqp_warm"]["time_ms"]
+    plan_warm = res["plan_warm"]["time_ms"]
+    summary["targets"] = {
+        "ours_warm_median_over_sqp_warm_median": round(ours_warm["median"] / sqp_warm["median"], 3),
+        "ours_warm_median_le_half_sqp": ours_warm["median"] <= TARGET_SQP_RATIO * sqp_warm["median"],
+        "ours_warm_median_le_10ms": ours_warm["median"] <= 1e3 * TARGET_WARM_MEDIAN_S,
+        "ours_warm_p95_le_30ms": ours_warm["p95"] <= 1e3 * TARGET_WARM_P95_S,
+        "plan_warm_median_le_10ms": plan_warm["median"] <= 1e3 * TARGET_WARM_MEDIAN_S,
+        "plan_warm_p95_le_30ms": plan_warm["p95"] <= 1e3 * TARGET_WARM_P95_S,
+    }
+    return summary
+
+
+def _gap(cost: float, ref: float) -> float:
+    """Relative excess of cost over the reference's (negative: we found a lower minimum)."""
+    if not (np.isfinite(cost) and np.isfinite(ref)):
+        return float("inf")
+    return float((cost - ref) / max(abs(ref), 1e-12))
+
+
+def _stats(values: list[dict]) -> dict:
+    t = 1e3 * np.array([v["time_s"] for v in values])
+    out = {"time_ms": {"median": round(float(np.median(t)), 3), "p95": round(float(np.percentile(t, 95)), 3),
+                       "max": round(float(np.max(t)), 3)},
+           "iterations": {"median": float(np.median([v["iterations"] for v in values])),
+                          "p95": float(np.percentile([v["iterations"] for v in values], 95))}}
+    if "solver_time_s" in values[0]:
+        st = 1e3 * np.array([v["solver_time_s"] for v in values])
+        out["solver_time_ms"] = {"median": round(float(np.median(st)), 3), "p95": round(float(np.percentile(st, 95)), 3)}
+        out["success_fraction"] = float(np.mean([v["success"] for v in values]))
+        fallbacks: dict[str, int] = {}
+        for v in values:
+            if v["fallback"]:
+                fallbacks[v["fallback"]] = fallbacks.get(v["fallback"], 0) + 1
+        out["fallbacks"] = fallbacks
+    if "converged" in values[0]:
+        out["converged_fraction"] = float(np.mean([v["converged"] for v in values]))
+    return out
+
+
+if __name__ == "__main__":  # pragma: no cover
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    sys.exit(main(parser.parse_args()))

@@ -1,0 +1,296 @@
+"""The planner end to end: optimality against scipy, the cost terms' effects, degenerate inputs, fallbacks."""
+import argparse
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from planner import Planner, PlannerConfig, PlanningInput, SolverSettings
+from planner.config import SAFETY_DIPP_CLOSEST_AHEAD, CostWeights
+from planner.planner import FALLBACK_BRAKE, FALLBACK_INITIAL, FALLBACK_PREVIOUS, residual_jacobian, residual_vector, total_cost
+from planner.random_inputs import Lane, next_cycle, random_input
+from planner.residuals import TERMS
+from planner.solver import CONVERGED_STATUSES, projected_gradient
+
+T, K = 30, 6
+#: Smaller neighbour count than the default 10 keeps the scipy reference fast; same code paths.
+TEST_NEIGHBOURS = 4
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner(PlannerConfig(max_neighbours=TEST_NEIGHBOURS))
+
+
+def _input(state, lane=None, neighbours=(), speed_limit=15.0, **kw):
+    """Neighbours as (s0, lateral, speed) along the lane, K identical modes unless given as arrays."""
+    lane = lane or Lane(None)
+    t = 0.1 * np.arange(1, T + 1)
+    traj = np.zeros((len(neighbours), K, T, 2))
+    for j, (s0, l0, v) in enumerate(neighbours):
+        traj[j] = lane.point(s0 + v * t, l0)[None]
+    m = len(neighbours)
+    fields = dict(ego_state=np.asarray(state, float), ego_size=(5.0, 2.0), reference_line=lane.centre_line(),
+                  speed_limit=speed_limit, neighbour_traj=traj, neighbour_probs=np.full((m, K), 1.0 / K),
+                  neighbour_size=np.tile([5.0, 2.0], (m, 1)))
+    fields.update(kw)
+    return PlanningInput(**fields)
+
+
+def _check_plan(plan, min_speed=-0.05):
+    assert plan.controls.shape == (T, 2) and plan.states.shape == (T, 4)
+    assert np.all(np.isfinite(plan.controls)) and np.all(np.isfinite(plan.states))
+    assert np.isfinite(plan.total_cost) and set(plan.costs) == set(TERMS)
+    assert plan.states[:, 3].min() >= min_speed
+    assert np.all(plan.controls[:, 0] >= -5 - 1e-12) and np.all(np.abs(plan.controls[:, 1]) <= np.pi / 4 + 1e-12)
+    if plan.success:
+        assert plan.fallback is None and plan.status in CONVERGED_STATUSES
+    else:
+        assert plan.fallback is not None and plan.fallback_reason
+
+
+def test_solver_matches_scipy_least_squares_on_the_same_residuals(planner):
+    rng = np.random.default_rng(7)
+    tol = planner.config.solver.gradient_tolerance
+    ok, n = 0, 20
+    for i in range(n):
+        inst = planner.build_instance(random_input(rng, curved=i % 2 == 1, neighbours=TEST_NEIGHBOURS))
+        u0 = inst.initial.reshape(-1)
+        r0 = residual_vector(u0, inst)
+        assert r0.shape == (sum(inst.problem.layout.term_sizes.values()),)
+        assert total_cost(u0, inst) == pytest.approx(0.5 * r0 @ r0)
+        ref = least_squares(residual_vector, u0, jac=residual_jacobian, bounds=(inst.lower, inst.upper),
+                            args=(inst,), method="trf", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
+        ref_cost = total_cost(ref.x, inst)
+        start = np.clip(ref.x + rng.normal(0, 0.02, ref.x.shape), inst.lower, inst.upper)
+        ours = planner.solver.solve(start, inst.params)
+        _, g, _ = planner.solver.evaluate(ours.controls, inst.params)
+        pg = np.max(np.abs(projected_gradient(ours.controls, g, inst.lower, inst.upper)))
+        assert pg == pytest.approx(ours.projected_gradient)
+        same = ours.cost <= ref_cost * (1 + 1e-3)
+        stationary = ours.converged and pg <= tol * (1 + ours.cost)
+        ok += bool(same and stationary)
+    assert ok >= 0.95 * n, f"only {ok}/{n} within 1e-3 of scipy at a stationary point"
+
+
+def test_condensed_gauss_newton_equals_jacobian_products(planner):
+    inst = planner.build_instance(random_input(np.random.default_rng(0), curved=True, neighbours=TEST_NEIGHBOURS))
+    u = inst.initial.reshape(-1) + np.random.default_rng(1).normal(0, 0.05, 2 * T)
+    J, r = residual_jacobian(u, inst), residual_vector(u, inst)
+    cost, g, H = planner.solver.evaluate(u, inst.params)
+    np.testing.assert_allclose(H, J.T @ J, rtol=1e-9, atol=1e-9 * np.abs(H).max())
+    np.testing.assert_allclose(g, J.T @ r, rtol=1e-9, atol=1e-9 * np.abs(g).max())
+    assert cost == pytest.approx(0.5 * r @ r)
+
+
+def test_safety_cost_moves_the_plan_away_from_a_neighbour_predicted_on_it(planner):
+    # A slow car in the ego's lane, 25 m ahead: constant velocity would hit it.
+    inp = _input([0, 0, 0, 12.0], neighbours=[(25.0, 0.0, 3.0)], speed_limit=12.0)
+    free = _input([0, 0, 0, 12.0], speed_limit=12.0)
+    planner.reset()
+    with_nbr = planner.plan(inp, warm_start_key="test_safety")
+    planner.reset()
+    without = planner.plan(free, warm_start_key="test_safety")
+    _check_plan(with_nbr)
+    assert with_nbr.success and without.success
+    nbr = inp.neighbour_traj[0, 0]
+    gap_with = np.linalg.norm(with_nbr.states[:, :2] - nbr, axis=1).min()
+    gap_without = np.linalg.norm(without.states[:, :2] - nbr, axis=1).min()
+    assert gap_without < 2.0 and gap_with > gap_without + 3.0
+    inst = planner.build_instance(inp, warm_start_key="never_used")
+    initial_safety = float(planner.problem.term_costs(inst.initial.reshape(-1), inst.params)[TERMS.index("safety")])
+    assert with_nbr.costs["safety"] < 0.05 * initial_safety
+
+
+@pytest.mark.parametrize("radius", [None, 30.0])
+def test_lane_cost_brings_an_offset_ego_back_to_the_centre(planner, radius):
+    lane = Lane(radius)
+    start = lane.point(np.array(0.0), 1.5)
+    planner.reset()
+    plan = planner.plan(_input([start[0], start[1], 0.0, 10.0], lane=lane, speed_limit=10.0))
+    _check_plan(plan)
+    assert plan.success
+    from planner.reference import lane_reference
+    lateral = lane_reference(lane.centre_line(), plan.states[:, :2]).lateral
+    assert abs(lateral[-1]) < 0.2 and abs(lateral[-1]) < 0.2 * 1.5
+    assert np.all(np.abs(lateral) <= 1.5 + 0.1)
+
+
+def test_zero_probability_mode_has_no_effect(planner):
+    lane = Lane(None)
+    base = _input([0, 0, 0, 10.0], neighbours=[(30.0, 0.5, 4.0), (-15.0, 4.0, 12.0)])
+    traj = base.neighbour_traj.copy()
+    probs = base.neighbour_probs.copy()
+    # Mode 5 of neighbour 0 drives right through the ego's path, with probability 0.
+    traj[0, 5] = lane.point(2.0 + 10.0 * 0.1 * np.arange(1, T + 1), 0.0)
+    probs[0] = [0.2, 0.2, 0.2, 0.2, 0.2, 0.0]
+    with_mode = replace(base, neighbour_traj=traj, neighbour_probs=probs)
+    without = replace(base, neighbour_traj=base.neighbour_traj.copy(), neighbour_probs=probs)
+    planner.reset()
+    a = planner.plan(with_mode, warm_start_key="zero_prob")
+    planner.reset()
+    b = planner.plan(without, warm_start_key="zero_prob")
+    assert a.success and b.success
+    np.testing.assert_allclose(a.controls, b.controls, atol=1e-12)
+    assert a.total_cost == pytest.approx(b.total_cost, rel=1e-12)
+
+
+def test_non_finite_predictions_are_dropped_and_renormalised(planner):
+    inp = _input([0, 0, 0, 10.0], neighbours=[(30.0, 0.0, 5.0), (20.0, 4.0, 10.0), (-20.0, -4.0, 12.0)])
+    traj = inp.neighbour_traj.copy()
+    traj[0, :3, 7] = np.nan  # half the modes of neighbour 0
+    traj[1, :, 3] = np.inf  # every mode of neighbour 1
+    probs = inp.neighbour_probs.copy()
+    probs[2, 0] = np.nan
+    bad = replace(inp, neighbour_traj=traj, neighbour_probs=probs)
+    planner.reset()
+    plan = planner.plan(bad)
+    _check_plan(plan)
+    assert plan.success
+    assert any("dropped" in n for n in plan.notes) and any("no valid mode" in n for n in plan.notes)
+    # Same plan as with neighbour 1 removed and the NaN modes of neighbour 0 replaced by its valid ones.
+    clean_traj = np.delete(inp.neighbour_traj, 1, axis=0)
+    clean = replace(inp, neighbour_traj=clean_traj, neighbour_probs=np.delete(probs, 1, axis=0),
+                    neighbour_size=np.delete(inp.neighbour_size, 1, axis=0))
+    clean.neighbour_probs[0, :3] = 0.0
+    clean.neighbour_probs[1, 0] = 0.0
+    planner.reset()
+    ref = planner.plan(clean)
+    np.testing.assert_allclose(plan.controls, ref.controls, atol=1e-9)
+
+
+def test_neighbour_exactly_on_the_plan_gives_a_finite_plan(planner):
+    # The neighbour's prediction is the ego's own constant-velocity path (distance 0 at every step).
+    state = np.array([0.0, 0.0, 0.0, 10.0])
+    t = 0.1 * np.arange(1, T + 1)
+    on_plan = np.stack([10.0 * t, 0 * t], axis=1)
+    inp = _input(state, neighbour_traj=np.tile(on_plan, (1, K, 1, 1)), neighbour_probs=np.full((1, K), 1 / K),
+                 neighbour_size=np.array([[5.0, 2.0]]))
+    planner.reset()
+    plan = planner.plan(inp)
+    _check_plan(plan)
+    assert plan.status in CONVERGED_STATUSES or plan.fallback is not None
+
+
+def test_zero_speed_behind_a_close_lead_car_does_not_reverse(planner):
+    # Standing, a stopped car 6 m ahead (inside the safety margin), speed limit 0: the optimum
+    # of a soft v >= 0 would reverse (notes/planner.md).
+    inp = _input([0, 0, 0, 0.0], neighbours=[(6.0, 0.0, 0.0)], speed_limit=0.0)
+    planner.reset()
+    plan = planner.plan(inp)
+    _check_plan(plan)
+    assert plan.success
+    assert plan.states[:, 3].min() >= -0.05 and np.abs(plan.states[-1, :2]).max() < 0.5
+
+
+def test_no_neighbours(planner):
+    inp = _input([0, 0.5, 0, 8.0], neighbour_traj=np.zeros((0, K, T, 2)), neighbour_probs=np.zeros((0, K)),
+                 neighbour_size=np.zeros((0, 2)))
+    planner.reset()
+    plan = planner.plan(inp)
+    _check_plan(plan)
+    assert plan.success and plan.costs["safety"] == 0.0
+
+
+def test_warm_start_per_key_and_reset(planner):
+    rng = np.random.default_rng(5)
+    inp = random_input(rng, curved=False, neighbours=TEST_NEIGHBOURS)
+    planner.reset()
+    first = planner.plan(inp, warm_start_key="ego_lane")
+    assert first.start == "initial"
+    nxt = next_cycle(inp, first, rng)
+    assert planner.warm_start("ego_lane") is not None and planner.warm_start("left") is None
+    other = planner.plan(nxt, warm_start_key="left")
+    assert other.start == "initial"
+    warm = planner.plan(nxt, warm_start_key="ego_lane")
+    assert warm.success and warm.iterations <= first.iterations + 5
+    np.testing.assert_allclose(planner.warm_start("ego_lane")[:-1], warm.controls[1:])
+    planner.reset("ego_lane")
+    assert planner.warm_start("ego_lane") is None and planner.warm_start("left") is not None
+    planner.reset()
+    assert planner.warm_start("left") is None
+
+
+def test_failed_solve_falls_back_and_is_not_a_success():
+    weak = Planner(PlannerConfig(max_neighbours=2, solver=SolverSettings(max_iterations=1)))
+    inp = _input([0, 0.0, 0, 12.0], neighbours=[(25.0, 0.0, 3.0)], speed_limit=12.0)
+    plan = weak.plan(inp)
+    _check_plan(plan)
+    assert not plan.success and plan.fallback == FALLBACK_INITIAL and "converge" in plan.fallback_reason
+    nxt = replace(inp, ego_state=plan.states[0])
+    plan2 = weak.plan(nxt)
+    assert not plan2.success and plan2.fallback == FALLBACK_PREVIOUS
+    np.testing.assert_allclose(plan2.controls[:-1], plan.controls[1:])
+    # Neither previous nor initial usable: brake in lane.
+    state = np.array([0.0, 0.0, 0.0, 10.0])
+    bad = np.full((T, 2), np.nan)
+    controls, name, reason = weak._fallback(state, bad, bad, Lane(None).centre_line(), None)
+    assert name == FALLBACK_BRAKE and reason
+    assert np.all(np.isfinite(controls)) and controls[0, 0] == -5.0
+
+
+def test_dipp_selection_keeps_only_the_closest_neighbour_ahead_on_its_top_mode():
+    dipp = Planner(PlannerConfig(max_neighbours=3, safety_selection=SAFETY_DIPP_CLOSEST_AHEAD))
+    inp = _input([0, 0, 0, 10.0], neighbours=[(-12.0, 0.0, 10.0), (40.0, 0.0, 5.0), (20.0, 0.3, 5.0), (10.0, 4.0, 9.0)])
+    inp.neighbour_probs[2] = [0.1, 0.5, 0.1, 0.1, 0.1, 0.1]
+    inst = dipp.build_instance(inp)
+    assert len(inst.slots) == 1
+    j, w = inst.slots[0]
+    assert j == 2 and w.tolist() == [0, 1, 0, 0, 0, 0]
+    _check_plan(dipp.plan(inp))
+
+
+def test_more_neighbours_than_slots_keeps_the_closest(planner):
+    far = [(60.0 + 10 * i, 4.0, 10.0) for i in range(TEST_NEIGHBOURS)]
+    inp = _input([0, 0, 0, 10.0], neighbours=far + [(15.0, 0.0, 5.0)])
+    inst = planner.build_instance(inp, warm_start_key="never_used")
+    kept = [j for j, _ in inst.slots]
+    assert len(kept) == TEST_NEIGHBOURS and TEST_NEIGHBOURS in kept
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"ego_state": np.array([0.0, 0.0, np.nan, 1.0])}, "ego_state"),
+    ({"ego_state": np.zeros(3)}, "ego_state"),
+    ({"ego_size": (5.0, -2.0)}, "ego_size"),
+    ({"reference_line": np.zeros((1, 2))}, "reference_line"),
+    ({"reference_line": np.full((5, 2), np.nan)}, "reference_line"),
+    ({"neighbour_traj": np.zeros((1, K, 10, 2))}, "neighbour_traj"),
+    ({"neighbour_probs": np.zeros((2, K))}, "neighbour_probs"),
+    ({"neighbour_size": np.zeros((1, 3))}, "neighbour_size"),
+    ({"initial_traj": np.zeros((5, 2))}, "initial_traj"),
+    ({"previous_control": np.array([np.inf, 0.0])}, "previous_control"),
+])
+def test_bad_inputs_are_rejected_with_the_field_named(planner, change, field):
+    inp = replace(_input([0, 0, 0, 10.0], neighbours=[(20.0, 0.0, 5.0)]), **change)
+    with pytest.raises(ValueError, match=field):
+        planner.plan(inp, warm_start_key="bad_input")
+
+
+def test_default_planner_on_ten_neighbours_and_curves():
+    default = Planner()
+    rng = np.random.default_rng(11)
+    for curved in (False, True):
+        inp = random_input(rng, curved=curved)
+        plan = default.plan(inp)
+        _check_plan(plan)
+        assert plan.success
+        plan2 = default.plan(next_cycle(inp, plan, rng))
+        _check_plan(plan2)
+        assert plan2.success and plan2.start == "warm"
+
+
+def test_bench_command_writes_json(tmp_path):
+    from planner import bench
+
+    out = tmp_path / "bench.json"
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    assert bench.main(parser.parse_args(["--instances", "2", "--no-reference", "--json", str(out)])) == 0
+    result = json.loads(out.read_text())
+    assert result["instances"] == 2 and result["straight"] == 1 and result["curved"] == 1
+    for key in ("plan_cold", "plan_warm", "ours_cold", "ours_warm", "sqp_cold", "sqp_warm"):
+        assert result["results"][key]["time_ms"]["median"] > 0
+    with pytest.raises(ValueError, match="instances"):
+        bench.main(parser.parse_args(["--instances", "1"]))
