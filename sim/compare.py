@@ -88,12 +88,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", choices=BACKENDS, default="local")
     parser.add_argument("--gif", action="store_true", help="GIFs of chosen episodes in the report")
     parser.add_argument("--max-steps", type=int, default=None, help="cut every episode after this many steps (smoke tests)")
+    parser.add_argument("--planner-config", default=None,
+                        help="JSON file of planner overrides (PlannerConfig fields; nested weights/margins/solver)")
 
 
 def main(args: argparse.Namespace) -> int:
     from sim.policies import parse_policies
     from sim.report import read_episodes
-    from sim.runner import check_policies, finish_run, make_tasks, run_grid
+    from sim.runner import check_policies, finish_run, make_tasks, read_planner_overrides, run_grid
 
     scenarios = [s.name for s in parse_scenarios(args.scenarios)]
     policies = parse_policies(args.policies)
@@ -102,7 +104,8 @@ def main(args: argparse.Namespace) -> int:
     if BASELINE not in names:
         print(f"note: {BASELINE} is not in --policies; no paired differences will be computed")
     out_dir = Path(args.out)
-    tasks = make_tasks(scenarios, names, args.episodes, args.seed, args.max_steps)
+    tasks = make_tasks(scenarios, names, args.episodes, args.seed, args.max_steps,
+                       read_planner_overrides(args.planner_config))
     ran, skipped = run_grid(tasks, out_dir, workers=args.workers, backend=args.backend)
     print(f"{ran} episodes run, {skipped} already done in {out_dir}")
     wanted = {t.key for t in tasks}

@@ -75,9 +75,11 @@ class PolicyRuntime:
         predictor = build_predictor(spec)
         planner = None
         if spec.uses_planner:
-            from planner import Planner, PlannerConfig
+            from planner import Planner
 
-            planner_config = planner_config or PlannerConfig()
+            from sim.policies import planner_config as closed_loop_config
+
+            planner_config = planner_config or closed_loop_config()
             planner = Planner(planner_config)
         return cls(spec=spec, predictor=predictor, planner=planner, planner_config=planner_config)
 

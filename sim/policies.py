@@ -53,6 +53,38 @@ DEFAULT_POLICIES: tuple[str, ...] = ("pioformer-planner", "idm")
 FALLBACK_POLICIES: tuple[str, ...] = ("cv-planner", "idm")
 
 
+#: Closed-loop changes to the planner's defaults (planner/config.py), tuned on seeds 1000+
+#: (never on the reported seeds 0-19): nested dicts address CostWeights / SafetyMargins /
+#: SolverSettings fields. See README "Closed-loop tuning".
+CLOSED_LOOP_PLANNER_OVERRIDES: dict[str, Any] = {}
+
+
+def planner_config(overrides: Mapping[str, Any] | None = None):
+    """The planner configuration of the closed loop: defaults, CLOSED_LOOP_PLANNER_OVERRIDES, then `overrides`.
+
+    Unknown fields raise ValueError naming the field and the valid ones.
+    """
+    from dataclasses import fields, is_dataclass, replace
+
+    from planner import PlannerConfig
+
+    def apply(obj: Any, changes: Mapping[str, Any], where: str) -> Any:
+        names = {f.name for f in fields(obj)}
+        updates = {}
+        for key, value in changes.items():
+            if key not in names:
+                raise ValueError(f"planner override {where}{key} is not a field; valid: {', '.join(sorted(names))}")
+            current = getattr(obj, key)
+            if is_dataclass(current) and isinstance(value, Mapping):
+                updates[key] = apply(current, value, f"{where}{key}.")
+            else:
+                updates[key] = tuple(value) if isinstance(current, tuple) else value
+        return replace(obj, **updates)
+
+    config = apply(PlannerConfig(), CLOSED_LOOP_PLANNER_OVERRIDES, "")
+    return apply(config, overrides or {}, "")
+
+
 def get_policy(name: str) -> PolicySpec:
     try:
         return POLICIES[name]

@@ -42,6 +42,8 @@ class EpisodeTask:
     policy: str
     seed: int
     max_steps: int | None = None
+    #: JSON of planner overrides (sim.policies.planner_config), "" for the closed-loop defaults.
+    planner_overrides: str = ""
 
     @property
     def key(self) -> str:
@@ -92,12 +94,14 @@ def _fix_threads() -> None:
 
 
 @functools.lru_cache(maxsize=None)
-def _runtime(policy: str):
+def _runtime(policy: str, planner_overrides: str = ""):
     """This process's predictor + planner of a policy, built once (the planner build takes seconds)."""
     from sim.episode import PolicyRuntime
-    from sim.policies import get_policy
+    from sim.policies import get_policy, planner_config
 
-    return PolicyRuntime.build(get_policy(policy))
+    spec = get_policy(policy)
+    config = planner_config(json.loads(planner_overrides)) if planner_overrides and spec.uses_planner else None
+    return PolicyRuntime.build(spec, config)
 
 
 def run_task(task: EpisodeTask, out_dir: str, provenance: dict[str, Any]) -> dict[str, Any]:
@@ -111,7 +115,7 @@ def run_task(task: EpisodeTask, out_dir: str, provenance: dict[str, Any]) -> dic
                             "seed": task.seed, "level": scenario.level.label}
     t0 = time.perf_counter()
     try:
-        runtime = _runtime(task.policy)
+        runtime = _runtime(task.policy, task.planner_overrides)
         log = run_episode(scenario, runtime, task.seed, EpisodeConfig(max_steps=task.max_steps))
         log.save(Path(out_dir) / task.log_rel)
         line["log"] = task.log_rel
@@ -268,10 +272,30 @@ def run_grid(tasks: list[EpisodeTask], out_dir: Path, workers: int = 1, backend:
 
 
 def make_tasks(scenarios: Iterable[str], policies: Iterable[str], episodes: int, seed: int,
-               max_steps: int | None = None) -> list[EpisodeTask]:
+               max_steps: int | None = None, planner_overrides: str = "") -> list[EpisodeTask]:
     if episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
-    return [EpisodeTask(s, p, seed + i, max_steps) for s in scenarios for p in policies for i in range(episodes)]
+    return [EpisodeTask(s, p, seed + i, max_steps, planner_overrides)
+            for s in scenarios for p in policies for i in range(episodes)]
+
+
+def read_planner_overrides(path: str | None) -> str:
+    """The canonical JSON of a --planner-config file (checked by building the config), "" if none."""
+    if not path:
+        return ""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"--planner-config {path} does not exist; give a JSON file of PlannerConfig fields")
+    try:
+        overrides = json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--planner-config {path} is not valid JSON ({exc})") from None
+    if not isinstance(overrides, dict):
+        raise ValueError(f"--planner-config {path} must hold a JSON object of PlannerConfig fields")
+    from sim.policies import planner_config
+
+    planner_config(overrides)  # bad fields fail here, in the main process
+    return json.dumps(overrides, sort_keys=True)
 
 
 def check_policies(policies: list) -> None:
@@ -299,6 +323,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or a Ray cluster")
     parser.add_argument("--gif", action="store_true", help="render GIFs of chosen episodes into the report")
     parser.add_argument("--max-steps", type=int, default=None, help="cut every episode after this many steps (smoke tests)")
+    parser.add_argument("--planner-config", default=None,
+                        help="JSON file of planner overrides (PlannerConfig fields; nested weights/margins/solver)")
     parser.add_argument("--no-report", action="store_true", help="skip the report")
 
 
@@ -332,7 +358,8 @@ def finish_run(out_dir: Path, gifs: bool, report: bool = True) -> None:
 def main(args: argparse.Namespace) -> int:
     scenarios = [s.name for s in parse_scenarios(args.scenario)]
     policies = resolve_policies(args.policy)
-    tasks = make_tasks(scenarios, [p.name for p in policies], args.episodes, args.seed, args.max_steps)
+    tasks = make_tasks(scenarios, [p.name for p in policies], args.episodes, args.seed, args.max_steps,
+                       read_planner_overrides(args.planner_config))
     out_dir = Path(args.out)
     ran, skipped = run_grid(tasks, out_dir, workers=args.workers, backend=args.backend)
     print(f"{ran} episodes run, {skipped} already done in {out_dir}")
