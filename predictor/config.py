@@ -11,6 +11,7 @@ from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, NUM_MODES
 VARIANTS = ("pioformer", "ctn", "no-tpn", "no-prn", "gnn")
 #: Hyperedge search methods for eq. 10; "auto" = exhaustive up to `exhaustive_max_agents`, greedy above.
 HYPEREDGE_SEARCHES = ("auto", "exhaustive", "greedy", "topk")
+TRAJECTORY_PARAMS = ("position", "displacement", "velocity-residual")
 
 
 @dataclass(frozen=True)
@@ -28,10 +29,12 @@ class ModelConfig:
     future_steps: int = FUTURE_STEPS
     num_modes: int = NUM_MODES
     min_scale: float = 1e-3  #: Laplace scale = ELU + 1 + min_scale (HiVT)
-    #: "position": the decoders output positions directly (HiVT); "displacement": they output
-    #: per-step displacements whose cumulative sum gives the positions (a recorded deviation
-    #: that lets a short training budget reach the 30-90 m of a 3 s horizon).
-    trajectory_param: str = "displacement"
+    #: How the decoders' location MLP output becomes positions (TRAJECTORY_PARAMS):
+    #: "position": positions directly (HiVT); "displacement": per-step displacements, summed;
+    #: "velocity-residual": per-step displacements added to the agent's last observed
+    #: displacement, summed (the MLP learns the departure from constant velocity). Both
+    #: non-HiVT options are recorded deviations for a training budget of a few thousand steps.
+    trajectory_param: str = "velocity-residual"
     # TPN, Hyper-Interactor (eq. 9-15)
     hyperedge_size: int = 4  #: S, agents per hyperedge
     hyperedge_search: str = "auto"
@@ -61,8 +64,8 @@ class ModelConfig:
             raise ValueError(
                 f"hyperedge_search {self.hyperedge_search!r} unknown; choose from {', '.join(HYPEREDGE_SEARCHES)}"
             )
-        if self.trajectory_param not in ("position", "displacement"):
-            raise ValueError(f"trajectory_param must be 'position' or 'displacement', got {self.trajectory_param!r}")
+        if self.trajectory_param not in TRAJECTORY_PARAMS:
+            raise ValueError(f"trajectory_param must be one of {', '.join(TRAJECTORY_PARAMS)}, got {self.trajectory_param!r}")
         if self.embed_dim % self.num_heads:
             raise ValueError(f"embed_dim {self.embed_dim} must be divisible by num_heads {self.num_heads}")
         if self.hyperedge_size < 2:
@@ -107,4 +110,5 @@ class TrainConfig:
     num_workers: int = 0
     checkpoint_every_steps: int = 0  #: 0 = only at epoch ends
     max_steps: int = 0  #: 0 = no cap; otherwise stop each stage after this many steps
+    epoch_samples: int = 0  #: 0 = an epoch is the whole training set; else M samples per epoch
     loss: LossConfig = field(default_factory=LossConfig)

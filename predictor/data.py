@@ -39,6 +39,7 @@ class SceneBatch:
     disp: torch.Tensor  #: [N, H, 2] p_t - p_{t-1}, 0 where either step invalid, disp[:, 0] = 0
     bos: torch.Tensor  #: [N, H] bool, first valid step of each agent
     theta: torch.Tensor  #: [N] local-frame heading theta_i
+    last_step: torch.Tensor  #: [N, 2] (p_last - p_prev) / steps between them, last two valid history steps, scene frame
     rot: torch.Tensor  #: [N, 2, 2] R_i (`v @ rot` = R_i^T v)
     predictable: torch.Tensor  #: [N] bool: valid at the last history step and >= 2 valid history steps
     y: torch.Tensor | None  #: [N, F, 2] future minus last observed position, local frame (None: no future)
@@ -116,11 +117,18 @@ def scene_tensors(sample: Mapping[str, Any], local_radius: float, validate: bool
     bos = hist_valid.clone()
     bos[:, 1:] = hist_valid[:, 1:] & ~hist_valid[:, :-1]
     theta = agent_headings(hist_pos, hist_valid, heading[:, :h])
+    steps = torch.arange(h).expand(n, h)
+    last = torch.where(hist_valid, steps, -1).amax(1)
+    prev = torch.where(hist_valid & (steps < last.unsqueeze(1)), steps, -1).amax(1)
+    rows = torch.arange(n)
+    gap = (last - prev).clamp_min(1).unsqueeze(1).to(hist_pos.dtype)
+    last_step = (hist_pos[rows, last.clamp_min(0)] - hist_pos[rows, prev.clamp_min(0)]) / gap
+    last_step = torch.where((prev >= 0).unsqueeze(1), last_step, torch.zeros_like(last_step))
     rot = rotation_matrices(theta)
     predictable = hist_valid[:, h - 1] & (hist_valid.sum(1) >= 2)
 
     out: dict[str, torch.Tensor] = dict(
-        positions=pos, valid=valid, disp=disp, bos=bos, theta=theta, rot=rot, predictable=predictable,
+        positions=pos, valid=valid, disp=disp, bos=bos, theta=theta, last_step=last_step, rot=rot, predictable=predictable,
         origin=torch.from_numpy(origin), focal=torch.tensor(focal), level=torch.tensor(int(sample.get("level", -1))),
     )
     if total > h:
@@ -190,6 +198,7 @@ def collate(scenes: Sequence[Mapping[str, torch.Tensor]]) -> SceneBatch:
     cat = lambda key: torch.cat([s[key] for s in scenes])  # noqa: E731
     return SceneBatch(
         positions=cat("positions"), valid=cat("valid"), disp=cat("disp"), bos=cat("bos"), theta=cat("theta"),
+        last_step=cat("last_step"),
         rot=cat("rot"), predictable=cat("predictable"),
         y=cat("y") if has_future else None, y_valid=cat("y_valid") if has_future else None,
         scene=torch.cat(parts["scene"]), focal=torch.cat(parts["focal"]),

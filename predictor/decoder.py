@@ -25,7 +25,7 @@ class LaplaceMixtureDecoder(nn.Module):
         super().__init__()
         d = cfg.embed_dim
         self.future_steps, self.min_scale = cfg.future_steps, cfg.min_scale
-        self.cumulative = cfg.trajectory_param == "displacement"
+        self.param = cfg.trajectory_param
         self.aggr_embed = nn.Sequential(nn.Linear(2 * d, d), nn.LayerNorm(d), nn.ReLU(inplace=True))
         self.loc = nn.Sequential(nn.Linear(d, d), nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, 2 * cfg.future_steps))
         self.scale = nn.Sequential(nn.Linear(d, d), nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, 2 * cfg.future_steps))
@@ -34,14 +34,19 @@ class LaplaceMixtureDecoder(nn.Module):
             nn.Linear(d, d), nn.LayerNorm(d), nn.ReLU(inplace=True), nn.Linear(d, 1),
         )
 
-    def forward(self, local: torch.Tensor, modes: torch.Tensor) -> ModeOutput:
-        """local [N, D], modes [K, N, D]."""
+    def forward(self, local: torch.Tensor, modes: torch.Tensor, last_step: torch.Tensor | None = None) -> ModeOutput:
+        """local [N, D], modes [K, N, D], last_step [N, 2]: last observed displacement per step,
+        local frame (used by trajectory_param "velocity-residual")."""
         k, n, _ = modes.shape
         local_k = local.unsqueeze(0).expand(k, -1, -1)
         logits = self.pi(torch.cat((local_k, modes), -1)).squeeze(-1).t()
         out = self.aggr_embed(torch.cat((modes, local_k), -1))
         loc = self.loc(out).view(k, n, self.future_steps, 2)
-        if self.cumulative:  # per-step displacements -> positions (config.trajectory_param)
+        if self.param == "velocity-residual":  # config.trajectory_param
+            if last_step is None:
+                raise ValueError("trajectory_param 'velocity-residual' needs the last observed displacement")
+            loc = (loc + last_step[None, :, None, :]).cumsum(2)
+        elif self.param == "displacement":
             loc = loc.cumsum(2)
         scale = F.elu(self.scale(out), alpha=1.0).view(k, n, self.future_steps, 2) + 1.0 + self.min_scale
         return ModeOutput(loc=loc, scale=scale, logits=logits)

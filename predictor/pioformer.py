@@ -10,6 +10,7 @@ from torch import nn
 from predictor.config import ModelConfig
 from predictor.data import SceneBatch
 from predictor.decoder import LaplaceMixtureDecoder, ModeOutput
+from predictor.geometry import rotate
 from predictor.global_interactor import GlobalInteractor
 from predictor.hyper_interactor import HyperInteractor
 from predictor.local_encoder import LocalEncoder
@@ -83,12 +84,13 @@ class Pioformer(nn.Module):
         local = self.local_encoder(batch)  # psi_local [N, D]
         global_feat, global_modes, gi_edges = self.global_interactor(local, batch)  # [N, D], [K, N, D]
         uses_aux_as_proposal = stage >= 3 and not self.cfg.use_tpn
-        aux = self.aux_decoder(local, global_modes) if (need_aux or stage == 1 or uses_aux_as_proposal) else None
+        last_step = rotate(batch.last_step, batch.rot)  # [N, 2] local frame
+        aux = self.aux_decoder(local, global_modes, last_step) if (need_aux or stage == 1 or uses_aux_as_proposal) else None
         main, hyper_modes = None, global_modes
         if stage >= 2 and self.cfg.use_tpn:
             psi_hyper = self.hyper_interactor(local, global_feat, batch)  # eq. 15
             hyper_modes = global_modes + self.hyper_proj(psi_hyper).unsqueeze(0)
-            main = self.main_decoder(local, hyper_modes)  # eq. 16
+            main = self.main_decoder(local, hyper_modes, last_step)  # eq. 16
         refined_loc = refined_logits = None
         if stage >= 3 and self.cfg.use_prn:
             proposal = main if main is not None else aux

@@ -97,11 +97,19 @@ class Distributed:
             dist.barrier()
 
 
-def epoch_order(n: int, seed: int, stage: int | str, epoch: int) -> list[int]:
-    """The sample order of one epoch: a function of (seed, stage, epoch) only."""
+def epoch_order(n: int, seed: int, stage: int | str, epoch: int, epoch_samples: int = 0) -> list[int]:
+    """The sample order of one epoch: a function of (seed, stage, epoch) only.
+
+    With `epoch_samples` M (0 < M < n) an epoch is the next M samples of a seeded
+    permutation of the whole training set, so consecutive short epochs still cover all the
+    data before any sample repeats.
+    """
     stage_code = 0 if stage == END_TO_END else int(stage)
-    g = torch.Generator().manual_seed((int(seed) * 1_000_003 + stage_code * 10_007 + int(epoch)) % (2 ** 63))
-    return torch.randperm(n, generator=g).tolist()
+    per_epoch = epoch_samples if 0 < epoch_samples < n else n
+    chunks = max(1, n // per_epoch)
+    cycle, chunk = divmod(int(epoch), chunks)
+    g = torch.Generator().manual_seed((int(seed) * 1_000_003 + stage_code * 10_007 + cycle) % (2 ** 63))
+    return torch.randperm(n, generator=g)[chunk * per_epoch:(chunk + 1) * per_epoch].tolist()
 
 
 def validate(model: Pioformer, samples: Sequence[dict], stage: int, device: torch.device, batch_size: int) -> dict[str, Any]:
@@ -157,7 +165,8 @@ def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig
     parts = model.stage_parts(forward_stage)
     optimizer = torch.optim.AdamW(param_groups(model, parts, tcfg.weight_decay), lr=tcfg.lr)
     world = dist.world
-    steps_per_epoch = max(1, math.ceil(len(train_samples) / (tcfg.batch_size * world)))
+    per_epoch = tcfg.epoch_samples if 0 < tcfg.epoch_samples < len(train_samples) else len(train_samples)
+    steps_per_epoch = max(1, math.ceil(per_epoch / (tcfg.batch_size * world)))
     total_steps = tcfg.epochs * steps_per_epoch
     if tcfg.max_steps:
         total_steps = min(total_steps, tcfg.max_steps)
@@ -187,7 +196,7 @@ def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig
 
     stop = False
     for epoch in range(start_epoch, tcfg.epochs):
-        order = epoch_order(len(dataset), tcfg.seed, stage, epoch)[dist.rank::world]
+        order = epoch_order(len(dataset), tcfg.seed, stage, epoch, tcfg.epoch_samples)[dist.rank::world]
         batches = [order[i:i + tcfg.batch_size] for i in range(0, len(order), tcfg.batch_size)]
         first = skip_steps if epoch == start_epoch else 0
         bar = None
@@ -275,6 +284,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint-every", type=int, default=0, help="also save the resume state every M steps")
     parser.add_argument("--val-samples", type=int, default=0, help="validate on the first M val samples (default all)")
     parser.add_argument("--train-samples", type=int, default=0, help="train on the first M train samples (default all)")
+    parser.add_argument("--epoch-samples", type=int, default=0,
+                        help="samples per epoch (default 0: the whole training set); consecutive epochs walk through it")
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--no-progress", action="store_true")
@@ -288,6 +299,7 @@ def main(args: argparse.Namespace) -> int:
     cfg = ModelConfig(variant=args.variant, embed_dim=args.dim)
     tcfg = TrainConfig(lr=args.lr, weight_decay=args.weight_decay, batch_size=args.batch_size, epochs=args.epochs,
                        seed=args.seed, checkpoint_every_steps=args.checkpoint_every, max_steps=args.max_steps,
+                       epoch_samples=args.epoch_samples,
                        loss=LossConfig())
     run = Path(args.out)
     run_file = run / "run.json"
