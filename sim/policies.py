@@ -56,7 +56,14 @@ FALLBACK_POLICIES: tuple[str, ...] = ("cv-planner", "idm")
 #: Closed-loop changes to the planner's defaults (planner/config.py), tuned on seeds 1000+
 #: (never on the reported seeds 0-19): nested dicts address CostWeights / SafetyMargins /
 #: SolverSettings fields. See README "Closed-loop tuning".
-CLOSED_LOOP_PLANNER_OVERRIDES: dict[str, Any] = {}
+#: Measured on seeds 1000-1002 of every default scenario with cv-planner (README "Closed-loop
+#: tuning"): the planner's defaults accelerate at the +5 m/s^2 bound towards the lane speed
+#: limit at takeover and swerve out of the lane around predicted cut-ins (0 of 20 episodes
+#: comfortable, 9 off-road); these pass comfort in 14 of 15 and leave the road in 2 of 15.
+CLOSED_LOOP_PLANNER_OVERRIDES: dict[str, Any] = {
+    "acceleration_range": (-5.0, 2.0),  # nuPlan's comfort bound is 2.40 m/s^2; braking keeps -5
+    "weights": {"lane_lateral": 2.0, "lateral_acceleration": 1.0, "jerk": 0.5},
+}
 
 
 def planner_config(overrides: Mapping[str, Any] | None = None):
