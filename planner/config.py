@@ -73,12 +73,16 @@ class SolverSettings:
     """Projected Levenberg-Marquardt on the condensed Gauss-Newton model (solver.py)."""
 
     max_iterations: int = 60
-    #: Stop when the infinity norm of the projected gradient is below this times (1 + cost).
-    gradient_tolerance: float = 1e-5
+    #: Converged when no single control offers more than this relative cost decrease:
+    #: max_i pg_i^2 / (2 H_ii (1 + cost)) (solver.stationarity; pg the projected gradient).
+    stationarity_tolerance: float = 1e-8
     #: Stop when a step reduces the cost by less than this fraction.
     relative_cost_tolerance: float = 1e-12
     initial_damping: float = 1e-3  #: mu_0, relative to max(diag(H))
     max_damping: float = 1e12  #: give up above this (no descent step found)
+    #: Model the hinge rows (v >= 0, safety) piecewise in each step (solver.py); False: plain
+    #: Gauss-Newton, which sees a hinge only where it is already active.
+    hinge_model: bool = True
 
 
 @dataclass(frozen=True)
@@ -151,7 +155,7 @@ class PlannerConfig:
         s = self.solver
         if not (isinstance(s.max_iterations, int) and s.max_iterations >= 1):
             raise ValueError(f"PlannerConfig.solver.max_iterations={s.max_iterations!r} must be an int >= 1")
-        for name in ("gradient_tolerance", "relative_cost_tolerance", "initial_damping", "max_damping"):
+        for name in ("stationarity_tolerance", "relative_cost_tolerance", "initial_damping", "max_damping"):
             value = getattr(s, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"PlannerConfig.solver.{name}={value} must be > 0")

@@ -54,14 +54,16 @@ class Plan:
     costs: dict[str, float]  #: 1/2 ||xi_i C_i||^2 per term (residuals.TERMS)
     total_cost: float
     status: str  #: solver status (solver.py), or why no solve ran
-    success: bool  #: the solver converged and its plan was accepted
+    success: bool  #: the solver converged and its plan was accepted (fallback None)
     iterations: int
     solve_time_s: float  #: whole plan() call
     solver_time_s: float = 0.0  #: inside the solver (both solves when re-projected)
     fallback: str | None = None  #: "previous_shifted" | "initial_clipped" | "brake_in_lane"
+    #: Why a fallback was used, or why an accepted plan is not a success (not converged).
     fallback_reason: str | None = None
     start: str = "initial"  #: which start the solver used: "initial" (inverse kinematics) or "warm"
-    projected_gradient: float = float("nan")
+    projected_gradient: float = float("nan")  #: infinity norm of the projected gradient
+    stationarity: float = float("nan")  #: solver.stationarity at the solution (converged: below tolerance)
     notes: tuple[str, ...] = ()  #: input sanitation: dropped modes, masked neighbours
     reference: LaneReference | None = field(default=None, repr=False)
 
@@ -230,6 +232,9 @@ class Planner:
         if accepted:
             controls = result.controls.reshape(T, CONTROL_DIM)
             fallback = None
+            if result.status not in CONVERGED_STATUSES:
+                reason = (f"solver did not converge (status {result.status}, {result.iterations} iterations); "
+                          "its improved plan is used")
         else:
             controls, fallback, fb_reason = self._fallback(state0, warm, initial, line, ref)
             reason = f"{reason}; {fb_reason}" if fb_reason else reason
@@ -239,19 +244,18 @@ class Planner:
         self._warm[warm_start_key] = controls.copy()
         return Plan(
             controls=controls, states=states, costs=costs, total_cost=float(np.sum(term_values)),
-            status=result.status, success=accepted, iterations=iterations,
+            status=result.status, success=accepted and result.status in CONVERGED_STATUSES,
+            iterations=iterations,
             solve_time_s=time.perf_counter() - t_start, solver_time_s=solver_time, fallback=fallback,
-            fallback_reason=None if accepted else reason, start=start_name,
-            projected_gradient=result.projected_gradient, notes=tuple(notes), reference=ref)
+            fallback_reason=reason or None, start=start_name,
+            projected_gradient=result.projected_gradient, stationarity=result.stationarity, notes=tuple(notes), reference=ref)
 
     # ------------------------------------------------------------------ pieces
     def _accept(self, result: SolveResult, start_cost: float, state0: np.ndarray) -> tuple[bool, str]:
+        """Accept a solution if finite, no worse than its start and not reversing (converged or not)."""
         cfg = self.config
         if not np.all(np.isfinite(result.controls)) or not np.isfinite(result.cost):
             return False, f"solver returned a non-finite solution (status {result.status})"
-        if result.status not in CONVERGED_STATUSES:
-            # Not converged but improved: still a usable plan only if it descended; we stay strict.
-            return False, f"solver did not converge (status {result.status}, {result.iterations} iterations)"
         if np.isfinite(start_cost) and result.cost > start_cost * (1 + COST_ACCEPT_SLACK) + COST_ACCEPT_SLACK:
             return False, f"solution cost {result.cost:.6g} is worse than its start's {start_cost:.6g}"
         states = rollout(state0, result.controls.reshape(-1, CONTROL_DIM), cfg.step_s, cfg.wheelbase)

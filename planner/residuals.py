@@ -217,7 +217,7 @@ class ProblemFunctions:
     cost: ca.Function  #: (U, P) -> cost [1]
     term_costs: ca.Function  #: (U, P) -> [len(TERMS)] 1/2 ||r_i||^2 per term
     states: ca.Function  #: (U, P) -> S [4T]
-    _symbols: tuple = ()  #: (U, P, r), for the Functions built on first use
+    _symbols: tuple = ()  #: (U, P, r(U), S, r(S, U), S(U)), for the Functions built on first use
     _jacobian: ca.Function | None = None
     _gauss_newton: ca.Function | None = None
 
@@ -225,7 +225,7 @@ class ProblemFunctions:
     def jacobian(self) -> ca.Function:
         """(U, P) -> J [R, 2T] dense, for the scipy reference; built on first use (seconds)."""
         if self._jacobian is None:
-            U, P, r = self._symbols
+            U, P, r = self._symbols[:3]
             self._jacobian = ca.Function("jacobian", [U, P], [ca.densify(ca.jacobian(r, U))])
         return self._jacobian
 
@@ -237,10 +237,17 @@ class ProblemFunctions:
         (solver.py), which costs a third of the CasADi instructions.
         """
         if self._gauss_newton is None:
-            U, P, r = self._symbols
-            J = ca.jacobian(r, U)
-            self._gauss_newton = ca.Function("gauss_newton", [U, P],
-                                             [0.5 * ca.sumsqr(r), ca.mtimes(J.T, r), ca.densify(ca.mtimes(J.T, J))],
+            U, P, r_u, S, r_of_s, S_of_u = self._symbols
+            # Condensed through the rollout, as notes/planner.md measured sqpmethod with.
+            A, B = ca.jacobian(r_of_s, S), ca.jacobian(r_of_s, U)
+            pieces = ca.Function("pieces", [S, U, P], [ca.mtimes(A.T, A), ca.mtimes(A.T, B), ca.mtimes(B.T, B),
+                                                       ca.mtimes(A.T, r_of_s), ca.mtimes(B.T, r_of_s)])
+            AtA, AtB, BtB, Atr, Btr = pieces(S_of_u, U, P)
+            Js = ca.jacobian(S_of_u, U)
+            cross = ca.mtimes(Js.T, AtB)
+            H = ca.mtimes(ca.mtimes(Js.T, AtA), Js) + cross + cross.T + BtB
+            g = ca.mtimes(Js.T, Atr) + Btr
+            self._gauss_newton = ca.Function("gauss_newton", [U, P], [0.5 * ca.sumsqr(r_u), g, ca.densify(H)],
                                              {"cse": True})
         return self._gauss_newton
 
@@ -330,5 +337,5 @@ def build_problem(config: PlannerConfig, neighbours: int | None = None) -> Probl
         cost=ca.Function("cost", [U, P], [cost], opts),
         term_costs=ca.Function("term_costs", [U, P], [ca.vertcat(*term_list)]),
         states=ca.Function("states", [U, P], [S_of_u]),
-        _symbols=(U, P, r_u),
+        _symbols=(U, P, r_u, S, r_full, S_of_u),
     )

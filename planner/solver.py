@@ -18,20 +18,24 @@ from .config import SolverSettings
 from .dynamics import STATE_DIM
 from .residuals import ProblemFunctions, assemble_smooth_gauss_newton, hinge_jacobian
 
-#: Statuses of `ProjectedLevenbergMarquardt.solve`; the first two count as converged.
-CONVERGED_GRADIENT = "converged_gradient"  #: projected gradient below tolerance
-CONVERGED_COST = "converged_cost"  #: accepted step changed the cost by less than the tolerance
+#: Statuses of `ProjectedLevenbergMarquardt.solve`; only the first counts as converged.
+CONVERGED_GRADIENT = "converged_gradient"  #: scaled projected gradient below tolerance (`stationarity`)
+STALLED = "stalled"  #: accepted steps stopped changing the cost, gradient not below tolerance
 MAX_ITERATIONS = "max_iterations"
 NO_DESCENT = "no_descent"  #: damping exceeded max_damping without a descent step
 NON_FINITE = "non_finite"  #: cost, gradient or Hessian not finite at the start
-CONVERGED_STATUSES = (CONVERGED_GRADIENT, CONVERGED_COST)
+CONVERGED_STATUSES = (CONVERGED_GRADIENT,)
 
 #: Nielsen's damping update: shrink by at most this factor after a good step.
 MIN_DAMPING_SHRINK = 1.0 / 3.0
+#: Floor of the Gauss-Newton curvature H_ii in `stationarity` (a control no residual sees).
+CURVATURE_FLOOR = 1e-6
 #: A variable within this of a bound counts as on the bound.
 BOUND_SLACK = 1e-12
-#: Active-set rounds of the hinge model per step (it settles in 1-3).
+#: Semismooth Newton rounds on the hinge model per step (it settles in 1-3).
 MAX_HINGE_ROUNDS = 6
+#: Backtracking of one round's Newton point on the (convex) model.
+BACKTRACK_FACTORS = (1.0, 0.5, 0.25, 0.125, 0.03, 0.01)
 
 
 @dataclass
@@ -41,8 +45,9 @@ class SolveResult:
     start_cost: float
     iterations: int
     status: str
-    projected_gradient: float  #: infinity norm at the returned point
+    projected_gradient: float  #: infinity norm of the projected gradient at the returned point
     solve_time_s: float
+    stationarity: float = float("nan")  #: `stationarity` at the returned point (converged: below tolerance)
 
     @property
     def converged(self) -> bool:
@@ -52,6 +57,17 @@ class SolveResult:
 def projected_gradient(u: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     """u - clip(u - g): zero exactly at a first-order point of the box-bounded problem."""
     return u - np.clip(u - g, lower, upper)
+
+
+def stationarity(pg: np.ndarray, H: np.ndarray, cost: float) -> float:
+    """max_i pg_i^2 / (2 H_ii (1 + cost)): the largest relative cost decrease one control alone offers.
+
+    The projected gradient scaled by the Gauss-Newton curvature: raw gradients differ by
+    five orders of magnitude between early steering (lever arm v t) and late acceleration,
+    so a raw threshold either stops early on the ones or never on the others.
+    """
+    curvature = np.maximum(np.diag(H), CURVATURE_FLOOR)
+    return float(np.max(pg * pg / (2.0 * curvature)) / (1.0 + cost))
 
 
 class ProjectedLevenbergMarquardt:
@@ -139,7 +155,7 @@ class ProjectedLevenbergMarquardt:
         iterations = 0
         pg = projected_gradient(u, point.g, self.lower, self.upper)
         for iterations in range(1, s.max_iterations + 1):
-            if np.max(np.abs(pg)) <= s.gradient_tolerance * (1.0 + cost):
+            if stationarity(pg, point.H, cost) <= s.stationarity_tolerance:
                 status = CONVERGED_GRADIENT
                 iterations -= 1
                 break
@@ -150,10 +166,11 @@ class ProjectedLevenbergMarquardt:
             accepted = False
             while not accepted:
                 d, predicted = self._step(u, free, point, mu)
-                u_new = u + d
-                new = self._evaluate(u_new)
-                actual = cost - new.cost
-                if new.finite and predicted > 0 and actual > 0:
+                if predicted > 0:
+                    u_new = u + d
+                    new = self._evaluate(u_new)
+                    actual = cost - new.cost
+                if predicted > 0 and new.finite and actual > 0:
                     rho = actual / predicted
                     mu *= max(MIN_DAMPING_SHRINK, 1.0 - (2.0 * rho - 1.0) ** 3)
                     nu = 2.0
@@ -169,53 +186,77 @@ class ProjectedLevenbergMarquardt:
             u, point, cost = u_new, new, new.cost
             pg = projected_gradient(u, point.g, self.lower, self.upper)
             if actual <= s.relative_cost_tolerance * max(cost, 1e-300):
-                status = CONVERGED_COST
+                status = STALLED
                 break
         else:
-            if np.max(np.abs(pg)) <= s.gradient_tolerance * (1.0 + cost):
+            if stationarity(pg, point.H, cost) <= s.stationarity_tolerance:
                 status = CONVERGED_GRADIENT
         return SolveResult(
             controls=u, cost=cost, start_cost=start_cost, iterations=iterations, status=status,
-            projected_gradient=float(np.max(np.abs(pg))), solve_time_s=time.perf_counter() - t_start)
+            projected_gradient=float(np.max(np.abs(pg))), solve_time_s=time.perf_counter() - t_start,
+            stationarity=stationarity(pg, point.H, cost))
 
 
     def _step(self, u: np.ndarray, free: np.ndarray, point: "_Point", mu: float) -> tuple[np.ndarray, float]:
         """Damped Gauss-Newton step d (projected on the box) and the model's predicted decrease.
 
-        Model: g_s d + 1/2 d^T H_s d + 1/2 sum_i (max(0, z_i + Jz_i d)^2 - max(0, z_i)^2),
-        smooth rows Gauss-Newton, hinge rows linearised; the hinge active set is re-guessed
-        from the step's predicted z until it repeats.
+        Model (convex, piecewise quadratic):
+            m(d) = g_s d + 1/2 d^T (H_s + mu I) d + 1/2 sum_i (max(0, z_i + Jz_i d)^2 - max(0, z_i)^2),
+        smooth rows Gauss-Newton, hinge rows linearised. Minimised by a semismooth Newton
+        iteration: solve with the rows active at the current d, keep the best of the new
+        point and its backtracked versions, stop when the active set repeats.
         """
         n = len(u)
         idx = np.ix_(free, free)
         z, gz, steps = point.z, point.gz, self._steps
         T = point.js.shape[0] // STATE_DIM
         js_t = point.js.reshape(T, STATE_DIM, n)
+        before = np.maximum(0.0, z)
+        base = 0.5 * before @ before
+
+        def model(d: np.ndarray) -> tuple[float, np.ndarray]:
+            zd = z + np.sum(gz * (js_t @ d)[steps].T, axis=0)
+            after = np.maximum(0.0, zd)
+            value = point.g_smooth @ d + 0.5 * d @ (point.H_smooth @ d) + 0.5 * mu * d @ d \
+                + 0.5 * after @ after - base
+            return value, zd
+
+        d = np.zeros(n)
+        best = 0.0  # m(0)
         active = point.active
         jz = point.jz_active
-        d = np.zeros(n)
-        for _ in range(MAX_HINGE_ROUNDS):
+        rounds = MAX_HINGE_ROUNDS if self.settings.hinge_model else 1
+        for round_ in range(rounds):
             Hm = point.H_smooth + jz.T @ jz
-            gm = point.g_smooth + jz.T @ z[active]
+            # z_i + Jz_i d_new = (z_i + Jz_i d) + Jz_i (d_new - d): the rows' value at the current d.
+            gm = point.g_smooth + jz.T @ z[active]  # the piece of the active rows, linearised at d = 0
             Hf = Hm[idx]
             Hf[np.diag_indices_from(Hf)] += mu
             step = np.zeros(n)
             try:
                 step[free] = np.linalg.solve(Hf, -gm[free])
             except np.linalg.LinAlgError:
-                step[:] = 0.0
-            d = np.clip(u + step, self.lower, self.upper) - u
-            dz = np.sum(gz * (js_t @ d)[steps].T, axis=0)  # [Nh] predicted change of z
-            new_active = np.flatnonzero(z + dz > 0)
+                break
+            candidate = np.clip(u + step, self.lower, self.upper) - u
+            if not self.settings.hinge_model:  # plain Gauss-Newton model: rows active at u only
+                d = candidate
+                predicted = -(gm @ d + 0.5 * d @ (Hm @ d))
+                return d, predicted
+            improved = False
+            for alpha in BACKTRACK_FACTORS:
+                trial = d + alpha * (candidate - d)
+                value, zd = model(trial)
+                if value < best:
+                    best, d, improved = value, trial, True
+                    break
+            if not improved:
+                break
+            new_active = np.flatnonzero(zd > 0)
             if np.array_equal(new_active, active):
                 break
             active = new_active
             jz = hinge_jacobian(gz, point.js, steps, active)
-        dz = np.sum(gz * (js_t @ d)[steps].T, axis=0)
-        before = np.maximum(0.0, z)
-        after = np.maximum(0.0, z + dz)
-        predicted = -(point.g_smooth @ d + 0.5 * d @ (point.H_smooth @ d)) \
-            - 0.5 * (after @ after - before @ before)
+        predicted = -(best - 0.5 * mu * d @ d)  # decrease of the undamped model
         return d, predicted
 
 

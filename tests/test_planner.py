@@ -12,7 +12,7 @@ from planner.config import SAFETY_DIPP_CLOSEST_AHEAD, CostWeights
 from planner.planner import FALLBACK_BRAKE, FALLBACK_INITIAL, FALLBACK_PREVIOUS, residual_jacobian, residual_vector, total_cost
 from planner.random_inputs import Lane, next_cycle, random_input
 from planner.residuals import TERMS
-from planner.solver import CONVERGED_STATUSES, projected_gradient
+from planner.solver import CONVERGED_STATUSES, NON_FINITE, SolveResult, projected_gradient, stationarity
 
 T, K = 30, 6
 #: Smaller neighbour count than the default 10 keeps the scipy reference fast; same code paths.
@@ -46,14 +46,15 @@ def _check_plan(plan, min_speed=-0.05):
     assert plan.states[:, 3].min() >= min_speed
     assert np.all(plan.controls[:, 0] >= -5 - 1e-12) and np.all(np.abs(plan.controls[:, 1]) <= np.pi / 4 + 1e-12)
     if plan.success:
-        assert plan.fallback is None and plan.status in CONVERGED_STATUSES
+        assert plan.fallback is None and plan.status in CONVERGED_STATUSES and plan.fallback_reason is None
     else:
-        assert plan.fallback is not None and plan.fallback_reason
+        assert plan.fallback_reason  # a fallback, or an accepted plan that did not converge
+        assert plan.fallback is not None or plan.status not in CONVERGED_STATUSES
 
 
 def test_solver_matches_scipy_least_squares_on_the_same_residuals(planner):
     rng = np.random.default_rng(7)
-    tol = planner.config.solver.gradient_tolerance
+    tol = planner.config.solver.stationarity_tolerance
     ok, n = 0, 20
     for i in range(n):
         inst = planner.build_instance(random_input(rng, curved=i % 2 == 1, neighbours=TEST_NEIGHBOURS))
@@ -66,11 +67,11 @@ def test_solver_matches_scipy_least_squares_on_the_same_residuals(planner):
         ref_cost = total_cost(ref.x, inst)
         start = np.clip(ref.x + rng.normal(0, 0.02, ref.x.shape), inst.lower, inst.upper)
         ours = planner.solver.solve(start, inst.params)
-        _, g, _ = planner.solver.evaluate(ours.controls, inst.params)
-        pg = np.max(np.abs(projected_gradient(ours.controls, g, inst.lower, inst.upper)))
-        assert pg == pytest.approx(ours.projected_gradient)
+        cost, g, H = planner.solver.evaluate(ours.controls, inst.params)
+        pg = projected_gradient(ours.controls, g, inst.lower, inst.upper)
+        assert np.max(np.abs(pg)) == pytest.approx(ours.projected_gradient)
         same = ours.cost <= ref_cost * (1 + 1e-3)
-        stationary = ours.converged and pg <= tol * (1 + ours.cost)
+        stationary = ours.converged and stationarity(pg, H, cost) <= tol
         ok += bool(same and stationary)
     assert ok >= 0.95 * n, f"only {ok}/{n} within 1e-3 of scipy at a stationary point"
 
@@ -213,20 +214,36 @@ def test_warm_start_per_key_and_reset(planner):
     assert planner.warm_start("left") is None
 
 
-def test_failed_solve_falls_back_and_is_not_a_success():
+def test_unconverged_but_improved_solution_is_used_and_not_a_success():
     weak = Planner(PlannerConfig(max_neighbours=2, solver=SolverSettings(max_iterations=1)))
     inp = _input([0, 0.0, 0, 12.0], neighbours=[(25.0, 0.0, 3.0)], speed_limit=12.0)
     plan = weak.plan(inp)
     _check_plan(plan)
-    assert not plan.success and plan.fallback == FALLBACK_INITIAL and "converge" in plan.fallback_reason
+    assert not plan.success and plan.fallback is None and plan.status == "max_iterations"
+    assert "converge" in plan.fallback_reason
+
+
+def test_failed_solve_falls_back_and_is_not_a_success(monkeypatch):
+    fallible = Planner(PlannerConfig(max_neighbours=2))
+    inp = _input([0, 0.0, 0, 12.0], neighbours=[(25.0, 0.0, 3.0)], speed_limit=12.0)
+
+    def broken_solve(u0, params):
+        return SolveResult(controls=np.full_like(u0, np.nan), cost=np.nan, start_cost=np.nan, iterations=0,
+                           status=NON_FINITE, projected_gradient=np.nan, solve_time_s=0.0)
+
+    monkeypatch.setattr(fallible.solver, "solve", broken_solve)
+    plan = fallible.plan(inp)
+    _check_plan(plan)
+    assert not plan.success and plan.fallback == FALLBACK_INITIAL and "non-finite" in plan.fallback_reason
     nxt = replace(inp, ego_state=plan.states[0])
-    plan2 = weak.plan(nxt)
+    plan2 = fallible.plan(nxt)
+    _check_plan(plan2)
     assert not plan2.success and plan2.fallback == FALLBACK_PREVIOUS
     np.testing.assert_allclose(plan2.controls[:-1], plan.controls[1:])
     # Neither previous nor initial usable: brake in lane.
     state = np.array([0.0, 0.0, 0.0, 10.0])
     bad = np.full((T, 2), np.nan)
-    controls, name, reason = weak._fallback(state, bad, bad, Lane(None).centre_line(), None)
+    controls, name, reason = fallible._fallback(state, bad, bad, Lane(None).centre_line(), None)
     assert name == FALLBACK_BRAKE and reason
     assert np.all(np.isfinite(controls)) and controls[0, 0] == -5.0
 
@@ -281,6 +298,7 @@ def test_default_planner_on_ten_neighbours_and_curves():
         assert plan2.success and plan2.start == "warm"
 
 
+@pytest.mark.slow
 def test_bench_command_writes_json(tmp_path):
     from planner import bench
 
