@@ -354,11 +354,12 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> P
         paired = _paired_table(ok_rows, key, order)
         if paired:
             sections.append((f"{title}: difference to {BASELINE_POLICY}, paired by seed", *paired))
-    fb_rows = [r for r in ok_rows if r.get("planner_fallbacks")]
+    fb_rows = [r for r in ok_rows if r.get("planner_fallbacks") or r.get("solver_errors")]
     if fb_rows:
         body = [[r.get("scenario"), r.get("policy"), r.get("seed"), r.get("planner_fallbacks"),
-                 json.dumps(r.get("planner_fallback_reasons", {}))] for r in fb_rows]
-        sections.append(("Planner fallbacks", *_table(["scenario", "policy", "seed", "fallback steps", "reasons"], body)))
+                 r.get("solver_errors", 0), json.dumps(r.get("planner_fallback_reasons", {}))] for r in fb_rows]
+        sections.append(("Planner fallbacks (the episode went on with the fallback plan)",
+                          *_table(["scenario", "policy", "seed", "fallback steps", "solver errors", "reasons"], body)))
     if failed:
         body = [[r.get("scenario"), r.get("policy"), r.get("seed"), r.get("error")] for r in failed]
         sections.append(("Failed episodes", *_table(["scenario", "policy", "seed", "error"], body)))

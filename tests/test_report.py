@@ -109,3 +109,15 @@ def test_report_opens_in_headless_chromium(tmp_path):
     assert total >= 7 and loaded == total
     assert int(re.search(r'data-tables="(\d+)"', dom).group(1)) >= 2
     assert int(re.search(r'data-rows="(\d+)"', dom).group(1)) >= 4
+
+
+def test_solver_failures_are_counted_in_the_report(tmp_path):
+    log = build_log({0: constant_speed_track(0.0, 0.0, 10.0, 30)}, policy="cv-planner")
+    log.meta["fallback_names"].append("exception_previous_shifted")
+    log.arrays["plan_fallback"][[5, 6]] = len(log.meta["fallback_names"]) - 1
+    log.meta["events"] += [{"step": 5, "kind": "solver_error", "error": "RuntimeError: x"},
+                           {"step": 6, "kind": "solver_error", "error": "RuntimeError: x"}]
+    log.save(tmp_path / "logs" / "fb.npz")
+    md = (build_report(tmp_path, gifs=False).with_suffix(".md")).read_text()
+    assert "Planner fallbacks" in md
+    assert '| test | cv-planner | 0 | 2 | 2 | {"exception_previous_shifted": 2} |' in md

@@ -74,3 +74,34 @@ def test_missing_checkpoint_fails_with_the_training_command(monkeypatch, tmp_pat
     # With no --policy the main job falls back to cv-planner + idm and says so.
     assert [p.name for p in resolve_policies(None)] == ["cv-planner", "idm"]
     assert "WARNING" in capsys.readouterr().err
+
+
+def test_ray_backend_without_ray_is_a_clear_error(tmp_path, monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_ray(name, *args, **kwargs):
+        if name == "ray":
+            raise ImportError("No module named 'ray'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    with pytest.raises(ValueError, match="pip install 'pioformer-sim\\[ray\\]'"):
+        run_grid([EpisodeTask("merge", "idm", 0, MAX_STEPS)], tmp_path, backend="ray", progress=False)
+
+
+@pytest.mark.slow
+def test_results_do_not_depend_on_workers(tmp_path):
+    import numpy as np
+
+    from sim.episode_log import load_episode_log
+
+    tasks = make_tasks(["highway", "intersection"], ["cv-planner"], 1, 7, max_steps=MAX_STEPS + 6)
+    run_grid(tasks, tmp_path / "one", workers=1, progress=False)
+    run_grid(tasks, tmp_path / "two", workers=2, progress=False)
+    for t in tasks:
+        a = load_episode_log(tmp_path / "one" / t.log_rel)
+        b = load_episode_log(tmp_path / "two" / t.log_rel)
+        np.testing.assert_array_equal(a["state"], b["state"])
+        np.testing.assert_array_equal(a["ego_control"], b["ego_control"])
