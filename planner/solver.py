@@ -33,7 +33,10 @@ CURVATURE_FLOOR = 1e-6
 #: A variable within this of a bound counts as on the bound.
 BOUND_SLACK = 1e-12
 #: Semismooth Newton rounds on the hinge model per step (it settles in 1-3).
-MAX_HINGE_ROUNDS = 6
+MAX_HINGE_ROUNDS = 4
+#: Inactive hinge rows farther than this [m] from activation are left out of a step's model
+#: (a step that reaches them anyway is rejected by the true cost).
+CANDIDATE_REACH = 8.0
 #: Backtracking of one round's Newton point on the (convex) model.
 BACKTRACK_FACTORS = (1.0, 0.5, 0.25, 0.125, 0.03, 0.01)
 
@@ -208,7 +211,11 @@ class ProjectedLevenbergMarquardt:
         """
         n = len(u)
         idx = np.ix_(free, free)
-        z, gz, steps = point.z, point.gz, self._steps
+        # Rows that a step can plausibly activate: active, or within CANDIDATE_REACH metres
+        # (z / |dz/dS| is the distance to activation for a distance-like hinge argument).
+        reach = np.linalg.norm(point.gz, axis=0) * CANDIDATE_REACH
+        rows = np.flatnonzero(point.z > -reach)
+        z, gz, steps = point.z[rows], point.gz[:, rows], self._steps[rows]
         T = point.js.shape[0] // STATE_DIM
         js_t = point.js.reshape(T, STATE_DIM, n)
         before = np.maximum(0.0, z)
@@ -223,7 +230,7 @@ class ProjectedLevenbergMarquardt:
 
         d = np.zeros(n)
         best = 0.0  # m(0)
-        active = point.active
+        active = np.flatnonzero(z > 0)  # indices into rows: the same rows as point.active
         jz = point.jz_active
         rounds = MAX_HINGE_ROUNDS if self.settings.hinge_model else 1
         for round_ in range(rounds):
