@@ -1,7 +1,7 @@
 """`Planner.plan`: inputs -> sanitised problem -> warm-started solve -> checked plan or a fallback.
 
-One Planner builds its CasADi Functions once (about 4 s for 10 neighbours x 6 modes) and
-is then called every step. Warm starts are kept per `warm_start_key`, so one planner can
+One Planner builds its CasADi Functions once (1.5-5 s for 10 neighbours x 6 modes on
+these shared 2 cores) and is then called every step. Warm starts are kept per `warm_start_key`, so one planner can
 plan against several reference lines in one step (the ego's lane and its neighbours)
 without one line's solution warm-starting another's: call
 `plan(inp, warm_start_key="left")` etc. and `reset()` at a new episode.
@@ -202,7 +202,6 @@ class Planner:
         inst = self.build_instance(inp, warm_start_key)
         state0, warm, initial, line, ref, params = (inst.state0, inst.warm, inst.initial, inst.line,
                                                     inst.reference, inst.params)
-        notes = list(inst.notes)
         starts = {"initial": initial.reshape(-1)}
         if warm is not None:
             starts["warm"] = warm.reshape(-1)
@@ -236,7 +235,7 @@ class Planner:
                 reason = (f"solver did not converge (status {result.status}, {result.iterations} iterations); "
                           "its improved plan is used")
         else:
-            controls, fallback, fb_reason = self._fallback(state0, warm, initial, line, ref)
+            controls, fallback, fb_reason = self._fallback(state0, warm, initial, line)
             reason = f"{reason}; {fb_reason}" if fb_reason else reason
         states = rollout(state0, controls, cfg.step_s, cfg.wheelbase)
         term_values = np.array(self.problem.term_costs(controls.reshape(-1), params)).ravel()
@@ -248,7 +247,8 @@ class Planner:
             iterations=iterations,
             solve_time_s=time.perf_counter() - t_start, solver_time_s=solver_time, fallback=fallback,
             fallback_reason=reason or None, start=start_name,
-            projected_gradient=result.projected_gradient, stationarity=result.stationarity, notes=tuple(notes), reference=ref)
+            projected_gradient=result.projected_gradient, stationarity=result.stationarity, notes=inst.notes,
+            reference=ref)
 
     # ------------------------------------------------------------------ pieces
     def _accept(self, result: SolveResult, start_cost: float, state0: np.ndarray) -> tuple[bool, str]:
@@ -265,8 +265,9 @@ class Planner:
             return False, f"solution reverses (min speed {states[:, 3].min():.3f} m/s < {cfg.min_plan_speed})"
         return True, ""
 
-    def _fallback(self, state0: np.ndarray, warm: np.ndarray | None, initial: np.ndarray, line: np.ndarray,
-                  ref: LaneReference) -> tuple[np.ndarray, str, str]:
+    def _fallback(self, state0: np.ndarray, warm: np.ndarray | None, initial: np.ndarray,
+                  line: np.ndarray) -> tuple[np.ndarray, str, str]:
+        """The first usable of: previous plan shifted, inverse-kinematics plan, braking in lane."""
         cfg = self.config
         for name, candidate in ((FALLBACK_PREVIOUS, warm), (FALLBACK_INITIAL, initial)):
             if candidate is None:

@@ -243,7 +243,7 @@ def test_failed_solve_falls_back_and_is_not_a_success(monkeypatch):
     # Neither previous nor initial usable: brake in lane.
     state = np.array([0.0, 0.0, 0.0, 10.0])
     bad = np.full((T, 2), np.nan)
-    controls, name, reason = fallible._fallback(state, bad, bad, Lane(None).centre_line(), None)
+    controls, name, reason = fallible._fallback(state, bad, bad, Lane(None).centre_line())
     assert name == FALLBACK_BRAKE and reason
     assert np.all(np.isfinite(controls)) and controls[0, 0] == -5.0
 
