@@ -18,6 +18,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from scenarios import SCENARIOS
 from sim.aggregate import SUMMARY_COLUMNS, Estimate, group_by, mean, paired_differences, rate
 
 EPISODES_FILE = "episodes.jsonl"
@@ -34,6 +35,8 @@ ZERO_COLLISION_SCENARIOS = ("highway", "merge")
 COMFORT_TARGET = 0.95
 PROGRESS_TARGET = 0.90
 LEVEL_ORDER = ("slight", "moderate", "strong")
+#: Scenarios in catalogue order.
+SCENARIO_ORDER = tuple(SCENARIOS)
 
 
 def read_episodes(run_dir: Path) -> list[dict[str, Any]]:
@@ -188,17 +191,17 @@ def choose_gif_episodes(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, Ma
     return out
 
 
-def target_checks(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """Issue #5's targets for MAIN_POLICY per scenario: met or missed, and by how much."""
+def target_checks(rows: Sequence[Mapping[str, Any]], policy: str = MAIN_POLICY) -> list[dict[str, Any]]:
+    """Issue #5's targets for `policy` per scenario: met or missed, and by how much."""
     out: list[dict[str, Any]] = []
     groups = group_by(rows, "scenario", "policy")
-    for scenario in _ordered(r.get("scenario") for r in rows):
-        main = groups.get((scenario, MAIN_POLICY))
+    for scenario in _ordered((r.get("scenario") for r in rows), SCENARIO_ORDER):
+        main = groups.get((scenario, policy))
         if not main:
             continue
         col = rate(r.get("ego_collision") for r in main)
         for ref in (BASELINE_POLICY, CV_POLICY):
-            other = groups.get((scenario, ref))
+            other = groups.get((scenario, ref)) if ref != policy else None
             if other:
                 col_ref = rate(r.get("ego_collision") for r in other)
                 if col.value is not None and col_ref.value is not None:
@@ -301,7 +304,7 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> P
     ok_rows = [r for r in rows if not r.get("error")]
     failed = [r for r in rows if r.get("error")]
     policies = _policy_order(r.get("policy") for r in ok_rows)
-    scenarios = _ordered(r.get("scenario") for r in ok_rows)
+    scenarios = _ordered((r.get("scenario") for r in ok_rows), SCENARIO_ORDER)
 
     figures: list[Figure] = []
     for key, title, as_rate in (
@@ -342,13 +345,18 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> P
              f"{len(policies)} policies: {', '.join(policies)}. Intervals are 95 % (Wilson for rates, "
              f"Student t for means); n/a = not computable, with the count of such episodes.")
     sections.append(("Run", f"<p>{html.escape(intro)}</p>", intro + "\n"))
-    checks = target_checks(ok_rows)
+    target_policy = MAIN_POLICY if MAIN_POLICY in policies else (CV_POLICY if CV_POLICY in policies else None)
+    checks = target_checks(ok_rows, target_policy) if target_policy else []
     if checks:
         body = [[c["scenario"], c["target"], c["value"], "met" if c["met"] else "MISSED", c["miss"] or ""] for c in checks]
-        h, md = _table(["scenario", f"target ({MAIN_POLICY})", "value", "status", "missed by"], body)
+        h, md = _table(["scenario", f"target ({target_policy})", "value", "status", "missed by"], body)
         h = h.replace("<td>MISSED</td>", '<td class="missed">MISSED</td>').replace("<td>met</td>", '<td class="met">met</td>')
+        if target_policy != MAIN_POLICY:
+            note = (f"The targets of issue #5 are for {MAIN_POLICY}, which this run does not include; "
+                    f"they are applied to {target_policy} for reference.")
+            h, md = f"<p>{html.escape(note)}</p>" + h, note + "\n\n" + md
         sections.append(("Targets", h, md))
-    for key, title, order in (("scenario", "Per scenario", ()), ("level", "Per interaction level", LEVEL_ORDER)):
+    for key, title, order in (("scenario", "Per scenario", SCENARIO_ORDER), ("level", "Per interaction level", LEVEL_ORDER)):
         h, md = _summary_table(ok_rows, key, order)
         sections.append((title, h, md))
         paired = _paired_table(ok_rows, key, order)
