@@ -77,7 +77,8 @@ class RouteLine:
         return self.points[lo:hi], self.speed_limit[lo:hi]
 
 
-def _sample(lane, spacing: float) -> np.ndarray:
+def sample_lane_points(lane, spacing: float) -> np.ndarray:
+    """[n + 1, 2] points of the lane centre line every <= spacing metres, ends included."""
     n = max(1, int(np.ceil(float(lane.length) / spacing)))
     s = np.linspace(0.0, float(lane.length), n + 1)
     if type(lane).__name__ == "StraightLane":
@@ -145,7 +146,7 @@ def route_line(network, lanes: list[LaneIndex], spacing: float = POINT_SPACING_M
     pts, limits = [], []
     for index in lanes:
         lane = network.get_lane(index)
-        p = _sample(lane, spacing)
+        p = sample_lane_points(lane, spacing)
         if pts:
             p = p[1:] if np.linalg.norm(p[0] - pts[-1][-1]) < 1e-6 else p
         limit = lane.speed_limit if lane.speed_limit is not None else DEFAULT_SPEED_LIMIT_MPS
