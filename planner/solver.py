@@ -38,7 +38,9 @@ MAX_HINGE_ROUNDS = 4
 #: (a step that reaches them anyway is rejected by the true cost).
 CANDIDATE_REACH = 8.0
 #: Backtracking of one round's Newton point on the (convex) model.
-BACKTRACK_FACTORS = (1.0, 0.5, 0.25, 0.125, 0.03, 0.01)
+BACKTRACK_FACTORS = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01)
+#: Backtracking of the projected-gradient (Cauchy) step when no Newton point decreases the model.
+CAUCHY_FACTORS = (1.0, 0.3, 0.1, 0.03, 0.01, 3e-3, 1e-3)
 
 
 @dataclass
@@ -263,6 +265,20 @@ class ProjectedLevenbergMarquardt:
                 break
             active = new_active
             jz = hinge_jacobian(gz, point.js, steps, active)
+        if best >= 0.0:
+            # No Newton point decreased the model (a long step into inactive rows, or one bent
+            # by the box): fall back to the projected-gradient (Cauchy) direction, a descent
+            # direction of the model whenever the point is not stationary.
+            pg = projected_gradient(u, point.g, self.lower, self.upper)
+            curvature = pg @ (point.H @ pg) + mu * pg @ pg
+            t = (pg @ point.g) / curvature if curvature > 0 else 0.0
+            if t > 0:
+                for alpha in CAUCHY_FACTORS:
+                    trial = np.clip(u - alpha * t * point.g, self.lower, self.upper) - u
+                    value, _ = model(trial)
+                    if value < best:
+                        best, d = value, trial
+                        break
         predicted = -(best - 0.5 * mu * d @ d)  # decrease of the undamped model
         return d, predicted
 
