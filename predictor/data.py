@@ -232,7 +232,28 @@ def read_manifest(data_dir: str | Path) -> dict[str, Any]:
         return json.load(f)
 
 
-def load_split(data_dir: str | Path, split: str) -> list[dict[str, Any]]:
+class SplitSamples(Sequence):
+    """The samples of several shards as one read-only sequence; samples are sliced on access."""
+
+    def __init__(self, shards: list) -> None:
+        self.shards = shards
+        self.offsets = np.cumsum([0] + [len(s) for s in shards])
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        if i < 0:
+            i += len(self)
+        if not 0 <= i < len(self):
+            raise IndexError(f"sample {i} out of range for {len(self)} samples")
+        shard = int(np.searchsorted(self.offsets, i, side="right") - 1)
+        return self.shards[shard][i - int(self.offsets[shard])]
+
+
+def load_split(data_dir: str | Path, split: str) -> SplitSamples:
     """All samples of one split of a dataset folder: manifest.json's "shards" entries of that
     split, read with predictor/shards.py, in manifest order."""
     from predictor.shards import read_shard
@@ -241,14 +262,17 @@ def load_split(data_dir: str | Path, split: str) -> list[dict[str, Any]]:
     entries = manifest.get("shards")
     if not isinstance(entries, list):
         raise ValueError(f"{Path(data_dir) / 'manifest.json'} has no 'shards' list; re-generate the dataset")
-    splits = sorted({e.get("split") for e in entries})
+    splits = sorted({str(e.get("split")) for e in entries})
     if split not in splits:
-        raise ValueError(f"dataset {data_dir} has no split {split!r}; it has {', '.join(map(str, splits))}")
-    samples: list[dict[str, Any]] = []
-    for entry in entries:
-        if entry.get("split") == split:
-            samples.extend(read_shard(Path(data_dir) / entry["path"]))
-    return samples
+        raise ValueError(f"dataset {data_dir} has no split {split!r}; it has {', '.join(splits)}")
+    return SplitSamples([read_shard(Path(data_dir) / e["path"]) for e in entries if e.get("split") == split])
+
+
+def spread_subset(samples: Sequence[Any], count: int) -> list[Any]:
+    """`count` samples evenly spaced over the sequence (all scenes of a manifest-ordered split)."""
+    if count <= 0 or count >= len(samples):
+        return list(samples)
+    return [samples[int(i)] for i in np.linspace(0, len(samples) - 1, count).round().astype(int)]
 
 
 def focal_complete(samples: Iterable[Mapping[str, Any]]) -> list[int]:

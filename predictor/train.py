@@ -31,7 +31,7 @@ from torch import nn
 
 from predictor.checkpoint import atomic_torch_save, load_weights, read_checkpoint, save_checkpoint
 from predictor.config import VARIANTS, LossConfig, ModelConfig, TrainConfig
-from predictor.data import SampleDataset, collate, focal_complete, load_split
+from predictor.data import SampleDataset, collate, focal_complete, load_split, spread_subset
 from predictor.losses import pioformer_loss
 from predictor.metrics import per_agent_metrics, summarise
 from predictor.pioformer import Pioformer
@@ -282,8 +282,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr", type=float, default=t.lr)
     parser.add_argument("--weight-decay", type=float, default=t.weight_decay)
     parser.add_argument("--checkpoint-every", type=int, default=0, help="also save the resume state every M steps")
-    parser.add_argument("--val-samples", type=int, default=0, help="validate on the first M val samples (default all)")
-    parser.add_argument("--train-samples", type=int, default=0, help="train on the first M train samples (default all)")
+    parser.add_argument("--val-samples", type=int, default=0, help="validate on M val samples spread over the split (default all)")
+    parser.add_argument("--train-samples", type=int, default=0, help="train on M samples spread over the split (default all)")
     parser.add_argument("--epoch-samples", type=int, default=0,
                         help="samples per epoch (default 0: the whole training set); consecutive epochs walk through it")
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
@@ -320,10 +320,8 @@ def main(args: argparse.Namespace) -> int:
     train_samples = load_split(args.data, "train")
     val_samples = load_split(args.data, "val")
     if args.train_samples:
-        train_samples = train_samples[: args.train_samples]
-    val_samples = [val_samples[i] for i in focal_complete(val_samples)]
-    if args.val_samples:
-        val_samples = val_samples[: args.val_samples]
+        train_samples = spread_subset(train_samples, args.train_samples)
+    val_samples = spread_subset([val_samples[i] for i in focal_complete(val_samples)], args.val_samples)
     if not train_samples:
         raise ValueError(f"dataset {args.data} has no training samples")
     if dist.main:
