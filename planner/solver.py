@@ -30,6 +30,8 @@ CONVERGED_STATUSES = (CONVERGED_GRADIENT,)
 MIN_DAMPING_SHRINK = 1.0 / 3.0
 #: Floor of the Gauss-Newton curvature H_ii in `stationarity` (a control no residual sees).
 CURVATURE_FLOOR = 1e-6
+#: Largest epsilon of the epsilon-active set, as a fraction of each control's range.
+ACTIVE_SET_FRACTION = 0.02
 #: A variable within this of a bound counts as on the bound.
 BOUND_SLACK = 1e-12
 #: Semismooth Newton rounds on the hinge model per step (it settles in 1-3).
@@ -165,9 +167,13 @@ class ProjectedLevenbergMarquardt:
                 iterations -= 1
                 break
             g = point.g
-            at_lower = (u <= self.lower + BOUND_SLACK) & (g > 0)
-            at_upper = (u >= self.upper - BOUND_SLACK) & (g < 0)
+            # epsilon-active set (Bertsekas' projected Newton): near a bound and pushed onto it.
+            eps = np.minimum(ACTIVE_SET_FRACTION * (self.upper - self.lower), np.max(np.abs(pg))) + BOUND_SLACK
+            at_lower = (u <= self.lower + eps) & (g > 0)
+            at_upper = (u >= self.upper - eps) & (g < 0)
             free = ~(at_lower | at_upper)
+            # The epsilon-active variables move onto their bound; the rest take the Newton step.
+            self._bound_step = np.where(at_lower, self.lower - u, np.where(at_upper, self.upper - u, 0.0))
             accepted = False
             while not accepted:
                 d, predicted = self._step(u, free, point, mu)
@@ -241,9 +247,10 @@ class ProjectedLevenbergMarquardt:
             gm = point.g_smooth + jz.T @ z[active]  # the piece of the active rows, linearised at d = 0
             Hf = Hm[idx]
             Hf[np.diag_indices_from(Hf)] += mu
-            step = np.zeros(n)
+            step = self._bound_step.copy()
             try:
-                step[free] = np.linalg.solve(Hf, -gm[free])
+                # Newton on the free variables, given the bound moves of the others.
+                step[free] = np.linalg.solve(Hf, -(gm[free] + Hm[np.ix_(free, ~free)] @ step[~free]))
             except np.linalg.LinAlgError:
                 break
             candidate = np.clip(u + step, self.lower, self.upper) - u

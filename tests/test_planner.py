@@ -55,7 +55,7 @@ def _check_plan(plan, min_speed=-0.05):
 def test_solver_matches_scipy_least_squares_on_the_same_residuals(planner):
     rng = np.random.default_rng(7)
     tol = planner.config.solver.stationarity_tolerance
-    ok, n = 0, 20
+    ok, valid, n = 0, 0, 20
     for i in range(n):
         inst = planner.build_instance(random_input(rng, curved=i % 2 == 1, neighbours=TEST_NEIGHBOURS))
         u0 = inst.initial.reshape(-1)
@@ -65,6 +65,9 @@ def test_solver_matches_scipy_least_squares_on_the_same_residuals(planner):
         ref = least_squares(residual_vector, u0, jac=residual_jacobian, bounds=(inst.lower, inst.upper),
                             args=(inst,), method="trf", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
         ref_cost = total_cost(ref.x, inst)
+        if ref.status <= 0:  # scipy itself did not converge: no reference on this problem
+            continue
+        valid += 1
         start = np.clip(ref.x + rng.normal(0, 0.02, ref.x.shape), inst.lower, inst.upper)
         ours = planner.solver.solve(start, inst.params)
         cost, g, H = planner.solver.evaluate(ours.controls, inst.params)
@@ -73,7 +76,8 @@ def test_solver_matches_scipy_least_squares_on_the_same_residuals(planner):
         same = ours.cost <= ref_cost * (1 + 1e-3)
         stationary = ours.converged and stationarity(pg, H, cost) <= tol
         ok += bool(same and stationary)
-    assert ok >= 0.95 * n, f"only {ok}/{n} within 1e-3 of scipy at a stationary point"
+    assert valid >= 0.8 * n
+    assert ok >= 0.95 * valid, f"only {ok}/{valid} within 1e-3 of scipy at a stationary point"
 
 
 def test_condensed_gauss_newton_equals_jacobian_products(planner):
