@@ -96,7 +96,8 @@ class ProblemInstance:
     initial: np.ndarray  #: [T, 2] inverse-kinematics plan
     warm: np.ndarray | None  #: [T, 2] previous plan shifted, or None
     reference: LaneReference
-    line: np.ndarray
+    line: np.ndarray  #: [P', 2] the reference line without repeated points
+    raw_line: np.ndarray  #: [P, 2] as given (speed_limit may have one value per point)
     speed_limit: float | np.ndarray
     previous_control: np.ndarray | None
     ego_size: tuple[float, float]
@@ -189,6 +190,7 @@ class Planner:
         instance = ProblemInstance(
             problem=self.problem, params=np.zeros(0), lower=self.lower, upper=self.upper,
             state0=state0, initial=initial, warm=warm, reference=ref, line=line,
+            raw_line=np.asarray(inp.reference_line, dtype=float),
             speed_limit=inp.speed_limit, previous_control=previous, ego_size=ego_size,
             neighbours=neighbours, slots=slots, notes=tuple(notes))
         instance.params = self._pack(instance, ref)
@@ -386,7 +388,7 @@ class Planner:
         nb, slots, ego_size = inst.neighbours, inst.slots, inst.ego_size
         layout = self.problem.layout
         T, M, K = layout.steps, layout.neighbours, layout.modes
-        limit = speed_limit_at(line, speed_limit, ref.arclength)
+        limit = speed_limit_at(inst.raw_line, speed_limit, ref.arclength)
         v_ref = reference_speed(limit, ref.curvature, cfg.max_lateral_acceleration)
         pos = np.zeros((M, K, T, 2))
         direction = np.zeros((M, K, T, 2))

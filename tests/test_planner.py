@@ -190,6 +190,17 @@ def test_zero_speed_behind_a_close_lead_car_does_not_reverse(planner):
     assert plan.states[:, 3].min() >= -0.05 and np.abs(plan.states[-1, :2]).max() < 0.5
 
 
+def test_speed_limit_per_point_with_repeated_line_points(planner):
+    line = Lane(None).centre_line()
+    line = np.vstack([line[:5], line[4:5], line[5:]])  # one repeated point
+    limits = np.full(len(line), 8.0)
+    inp = _input([0, 0, 0, 8.0], reference_line=line, speed_limit=limits)
+    planner.reset()
+    plan = planner.plan(inp)
+    _check_plan(plan)
+    assert plan.success and abs(plan.states[-1, 3] - 8.0) < 0.5
+
+
 def test_no_neighbours(planner):
     inp = _input([0, 0.5, 0, 8.0], neighbour_traj=np.zeros((0, K, T, 2)), neighbour_probs=np.zeros((0, K)),
                  neighbour_size=np.zeros((0, 2)))
