@@ -8,7 +8,7 @@ import pytest
 from scipy.optimize import least_squares
 
 from planner import Planner, PlannerConfig, PlanningInput, SolverSettings
-from planner.config import SAFETY_DIPP_CLOSEST_AHEAD, CostWeights
+from planner.config import SAFETY_DIPP_CLOSEST_AHEAD
 from planner.planner import FALLBACK_BRAKE, FALLBACK_INITIAL, FALLBACK_PREVIOUS, residual_jacobian, residual_vector, total_cost
 from planner.random_inputs import Lane, next_cycle, random_input
 from planner.residuals import TERMS
