@@ -44,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     if args.instances < 2:
         raise ValueError(f"--instances={args.instances} must be at least 2 (one straight, one curved)")
+    if args.json:
+        _check_output_directory(args.json)
     result = run_benchmark(args.instances, args.seed, reference=not args.no_reference)
     text = json.dumps(result, indent=2)
     if args.json:
@@ -52,10 +54,15 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def write_json_atomic(path: str, text: str) -> None:
+def _check_output_directory(path: str) -> None:
     directory = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(directory):
         raise FileNotFoundError(f"--json {path}: directory {directory} does not exist; create it first")
+
+
+def write_json_atomic(path: str, text: str) -> None:
+    """Write text to path via a temporary file and os.replace."""
+    _check_output_directory(path)
     tmp = f"{path}.tmp{os.getpid()}"
     with open(tmp, "w") as fh:
         fh.write(text + "\n")
