@@ -80,6 +80,7 @@ def run_benchmark(instances: int, seed: int, reference: bool = True) -> dict:
     from .solver import SqpReference
 
     config = PlannerConfig()
+    load_before = os.getloadavg()  # other processes share these cores: timings scale with load
     t0 = time.perf_counter()
     planner = Planner(config)
     build_s = time.perf_counter() - t0
@@ -142,7 +143,8 @@ def run_benchmark(instances: int, seed: int, reference: bool = True) -> dict:
         "results": {},
         "environment": {"python": platform.python_version(), "casadi": casadi.__version__,
                         "scipy": scipy.__version__, "numpy": np.__version__, "cpus": os.cpu_count(),
-                        "omp_num_threads": os.environ.get("OMP_NUM_THREADS")},
+                        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+                        "load_average_1min_before_after": [round(load_before[0], 2), round(os.getloadavg()[0], 2)]},
     }
     for key, values in rows.items():
         if values:
