@@ -100,11 +100,13 @@ def _field_mean(key: str) -> Callable[[Sequence[Mapping[str, Any]]], Estimate]:
 SUMMARY_COLUMNS: tuple[Column, ...] = (
     Column("collision rate", _field_rate("ego_collision"), "{:.0f}", 100.0, " %"),
     Column("at-fault collisions", _field_rate("at_fault_collision"), "{:.0f}", 100.0, " %"),
+    Column("off-road", _field_rate("offroad"), "{:.0f}", 100.0, " %"),
     Column("comfort pass", _field_rate("comfortable"), "{:.0f}", 100.0, " %"),
     Column("TTC > 0.95 s", _field_rate("ttc_ok"), "{:.0f}", 100.0, " %"),
     Column("min TTC [s]", _field_mean("min_ttc_s")),
     Column("progress [m]", _field_mean("progress_m"), "{:.1f}"),
     Column("mean speed [m/s]", _field_mean("mean_speed_mps"), "{:.1f}"),
+    Column("route completed", _field_rate("route_completed"), "{:.0f}", 100.0, " %"),
     Column("pred minADE [m]", _field_mean("pred_min_ade_m")),
     Column("pred minFDE [m]", _field_mean("pred_min_fde_m")),
     Column("predict [ms/step]", _field_mean("time_predict_mean_ms"), "{:.1f}"),
@@ -125,6 +127,7 @@ class PairedDifference:
 #: Metrics compared to the baseline, paired by seed: (key, is boolean).
 PAIRED_METRICS: tuple[tuple[str, bool], ...] = (
     ("ego_collision", True),
+    ("offroad", True),
     ("comfortable", True),
     ("progress_m", False),
     ("mean_speed_mps", False),

@@ -257,7 +257,8 @@ def _paired_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[s
     if BASELINE_POLICY not in {r.get("policy") for r in rows} or not policies:
         return None
     body = []
-    fmt = {"ego_collision": ("{:+.0f}", 100.0, " pts"), "comfortable": ("{:+.0f}", 100.0, " pts")}
+    fmt = {"ego_collision": ("{:+.0f}", 100.0, " pts"), "comfortable": ("{:+.0f}", 100.0, " pts"),
+           "offroad": ("{:+.0f}", 100.0, " pts")}
     header = None
     for k in _ordered((r.get(key) for r in rows), order):
         sub = [r for r in rows if r.get(key) == k]
