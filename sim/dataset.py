@@ -331,6 +331,8 @@ def generate(
         raise ValueError(f"--workers must be >= 1, got {workers}")
     _check_writable(out)
     (out / SHARD_DIR).mkdir(parents=True, exist_ok=True)
+    for stale in (out / SHARD_DIR).glob(".*.tmp"):  # left by a killed worker; shards are replaced atomically
+        stale.unlink()
 
     metas: dict[tuple[str, int], dict] = {}
     todo: list[Task] = []

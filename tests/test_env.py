@@ -90,8 +90,10 @@ def test_same_seed_same_rollout_different_seed_differs():
     b, _ = _truth_rollout("merge", 4, 20)
     c, _ = _truth_rollout("merge", 5, 20)
     n = a.history.num_vehicles
+    assert b.history.num_vehicles == n
     assert np.array_equal(a.history.pos[:21, :n], b.history.pos[:21, :n])
-    assert not np.array_equal(a.history.pos[:21, :n], c.history.pos[:21, : c.history.num_vehicles][:, :n]) or n != c.history.num_vehicles
+    m = min(n, c.history.num_vehicles)
+    assert not np.array_equal(a.history.pos[:21, :m], c.history.pos[:21, :m])
 
 
 def test_intersection_does_not_leak_idm_constants():
