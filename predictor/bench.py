@@ -14,8 +14,8 @@ TRAIN_SCENE_AGENTS = 20
 WARMUP = 3
 
 
-def _timed(fn, repeats: int) -> dict[str, float]:
-    for _ in range(WARMUP):
+def _timed(fn, repeats: int, warmup: int = WARMUP) -> dict[str, float]:
+    for _ in range(warmup):
         fn()
     times = []
     for _ in range(repeats):
@@ -72,7 +72,7 @@ def bench(agents: list[int], repeats: int, threads: int, train_batch: int, train
             loss.backward()
             opt.step()
 
-        t = _timed(step, train_repeats)
+        t = _timed(step, train_repeats, warmup=1)
         train[label] = {"median_s": round(t["median"] / 1000, 3), "p90_s": round(t["p90"] / 1000, 3)}
     out["train_step"] = {"batch_scenes": train_batch, "agents_per_scene": TRAIN_SCENE_AGENTS, **train}
     return out

@@ -1,0 +1,36 @@
+"""The shipped checkpoints load (config and sha256 checked) and predict finite, normalised outputs."""
+import json
+
+import numpy as np
+import pytest
+
+from predictor import load_pretrained
+from predictor.inference import shipped_paths
+from predictor.sample import history_only
+from predictor.synthetic import synthetic_scene
+
+
+@pytest.mark.parametrize("kind", ["pioformer", "ctn"])
+def test_shipped_weights_predict(kind):
+    pt, meta = shipped_paths(kind)
+    if not pt.exists():
+        pytest.skip(f"{pt.name} not shipped in this checkout")
+    predictor = load_pretrained(kind)
+    assert predictor.model.cfg.to_dict() == json.loads(meta.read_text())["model_config"]
+    p = predictor.predict(history_only(synthetic_scene(8, seed=1)))
+    assert np.isfinite(p.traj[p.predicted]).all()
+    np.testing.assert_allclose(p.probs[p.predicted].sum(1), 1.0, atol=1e-6)
+
+
+def test_corrupted_shipped_file_is_rejected(tmp_path, monkeypatch):
+    import predictor.inference as inference
+    from predictor.checkpoint import CheckpointError
+
+    pt, meta = shipped_paths("ctn")
+    if not pt.exists():
+        pytest.skip("ctn weights not shipped in this checkout")
+    (tmp_path / pt.name).write_bytes(pt.read_bytes()[:-10] + b"0123456789")
+    (tmp_path / meta.name).write_text(meta.read_text())
+    monkeypatch.setattr(inference, "WEIGHTS_DIR", tmp_path)
+    with pytest.raises(CheckpointError, match="sha256"):
+        load_pretrained("ctn")
