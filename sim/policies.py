@@ -56,13 +56,16 @@ FALLBACK_POLICIES: tuple[str, ...] = ("cv-planner", "idm")
 #: Closed-loop changes to the planner's defaults (planner/config.py), tuned on seeds 1000+
 #: (never on the reported seeds 0-19): nested dicts address CostWeights / SafetyMargins /
 #: SolverSettings fields. See README "Closed-loop tuning".
-#: Measured on seeds 1000-1002 of every default scenario with cv-planner (README "Closed-loop
-#: tuning"): the planner's defaults accelerate at the +5 m/s^2 bound towards the lane speed
-#: limit at takeover and swerve out of the lane around predicted cut-ins (0 of 20 episodes
-#: comfortable, 9 off-road); these pass comfort in 14 of 15 and leave the road in 2 of 15.
+#: Tuned with cv-planner on seeds 1000-1007, never on the reported seeds 0-19 (README
+#: "Closed-loop tuning"). The planner's defaults accelerate at the +5 m/s^2 bound towards the
+#: lane speed limit at takeover (0 of 20 episodes comfortable on seeds 1000-1003) and swerve
+#: out of the lane around predicted cut-ins (9 of 20 off the road). An acceleration bound of
+#: 2 m/s^2 and more lateral-acceleration and jerk weight made 14 of 15 comfortable; stiffer
+#: lane keeping then cut off-road exits on highway-dense/intersection/roundabout from 6 to 1
+#: of 24 at about the same collisions (4 vs 4) and 5-10 % less progress.
 CLOSED_LOOP_PLANNER_OVERRIDES: dict[str, Any] = {
     "acceleration_range": (-5.0, 2.0),  # nuPlan's comfort bound is 2.40 m/s^2; braking keeps -5
-    "weights": {"lane_lateral": 2.0, "lateral_acceleration": 1.0, "jerk": 0.5},
+    "weights": {"lane_lateral": 3.5, "lane_heading": 4.0, "lateral_acceleration": 1.0, "jerk": 0.5},
 }
 
 
