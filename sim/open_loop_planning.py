@@ -12,7 +12,8 @@ and the same for the focal vehicle's top-mode prediction, to show what planning 
 The reference line is chained from the sample's lane segments: the segment under the
 focal vehicle (heading within LANE_MAX_HEADING_GAP_RAD), then successors whose start meets
 the current end; at a branch the successor nearest to the focal vehicle's own top-mode
-prediction is taken (no ground truth is used to pick it).
+prediction is taken (no ground truth is used to pick it). The planner is configured as in
+closed loop (sim.policies.planner_config).
 """
 from __future__ import annotations
 
@@ -192,9 +193,10 @@ def _predictor(kind: str):
 
 
 def main(args: argparse.Namespace) -> int:
-    from planner import Planner, PlannerConfig
+    from planner import Planner
     from predictor.data import focal_complete, load_split
 
+    from sim.policies import planner_config
     from sim.runner import _fix_threads, json_safe
 
     _fix_threads()
@@ -206,7 +208,7 @@ def main(args: argparse.Namespace) -> int:
     chosen = [samples[i] for i in focal_complete(samples)[:args.samples]]
     if not chosen:
         raise ValueError(f"{args.data} split {args.split!r} has no sample with a complete focal future")
-    planner = Planner(PlannerConfig())
+    planner = Planner(planner_config())  # the closed loop's planner configuration
     result: dict[str, Any] = {"data": str(args.data), "split": args.split, "predictors": {}}
     for kind, predictor in predictors.items():
         rows = [r for r in (evaluate_sample(s, predictor, planner) for s in chosen) if r is not None]
