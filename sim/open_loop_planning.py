@@ -180,7 +180,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="dataset folder made by `pioformer generate`")
     parser.add_argument("--predictor", default="cv", help="comma list of predictors: cv, pioformer, ctn")
     parser.add_argument("--split", default="val", help="dataset split (default val)")
-    parser.add_argument("--samples", type=int, default=DEFAULT_SAMPLES, help="first N samples with a full focal future")
+    parser.add_argument("--samples", type=int, default=DEFAULT_SAMPLES,
+                        help="N samples with a full focal future, evenly spread over the split")
     parser.add_argument("--json", default=None, help="also write the JSON result here")
 
 
@@ -205,7 +206,10 @@ def main(args: argparse.Namespace) -> int:
     kinds = [k.strip() for k in args.predictor.split(",") if k.strip()]
     predictors = {k: _predictor(k) for k in kinds}  # fail early on a missing checkpoint
     samples = load_split(args.data, args.split)
-    chosen = [samples[i] for i in focal_complete(samples)[:args.samples]]
+    complete = focal_complete(samples)
+    # Evenly spread over the split (its shards are ordered by scene), deterministic.
+    picks = np.unique(np.linspace(0, len(complete) - 1, min(args.samples, len(complete))).round().astype(int))
+    chosen = [samples[complete[i]] for i in picks] if complete else []
     if not chosen:
         raise ValueError(f"{args.data} split {args.split!r} has no sample with a complete focal future")
     planner = Planner(planner_config())  # the closed loop's planner configuration
@@ -214,6 +218,8 @@ def main(args: argparse.Namespace) -> int:
         rows = [r for r in (evaluate_sample(s, predictor, planner) for s in chosen) if r is not None]
         entry = summarise(rows)
         entry["skipped_no_lane"] = len(chosen) - len(rows)
+        entry["by_scene"] = {scene: summarise([r for r in rows if r["scene"] == scene])
+                             for scene in sorted({r["scene"] for r in rows})}
         entry["by_level"] = {str(level): summarise([r for r in rows if r["level"] == level])
                              for level in sorted({r["level"] for r in rows})}
         result["predictors"][kind] = entry
