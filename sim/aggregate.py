@@ -49,7 +49,9 @@ def rate(values: Iterable[Any]) -> Estimate:
     denom = 1.0 + _Z**2 / n
     centre = (p + _Z**2 / (2 * n)) / denom
     half = _Z * np.sqrt(p * (1 - p) / n + _Z**2 / (4 * n * n)) / denom
-    return Estimate(p, max(0.0, centre - half), min(1.0, centre + half), n, missing)
+    # The Wilson bounds bracket p exactly; clamp away rounding (0 and 1 are reachable).
+    low, high = float(min(p, max(0.0, centre - half))), float(max(p, min(1.0, centre + half)))
+    return Estimate(p, low, high, n, missing)
 
 
 def mean(values: Iterable[Any]) -> Estimate:

@@ -115,8 +115,9 @@ def _bar_chart(rows: Sequence[Mapping[str, Any]], key: str, title: str, as_rate:
             est: Estimate = rate(r.get(key) for r in g) if as_rate else mean(r.get(key) for r in g)
             v = est.value if est.value is not None else np.nan
             vals.append(v)
-            lo.append(v - est.low if est.low is not None else 0.0)
-            hi.append(est.high - v if est.high is not None else 0.0)
+            # Wilson bounds can sit a rounding error inside the rate: error bars are never negative.
+            lo.append(max(0.0, v - est.low) if est.low is not None and np.isfinite(v) else 0.0)
+            hi.append(max(0.0, est.high - v) if est.high is not None and np.isfinite(v) else 0.0)
         x = np.arange(len(scenarios)) + (i - (len(policies) - 1) / 2) * width
         ax.bar(x, vals, width, yerr=[lo, hi], capsize=2, label=policy)
     ax.set_xticks(np.arange(len(scenarios)))

@@ -121,3 +121,14 @@ def test_solver_failures_are_counted_in_the_report(tmp_path):
     md = (build_report(tmp_path, gifs=False).with_suffix(".md")).read_text()
     assert "Planner fallbacks" in md
     assert '| test | cv-planner | 0 | 2 | 2 | {"exception_previous_shifted": 2} |' in md
+
+
+def test_wilson_interval_brackets_every_rate_and_charts_accept_it(tmp_path):
+    for n in range(1, 31):
+        for k in range(n + 1):
+            e = rate([True] * k + [False] * (n - k))
+            assert e.low <= e.value <= e.high and 0.0 <= e.low and e.high <= 1.0
+    # Three collision-free episodes per group (the main job's shape) chart without error.
+    for seed in range(3):
+        build_log({0: constant_speed_track(0.0, 0.0, 10.0, 25)}, policy="idm").save(tmp_path / "logs" / f"{seed}.npz")
+    assert build_report(tmp_path, gifs=False).is_file()
