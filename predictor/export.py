@@ -45,6 +45,7 @@ def export(run: Path, kind: str, commands: list[str], weights_dir: Path = WEIGHT
     with os.fdopen(fd, "w") as f:
         json.dump(meta, f, indent=2)
         f.write("\n")
+    os.chmod(tmp, 0o644)
     os.replace(tmp, meta_path)
     return pt
 
