@@ -16,8 +16,12 @@ LANE_CHANGE_S = 2.0  # [s] duration of a synthetic lane change
 
 
 def synthetic_scene(num_agents: int, seed: int = 0, num_lanes: int = 4, steps: int = TOTAL_STEPS,
-                    heading: float = 0.0, offset: tuple[float, float] = (0.0, 0.0)) -> dict[str, np.ndarray]:
-    """One sample with `num_agents` agents (agent 0 focal) on a road rotated by `heading` and shifted."""
+                    heading: float = 0.0, offset: tuple[float, float] = (0.0, 0.0),
+                    dtype: type = np.float32) -> dict[str, np.ndarray]:
+    """One sample with `num_agents` agents (agent 0 focal) on a road rotated by `heading` and shifted.
+
+    `dtype` float64 keeps positions exact enough that a rotated copy differs only by the
+    rotation (for invariance tests; datasets store float32)."""
     rng = np.random.default_rng(seed)
     t = np.arange(steps) * STEP_S
     lane = rng.integers(0, num_lanes, num_agents)
@@ -54,10 +58,10 @@ def synthetic_scene(num_agents: int, seed: int = 0, num_lanes: int = 4, steps: i
     vecs = vecs @ rot.T
     pos = np.where(valid[..., None], pos, 0.0)
     return dict(
-        agent_pos=pos.astype(np.float32), agent_heading=np.where(valid, head + heading, 0.0).astype(np.float32),
+        agent_pos=pos.astype(dtype), agent_heading=np.where(valid, head + heading, 0.0).astype(dtype),
         agent_valid=valid, agent_size=np.tile([5.0, 2.0], (num_agents, 1)).astype(np.float32),
         agent_type=np.zeros(num_agents, np.int64), agent_id=np.arange(num_agents, dtype=np.int64),
-        focal=np.int64(0), ego=np.int64(-1), lane_start=starts.astype(np.float32), lane_vec=vecs.astype(np.float32),
+        focal=np.int64(0), ego=np.int64(-1), lane_start=starts.astype(dtype), lane_vec=vecs.astype(dtype),
         lane_attr=attr, level=np.int64(seed % 3), scene="synthetic", seed=np.int64(seed), t0=np.int64(0),
     )
 

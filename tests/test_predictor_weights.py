@@ -34,3 +34,17 @@ def test_corrupted_shipped_file_is_rejected(tmp_path, monkeypatch):
     monkeypatch.setattr(inference, "WEIGHTS_DIR", tmp_path)
     with pytest.raises(CheckpointError, match="sha256"):
         load_pretrained("ctn")
+
+
+def test_shipped_pioformer_is_rotation_translation_invariant():
+    pt, _ = shipped_paths("pioformer")
+    if not pt.exists():
+        pytest.skip("pioformer weights not shipped in this checkout")
+    predictor = load_pretrained("pioformer")
+    theta, shift = -2.3, np.array([-64.0, 18.0])
+    a = predictor.predict(history_only(synthetic_scene(10, seed=7, dtype=np.float64)))
+    b = predictor.predict(history_only(synthetic_scene(10, seed=7, heading=theta, offset=tuple(shift), dtype=np.float64)))
+    rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    ok = a.predicted
+    np.testing.assert_allclose(a.traj[ok] @ rot.T + shift, b.traj[ok], atol=1e-4)
+    np.testing.assert_allclose(a.probs[ok], b.probs[ok], atol=1e-4)
