@@ -26,6 +26,22 @@ def _timed(fn, repeats: int, warmup: int = WARMUP) -> dict[str, float]:
             "min": round(min(times), 2)}
 
 
+def _timed_interleaved(fns: dict, repeats: int) -> dict[str, dict[str, float]]:
+    """Time several functions alternately in one loop, so that load changes hit all alike
+    and their ratio is measured side by side."""
+    for _ in range(WARMUP):
+        for fn in fns.values():
+            fn()
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append((time.perf_counter() - t0) * 1000.0)
+    return {k: {"median": round(statistics.median(v), 2), "p90": round(float(np.percentile(v, 90)), 2),
+                "min": round(min(v), 2)} for k, v in times.items()}
+
+
 def bench(agents: list[int], repeats: int, threads: int, train_batch: int, train_repeats: int, dim: int) -> dict:
     import torch  # heavy imports here: `pioformer bench --help` imports this module
 
@@ -46,12 +62,13 @@ def bench(agents: list[int], repeats: int, threads: int, train_batch: int, train
     for n in agents:
         scene = synthetic_scene(n, seed=n)
         batch = collate([scene_tensors(scene, model.cfg.local_radius)])
-        with torch.inference_mode():
-            ctn = _timed(lambda: model(batch, stage=1, need_aux=False), repeats)
-            full = _timed(lambda: model(batch, stage=3, need_aux=False), repeats)
         predictor = PioformerPredictor(model=model, stage=3)
         closed = history_only(scene)
-        predict = _timed(lambda: predictor.predict(closed), repeats)
+        with torch.inference_mode():
+            t = _timed_interleaved({"ctn": lambda: model(batch, stage=1, need_aux=False),
+                                    "full": lambda: model(batch, stage=3, need_aux=False),
+                                    "predict": lambda: predictor.predict(closed)}, repeats)
+        ctn, full, predict = t["ctn"], t["full"], t["predict"]
         out["inference"][str(n)] = {
             "ctn_ms": ctn, "full_ms": full, "full_over_ctn": round(full["median"] / ctn["median"], 3),
             "predict_call_ms": predict,
