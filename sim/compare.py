@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 from typing import Any, Sequence
 
 from scenarios import parse_scenarios
+from sim.atomic_io import write_text_atomic
 
 BASELINE = "idm"
 DEFAULT_POLICIES = "pioformer-planner,ctn-planner,cv-planner,static-planner,idm"
@@ -115,9 +115,7 @@ def main(args: argparse.Namespace) -> int:
     from sim.runner import json_safe
 
     path = out_dir / "comparison.json"
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(json_safe(comp), indent=1, allow_nan=False))
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(json_safe(comp), indent=1, allow_nan=False))
     print(format_comparison(comp))
     print(f"comparison: {path}")
     finish_run(out_dir, gifs=args.gif)

@@ -37,6 +37,7 @@ import numpy as np
 from predictor.sample import TOTAL_STEPS
 from predictor.shards import FORMAT_VERSION, ShardError, read_meta, read_shard, write_shard
 from scenarios import SCENARIOS, Scenario, get_scenario, parse_scenarios
+from sim.atomic_io import write_text_atomic
 
 SPLITS = ("train", "val", "test")
 LEVEL_NAMES = ("slight", "moderate", "strong")
@@ -303,17 +304,7 @@ def _label_summary() -> dict:
 
 
 def _write_json_atomic(path: Path, data: Any) -> None:
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2, sort_keys=False)
-            f.write("\n")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
 
 
 def generate(

@@ -14,11 +14,11 @@ import os
 import platform
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
 from scenarios import get_scenario
+from sim.atomic_io import write_text_atomic
 
 #: Vehicles on the benchmark motorway (issue #5: "highway with about 30 vehicles").
 HIGHWAY_VEHICLES = 30
@@ -102,9 +102,5 @@ def main(args: argparse.Namespace) -> int:
     text = json.dumps(result, indent=1)
     print(text)
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        tmp.write_text(text + "\n")
-        os.replace(tmp, path)
+        write_text_atomic(args.json, text + "\n")
     return 0

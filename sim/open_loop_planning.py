@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, LANE_ATTRS, STEP_S, history_only
+from sim.atomic_io import write_text_atomic
 
 #: A lane segment can carry the focal vehicle if it passes this close [m] ...
 LANE_MAX_DISTANCE_M = 3.0
@@ -226,9 +225,5 @@ def main(args: argparse.Namespace) -> int:
     text = json.dumps(json_safe(result), indent=1, allow_nan=False)
     print(text)
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        tmp.write_text(text + "\n")
-        os.replace(tmp, path)
+        write_text_atomic(args.json, text + "\n")
     return 0

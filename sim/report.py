@@ -20,6 +20,7 @@ import numpy as np
 
 from scenarios import SCENARIOS
 from sim.aggregate import SUMMARY_COLUMNS, Estimate, group_by, mean, paired_differences, rate
+from sim.atomic_io import write_text_atomic
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"
@@ -408,9 +409,7 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> P
 
     out_html, out_md = run_dir / "report.html", run_dir / "report.md"
     for path, text in ((out_html, "".join(html_parts)), (out_md, "".join(md_parts))):
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        write_text_atomic(path, text)
     return out_html
 
 

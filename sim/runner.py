@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 from scenarios import DEFAULT_SCENARIOS, SCENARIOS, parse_scenarios
+from sim.atomic_io import write_text_atomic
 
 #: Defaults of the main job (`pioformer run` with no arguments): a few minutes on 2 cores.
 DEFAULT_EPISODES = 3
@@ -154,9 +155,7 @@ def done_keys(out_dir: Path) -> set[str]:
         except (json.JSONDecodeError, KeyError, TypeError):
             torn = True
     if torn:
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        tmp.write_text("".join(g + "\n" for g in good))
-        os.replace(tmp, path)
+        write_text_atomic(path, "".join(g + "\n" for g in good))
     return keys
 
 
@@ -208,9 +207,7 @@ def write_summary(out_dir: Path) -> Path:
                 entry[col.title] = {"value": e.value, "low": e.low, "high": e.high, "n": e.n, "missing": e.missing}
             summary[target].append(entry)
     path = out_dir / SUMMARY_FILE
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(summary, indent=1, allow_nan=False))
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(summary, indent=1, allow_nan=False))
     return path
 
 
