@@ -9,13 +9,12 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
-from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from predictor.atomic_io import write_text_atomic
 from predictor.data import LEVEL_NAMES, focal_complete, load_split
 from predictor.metrics import grouped_metrics, per_agent_metrics, summarise
 from predictor.sample import HISTORY_STEPS, NUM_MODES, history_only
@@ -111,18 +110,7 @@ def format_table(result: Mapping[str, Any]) -> str:
 
 
 def write_json_atomic(path: str | os.PathLike, data: Any) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2, allow_nan=False)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

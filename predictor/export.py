@@ -8,10 +8,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
 
+from predictor.atomic_io import write_text_atomic
 from predictor.checkpoint import read_checkpoint, save_checkpoint, sha256_of
 from predictor.inference import SHIPPED, WEIGHTS_DIR, shipped_paths
 from predictor.pioformer import Pioformer
@@ -41,12 +40,7 @@ def export(run: Path, kind: str, commands: list[str], weights_dir: Path = WEIGHT
         "val_metrics": data.get("metrics", {}), "run": json.loads((run / "run.json").read_text()),
         "stages": history, "commands": commands,
     }
-    fd, tmp = tempfile.mkstemp(dir=meta_path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(meta, f, indent=2)
-        f.write("\n")
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, meta_path)
+    write_text_atomic(meta_path, json.dumps(meta, indent=2) + "\n")
     return pt
 
 

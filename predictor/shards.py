@@ -35,7 +35,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +42,7 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
+from .atomic_io import write_bytes_atomic
 from .sample import AGENT_KEYS, LANE_ATTR_DIM, LANE_KEYS, SCALAR_KEYS
 
 #: Bump when the layout changes; readers reject other versions.
@@ -201,19 +201,7 @@ def shard_bytes(samples: Sequence[Mapping[str, Any]], meta: Mapping[str, Any] | 
 
 def write_shard(path: str | os.PathLike, samples: Sequence[Mapping[str, Any]], meta: Mapping[str, Any] | None = None) -> Path:
     """Write samples to `path` atomically (temporary file in the same folder, then os.replace)."""
-    path = Path(path)
-    data = shard_bytes(samples, meta)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return write_bytes_atomic(path, shard_bytes(samples, meta), make_parents=False)
 
 
 def _load(path: Path) -> dict[str, np.ndarray]:

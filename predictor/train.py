@@ -29,7 +29,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from predictor.checkpoint import atomic_torch_save, load_weights, read_checkpoint, save_checkpoint
+from predictor.atomic_io import write_text_atomic
+from predictor.checkpoint import load_weights, read_checkpoint, save_checkpoint
 from predictor.config import VARIANTS, LossConfig, ModelConfig, TrainConfig
 from predictor.data import SampleDataset, collate, focal_complete, load_split, spread_subset
 from predictor.losses import pioformer_loss
@@ -314,9 +315,7 @@ def main(args: argparse.Namespace) -> int:
     dist = Distributed(args.device)
     if dist.main:
         run.mkdir(parents=True, exist_ok=True)
-        tmp = run_file.with_suffix(".tmp")
-        tmp.write_text(json.dumps(settings, indent=2))
-        os.replace(tmp, run_file)
+        write_text_atomic(run_file, json.dumps(settings, indent=2))
     train_samples = load_split(args.data, "train")
     val_samples = load_split(args.data, "val")
     if args.train_samples:

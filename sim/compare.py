@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from scenarios import parse_scenarios
-from sim.atomic_io import write_text_atomic
+from predictor.atomic_io import write_text_atomic
 
 BASELINE = "idm"
 DEFAULT_POLICIES = "pioformer-planner,ctn-planner,cv-planner,static-planner,idm"

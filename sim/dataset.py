@@ -37,7 +37,7 @@ import numpy as np
 from predictor.sample import TOTAL_STEPS
 from predictor.shards import FORMAT_VERSION, ShardError, read_meta, read_shard, write_shard
 from scenarios import SCENARIOS, Scenario, get_scenario, parse_scenarios
-from sim.atomic_io import write_text_atomic
+from predictor.atomic_io import write_text_atomic
 
 SPLITS = ("train", "val", "test")
 LEVEL_NAMES = ("slight", "moderate", "strong")

@@ -18,7 +18,7 @@ from dataclasses import replace
 import numpy as np
 
 from scenarios import get_scenario
-from sim.atomic_io import write_text_atomic
+from predictor.atomic_io import write_text_atomic
 
 #: Vehicles on the benchmark motorway (issue #5: "highway with about 30 vehicles").
 HIGHWAY_VEHICLES = 30

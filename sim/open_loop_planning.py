@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, LANE_ATTRS, STEP_S, history_only
-from sim.atomic_io import write_text_atomic
+from predictor.atomic_io import write_text_atomic
 
 #: A lane segment can carry the focal vehicle if it passes this close [m] ...
 LANE_MAX_DISTANCE_M = 3.0

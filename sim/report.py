@@ -20,7 +20,7 @@ import numpy as np
 
 from scenarios import SCENARIOS
 from sim.aggregate import SUMMARY_COLUMNS, Estimate, group_by, mean, paired_differences, rate
-from sim.atomic_io import write_text_atomic
+from predictor.atomic_io import write_text_atomic
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"

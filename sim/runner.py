@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 from scenarios import DEFAULT_SCENARIOS, SCENARIOS, parse_scenarios
-from sim.atomic_io import write_text_atomic
+from predictor.atomic_io import write_text_atomic
 
 #: Defaults of the main job (`pioformer run` with no arguments): a few minutes on 2 cores.
 DEFAULT_EPISODES = 3
