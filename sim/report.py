@@ -292,6 +292,13 @@ figcaption{font-size:12px}
 """
 
 
+def _html_figure(fig) -> str:
+    """A figure embedded in the page as base64, with its title as alt text and caption."""
+    b64 = base64.b64encode(fig.data).decode()
+    title = html.escape(fig.title)
+    return f"<figure><img alt='{title}' src='data:{fig.mime};base64,{b64}'><figcaption>{title}</figcaption></figure>"
+
+
 def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> Path:
     """Write run_dir/report.html (self-contained) and report.md; returns the HTML path."""
     run_dir = Path(run_dir)
@@ -388,18 +395,14 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> P
     html_parts.append("<h2>Charts</h2>")
     md_parts.append("\n## Charts\n\n")
     for fig in figures:
-        b64 = base64.b64encode(fig.data).decode()
-        html_parts.append(f"<figure><img alt='{html.escape(fig.title)}' src='data:{fig.mime};base64,{b64}'>"
-                          f"<figcaption>{html.escape(fig.title)}</figcaption></figure>")
+        html_parts.append(_html_figure(fig))
         md_parts.append(f"![{fig.title}]({fig.file})\n")
     if gif_figures:
         html_parts.append("<h2>Episodes</h2><p>Red: ego; blue: traffic; grey: crashed; purple: predicted modes "
                           "(opacity = probability); green: the ego's plan; orange: the route.</p>")
         md_parts.append("\n## Episodes\n\n")
         for fig in gif_figures:
-            b64 = base64.b64encode(fig.data).decode()
-            html_parts.append(f"<figure><img alt='{html.escape(fig.title)}' src='data:{fig.mime};base64,{b64}'>"
-                              f"<figcaption>{html.escape(fig.title)}</figcaption></figure>")
+            html_parts.append(_html_figure(fig))
             md_parts.append(f"![{fig.title}]({fig.file})\n\n{fig.title}\n\n")
     if provenance:
         prov = json.dumps(provenance, indent=1, sort_keys=True)
