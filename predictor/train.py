@@ -30,12 +30,12 @@ import torch
 from torch import nn
 
 from predictor.atomic_io import write_text_atomic
-from predictor.checkpoint import load_weights, read_checkpoint, save_checkpoint
+from predictor.checkpoint import CheckpointError, check_config, load_weights, read_checkpoint, save_checkpoint, sha256_of
 from predictor.config import VARIANTS, LossConfig, ModelConfig, TrainConfig
 from predictor.data import SampleDataset, collate, focal_complete, load_split, spread_subset
 from predictor.losses import pioformer_loss
 from predictor.metrics import per_agent_metrics, summarise
-from predictor.pioformer import Pioformer
+from predictor.pioformer import CTN_PARTS, Pioformer
 
 #: Stage label of end-to-end training (all parts at once from scratch, paper Table 4).
 END_TO_END = "e2e"
@@ -133,6 +133,32 @@ def _stage_list(model: Pioformer, stage_arg: str, end_to_end: bool) -> list[int 
     if s not in available:
         raise ValueError(f"--stage {s} does not exist for --variant {model.cfg.variant} (stages {available})")
     return [s]
+
+
+def adopt_stage1(run: Path, cfg: ModelConfig, source: str | os.PathLike) -> Path:
+    """Write RUN/stage1/best.pt from the CTN weights of another run's checkpoint (any variant of
+    the same CTN config); the TPN / PRN weights of `source`, if any, are not taken."""
+    source = Path(source)
+    data = read_checkpoint(source)
+    src_cfg = ModelConfig.from_dict(data["model_config"])
+    # the CTN does not depend on the variant or on the TPN / PRN settings
+    check_config(source, src_cfg.with_(variant=cfg.variant, hyperedge_size=cfg.hyperedge_size,
+                                       hyperedge_search=cfg.hyperedge_search,
+                                       exhaustive_max_agents=cfg.exhaustive_max_agents,
+                                       refine_neighbours=cfg.refine_neighbours,
+                                       refine_global_layers=cfg.refine_global_layers,
+                                       position_scale=cfg.position_scale), cfg)
+    model = Pioformer(cfg)
+    ctn_keys = [k for k in model.state_dict() if k.split(".", 1)[0] in CTN_PARTS]
+    missing = [k for k in ctn_keys if k not in data["state_dict"]]
+    if missing:
+        raise CheckpointError(f"--stage1-from {source} lacks {len(missing)} CTN weights (e.g. {missing[0]})")
+    model.load_state_dict({k: data["state_dict"][k] for k in ctn_keys}, strict=False)
+    sdir = run / "stage1"
+    sdir.mkdir(parents=True, exist_ok=True)
+    best = save_checkpoint(sdir / BEST_FILE, model, 1, metrics=data.get("metrics", {}))
+    write_text_atomic(sdir / DONE_FILE, json.dumps({"stage": 1, "adopted_from": str(source), "sha256": sha256_of(source)}))
+    return best
 
 
 def _previous(stages_available: list[int], stage: int) -> int | None:
@@ -277,6 +303,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dim", type=int, default=64, help="embedding dim: 64 (Pioformer) or 128 (Pioformer-L)")
     parser.add_argument("--variant", default="pioformer", choices=VARIANTS, help="model variant / ablation")
     parser.add_argument("--end-to-end", action="store_true", help="train every part at once from scratch (paper Table 4)")
+    parser.add_argument("--stage1-from", default=None, metavar="CKPT",
+                        help="take stage 1 (the CTN) from this checkpoint instead of training it, so ablations "
+                             "share one CTN and differ only in what they ablate")
     parser.add_argument("--seed", type=int, default=t.seed)
     parser.add_argument("--max-steps", type=int, default=0, help="stop each stage after this many optimisation steps")
     parser.add_argument("--batch-size", type=int, default=t.batch_size)
@@ -327,6 +356,13 @@ def main(args: argparse.Namespace) -> int:
         print(f"train {len(train_samples)} samples, val {len(val_samples)} focal agents; device {dist.device}; "
               f"variant {cfg.variant}, dim {cfg.embed_dim}", file=sys.stderr)
     stages = _stage_list(Pioformer(cfg), args.stage, args.end_to_end)
+    if args.stage1_from:
+        if args.end_to_end:
+            raise ValueError("--stage1-from and --end-to-end exclude each other (end-to-end trains everything from scratch)")
+        if dist.main and not (args.resume and (run / "stage1" / DONE_FILE).exists()):
+            adopt_stage1(run, cfg, args.stage1_from)
+        dist.barrier()
+        stages = [s for s in stages if s != 1]
     t0 = time.perf_counter()
     best = None
     for stage in stages:

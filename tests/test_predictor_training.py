@@ -26,7 +26,8 @@ def dataset(tmp_path_factory):
 def _train_args(data, out, **over):
     args = dict(data=str(data), stage="all", epochs=1, out=str(out), resume=False, dim=64, variant="pioformer",
                 end_to_end=False, seed=0, max_steps=0, batch_size=6, lr=5e-4, weight_decay=1e-4, checkpoint_every=0,
-                val_samples=0, train_samples=0, epoch_samples=0, device="cpu", threads=0, no_progress=True)
+                val_samples=0, train_samples=0, epoch_samples=0, device="cpu", threads=0, no_progress=True,
+                stage1_from=None)
     args.update(over)
     return argparse.Namespace(**args)
 
@@ -65,6 +66,22 @@ def test_stages_reload_previous_weights(dataset, tmp_path):
     assert (run / "final.json").exists()
     with pytest.raises(FileExistsError, match="--resume"):
         train_mod.main(_train_args(dataset, run, stage="1"))
+
+
+def test_ablation_adopts_another_runs_ctn(dataset, tmp_path):
+    base = tmp_path / "base"
+    assert train_mod.main(_train_args(dataset, base, stage="1")) == 0
+    source = base / "stage1" / "best.pt"
+    run = tmp_path / "no-tpn"
+    # lr 0: stage 3 keeps the adopted CTN exactly
+    assert train_mod.main(_train_args(dataset, run, stage="all", variant="no-tpn", stage1_from=str(source), lr=0.0)) == 0
+    src, s3 = read_checkpoint(source)["state_dict"], read_checkpoint(run / "stage3" / "best.pt")["state_dict"]
+    ctn = [k for k in src if k.startswith(("local_encoder", "global_interactor", "aux_decoder"))]
+    assert ctn and all(torch.equal(src[k], s3[k]) for k in ctn)
+    assert not any(k.startswith("hyper_interactor") for k in s3)
+    assert not (run / "stage1" / "history.jsonl").exists()  # stage 1 was adopted, not trained
+    with pytest.raises(CheckpointError, match="embed_dim"):
+        train_mod.main(_train_args(dataset, tmp_path / "wide", variant="gnn", dim=128, stage1_from=str(source)))
 
 
 def test_resume_after_kill_matches_uninterrupted(dataset, tmp_path, monkeypatch):
