@@ -14,6 +14,12 @@ HIGHWAY_ENV_STEERING_BOUND = math.pi / 4  # [rad] front-wheel angle
 #: highway-env's kinematic Vehicle: LENGTH 5 m, reference point at the centre.
 HIGHWAY_ENV_WHEELBASE = 5.0  # [m]
 
+#: Backends of the per-iteration CasADi Functions (planner/compiled.py): "auto" uses a cached
+#: compiled library when one was built for this problem and the interpreted Functions otherwise;
+#: "compiled" builds the library if it is missing (minutes, once); "interpreted" never compiles.
+BACKEND_AUTO, BACKEND_INTERPRETED, BACKEND_COMPILED = "auto", "interpreted", "compiled"
+BACKENDS = (BACKEND_AUTO, BACKEND_INTERPRETED, BACKEND_COMPILED)
+
 #: Safety neighbour selection modes (DESIGN.md section 5).
 SAFETY_ALL_MODES = "all_modes"  #: every neighbour, every mode, weighted by probability
 SAFETY_DIPP_CLOSEST_AHEAD = "dipp_closest_ahead"  #: DIPP: closest interactive neighbour ahead, top mode
@@ -83,6 +89,9 @@ class SolverSettings:
     #: Model the hinge rows (v >= 0, safety) piecewise in each step (solver.py); False: plain
     #: Gauss-Newton, which sees a hinge only where it is already active.
     hinge_model: bool = True
+    backend: str = BACKEND_AUTO  #: BACKENDS
+    #: Folder of compiled libraries; None: $PIOFORMER_SIM_CACHE or ~/.cache/pioformer-sim/planner.
+    cache_dir: str | None = None
 
 
 @dataclass(frozen=True)
@@ -159,6 +168,8 @@ class PlannerConfig:
             value = getattr(s, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"PlannerConfig.solver.{name}={value} must be > 0")
+        if s.backend not in BACKENDS:
+            raise ValueError(f"PlannerConfig.solver.backend={s.backend!r} is unknown; choose one of {BACKENDS}")
 
     @property
     def control_lower(self) -> tuple[float, float]:

@@ -13,12 +13,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .compiled import resolve_backend
 from .config import SAFETY_DIPP_CLOSEST_AHEAD, PlannerConfig
 from .dynamics import CONTROL_DIM, STATE_DIM, rollout
 from .initial_plan import braking_in_lane, constant_velocity, inverse_kinematics
 from .reference import (LaneReference, clean_polyline, lane_reference, project_on_polyline, reference_speed,
                         speed_limit_at, vertex_arclength)
-from .residuals import TERMS, ProblemFunctions, build_problem
+from .residuals import TERMS, ProblemFunctions, build_problem, weight_vector
 from .solver import CONVERGED_STATUSES, ProjectedLevenbergMarquardt, SolveResult
 
 #: Fallbacks in the order they are tried (notes/planner.md, "Degenerate inputs").
@@ -129,7 +130,9 @@ class Planner:
         if not isinstance(self.config, PlannerConfig):
             raise ValueError(f"Planner expects a PlannerConfig, got {type(self.config).__name__}")
         cfg = self.config
-        self.problem: ProblemFunctions = build_problem(cfg)
+        #: The Functions the solver calls: interpreted, or compiled (compiled.py, SolverSettings.backend).
+        self.problem: ProblemFunctions
+        self.problem, self.backend, self.library = resolve_backend(build_problem(cfg), cfg.solver)
         T = cfg.horizon_steps
         self.lower = np.tile(np.array(cfg.control_lower), T)
         self.upper = np.tile(np.array(cfg.control_upper), T)
@@ -408,7 +411,8 @@ class Planner:
             previous_control=np.zeros(CONTROL_DIM) if previous is None else previous,
             previous_valid=np.array([0.0 if previous is None else 1.0]),
             ref_xy=ref.points, ref_heading=ref.heading, ref_curvature=ref.curvature, ref_speed=v_ref,
-            nbr_pos=pos, nbr_dir=direction, nbr_sqrt_weight=sqrt_w, nbr_margin=margin)
+            nbr_pos=pos, nbr_dir=direction, nbr_sqrt_weight=sqrt_w, nbr_margin=margin,
+            weights=weight_vector(cfg))
 
 
 def _motion_direction(traj: np.ndarray, heading: float | None, line: np.ndarray, min_motion: float) -> np.ndarray:

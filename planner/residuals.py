@@ -2,7 +2,8 @@
 
 Decision variables U: [2T] = (a_0, delta_0, a_1, delta_1, ...). Everything that varies
 from call to call is in one parameter vector P (layout: `ProblemLayout`), so the graph
-is built once per planner. Residual blocks, in order (TERMS):
+is built once per planner; the cost weights are parameters too (block "weights", TERMS
+order), so one graph, and one compiled library (compiled.py), serves every weighting. Residual blocks, in order (TERMS):
     acceleration          w_a a_t                                   [T]
     jerk                  w_j (a_t - a_{t-1}) / dt                 [T] (t = 0 against the applied control)
     steering              w_d delta_t                               [T]
@@ -28,6 +29,7 @@ arguments z and dz/dS_t, and the solver models them piecewise (solver.py).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -64,6 +66,7 @@ class ProblemLayout:
             ("nbr_dir", (m, k, t, 2)),  # unit direction of motion (cos, sin)
             ("nbr_sqrt_weight", (m, k)),  # sqrt(probability * valid)
             ("nbr_margin", (m, 2)),  # longitudinal semi-axis [m], lon / lat axis ratio
+            ("weights", (len(TERMS),)),  # xi_i of CostWeights in TERMS order
         )
 
     @property
@@ -114,6 +117,11 @@ def _block(p: ca.SX, layout: ProblemLayout, name: str) -> ca.SX:
 HINGE_TERMS = {"nonnegative_speed": -1.0, "safety": 1.0}
 
 
+def weight_vector(config: PlannerConfig) -> np.ndarray:
+    """[len(TERMS)] the "weights" parameter block of config.weights."""
+    return np.array([getattr(config.weights, name) for name in TERMS], dtype=float)
+
+
 def build_residuals(config: PlannerConfig, layout: ProblemLayout, states: ca.SX, controls_flat: ca.SX,
                     params: ca.SX) -> ca.SX:
     """Residual column [R] (TERMS order) as an expression of states [4T], controls [2T], parameters [P]."""
@@ -132,7 +140,8 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
     z_safety,jkt = w_s sqrt(p_jk) (m_lon - d_jkt).
     """
     T, M, K = layout.steps, layout.neighbours, layout.modes
-    w = config.weights
+    weights = _block(params, layout, "weights")
+    w = SimpleNamespace(**{name: weights[i] for i, name in enumerate(TERMS)})  # xi_i by term name
     dt, half_l = config.step_s, 0.5 * config.wheelbase
     S = ca.reshape(states, STATE_DIM, T)  # column t = state after step t
     U = ca.reshape(controls_flat, CONTROL_DIM, T)  # column t = (a_t, delta_t)

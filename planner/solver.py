@@ -218,22 +218,21 @@ class ProjectedLevenbergMarquardt:
         point and its backtracked versions, stop when the active set repeats.
         """
         n = len(u)
-        idx = np.ix_(free, free)
+        all_free = bool(free.all())
         # Rows that a step can plausibly activate: active, or within CANDIDATE_REACH metres
         # (z / |dz/dS| is the distance to activation for a distance-like hinge argument).
         reach = np.linalg.norm(point.gz, axis=0) * CANDIDATE_REACH
         rows = np.flatnonzero(point.z > -reach)
         z, gz, steps = point.z[rows], point.gz[:, rows], self._steps[rows]
-        T = point.js.shape[0] // STATE_DIM
-        js_t = point.js.reshape(T, STATE_DIM, n)
         before = np.maximum(0.0, z)
         base = 0.5 * before @ before
+        g_s, H_s, js = point.g_smooth, point.H_smooth, point.js
 
         def model(d: np.ndarray) -> tuple[float, np.ndarray]:
-            zd = z + np.sum(gz * (js_t @ d)[steps].T, axis=0)
+            ds = (js @ d).reshape(-1, STATE_DIM)  # [T, 4] state change of the linearised rollout
+            zd = z + np.einsum("ir,ri->r", gz, ds[steps])
             after = np.maximum(0.0, zd)
-            value = point.g_smooth @ d + 0.5 * d @ (point.H_smooth @ d) + 0.5 * mu * d @ d \
-                + 0.5 * after @ after - base
+            value = g_s @ d + 0.5 * d @ (H_s @ d) + 0.5 * mu * (d @ d) + 0.5 * (after @ after) - base
             return value, zd
 
         d = np.zeros(n)
@@ -242,15 +241,19 @@ class ProjectedLevenbergMarquardt:
         jz = point.jz_active
         rounds = MAX_HINGE_ROUNDS if self.settings.hinge_model else 1
         for round_ in range(rounds):
-            Hm = point.H_smooth + jz.T @ jz
+            Hm = H_s + jz.T @ jz
             # z_i + Jz_i d_new = (z_i + Jz_i d) + Jz_i (d_new - d): the rows' value at the current d.
-            gm = point.g_smooth + jz.T @ z[active]  # the piece of the active rows, linearised at d = 0
-            Hf = Hm[idx]
-            Hf[np.diag_indices_from(Hf)] += mu
+            gm = g_s + jz.T @ z[active]  # the piece of the active rows, linearised at d = 0
             step = self._bound_step.copy()
             try:
                 # Newton on the free variables, given the bound moves of the others.
-                step[free] = np.linalg.solve(Hf, -(gm[free] + Hm[np.ix_(free, ~free)] @ step[~free]))
+                if all_free:
+                    Hf = Hm + mu * np.eye(n)
+                    step = np.linalg.solve(Hf, -gm)
+                else:
+                    Hf = Hm[np.ix_(free, free)]
+                    Hf[np.diag_indices_from(Hf)] += mu
+                    step[free] = np.linalg.solve(Hf, -(gm[free] + Hm[np.ix_(free, ~free)] @ step[~free]))
             except np.linalg.LinAlgError:
                 break
             candidate = np.clip(u + step, self.lower, self.upper) - u
@@ -271,7 +274,7 @@ class ProjectedLevenbergMarquardt:
             if np.array_equal(new_active, active):
                 break
             active = new_active
-            jz = hinge_jacobian(gz, point.js, steps, active)
+            jz = hinge_jacobian(gz, js, steps, active)
         if best >= 0.0:
             # No Newton point decreased the model (a long step into inactive rows, or one bent
             # by the box): fall back to the projected-gradient (Cauchy) direction, a descent

@@ -31,6 +31,7 @@ COMMANDS: tuple[Command, ...] = (
     Command("compare", "sim.compare", "run the scenario x policy x seed grid and compare policies by interaction level"),
     Command("report", "sim.report", "rebuild a run's HTML/Markdown report (tables, plots, GIFs) from its logs"),
     Command("evaluate-planning", "sim.open_loop_planning", "open-loop planning check on dataset samples (paper Sec. 5.4.3)"),
+    Command("planner-compile", "planner.compiled", "compile the planner's CasADi Functions to C once (minutes); planners then use them"),
     Command("bench", "sim.commands.bench", "benchmarks printing JSON: planner, predictor, generate, loop"),
 )
 
