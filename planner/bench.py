@@ -18,6 +18,8 @@ import time
 
 import numpy as np
 
+from .config import BACKEND_AUTO, BACKEND_COMPILED, BACKENDS, SolverSettings
+
 #: Targets of issue #3 (2 cores): warm median <= half of sqpmethod's, <= 10 ms, p95 <= 30 ms.
 TARGET_WARM_MEDIAN_S = 0.010
 TARGET_WARM_P95_S = 0.030
@@ -39,6 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help="random seed of the instances")
     parser.add_argument("--no-reference", action="store_true",
                         help="skip scipy least_squares (no cost gaps; much faster)")
+    parser.add_argument("--backend", default="auto", choices=BACKENDS,
+                        help="CasADi Functions of our solver: auto (compiled if `pioformer planner-compile` built "
+                             "them, else interpreted), interpreted, or compiled (compiles if missing: minutes). "
+                             "With compiled Functions the interpreted ones are timed too, on the same problems")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -46,7 +52,7 @@ def main(args: argparse.Namespace) -> int:
         raise ValueError(f"--instances={args.instances} must be at least 2 (one straight, one curved)")
     if args.json:
         _check_output_directory(args.json)
-    result = run_benchmark(args.instances, args.seed, reference=not args.no_reference)
+    result = run_benchmark(args.instances, args.seed, reference=not args.no_reference, backend=args.backend)
     text = json.dumps(result, indent=2)
     if args.json:
         write_json_atomic(args.json, text)
@@ -69,7 +75,7 @@ def write_json_atomic(path: str, text: str) -> None:
     os.replace(tmp, path)
 
 
-def run_benchmark(instances: int, seed: int, reference: bool = True) -> dict:
+def run_benchmark(instances: int, seed: int, reference: bool = True, backend: str = BACKEND_AUTO) -> dict:
     import casadi
     import scipy
     from scipy.optimize import least_squares
@@ -77,9 +83,10 @@ def run_benchmark(instances: int, seed: int, reference: bool = True) -> dict:
     from .config import PlannerConfig
     from .planner import Planner, residual_jacobian, residual_vector, total_cost
     from .random_inputs import next_cycle, random_input
-    from .solver import SqpReference
+    from .residuals import build_problem
+    from .solver import ProjectedLevenbergMarquardt, SqpReference
 
-    config = PlannerConfig()
+    config = PlannerConfig(solver=SolverSettings(backend=backend))
     load_before = os.getloadavg()  # other processes share these cores: timings scale with load
     t0 = time.perf_counter()
     planner = Planner(config)
@@ -87,8 +94,12 @@ def run_benchmark(instances: int, seed: int, reference: bool = True) -> dict:
     t0 = time.perf_counter()
     sqp = SqpReference(planner.problem, planner.lower, planner.upper)
     sqp_build_s = time.perf_counter() - t0
+    # With compiled Functions, the interpreted solver on the same problems shows what compiling buys.
+    interpreted = None
+    if planner.backend == BACKEND_COMPILED:
+        interpreted = ProjectedLevenbergMarquardt(build_problem(config), planner.lower, planner.upper, config.solver)
     rng = np.random.default_rng(seed)
-    rows: dict[str, list] = {f"{who}_{phase}": [] for who in ("plan", "ours", "sqp", "reference")
+    rows: dict[str, list] = {f"{who}_{phase}": [] for who in ("plan", "ours", "ours_interpreted", "sqp", "reference")
                              for phase in ("cold", "warm")}
     curved_flags = []
     for n in range(instances):
@@ -109,6 +120,10 @@ def run_benchmark(instances: int, seed: int, reference: bool = True) -> dict:
             ours = planner.solver.solve(u0, inst.params)
             rows[f"ours_{phase}"].append({"time_s": ours.solve_time_s, "iterations": ours.iterations,
                                           "cost": ours.cost, "converged": ours.converged})
+            if interpreted is not None:
+                again = interpreted.solve(u0, inst.params)
+                rows[f"ours_interpreted_{phase}"].append({"time_s": again.solve_time_s, "iterations": again.iterations,
+                                                          "cost": again.cost, "converged": again.converged})
             theirs = sqp.solve(u0, inst.params)
             rows[f"sqp_{phase}"].append({"time_s": theirs.solve_time_s, "iterations": theirs.iterations,
                                          "cost": total_cost(theirs.controls, inst),
@@ -132,11 +147,14 @@ def run_benchmark(instances: int, seed: int, reference: bool = True) -> dict:
         "modes": config.num_modes,
         "steps": config.horizon_steps,
         "seed": seed,
+        "backend": planner.backend,
+        "library": None if planner.library is None else str(planner.library),
         "build_s": round(build_s, 3),
         "sqpmethod_build_s": round(sqp_build_s, 3),
         "setups": {
             "plan": "Planner.plan() whole call (sanitise, inverse kinematics, projection, solve, checks)",
-            "ours": "projected Levenberg-Marquardt on the condensed Gauss-Newton pieces, interpreted CasADi",
+            "ours": f"projected Levenberg-Marquardt on the condensed Gauss-Newton pieces, {planner.backend} CasADi",
+            "ours_interpreted": "the same solver with the interpreted Functions (only when ours is compiled)",
             "sqp": "CasADi sqpmethod, Gauss-Newton hess_lag, qrqp, same start",
             "reference": "scipy.optimize.least_squares trf, exact Jacobian, same start",
         },
@@ -170,6 +188,9 @@ def run_benchmark(instances: int, seed: int, reference: bool = True) -> dict:
         "plan_warm_median_le_10ms": plan_warm["median"] <= 1e3 * TARGET_WARM_MEDIAN_S,
         "plan_warm_p95_le_30ms": plan_warm["p95"] <= 1e3 * TARGET_WARM_P95_S,
     }
+    if "ours_interpreted_warm" in res:
+        summary["interpreted_over_compiled_warm_median"] = round(
+            res["ours_interpreted_warm"]["time_ms"]["median"] / ours_warm["median"], 3)
     return summary
 
 

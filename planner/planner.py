@@ -230,7 +230,8 @@ class Planner:
                 iterations += second.iterations
                 solver_time += second.solve_time_s
                 result = second
-        start_cost_final = self.solver.cost(u0, params)
+        # the acceptance test compares with the start's cost on the problem finally solved
+        start_cost_final = self.solver.cost(u0, params) if params is not inst.params else start_costs[start_name]
 
         accepted, reason = self._accept(result, start_cost_final, state0)
         if accepted:

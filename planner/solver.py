@@ -219,6 +219,8 @@ class ProjectedLevenbergMarquardt:
         """
         n = len(u)
         all_free = bool(free.all())
+        free_pairs = np.outer(free, free)
+        diagonal = np.diag_indices(n)
         # Rows that a step can plausibly activate: active, or within CANDIDATE_REACH metres
         # (z / |dz/dS| is the distance to activation for a distance-like hinge argument).
         reach = np.linalg.norm(point.gz, axis=0) * CANDIDATE_REACH
@@ -244,16 +246,16 @@ class ProjectedLevenbergMarquardt:
             Hm = H_s + jz.T @ jz
             # z_i + Jz_i d_new = (z_i + Jz_i d) + Jz_i (d_new - d): the rows' value at the current d.
             gm = g_s + jz.T @ z[active]  # the piece of the active rows, linearised at d = 0
-            step = self._bound_step.copy()
             try:
-                # Newton on the free variables, given the bound moves of the others.
+                # Newton on the free variables given the bound moves of the others: the fixed
+                # variables' rows and columns become identity rows fixing them to their move.
                 if all_free:
-                    Hf = Hm + mu * np.eye(n)
-                    step = np.linalg.solve(Hf, -gm)
+                    step = np.linalg.solve(Hm + mu * np.eye(n), -gm)
                 else:
-                    Hf = Hm[np.ix_(free, free)]
-                    Hf[np.diag_indices_from(Hf)] += mu
-                    step[free] = np.linalg.solve(Hf, -(gm[free] + Hm[np.ix_(free, ~free)] @ step[~free]))
+                    bound = self._bound_step
+                    Hf = Hm * free_pairs
+                    Hf[diagonal] += np.where(free, mu, 1.0)
+                    step = np.linalg.solve(Hf, np.where(free, -(gm + Hm @ bound), bound))
             except np.linalg.LinAlgError:
                 break
             candidate = np.clip(u + step, self.lower, self.upper) - u
