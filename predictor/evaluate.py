@@ -20,7 +20,7 @@ from predictor.metrics import grouped_metrics, per_agent_metrics, summarise
 from predictor.sample import HISTORY_STEPS, NUM_MODES, history_only
 
 PREDICTORS = ("pioformer", "ctn", "cv")
-METRIC_KEYS = ("minADE6", "minFDE6", "MR6", "brier_minFDE6")
+METRIC_KEYS = ("minADE6", "minFDE6", "MR6", "brier_minFDE6", "p_best6", "top1_is_best6")
 
 
 def model_focal_outputs(model, samples: Sequence[Mapping[str, Any]], stage: int | None = None, batch_size: int = 32,

@@ -3,7 +3,9 @@
 Per agent: probabilities renormalised over the K modes; best mode = smallest final
 displacement (at the last valid step); minFDE = its FDE; minADE = THAT SAME mode's ADE
 (not the minimum ADE over modes); MR = minFDE > MISS_THRESHOLD; brier-minFDE =
-minFDE + (1 - p_best)^2.
+minFDE + (1 - p_best)^2. Two diagnostics of the mode probabilities beside them: p_best
+(the probability given to the best mode) and top1_is_best (whether the most probable mode
+is the best one), which the brier term alone does not separate.
 """
 from __future__ import annotations
 
@@ -46,6 +48,8 @@ def per_agent_metrics(traj: np.ndarray, probs: np.ndarray, gt: np.ndarray, valid
         "minFDE": min_fde,
         "MR": (min_fde > MISS_THRESHOLD).astype(np.float64),
         "brier_minFDE": min_fde + (1.0 - probs[rows, best]) ** 2,
+        "p_best": probs[rows, best],
+        "top1_is_best": (np.argmax(probs, axis=1) == best).astype(np.float64),
         "best_mode": best,
     }
 
@@ -56,7 +60,7 @@ def summarise(per_agent: Mapping[str, np.ndarray], k: int) -> dict[str, float | 
     An empty group has count 0 and None for every metric (never a silent NaN)."""
     count = int(len(per_agent["minFDE"]))
     out: dict[str, float | None] = {"count": count}
-    for name in ("minADE", "minFDE", "MR", "brier_minFDE"):
+    for name in ("minADE", "minFDE", "MR", "brier_minFDE", "p_best", "top1_is_best"):
         out[f"{name}{k}"] = float(np.mean(per_agent[name])) if count else None
     return out
 

@@ -25,6 +25,8 @@ def test_best_mode_by_fde_and_same_mode_ade():
     assert m["MR"].tolist() == [0.0, 1.0]
     # brier with renormalised probabilities: p_A = 0.25 and 0.75
     assert m["brier_minFDE"] == pytest.approx([1.0 + 0.75 ** 2, 2.5 + 0.25 ** 2])
+    # agent 0's most probable mode is B, not the best A; agent 1's is A, the best
+    assert m["p_best"] == pytest.approx([0.25, 0.75]) and m["top1_is_best"].tolist() == [0.0, 1.0]
 
 
 def test_summary_and_levels():
@@ -33,7 +35,8 @@ def test_summary_and_levels():
     assert s["count"] == 2 and s["minFDE6"] == pytest.approx(1.75) and s["MR6"] == pytest.approx(0.5)
     g = grouped_metrics(m, np.array([0, 2]), 6, ("slight", "moderate", "strong"))
     assert g["by_level"]["slight"]["minFDE6"] == pytest.approx(1.0)
-    assert g["by_level"]["moderate"] == {"count": 0, "minADE6": None, "minFDE6": None, "MR6": None, "brier_minFDE6": None}
+    assert g["by_level"]["moderate"] == {"count": 0, "minADE6": None, "minFDE6": None, "MR6": None, "brier_minFDE6": None,
+                                         "p_best6": None, "top1_is_best6": None}
     assert g["by_level"]["strong"]["count"] == 1
 
 
