@@ -39,7 +39,9 @@ MAX_HINGE_ROUNDS = 4
 #: Inactive hinge rows farther than this [m] from activation are left out of a step's model
 #: (a step that reaches them anyway is rejected by the true cost).
 CANDIDATE_REACH = 8.0
-#: Backtracking of one round's Newton point on the (convex) model.
+#: Times a Newton step may add the free variables it carries past a bound to the fixed ones.
+MAX_BOUND_ADDITIONS = 3
+#: Backtracking of one round's Newton point on the (convex) model, along the projection arc.
 BACKTRACK_FACTORS = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01)
 #: Backtracking of the projected-gradient (Cauchy) step when no Newton point decreases the model.
 CAUCHY_FACTORS = (1.0, 0.3, 0.1, 0.03, 0.01, 3e-3, 1e-3)
@@ -174,6 +176,8 @@ class ProjectedLevenbergMarquardt:
             free = ~(at_lower | at_upper)
             # The epsilon-active variables move onto their bound; the rest take the Newton step.
             self._bound_step = np.where(at_lower, self.lower - u, np.where(at_upper, self.upper - u, 0.0))
+            # Variables this close to a bound may be fixed on it when a Newton step pushes them past it.
+            self._near_bound = (u <= self.lower + eps) | (u >= self.upper - eps)
             accepted = False
             while not accepted:
                 d, predicted = self._step(u, free, point, mu)
@@ -208,19 +212,48 @@ class ProjectedLevenbergMarquardt:
             stationarity=stationarity(pg, point.H, cost))
 
 
+    def _bounded_newton(self, Hm: np.ndarray, gm: np.ndarray, mu: float, u: np.ndarray, free: np.ndarray,
+                        move: np.ndarray) -> np.ndarray:
+        """Newton step of the damped quadratic (Hm + mu I, gm) over the free variables, the
+        others moved by `move`; a free variable near a bound (`_near_bound`) that the step
+        carries past it joins the fixed ones on that bound and the rest are solved again (up
+        to MAX_BOUND_ADDITIONS times).
+
+        Clipping such a step instead bends it off the model's minimiser, often so far that
+        only a tiny fraction of it decreases the model, and the solver then crawls along the
+        bound (a plan steering at full lock). Variables far from their bounds are left to the
+        clipping and backtracking: fixing them on a bound would take a long step on a model
+        that is only trusted nearby, into another basin (brake -> accelerate through a car).
+        """
+        n = len(u)
+        for _ in range(MAX_BOUND_ADDITIONS + 1):
+            if free.all():
+                step = np.linalg.solve(Hm + mu * np.eye(n), -gm)
+            else:
+                # the fixed variables' rows and columns become identity rows fixing their move
+                Hf = Hm * np.outer(free, free)
+                Hf[np.diag_indices(n)] += np.where(free, mu, 1.0)
+                step = np.linalg.solve(Hf, np.where(free, -(gm + Hm @ move), move))
+            over = free & self._near_bound & (u + step > self.upper)
+            under = free & self._near_bound & (u + step < self.lower)
+            if not (over.any() or under.any()):
+                break
+            move = np.where(over, self.upper - u, np.where(under, self.lower - u, move))
+            free = free & ~(over | under)
+        return step
+
     def _step(self, u: np.ndarray, free: np.ndarray, point: "_Point", mu: float) -> tuple[np.ndarray, float]:
         """Damped Gauss-Newton step d (projected on the box) and the model's predicted decrease.
 
         Model (convex, piecewise quadratic):
             m(d) = g_s d + 1/2 d^T (H_s + mu I) d + 1/2 sum_i (max(0, z_i + Jz_i d)^2 - max(0, z_i)^2),
         smooth rows Gauss-Newton, hinge rows linearised. Minimised by a semismooth Newton
-        iteration: solve with the rows active at the current d, keep the best of the new
-        point and its backtracked versions, stop when the active set repeats.
+        iteration: solve with the rows active at the current d (`_bounded_newton`), keep the
+        first point of the projection arc clip(u + d + alpha (step - d)) that lowers the
+        model, stop when the active set repeats.
         """
         n = len(u)
         all_free = bool(free.all())
-        free_pairs = np.outer(free, free)
-        diagonal = np.diag_indices(n)
         # Rows that a step can plausibly activate: active, or within CANDIDATE_REACH metres
         # (z / |dz/dS| is the distance to activation for a distance-like hinge argument).
         reach = np.linalg.norm(point.gz, axis=0) * CANDIDATE_REACH
@@ -237,46 +270,48 @@ class ProjectedLevenbergMarquardt:
             value = g_s @ d + 0.5 * d @ (H_s @ d) + 0.5 * mu * (d @ d) + 0.5 * (after @ after) - base
             return value, zd
 
-        d = np.zeros(n)
-        best = 0.0  # m(0)
-        active = np.flatnonzero(z > 0)  # indices into rows: the same rows as point.active
-        jz = point.jz_active
-        rounds = MAX_HINGE_ROUNDS if self.settings.hinge_model else 1
-        for round_ in range(rounds):
-            Hm = H_s + jz.T @ jz
-            # z_i + Jz_i d_new = (z_i + Jz_i d) + Jz_i (d_new - d): the rows' value at the current d.
-            gm = g_s + jz.T @ z[active]  # the piece of the active rows, linearised at d = 0
-            try:
-                # Newton on the free variables given the bound moves of the others: the fixed
-                # variables' rows and columns become identity rows fixing them to their move.
-                if all_free:
-                    step = np.linalg.solve(Hm + mu * np.eye(n), -gm)
-                else:
-                    bound = self._bound_step
-                    Hf = Hm * free_pairs
-                    Hf[diagonal] += np.where(free, mu, 1.0)
-                    step = np.linalg.solve(Hf, np.where(free, -(gm + Hm @ bound), bound))
-            except np.linalg.LinAlgError:
-                break
-            candidate = np.clip(u + step, self.lower, self.upper) - u
-            if not self.settings.hinge_model:  # plain Gauss-Newton model: rows active at u only
-                d = candidate
-                predicted = -(gm @ d + 0.5 * d @ (Hm @ d))
-                return d, predicted
-            improved = False
-            for alpha in BACKTRACK_FACTORS:
-                trial = d + alpha * (candidate - d)
-                value, zd = model(trial)
-                if value < best:
-                    best, d, improved = value, trial, True
+        def newton(bound: np.ndarray) -> tuple[float, np.ndarray, float | None]:
+            """(model value, step, plain-GN predicted decrease or None) from d = 0 with the
+            fixed variables moved by `bound`: semismooth Newton rounds on the hinge rows."""
+            d = np.zeros(n)
+            best = 0.0  # m(0)
+            active = np.flatnonzero(z > 0)  # indices into rows: the same rows as point.active
+            jz = point.jz_active
+            rounds = MAX_HINGE_ROUNDS if self.settings.hinge_model else 1
+            for round_ in range(rounds):
+                Hm = H_s + jz.T @ jz
+                gm = g_s + jz.T @ z[active]  # the piece of the active rows, linearised at d = 0
+                try:
+                    step = self._bounded_newton(Hm, gm, mu, u, free, bound)
+                except np.linalg.LinAlgError:
                     break
-            if not improved:
-                break
-            new_active = np.flatnonzero(zd > 0)
-            if np.array_equal(new_active, active):
-                break
-            active = new_active
-            jz = hinge_jacobian(gz, js, steps, active)
+                if not self.settings.hinge_model:  # plain Gauss-Newton model: rows active at u only
+                    candidate = np.clip(u + step, self.lower, self.upper) - u
+                    return 0.0, candidate, -(gm @ candidate + 0.5 * candidate @ (Hm @ candidate))
+                improved = False
+                for alpha in BACKTRACK_FACTORS:
+                    # the projection arc (Bertsekas): scale the step from d, then project
+                    trial = np.clip(u + d + alpha * (step - d), self.lower, self.upper) - u
+                    value, zd = model(trial)
+                    if value < best:
+                        best, d, improved = value, trial, True
+                        break
+                if not improved:
+                    break
+                new_active = np.flatnonzero(zd > 0)
+                if np.array_equal(new_active, active):
+                    break
+                active = new_active
+                jz = hinge_jacobian(gz, js, steps, active)
+            return best, d, None
+
+        best, d, plain_decrease = newton(self._bound_step)
+        if plain_decrease is not None:
+            return d, plain_decrease
+        if best >= 0.0 and not all_free and np.any(self._bound_step):
+            # Moving the epsilon-active variables onto their bounds can raise the model more
+            # than the rest gains (a large curvature along them): keep them where they are.
+            best, d, _ = newton(np.zeros(n))
         if best >= 0.0:
             # No Newton point decreased the model (a long step into inactive rows, or one bent
             # by the box): fall back to the projected-gradient (Cauchy) direction, a descent
