@@ -9,6 +9,8 @@ Where the points barely move (standing still) the heading is held: delta = 0.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .dynamics import CONTROL_DIM
@@ -36,35 +38,34 @@ def whittaker_smooth(points: np.ndarray, lam: float = WHITTAKER_LAMBDA,
 def track_points(state0: np.ndarray, targets: np.ndarray, step_s: float, wheelbase: float,
                  lower: tuple[float, float], upper: tuple[float, float]) -> np.ndarray:
     """Controls [T, 2] that drive the bicycle from state0 [4] through targets [T, 2] (after each step)."""
-    x, y, psi, v = np.asarray(state0, dtype=float)
-    T = len(targets)
+    x, y, psi, v = (float(c) for c in state0)
+    tx, ty = (np.asarray(targets, dtype=float).T).tolist()  # plain floats: a scalar loop
+    T = len(tx)
     controls = np.zeros((T, CONTROL_DIM))
     half = 0.5 * wheelbase
-    max_beta = np.arctan(0.5 * np.tan(max(abs(lower[1]), abs(upper[1]))))
-    prev = np.array([x, y])
+    max_beta = math.atan(0.5 * math.tan(max(abs(lower[1]), abs(upper[1]))))
+    prev_x, prev_y = x, y
     for t in range(T):
-        target = targets[t]
-        disp = target - np.array([x, y])
-        dist = float(np.hypot(*disp))
+        dx, dy = tx[t] - x, ty[t] - y
+        dist = math.hypot(dx, dy)
         # Speed wanted during the next step: what the path needs from target t to t+1.
         if t + 1 < T:
-            next_speed = float(np.hypot(*(targets[t + 1] - target))) / step_s
+            next_speed = math.hypot(tx[t + 1] - tx[t], ty[t + 1] - ty[t]) / step_s
         else:
-            next_speed = float(np.hypot(*(target - prev))) / step_s
+            next_speed = math.hypot(tx[t] - prev_x, ty[t] - prev_y) / step_s
         if dist < STANDSTILL_DISPLACEMENT or v * step_s < STANDSTILL_DISPLACEMENT:
             beta = 0.0
         else:
-            direction = np.arctan2(disp[1], disp[0])
-            beta = float(np.clip(_wrap(direction - psi), -max_beta, max_beta))
-        delta = float(np.clip(np.arctan(2.0 * np.tan(beta)), lower[1], upper[1]))
-        a = float(np.clip((next_speed - v) / step_s, lower[0], upper[0]))
+            beta = min(max(_wrap(math.atan2(dy, dx) - psi), -max_beta), max_beta)
+        delta = min(max(math.atan(2.0 * math.tan(beta)), lower[1]), upper[1])
+        a = min(max((next_speed - v) / step_s, lower[0]), upper[0])
         if v + a * step_s < 0:  # never plan to reverse
             a = -v / step_s
         controls[t] = (a, delta)
-        beta = np.arctan(0.5 * np.tan(delta))
-        prev = target
-        x, y, psi, v = (x + v * np.cos(psi + beta) * step_s, y + v * np.sin(psi + beta) * step_s,
-                        psi + v * np.sin(beta) / half * step_s, v + a * step_s)
+        beta = math.atan(0.5 * math.tan(delta))
+        prev_x, prev_y = tx[t], ty[t]
+        x, y, psi, v = (x + v * math.cos(psi + beta) * step_s, y + v * math.sin(psi + beta) * step_s,
+                        psi + v * math.sin(beta) / half * step_s, v + a * step_s)
     return controls
 
 
@@ -116,4 +117,4 @@ def braking_in_lane(state0: np.ndarray, line_points: np.ndarray, line_arclength:
 
 
 def _wrap(angle: float) -> float:
-    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+    return (angle + math.pi) % (2 * math.pi) - math.pi

@@ -244,7 +244,7 @@ class Planner:
             controls, fallback, fb_reason = self._fallback(state0, warm, initial, line)
             reason = f"{reason}; {fb_reason}" if fb_reason else reason
         states = rollout(state0, controls, cfg.step_s, cfg.wheelbase)
-        term_values = np.array(self.problem.term_costs(controls.reshape(-1), params)).ravel()
+        term_values = self.solver.term_costs(controls.reshape(-1), params)
         costs = {name: float(v) for name, v in zip(TERMS, term_values)}
         self._warm[warm_start_key] = controls.copy()
         return Plan(
@@ -399,10 +399,12 @@ class Planner:
         direction[..., 0] = 1.0
         sqrt_w = np.zeros((M, K))
         margin = np.ones((M, 2))
+        chosen = [j for j, _ in slots]
+        if chosen:
+            headings = np.full(len(chosen), np.nan) if nb.heading is None else nb.heading[chosen]
+            direction[:len(chosen)] = _motion_directions(nb.traj[chosen], headings, line, cfg.margins.min_motion)
         for slot, (j, w) in enumerate(slots):
             pos[slot] = nb.traj[j]
-            fallback_heading = None if nb.heading is None else nb.heading[j]
-            direction[slot] = _motion_direction(nb.traj[j], fallback_heading, line, cfg.margins.min_motion)
             sqrt_w[slot] = np.sqrt(w)
             m_lon = 0.5 * (ego_size[0] + nb.size[j, 0]) + cfg.margins.longitudinal_buffer
             m_lat = 0.5 * (ego_size[1] + nb.size[j, 1]) + cfg.margins.lateral_buffer
@@ -416,31 +418,31 @@ class Planner:
             weights=weight_vector(cfg))
 
 
-def _motion_direction(traj: np.ndarray, heading: float | None, line: np.ndarray, min_motion: float) -> np.ndarray:
-    """[K, T, 2] unit directions of motion of the predicted modes traj [K, T, 2].
+def _motion_directions(traj: np.ndarray, headings: np.ndarray, line: np.ndarray, min_motion: float) -> np.ndarray:
+    """[S, K, T, 2] unit directions of motion of the predicted modes traj [S, K, T, 2].
 
     From central differences where a mode moves more than min_motion per step; elsewhere
-    that mode's nearest moving step, else the given heading, else the centre line's heading
-    at the neighbour (a car standing in a lane is aligned with it).
+    that mode's nearest moving step, else the neighbour's given heading (headings [S], NaN
+    where unknown), else the centre line's heading at the neighbour (a car standing in a
+    lane is aligned with it).
     """
-    K, T, _ = traj.shape
-    diff = np.gradient(traj, axis=1) if T > 1 else np.zeros_like(traj)
-    norm = np.linalg.norm(diff, axis=2)  # [K, T]
+    S, K, T, _ = traj.shape
+    diff = np.gradient(traj, axis=2) if T > 1 else np.zeros_like(traj)
+    norm = np.linalg.norm(diff, axis=3)  # [S, K, T]
     moving = norm > min_motion
     steps = np.arange(T)
     # Index of the nearest moving step of each mode (ties to the earlier one).
-    gap = np.where(moving[:, None, :], np.abs(steps[None, :, None] - steps[None, None, :]), T + 1)  # [K, T, T]
-    nearest = gap.argmin(axis=2)  # [K, T]
-    chosen = np.take_along_axis(diff, nearest[..., None], axis=1)
-    chosen_norm = np.take_along_axis(norm, nearest, axis=1)
+    distance = np.abs(steps[:, None] - steps[None, :])  # [T, T]
+    gap = np.where(moving[:, :, None, :], distance, T + 1)  # [S, K, T, T]
+    nearest = gap.argmin(axis=3)  # [S, K, T]
+    chosen = np.take_along_axis(diff, nearest[..., None], axis=2)
+    chosen_norm = np.take_along_axis(norm, nearest, axis=2)
     out = chosen / np.maximum(chosen_norm, 1e-300)[..., None]
-    still = ~moving.any(axis=1)
-    if np.any(still):
-        if heading is not None and np.isfinite(heading):
-            psi = float(heading)
-        else:
-            psi = float(lane_reference(line, traj[np.flatnonzero(still)[0], :1]).heading[0])
-        out[still] = (np.cos(psi), np.sin(psi))
+    for s, k in zip(*np.nonzero(~moving.any(axis=2))):  # modes that never move
+        psi = float(headings[s])
+        if not np.isfinite(psi):
+            psi = float(lane_reference(line, traj[s, k, :1]).heading[0])
+        out[s, k] = (np.cos(psi), np.sin(psi))
     return out
 
 

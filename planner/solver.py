@@ -118,6 +118,11 @@ class ProjectedLevenbergMarquardt:
         self._cost_buffer.set_arg(0, memoryview(self._u))
         self._cost_buffer.set_arg(1, memoryview(self._p))
         self._cost_buffer.set_res(0, memoryview(self._cost_out))
+        self._terms_out = np.zeros(problem.term_costs.numel_out(0))
+        self._terms_buffer, self._terms_trigger = problem.term_costs.buffer()
+        self._terms_buffer.set_arg(0, memoryview(self._u))
+        self._terms_buffer.set_arg(1, memoryview(self._p))
+        self._terms_buffer.set_res(0, memoryview(self._terms_out))
         self.evaluations = 0  #: Gauss-Newton evaluations since construction
 
     def evaluate(self, u: np.ndarray, params: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -132,6 +137,13 @@ class ProjectedLevenbergMarquardt:
         self._u[:] = u
         self._cost_trigger()
         return float(self._cost_out[0])
+
+    def term_costs(self, u: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """[len(TERMS)] 1/2 ||r_i(u)||^2 per term, through a preallocated buffer (a copy)."""
+        self._p[:] = params
+        self._u[:] = u
+        self._terms_trigger()
+        return self._terms_out.copy()
 
     def _evaluate(self, u: np.ndarray) -> "_Point":
         self._u[:] = u
