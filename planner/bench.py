@@ -30,6 +30,9 @@ SAME_OPTIMUM_GAP = 1e-3
 REFERENCE_TOLERANCE = 1e-12
 REFERENCE_MAX_EVALUATIONS = 400
 DEFAULT_INSTANCES = 50
+#: Each timed call runs this many times on the same problem; its time is the fastest run
+#: (timeit's rule: the others measure the machine's other load), the first run is kept too.
+DEFAULT_REPEATS = 3
 DEFAULT_SEED = 0
 
 
@@ -39,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"random instances, half straight and half curved (default {DEFAULT_INSTANCES}, "
                              "at least 2)")
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help="random seed of the instances")
+    parser.add_argument("--repeats", type=int, default=DEFAULT_REPEATS,
+                        help=f"runs of each timed call, the fastest counts (default {DEFAULT_REPEATS}; the first "
+                             "run's times are reported too, as time_ms_first)")
     parser.add_argument("--no-reference", action="store_true",
                         help="skip scipy least_squares (no cost gaps; much faster)")
     parser.add_argument("--backend", default="auto", choices=BACKENDS,
@@ -52,7 +58,10 @@ def main(args: argparse.Namespace) -> int:
         raise ValueError(f"--instances={args.instances} must be at least 2 (one straight, one curved)")
     if args.json:
         _check_output_directory(args.json)
-    result = run_benchmark(args.instances, args.seed, reference=not args.no_reference, backend=args.backend)
+    if args.repeats < 1:
+        raise ValueError(f"--repeats={args.repeats} must be at least 1")
+    result = run_benchmark(args.instances, args.seed, reference=not args.no_reference, backend=args.backend,
+                           repeats=args.repeats)
     text = json.dumps(result, indent=2)
     if args.json:
         write_json_atomic(args.json, text)
@@ -75,13 +84,14 @@ def write_json_atomic(path: str, text: str) -> None:
     os.replace(tmp, path)
 
 
-def run_benchmark(instances: int, seed: int, reference: bool = True, backend: str = BACKEND_AUTO) -> dict:
+def run_benchmark(instances: int, seed: int, reference: bool = True, backend: str = BACKEND_AUTO,
+                  repeats: int = DEFAULT_REPEATS) -> dict:
     import casadi
     import scipy
     from scipy.optimize import least_squares
 
     from .config import PlannerConfig
-    from .planner import Planner, residual_jacobian, residual_vector, total_cost
+    from .planner import Plan, Planner, residual_jacobian, residual_vector, total_cost
     from .random_inputs import next_cycle, random_input
     from .residuals import build_problem
     from .solver import ProjectedLevenbergMarquardt, SqpReference
@@ -91,13 +101,16 @@ def run_benchmark(instances: int, seed: int, reference: bool = True, backend: st
     t0 = time.perf_counter()
     planner = Planner(config)
     build_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    sqp = SqpReference(planner.problem, planner.lower, planner.upper)
-    sqp_build_s = time.perf_counter() - t0
-    # With compiled Functions, the interpreted solver on the same problems shows what compiling buys.
+    # sqpmethod differentiates the symbolic Functions; with compiled ones, the interpreted
+    # solver on the same problems also shows what compiling buys.
     interpreted = None
+    symbolic = planner.problem
     if planner.backend == BACKEND_COMPILED:
-        interpreted = ProjectedLevenbergMarquardt(build_problem(config), planner.lower, planner.upper, config.solver)
+        symbolic = build_problem(config)
+        interpreted = ProjectedLevenbergMarquardt(symbolic, planner.lower, planner.upper, config.solver)
+    t0 = time.perf_counter()
+    sqp = SqpReference(symbolic, planner.lower, planner.upper)
+    sqp_build_s = time.perf_counter() - t0
     rng = np.random.default_rng(seed)
     rows: dict[str, list] = {f"{who}_{phase}": [] for who in ("plan", "ours", "ours_interpreted", "sqp", "reference")
                              for phase in ("cold", "warm")}
@@ -106,26 +119,37 @@ def run_benchmark(instances: int, seed: int, reference: bool = True, backend: st
         curved = n % 2 == 1
         curved_flags.append(curved)
         inp = random_input(rng, curved=curved)
-        planner.reset()
+
+        def plan_cold() -> Plan:
+            planner.reset()
+            return planner.plan(inp)
+
+        planner.reset()  # the state build_instance sees: a new episode
         cold_inst = planner.build_instance(inp)
-        cold = planner.plan(inp)
+        cold, cold_times = _timed(plan_cold, repeats, lambda p: p.solve_time_s)
         nxt = next_cycle(inp, cold, rng)
+
+        def plan_warm() -> Plan:
+            planner.set_previous_plan(cold.controls)
+            return planner.plan(nxt)
+
+        planner.set_previous_plan(cold.controls)  # the state build_instance sees: after the cold plan
         warm_inst = planner.build_instance(nxt)
-        warm = planner.plan(nxt)
-        for phase, inst, plan in (("cold", cold_inst, cold), ("warm", warm_inst, warm)):
+        warm, warm_times = _timed(plan_warm, repeats, lambda p: p.solve_time_s)
+        for phase, inst, plan, plan_times in (("cold", cold_inst, cold, cold_times), ("warm", warm_inst, warm, warm_times)):
             u0 = (inst.warm if plan.start == "warm" else inst.initial).reshape(-1)
-            rows[f"plan_{phase}"].append({"time_s": plan.solve_time_s, "solver_time_s": plan.solver_time_s,
+            rows[f"plan_{phase}"].append({**plan_times, "solver_time_s": plan.solver_time_s,
                                           "iterations": plan.iterations, "success": plan.success,
                                           "fallback": plan.fallback})
-            ours = planner.solver.solve(u0, inst.params)
-            rows[f"ours_{phase}"].append({"time_s": ours.solve_time_s, "iterations": ours.iterations,
+            ours, times = _timed(lambda: planner.solver.solve(u0, inst.params), repeats, lambda r: r.solve_time_s)
+            rows[f"ours_{phase}"].append({**times, "iterations": ours.iterations,
                                           "cost": ours.cost, "converged": ours.converged})
             if interpreted is not None:
-                again = interpreted.solve(u0, inst.params)
-                rows[f"ours_interpreted_{phase}"].append({"time_s": again.solve_time_s, "iterations": again.iterations,
+                again, times = _timed(lambda: interpreted.solve(u0, inst.params), repeats, lambda r: r.solve_time_s)
+                rows[f"ours_interpreted_{phase}"].append({**times, "iterations": again.iterations,
                                                           "cost": again.cost, "converged": again.converged})
-            theirs = sqp.solve(u0, inst.params)
-            rows[f"sqp_{phase}"].append({"time_s": theirs.solve_time_s, "iterations": theirs.iterations,
+            theirs, times = _timed(lambda: sqp.solve(u0, inst.params), repeats, lambda r: r.solve_time_s)
+            rows[f"sqp_{phase}"].append({**times, "iterations": theirs.iterations,
                                          "cost": total_cost(theirs.controls, inst),
                                          "converged": theirs.status == "Solve_Succeeded"})
             if reference:
@@ -134,7 +158,8 @@ def run_benchmark(instances: int, seed: int, reference: bool = True, backend: st
                                     args=(inst,), method="trf", xtol=REFERENCE_TOLERANCE,
                                     ftol=REFERENCE_TOLERANCE, gtol=REFERENCE_TOLERANCE,
                                     max_nfev=REFERENCE_MAX_EVALUATIONS)
-                rows[f"reference_{phase}"].append({"time_s": time.perf_counter() - t0, "iterations": int(ref.nfev),
+                elapsed = time.perf_counter() - t0
+                rows[f"reference_{phase}"].append({"time_s": elapsed, "first_time_s": elapsed, "iterations": int(ref.nfev),
                                                    "cost": total_cost(ref.x, inst),
                                                    "converged": bool(ref.status > 0)})
 
@@ -147,6 +172,7 @@ def run_benchmark(instances: int, seed: int, reference: bool = True, backend: st
         "modes": config.num_modes,
         "steps": config.horizon_steps,
         "seed": seed,
+        "repeats": repeats,
         "backend": planner.backend,
         "library": None if planner.library is None else str(planner.library),
         "build_s": round(build_s, 3),
@@ -194,6 +220,14 @@ def run_benchmark(instances: int, seed: int, reference: bool = True, backend: st
     return summary
 
 
+def _timed(call, repeats: int, seconds) -> tuple:
+    """(first result, {"time_s": fastest, "first_time_s": first}) over `repeats` calls; the
+    calls are deterministic, so every run returns the same result."""
+    results = [call() for _ in range(repeats)]
+    times = [seconds(r) for r in results]
+    return results[0], {"time_s": min(times), "first_time_s": times[0]}
+
+
 def _gap(cost: float, ref: float) -> float:
     """Relative excess of cost over the reference's (negative: we found a lower minimum)."""
     if not (np.isfinite(cost) and np.isfinite(ref)):
@@ -203,8 +237,10 @@ def _gap(cost: float, ref: float) -> float:
 
 def _stats(values: list[dict]) -> dict:
     t = 1e3 * np.array([v["time_s"] for v in values])
+    first = 1e3 * np.array([v["first_time_s"] for v in values])
     out = {"time_ms": {"median": round(float(np.median(t)), 3), "p95": round(float(np.percentile(t, 95)), 3),
                        "max": round(float(np.max(t)), 3)},
+           "time_ms_first": {"median": round(float(np.median(first)), 3), "p95": round(float(np.percentile(first, 95)), 3)},
            "iterations": {"median": float(np.median([v["iterations"] for v in values])),
                           "p95": float(np.percentile([v["iterations"] for v in values], 95))}}
     if "solver_time_s" in values[0]:

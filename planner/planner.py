@@ -147,6 +147,15 @@ class Planner:
         else:
             self._warm.pop(warm_start_key, None)
 
+    def set_previous_plan(self, controls: np.ndarray, warm_start_key: str = DEFAULT_WARM_START_KEY) -> None:
+        """Make `controls` [T, 2] this key's previous plan, as if plan() had just returned it
+        (to replay a step, or to warm-start from a plan made elsewhere)."""
+        controls = np.asarray(controls, dtype=float)
+        T = self.config.horizon_steps
+        if controls.shape != (T, CONTROL_DIM) or not np.all(np.isfinite(controls)):
+            raise ValueError(f"set_previous_plan: controls must be finite [{T}, {CONTROL_DIM}], got {controls.shape}")
+        self._warm[warm_start_key] = controls.copy()
+
     def warm_start(self, warm_start_key: str = DEFAULT_WARM_START_KEY) -> np.ndarray | None:
         """The previous plan of this key shifted by one step (last control repeated), or None."""
         prev = self._warm.get(warm_start_key)

@@ -365,7 +365,8 @@ class _Point:
 class SqpReference:
     """CasADi's sqpmethod with a Gauss-Newton Hessian (`hess_lag` = J^T J) and qrqp, same problem.
 
-    For the benchmark only: the best stock CasADi solver of notes/planner.md.
+    For the benchmark only: the best stock CasADi solver of notes/planner.md. Needs the
+    symbolic (interpreted) Functions: compiled ones have no derivatives.
     """
 
     def __init__(self, problem: ProblemFunctions, lower: np.ndarray, upper: np.ndarray,
