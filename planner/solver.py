@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from scipy.linalg.lapack import dposv
 
 from .config import SolverSettings
 from .dynamics import STATE_DIM
@@ -61,6 +62,14 @@ class SolveResult:
     @property
     def converged(self) -> bool:
         return self.status in CONVERGED_STATUSES
+
+
+def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A x = b for the damped Gauss-Newton matrix (symmetric, positive definite for mu > 0):
+    LAPACK's Cholesky solve (less call overhead than np.linalg.solve), LU if A is not
+    numerically positive definite."""
+    _, x, info = dposv(A, b, lower=True)
+    return x if info == 0 else np.linalg.solve(A, b)
 
 
 def projected_gradient(u: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -240,12 +249,12 @@ class ProjectedLevenbergMarquardt:
         n = len(u)
         for _ in range(MAX_BOUND_ADDITIONS + 1):
             if free.all():
-                step = np.linalg.solve(Hm + mu * np.eye(n), -gm)
+                step = _solve_spd(Hm + mu * np.eye(n), -gm)
             else:
                 # the fixed variables' rows and columns become identity rows fixing their move
                 Hf = Hm * np.outer(free, free)
                 Hf[np.diag_indices(n)] += np.where(free, mu, 1.0)
-                step = np.linalg.solve(Hf, np.where(free, -(gm + Hm @ move), move))
+                step = _solve_spd(Hf, np.where(free, -(gm + Hm @ move), move))
             over = free & self._near_bound & (u + step > self.upper)
             under = free & self._near_bound & (u + step < self.lower)
             if not (over.any() or under.any()):
@@ -268,7 +277,7 @@ class ProjectedLevenbergMarquardt:
         all_free = bool(free.all())
         # Rows that a step can plausibly activate: active, or within CANDIDATE_REACH metres
         # (z / |dz/dS| is the distance to activation for a distance-like hinge argument).
-        reach = np.linalg.norm(point.gz, axis=0) * CANDIDATE_REACH
+        reach = np.sqrt(np.einsum("ir,ir->r", point.gz, point.gz)) * CANDIDATE_REACH
         rows = np.flatnonzero(point.z > -reach)
         z, gz, steps = point.z[rows], point.gz[:, rows], self._steps[rows]
         before = np.maximum(0.0, z)
