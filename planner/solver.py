@@ -232,7 +232,6 @@ class ProjectedLevenbergMarquardt:
             projected_gradient=float(np.max(np.abs(pg))), solve_time_s=time.perf_counter() - t_start,
             stationarity=stationarity(pg, point.H, cost))
 
-
     def _bounded_newton(self, Hm: np.ndarray, gm: np.ndarray, mu: float, u: np.ndarray, free: np.ndarray,
                         move: np.ndarray) -> np.ndarray:
         """Newton step of the damped quadratic (Hm + mu I, gm) over the free variables, the

@@ -300,17 +300,38 @@ def test_bad_inputs_are_rejected_with_the_field_named(planner, change, field):
         planner.plan(inp, warm_start_key="bad_input")
 
 
-def test_default_planner_on_ten_neighbours_and_curves():
-    default = Planner()
+@pytest.fixture(scope="module")
+def default_planner():
+    return Planner(PlannerConfig(solver=SolverSettings(backend="interpreted")))
+
+
+def test_default_planner_on_ten_neighbours_and_curves(default_planner):
     rng = np.random.default_rng(11)
     for curved in (False, True):
         inp = random_input(rng, curved=curved)
-        plan = default.plan(inp)
+        default_planner.reset()
+        plan = default_planner.plan(inp)
         _check_plan(plan)
         assert plan.success
-        plan2 = default.plan(next_cycle(inp, plan, rng))
+        plan2 = default_planner.plan(next_cycle(inp, plan, rng))
         _check_plan(plan2)
         assert plan2.success and plan2.start == "warm"
+
+
+def test_warm_solves_near_the_steering_bound_do_not_crawl(default_planner):
+    """The benchmark's first 40 warm problems (seed 0): with steps clipped at the bounds two of
+    them crawled into the 60-iteration cap; fixing near-bound controls on their bound converges
+    every one (iterations are deterministic, so this is no timing test)."""
+    rng = np.random.default_rng(0)
+    iterations = []
+    for n in range(40):
+        inp = random_input(rng, curved=n % 2 == 1)
+        default_planner.reset()
+        cold = default_planner.plan(inp)
+        warm = default_planner.plan(next_cycle(inp, cold, rng))
+        assert warm.status in CONVERGED_STATUSES, (n, warm.status)
+        iterations.append(warm.iterations)
+    assert max(iterations) <= 45 and np.percentile(iterations, 95) <= 35
 
 
 @pytest.mark.slow
