@@ -1,14 +1,15 @@
 """Optional compiled CasADi Functions: C code generation + the system C compiler, cached.
 
-The solver calls two Functions every iteration, `gauss_newton_pieces` and `cost`; their
-CasADi virtual machine is about a third of an iteration. `compile_functions` writes them
-as C (CasADi's CodeGenerator), compiles a shared library with the system C compiler and
-stores it under the cache folder, named by a hash of the C source and the compiler
-command, so a library is reused exactly when it was built from the same problem
-(horizon, neighbour slots, modes, weights, margins) with the same compiler. Building takes
-minutes (notes/planner.md: ~11 MB of C); it is never done implicitly: `SolverSettings.backend`
-"auto" uses a cached library when there is one and the interpreted Functions otherwise,
-and `pioformer planner-compile` builds the library for a configuration.
+The solver calls two Functions every iteration, `gauss_newton_pieces` and `cost`.
+`compile_functions` writes them as C (CasADi's CodeGenerator), compiles a shared library
+with the system C compiler and stores it under the cache folder, named by a hash of the C
+source and the compiler command, so a library is reused exactly when it was built from the
+same problem graph (horizon, step, wheelbase, neighbour slots, modes, safety smoothing; the
+cost weights are parameters, so every weighting shares one library) with the same compiler.
+Building takes minutes; it is never done implicitly: `SolverSettings.backend` "auto" uses a
+cached library when there is one and the interpreted Functions otherwise, and `pioformer
+planner-compile` builds it. Measured (README "Planner"): the compiled Functions evaluate 2.3x
+faster, but the solver's numpy work dominates an iteration, so a whole solve gains about 4 %.
 """
 from __future__ import annotations
 
@@ -32,8 +33,8 @@ from .residuals import ProblemFunctions
 COMPILED_FUNCTIONS = ("gauss_newton_pieces", "cost")
 #: Where libraries are cached unless SolverSettings.cache_dir or this variable says otherwise.
 CACHE_ENV = "PIOFORMER_SIM_CACHE"
-#: Compiler flags: -O1 compiles the large straight-line code several times faster than -O2
-#: for nearly the same speed (measured in README "Planner").
+#: Compiler flags. gcc's time and memory grow steeply with the optimisation level on one huge
+#: straight-line function; -O1 took 376 s and 2.2 GB here (README "Planner").
 COMPILER_FLAGS = ("-O1", "-fPIC", "-shared")
 
 
@@ -112,8 +113,8 @@ def cached_library(problem: ProblemFunctions, cache_dir: Path | None = None) -> 
     """The cached library of `problem` if one was built, else None (never compiles)."""
     cache_dir = default_cache_dir() if cache_dir is None else Path(cache_dir)
     compiler = find_compiler()
-    if compiler is None or not cache_dir.is_dir():
-        return None
+    if compiler is None or not cache_dir.is_dir() or not any(cache_dir.glob("planner-*.so")):
+        return None  # without generating the code (most of a second) to name the library
     target = library_path(cache_dir, generate_code(problem, compiler))
     return target if target.is_file() else None
 
