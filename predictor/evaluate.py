@@ -137,7 +137,7 @@ def main(args: argparse.Namespace) -> int:
     result.update({"data": str(args.data), "split": args.split, "samples_in_split": len(samples),
                    "seconds": round(time.perf_counter() - t0, 2)})
     for group in [result["overall"], *result["by_level"].values(), *result["by_scene"].values()]:
-        if group["count"] and any(group[k] is None or not np.isfinite(group[k]) for k in METRIC_KEYS):
+        if group["count"] and any(v is None or not np.isfinite(v) for k, v in group.items() if k != "count"):
             raise ValueError(f"non-finite metric in {group}; the predictions contain NaN")
     print(f"{args.predictor} on {args.data} [{args.split}]: {result['overall']['count']} focal agents")
     print(format_table(result))

@@ -5,7 +5,9 @@ displacement (at the last valid step); minFDE = its FDE; minADE = THAT SAME mode
 (not the minimum ADE over modes); MR = minFDE > MISS_THRESHOLD; brier-minFDE =
 minFDE + (1 - p_best)^2. Two diagnostics of the mode probabilities beside them: p_best
 (the probability given to the best mode) and top1_is_best (whether the most probable mode
-is the best one), which the brier term alone does not separate.
+is the best one), which the brier term alone does not separate; and the training loss's
+view of them: the entropy of HiVT's soft target softmax_k(-ADE_k) and the cross-entropy of
+the probabilities against it (their gap is what the classification losses can still learn).
 """
 from __future__ import annotations
 
@@ -43,6 +45,9 @@ def per_agent_metrics(traj: np.ndarray, probs: np.ndarray, gt: np.ndarray, valid
     best = np.argmin(fde, axis=1)
     rows = np.arange(n)
     min_fde = fde[rows, best]
+    logits = -ade - np.max(-ade, axis=1, keepdims=True)
+    target = np.exp(logits) / np.exp(logits).sum(1, keepdims=True)  # softmax_k(-ADE_k), as losses.py
+    log_probs = np.log(np.maximum(probs, 1e-12))
     return {
         "minADE": ade[rows, best],
         "minFDE": min_fde,
@@ -50,6 +55,8 @@ def per_agent_metrics(traj: np.ndarray, probs: np.ndarray, gt: np.ndarray, valid
         "brier_minFDE": min_fde + (1.0 - probs[rows, best]) ** 2,
         "p_best": probs[rows, best],
         "top1_is_best": (np.argmax(probs, axis=1) == best).astype(np.float64),
+        "soft_target_entropy": -(target * np.log(np.maximum(target, 1e-300))).sum(1),
+        "soft_cross_entropy": -(target * log_probs).sum(1),
         "best_mode": best,
     }
 
@@ -60,7 +67,8 @@ def summarise(per_agent: Mapping[str, np.ndarray], k: int) -> dict[str, float | 
     An empty group has count 0 and None for every metric (never a silent NaN)."""
     count = int(len(per_agent["minFDE"]))
     out: dict[str, float | None] = {"count": count}
-    for name in ("minADE", "minFDE", "MR", "brier_minFDE", "p_best", "top1_is_best"):
+    for name in ("minADE", "minFDE", "MR", "brier_minFDE", "p_best", "top1_is_best", "soft_target_entropy",
+                 "soft_cross_entropy"):
         out[f"{name}{k}"] = float(np.mean(per_agent[name])) if count else None
     return out
 

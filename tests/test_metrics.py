@@ -27,6 +27,11 @@ def test_best_mode_by_fde_and_same_mode_ade():
     assert m["brier_minFDE"] == pytest.approx([1.0 + 0.75 ** 2, 2.5 + 0.25 ** 2])
     # agent 0's most probable mode is B, not the best A; agent 1's is A, the best
     assert m["p_best"] == pytest.approx([0.25, 0.75]) and m["top1_is_best"].tolist() == [0.0, 1.0]
+    # soft target of agent 0: softmax(-[1, 0.5]) = [0.378, 0.622]; cross-entropy against p = [0.25, 0.75]
+    t = np.exp([-1.0, -0.5]) / np.exp([-1.0, -0.5]).sum()
+    assert m["soft_target_entropy"][0] == pytest.approx(-(t * np.log(t)).sum())
+    assert m["soft_cross_entropy"][0] == pytest.approx(-(t * np.log([0.25, 0.75])).sum())
+    assert np.all(m["soft_cross_entropy"] >= m["soft_target_entropy"] - 1e-12)
 
 
 def test_summary_and_levels():
@@ -36,7 +41,8 @@ def test_summary_and_levels():
     g = grouped_metrics(m, np.array([0, 2]), 6, ("slight", "moderate", "strong"))
     assert g["by_level"]["slight"]["minFDE6"] == pytest.approx(1.0)
     assert g["by_level"]["moderate"] == {"count": 0, "minADE6": None, "minFDE6": None, "MR6": None, "brier_minFDE6": None,
-                                         "p_best6": None, "top1_is_best6": None}
+                                         "p_best6": None, "top1_is_best6": None, "soft_target_entropy6": None,
+                                         "soft_cross_entropy6": None}
     assert g["by_level"]["strong"]["count"] == 1
 
 
