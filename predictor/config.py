@@ -12,6 +12,10 @@ VARIANTS = ("pioformer", "ctn", "no-tpn", "no-prn", "gnn")
 #: Hyperedge search methods for eq. 10; "auto" = exhaustive up to `exhaustive_max_agents`, greedy above.
 HYPEREDGE_SEARCHES = ("auto", "exhaustive", "greedy", "topk")
 TRAJECTORY_PARAMS = ("position", "displacement", "velocity-residual")
+#: ModelConfig fields the CTN does not depend on (the variant and the TPN / PRN settings):
+#: a stage-1 checkpoint serves every config that agrees on the other fields.
+NON_CTN_FIELDS = ("variant", "hyperedge_size", "hyperedge_search", "exhaustive_max_agents",
+                  "refine_neighbours", "refine_global_layers", "position_scale")
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from torch import nn
 
 from predictor.atomic_io import write_text_atomic
 from predictor.checkpoint import CheckpointError, check_config, load_weights, read_checkpoint, save_checkpoint, sha256_of
-from predictor.config import VARIANTS, LossConfig, ModelConfig, TrainConfig
+from predictor.config import NON_CTN_FIELDS, VARIANTS, LossConfig, ModelConfig, TrainConfig
 from predictor.data import SampleDataset, collate, focal_complete, load_split, spread_subset
 from predictor.losses import pioformer_loss
 from predictor.metrics import per_agent_metrics, summarise
@@ -141,13 +141,7 @@ def adopt_stage1(run: Path, cfg: ModelConfig, source: str | os.PathLike) -> Path
     source = Path(source)
     data = read_checkpoint(source)
     src_cfg = ModelConfig.from_dict(data["model_config"])
-    # the CTN does not depend on the variant or on the TPN / PRN settings
-    check_config(source, src_cfg.with_(variant=cfg.variant, hyperedge_size=cfg.hyperedge_size,
-                                       hyperedge_search=cfg.hyperedge_search,
-                                       exhaustive_max_agents=cfg.exhaustive_max_agents,
-                                       refine_neighbours=cfg.refine_neighbours,
-                                       refine_global_layers=cfg.refine_global_layers,
-                                       position_scale=cfg.position_scale), cfg)
+    check_config(source, src_cfg.with_(**{f: getattr(cfg, f) for f in NON_CTN_FIELDS}), cfg)
     model = Pioformer(cfg)
     ctn_keys = [k for k in model.state_dict() if k.split(".", 1)[0] in CTN_PARTS]
     missing = [k for k in ctn_keys if k not in data["state_dict"]]
