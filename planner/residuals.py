@@ -3,7 +3,8 @@
 Decision variables U: [2T] = (a_0, delta_0, a_1, delta_1, ...). Everything that varies
 from call to call is in one parameter vector P (layout: `ProblemLayout`), so the graph
 is built once per planner; the cost weights are parameters too (block "weights", TERMS
-order), so one graph, and one compiled library (compiled.py), serves every weighting. Residual blocks, in order (TERMS):
+order), so one graph, and one compiled library (compiled.py), serves every weighting.
+Residual blocks, in order (TERMS):
     acceleration          w_a a_t                                   [T]
     jerk                  w_j (a_t - a_{t-1}) / dt                 [T] (t = 0 against the applied control)
     steering              w_d delta_t                               [T]
