@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import platform
 import statistics
@@ -42,12 +43,13 @@ def _timed_interleaved(fns: dict, repeats: int) -> dict[str, dict[str, float]]:
                 "min": round(min(v), 2)} for k, v in times.items()}
 
 
-def bench(agents: list[int], repeats: int, threads: int, train_batch: int, train_repeats: int, dim: int) -> dict:
+def bench(agents: list[int], repeats: int, threads: int, train_batch: int, train_repeats: int, dim: int,
+          compiled: bool = False) -> dict:
     import torch  # heavy imports here: `pioformer bench --help` imports this module
 
     from predictor.config import LossConfig, ModelConfig
     from predictor.data import collate, scene_tensors
-    from predictor.inference import PioformerPredictor
+    from predictor.inference import PioformerPredictor, compile_for_inference
     from predictor.losses import pioformer_loss
     from predictor.pioformer import Pioformer
     from predictor.sample import history_only
@@ -59,22 +61,37 @@ def bench(agents: list[int], repeats: int, threads: int, train_batch: int, train
     out: dict = {"threads": threads, "dim": dim, "torch": torch.__version__, "machine": platform.processor() or platform.machine(),
                  "repeats": repeats, "scenes": "predictor/synthetic.py straight 4-lane road, 15 m per agent per lane",
                  "inference": {}}
+    fast = None
+    if compiled:  # the same weights, compiled (predictor/inference.py compile_for_inference)
+        fast = compile_for_inference(copy.deepcopy(model))
+        out["compile_s_first_call"] = {}
     for n in agents:
         scene = synthetic_scene(n, seed=n)
         batch = collate([scene_tensors(scene, model.cfg.local_radius)])
         predictor = PioformerPredictor(model=model, stage=3)
         closed = history_only(scene)
+        fns = {"ctn": lambda: model(batch, stage=1, need_aux=False),
+               "full": lambda: model(batch, stage=3, need_aux=False),
+               "predict": lambda: predictor.predict(closed)}
         with torch.inference_mode():
-            t = _timed_interleaved({"ctn": lambda: model(batch, stage=1, need_aux=False),
-                                    "full": lambda: model(batch, stage=3, need_aux=False),
-                                    "predict": lambda: predictor.predict(closed)}, repeats)
+            if fast is not None:
+                t0 = time.perf_counter()
+                fast(batch, stage=3, need_aux=False)  # compiles for the first size, specialises for others
+                out["compile_s_first_call"][str(n)] = round(time.perf_counter() - t0, 1)
+                fns["ctn_compiled"] = lambda: fast(batch, stage=1, need_aux=False)
+                fns["full_compiled"] = lambda: fast(batch, stage=3, need_aux=False)
+            t = _timed_interleaved(fns, repeats)
         ctn, full, predict = t["ctn"], t["full"], t["predict"]
-        out["inference"][str(n)] = {
+        row = {
             "ctn_ms": ctn, "full_ms": full, "full_over_ctn": round(full["median"] / ctn["median"], 3),
             "predict_call_ms": predict,
             "edges": {"agent_agent": int(batch.aa_src.numel()), "agent_lane": int(batch.al_lane.numel()),
                       "global": int(batch.gi_src.numel())},
         }
+        if fast is not None:
+            row.update({"ctn_compiled_ms": t["ctn_compiled"], "full_compiled_ms": t["full_compiled"],
+                        "full_compiled_over_full": round(t["full_compiled"]["median"] / full["median"], 3)})
+        out["inference"][str(n)] = row
     scenes = [scene_tensors(synthetic_scene(TRAIN_SCENE_AGENTS, seed=1000 + i), model.cfg.local_radius)
               for i in range(train_batch)]
     batch = collate(scenes)
@@ -102,6 +119,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--train-batch", type=int, default=32)
     parser.add_argument("--train-repeats", type=int, default=5)
     parser.add_argument("--dim", type=int, default=64)
+    parser.add_argument("--compile", action="store_true",
+                        help="also time the model compiled with torch.compile (predictor.inference.compile_for_inference; "
+                             "the first call of each size compiles, tens of seconds)")
     parser.add_argument("--json", default=None, help="also write the JSON here")
 
 
@@ -112,7 +132,8 @@ def main(args: argparse.Namespace) -> int:
         raise ValueError(f"--agents must be comma-separated integers, got {args.agents!r}") from None
     if not agents or min(agents) < 1:
         raise ValueError("--agents needs at least one positive scene size")
-    result = bench(agents, args.repeats, args.threads, args.train_batch, args.train_repeats, args.dim)
+    result = bench(agents, args.repeats, args.threads, args.train_batch, args.train_repeats, args.dim,
+                   compiled=args.compile)
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:

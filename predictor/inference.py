@@ -23,6 +23,21 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SHIPPED = {"pioformer": ("pioformer-64", "pioformer", 3), "ctn": ("ctn-64", "ctn", 1)}
 
 
+#: The parts `compile_for_inference` compiles: the CTN's encoder and global interactor, which
+#: carry nearly all of the per-edge work (README "Predictor", latency).
+COMPILED_PARTS = ("local_encoder", "global_interactor")
+
+
+def compile_for_inference(model: Pioformer) -> Pioformer:
+    """Compile COMPILED_PARTS in place with torch.compile (inductor, dynamic shapes, so scenes of
+    any size reuse the code); returns the model. Optional and never implicit: the first calls
+    compile (tens of seconds on these cores), outputs differ from eager by float rounding (about
+    1e-5 m), and the state dict keeps its keys, so checkpoints are unaffected."""
+    for part in COMPILED_PARTS:
+        getattr(model, part).compile(dynamic=True)
+    return model
+
+
 @dataclass
 class PioformerPredictor:
     """`predict(scene)` -> world-frame Prediction; the auxiliary decoder is not run (unless the
@@ -98,14 +113,21 @@ def load_predictor_model(kind: str, checkpoint: str | None = None) -> tuple[Piof
     return model, {"checkpoint": str(checkpoint), "sha256": sha256_of(checkpoint), "stage": stage}
 
 
-def load_pretrained(kind: str = "pioformer", device: str = "cpu", threads: int | None = None) -> PioformerPredictor:
-    """The shipped Pioformer-64 ("pioformer") or the equal-budget CTN baseline ("ctn")."""
+def load_pretrained(kind: str = "pioformer", device: str = "cpu", threads: int | None = None,
+                    compile: bool = False) -> PioformerPredictor:
+    """The shipped Pioformer-64 ("pioformer") or the equal-budget CTN baseline ("ctn");
+    `compile=True`: `compile_for_inference`."""
     if threads:
         torch.set_num_threads(threads)
     model, info = load_shipped_model(kind)
+    if compile:
+        compile_for_inference(model)
     return PioformerPredictor(model=model, stage=info["stage"], name=kind, device=device)
 
 
-def predictor_from_checkpoint(path: str, kind: str = "pioformer", device: str = "cpu") -> PioformerPredictor:
+def predictor_from_checkpoint(path: str, kind: str = "pioformer", device: str = "cpu",
+                              compile: bool = False) -> PioformerPredictor:
     model, info = load_predictor_model(kind, path)
+    if compile:
+        compile_for_inference(model)
     return PioformerPredictor(model=model, stage=info["stage"], name=kind, device=device)

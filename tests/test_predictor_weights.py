@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from predictor import load_pretrained
-from predictor.inference import shipped_paths
+from predictor.inference import PioformerPredictor, shipped_paths
 from predictor.sample import history_only
 from predictor.synthetic import synthetic_scene
 
@@ -48,3 +48,20 @@ def test_shipped_pioformer_is_rotation_translation_invariant():
     ok = a.predicted
     np.testing.assert_allclose(a.traj[ok] @ rot.T + shift, b.traj[ok], atol=1e-4)
     np.testing.assert_allclose(a.probs[ok], b.probs[ok], atol=1e-4)
+
+
+@pytest.mark.slow
+def test_compiled_inference_matches_eager_and_keeps_the_state_dict():
+    import copy
+
+    from predictor.inference import compile_for_inference, load_shipped_model
+
+    eager, info = load_shipped_model("pioformer")
+    fast = compile_for_inference(copy.deepcopy(eager))
+    assert list(fast.state_dict()) == list(eager.state_dict())
+    for n in (5, 12):  # two scene sizes: dynamic shapes, no wrong specialisation
+        scene = synthetic_scene(n, seed=n)
+        a = PioformerPredictor(model=eager, stage=info["stage"]).predict(scene)
+        b = PioformerPredictor(model=fast, stage=info["stage"]).predict(scene)
+        np.testing.assert_allclose(a.traj, b.traj, atol=1e-4)
+        np.testing.assert_allclose(a.probs, b.probs, atol=1e-5)
