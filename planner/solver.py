@@ -196,12 +196,12 @@ class ProjectedLevenbergMarquardt:
             at_upper = (u >= self.upper - eps) & (g < 0)
             free = ~(at_lower | at_upper)
             # The epsilon-active variables move onto their bound; the rest take the Newton step.
-            self._bound_step = np.where(at_lower, self.lower - u, np.where(at_upper, self.upper - u, 0.0))
+            bound_step = np.where(at_lower, self.lower - u, np.where(at_upper, self.upper - u, 0.0))
             # Variables this close to a bound may be fixed on it when a Newton step pushes them past it.
-            self._near_bound = (u <= self.lower + eps) | (u >= self.upper - eps)
+            near_bound = (u <= self.lower + eps) | (u >= self.upper - eps)
             accepted = False
             while not accepted:
-                d, predicted = self._step(u, free, point, mu)
+                d, predicted = self._step(u, free, bound_step, near_bound, point, mu)
                 if predicted > 0:
                     u_new = u + d
                     new = self._evaluate(u_new)
@@ -233,9 +233,9 @@ class ProjectedLevenbergMarquardt:
             stationarity=stationarity(pg, point.H, cost))
 
     def _bounded_newton(self, Hm: np.ndarray, gm: np.ndarray, mu: float, u: np.ndarray, free: np.ndarray,
-                        move: np.ndarray) -> np.ndarray:
+                        move: np.ndarray, near_bound: np.ndarray) -> np.ndarray:
         """Newton step of the damped quadratic (Hm + mu I, gm) over the free variables, the
-        others moved by `move`; a free variable near a bound (`_near_bound`) that the step
+        others moved by `move`; a free variable near a bound (`near_bound`) that the step
         carries past it joins the fixed ones on that bound and the rest are solved again (up
         to MAX_BOUND_ADDITIONS times).
 
@@ -254,15 +254,16 @@ class ProjectedLevenbergMarquardt:
                 Hf = Hm * np.outer(free, free)
                 Hf[np.diag_indices(n)] += np.where(free, mu, 1.0)
                 step = _solve_spd(Hf, np.where(free, -(gm + Hm @ move), move))
-            over = free & self._near_bound & (u + step > self.upper)
-            under = free & self._near_bound & (u + step < self.lower)
+            over = free & near_bound & (u + step > self.upper)
+            under = free & near_bound & (u + step < self.lower)
             if not (over.any() or under.any()):
                 break
             move = np.where(over, self.upper - u, np.where(under, self.lower - u, move))
             free = free & ~(over | under)
         return step
 
-    def _step(self, u: np.ndarray, free: np.ndarray, point: "_Point", mu: float) -> tuple[np.ndarray, float]:
+    def _step(self, u: np.ndarray, free: np.ndarray, bound_step: np.ndarray, near_bound: np.ndarray,
+              point: "_Point", mu: float) -> tuple[np.ndarray, float]:
         """Damped Gauss-Newton step d (projected on the box) and the model's predicted decrease.
 
         Model (convex, piecewise quadratic):
@@ -273,7 +274,6 @@ class ProjectedLevenbergMarquardt:
         model, stop when the active set repeats.
         """
         n = len(u)
-        all_free = bool(free.all())
         # Rows that a step can plausibly activate: active, or within CANDIDATE_REACH metres
         # (z / |dz/dS| is the distance to activation for a distance-like hinge argument).
         reach = np.sqrt(np.einsum("ir,ir->r", point.gz, point.gz)) * CANDIDATE_REACH
@@ -302,7 +302,7 @@ class ProjectedLevenbergMarquardt:
                 Hm = H_s + jz.T @ jz
                 gm = g_s + jz.T @ z[active]  # the piece of the active rows, linearised at d = 0
                 try:
-                    step = self._bounded_newton(Hm, gm, mu, u, free, bound)
+                    step = self._bounded_newton(Hm, gm, mu, u, free, bound, near_bound)
                 except np.linalg.LinAlgError:
                     break
                 if not self.settings.hinge_model:  # plain Gauss-Newton model: rows active at u only
@@ -325,10 +325,10 @@ class ProjectedLevenbergMarquardt:
                 jz = hinge_jacobian(gz, js, steps, active)
             return best, d, None
 
-        best, d, plain_decrease = newton(self._bound_step)
+        best, d, plain_decrease = newton(bound_step)
         if plain_decrease is not None:
             return d, plain_decrease
-        if best >= 0.0 and not all_free and np.any(self._bound_step):
+        if best >= 0.0 and np.any(bound_step):
             # Moving the epsilon-active variables onto their bounds can raise the model more
             # than the rest gains (a large curvature along them): keep them where they are.
             best, d, _ = newton(np.zeros(n))
