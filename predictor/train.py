@@ -98,6 +98,11 @@ class Distributed:
             dist.barrier()
 
 
+def epoch_size(n: int, epoch_samples: int) -> int:
+    """Samples per epoch: `epoch_samples` when 0 < it < n, else the whole training set n."""
+    return epoch_samples if 0 < epoch_samples < n else n
+
+
 def epoch_order(n: int, seed: int, stage: int | str, epoch: int, epoch_samples: int = 0) -> list[int]:
     """The sample order of one epoch: a function of (seed, stage, epoch) only.
 
@@ -106,7 +111,7 @@ def epoch_order(n: int, seed: int, stage: int | str, epoch: int, epoch_samples: 
     data before any sample repeats.
     """
     stage_code = 0 if stage == END_TO_END else int(stage)
-    per_epoch = epoch_samples if 0 < epoch_samples < n else n
+    per_epoch = epoch_size(n, epoch_samples)
     chunks = max(1, n // per_epoch)
     cycle, chunk = divmod(int(epoch), chunks)
     g = torch.Generator().manual_seed((int(seed) * 1_000_003 + stage_code * 10_007 + cycle) % (2 ** 63))
@@ -186,8 +191,7 @@ def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig
     parts = model.stage_parts(forward_stage)
     optimizer = torch.optim.AdamW(param_groups(model, parts, tcfg.weight_decay), lr=tcfg.lr)
     world = dist.world
-    per_epoch = tcfg.epoch_samples if 0 < tcfg.epoch_samples < len(train_samples) else len(train_samples)
-    steps_per_epoch = max(1, math.ceil(per_epoch / (tcfg.batch_size * world)))
+    steps_per_epoch = max(1, math.ceil(epoch_size(len(train_samples), tcfg.epoch_samples) / (tcfg.batch_size * world)))
     total_steps = tcfg.epochs * steps_per_epoch
     if tcfg.max_steps:
         total_steps = min(total_steps, tcfg.max_steps)
