@@ -15,22 +15,10 @@ TRAIN_SCENE_AGENTS = 20
 WARMUP = 3
 
 
-def _timed(fn, repeats: int, warmup: int = WARMUP) -> dict[str, float]:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1000.0)
-    return {"median": round(statistics.median(times), 2), "p90": round(float(np.percentile(times, 90)), 2),
-            "min": round(min(times), 2)}
-
-
-def _timed_interleaved(fns: dict, repeats: int) -> dict[str, dict[str, float]]:
+def _timed_interleaved(fns: dict, repeats: int, warmup: int = WARMUP) -> dict[str, dict[str, float]]:
     """Time several functions alternately in one loop, so that load changes hit all alike
-    and their ratio is measured side by side."""
-    for _ in range(WARMUP):
+    and their ratio is measured side by side; median / p90 / min ms each."""
+    for _ in range(warmup):
         for fn in fns.values():
             fn()
     times: dict[str, list[float]] = {k: [] for k in fns}
@@ -106,7 +94,7 @@ def bench(agents: list[int], repeats: int, threads: int, train_batch: int, train
             loss.backward()
             opt.step()
 
-        t = _timed(step, train_repeats, warmup=1)
+        t = _timed_interleaved({"step": step}, train_repeats, warmup=1)["step"]
         train[label] = {"median_s": round(t["median"] / 1000, 3), "p90_s": round(t["p90"] / 1000, 3)}
     out["train_step"] = {"batch_scenes": train_batch, "agents_per_scene": TRAIN_SCENE_AGENTS, **train}
     return out
