@@ -234,7 +234,7 @@ class Planner:
             new_ref = lane_reference(line, path)
             if np.max(np.abs(new_ref.curvature - ref.curvature)) > cfg.reprojection_curvature_tolerance:
                 ref = new_ref
-                params = self._pack(inst, ref)
+                params = self.problem.layout.replace(inst.params, **self._reference_blocks(inst, ref))
                 second = self.solver.solve(result.controls, params)
                 iterations += second.iterations
                 solver_time += second.solve_time_s
@@ -395,14 +395,18 @@ class Planner:
             idx = idx[np.argsort(d, kind="stable")[:cfg.max_neighbours]]
         return [(int(j), nb.probs[j]) for j in idx]
 
+    def _reference_blocks(self, inst: ProblemInstance, ref: LaneReference) -> dict[str, np.ndarray]:
+        """The parameter blocks that depend on the lane reference points (re-projection changes only these)."""
+        limit = speed_limit_at(inst.raw_line, inst.speed_limit, ref.arclength)
+        v_ref = reference_speed(limit, ref.curvature, self.config.max_lateral_acceleration)
+        return dict(ref_xy=ref.points, ref_heading=ref.heading, ref_curvature=ref.curvature, ref_speed=v_ref)
+
     def _pack(self, inst: ProblemInstance, ref: LaneReference) -> np.ndarray:
         cfg = self.config
-        state0, previous, line, speed_limit = inst.state0, inst.previous_control, inst.line, inst.speed_limit
+        state0, previous, line = inst.state0, inst.previous_control, inst.line
         nb, slots, ego_size = inst.neighbours, inst.slots, inst.ego_size
         layout = self.problem.layout
         T, M, K = layout.steps, layout.neighbours, layout.modes
-        limit = speed_limit_at(inst.raw_line, speed_limit, ref.arclength)
-        v_ref = reference_speed(limit, ref.curvature, cfg.max_lateral_acceleration)
         pos = np.zeros((M, K, T, 2))
         direction = np.zeros((M, K, T, 2))
         direction[..., 0] = 1.0
@@ -422,7 +426,7 @@ class Planner:
             state0=state0,
             previous_control=np.zeros(CONTROL_DIM) if previous is None else previous,
             previous_valid=np.array([0.0 if previous is None else 1.0]),
-            ref_xy=ref.points, ref_heading=ref.heading, ref_curvature=ref.curvature, ref_speed=v_ref,
+            **self._reference_blocks(inst, ref),
             nbr_pos=pos, nbr_dir=direction, nbr_sqrt_weight=sqrt_w, nbr_margin=margin,
             weights=weight_vector(cfg))
 

@@ -95,11 +95,18 @@ class ProblemLayout:
 
     def pack(self, **arrays: np.ndarray) -> np.ndarray:
         """One float64 parameter vector from every block (C order within a block)."""
-        out = np.zeros(self.size)
-        slices = self.slices
-        missing = set(slices) - set(arrays)
+        missing = set(self.slices) - set(arrays)
         if missing:
             raise ValueError(f"ProblemLayout.pack is missing blocks {sorted(missing)}")
+        return self.replace(np.zeros(self.size), **arrays)
+
+    def replace(self, params: np.ndarray, **arrays: np.ndarray) -> np.ndarray:
+        """A copy of the parameter vector `params` with the named blocks replaced."""
+        out = np.array(params, dtype=float)
+        slices = self.slices
+        unknown = set(arrays) - set(slices)
+        if unknown:
+            raise ValueError(f"ProblemLayout has no blocks {sorted(unknown)}")
         for name, value in arrays.items():
             sl, shape = slices[name]
             value = np.asarray(value, dtype=float)
