@@ -9,7 +9,7 @@ import pytest
 
 from sim.aggregate import mean, paired_differences, rate
 from sim.report import build_report, choose_gif_episodes, target_checks
-from tests.episode_fixtures import build_log, constant_speed_track
+from tests.sim.episode_fixtures import build_log, constant_speed_track
 
 CHROMIUM = Path("/usr/bin/chromium")
 

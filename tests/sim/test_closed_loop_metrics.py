@@ -4,7 +4,7 @@ import pytest
 
 from sim import metrics
 from sim.boxes import box_corners, box_distance, boxes_overlap
-from tests.episode_fixtures import build_log, constant_speed_track
+from tests.sim.episode_fixtures import build_log, constant_speed_track
 
 STEPS = 60
 

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from sim.episode_log import EpisodeRecorder, VehicleState, load_episode_log
-from tests.episode_fixtures import build_log, constant_speed_track, straight_lanes
+from tests.sim.episode_fixtures import build_log, constant_speed_track, straight_lanes
 
 
 def test_roundtrip_keeps_states_predictions_and_meta(tmp_path):
