@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.episode_log import EpisodeLog, EpisodeRecorder, VehicleState
+from sim.loop.episode_log import EpisodeLog, EpisodeRecorder, VehicleState
 
 STEP_S = 0.1
 LANE_LENGTH_M = 400.0

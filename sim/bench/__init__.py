@@ -1,0 +1,1 @@
+"""Benchmarks of dataset generation and of the closed loop (`pioformer bench generate|loop`)."""

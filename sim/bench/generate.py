@@ -1,0 +1,63 @@
+"""Dataset generation throughput: scene samples per second with 1 and 2 workers (JSON)."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+from scenarios import parse_scenarios
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenarios", default=None, help="comma-separated scenario names (default: all)")
+    parser.add_argument("--episodes", type=int, default=4, help="episodes per scenario per run (default 4)")
+    parser.add_argument("--workers", default="1,2", help="worker counts to time, comma-separated (default 1,2)")
+    parser.add_argument("--seed", type=int, default=1_000_000, help="first episode seed (default 1000000)")
+    parser.add_argument("--json", dest="json_out", default=None, help="also write the JSON to this file")
+
+
+def main(args: argparse.Namespace) -> int:
+    from sim.data.dataset import DEFAULT_DATASET, generate, plan_tasks
+
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    workers = [int(w) for w in str(args.workers).split(",") if w.strip()]
+    if not workers or min(workers) < 1:
+        raise ValueError(f"--workers must list counts >= 1, got {args.workers!r}")
+    scenarios = parse_scenarios(args.scenarios)
+    focal = {s.name: DEFAULT_DATASET.focal_per_window.get(s.name, 0) for s in scenarios}
+    tasks = plan_tasks(scenarios, {s.name: args.episodes for s in scenarios}, args.seed, DEFAULT_DATASET.stride, focal)
+    runs = []
+    shard_sets = []
+    for w in workers:
+        with tempfile.TemporaryDirectory(prefix="pioformer-bench-") as tmp:
+            t = time.perf_counter()
+            manifest = generate(tmp, tasks, workers=w, progress=False)
+            elapsed = time.perf_counter() - t
+            shard_sets.append({p.name: p.read_bytes() for p in (Path(tmp) / "shards").glob("*.npz")})
+        samples = manifest["counts"]["samples"]
+        runs.append({
+            "workers": w, "episodes": len(tasks), "samples": samples, "wall_s": round(elapsed, 3),
+            "samples_per_s": round(samples / elapsed, 1), "episodes_per_s": round(len(tasks) / elapsed, 3),
+        })
+    result = {
+        "benchmark": "generate",
+        "scenarios": [s.name for s in scenarios],
+        "episodes_per_scenario": args.episodes,
+        "stride": DEFAULT_DATASET.stride,
+        "focal_per_window": focal,
+        "runs": runs,
+        "identical_shards_across_worker_counts": all(s == shard_sets[0] for s in shard_sets),
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "note": "wall time includes worker start-up (spawn, imports); the machine may be shared",
+    }
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.json_out:
+        Path(args.json_out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json_out).write_text(text + "\n")
+    return 0

@@ -1,0 +1,106 @@
+"""Closed-loop step wall time split into simulator, scene extraction, prediction and planning.
+
+`pioformer bench loop [--policy P] [--steps N] [--json OUT]` runs episodes of the chosen
+policy on highway with about 30 vehicles and on the intersection (one process, torch on one
+thread) until N policy steps are timed in each scene, and prints per part the median, mean
+and 95th percentile in milliseconds, with the median agents per scene and the real-time
+verdicts (median step <= 100 ms required, <= 50 ms targeted).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from scenarios import get_scenario
+from predictor.atomic_io import write_text_atomic
+
+#: Vehicles on the benchmark motorway (issue #5: "highway with about 30 vehicles").
+HIGHWAY_VEHICLES = 30
+#: Real-time budget at 10 Hz and our target [ms].
+REQUIRED_MEDIAN_MS = 100.0
+TARGET_MEDIAN_MS = 50.0
+PARTS = ("sim", "extract", "predict", "plan", "step")
+DEFAULT_STEPS = 100
+
+
+def bench_scenes() -> dict[str, object]:
+    highway = get_scenario("highway")
+    return {
+        f"highway-{HIGHWAY_VEHICLES}": replace(highway, name=f"highway-{HIGHWAY_VEHICLES}",
+                                              traffic=replace(highway.traffic, vehicles_count=HIGHWAY_VEHICLES)),
+        "intersection": get_scenario("intersection"),
+    }
+
+
+def _stats(values: list[float]) -> dict[str, float | None]:
+    v = np.asarray(values, np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {"median_ms": None, "mean_ms": None, "p95_ms": None}
+    return {"median_ms": float(np.median(v) * 1e3), "mean_ms": float(v.mean() * 1e3),
+            "p95_ms": float(np.percentile(v, 95) * 1e3)}
+
+
+def bench_scene(scenario, runtime, steps: int, seed: int) -> dict:
+    from sim.loop.episode import EpisodeConfig, run_episode
+
+    times: dict[str, list[float]] = {p: [] for p in PARTS}
+    agents: list[int] = []
+    episodes = 0
+    while len(times["step"]) < steps:
+        log = run_episode(scenario, runtime, seed + episodes, EpisodeConfig())
+        episodes += 1
+        active = np.flatnonzero(np.isfinite(log["time_step"]))
+        for p in PARTS:
+            times[p].extend(log[f"time_{p}"][active].tolist())
+        counts = np.bincount(log["pred_step"], minlength=log.num_steps)[active]
+        agents.extend(counts.tolist())
+        if episodes > 50:
+            break
+    out = {part: _stats(times[part][:steps]) for part in PARTS}
+    return {"steps": min(steps, len(times["step"])), "episodes": episodes,
+            "median_predicted_agents": float(np.median(agents)) if agents else None, "parts": out,
+            "real_time": (out["step"]["median_ms"] or np.inf) <= REQUIRED_MEDIAN_MS,
+            "twice_real_time": (out["step"]["median_ms"] or np.inf) <= TARGET_MEDIAN_MS}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--policy", default="pioformer-planner", help="planner policy to time (default pioformer-planner)")
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="policy steps timed per scene")
+    parser.add_argument("--seed", type=int, default=1000, help="first episode seed (away from the reported seeds)")
+    parser.add_argument("--json", default=None, help="also write the JSON to this file")
+
+
+def main(args: argparse.Namespace) -> int:
+    from sim.loop.episode import PolicyRuntime
+    from sim.loop.policies import get_policy
+    from sim.loop.runner import _fix_threads, code_version, package_versions
+
+    if args.steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    spec = get_policy(args.policy)
+    if not spec.uses_planner:
+        raise ValueError(f"--policy {args.policy} has no predictor or planner to time; pick a planner policy")
+    _fix_threads()
+    t0 = time.perf_counter()
+    runtime = PolicyRuntime.build(spec)
+    build_s = time.perf_counter() - t0
+    result = {
+        "benchmark": "loop", "policy": spec.name, "steps_per_scene": args.steps,
+        "setup_s": build_s, "threads": 1, "cpu": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(), "code_version": code_version(), "packages": package_versions(),
+        "required_median_ms": REQUIRED_MEDIAN_MS, "target_median_ms": TARGET_MEDIAN_MS, "scenes": {},
+    }
+    for name, scenario in bench_scenes().items():
+        result["scenes"][name] = bench_scene(scenario, runtime, args.steps, args.seed)
+    text = json.dumps(result, indent=1)
+    print(text)
+    if args.json:
+        write_text_atomic(args.json, text + "\n")
+    return 0

@@ -1,1 +1,0 @@
-"""Small CLI subcommands that have no module of their own."""

@@ -1,0 +1,1 @@
+"""The data layer: scene samples from the simulator, interaction labels, dataset generation and stats."""

@@ -1,0 +1,446 @@
+"""`pioformer generate`: roll out highway-env episodes and write a dataset of scene samples.
+
+Each episode (scenario, episode seed) runs with every vehicle, the ego included, on
+highway-env's own models (the ego an `IDMVehicle` along the scenario's route). The episode is
+cut into 5 s windows (20 history + 30 future steps) every `stride` steps; windows that overlap
+or follow the first crash of any vehicle are dropped. In each window the focal candidates are
+the vehicles observed and on the road at all 50 steps; `focal_per_window` of them (a seeded
+subsample, 0 = all) become samples (sim/data/extract.py), labelled by sim/data/labels.py.
+
+One shard per episode (`shards/<scenario>-<seed>.npz`, predictor/shards.py), the split of an
+episode is a hash of its seed (train / val / test), `manifest.json` holds the format version,
+scenario settings, seeds, counts per scene / split / level and the generation settings.
+Results do not depend on the number of workers; re-running skips episodes whose shard exists,
+is valid and was made with the same settings; the manifest is rebuilt from the shards.
+
+`pioformer generate` with no scenario / episode arguments builds the default dataset
+(`DEFAULT_DATASET`) into `data/default`.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import sys
+import tempfile
+import time
+import zlib
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from predictor.sample import TOTAL_STEPS
+from predictor.shards import FORMAT_VERSION, ShardError, read_meta, read_shard, write_shard
+from scenarios import SCENARIOS, Scenario, get_scenario, parse_scenarios
+from predictor.atomic_io import write_text_atomic
+
+SPLITS = ("train", "val", "test")
+LEVEL_NAMES = ("slight", "moderate", "strong")
+MANIFEST = "manifest.json"
+SHARD_DIR = "shards"
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """Deterministic split of episode seeds: percent of a seed hash (sha256) below the cut-offs."""
+
+    train_percent: int = 80
+    val_percent: int = 10  # the rest is test
+
+    def split_of(self, seed: int) -> str:
+        h = int(hashlib.sha256(f"pioformer-split:{int(seed)}".encode()).hexdigest()[:8], 16) % 100
+        if h < self.train_percent:
+            return "train"
+        if h < self.train_percent + self.val_percent:
+            return "val"
+        return "test"
+
+
+@dataclass(frozen=True)
+class GenerationSettings:
+    """Everything that determines a shard's contents besides the scenario and the seed."""
+
+    stride: int = 10  #: steps between window starts (10 = 1 s)
+    focal_per_window: int = 0  #: focal vehicles per window (seeded subsample); 0 = all candidates
+    crop_radius_m: float = 50.0
+    lane_radius_m: float = 50.0
+    segment_length_m: float = 2.0
+    format_version: int = FORMAT_VERSION
+
+    def validate(self) -> None:
+        if self.stride < 1:
+            raise ValueError(f"--stride must be >= 1 step, got {self.stride}")
+        if self.focal_per_window < 0:
+            raise ValueError(f"--focal-per-window must be >= 0 (0 = all), got {self.focal_per_window}")
+
+
+@dataclass(frozen=True)
+class DefaultDataset:
+    """The default dataset every later figure refers to (`pioformer generate` without arguments).
+
+    Episodes and focal vehicles per window differ per scenario: the roundabout and the
+    intersection lose most windows to background crashes, so they get more episodes and all
+    their focal candidates; the highways subsample focal vehicles (their windows are many and
+    alike).
+    """
+
+    out: str = "data/default"
+    seed: int = 0
+    stride: int = 10
+    episodes: Mapping[str, int] = field(default_factory=lambda: {
+        "highway": 250, "highway-dense": 150, "merge": 250, "roundabout": 400, "intersection": 500,
+    })
+    focal_per_window: Mapping[str, int] = field(default_factory=lambda: {
+        "highway": 4, "highway-dense": 4, "merge": 4, "roundabout": 0, "intersection": 0,
+    })
+
+
+DEFAULT_DATASET = DefaultDataset()
+DEFAULT_SPLITS = SplitConfig()
+
+
+@dataclass(frozen=True)
+class Task:
+    scenario: str
+    seed: int
+    settings: GenerationSettings
+
+    @property
+    def shard_name(self) -> str:
+        return f"{self.scenario}-{self.seed:07d}.npz"
+
+
+# --------------------------------------------------------------------------- one episode
+def episode_samples(scenario: Scenario, seed: int, settings: GenerationSettings) -> tuple[list[dict], dict]:
+    """Roll out one episode and cut its samples. Returns (samples, info)."""
+    from sim.scene.env import SceneEnv
+    from sim.data.extract import extract_sample
+    from sim.data.labels import label_level
+    from sim.scene.lanes import LaneMap
+
+    env = SceneEnv(scenario, seed)
+    try:
+        env.reset()
+        if settings.segment_length_m != env.lanes.segment_length:
+            env.lanes = LaneMap(env.road.network, settings.segment_length_m)
+        env.make_ego_idm()
+        for _ in range(scenario.steps):
+            env.step(None)
+        h, lanes, ego_id = env.history, env.lanes, env.ego_id
+    finally:
+        env.close()
+    crash = h.first_crash_step()
+    nv = h.num_vehicles
+    samples: list[dict] = []
+    windows = 0
+    scene_hash = zlib.crc32(scenario.name.encode())
+    for t0 in range(0, h.num_steps - TOTAL_STEPS + 1, settings.stride):
+        if crash is not None and t0 + TOTAL_STEPS > crash:
+            break
+        w = slice(t0, t0 + TOTAL_STEPS)
+        ok = h.valid[w, :nv].all(0) & h.on_road[w, :nv].all(0) & ~h.crashed[w, :nv].any(0)
+        candidates = np.flatnonzero(ok)
+        if candidates.size == 0:
+            continue
+        windows += 1
+        k = settings.focal_per_window
+        if 0 < k < candidates.size:
+            rng = np.random.default_rng([int(seed), scene_hash, t0])
+            candidates = np.sort(rng.choice(candidates, size=k, replace=False))
+        for vid in candidates:
+            level = label_level(h, lanes, int(vid), t0, t0 + TOTAL_STEPS)
+            samples.append(extract_sample(
+                h, lanes, int(vid), t0, scene=scenario.name, seed=seed, level=level, ego_id=ego_id,
+                radius=settings.crop_radius_m, lane_radius=settings.lane_radius_m,
+            ))
+    info = {"steps": int(h.num_steps), "vehicles": int(nv), "first_crash_step": crash, "windows": windows}
+    return samples, info
+
+
+def _counts(samples: Sequence[Mapping[str, Any]]) -> dict[str, int]:
+    c = Counter(int(s["level"]) for s in samples)
+    return {LEVEL_NAMES[i]: int(c.get(i, 0)) for i in range(3)}
+
+
+def _settings_dict(settings: GenerationSettings) -> dict:
+    return asdict(settings)
+
+
+def run_task(task: Task, out_dir: str) -> dict:
+    """Generate one episode's shard; returns its metadata (what the manifest is built from)."""
+    scenario = get_scenario(task.scenario)
+    t = time.perf_counter()
+    samples, info = episode_samples(scenario, task.seed, task.settings)
+    meta = {
+        "scene": scenario.name,
+        "seed": int(task.seed),
+        "split": DEFAULT_SPLITS.split_of(task.seed),
+        "samples": len(samples),
+        "levels": _counts(samples),
+        "settings": _settings_dict(task.settings),
+        "episode": info,
+    }
+    write_shard(Path(out_dir) / SHARD_DIR / task.shard_name, samples, meta)
+    meta["_seconds"] = time.perf_counter() - t
+    return meta
+
+
+def _init_worker() -> None:
+    os.environ["OMP_NUM_THREADS"] = "1"
+    os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+    try:  # torch is never imported by generation; keep it single-threaded if something does
+        import torch  # noqa: F401
+
+        torch.set_num_threads(1)
+    except Exception:  # pragma: no cover
+        pass
+
+
+def _run_task_star(args: tuple[Task, str]) -> dict:
+    return run_task(*args)
+
+
+# --------------------------------------------------------------------------- the dataset
+def plan_tasks(
+    scenarios: Sequence[Scenario], episodes: Mapping[str, int], seed: int,
+    stride: int, focal_per_window: Mapping[str, int],
+) -> list[Task]:
+    """The (scenario, episode seed) tasks: seeds seed .. seed + episodes - 1 for each scenario."""
+    tasks = []
+    for sc in scenarios:
+        n = int(episodes[sc.name])
+        if n <= 0:
+            raise ValueError(f"--episodes must be >= 1, got {n} for scenario {sc.name!r}")
+        settings = GenerationSettings(stride=stride, focal_per_window=int(focal_per_window.get(sc.name, 0)))
+        settings.validate()
+        tasks += [Task(sc.name, seed + i, settings) for i in range(n)]
+    return tasks
+
+
+def _check_writable(out: Path) -> None:
+    """Fail before anything is written when `out` cannot be created or written."""
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise PermissionError(f"output folder {out} cannot be created: {parent} is a file, not a folder")
+    try:  # a real write, since permission bits alone do not tell (root, read-only mounts, /proc)
+        fd, name = tempfile.mkstemp(dir=parent, prefix=".pioformer-probe-")
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        raise PermissionError(f"output folder {out} is not writable ({parent}: {exc.strerror or exc})") from None
+
+
+def _existing_meta(path: Path, task: Task) -> dict | None:
+    """Metadata of a finished, valid shard made with the same settings; None otherwise."""
+    if not path.exists():
+        return None
+    try:
+        read_shard(path)  # full read: CRC of every entry, offsets
+        meta = read_meta(path)
+    except (ShardError, FileNotFoundError):
+        return None
+    if meta.get("settings") != _settings_dict(task.settings) or meta.get("scene") != task.scenario or meta.get("seed") != task.seed:
+        return None
+    return meta
+
+
+def build_manifest(out: Path, tasks: Sequence[Task], metas: Mapping[tuple[str, int], dict], extra: Mapping[str, Any]) -> dict:
+    """The manifest from the shards' metadata (independent of how they were produced)."""
+    by_scene: dict[str, dict] = {}
+    by_split = {s: {"episodes": 0, "samples": 0, **{lv: 0 for lv in LEVEL_NAMES}} for s in SPLITS}
+    by_level = {lv: 0 for lv in LEVEL_NAMES}
+    shards = []
+    for task in sorted(tasks, key=lambda t: (t.scenario, t.seed)):
+        m = metas[(task.scenario, task.seed)]
+        scene = by_scene.setdefault(task.scenario, {
+            "episodes": 0, "samples": 0, "levels": {lv: 0 for lv in LEVEL_NAMES},
+            "splits": {s: 0 for s in SPLITS}, "seeds": [], "crashed_episodes": 0,
+        })
+        scene["episodes"] += 1
+        scene["samples"] += m["samples"]
+        scene["splits"][m["split"]] += m["samples"]
+        scene["seeds"].append(task.seed)
+        scene["crashed_episodes"] += int(m["episode"]["first_crash_step"] is not None)
+        for lv in LEVEL_NAMES:
+            scene["levels"][lv] += m["levels"][lv]
+            by_split[m["split"]][lv] += m["levels"][lv]
+            by_level[lv] += m["levels"][lv]
+        by_split[m["split"]]["episodes"] += 1
+        by_split[m["split"]]["samples"] += m["samples"]
+        shards.append({"path": f"{SHARD_DIR}/{task.shard_name}", "scene": task.scenario, "seed": task.seed,
+                       "split": m["split"], "samples": m["samples"], "levels": m["levels"]})
+    for scene in by_scene.values():
+        seeds = scene.pop("seeds")
+        scene["seeds"] = {"first": min(seeds), "last": max(seeds), "count": len(seeds)}
+    return {
+        "format_version": FORMAT_VERSION,
+        "scenarios": {name: SCENARIOS[name].summary() for name in by_scene},
+        "settings": {name: _settings_dict(next(t.settings for t in tasks if t.scenario == name)) for name in by_scene},
+        "splits": asdict(DEFAULT_SPLITS),
+        "labels": _label_summary(),
+        "generation": dict(extra),
+        "counts": {
+            "samples": sum(s["samples"] for s in by_scene.values()),
+            "episodes": len(shards),
+            "per_scene": by_scene,
+            "per_split": by_split,
+            "per_level": by_level,
+        },
+        "shards": shards,
+    }
+
+
+def _label_summary() -> dict:
+    from sim.data.labels import DEFAULT_LABELS
+
+    return DEFAULT_LABELS.summary()
+
+
+def _write_json_atomic(path: Path, data: Any) -> None:
+    write_text_atomic(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def generate(
+    out: str | os.PathLike,
+    tasks: Sequence[Task],
+    workers: int = 1,
+    progress: bool = True,
+    extra: Mapping[str, Any] | None = None,
+) -> dict:
+    """Generate (or resume) the shards of `tasks` into `out` and write the manifest; returns it."""
+    out = Path(out)
+    if not tasks:
+        raise ValueError("nothing to generate: no episodes")
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    _check_writable(out)
+    (out / SHARD_DIR).mkdir(parents=True, exist_ok=True)
+    for stale in (out / SHARD_DIR).glob(".*.tmp"):  # left by a killed worker; shards are replaced atomically
+        stale.unlink()
+
+    metas: dict[tuple[str, int], dict] = {}
+    todo: list[Task] = []
+    for task in tasks:
+        meta = _existing_meta(out / SHARD_DIR / task.shard_name, task)
+        if meta is None:
+            todo.append(task)
+        else:
+            metas[(task.scenario, task.seed)] = meta
+    # Expensive scenes first, for load balance; results do not depend on the order.
+    cost = {"highway-dense": 3.0, "highway": 1.0, "merge": 1.0, "roundabout": 1.0, "intersection": 0.8}
+    todo.sort(key=lambda t: (-cost.get(t.scenario, 1.0), t.scenario, t.seed))
+    t_start = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="episode", desc="generate",
+                   dynamic_ncols=True, file=sys.stderr)
+    samples_done = sum(m["samples"] for m in metas.values())
+    try:
+        if todo:
+            if workers == 1:
+                results = (run_task(t, str(out)) for t in todo)
+                pool = None
+            else:
+                os.environ["OMP_NUM_THREADS"] = "1"
+                pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker)
+                results = pool.imap_unordered(_run_task_star, [(t, str(out)) for t in todo], chunksize=1)
+            try:
+                for meta in results:
+                    meta.pop("_seconds", None)
+                    metas[(meta["scene"], meta["seed"])] = meta
+                    samples_done += meta["samples"]
+                    if bar is not None:
+                        bar.update(1)
+                        bar.set_postfix(samples=samples_done, refresh=False)
+            finally:
+                if pool is not None:
+                    pool.close()
+                    pool.join()
+    finally:
+        if bar is not None:
+            bar.close()
+    elapsed = time.perf_counter() - t_start
+    info = dict(extra or {})
+    info.update({"workers": workers, "episodes_generated_now": len(todo), "episodes_resumed": len(tasks) - len(todo)})
+    manifest = build_manifest(out, tasks, metas, info)
+    _write_json_atomic(out / MANIFEST, manifest)
+    manifest["_elapsed_s"] = elapsed
+    return manifest
+
+
+def load_manifest(folder: str | os.PathLike) -> dict:
+    path = Path(folder) / MANIFEST
+    if not path.exists():
+        raise FileNotFoundError(f"no {MANIFEST} in {folder}: not a dataset folder (run `pioformer generate`)")
+    with open(path) as f:
+        return json.load(f)
+
+
+def shard_paths(folder: str | os.PathLike, split: str | None = None, scenes: Sequence[str] | None = None) -> list[Path]:
+    """The shard files of a dataset folder (optionally one split / some scenes), manifest order."""
+    folder = Path(folder)
+    if split is not None and split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; use one of {', '.join(SPLITS)}")
+    out = []
+    for entry in load_manifest(folder)["shards"]:
+        if split is not None and entry["split"] != split:
+            continue
+        if scenes is not None and entry["scene"] not in scenes:
+            continue
+        out.append(folder / entry["path"])
+    return out
+
+
+# --------------------------------------------------------------------------- CLI
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    d = DEFAULT_DATASET
+    parser.add_argument("--scenarios", default=None,
+                        help=f"comma-separated scenario names or 'all' (default: all, known: {', '.join(SCENARIOS)})")
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="episodes per scenario (default: the default dataset's per-scenario counts "
+                             + ", ".join(f"{k} {v}" for k, v in d.episodes.items()) + ")")
+    parser.add_argument("--seed", type=int, default=d.seed, help=f"first episode seed (default {d.seed}); seeds seed..seed+N-1")
+    parser.add_argument("--out", default=None, help=f"output folder (default {d.out} for the default dataset; required otherwise)")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="parallel worker processes (default 2)")
+    parser.add_argument("--stride", type=int, default=d.stride, help=f"steps between window starts (default {d.stride} = 1 s)")
+    parser.add_argument("--focal-per-window", type=int, default=None,
+                        help="focal vehicles per window, seeded subsample, 0 = all (default per scenario: "
+                             + ", ".join(f"{k} {v}" for k, v in d.focal_per_window.items()) + ")")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def main(args: argparse.Namespace) -> int:
+    d = DEFAULT_DATASET
+    is_default = args.scenarios is None and args.episodes is None
+    if args.out is None and not is_default:
+        raise ValueError("--out DIR is required when --scenarios or --episodes is given "
+                         f"(the default dataset goes to {d.out})")
+    out = Path(args.out or d.out)
+    scenarios = parse_scenarios(args.scenarios)
+    for sc in scenarios:
+        if args.episodes is None and sc.name not in d.episodes:
+            raise ValueError(f"scenario {sc.name!r} has no default episode count: pass --episodes")
+    if args.episodes is not None and args.episodes <= 0:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    episodes = {sc.name: (args.episodes if args.episodes is not None else d.episodes[sc.name]) for sc in scenarios}
+    focal = {sc.name: (args.focal_per_window if args.focal_per_window is not None else d.focal_per_window.get(sc.name, 0))
+             for sc in scenarios}
+    tasks = plan_tasks(scenarios, episodes, args.seed, args.stride, focal)
+    extra = {"command": "pioformer generate " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "pioformer generate",
+             "base_seed": args.seed, "default_dataset": is_default}
+    manifest = generate(out, tasks, workers=args.workers, progress=not args.no_progress, extra=extra)
+    c = manifest["counts"]
+    print(f"wrote {out}/{MANIFEST}: {c['samples']} samples from {c['episodes']} episodes in {manifest['_elapsed_s']:.1f} s")
+    from sim.data.stats import format_stats
+
+    print(format_stats(manifest))
+    return 0

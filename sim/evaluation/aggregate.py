@@ -1,0 +1,159 @@
+"""Statistics over episode summaries: group, 95 % intervals, paired differences to a baseline.
+
+An episode summary is the flat dict of `sim.evaluation.metrics.episode_metrics` plus `scenario`,
+`policy`, `seed` and `level`. Missing values (None) are counted, never averaged in.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+from scipy import stats
+
+#: Two-sided confidence level of every interval.
+CONFIDENCE = 0.95
+_Z = float(stats.norm.ppf(0.5 + CONFIDENCE / 2.0))
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A mean (or rate) with its 95 % interval over `n` episodes; `missing` had no value."""
+
+    value: float | None
+    low: float | None
+    high: float | None
+    n: int
+    missing: int = 0
+
+    def format(self, fmt: str = "{:.2f}", scale: float = 1.0, suffix: str = "") -> str:
+        if self.value is None:
+            return f"n/a ({self.missing} missing)" if self.missing else "n/a"
+        text = fmt.format(self.value * scale) + suffix
+        if self.low is not None and self.high is not None and self.n > 1:
+            text += f" [{fmt.format(self.low * scale)}, {fmt.format(self.high * scale)}]"
+        if self.missing:
+            text += f" ({self.missing} n/a)"
+        return text
+
+
+def rate(values: Iterable[Any]) -> Estimate:
+    """Fraction of True among booleans with a Wilson score interval; None entries are missing."""
+    vals = list(values)
+    known = [bool(v) for v in vals if v is not None]
+    missing = len(vals) - len(known)
+    n = len(known)
+    if n == 0:
+        return Estimate(None, None, None, 0, missing)
+    p = sum(known) / n
+    denom = 1.0 + _Z**2 / n
+    centre = (p + _Z**2 / (2 * n)) / denom
+    half = _Z * np.sqrt(p * (1 - p) / n + _Z**2 / (4 * n * n)) / denom
+    # The Wilson bounds bracket p exactly; clamp away rounding (0 and 1 are reachable).
+    low, high = float(min(p, max(0.0, centre - half))), float(max(p, min(1.0, centre + half)))
+    return Estimate(p, low, high, n, missing)
+
+
+def mean(values: Iterable[Any]) -> Estimate:
+    """Mean with a Student-t interval; None (and non-finite) entries are missing."""
+    vals = list(values)
+    known = np.array([float(v) for v in vals if v is not None and np.isfinite(float(v))], dtype=np.float64)
+    missing = len(vals) - len(known)
+    n = len(known)
+    if n == 0:
+        return Estimate(None, None, None, 0, missing)
+    m = float(known.mean())
+    if n == 1:
+        return Estimate(m, None, None, 1, missing)
+    half = float(stats.t.ppf(0.5 + CONFIDENCE / 2.0, n - 1) * known.std(ddof=1) / np.sqrt(n))
+    return Estimate(m, m - half, m + half, n, missing)
+
+
+def group_by(rows: Iterable[Mapping[str, Any]], *keys: str) -> dict[tuple, list[Mapping[str, Any]]]:
+    out: dict[tuple, list[Mapping[str, Any]]] = {}
+    for row in rows:
+        out.setdefault(tuple(row.get(k) for k in keys), []).append(row)
+    return out
+
+
+@dataclass(frozen=True)
+class Column:
+    """One table column: a title, how to estimate it from a group's rows, how to print it."""
+
+    title: str
+    estimate: Callable[[Sequence[Mapping[str, Any]]], Estimate]
+    fmt: str = "{:.2f}"
+    scale: float = 1.0
+    suffix: str = ""
+
+    def cell(self, rows: Sequence[Mapping[str, Any]]) -> str:
+        return self.estimate(rows).format(self.fmt, self.scale, self.suffix)
+
+
+def _field_rate(key: str) -> Callable[[Sequence[Mapping[str, Any]]], Estimate]:
+    return lambda rows: rate(r.get(key) for r in rows)
+
+
+def _field_mean(key: str) -> Callable[[Sequence[Mapping[str, Any]]], Estimate]:
+    return lambda rows: mean(r.get(key) for r in rows)
+
+
+#: The columns of every per-scenario / per-level table (issue #5, report).
+SUMMARY_COLUMNS: tuple[Column, ...] = (
+    Column("collision rate", _field_rate("ego_collision"), "{:.0f}", 100.0, " %"),
+    Column("at-fault collisions", _field_rate("at_fault_collision"), "{:.0f}", 100.0, " %"),
+    Column("off-road", _field_rate("offroad"), "{:.0f}", 100.0, " %"),
+    Column("comfort pass", _field_rate("comfortable"), "{:.0f}", 100.0, " %"),
+    Column("TTC > 0.95 s", _field_rate("ttc_ok"), "{:.0f}", 100.0, " %"),
+    Column("min TTC [s]", _field_mean("min_ttc_s")),
+    Column("progress [m]", _field_mean("progress_m"), "{:.1f}"),
+    Column("mean speed [m/s]", _field_mean("mean_speed_mps"), "{:.1f}"),
+    Column("route completed", _field_rate("route_completed"), "{:.0f}", 100.0, " %"),
+    Column("pred minADE [m]", _field_mean("pred_min_ade_m")),
+    Column("pred minFDE [m]", _field_mean("pred_min_fde_m")),
+    Column("predict [ms/step]", _field_mean("time_predict_mean_ms"), "{:.1f}"),
+    Column("plan [ms/step]", _field_mean("time_plan_mean_ms"), "{:.1f}"),
+    Column("fallbacks/episode", _field_mean("planner_fallbacks"), "{:.1f}"),
+    Column("background crashes/episode", _field_mean("background_crash_events"), "{:.1f}"),
+)
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """Mean of (policy - baseline) over seeds both ran, with a 95 % t interval."""
+
+    metric: str
+    estimate: Estimate
+
+
+#: Metrics compared to the baseline, paired by seed: (key, is boolean).
+PAIRED_METRICS: tuple[tuple[str, bool], ...] = (
+    ("ego_collision", True),
+    ("offroad", True),
+    ("comfortable", True),
+    ("progress_m", False),
+    ("mean_speed_mps", False),
+    ("min_ttc_s", False),
+)
+
+
+def paired_differences(
+    rows: Sequence[Mapping[str, Any]], policy: str, baseline: str, metrics: Sequence[tuple[str, bool]] = PAIRED_METRICS
+) -> list[PairedDifference]:
+    """Per metric, the mean difference policy - baseline over the seeds both have (rows of one scenario)."""
+    by_seed = {p: {r["seed"]: r for r in rows if r.get("policy") == p} for p in (policy, baseline)}
+    seeds = sorted(set(by_seed[policy]) & set(by_seed[baseline]))
+    out = []
+    for key, boolean in metrics:
+        diffs: list[float | None] = []
+        for s in seeds:
+            a, b = by_seed[policy][s].get(key), by_seed[baseline][s].get(key)
+            if a is None or b is None:
+                diffs.append(None)
+            else:
+                diffs.append(float(a) - float(b) if not boolean else float(bool(a)) - float(bool(b)))
+        est = mean(diffs)
+        if boolean and est.low is not None:  # a difference of rates lies in [-1, 1]
+            est = Estimate(est.value, max(-1.0, est.low), min(1.0, est.high), est.n, est.missing)
+        out.append(PairedDifference(key, est))
+    return out

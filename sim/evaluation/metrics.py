@@ -1,0 +1,474 @@
+"""Closed-loop metrics of one episode, computed from its log alone (DESIGN.md section 6).
+
+`episode_metrics(log)` returns a flat JSON-able dict. A value that cannot be computed
+(e.g. no prediction with a full observed future) is None, never NaN, and the report
+shows it as "n/a" with a count of missing episodes.
+
+Definitions (nuPlan's where nuPlan has one):
+- Ego collision: the first step, after the policy took over, at which the ego's
+  `crashed` flag is set. The other party is the crashed vehicle closest to the ego's
+  box then. At fault where judgeable: the ego hit the other from behind (same
+  direction, other ahead) or head-on; not at fault when hit from behind; other
+  geometries (side swipes, crossing) are "not judgeable" (at_fault None).
+- Background crashes: vehicles other than the ego and its collision partner whose
+  `crashed` flag gets set; reported, never charged to the policy.
+- Min TTC the nuPlan way: at each policy step, the ego and every other vehicle are
+  projected at constant velocity (heading and speed held) over TTC_HORIZON_S in
+  TTC_STEP_S steps; the TTC with a vehicle is the first projected time at which the
+  oriented boxes intersect. As in nuPlan, vehicles already overlapping the ego, vehicles
+  behind the ego's rear (not the ego's responsibility) and steps where the ego is
+  stopped are skipped. `min_ttc_s` is capped at TTC_HORIZON_S (= no collision course);
+  `ttc_ok` is min TTC > TTC_BOUND_S.
+- Comfort: nuPlan's six checks on the ego's logged states over the policy phase. nuPlan
+  filters its logged accelerations with a Savitzky-Golay filter (window 8, order 2) and
+  differentiates with `approximate_derivatives` (Savitzky-Golay, window 5, order 2 for
+  yaw rate; order 3 and second derivative for yaw acceleration; window 15, order 2 for
+  jerk). We log no accelerations, so the raw longitudinal acceleration is the
+  derivative of speed and the lateral one speed x yaw rate (both with the window-5
+  order-2 derivative), then the same filters as nuPlan.
+- Online prediction error: every logged prediction of a non-ego vehicle whose next
+  T steps are all in the log; minFDE over modes, minADE of that same mode (DESIGN.md
+  section 4), and the top-probability mode's ADE/FDE.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from sim.scene.boxes import box_corners, box_distance, boxes_overlap
+from sim.loop.episode_log import NO_PLAN, SOLVER_PLAN, EpisodeLog
+
+#: nuPlan TTC: constant-velocity projection horizon and step [s], pass bound [s].
+TTC_HORIZON_S = 3.0
+TTC_STEP_S = 0.1
+TTC_BOUND_S = 0.95
+#: nuPlan treats the ego as stopped (no TTC) below this speed [m/s].
+STOPPED_SPEED_MPS = 5e-3
+#: Only vehicles within this centre distance of the ego can collide within the TTC horizon [m].
+TTC_RELEVANCE_RADIUS_M = 150.0
+
+#: nuPlan's comfort bounds (DESIGN.md section 6).
+MIN_LON_ACCEL = -4.05  # m/s^2
+MAX_LON_ACCEL = 2.40  # m/s^2
+MAX_ABS_LAT_ACCEL = 4.89  # m/s^2
+MAX_ABS_YAW_RATE = 0.95  # rad/s
+MAX_ABS_YAW_ACCEL = 1.93  # rad/s^2
+MAX_ABS_LON_JERK = 4.13  # m/s^3
+MAX_ABS_JERK = 8.37  # m/s^3
+#: nuPlan's Savitzky-Golay set-up: (window, polynomial order).
+DERIVATIVE_FILTER = (5, 2)  # approximate_derivatives default (yaw rate, our raw accelerations)
+YAW_ACCEL_FILTER = (5, 3)  # second derivative of heading
+ACCEL_FILTER = (8, 2)  # smoothing of accelerations
+JERK_FILTER = (15, 2)  # derivative of the smoothed accelerations
+COMFORT_CHECKS = ("lon_accel", "lat_accel", "yaw_rate", "yaw_accel", "lon_jerk", "jerk")
+
+#: Collision geometry: heading difference above this is head-on, below the next is "same direction" [rad].
+HEAD_ON_MIN_ANGLE = 3.0 * np.pi / 4.0
+SAME_DIRECTION_MAX_ANGLE = np.pi / 4.0
+#: Fraction of the route length counted as "reached the end".
+ROUTE_COMPLETE_FRACTION = 0.98
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+# --- collisions --------------------------------------------------------------------------
+
+
+@dataclass
+class CollisionInfo:
+    step: int
+    other_index: int
+    other_id: int
+    kind: str  # ego_rear_ends, rear_ended, head_on, side, crossing
+    at_fault: bool | None
+    ego_speed: float
+    other_speed: float
+
+
+def classify_collision(ego_state: np.ndarray, other_state: np.ndarray) -> tuple[str, bool | None]:
+    """(kind, at_fault) of a collision from the two states [x, y, psi, v] just before impact."""
+    dpsi = abs(float(wrap_angle(other_state[2] - ego_state[2])))
+    rel = other_state[:2] - ego_state[:2]
+    c, s = np.cos(ego_state[2]), np.sin(ego_state[2])
+    lon, lat = c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]
+    if dpsi > HEAD_ON_MIN_ANGLE:
+        return "head_on", True
+    if dpsi < SAME_DIRECTION_MAX_ANGLE and abs(lon) > abs(lat):
+        return ("ego_rear_ends", True) if lon > 0 else ("rear_ended", False)
+    if dpsi < SAME_DIRECTION_MAX_ANGLE:
+        return "side", None
+    return "crossing", None
+
+
+def _boxes_at(log: EpisodeLog, step: int, index: np.ndarray | int) -> np.ndarray:
+    st = log["state"][step, index]
+    size = log["vehicle_size"][index]
+    return box_corners(st[..., :2], st[..., 2], size[..., 0], size[..., 1])
+
+
+def ego_collision(log: EpisodeLog) -> CollisionInfo | None:
+    """The ego's first collision after takeover, or None."""
+    ego = log.ego
+    active = log["policy_active"]
+    crashed = log["crashed"]
+    steps = np.flatnonzero(crashed[:, ego] & _after_takeover(active))
+    if steps.size == 0:
+        return None
+    step = int(steps[0])
+    others = np.flatnonzero(crashed[step] & log["present"][step])
+    others = others[others != ego]
+    if others.size == 0:
+        others = np.flatnonzero(log["present"][step])
+        others = others[others != ego]
+    if others.size == 0:
+        return None
+    dist = box_distance(_boxes_at(log, step, np.array([ego] * len(others))), _boxes_at(log, step, others))
+    other = int(others[int(np.argmin(dist))])
+    before = max(step - 1, 0)
+    ego_state, other_state = log["state"][before, ego], log["state"][before, other]
+    if not np.isfinite(other_state).all():
+        other_state = log["state"][step, other]
+    kind, at_fault = classify_collision(ego_state.astype(np.float64), other_state.astype(np.float64))
+    return CollisionInfo(
+        step=step, other_index=other, other_id=int(log["vehicle_id"][other]), kind=kind, at_fault=at_fault,
+        ego_speed=float(ego_state[3]), other_speed=float(other_state[3]),
+    )
+
+
+def _after_takeover(active: np.ndarray) -> np.ndarray:
+    """[S] bool: steps from the first policy step on (the whole episode if the policy never acted)."""
+    if not active.any():
+        return np.ones_like(active, dtype=bool)
+    first = int(np.argmax(active))
+    out = np.zeros_like(active, dtype=bool)
+    out[first:] = True
+    return out
+
+
+def background_crashes(log: EpisodeLog, exclude: set[int]) -> tuple[int, int]:
+    """(crashed vehicles, crash events) among vehicles not in `exclude`.
+
+    An event is a step at which vehicles newly crash; n newly crashed vehicles at one
+    step count as ceil(n / 2) events (collisions are pairwise).
+    """
+    crashed = log["crashed"].copy()
+    for j in exclude:
+        crashed[:, j] = False
+    onset = crashed & ~np.vstack([np.zeros((1, crashed.shape[1]), bool), crashed[:-1]])
+    per_step = onset.sum(axis=1)
+    return int(crashed.any(axis=0).sum()), int(np.ceil(per_step / 2.0).sum())
+
+
+# --- TTC and distance ---------------------------------------------------------------------
+
+
+def time_to_collision(log: EpisodeLog) -> np.ndarray:
+    """TTC [S] of the ego at every step (inf where none within the horizon, NaN outside the policy phase)."""
+    ego = log.ego
+    state = log["state"].astype(np.float64)
+    present = log["present"]
+    size = log["vehicle_size"].astype(np.float64)
+    active = log["policy_active"] if log["policy_active"].any() else np.ones(log.num_steps, bool)
+    times = np.arange(0.0, TTC_HORIZON_S + 1e-9, TTC_STEP_S)  # [H]
+    ttc = np.full(log.num_steps, np.nan)
+    for step in np.flatnonzero(active & present[:, ego]):
+        e = state[step, ego]
+        ttc[step] = np.inf
+        if e[3] < STOPPED_SPEED_MPS:
+            continue
+        others = np.flatnonzero(present[step])
+        others = others[others != ego]
+        rel = state[step, others, :2] - e[:2]
+        others = others[np.linalg.norm(rel, axis=1) < TTC_RELEVANCE_RADIUS_M]
+        if others.size == 0:
+            continue
+        o = state[step, others]  # [n, 4]
+        ego_box0 = box_corners(e[:2], e[2], size[ego, 0], size[ego, 1])
+        other_box0 = box_corners(o[:, :2], o[:, 2], size[others, 0], size[others, 1])
+        overlapping = boxes_overlap(ego_box0[None], other_box0)
+        # Behind the ego's rear axle (ego frame): not the ego's responsibility (nuPlan).
+        c, s = np.cos(e[2]), np.sin(e[2])
+        lon = c * (o[:, 0] - e[0]) + s * (o[:, 1] - e[1])
+        keep = ~overlapping & (lon > -size[ego, 0] / 2.0)
+        others, o = others[keep], o[keep]
+        if others.size == 0:
+            continue
+        ego_xy = e[:2] + times[:, None] * e[3] * np.array([c, s])  # [H, 2]
+        ego_boxes = box_corners(ego_xy, np.full(len(times), e[2]), size[ego, 0], size[ego, 1])  # [H, 4, 2]
+        vel = o[:, 3:4] * np.stack([np.cos(o[:, 2]), np.sin(o[:, 2])], axis=-1)  # [n, 2]
+        o_xy = o[None, :, :2] + times[:, None, None] * vel[None]  # [H, n, 2]
+        o_boxes = box_corners(o_xy, np.broadcast_to(o[:, 2], o_xy.shape[:2]), size[others, 0], size[others, 1])
+        hit = boxes_overlap(ego_boxes[:, None], o_boxes)  # [H, n]
+        hit_any = hit.any(axis=1)
+        if hit_any.any():
+            ttc[step] = float(times[int(np.argmax(hit_any))])
+    return ttc
+
+
+def min_distance(log: EpisodeLog) -> float | None:
+    """Smallest box-to-box distance between the ego and any other vehicle over the policy phase [m]."""
+    ego = log.ego
+    present = log["present"]
+    active = _after_takeover(log["policy_active"])
+    best = np.inf
+    for step in np.flatnonzero(active & present[:, ego]):
+        others = np.flatnonzero(present[step])
+        others = others[others != ego]
+        if others.size == 0:
+            continue
+        d = box_distance(_boxes_at(log, step, np.full(len(others), ego)), _boxes_at(log, step, others))
+        best = min(best, float(d.min()))
+    return best if np.isfinite(best) else None
+
+
+# --- route --------------------------------------------------------------------------------
+
+
+def project_on_polyline(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(arc length [n], lateral distance [n]) of points [n, 2] on the polyline line [m, 2]."""
+    points = np.asarray(points, np.float64)
+    line = np.asarray(line, np.float64)
+    if len(line) < 2:
+        raise ValueError("route_line needs at least 2 points")
+    seg0, seg = line[:-1], np.diff(line, axis=0)  # [m-1, 2]
+    seg_len = np.linalg.norm(seg, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    rel = points[:, None, :] - seg0[None]  # [n, m-1, 2]
+    t = np.clip(np.sum(rel * seg[None], -1) / np.maximum(seg_len**2, 1e-12)[None], 0.0, 1.0)
+    foot = seg0[None] + t[..., None] * seg[None]
+    d = np.linalg.norm(points[:, None, :] - foot, axis=-1)
+    best = np.argmin(d, axis=1)
+    rows = np.arange(len(points))
+    return cum[best] + t[rows, best] * seg_len[best], d[rows, best]
+
+
+def route_length(line: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(np.asarray(line, np.float64), axis=0), axis=1).sum())
+
+
+def _project_along_route(xy: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Arc lengths of a trajectory on a route that may pass near itself (roundabout):
+    each point is projected within a window ahead of the previous one."""
+    s_line = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+    out = np.empty(len(xy))
+    prev = None
+    for i, p in enumerate(xy):
+        if prev is None:
+            out[i] = project_on_polyline(p[None], line)[0][0]
+        else:
+            # Search only near the previous arc length: a vehicle moves < 10 m per step.
+            lo = max(0, int(np.searchsorted(s_line, prev - 20.0)) - 1)
+            hi = min(len(line), int(np.searchsorted(s_line, prev + 20.0)) + 2)
+            if hi - lo >= 2:
+                s_loc, _ = project_on_polyline(p[None], line[lo:hi])
+                out[i] = s_line[lo] + s_loc[0]
+            else:
+                out[i] = project_on_polyline(p[None], line)[0][0]
+        prev = out[i]
+    return out
+
+
+# --- comfort ------------------------------------------------------------------------------
+
+
+def _savgol(y: np.ndarray, window: int, order: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
+    window = min(window, len(y))
+    if order >= window:
+        raise ValueError(f"Savitzky-Golay order {order} needs more than {window} samples")
+    return savgol_filter(y, window_length=window, polyorder=order, deriv=deriv, delta=delta)
+
+
+def comfort_signals(speed: np.ndarray, heading: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """The six nuPlan comfort signals of an ego trajectory (speed [n], heading [n] at dt)."""
+    psi = np.unwrap(heading)
+    yaw_rate = _savgol(psi, *DERIVATIVE_FILTER, deriv=1, delta=dt)
+    yaw_accel = _savgol(psi, *YAW_ACCEL_FILTER, deriv=2, delta=dt)
+    lon_raw = _savgol(speed, *DERIVATIVE_FILTER, deriv=1, delta=dt)
+    lat_raw = speed * yaw_rate
+    lon_accel = _savgol(lon_raw, *ACCEL_FILTER)
+    lat_accel = _savgol(lat_raw, *ACCEL_FILTER)
+    magnitude = _savgol(np.hypot(lon_raw, lat_raw), *ACCEL_FILTER)
+    return {
+        "lon_accel": lon_accel,
+        "lat_accel": lat_accel,
+        "yaw_rate": yaw_rate,
+        "yaw_accel": yaw_accel,
+        "lon_jerk": _savgol(lon_accel, *JERK_FILTER, deriv=1, delta=dt),
+        "jerk": _savgol(magnitude, *JERK_FILTER, deriv=1, delta=dt),
+    }
+
+
+def comfort_checks(speed: np.ndarray, heading: np.ndarray, dt: float) -> dict[str, Any]:
+    """Each check's pass flag and extreme value; None values when the trajectory is too short."""
+    need = YAW_ACCEL_FILTER[1] + 1  # the highest filter order must stay below the (clipped) window
+    if len(speed) < need:
+        return {f"comfort_{c}_ok": None for c in COMFORT_CHECKS} | {"comfortable": None}
+    sig = comfort_signals(np.asarray(speed, np.float64), np.asarray(heading, np.float64), dt)
+    out: dict[str, Any] = {}
+    lon = sig["lon_accel"]
+    out["comfort_lon_accel_min"], out["comfort_lon_accel_max"] = float(lon.min()), float(lon.max())
+    out["comfort_lon_accel_ok"] = bool(lon.min() >= MIN_LON_ACCEL and lon.max() <= MAX_LON_ACCEL)
+    for name, bound in (
+        ("lat_accel", MAX_ABS_LAT_ACCEL), ("yaw_rate", MAX_ABS_YAW_RATE), ("yaw_accel", MAX_ABS_YAW_ACCEL),
+        ("lon_jerk", MAX_ABS_LON_JERK), ("jerk", MAX_ABS_JERK),
+    ):
+        peak = float(np.abs(sig[name]).max())
+        out[f"comfort_{name}_max_abs"] = peak
+        out[f"comfort_{name}_ok"] = bool(peak <= bound)
+    out["comfortable"] = all(out[f"comfort_{c}_ok"] for c in COMFORT_CHECKS)
+    # How far the worst check is beyond its bound, as a fraction of the bound (0 if all pass).
+    excess = [max(0.0, MIN_LON_ACCEL - out["comfort_lon_accel_min"]) / abs(MIN_LON_ACCEL),
+              max(0.0, out["comfort_lon_accel_max"] - MAX_LON_ACCEL) / MAX_LON_ACCEL]
+    for name, bound in (("lat_accel", MAX_ABS_LAT_ACCEL), ("yaw_rate", MAX_ABS_YAW_RATE),
+                        ("yaw_accel", MAX_ABS_YAW_ACCEL), ("lon_jerk", MAX_ABS_LON_JERK), ("jerk", MAX_ABS_JERK)):
+        excess.append(max(0.0, out[f"comfort_{name}_max_abs"] - bound) / bound)
+    out["comfort_worst_excess"] = float(max(excess))
+    return out
+
+
+# --- prediction ---------------------------------------------------------------------------
+
+
+def online_prediction_error(log: EpisodeLog) -> dict[str, Any]:
+    """minADE/minFDE (same mode) and top-mode ADE/FDE of the logged predictions of non-ego vehicles."""
+    pred_step, pred_vehicle = log["pred_step"], log["pred_vehicle"]
+    out: dict[str, Any] = {"pred_count": 0, "pred_min_ade_m": None, "pred_min_fde_m": None,
+                           "pred_top_ade_m": None, "pred_top_fde_m": None}
+    if pred_step.size == 0:
+        return out
+    horizon = log["pred_delta_cm"].shape[2]
+    s_max = log.num_steps
+    keep = (pred_vehicle != log.ego) & (pred_step + horizon < s_max)
+    rows = np.flatnonzero(keep)
+    if rows.size == 0:
+        return out
+    future_idx = pred_step[rows, None] + np.arange(1, horizon + 1)[None]  # [r, T]
+    veh = pred_vehicle[rows, None]
+    observed = log["present"][future_idx, veh].all(axis=1)
+    rows, future_idx, veh = rows[observed], future_idx[observed], veh[observed]
+    if rows.size == 0:
+        return out
+    truth = log["state"][future_idx, veh, :2].astype(np.float64)  # [r, T, 2]
+    traj = log.pred_traj()[rows]  # [r, K, T, 2]
+    err = np.linalg.norm(traj - truth[:, None], axis=-1)  # [r, K, T]
+    fde, ade = err[..., -1], err.mean(-1)
+    r = np.arange(len(rows))
+    best = np.argmin(fde, axis=1)
+    top = np.argmax(log["pred_probs"][rows], axis=1)
+    out.update(
+        pred_count=int(len(rows)),
+        pred_min_ade_m=float(ade[r, best].mean()), pred_min_fde_m=float(fde[r, best].mean()),
+        pred_top_ade_m=float(ade[r, top].mean()), pred_top_fde_m=float(fde[r, top].mean()),
+    )
+    return out
+
+
+# --- timing and planner -------------------------------------------------------------------
+
+
+def _timing_stats(values: np.ndarray, prefix: str) -> dict[str, float | None]:
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return {f"{prefix}_mean_ms": None, f"{prefix}_median_ms": None, f"{prefix}_p95_ms": None}
+    return {
+        f"{prefix}_mean_ms": float(v.mean() * 1e3),
+        f"{prefix}_median_ms": float(np.median(v) * 1e3),
+        f"{prefix}_p95_ms": float(np.percentile(v, 95) * 1e3),
+    }
+
+
+def planner_statistics(log: EpisodeLog) -> dict[str, Any]:
+    fb = log["plan_fallback"]
+    planned = fb != NO_PLAN
+    names = log.meta.get("fallback_names", [""])
+    reasons: dict[str, int] = {}
+    for code in fb[planned & (fb != SOLVER_PLAN)]:
+        name = names[int(code)] if 0 <= int(code) < len(names) else f"code {int(code)}"
+        reasons[name] = reasons.get(name, 0) + 1
+    return {
+        "planned_steps": int(planned.sum()),
+        "planner_fallbacks": int((planned & (fb != SOLVER_PLAN)).sum()),
+        "planner_fallback_reasons": reasons,
+        "solver_errors": sum(1 for e in log.meta.get("events", []) if e.get("kind") == "solver_error"),
+    }
+
+
+# --- everything ---------------------------------------------------------------------------
+
+
+def episode_metrics(log: EpisodeLog) -> dict[str, Any]:
+    """All per-episode metrics of the module docstring, JSON-able; None where not computable."""
+    ego = log.ego
+    dt = log.step_s
+    active = log["policy_active"]
+    phase = _after_takeover(active) & log["present"][:, ego]
+    ego_state = log["state"][phase, ego].astype(np.float64)  # [n, 4]
+    out: dict[str, Any] = {
+        "steps": int(log.num_steps),
+        "policy_steps": int(active.sum()),
+        "duration_s": float((log.num_steps - 1) * dt),
+        "termination": log.meta.get("termination"),
+    }
+    col = ego_collision(log)
+    out["ego_collision"] = col is not None
+    out["collision_step"] = None if col is None else col.step
+    out["collision_with"] = None if col is None else col.other_id
+    out["collision_kind"] = None if col is None else col.kind
+    out["collision_at_fault"] = None if col is None else col.at_fault
+    out["at_fault_collision"] = bool(col is not None and col.at_fault is True)
+    out["collision_speed_mps"] = None if col is None else col.ego_speed
+    warmup = ~_after_takeover(active)
+    out["ego_collision_in_warmup"] = bool((log["crashed"][:, ego] & warmup).any())
+    exclude = {ego} | ({col.other_index} if col is not None else set())
+    # A vehicle the ego hit during warm-up is not background either.
+    n_bg, n_events = background_crashes(log, exclude)
+    out["background_crashed_vehicles"] = n_bg
+    out["background_crash_events"] = n_events
+
+    ttc = time_to_collision(log)
+    finite_ttc = ttc[~np.isnan(ttc)]
+    if finite_ttc.size:
+        m = float(np.min(finite_ttc))
+        out["min_ttc_s"] = min(m, TTC_HORIZON_S)
+        out["ttc_ok"] = bool(m > TTC_BOUND_S)
+    else:
+        out["min_ttc_s"], out["ttc_ok"] = None, None
+    out["min_distance_m"] = min_distance(log)
+
+    route = log["route_line"].astype(np.float64)
+    if len(ego_state) and len(route) >= 2:
+        s = _project_along_route(ego_state[:, :2], route)
+        total = route_length(route)
+        progress = float(s[-1] - s[0])
+        remaining = total - float(s[0])
+        out["progress_m"] = progress
+        out["route_completion"] = float(np.clip(progress / remaining, 0.0, 1.0)) if remaining > 1e-6 else None
+        out["route_completed"] = bool(
+            log.meta.get("termination") == "route_end" or float(s[-1]) >= ROUTE_COMPLETE_FRACTION * total
+        )
+    else:
+        out["progress_m"], out["route_completion"], out["route_completed"] = None, None, None
+    out["mean_speed_mps"] = float(ego_state[:, 3].mean()) if len(ego_state) else None
+    out["offroad"] = bool((~log["on_road"][phase, ego]).any()) if len(ego_state) else None
+
+    if len(ego_state):
+        out.update(comfort_checks(ego_state[:, 3], ego_state[:, 2], dt))
+    else:
+        out.update({f"comfort_{c}_ok": None for c in COMFORT_CHECKS} | {"comfortable": None})
+    out.update(online_prediction_error(log))
+    out.update(planner_statistics(log))
+    for part in ("sim", "extract", "predict", "plan", "step"):
+        out.update(_timing_stats(log[f"time_{part}"][active], f"time_{part}"))
+    return {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in out.items()}

@@ -1,0 +1,1 @@
+"""The closed-loop layer: policies, one episode, its log, the grid runner and the run directory."""

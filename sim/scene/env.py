@@ -1,0 +1,393 @@
+"""A scenario + seed -> a live highway-env scene at 10 Hz, with stable vehicle ids and our own history.
+
+`SceneEnv` wraps one highway-env environment:
+
+* built from `Scenario.env_config()` (10 Hz simulation and policy, continuous-action ego),
+  with the reward, the info dict and the Kinematics observation overridden (we read
+  `road.vehicles` directly; merge/roundabout rewards crash with `ContinuousAction`);
+* every vehicle gets a stable integer id from our own counter the first time it is seen
+  (never Python's `id()`, which is reused after objects are freed);
+* a `HistoryBuffer` records every vehicle at every step (step 0 is the state after reset);
+  vehicles that appear later or vanish (intersection) are invalid at those steps;
+* the ego can be switched between highway-env's `IDMVehicle` following the scenario's route
+  (`make_ego_idm`, used by datasets, the first 2 s of closed loop and the `idm` policy) and a
+  plain kinematic `Vehicle` driven by normalised continuous actions (`make_ego_controlled`);
+  the ego keeps its id across the switch;
+* process-wide state highway-env mutates (the IDM class constants the intersection scene
+  rewrites) is restored around every reset and step (`ClassConstantGuard`), so scenes built in
+  one process do not leak into each other.
+
+Typical use::
+
+    env = SceneEnv(get_scenario("roundabout"), seed=3)
+    env.reset()
+    env.make_ego_idm()
+    for _ in range(50):
+        env.step(None)            # every vehicle, ego included, on highway-env's models
+    env.history.positions(env.ego_id)  # [steps, 2]
+"""
+from __future__ import annotations
+
+import copy
+import os
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any, Iterator
+
+import numpy as np
+
+os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+
+import gymnasium as gym  # noqa: E402
+import highway_env  # noqa: E402,F401  (registers the env ids)
+from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
+from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
+
+from scenarios.types import FREQUENCY_HZ, Scenario  # noqa: E402
+
+from sim.scene.lanes import LaneMap  # noqa: E402
+
+#: Attribute set on every highway-env vehicle object: our stable integer id.
+ID_ATTR = "_pioformer_id"
+_EMPTY_OBS = np.zeros((1, 1), dtype=np.float32)
+
+
+# --------------------------------------------------------------------------- process-state guard
+def _all_subclasses(cls: type) -> list[type]:
+    out, stack = [], [cls]
+    while stack:
+        c = stack.pop()
+        out.append(c)
+        stack.extend(c.__subclasses__())
+    return out
+
+
+def _is_constant(name: str, value: Any) -> bool:
+    return name.isupper() and not callable(value) and not isinstance(value, (classmethod, staticmethod, property))
+
+
+class ClassConstantGuard:
+    """Snapshots and restores the upper-case class constants of `Vehicle` and all its subclasses.
+
+    highway-env's intersection writes `DISTANCE_WANTED`, `COMFORT_ACC_MAX`, `COMFORT_ACC_MIN`
+    onto the background vehicle class for the whole process. `SceneEnv` applies the pristine
+    values before each reset, captures the scene's own values after it, and applies those
+    around each of its steps, restoring the pristine ones afterwards.
+    """
+
+    Snapshot = dict  # {class: {name: value}}
+
+    @staticmethod
+    def snapshot() -> "ClassConstantGuard.Snapshot":
+        snap: dict[type, dict[str, Any]] = {}
+        for cls in _all_subclasses(Vehicle):
+            snap[cls] = {k: copy.deepcopy(v) for k, v in vars(cls).items() if _is_constant(k, v)}
+        return snap
+
+    @staticmethod
+    def apply(snap: "ClassConstantGuard.Snapshot") -> None:
+        for cls in _all_subclasses(Vehicle):
+            saved = snap.get(cls)
+            current = [k for k, v in vars(cls).items() if _is_constant(k, v)]
+            if saved is None:  # a class defined after the snapshot: leave it alone
+                continue
+            for name in current:
+                if name not in saved:
+                    delattr(cls, name)
+            for name, value in saved.items():
+                setattr(cls, name, value)
+
+
+#: highway-env's class constants as imported, before any env touched them.
+PRISTINE_CONSTANTS = ClassConstantGuard.snapshot()
+
+
+# --------------------------------------------------------------------------- history buffer
+class HistoryBuffer:
+    """Every vehicle at every step of one episode, indexed [step, vehicle id].
+
+    Arrays grow on demand. Step 0 is the state after reset; step k the state after k env steps.
+    At steps where a vehicle is absent (not yet spawned, removed) `valid` is False and the
+    other fields are 0 / -1.
+    """
+
+    def __init__(self, steps: int = 256, vehicles: int = 64) -> None:
+        self.num_steps = 0
+        self.num_vehicles = 0
+        self._alloc(steps, vehicles)
+
+    def _alloc(self, steps: int, vehicles: int) -> None:
+        self.pos = np.zeros((steps, vehicles, 2), np.float64)
+        self.heading = np.zeros((steps, vehicles), np.float64)
+        self.speed = np.zeros((steps, vehicles), np.float64)
+        self.lane = np.full((steps, vehicles), -1, np.int32)  #: LaneMap code of `lane_index`
+        self.target_lane = np.full((steps, vehicles), -1, np.int32)  #: code of `target_lane_index`
+        self.on_road = np.zeros((steps, vehicles), bool)
+        self.crashed = np.zeros((steps, vehicles), bool)
+        self.yielding = np.zeros((steps, vehicles), bool)
+        self.valid = np.zeros((steps, vehicles), bool)
+        self.size = np.zeros((vehicles, 2), np.float64)  #: length, width per vehicle id
+        self.is_ego = np.zeros((steps, vehicles), bool)
+
+    _STEP_FIELDS = ("pos", "heading", "speed", "lane", "target_lane", "on_road", "crashed", "yielding", "valid", "is_ego")
+
+    def _grow(self, steps: int, vehicles: int) -> None:
+        cap_t, cap_v = self.valid.shape
+        if steps <= cap_t and vehicles <= cap_v:
+            return
+        new_t, new_v = max(cap_t, steps), max(cap_v, vehicles)
+        if steps > cap_t:
+            new_t = max(new_t, 2 * cap_t)
+        if vehicles > cap_v:
+            new_v = max(new_v, 2 * cap_v)
+        old = {name: getattr(self, name) for name in self._STEP_FIELDS + ("size",)}
+        self._alloc(new_t, new_v)
+        for name in self._STEP_FIELDS:
+            getattr(self, name)[:cap_t, :cap_v] = old[name]
+        self.size[:cap_v] = old["size"]
+
+    def record(self, vehicles: list, ids: list[int], lane_codes: list[int], target_codes: list[int], ego_id: int) -> None:
+        """Append one step: the vehicles present now (all others are invalid at this step)."""
+        t = self.num_steps
+        top = max(ids) + 1 if ids else 0
+        self._grow(t + 1, max(top, self.num_vehicles))
+        self.num_vehicles = max(self.num_vehicles, top)
+        if not ids:
+            self.num_steps += 1
+            return
+        idx = np.asarray(ids, np.int64)
+        self.pos[t, idx] = [v.position for v in vehicles]
+        self.heading[t, idx] = [v.heading for v in vehicles]
+        self.speed[t, idx] = [v.speed for v in vehicles]
+        self.lane[t, idx] = lane_codes
+        self.target_lane[t, idx] = target_codes
+        self.on_road[t, idx] = [v.on_road for v in vehicles]
+        self.crashed[t, idx] = [v.crashed for v in vehicles]
+        self.yielding[t, idx] = [bool(getattr(v, "is_yielding", False)) for v in vehicles]
+        self.valid[t, idx] = True
+        self.size[idx] = [(v.LENGTH, v.WIDTH) for v in vehicles]
+        if ego_id >= 0:
+            self.is_ego[t, ego_id] = True
+        self.num_steps += 1
+
+    # Convenience views (copies are not made; slice further as needed).
+    def positions(self, vehicle_id: int) -> np.ndarray:
+        """[num_steps, 2] positions of one vehicle (0 where invalid)."""
+        return self.pos[: self.num_steps, vehicle_id]
+
+    def first_crash_step(self) -> int | None:
+        """The first step at which any vehicle is crashed, or None."""
+        crashed = self.crashed[: self.num_steps, : self.num_vehicles].any(axis=1)
+        hits = np.flatnonzero(crashed)
+        return int(hits[0]) if hits.size else None
+
+
+# --------------------------------------------------------------------------- controls
+@dataclass(frozen=True)
+class ControlBounds:
+    """The continuous ego's physical control ranges (highway-env's ContinuousAction)."""
+
+    acceleration_range: tuple[float, float]  #: [m/s^2]
+    steering_range: tuple[float, float]  #: front-wheel angle [rad]
+
+    def to_normalised(self, acceleration: float, steering: float) -> np.ndarray:
+        """Physical (a [m/s^2], delta [rad]) -> the [-1, 1] action `SceneEnv.step` takes (clipped)."""
+        (a0, a1), (s0, s1) = self.acceleration_range, self.steering_range
+        return np.clip(
+            np.array([2.0 * (acceleration - a0) / (a1 - a0) - 1.0, 2.0 * (steering - s0) / (s1 - s0) - 1.0]),
+            -1.0,
+            1.0,
+        )
+
+    def to_physical(self, action: np.ndarray) -> tuple[float, float]:
+        """The inverse of `to_normalised` (for logging)."""
+        (a0, a1), (s0, s1) = self.acceleration_range, self.steering_range
+        a = np.clip(np.asarray(action, float), -1.0, 1.0)
+        return float(a0 + (a[0] + 1.0) * 0.5 * (a1 - a0)), float(s0 + (a[1] + 1.0) * 0.5 * (s1 - s0))
+
+
+# --------------------------------------------------------------------------- the scene
+def make_raw_env(scenario: Scenario, render_mode: str | None = None):
+    """The unwrapped highway-env environment for a scenario (no TimeLimit / checker wrappers)."""
+    spec = gym.spec(scenario.env_id)
+    creator = gym.envs.registration.load_env_creator(spec.entry_point)
+    cls = _QUIET_CLASSES.get(creator)
+    if cls is None:
+        # The reward and the per-step info are not used; merge/roundabout rewards fail with a
+        # continuous ego (already inside the constructor's reset), the intersection's cost time.
+        cls = type(f"Quiet{creator.__name__}", (creator,), {
+            "_reward": lambda self, action: 0.0,
+            "_rewards": lambda self, action: {},
+            "_info": lambda self, obs, action=None: {"speed": self.vehicle.speed, "crashed": self.vehicle.crashed},
+        })
+        _QUIET_CLASSES[creator] = cls
+    kwargs = dict(spec.kwargs or {})
+    kwargs.update(config=scenario.env_config(), render_mode=render_mode)
+    return cls(**kwargs)
+
+
+_QUIET_CLASSES: dict = {}
+
+
+class SceneEnv:
+    """One highway-env scene for a scenario and an episode seed (see the module docstring)."""
+
+    def __init__(self, scenario: Scenario, seed: int, render_mode: str | None = None) -> None:
+        self.scenario = scenario
+        self.seed = int(seed)
+        ClassConstantGuard.apply(PRISTINE_CONSTANTS)
+        self.env = make_raw_env(scenario, render_mode=render_mode)
+        ClassConstantGuard.apply(PRISTINE_CONSTANTS)
+        self._constants: dict | None = None
+        self._next_id = 0
+        self.history = HistoryBuffer(steps=max(scenario.steps + 2, 16))
+        self.lanes: LaneMap | None = None
+        self.step_index = 0
+        self.ego_is_idm = False
+        self.terminated = False
+
+    # -- state guard
+    @contextmanager
+    def _scene_constants(self) -> Iterator[None]:
+        ClassConstantGuard.apply(self._constants if self._constants is not None else PRISTINE_CONSTANTS)
+        try:
+            yield
+        finally:
+            ClassConstantGuard.apply(PRISTINE_CONSTANTS)
+
+    # -- properties
+    @property
+    def road(self):
+        """highway-env's `Road` (vehicles in `road.vehicles`, lanes in `road.network`)."""
+        return self.env.road
+
+    @property
+    def ego(self):
+        """The ego vehicle object (changes identity on `make_ego_idm` / `make_ego_controlled`)."""
+        return self.env.vehicle
+
+    @property
+    def ego_id(self) -> int:
+        return int(getattr(self.ego, ID_ATTR))
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / FREQUENCY_HZ
+
+    def vehicle_id(self, vehicle) -> int:
+        """Our stable id of a highway-env vehicle (assigned the first time it is seen)."""
+        vid = getattr(vehicle, ID_ATTR, None)
+        if vid is None:
+            vid = self._next_id
+            self._next_id += 1
+            setattr(vehicle, ID_ATTR, vid)
+        return vid
+
+    def vehicles_by_id(self) -> dict[int, Any]:
+        """{id: vehicle} for the vehicles on the road now."""
+        return {self.vehicle_id(v): v for v in self.road.vehicles}
+
+    def control_bounds(self) -> ControlBounds:
+        """The continuous ego's acceleration and steering ranges, to convert physical controls."""
+        at = self.env.action_type
+        return ControlBounds(
+            acceleration_range=tuple(float(x) for x in at.acceleration_range),
+            steering_range=tuple(float(x) for x in at.steering_range),
+        )
+
+    # -- episode
+    def reset(self) -> None:
+        """Reset to the seed's initial scene; record step 0."""
+        ClassConstantGuard.apply(PRISTINE_CONSTANTS)
+        try:
+            self.env.reset(seed=self.seed)
+            self._constants = ClassConstantGuard.snapshot()
+        finally:
+            ClassConstantGuard.apply(PRISTINE_CONSTANTS)
+        self.env.observation_type.observe = lambda: _EMPTY_OBS  # we read road.vehicles directly
+        self._next_id = 0
+        self.history = HistoryBuffer(steps=max(self.scenario.steps + 2, 16))
+        self.lanes = LaneMap(self.road.network)
+        self.step_index = 0
+        self.ego_is_idm = False
+        self.terminated = False
+        # Ids in the order highway-env lists the vehicles: deterministic for a seed.
+        for v in self.road.vehicles:
+            self.vehicle_id(v)
+        self._record()
+
+    def step(self, action: np.ndarray | None = None) -> None:
+        """Advance 0.1 s. `action`: [2] normalised (acceleration, steering) in [-1, 1] for the
+        continuous ego, or None to let the road drive the ego (an IDM ego after `make_ego_idm`)."""
+        if self.lanes is None:
+            raise RuntimeError("SceneEnv.step called before reset()")
+        if action is not None:
+            if self.ego_is_idm:
+                raise ValueError("the ego is an IDMVehicle: step(None), or make_ego_controlled() first")
+            action = np.asarray(action, dtype=np.float64).reshape(2)
+        with self._scene_constants():
+            _, _, terminated, _, _ = self.env.step(action)
+        self.terminated = self.terminated or bool(terminated)
+        self.step_index += 1
+        self._record()
+
+    def _record(self) -> None:
+        vehicles = list(self.road.vehicles)
+        ids = [self.vehicle_id(v) for v in vehicles]
+        code = self.lanes.code
+        lane_codes = [code.get(v.lane_index, -1) for v in vehicles]
+        target_codes = [code.get(getattr(v, "target_lane_index", None) or v.lane_index, -1) for v in vehicles]
+        self.history.record(vehicles, ids, lane_codes, target_codes, self.vehicle_id(self.ego))
+
+    def _replace_ego(self, new) -> None:
+        old = self.ego
+        setattr(new, ID_ATTR, self.vehicle_id(old))
+        new.crashed = old.crashed
+        vehicles = self.road.vehicles
+        vehicles[vehicles.index(old)] = new
+        self.env.controlled_vehicles = [new if v is old else v for v in self.env.controlled_vehicles]
+
+    def make_ego_idm(self) -> None:
+        """Replace the ego by an `IDMVehicle` at the same position, heading and speed, following the
+        scenario's route (`plan_route_to(destination)`; highway and merge follow the road).
+        Drive it with `step(None)`. The ego keeps its id."""
+        old = self.ego
+        target_speed = old.speed if old.speed > 1.0 else old.lane.speed_limit
+        with self._scene_constants():
+            new = IDMVehicle(self.road, np.array(old.position, dtype=float), heading=old.heading,
+                             speed=old.speed, target_speed=target_speed)
+            if self.scenario.route.destination is not None:
+                new.plan_route_to(self.scenario.route.destination)
+        self._replace_ego(new)
+        self.ego_is_idm = True
+
+    def make_ego_controlled(self) -> None:
+        """Replace the ego by the action type's plain kinematic `Vehicle` at the same state, driven by
+        `step(action)` with normalised continuous actions. The ego keeps its id."""
+        old = self.ego
+        new = self.env.action_type.vehicle_class(self.road, np.array(old.position, dtype=float),
+                                                 heading=old.heading, speed=old.speed)
+        self._replace_ego(new)
+        self.ego_is_idm = False
+
+    def render(self) -> np.ndarray | None:
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()
+
+    def __enter__(self) -> "SceneEnv":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def rollout_idm(scenario: Scenario, seed: int, steps: int | None = None) -> SceneEnv:
+    """Reset, put the ego on IDM along its route and step `steps` (default: the scenario's length)."""
+    env = SceneEnv(scenario, seed)
+    env.reset()
+    env.make_ego_idm()
+    for _ in range(scenario.steps if steps is None else steps):
+        env.step(None)
+    return env

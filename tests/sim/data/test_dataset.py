@@ -1,0 +1,127 @@
+"""sim/data/dataset.py: deterministic generation (any worker count), resume, manifest, bad input."""
+import json
+
+import numpy as np
+import pytest
+
+from predictor.sample import TOTAL_STEPS, validate_sample
+from predictor.shards import read_shard
+from scenarios import get_scenario
+from sim import cli
+from sim.data.dataset import DEFAULT_SPLITS, MANIFEST, generate, load_manifest, plan_tasks, shard_paths
+
+SCENES = ["roundabout", "intersection"]
+
+
+def _tasks(seed=11, episodes=2, stride=10, focal=0):
+    return plan_tasks([get_scenario(n) for n in SCENES], {n: episodes for n in SCENES}, seed, stride,
+                      {n: focal for n in SCENES})
+
+
+@pytest.fixture(scope="module")
+def one_worker(tmp_path_factory):
+    out = tmp_path_factory.mktemp("w1")
+    return out, generate(out, _tasks(), workers=1, progress=False)
+
+
+def _shard_bytes(folder):
+    return {p.name: p.read_bytes() for p in sorted((folder / "shards").glob("*.npz"))}
+
+
+def test_same_seed_same_bytes_with_any_worker_count(one_worker, tmp_path):
+    out1, m1 = one_worker
+    m2 = generate(tmp_path, _tasks(), workers=2, progress=False)
+    assert _shard_bytes(out1) == _shard_bytes(tmp_path) and len(_shard_bytes(out1)) == 4
+    assert m1["counts"] == m2["counts"] and m1["shards"] == m2["shards"]
+
+
+def test_different_seed_differs(one_worker, tmp_path):
+    out1, _ = one_worker
+    generate(tmp_path, _tasks(seed=12, episodes=1), workers=1, progress=False)
+    a = read_shard(out1 / "shards" / "roundabout-0000011.npz")
+    b = read_shard(tmp_path / "shards" / "roundabout-0000012.npz")
+    assert len(a) != len(b) or not np.array_equal(a.arrays["agent_pos"], b.arrays["agent_pos"])
+
+
+def test_manifest_counts_and_samples(one_worker):
+    out, m = one_worker
+    disk = load_manifest(out)
+    assert disk["counts"] == m["counts"] and disk["format_version"] == m["format_version"]
+    c = m["counts"]
+    assert c["episodes"] == 4 and set(c["per_scene"]) == set(SCENES)
+    assert c["samples"] == sum(s["samples"] for s in c["per_scene"].values())
+    assert c["samples"] == sum(c["per_level"].values()) == sum(v["samples"] for v in c["per_split"].values())
+    assert set(m["scenarios"]) == set(SCENES) and m["scenarios"]["roundabout"]["env_id"] == "roundabout-generic-v1"
+    for entry in m["shards"]:
+        shard = read_shard(out / entry["path"])
+        assert len(shard) == entry["samples"] and entry["split"] == DEFAULT_SPLITS.split_of(entry["seed"])
+        crash = shard.meta["episode"]["first_crash_step"]
+        for s in shard:
+            validate_sample(s, TOTAL_STEPS)
+            assert s["agent_valid"][s["focal"]].all()
+            assert crash is None or s["t0"] + TOTAL_STEPS <= crash  # no window overlaps a crash
+            assert s["scene"] == entry["scene"] and s["seed"] == entry["seed"]
+    assert shard_paths(out, split="train") == [out / e["path"] for e in m["shards"] if e["split"] == "train"]
+
+
+def test_resume_skips_valid_shards_and_redoes_broken_ones(one_worker, tmp_path):
+    out, _ = one_worker
+    import shutil
+
+    shutil.copytree(out, tmp_path / "d")
+    d = tmp_path / "d"
+    before = {p.name: p.stat().st_mtime_ns for p in (d / "shards").glob("*.npz")}
+    m = generate(d, _tasks(), workers=1, progress=False)
+    assert m["generation"]["episodes_generated_now"] == 0
+    assert {p.name: p.stat().st_mtime_ns for p in (d / "shards").glob("*.npz")} == before
+    broken = d / "shards" / "intersection-0000012.npz"
+    data = broken.read_bytes()
+    broken.write_bytes(data[:100])
+    m = generate(d, _tasks(), workers=1, progress=False)
+    assert m["generation"]["episodes_generated_now"] == 1 and broken.read_bytes() == data
+    # other settings: regenerated
+    m = generate(d, _tasks(stride=25), workers=1, progress=False)
+    assert m["generation"]["episodes_generated_now"] == 4
+
+
+def _cli(args, capsys):
+    code = cli.main(args)
+    return code, capsys.readouterr()
+
+
+def test_unknown_scenario(tmp_path, capsys):
+    code, out = _cli(["generate", "--scenarios", "highway,nope", "--episodes", "1", "--out", str(tmp_path / "x")], capsys)
+    assert code == 2 and "unknown scenario 'nope'" in out.err and "roundabout" in out.err
+    assert not (tmp_path / "x").exists()
+
+
+def test_zero_episodes(tmp_path, capsys):
+    code, out = _cli(["generate", "--scenarios", "highway", "--episodes", "0", "--out", str(tmp_path / "x")], capsys)
+    assert code == 2 and "--episodes must be >= 1" in out.err
+    assert not (tmp_path / "x").exists()
+
+
+def test_unwritable_output(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    code, out = _cli(["generate", "--scenarios", "highway", "--episodes", "1", "--out", str(blocker / "sub")], capsys)
+    assert code == 2 and "cannot be created" in out.err
+    code, out = _cli(["generate", "--scenarios", "highway", "--episodes", "1", "--out", "/proc/pioformer-dataset"], capsys)
+    assert code == 2 and "not writable" in out.err
+
+
+def test_custom_dataset_needs_out(capsys):
+    code, out = _cli(["generate", "--scenarios", "highway", "--episodes", "1"], capsys)
+    assert code == 2 and "--out" in out.err
+
+
+def test_cli_generate_and_stats(tmp_path, capsys):
+    code, out = _cli(["generate", "--scenarios", "intersection", "--episodes", "1", "--seed", "3", "--out", str(tmp_path),
+                      "--workers", "1", "--no-progress", "--focal-per-window", "2"], capsys)
+    assert code == 0 and "samples from 1 episodes" in out.out
+    m = json.loads((tmp_path / MANIFEST).read_text())
+    assert m["settings"]["intersection"]["focal_per_window"] == 2
+    code, out = _cli(["dataset-stats", str(tmp_path)], capsys)
+    assert code == 0 and "intersection" in out.out and "strong" in out.out
+    code, out = _cli(["dataset-stats", str(tmp_path / "nothing")], capsys)
+    assert code == 2 and "manifest.json" in out.err

@@ -1,0 +1,132 @@
+"""Closed-loop metrics on hand-built logs with known answers."""
+import numpy as np
+import pytest
+
+from sim.evaluation import metrics
+from sim.scene.boxes import box_corners, box_distance, boxes_overlap
+from tests.sim.episode_fixtures import build_log, constant_speed_track
+
+STEPS = 60
+
+
+def _stop_after(track: np.ndarray, step: int) -> np.ndarray:
+    """Hold the vehicle still from `step` on (highway-env stops crashed vehicles)."""
+    out = track.copy()
+    out[step:, :2] = track[step, :2]
+    out[step:, 3] = 0.0
+    return out
+
+
+def test_rear_end_collision_is_the_egos_fault():
+    # Ego 20 m/s from x=0, lead 10 m/s from x=30: bumpers meet after (30 - 5) / 10 = 2.5 s.
+    ego = _stop_after(constant_speed_track(0.0, 0.0, 20.0, STEPS), 25)
+    lead = _stop_after(constant_speed_track(30.0, 0.0, 10.0, STEPS), 25)
+    m = metrics.episode_metrics(build_log({0: ego, 1: lead}, crashed={0: 25, 1: 25}, termination="ego_collision"))
+    assert m["ego_collision"] is True
+    assert m["collision_step"] == 25 and m["collision_with"] == 1
+    assert m["collision_kind"] == "ego_rear_ends" and m["collision_at_fault"] is True and m["at_fault_collision"]
+    assert m["background_crashed_vehicles"] == 0
+
+
+def test_being_rear_ended_is_not_the_egos_fault():
+    follower = _stop_after(constant_speed_track(0.0, 0.0, 20.0, STEPS), 25)
+    ego = _stop_after(constant_speed_track(30.0, 0.0, 10.0, STEPS), 25)
+    m = metrics.episode_metrics(build_log({0: ego, 1: follower}, crashed={0: 25, 1: 25}))
+    assert m["ego_collision"] is True and m["collision_kind"] == "rear_ended"
+    assert m["collision_at_fault"] is False and m["at_fault_collision"] is False
+
+
+def test_head_on_and_crossing_geometry():
+    ego = np.array([0.0, 0.0, 0.0, 10.0])
+    assert metrics.classify_collision(ego, np.array([4.5, 0.2, np.pi, 10.0])) == ("head_on", True)
+    assert metrics.classify_collision(ego, np.array([2.0, 3.0, np.pi / 2, 10.0])) == ("crossing", None)
+
+
+def test_background_crash_is_reported_not_charged():
+    ego = constant_speed_track(0.0, 0.0, 10.0, STEPS)
+    a = _stop_after(constant_speed_track(50.0, 4.0, 20.0, STEPS), 10)
+    b = _stop_after(constant_speed_track(57.0, 4.0, 5.0, STEPS), 10)
+    m = metrics.episode_metrics(build_log({0: ego, 1: a, 2: b}, crashed={1: 10, 2: 10}))
+    assert m["ego_collision"] is False and m["at_fault_collision"] is False
+    assert m["background_crashed_vehicles"] == 2 and m["background_crash_events"] == 1
+
+
+def test_collision_during_warmup_is_not_the_policys():
+    ego = _stop_after(constant_speed_track(0.0, 0.0, 20.0, STEPS), 5)
+    lead = _stop_after(constant_speed_track(10.0, 0.0, 10.0, STEPS), 5)
+    m = metrics.episode_metrics(build_log({0: ego, 1: lead}, crashed={0: 5, 1: 5}, warmup_steps=20))
+    # Crashed before takeover and still crashed: flagged as a warm-up collision.
+    assert m["ego_collision_in_warmup"] is True
+
+
+def test_ttc_of_two_boxes_closing_at_known_speed():
+    # Ego 20 m/s towards a stopped car 30 m ahead: the 25 m gap closes in 1.25 s,
+    # so on nuPlan's 0.1 s grid the first overlap is at 1.3 s; each step later 0.1 s less.
+    ego = constant_speed_track(0.0, 0.0, 20.0, 6)
+    parked = constant_speed_track(30.0, 0.0, 0.0, 6)
+    log = build_log({0: ego, 1: parked})
+    ttc = metrics.time_to_collision(log)
+    np.testing.assert_allclose(ttc[:5], [1.3, 1.2, 1.1, 1.0, 0.9], atol=1e-9)
+    m = metrics.episode_metrics(log)
+    assert m["min_ttc_s"] == pytest.approx(0.8)  # the last logged step (5) too
+    assert m["ttc_ok"] is False  # below nuPlan's 0.95 s bound
+    assert m["min_distance_m"] == pytest.approx(25.0 - 20.0 * 0.1 * 5, abs=1e-4)
+
+
+def test_ttc_ignores_vehicles_behind_and_in_other_lanes():
+    ego = constant_speed_track(0.0, 0.0, 10.0, 10)
+    faster_behind = constant_speed_track(-20.0, 0.0, 30.0, 10)
+    next_lane = constant_speed_track(5.0, 4.0, 0.0, 10)
+    m = metrics.episode_metrics(build_log({0: ego, 1: faster_behind, 2: next_lane}))
+    assert m["min_ttc_s"] == metrics.TTC_HORIZON_S and m["ttc_ok"] is True
+
+
+def test_box_geometry():
+    a = box_corners(np.array([0.0, 0.0]), 0.0, 5.0, 2.0)
+    b = box_corners(np.array([8.0, 0.0]), np.pi / 2, 5.0, 2.0)  # rotated: spans x 7..9
+    assert not boxes_overlap(a, b)
+    assert box_distance(a, b) == pytest.approx(7.0 - 2.5)
+    c = box_corners(np.array([3.0, 1.0]), 0.3, 5.0, 2.0)
+    assert boxes_overlap(a, c) and box_distance(a, c) == 0.0
+
+
+def test_progress_speed_and_comfort_of_smooth_driving():
+    ego = constant_speed_track(0.0, 0.0, 10.0, STEPS)
+    m = metrics.episode_metrics(build_log({0: ego}))
+    assert m["progress_m"] == pytest.approx(10.0 * 0.1 * (STEPS - 1), abs=1e-3)
+    assert m["mean_speed_mps"] == pytest.approx(10.0)
+    assert m["comfortable"] is True and m["offroad"] is False
+    assert m["route_completion"] == pytest.approx(59.0 / 400.0, abs=1e-3)
+
+
+def test_hard_braking_fails_the_longitudinal_comfort_check():
+    t = np.arange(STEPS) * 0.1
+    v = np.maximum(20.0 - 6.0 * t, 0.0)  # -6 m/s^2, beyond nuPlan's -4.05
+    x = np.concatenate([[0.0], np.cumsum(v[:-1] * 0.1)])
+    ego = np.stack([x, np.zeros(STEPS), np.zeros(STEPS), v], axis=1)
+    m = metrics.episode_metrics(build_log({0: ego}))
+    assert m["comfort_lon_accel_ok"] is False and m["comfortable"] is False
+    assert m["comfort_lon_accel_min"] == pytest.approx(-6.0, abs=0.5)
+    assert m["comfort_yaw_rate_ok"] is True
+
+
+def test_online_prediction_error_against_what_happened():
+    steps, horizon = 45, 30
+    ego = constant_speed_track(0.0, 0.0, 10.0, steps)
+    other = constant_speed_track(20.0, 4.0, 10.0, steps)
+    preds = {}
+    for s in range(steps - horizon - 1):
+        future = np.stack([ego[s + 1:s + 1 + horizon, :2], other[s + 1:s + 1 + horizon, :2]])  # [2, T, 2]
+        modes = np.repeat(future[:, None], 6, axis=1).copy()
+        modes[:, 1:] += np.array([0.0, 1.0])  # modes 1..5 one metre off, mode 0 exact
+        preds[s] = modes
+    m = metrics.episode_metrics(build_log({0: ego, 1: other}, predictions=preds))
+    assert m["pred_count"] == steps - horizon - 1  # the ego's own predictions are not scored
+    assert m["pred_min_ade_m"] == pytest.approx(0.0, abs=0.01)
+    assert m["pred_top_fde_m"] == pytest.approx(0.0, abs=0.01)  # uniform probs: argmax is mode 0
+
+
+def test_no_predictions_gives_none_not_nan():
+    m = metrics.episode_metrics(build_log({0: constant_speed_track(0.0, 0.0, 10.0, 20)}))
+    assert m["pred_min_ade_m"] is None and m["pred_count"] == 0
+    assert all(not (isinstance(v, float) and np.isnan(v)) for v in m.values())

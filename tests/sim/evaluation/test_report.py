@@ -1,0 +1,134 @@
+"""The report builds from saved logs alone; n/a instead of NaN; targets; a real browser loads it."""
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim.evaluation.aggregate import mean, paired_differences, rate
+from sim.evaluation.report import build_report, choose_gif_episodes, target_checks
+from tests.sim.episode_fixtures import build_log, constant_speed_track
+
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+def _saved_run(tmp_path, with_collision=True):
+    steps = 40
+    ego = constant_speed_track(0.0, 0.0, 20.0, steps)
+    lead = constant_speed_track(30.0, 0.0, 10.0 if with_collision else 20.0, steps)
+    crashed = {0: 25, 1: 25} if with_collision else {}
+    preds = {s: np.repeat(np.stack([ego[s + 1:s + 31, :2], lead[s + 1:s + 31, :2]])[:, None], 6, axis=1)
+             for s in range(5)}
+    logs = tmp_path / "logs"
+    build_log({0: ego, 1: lead}, crashed=crashed, predictions=preds, policy="cv-planner").save(logs / "a.npz")
+    build_log({0: ego}, policy="idm").save(logs / "b.npz")
+    return tmp_path
+
+
+def test_report_builds_from_saved_logs_alone(tmp_path):
+    run = _saved_run(tmp_path)
+    html_path = build_report(run, gifs=True)
+    html = html_path.read_text()
+    md = (run / "report.md").read_text()
+    assert "<table>" in html and "Per scenario" in html and "Per interaction level" in html
+    assert html.count("data:image/png;base64,") >= 6 and "data:image/gif;base64," in html
+    assert "first ego collision" in html and "first ego collision" in md
+    assert "| test | cv-planner | 1 | 100 %" in md  # the one cv-planner episode collided
+    assert "n/a (1 missing)" in md  # idm made no predictions: shown, not averaged as NaN
+    assert "nan" not in md.lower().replace("nan ", "")
+    assert list((run / "report_files").glob("*.gif"))
+
+
+def test_missing_run_directory_is_named(tmp_path):
+    with pytest.raises(FileNotFoundError, match="pioformer run"):
+        build_report(tmp_path / "none")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no episodes.jsonl"):
+        build_report(tmp_path / "empty")
+
+
+def test_intervals_and_paired_differences():
+    r = rate([True, False, None, False])
+    assert r.value == pytest.approx(1 / 3) and r.n == 3 and r.missing == 1 and 0 < r.low < r.value < r.high < 1
+    m = mean([1.0, 2.0, 3.0, None])
+    assert m.value == 2.0 and m.missing == 1 and m.low < 2.0 < m.high
+    assert mean([None]).format() == "n/a (1 missing)"
+    rows = [{"policy": "idm", "seed": s, "progress_m": 100.0, "ego_collision": False} for s in range(3)]
+    rows += [{"policy": "cv-planner", "seed": s, "progress_m": 90.0 + s, "ego_collision": s == 0} for s in range(3)]
+    diffs = {d.metric: d.estimate for d in paired_differences(rows, "cv-planner", "idm")}
+    assert diffs["progress_m"].value == pytest.approx(-9.0) and diffs["progress_m"].n == 3
+    assert diffs["ego_collision"].value == pytest.approx(1 / 3) and diffs["ego_collision"].high <= 1.0
+
+
+def test_targets_say_by_how_much_they_are_missed():
+    rows = []
+    for s in range(4):
+        rows.append({"scenario": "highway", "policy": "idm", "seed": s, "ego_collision": False,
+                     "comfortable": True, "progress_m": 100.0})
+        rows.append({"scenario": "highway", "policy": "pioformer-planner", "seed": s, "ego_collision": s == 0,
+                     "comfortable": s != 1, "progress_m": 80.0})
+    checks = {c["target"]: c for c in target_checks(rows)}
+    assert checks["collisions <= idm"]["met"] is False and checks["collisions <= idm"]["miss"] == "+25% points"
+    assert checks["0 collisions"]["miss"] == "1 episodes"
+    assert checks["comfort >= 95%"]["miss"] == "-20% points"
+    assert checks["progress >= 90% of idm"]["value"] == "80%" and checks["progress >= 90% of idm"]["met"] is False
+
+
+def test_gif_choice():
+    rows = [{"log": "a", "policy": "pioformer-planner", "ego_collision": True, "progress_m": 5.0},
+            {"log": "b", "policy": "pioformer-planner", "ego_collision": False, "progress_m": 50.0,
+             "comfortable": False, "comfort_worst_excess": 0.5},
+            {"log": "c", "policy": "pioformer-planner", "ego_collision": False, "progress_m": 60.0,
+             "comfortable": True, "comfort_worst_excess": 0.0}]
+    chosen = [(why.split()[0], r["log"]) for why, r in choose_gif_episodes(rows)]
+    assert chosen[0] == ("first", "a") and chosen[1] == ("worst", "b") and chosen[2][0] == "typical"
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs /usr/bin/chromium (Debian's chromium package)")
+def test_report_opens_in_headless_chromium(tmp_path):
+    run = _saved_run(tmp_path)
+    html = build_report(run, gifs=True).read_text()
+    probe = ("<script>window.addEventListener('load',function(){var im=document.images,ok=0;"
+             "for(var i=0;i<im.length;i++){if(im[i].complete&&im[i].naturalWidth>0)ok++;}"
+             "document.body.setAttribute('data-images',ok+'/'+im.length);"
+             "document.body.setAttribute('data-tables',document.getElementsByTagName('table').length);"
+             "document.body.setAttribute('data-rows',document.getElementsByTagName('tr').length);});</script>")
+    page = tmp_path / "probe.html"
+    page.write_text(html.replace("</body>", probe + "</body>"))
+    result = subprocess.run(
+        [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=10000",
+         "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=120)
+    dom = result.stdout
+    import re
+
+    images = re.search(r'data-images="(\d+)/(\d+)"', dom)
+    assert images, f"chromium did not run the probe: {result.stderr[-500:]}"
+    loaded, total = map(int, images.groups())
+    assert total >= 7 and loaded == total
+    assert int(re.search(r'data-tables="(\d+)"', dom).group(1)) >= 2
+    assert int(re.search(r'data-rows="(\d+)"', dom).group(1)) >= 4
+
+
+def test_solver_failures_are_counted_in_the_report(tmp_path):
+    log = build_log({0: constant_speed_track(0.0, 0.0, 10.0, 30)}, policy="cv-planner")
+    log.meta["fallback_names"].append("exception_previous_shifted")
+    log.arrays["plan_fallback"][[5, 6]] = len(log.meta["fallback_names"]) - 1
+    log.meta["events"] += [{"step": 5, "kind": "solver_error", "error": "RuntimeError: x"},
+                           {"step": 6, "kind": "solver_error", "error": "RuntimeError: x"}]
+    log.save(tmp_path / "logs" / "fb.npz")
+    md = (build_report(tmp_path, gifs=False).with_suffix(".md")).read_text()
+    assert "Planner fallbacks" in md
+    assert '| test | cv-planner | 0 | 2 | 2 | {"exception_previous_shifted": 2} |' in md
+
+
+def test_wilson_interval_brackets_every_rate_and_charts_accept_it(tmp_path):
+    for n in range(1, 31):
+        for k in range(n + 1):
+            e = rate([True] * k + [False] * (n - k))
+            assert e.low <= e.value <= e.high and 0.0 <= e.low and e.high <= 1.0
+    # Three collision-free episodes per group (the main job's shape) chart without error.
+    for seed in range(3):
+        build_log({0: constant_speed_track(0.0, 0.0, 10.0, 25)}, policy="idm").save(tmp_path / "logs" / f"{seed}.npz")
+    assert build_report(tmp_path, gifs=False).is_file()

@@ -1,0 +1,85 @@
+"""End-to-end closed-loop episodes on the real highway-env and the real CasADi planner (short)."""
+import numpy as np
+import pytest
+
+from scenarios import DEFAULT_SCENARIOS, SCENARIOS
+from sim.loop.episode import FALLBACK_EXCEPTION, TAKEOVER_STEP, EpisodeConfig, PolicyRuntime, run_episode
+from sim.evaluation.metrics import episode_metrics
+from sim.loop.policies import get_policy
+
+#: Takeover after 20 states, then 8 planned steps: enough to exercise every part, fast.
+SHORT = EpisodeConfig(max_steps=TAKEOVER_STEP + 8)
+
+
+@pytest.fixture(scope="module")
+def cv_runtime():
+    return PolicyRuntime.build(get_policy("cv-planner"))  # builds the CasADi problem once (seconds)
+
+
+@pytest.mark.parametrize("scenario", DEFAULT_SCENARIOS)
+def test_short_cv_planner_episode(scenario, cv_runtime):
+    log = run_episode(SCENARIOS[scenario], cv_runtime, seed=0, config=SHORT)
+    assert log.meta["scenario"] == scenario and log.meta["policy"] == "cv-planner"
+    steps = log.num_steps
+    assert steps >= TAKEOVER_STEP + 2
+    active = log["policy_active"]
+    assert not active[:TAKEOVER_STEP].any() and active[TAKEOVER_STEP:].all()
+    decided = np.flatnonzero(np.isfinite(log["ego_control"][:, 0]))
+    assert decided.min() == TAKEOVER_STEP and len(decided) == steps - 1 - TAKEOVER_STEP
+    assert np.isfinite(log["plan_states"][decided]).all()
+    assert (log["plan_fallback"][decided] >= 0).all()
+    assert set(np.unique(log["pred_step"])) == set(decided)  # every planned step logged its predictions
+    assert (log["pred_vehicle"][log["pred_step"] == TAKEOVER_STEP] == log.ego).any()
+    assert np.isfinite(log["time_plan"][decided]).all() and np.isfinite(log["time_sim"][decided]).all()
+    ego = log["state"][:, log.ego]
+    assert np.isfinite(ego).all() and log["present"][:, log.ego].all()
+    m = episode_metrics(log)
+    assert m["policy_steps"] == steps - TAKEOVER_STEP
+    assert m["progress_m"] is not None and m["progress_m"] > 0
+    assert all(not (isinstance(v, float) and np.isnan(v)) for v in m.values())
+
+
+def test_same_seed_same_episode(cv_runtime):
+    a = run_episode(SCENARIOS["highway"], cv_runtime, seed=3, config=SHORT)
+    b = run_episode(SCENARIOS["highway"], cv_runtime, seed=3, config=SHORT)
+    np.testing.assert_array_equal(a["state"], b["state"])
+    np.testing.assert_array_equal(a["ego_control"], b["ego_control"])
+
+
+def test_idm_policy_logs_its_own_controls():
+    log = run_episode(SCENARIOS["merge"], PolicyRuntime.build(get_policy("idm")), seed=0, config=SHORT)
+    assert log["policy_active"][TAKEOVER_STEP:].all()
+    assert (log["plan_fallback"] == -1).all() and log["pred_step"].size == 0
+    assert np.isfinite(log["ego_control"][TAKEOVER_STEP:-1]).all()
+
+
+class _FailingPlanner:
+    """The real planner, except that chosen calls raise (a solver crash mid-episode)."""
+
+    def __init__(self, planner, fail_calls):
+        self.planner, self.fail_calls, self.calls = planner, set(fail_calls), 0
+
+    def reset(self, *a, **k):
+        return self.planner.reset(*a, **k)
+
+    def plan(self, inp, warm_start_key="default"):
+        self.calls += 1
+        if self.calls in self.fail_calls:
+            raise RuntimeError("injected solver failure")
+        return self.planner.plan(inp, warm_start_key=warm_start_key)
+
+
+def test_solver_failure_continues_on_the_fallback_and_is_counted(cv_runtime):
+    failing = PolicyRuntime(spec=cv_runtime.spec, predictor=cv_runtime.predictor,
+                            planner=_FailingPlanner(cv_runtime.planner, {3, 4}),
+                            planner_config=cv_runtime.planner_config)
+    log = run_episode(SCENARIOS["highway"], failing, seed=1,
+                      config=EpisodeConfig(max_steps=TAKEOVER_STEP + 8,
+                                           lane_choice=SHORT.lane_choice.__class__(enabled=False)))
+    assert log.num_steps == TAKEOVER_STEP + 9  # the episode ran to its end
+    errors = [e for e in log.meta["events"] if e["kind"] == "solver_error"]
+    assert [e["step"] for e in errors] == [TAKEOVER_STEP + 2, TAKEOVER_STEP + 3]
+    m = episode_metrics(log)
+    assert m["solver_errors"] == 2
+    assert m["planner_fallback_reasons"].get(FALLBACK_EXCEPTION) == 2 and m["planner_fallbacks"] >= 2
+    assert np.isfinite(log["ego_control"][TAKEOVER_STEP:-1]).all()
