@@ -1,0 +1,168 @@
+"""`PlannerPolicy`: the CasADi planner (planner.Planner) on a forecaster's predictions, as a `Policy`.
+
+One step: forecast every agent of the scene -> plan on the route's reference line(s)
+(`LinePlanner`: the ego's lane and, when useful, its neighbours) -> the plan's first control.
+This is the planner step of sim/loop/episode.py's `run_episode`, moved behind the policy seam:
+a planner exception keeps driving on the previous plan shifted by one step (braking in lane if
+there is none), with a "solver_error" event and the fallback FALLBACK_EXCEPTION.
+
+The forecaster is any TrajectoryPredictor (`predict(scene) -> Prediction`, rows = the scene's
+agents); privileged forecasters (the oracle) override `PlannerPolicy.forecast`, which gets the
+whole observation.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+from typing import Any, Callable
+
+import numpy as np
+
+from predictor.sample import FUTURE_STEPS
+from sim.loop.policy import Decision, Observation, Policy, PolicyContext
+from sim.scene.route import EgoRoute, RouteLine
+
+#: Braking used when a planner exception leaves no previous plan [m/s^2].
+EMERGENCY_DECELERATION = -4.0
+#: Name of the fallback an exception in Planner.plan triggers.
+FALLBACK_EXCEPTION = "exception_previous_shifted"
+
+
+def planning_input(scene: dict, prediction, line_pts: np.ndarray, speed: np.ndarray, ego_state: np.ndarray,
+                   ego_size: tuple[float, float], previous_control: np.ndarray | None):
+    """The planner's input: every predicted agent but the ego as a neighbour, the ego's top mode
+    as the initial plan (paper Sec. 4.6)."""
+    from planner import PlanningInput
+
+    ego_row = int(scene["ego"])
+    predicted = np.asarray(prediction.predicted, bool)
+    others = np.flatnonzero(predicted & (np.arange(len(predicted)) != ego_row))
+    heading_now = np.asarray(scene["agent_heading"])[:, -1]
+    initial = prediction.top_mode(ego_row)[:FUTURE_STEPS] if predicted[ego_row] else None
+    return PlanningInput(
+        ego_state=ego_state, ego_size=ego_size, reference_line=line_pts, speed_limit=speed,
+        neighbour_traj=np.asarray(prediction.traj[others], np.float64),
+        neighbour_probs=np.asarray(prediction.probs[others], np.float64),
+        neighbour_size=np.asarray(scene["agent_size"], np.float64)[others],
+        initial_traj=None if initial is None else np.asarray(initial, np.float64),
+        previous_control=previous_control,
+        neighbour_heading=heading_now[others].astype(np.float64),
+    )
+
+
+def line_key(line: RouteLine) -> str:
+    return "|".join(map(str, line.lanes[0]))
+
+
+class LinePlanner:
+    """Plans on the current reference line and, when useful, its adjacent lanes' lines.
+
+    `choice` is a sim.loop.episode.LaneChoice (enabled, slow_fraction, hysteresis).
+    """
+
+    def __init__(self, planner, route: EgoRoute, choice) -> None:
+        self.planner, self.route, self.choice = planner, route, choice
+        self.committed: RouteLine | None = None
+        self._s: dict[str, float] = {}
+
+    def _window(self, line: RouteLine, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        key = line_key(line)
+        s, _ = line.project(xy, self._s.get(key))
+        self._s[key] = s
+        return line.window(s)
+
+    def plan(self, make_input: Callable, ego_xy: np.ndarray, lane_index) -> tuple[Any, int]:
+        """(plan, index of its line among the candidates: 0 = the line kept last step)."""
+        candidates = self.route.reference_lines(lane_index)
+        if self.committed is not None and all(c is not self.committed for c in candidates):
+            self.committed = None  # mid lane change towards a line that is no longer adjacent
+        primary = self.committed if self.committed is not None else candidates[0]
+        pts, speed = self._window(primary, ego_xy)
+        best = self.planner.plan(make_input(pts, speed), warm_start_key=line_key(primary))
+        best_i, best_line = 0, primary
+        slow = best.states[-1, 3] < self.choice.slow_fraction * float(np.min(speed))
+        if self.choice.enabled and len(candidates) > 1 and (best.fallback is not None or slow):
+            for i, line in enumerate((c for c in candidates if c is not primary), start=1):
+                pts, speed = self._window(line, ego_xy)
+                plan = self.planner.plan(make_input(pts, speed), warm_start_key=line_key(line))
+                better = plan.total_cost < best.total_cost * (1.0 - self.choice.hysteresis)
+                if plan.fallback is None and (best.fallback is not None or better):
+                    best, best_i, best_line = plan, i, line
+        self.committed = best_line
+        return best, best_i
+
+
+class PlannerPolicy(Policy):
+    """The planner on a forecaster's predictions (pioformer-, ctn-, cv-, static-planner, dipp, oracle)."""
+
+    drives_ego = True
+
+    def __init__(self, name: str, description: str, forecaster: Any, planner_config: Any = None,
+                 lane_choice: Any = None) -> None:
+        from planner import Planner
+
+        from sim.loop.episode import LaneChoice
+        from sim.loop.policies import planner_config as closed_loop_config
+
+        self.name, self.description = name, description
+        self.forecaster = forecaster
+        self.planner_config = planner_config if planner_config is not None else closed_loop_config()
+        self.planner = Planner(self.planner_config)
+        self.lane_choice = lane_choice if lane_choice is not None else LaneChoice()
+        self.context: PolicyContext | None = None
+        self._lines: LinePlanner | None = None
+        self.previous_plan: np.ndarray | None = None  #: [T, 2] controls of the last decision
+
+    def reset(self, context: PolicyContext) -> None:
+        self.context = context
+        self.planner.reset()
+        self._lines = LinePlanner(self.planner, context.route, self.lane_choice)
+        self.previous_plan = None
+
+    def forecast(self, observation: Observation):
+        """The Prediction of the observation's scene (rows = scene agents)."""
+        return self.forecaster.predict(observation.scene())
+
+    def act(self, observation: Observation) -> Decision:
+        if self.context is None or self._lines is None:
+            raise RuntimeError(f"policy {self.name!r}: act() called before reset()")
+        scene = observation.scene()
+        t1 = time.perf_counter()
+        prediction = self.forecast(observation)
+        t2 = time.perf_counter()
+        ego_state = observation.ego_state
+        prev_u = None if self.previous_plan is None else self.previous_plan[0]
+        size = self.context.ego_size
+
+        def make_input(pts, speed):
+            return planning_input(scene, prediction, pts, speed, ego_state, size, prev_u)
+
+        events = []
+        try:
+            plan, ref_index = self._lines.plan(make_input, ego_state[:2], observation.ego_lane_index)
+            controls, states, fallback = plan.controls, plan.states, (plan.fallback or "")
+            cost, iters = plan.total_cost, plan.iterations
+        except Exception as exc:  # noqa: BLE001 - any planner failure: keep driving on the fallback
+            events.append(("solver_error", {"error": f"{type(exc).__name__}: {exc}"}))
+            if self.previous_plan is not None:
+                controls = np.vstack([self.previous_plan[1:], self.previous_plan[-1:]])
+            else:
+                controls = np.tile([EMERGENCY_DECELERATION, 0.0], (FUTURE_STEPS, 1))
+            states, fallback, cost, iters, ref_index = None, FALLBACK_EXCEPTION, float("nan"), -1, -1
+        t3 = time.perf_counter()
+        self.previous_plan = np.asarray(controls, np.float64)
+        return Decision(
+            control=self.previous_plan[0].copy(), prediction=prediction,
+            prediction_ids=np.asarray(scene["agent_id"]), plan_states=states, plan_cost=float(cost),
+            plan_iterations=int(iters), plan_reference=int(ref_index), fallback=fallback,
+            timings={"extract": observation.extract_s, "predict": t2 - t1, "plan": t3 - t2}, events=events,
+        )
+
+    def metadata(self) -> dict[str, Any]:
+        from sim.loop.policies import checkpoint_checksum
+
+        return super().metadata() | {
+            "predictor": getattr(self.forecaster, "name", None),
+            "checkpoint_sha256": checkpoint_checksum(self.forecaster),
+            "planner_config": asdict(self.planner_config),
+        }
