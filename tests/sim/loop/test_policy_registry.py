@@ -1,0 +1,69 @@
+"""The policy seam: the registry, and every new policy driving highway-env through `Policy.act`."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from planner.config import SAFETY_ALL_MODES, SAFETY_DIPP_CLOSEST_AHEAD
+from scenarios import get_scenario
+from sim.loop.policies import POLICIES, planner_config
+from sim.loop.policy import Policy
+from sim.loop.registry import REGISTRY, build_policy, dipp_planner_config
+from tests.sim.loop.policy_driver import drive
+
+NEW_POLICIES = {"oracle-planner", "pdm-closed", "pdm-closed-pioformer", "pioformer-planner-dipp"}
+
+
+def test_registry_has_every_policy_once_and_the_existing_ones_unchanged():
+    assert set(REGISTRY) == set(POLICIES) | NEW_POLICIES
+    for name, spec in POLICIES.items():
+        assert REGISTRY[name].description == spec.description
+    with pytest.raises(ValueError) as info:
+        build_policy("warp-drive")
+    assert "warp-drive" in str(info.value) and all(n in str(info.value) for n in REGISTRY)
+
+
+def test_dipp_config_changes_only_the_safety_selection():
+    base = planner_config()
+    dipp = dipp_planner_config()
+    assert base.safety_selection == SAFETY_ALL_MODES and dipp.safety_selection == SAFETY_DIPP_CLOSEST_AHEAD
+    assert replace(dipp, safety_selection=SAFETY_ALL_MODES) == base
+
+
+def test_idm_policy_leaves_the_ego_to_highway_env():
+    policy = build_policy("idm")
+    assert isinstance(policy, Policy) and not policy.drives_ego
+    result = drive(get_scenario("highway"), 100001, policy, 5)
+    assert result.env.ego_is_idm and all(d.control is None for d in result.decisions)
+
+
+def _check_planner_decisions(result, modes: int) -> None:
+    for d in result.decisions:
+        assert d.control.shape == (2,) and np.all(np.isfinite(d.control))
+        assert d.plan_states.shape == (30, 4) and d.prediction.traj.shape[1:] == (modes, 30, 2)
+        assert set(d.timings) == {"extract", "predict", "plan"}
+
+
+def test_oracle_planner_drives_on_one_certain_mode_per_agent():
+    policy = build_policy("oracle-planner")
+    result = drive(get_scenario("highway"), 100001, policy, 4)
+    _check_planner_decisions(result, modes=1)
+    d = result.decisions[-1]
+    np.testing.assert_array_equal(d.prediction.probs[d.prediction.predicted], 1.0)
+    assert policy.metadata()["oracle_config"]["reforecast_every"] >= 1
+
+
+def test_pioformer_planner_dipp_plans_with_dipps_selection():
+    policy = build_policy("pioformer-planner-dipp")
+    assert policy.planner.config.safety_selection == SAFETY_DIPP_CLOSEST_AHEAD
+    result = drive(get_scenario("highway"), 100001, policy, 3)
+    _check_planner_decisions(result, modes=6)
+    assert policy.metadata()["checkpoint_sha256"]
+
+
+def test_pdm_closed_pioformer_scores_the_predictors_modes():
+    policy = build_policy("pdm-closed-pioformer")
+    result = drive(get_scenario("intersection"), 100001, policy, 3)
+    for d in result.decisions:
+        assert d.prediction.traj.shape[1] == 6 and np.all(np.isfinite(d.control))
+        assert d.info["scores"].total.shape == (15,)
