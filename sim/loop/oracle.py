@@ -35,7 +35,8 @@ from sim.loop.policy import Observation, PolicyContext
 
 #: The oracle forecasts as far as the predictors do: 3 s at 10 Hz.
 FORECAST_STEPS = FUTURE_STEPS
-#: Re-forecast every step by default (measured 0.1-0.4 s a forecast; README of the branch / report).
+#: Re-forecast every step: a 30-step rollout measured 0.33 s (highway-30) and 0.40 s (intersection) on
+#: the shared 2 cores, so the whole step stays under 1 s.
 DEFAULT_REFORECAST_EVERY = 1
 
 

@@ -38,6 +38,7 @@ import numpy as np
 from predictor.prediction import Prediction
 from planner.config import HIGHWAY_ENV_WHEELBASE
 from predictor.sample import FUTURE_STEPS, STEP_S
+from sim.loop.policies import CLOSED_LOOP_PLANNER_OVERRIDES
 from sim.loop.policy import Decision, Observation, Policy, PolicyContext
 from sim.scene.boxes import box_corners, boxes_overlap
 
@@ -97,7 +98,7 @@ class PdmConfig:
     idm: IdmParameters = field(default_factory=IdmParameters)
     tracker: TrackerParameters = field(default_factory=TrackerParameters)
     #: Proposals' acceleration bounds [m/s^2]: the closed-loop planner's (sim/loop/policies.py).
-    acceleration_range: tuple[float, float] = (-5.0, 2.0)
+    acceleration_range: tuple[float, float] = CLOSED_LOOP_PLANNER_OVERRIDES["acceleration_range"]
     #: Lane samples for the drivable area, every this many metres; a box corner is on the road
     #: within half the lane's width plus the tolerance of a lane sample [m].
     drivable_spacing_m: float = 1.0
@@ -130,7 +131,8 @@ def bicycle_step(state: np.ndarray, accel: np.ndarray, steer: np.ndarray, dt: fl
 
 @dataclass
 class CentreLine:
-    """A polyline with arc length, unit tangents and left normals: points [W, 2]."""
+    """A polyline (points [W, 2]) with arc length, unit segment tangents and speed limits; lateral
+    offsets are along the left normal (-t_y, t_x)."""
 
     points: np.ndarray
     arclength: np.ndarray  #: [W]
@@ -560,7 +562,7 @@ class PdmClosedPolicy(Policy):
         t3 = time.perf_counter()
         logged = Prediction(traj=np.asarray(shown.traj)[:, :, :FUTURE_STEPS], probs=np.asarray(shown.probs),
                             predicted=np.asarray(shown.predicted), scales=None)
-        return Decision(
+        return Decision(  # the plan's cost is 1 - its PDM score
             control=proposals.controls[best, 0].copy(), prediction=logged,
             prediction_ids=np.asarray(scene["agent_id"]), plan_states=proposals.states[best, 1:FUTURE_STEPS + 1],
             plan_cost=float(1.0 - scores.total[best]), plan_iterations=0, plan_reference=0, fallback="",

@@ -67,3 +67,20 @@ def test_pdm_closed_pioformer_scores_the_predictors_modes():
     for d in result.decisions:
         assert d.prediction.traj.shape[1] == 6 and np.all(np.isfinite(d.control))
         assert d.info["scores"].total.shape == (15,)
+
+
+def test_planner_policy_drives_exactly_as_run_episode():
+    """The port of the planner step behind the seam changes nothing: cv-planner through PlannerPolicy
+    applies the controls run_episode applies, on the same seed."""
+    from sim.loop.episode import TAKEOVER_STEP, EpisodeConfig, PolicyRuntime, run_episode
+    from sim.loop.policies import get_policy
+
+    steps = 8
+    scenario = get_scenario("highway")
+    log = run_episode(scenario, PolicyRuntime.build(get_policy("cv-planner")), 100002,
+                      EpisodeConfig(max_steps=TAKEOVER_STEP + steps))
+    result = drive(scenario, 100002, build_policy("cv-planner"), steps)
+    applied = np.array([d.control for d in result.decisions])
+    np.testing.assert_allclose(log["ego_control"][TAKEOVER_STEP:TAKEOVER_STEP + steps], applied, atol=1e-5)
+    ego_xy = result.env.history.positions(result.env.ego_id)
+    np.testing.assert_allclose(log["state"][:, log.ego, :2], ego_xy[:log.num_steps], atol=1e-3)
