@@ -35,9 +35,10 @@ from sim.loop.policy import Observation, PolicyContext
 
 #: The oracle forecasts as far as the predictors do: 3 s at 10 Hz.
 FORECAST_STEPS = FUTURE_STEPS
-#: Re-forecast every step: a 30-step rollout measured 0.33 s (highway-30) and 0.40 s (intersection) on
-#: the shared 2 cores, so the whole step stays under 1 s.
-DEFAULT_REFORECAST_EVERY = 1
+#: Re-forecast every 2 steps (0.2 s), the step between reusing the rollout shifted by one step. A 30-step
+#: rollout costs 0.11-0.29 s of CPU (intersection-highway-dense) but 0.3-0.9 s of wall time on the shared
+#: 2 cores, so re-forecasting every step came to 1.0 s a step in highway-dense; every 2nd step halves it.
+DEFAULT_REFORECAST_EVERY = 2
 
 
 @dataclass(frozen=True)

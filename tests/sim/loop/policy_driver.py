@@ -35,7 +35,8 @@ def start(scenario, seed: int, policy: Policy) -> SceneEnv:
 class Drive:
     env: SceneEnv
     decisions: list[Decision] = field(default_factory=list)
-    step_times: list[float] = field(default_factory=list)  #: seconds per act() call
+    step_times: list[float] = field(default_factory=list)  #: wall seconds per act() call
+    cpu_s: float = 0.0  #: process CPU seconds in act() calls, all steps together
     crashed: bool = False
 
 
@@ -48,9 +49,10 @@ def drive(scenario, seed: int, policy: Policy, steps: int) -> Drive:
     previous = None
     for _ in range(steps):
         obs = Observation(env=env, step=env.step_index, previous_control=previous)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         decision = policy.act(obs)
         out.step_times.append(time.perf_counter() - t0)
+        out.cpu_s += time.process_time() - c0
         out.decisions.append(decision)
         if decision.control is None:
             env.step(None)
