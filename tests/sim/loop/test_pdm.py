@@ -139,3 +139,16 @@ def test_policy_stops_behind_a_stopped_car_in_highway_env():
 def test_bad_config_names_the_field():
     with pytest.raises(ValueError, match="speed_fractions"):
         PdmConfig(speed_fractions=(0.0, 1.0))
+
+
+def test_learned_forecasts_are_completed_with_constant_velocity_ones_by_id():
+    cv = _forecast([35.0, 4.0], [1.0, 0.0])  # agent id 1
+    far = replace(cv, ids=np.array([7]), now=cv.now + 80.0, traj=cv.traj + 80.0)
+    both_cv = Forecast(**{k: np.concatenate([getattr(cv, k), getattr(far, k)]) for k in
+                          ("traj", "probs", "heading", "size", "now", "velocity", "ids")})
+    learned = replace(cv, traj=np.concatenate([cv.traj, cv.traj + 1.0], axis=1), probs=np.array([[0.6, 0.4]]),
+                      heading=np.concatenate([cv.heading] * 2, axis=1), velocity=np.concatenate([cv.velocity] * 2, 1))
+    merged = learned.merged_with(both_cv)
+    assert merged.ids.tolist() == [1, 7] and merged.traj.shape == (2, 2, 40, 2)
+    np.testing.assert_allclose(merged.probs, [[0.6, 0.4], [1.0, 0.0]])
+    np.testing.assert_allclose(merged.traj[1, 0], far.traj[0, 0])
