@@ -44,8 +44,12 @@ class ConstantVelocityPredictor:
 
     def predict(self, scene: Mapping[str, Any]) -> Prediction:
         validate_sample(scene)
-        pos = np.asarray(scene["agent_pos"], dtype=np.float64)[:, :HISTORY_STEPS]  # [N, 20, 2]
+        given = np.asarray(scene["agent_pos"])
         valid = np.asarray(scene["agent_valid"], dtype=bool)[:, :HISTORY_STEPS]  # [N, 20]
+        # float64 arithmetic, invalid steps zeroed (they may hold NaN): a scene far from the origin
+        # keeps its precision; the result is float64 for float64 input (float32 otherwise).
+        pos = np.where(valid[..., None], given[:, :HISTORY_STEPS].astype(np.float64), 0.0)  # [N, 20, 2]
+        out_dtype = np.float64 if given.dtype == np.float64 else np.float32
         n = pos.shape[0]
         last, prev, predicted = last_two_valid(valid)
         rows = np.arange(n)
@@ -58,4 +62,4 @@ class ConstantVelocityPredictor:
         probs = np.full((n, self.num_modes), 1.0 / self.num_modes)
         traj[~predicted] = np.nan
         probs[~predicted] = np.nan
-        return Prediction(traj=traj.astype(np.float32), probs=probs.astype(np.float32), predicted=predicted)
+        return Prediction(traj=traj.astype(out_dtype), probs=probs.astype(out_dtype), predicted=predicted)

@@ -1,9 +1,21 @@
 """Checkpoint files: model weights + config (+ optional training state), written atomically,
-read with `torch.load(..., weights_only=True)` and checked against what the caller expects."""
+read with `torch.load(..., weights_only=True)` and checked against what the caller expects.
+
+Reading validates, in this order, each failure a `CheckpointError` (predictor/errors.py) naming
+the file and the problem: the recorded sha256 (given, or from a weights sidecar `<stem>.json`
+next to the file, see `recorded_sha256`), the zip archive (CRC-32 of every member), the
+payload (format tag, version, `model_config` fields with types and ranges, `stage` an int the
+variant has, `state_dict` a mapping of names to finite tensors) and, when a model is built, the
+weights' names, shapes and dtypes against that model.
+"""
 from __future__ import annotations
 
 import hashlib
+import json
 import os
+import re
+import zipfile
+from dataclasses import fields
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -11,14 +23,11 @@ import torch
 
 from predictor.atomic_io import write_atomic
 from predictor.config import ModelConfig
+from predictor.errors import CheckpointError
 from predictor.pioformer import Pioformer
 
 CHECKPOINT_FORMAT = "pioformer-checkpoint"
 CHECKPOINT_VERSION = 1
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be used: unreadable, corrupted, or of another model."""
 
 
 def sha256_of(path: str | os.PathLike) -> str:
@@ -45,8 +54,104 @@ def save_checkpoint(path: str | os.PathLike, model: Pioformer, stage: int, metri
     return atomic_torch_save(payload, path)
 
 
+#: Keys of a weights sidecar (`<stem>.json`, written by predictor/export.py) and their types.
+SIDECAR_FIELDS = {"file": str, "sha256": str, "model_config": dict, "stage": int}
+_JSON_TYPE_NAMES = {str: "string", dict: "object", int: "integer"}
+SHA256_PATTERN = re.compile(r"[0-9a-f]{64}")
+
+
+def read_sidecar(meta_path: str | os.PathLike) -> dict[str, Any]:
+    """A weights sidecar JSON, its format checked (SIDECAR_FIELDS, a 64-digit hex sha256)."""
+    meta_path = Path(meta_path)
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise CheckpointError(f"weights sidecar {meta_path} cannot be read ({type(exc).__name__}: {exc}); "
+                              "re-install the weights or re-export them") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"weights sidecar {meta_path} holds a JSON {type(meta).__name__}, expected an object")
+    for key, kind in SIDECAR_FIELDS.items():
+        value = meta.get(key)
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise CheckpointError(f"weights sidecar {meta_path}: {key} is {value!r:.60}, expected a JSON "
+                                  f"{_JSON_TYPE_NAMES[kind]}")
+    if not SHA256_PATTERN.fullmatch(meta["sha256"]):
+        raise CheckpointError(f"weights sidecar {meta_path}: sha256 {meta['sha256']!r:.80} is not 64 lower-case hex digits")
+    return meta
+
+
+def recorded_sha256(path: str | os.PathLike) -> str | None:
+    """The sha256 recorded for a checkpoint file: that of a sidecar `<stem>.json` beside it whose
+    "file" names it (shipped and exported weights), else None (run checkpoints record none; their
+    zip CRCs are still checked)."""
+    path = Path(path)
+    meta_path = path.with_suffix(".json")
+    if not meta_path.is_file():
+        return None
+    try:
+        names_it = json.loads(meta_path.read_text()).get("file") == path.name
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        names_it = True  # a damaged sidecar: read_sidecar says what is wrong with it
+    return read_sidecar(meta_path)["sha256"] if names_it else None
+
+
+def check_zip(path: Path) -> None:
+    """The checkpoint is a zip archive (torch >= 1.6 format) whose members all match their CRC-32."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            bad = zf.testzip()
+    except Exception as exc:  # noqa: BLE001 - BadZipFile, OSError, EOFError, struct / zlib errors: all damage
+        raise CheckpointError(f"checkpoint {path} is corrupted or truncated: not a readable zip archive "
+                              f"({type(exc).__name__}: {str(exc)[:200]}); re-train it or copy it again") from None
+    if bad is not None:
+        raise CheckpointError(f"checkpoint {path} is corrupted: member {bad!r} fails its CRC-32 check; "
+                              "re-train it or copy it again")
+
+
+def valid_stages(cfg: ModelConfig) -> tuple[int, ...]:
+    """The stages a model of `cfg` can run (1: CTN; 2: + TPN; 3: + PRN), as Pioformer.max_stage."""
+    return tuple(range(1, (3 if cfg.use_prn else 2 if cfg.use_tpn else 1) + 1))
+
+
+def check_payload(path: Path, data: Any) -> ModelConfig:
+    """Format tag, version, model config, stage and state dict of a loaded checkpoint; its config."""
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path} is not a pioformer checkpoint (no format tag {CHECKPOINT_FORMAT!r})")
+    if data.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"checkpoint {path} has version {data.get('version')!r}, this code reads {CHECKPOINT_VERSION}")
+    raw_cfg = data.get("model_config")
+    if not isinstance(raw_cfg, dict):
+        raise CheckpointError(f"checkpoint {path}: model_config is {type(raw_cfg).__name__}, expected a dict of "
+                              "ModelConfig fields")
+    absent = [f.name for f in fields(ModelConfig) if f.name not in raw_cfg]
+    if absent:  # a default filled in silently could build another model than the one trained
+        raise CheckpointError(f"checkpoint {path}: model_config lacks {', '.join(absent)}; expected every "
+                              "ModelConfig field (is it from another version?)")
+    try:
+        cfg = ModelConfig.from_dict(raw_cfg)
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {path} has an invalid model_config: {exc}") from None
+    stage = data.get("stage")
+    if isinstance(stage, bool) or not isinstance(stage, int) or stage not in valid_stages(cfg):
+        raise CheckpointError(f"checkpoint {path}: stage is {stage!r:.40} ({type(stage).__name__}), expected an int "
+                              f"in {valid_stages(cfg)} for variant {cfg.variant!r}")
+    state = data.get("state_dict")
+    if not isinstance(state, dict):
+        raise CheckpointError(f"checkpoint {path}: state_dict is {type(state).__name__}, expected a dict of "
+                              "parameter names to tensors")
+    for key, value in state.items():
+        if not isinstance(key, str) or not isinstance(value, torch.Tensor):
+            raise CheckpointError(f"checkpoint {path}: state_dict entry {key!r:.60} is {type(value).__name__}, "
+                                  "expected a tensor under a string name")
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise CheckpointError(f"checkpoint {path}: weight {key} holds NaN or inf; the training diverged "
+                                  "or the file is damaged")
+    return cfg
+
+
 def read_checkpoint(path: str | os.PathLike, expected_sha256: str | None = None) -> dict[str, Any]:
-    """Load a checkpoint dict safely (weights_only) and check its format (and checksum if given)."""
+    """Load a checkpoint dict safely (weights_only) after its checksum (if given) and zip CRCs are
+    checked, then check its payload (`check_payload`)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} not found")
@@ -56,15 +161,13 @@ def read_checkpoint(path: str | os.PathLike, expected_sha256: str | None = None)
             raise CheckpointError(
                 f"checkpoint {path} is corrupted: sha256 {actual[:16]}... does not match the recorded "
                 f"{expected_sha256[:16]}...; re-install or re-train it")
+    check_zip(path)
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # truncated zip, bad pickle, unsafe globals ...
+    except Exception as exc:  # noqa: BLE001 - bad pickle, unsafe globals ...
         raise CheckpointError(f"checkpoint {path} cannot be read ({type(exc).__name__}: {str(exc)[:200]}); "
                               "it is corrupted or not a pioformer checkpoint") from None
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path} is not a pioformer checkpoint (no format tag {CHECKPOINT_FORMAT!r})")
-    if data.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"checkpoint {path} has version {data.get('version')}, this code reads {CHECKPOINT_VERSION}")
+    check_payload(path, data)
     return data
 
 
@@ -86,12 +189,12 @@ def check_config(path: str | os.PathLike, found: ModelConfig, expected: ModelCon
 
 def load_model(path: str | os.PathLike, expected: ModelConfig | None = None, embed_dim: int | None = None,
                variant: str | None = None, expected_sha256: str | None = None) -> tuple[Pioformer, dict[str, Any]]:
-    """A Pioformer built from the checkpoint's config, weights loaded strictly; (model, checkpoint dict)."""
+    """A Pioformer built from the checkpoint's config, weights loaded strictly; (model, checkpoint dict).
+    Without `expected_sha256`, the sha256 recorded in a sidecar beside the file (if any) is checked."""
+    if expected_sha256 is None:
+        expected_sha256 = recorded_sha256(path)
     data = read_checkpoint(path, expected_sha256)
-    try:
-        cfg = ModelConfig.from_dict(data["model_config"])
-    except (TypeError, ValueError, KeyError) as exc:
-        raise CheckpointError(f"checkpoint {path} has an invalid model config: {exc}") from None
+    cfg = ModelConfig.from_dict(data["model_config"])
     check_config(path, cfg, expected, embed_dim, variant)
     model = Pioformer(cfg)
     load_weights(model, data["state_dict"], path)
@@ -104,11 +207,15 @@ def load_weights(model: Pioformer, state: Mapping[str, torch.Tensor], path: str 
     own = model.state_dict()
     shape_diffs = [f"{k} {tuple(v.shape)} vs model {tuple(own[k].shape)}" for k, v in state.items()
                    if k in own and tuple(v.shape) != tuple(own[k].shape)]
+    dtype_diffs = [f"{k} {v.dtype} vs model {own[k].dtype}" for k, v in state.items()
+                   if k in own and v.dtype != own[k].dtype]
     missing = [k for k in own if k not in state]
     unexpected = [k for k in state if k not in own]
     problems = []
     if shape_diffs:
         problems.append("shape mismatch: " + ", ".join(shape_diffs[:4]))
+    if dtype_diffs:
+        problems.append("dtype mismatch: " + ", ".join(dtype_diffs[:4]))
     if strict and missing:
         problems.append(f"{len(missing)} missing weights (e.g. {', '.join(missing[:3])})")
     if strict and unexpected:

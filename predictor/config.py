@@ -62,6 +62,7 @@ class ModelConfig:
         return "gnn" if self.variant == "gnn" else "hgnn"
 
     def __post_init__(self) -> None:
+        check_model_config_ranges(self)
         if self.variant not in VARIANTS:
             raise ValueError(f"variant {self.variant!r} unknown; choose from {', '.join(VARIANTS)}")
         if self.hyperedge_search not in HYPEREDGE_SEARCHES:
@@ -116,3 +117,51 @@ class TrainConfig:
     max_steps: int = 0  #: 0 = no cap; otherwise stop each stage after this many steps
     epoch_samples: int = 0  #: 0 = an epoch is the whole training set; else M samples per epoch
     loss: LossConfig = field(default_factory=LossConfig)
+
+
+# --------------------------------------------------------------------------- numeric ranges
+# (kept in one block at the end of the module, imports included, so it merges cleanly)
+import math  # noqa: E402
+import numbers  # noqa: E402
+
+from predictor.errors import ConfigError  # noqa: E402
+
+#: Smallest allowed value of each integer ModelConfig field.
+MODEL_INT_MINIMUMS = {
+    "embed_dim": 2, "num_heads": 1, "num_temporal_layers": 1, "num_global_layers": 1, "num_modes": 1,
+    "hyperedge_size": 2, "exhaustive_max_agents": 0, "refine_neighbours": 1, "refine_global_layers": 0,
+}
+#: ModelConfig fields fixed by the sample format (predictor/sample.py).
+MODEL_FIXED_STEPS = {"history_steps": HISTORY_STEPS, "future_steps": FUTURE_STEPS}
+#: Float ModelConfig fields: (lowest, highest, whether the lowest value itself is allowed); the highest is excluded.
+MODEL_FLOAT_RANGES = {
+    "dropout": (0.0, 1.0, True), "local_radius": (0.0, math.inf, False), "min_scale": (0.0, math.inf, False),
+    "position_scale": (0.0, math.inf, False),
+}
+
+
+def check_model_config_ranges(cfg: "ModelConfig") -> None:
+    """Types and ranges of ModelConfig's numeric fields; ConfigError naming the field, the value found
+    and the range expected (before any arithmetic on them, so a 0 never becomes a ZeroDivisionError)."""
+    def fail(name: str, expected: str) -> None:
+        value = getattr(cfg, name)
+        raise ConfigError(f"ModelConfig.{name} is {value!r} ({type(value).__name__}); expected {expected}")
+
+    for name in (*MODEL_INT_MINIMUMS, *MODEL_FIXED_STEPS):
+        value = getattr(cfg, name)
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            fail(name, "an integer")
+    for name, lowest in MODEL_INT_MINIMUMS.items():
+        if getattr(cfg, name) < lowest:
+            fail(name, f"an integer >= {lowest}")
+    for name, steps in MODEL_FIXED_STEPS.items():
+        if getattr(cfg, name) != steps:
+            fail(name, f"{steps} (fixed by the sample format, predictor/sample.py)")
+    if cfg.embed_dim % 2 or cfg.embed_dim % cfg.num_heads:
+        fail("embed_dim", f"an even multiple of num_heads {cfg.num_heads} (the PRN's bi-GRU halves it)")
+    for name, (lowest, highest, closed) in MODEL_FLOAT_RANGES.items():
+        value = getattr(cfg, name)
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            fail(name, "a number")
+        if not (lowest <= value < highest if closed else lowest < value < highest):
+            fail(name, f"a number in {'[' if closed else '('}{lowest}, {highest})")

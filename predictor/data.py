@@ -19,7 +19,7 @@ import torch
 
 from predictor.geometry import agent_headings, rotate, rotation_matrices
 from predictor.sample import (
-    FUTURE_STEPS, HISTORY_STEPS, LANE_ATTR_CARDINALITY, LANE_ATTRS, validate_sample,
+    FUTURE_STEPS, HISTORY_STEPS, LANE_ATTR_CARDINALITY, LANE_ATTRS, check_finite_at_valid, validate_sample,
 )
 
 #: Categorical lane attributes embedded by the agent-lane encoder, in this order.
@@ -93,6 +93,9 @@ def scene_tensors(sample: Mapping[str, Any], local_radius: float, validate: bool
     """One sample -> the per-scene tensors of a SceneBatch (indices local to the scene)."""
     if validate:
         validate_sample(sample)
+    else:  # a NaN / inf at a valid step is an error naming the sample, never a silent 0
+        check_finite_at_valid(sample, f"sample (scene {sample.get('scene', '?')}, seed {sample.get('seed', '?')}, "
+                                      f"t0 {sample.get('t0', '?')})")
     pos64 = np.asarray(sample["agent_pos"], dtype=np.float64)
     valid_np = np.asarray(sample["agent_valid"], dtype=bool)
     n, total, _ = pos64.shape
@@ -104,7 +107,6 @@ def scene_tensors(sample: Mapping[str, Any], local_radius: float, validate: bool
     centre = focal if valid_np[focal, h - 1] else (int(observed_last[0]) if observed_last.size else -1)
     origin = pos64[centre, h - 1].copy() if centre >= 0 else np.zeros(2)
     centred = np.where(valid_np[..., None], pos64 - origin, 0.0)
-    centred = np.nan_to_num(centred, nan=0.0, posinf=0.0, neginf=0.0)  # invalid steps may hold anything
     pos = torch.from_numpy(centred.astype(np.float32))
     valid = torch.from_numpy(valid_np)
     heading = torch.from_numpy(np.nan_to_num(np.asarray(sample["agent_heading"], dtype=np.float32)))

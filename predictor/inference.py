@@ -2,7 +2,6 @@
 interface, and the shipped weights (`load_pretrained`)."""
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -10,13 +9,14 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from predictor.checkpoint import CheckpointError, load_model
+from predictor.checkpoint import load_model, read_sidecar, sha256_of
 from predictor.config import ModelConfig
+from predictor.errors import CheckpointError
 from predictor.data import collate, scene_tensors
 from predictor.geometry import unrotate
 from predictor.pioformer import Pioformer
 from predictor.prediction import Prediction
-from predictor.sample import HISTORY_STEPS, validate_sample
+from predictor.sample import HISTORY_STEPS
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 #: Shipped checkpoints: kind -> (weights file stem, variant, evaluation stage).
@@ -57,9 +57,9 @@ class PioformerPredictor:
 
     @torch.inference_mode()
     def predict(self, scene: Mapping[str, Any]) -> Prediction:
-        validate_sample(scene)  # NaN / inf at a valid step -> SampleError naming agent and step
         cfg = self.model.cfg
-        tensors = scene_tensors(scene, cfg.local_radius, validate=False)
+        # validate_sample: dtypes, shapes, focal, NaN / inf at a valid step -> SampleError naming it
+        tensors = scene_tensors(scene, cfg.local_radius, validate=True)
         n, k, f = tensors["positions"].shape[0], cfg.num_modes, cfg.future_steps
         traj = np.full((n, k, f, 2), np.nan)
         probs = np.full((n, k), np.nan)
@@ -92,24 +92,29 @@ def load_shipped_model(kind: str) -> tuple[Pioformer, dict[str, Any]]:
     if not meta_path.is_file() or not pt.is_file():
         raise FileNotFoundError(f"shipped weights {pt.name} / {meta_path.name} not found in {WEIGHTS_DIR}; "
                                 "train them (see README) or pass --checkpoint")
-    meta = json.loads(meta_path.read_text())
-    expected = ModelConfig.from_dict(meta["model_config"])
+    meta = read_sidecar(meta_path)
+    if meta["file"] != pt.name:
+        raise CheckpointError(f"weights sidecar {meta_path} describes file {meta['file']!r}, expected {pt.name!r}")
+    try:
+        expected = ModelConfig.from_dict(meta["model_config"])
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"weights sidecar {meta_path} has an invalid model_config: {exc}") from None
     if expected.variant != SHIPPED[kind][1]:
         raise CheckpointError(f"{meta_path} describes variant {expected.variant!r}, expected {SHIPPED[kind][1]!r}")
     model, data = load_model(pt, expected=expected, expected_sha256=meta["sha256"])
-    return model, {"checkpoint": str(pt), "sha256": meta["sha256"], "stage": int(data.get("stage", SHIPPED[kind][2]))}
+    if data["stage"] != meta["stage"]:
+        raise CheckpointError(f"{pt} has stage {data['stage']}, its sidecar {meta_path.name} records {meta['stage']}")
+    return model, {"checkpoint": str(pt), "sha256": meta["sha256"], "stage": data["stage"]}
 
 
 def load_predictor_model(kind: str, checkpoint: str | None = None) -> tuple[Pioformer, dict[str, Any]]:
     """(model, info) for `pioformer evaluate`: the shipped weights, or a checkpoint file."""
     if checkpoint is None:
         return load_shipped_model(kind)
-    from predictor.checkpoint import sha256_of
-
-    model, data = load_model(checkpoint)
+    model, data = load_model(checkpoint)  # zip CRCs, payload, weights; sha256 if a sidecar records one
     if kind == "pioformer" and model.cfg.variant == "ctn":
         raise CheckpointError(f"{checkpoint} is a CTN (variant 'ctn'); evaluate it with --predictor ctn")
-    stage = 1 if kind == "ctn" else int(data.get("stage", model.max_stage))
+    stage = 1 if kind == "ctn" else data["stage"]
     return model, {"checkpoint": str(checkpoint), "sha256": sha256_of(checkpoint), "stage": stage}
 
 

@@ -29,6 +29,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from predictor.errors import SampleError
+
 HISTORY_STEPS = 20
 FUTURE_STEPS = 30
 TOTAL_STEPS = HISTORY_STEPS + FUTURE_STEPS
@@ -52,57 +54,131 @@ SCALAR_KEYS = ("focal", "ego", "level", "seed", "t0")
 ARRAY_KEYS = AGENT_KEYS + LANE_KEYS + SCALAR_KEYS
 
 
-class SampleError(ValueError):
-    """A sample that breaks the contract; the message names the field and the fix."""
+#: [m] largest coordinate a position or lane point may have: 1000 km is far beyond any scene, and
+#: keeps every scene-centred distance exact in float32 and finite in float64 arithmetic.
+MAX_ABS_COORDINATE = 1e9
+#: dtype kinds accepted for numeric arrays (bool, int, unsigned, float); complex, object, str are not.
+NUMERIC_KINDS = "biuf"
+INTEGER_KINDS = "iu"
+
+
+def _array(sample: Mapping[str, Any], key: str) -> np.ndarray:
+    """sample[key] as an ndarray of numbers (never object / str / complex), or SampleError."""
+    try:
+        arr = np.asarray(sample[key])
+    except (ValueError, TypeError) as exc:  # ragged nested lists
+        raise SampleError(f"sample field {key} is not a rectangular array ({exc}); expected a numeric ndarray") from None
+    if arr.dtype.kind not in NUMERIC_KINDS:
+        raise SampleError(f"sample field {key} has dtype {arr.dtype}; expected a numeric (float / int) array")
+    return arr
+
+
+def _index(sample: Mapping[str, Any], key: str) -> int:
+    """sample[key] as a Python int: an integer scalar (0-d), never a bool, float, str or array."""
+    value = sample[key]
+    arr = np.asarray(value) if not isinstance(value, (str, bytes)) else None
+    if arr is None or arr.ndim != 0 or arr.dtype.kind not in INTEGER_KINDS:
+        raise SampleError(f"sample field {key} is {value!r:.60} ({type(value).__name__}); expected an integer scalar")
+    return int(arr)
+
+
+def _check_shape(key: str, arr: np.ndarray, shape: tuple[int, ...], what: str) -> None:
+    if arr.shape != shape:
+        raise SampleError(f"sample field {key} has shape {arr.shape}; expected {what} = {shape}")
+
+
+def first_bad_step(pos: np.ndarray, heading: np.ndarray, valid: np.ndarray) -> tuple[str, int, int] | None:
+    """(field, agent row, step) of the first position [N, T, 2] or heading [N, T] that is not finite
+    or beyond MAX_ABS_COORDINATE at a valid step (valid [N, T]); None when there is none."""
+    for key, arr in (("agent_pos", pos), ("agent_heading", heading)):
+        ok = np.abs(arr) <= MAX_ABS_COORDINATE  # False for NaN / inf too
+        bad = valid & ~(ok.all(-1) if key == "agent_pos" else ok)
+        if bad.any():
+            row, step = np.argwhere(bad)[0]
+            return key, int(row), int(step)
+    return None
+
+
+def first_bad_lane(lanes: Mapping[str, np.ndarray]) -> tuple[str, int] | None:
+    """(field, segment) of the first lane value (LANE_KEYS) not finite or beyond MAX_ABS_COORDINATE."""
+    for key in LANE_KEYS:
+        bad = ~(np.abs(np.asarray(lanes[key])) <= MAX_ABS_COORDINATE)
+        if bad.any():
+            return key, int(np.argwhere(bad)[0][0])
+    return None
+
+
+def describe_value(value: Any) -> str:
+    """'not finite' or 'beyond MAX_ABS_COORDINATE', with the value."""
+    value = np.asarray(value)
+    what = "is not finite" if not np.isfinite(value).all() else f"is beyond +-{MAX_ABS_COORDINATE:g} m"
+    return f"{what} ({np.array2string(value, precision=3)})"
+
+
+def check_finite_at_valid(sample: Mapping[str, Any], where: str = "sample") -> None:
+    """Positions and headings finite (and |coordinate| <= MAX_ABS_COORDINATE) at every valid step,
+    lanes everywhere; SampleError naming `where`, the field, agent and step. Invalid steps may hold
+    anything. Vectorised: cheap enough for every closed-loop step and every training sample."""
+    pos, heading = np.asarray(sample["agent_pos"]), np.asarray(sample["agent_heading"])
+    found = first_bad_step(pos, heading, np.asarray(sample["agent_valid"], dtype=bool))
+    if found is not None:
+        key, agent, step = found
+        agent_id = int(np.asarray(sample["agent_id"])[agent]) if "agent_id" in sample else agent
+        raise SampleError(
+            f"{where}: {key} of agent {agent} (id {agent_id}) at step {step}, a valid step, "
+            f"{describe_value((pos if key == 'agent_pos' else heading)[agent, step])}; "
+            "mark the step invalid in agent_valid or fix the source")
+    lane = first_bad_lane(sample)
+    if lane is not None:
+        key, segment = lane
+        raise SampleError(f"{where}: {key} {describe_value(np.asarray(sample[key])[segment])} at lane segment "
+                          f"{segment}; expected finite values within +-{MAX_ABS_COORDINATE:g} m")
 
 
 def validate_sample(sample: Mapping[str, Any], steps: int | None = None) -> None:
-    """Check shapes, dtypes and finiteness of a sample; raise SampleError naming the problem.
+    """Check keys, dtypes, shapes, indices and finiteness of a sample; raise SampleError naming the problem.
 
     `steps` is the expected T (50 for dataset samples, 20 for closed-loop scenes); None
     accepts either. Non-finite values at *valid* steps are rejected with the agent and
-    step named, never passed on to a prediction.
+    step named, never passed on to a prediction. Vectorised numpy only (it runs on every
+    closed-loop prediction).
     """
+    if not isinstance(sample, Mapping):
+        raise SampleError(f"a sample must be a mapping of arrays (predictor/sample.py), got {type(sample).__name__}")
     missing = [k for k in AGENT_KEYS[:3] + LANE_KEYS + ("focal",) if k not in sample]
     if missing:
         raise SampleError(f"sample is missing {', '.join(missing)}; see predictor/sample.py for the keys")
-    pos = np.asarray(sample["agent_pos"])
-    if pos.ndim != 3 or pos.shape[-1] != 2:
-        raise SampleError(f"agent_pos must be [N, T, 2], got shape {pos.shape}")
+    pos = _array(sample, "agent_pos")
+    if pos.ndim != 3 or pos.shape[-1] != 2 or pos.dtype.kind == "b":
+        raise SampleError(f"agent_pos must be a float array [N, T, 2], got shape {pos.shape} dtype {pos.dtype}")
     n, t, _ = pos.shape
     if steps is not None and t != steps:
         raise SampleError(f"agent_pos has {t} steps, expected {steps}")
     if t not in (HISTORY_STEPS, TOTAL_STEPS):
         raise SampleError(f"agent_pos must have {HISTORY_STEPS} or {TOTAL_STEPS} steps, got {t}")
-    for key, shape in (("agent_heading", (n, t)), ("agent_valid", (n, t))):
-        if np.asarray(sample[key]).shape != shape:
-            raise SampleError(f"{key} must have shape {shape}, got {np.asarray(sample[key]).shape}")
-    if "agent_size" in sample and np.asarray(sample["agent_size"]).shape != (n, 2):
-        raise SampleError(f"agent_size must have shape ({n}, 2), got {np.asarray(sample['agent_size']).shape}")
-    lane_start = np.asarray(sample["lane_start"])
+    if n < 1:
+        raise SampleError("agent_pos has no agents; a sample needs at least its focal agent")
+    _check_shape("agent_heading", _array(sample, "agent_heading"), (n, t), "[N, T] of agent_pos")
+    valid = _array(sample, "agent_valid")
+    _check_shape("agent_valid", valid, (n, t), "[N, T] of agent_pos")
+    if valid.dtype.kind != "b" and not np.isin(valid, (0, 1)).all():
+        raise SampleError(f"agent_valid has dtype {valid.dtype} with values other than 0 / 1; expected a bool array")
+    for key, shape in (("agent_size", (n, 2)), ("agent_type", (n,)), ("agent_id", (n,))):
+        if key in sample:
+            _check_shape(key, _array(sample, key), shape, "[N, 2]" if key == "agent_size" else "[N]")
+    lane_start = _array(sample, "lane_start")
     num_lanes = lane_start.shape[0] if lane_start.ndim == 2 else -1
     for key, width in (("lane_start", 2), ("lane_vec", 2), ("lane_attr", LANE_ATTR_DIM)):
-        arr = np.asarray(sample[key])
+        arr = lane_start if key == "lane_start" else _array(sample, key)
         if arr.ndim != 2 or arr.shape != (num_lanes, width):
             raise SampleError(f"{key} must be [L, {width}] with L = len(lane_start), got {arr.shape}")
-        if not np.isfinite(arr).all():
-            bad = int(np.argwhere(~np.isfinite(arr))[0][0])
-            raise SampleError(f"{key} has a non-finite value at lane segment {bad}")
-    focal = int(sample["focal"])
+    focal = _index(sample, "focal")
     if not 0 <= focal < n:
-        raise SampleError(f"focal index {focal} out of range for {n} agents")
-    valid = np.asarray(sample["agent_valid"]).astype(bool)
-    heading = np.asarray(sample["agent_heading"])
-    for name, arr in (("agent_pos", pos), ("agent_heading", heading)):
-        finite = np.isfinite(arr) if arr.ndim == 2 else np.isfinite(arr).all(-1)
-        bad = valid & ~finite
-        if bad.any():
-            agent, step = (int(i) for i in np.argwhere(bad)[0])
-            agent_id = int(np.asarray(sample["agent_id"])[agent]) if "agent_id" in sample else agent
-            raise SampleError(
-                f"{name} is not finite for agent {agent} (id {agent_id}) at step {step}; "
-                "mark the step invalid in agent_valid or fix the source"
-            )
+        raise SampleError(f"focal index {focal} out of range for {n} agents; expected 0 <= focal < {n}")
+    for key in ("ego", "level", "seed", "t0"):
+        if key in sample:
+            _index(sample, key)
+    check_finite_at_valid(sample)
 
 
 def history_only(sample: Mapping[str, Any]) -> dict[str, Any]:

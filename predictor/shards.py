@@ -18,9 +18,11 @@ Layout (FORMAT_VERSION 1), S samples, sum N agents, sum L lane segments, U uniqu
 
 Writing is deterministic: entries in a fixed order, zip timestamps fixed to 1980-01-01, so the
 same samples give identical bytes; the file is written to a temporary name and `os.replace`d.
-Reading uses `np.load(..., allow_pickle=False)` and validates the version and offsets; a
-truncated or corrupted file, or one of another format version, raises `ShardError` naming the
-file (and the versions).
+Reading reads every member whole (so its zip CRC-32 is checked), parses it with pickles refused,
+and validates the version, the dtype and shape of every array, the offsets and indices, and
+finite values at valid steps (NaN at invalid steps is allowed; writers store 0 there). A truncated,
+corrupted or inconsistent file, or one of another format version, raises `ShardError`
+(predictor/errors.py, importable from here too) naming the file and what is wrong.
 
 API for the predictor's data reader::
 
@@ -43,7 +45,9 @@ from typing import Any, Iterator, Mapping, Sequence
 import numpy as np
 
 from .atomic_io import write_bytes_atomic
-from .sample import AGENT_KEYS, LANE_ATTR_DIM, LANE_KEYS, SCALAR_KEYS
+from .errors import ShardError
+from .sample import (AGENT_KEYS, HISTORY_STEPS, LANE_ATTR_DIM, LANE_KEYS, SCALAR_KEYS, TOTAL_STEPS,
+                     describe_value, first_bad_lane, first_bad_step)
 
 #: Bump when the layout changes; readers reject other versions.
 FORMAT_VERSION = 1
@@ -54,10 +58,6 @@ _AGENT_DTYPES = {
     "agent_size": np.float32, "agent_type": np.int64, "agent_id": np.int64,
 }
 _REQUIRED = ("format_version", "meta", "agent_offsets", "lane_offsets", "lane_index", "scene") + AGENT_KEYS + LANE_KEYS + SCALAR_KEYS
-
-
-class ShardError(ValueError):
-    """A shard that cannot be read: truncated, corrupted, inconsistent, or another format version."""
 
 
 # --------------------------------------------------------------------------- pack / unpack
@@ -204,19 +204,57 @@ def write_shard(path: str | os.PathLike, samples: Sequence[Mapping[str, Any]], m
     return write_bytes_atomic(path, shard_bytes(samples, meta), make_parents=False)
 
 
-def _load(path: Path) -> dict[str, np.ndarray]:
+#: What each stored array must be: (dtype kinds, shape with names for the dimensions). S samples,
+#: A = sum N agents, T steps, L = sum L lane references, U pooled segments; 0-d entries are ().
+_SCHEMA: dict[str, tuple[str, tuple[str, ...]]] = {
+    "format_version": ("iu", ()), "meta": ("U", ()),
+    "agent_offsets": ("iu", ("S+1",)), "lane_offsets": ("iu", ("S+1",)), "lane_index": ("iu", ("L",)),
+    "agent_pos": ("f", ("A", "T", "2")), "agent_heading": ("f", ("A", "T")), "agent_valid": ("b", ("A", "T")),
+    "agent_size": ("f", ("A", "2")), "agent_type": ("iu", ("A",)), "agent_id": ("iu", ("A",)),
+    "lane_start": ("f", ("U", "2")), "lane_vec": ("f", ("U", "2")), "lane_attr": ("f", ("U", str(LANE_ATTR_DIM))),
+    **{key: ("iu", ("S",)) for key in SCALAR_KEYS}, "scene": ("U", ("S",)),
+}
+_KIND_NAMES = {"iu": "an integer", "f": "a float", "b": "a bool", "U": "a unicode string"}
+
+
+def _corrupted(path: Path, detail: str) -> ShardError:
+    return ShardError(f"shard {path} is truncated or corrupted ({detail}); delete it and re-generate")
+
+
+def _read_members(path: Path, names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """The shard's `.npy` members (all, or those of `names` present), each read whole so that its
+    zip CRC is checked, parsed with pickles refused; ShardError for any damage."""
     if not path.exists():
         raise FileNotFoundError(f"shard {path} does not exist")
+    out: dict[str, np.ndarray] = {}
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, zipfile.LargeZipFile) as exc:
-        raise ShardError(f"shard {path} is truncated or corrupted ({type(exc).__name__}: {exc}); delete it and re-generate") from None
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                key = info.filename[:-len(".npy")] if info.filename.endswith(".npy") else None
+                if key is None:
+                    raise _corrupted(path, f"member {info.filename!r} is not a .npy array")
+                if names is not None and key not in names:
+                    continue
+                try:
+                    raw = zf.read(info)  # reading a member to its end checks its CRC-32
+                    buf = io.BytesIO(raw)
+                    out[key] = np.lib.format.read_array(buf, allow_pickle=False)
+                except Exception as exc:  # noqa: BLE001 - a member that does not decode is damage
+                    raise _corrupted(path, f"member {info.filename!r}: {type(exc).__name__}: {str(exc)[:200]}") from None
+                if buf.tell() != len(raw):
+                    raise _corrupted(path, f"member {info.filename!r} holds {len(raw) - buf.tell()} bytes "
+                                           "beyond its array")
+    except ShardError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the archive itself does not decode: damage to the file
+        raise _corrupted(path, f"{type(exc).__name__}: {str(exc)[:200]}") from None
+    return out
 
 
 def _version_of(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
     if "format_version" not in arrays:
         raise ShardError(f"shard {path} has no format_version: not a pioformer shard (this reader needs version {FORMAT_VERSION})")
+    _check_schema(path, arrays, ("format_version",))
     version = int(arrays["format_version"])
     if version != FORMAT_VERSION:
         raise ShardError(
@@ -225,25 +263,57 @@ def _version_of(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
         )
 
 
+def _meta_of(path: Path, arrays: Mapping[str, np.ndarray]) -> dict:
+    if "meta" not in arrays:
+        return {}
+    _check_schema(path, arrays, ("meta",))
+    try:
+        meta = json.loads(str(arrays["meta"]))
+    except ValueError as exc:
+        raise ShardError(f"shard {path}: meta is not valid JSON ({exc}); delete the shard and re-generate") from None
+    if not isinstance(meta, dict):
+        raise ShardError(f"shard {path}: meta is a JSON {type(meta).__name__}, expected an object")
+    return meta
+
+
+def _check_schema(path: Path, a: Mapping[str, np.ndarray], keys: Sequence[str]) -> None:
+    """dtype kind and number of dimensions of each of `keys` (and the fixed widths) per _SCHEMA."""
+    for key in keys:
+        kinds, dims = _SCHEMA[key]
+        arr = a[key]
+        if arr.dtype.kind not in kinds:
+            raise ShardError(f"shard {path}: {key} has dtype {arr.dtype}, expected {_KIND_NAMES[kinds]} array")
+        if arr.ndim != len(dims) or any(d.isdigit() and arr.shape[i] != int(d) for i, d in enumerate(dims)):
+            raise ShardError(f"shard {path}: {key} has shape {arr.shape}, expected [{', '.join(dims)}]")
+
+
 def _validate(path: Path, a: Mapping[str, np.ndarray]) -> None:
     missing = [k for k in _REQUIRED if k not in a and k not in ("format_version", "meta")]
     if missing:
         raise ShardError(f"shard {path} is missing arrays {', '.join(missing)}")
+    _check_schema(path, a, [k for k in _SCHEMA if k in a])
     ao, lo = a["agent_offsets"], a["lane_offsets"]
     s = ao.shape[0] - 1
-    if ao.ndim != 1 or s < 0 or ao[0] != 0 or np.any(np.diff(ao) < 0):
+    if s < 0 or ao[0] != 0 or np.any(ao[1:] < ao[:-1]):
         raise ShardError(f"shard {path}: agent_offsets are not a non-decreasing sequence from 0")
-    if lo.shape != ao.shape or lo[0] != 0 or np.any(np.diff(lo) < 0):
+    if lo.shape != ao.shape or lo[0] != 0 or np.any(lo[1:] < lo[:-1]):
         raise ShardError(f"shard {path}: lane_offsets are inconsistent with agent_offsets")
     total_agents, total_lanes = int(ao[-1]), int(lo[-1])
     for key in AGENT_KEYS:
         if a[key].shape[0] != total_agents:
             raise ShardError(f"shard {path}: {key} has {a[key].shape[0]} rows, offsets say {total_agents}")
+    steps = a["agent_pos"].shape[1]
+    if steps not in (HISTORY_STEPS, TOTAL_STEPS):
+        raise ShardError(f"shard {path}: agent_pos has {steps} steps, expected {HISTORY_STEPS} or {TOTAL_STEPS}")
+    for key in ("agent_heading", "agent_valid"):
+        if a[key].shape[1] != steps:
+            raise ShardError(f"shard {path}: {key} has {a[key].shape[1]} steps, agent_pos {steps}")
     if a["lane_index"].shape[0] != total_lanes:
         raise ShardError(f"shard {path}: lane_index has {a['lane_index'].shape[0]} rows, offsets say {total_lanes}")
     pool = a["lane_start"].shape[0]
-    if a["lane_vec"].shape[0] != pool or a["lane_attr"].shape != (pool, LANE_ATTR_DIM):
-        raise ShardError(f"shard {path}: lane pool arrays disagree in length or width")
+    for key in ("lane_vec", "lane_attr"):
+        if a[key].shape[0] != pool:
+            raise ShardError(f"shard {path}: {key} has {a[key].shape[0]} rows, lane_start {pool} (the lane pool)")
     if total_lanes and (a["lane_index"].min() < 0 or a["lane_index"].max() >= pool):
         raise ShardError(f"shard {path}: lane_index points outside the lane pool of {pool}")
     for key in SCALAR_KEYS + ("scene",):
@@ -251,30 +321,46 @@ def _validate(path: Path, a: Mapping[str, np.ndarray]) -> None:
             raise ShardError(f"shard {path}: {key} has shape {a[key].shape}, expected ({s},)")
     focal_n = np.diff(ao)
     if s and (np.any(a["focal"] < 0) or np.any(a["focal"] >= focal_n)):
-        raise ShardError(f"shard {path}: a focal index is out of range of its sample's agents")
+        bad = int(np.flatnonzero((a["focal"] < 0) | (a["focal"] >= focal_n))[0])
+        raise ShardError(f"shard {path}: sample {bad} has focal index {int(a['focal'][bad])}, "
+                         f"expected 0 <= focal < {int(focal_n[bad])} (its agents)")
+    _check_finite(path, a)
+
+
+def _check_finite(path: Path, a: Mapping[str, np.ndarray]) -> None:
+    """Positions / headings finite at valid steps and the lane pool finite, for the whole shard at
+    once (vectorised); the error names the sample, its agent and the step."""
+    found = first_bad_step(a["agent_pos"], a["agent_heading"], a["agent_valid"])
+    if found is not None:
+        key, row, step = found
+        sample = int(np.searchsorted(a["agent_offsets"], row, side="right") - 1)
+        raise ShardError(
+            f"shard {path}: sample {sample}: {key} of agent {row - int(a['agent_offsets'][sample])} "
+            f"(id {int(a['agent_id'][row])}) at step {step}, a valid step, {describe_value(a[key][row, step])}; "
+            "delete the shard and re-generate it")
+    lane = first_bad_lane(a)
+    if lane is not None:
+        key, segment = lane
+        raise ShardError(f"shard {path}: {key} {describe_value(a[key][segment])} at pooled lane segment {segment}; "
+                         "delete the shard and re-generate it")
 
 
 def read_meta(path: str | os.PathLike) -> dict:
     """The shard's metadata (JSON) after checking its version; cheap (reads two small entries)."""
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"shard {path} does not exist")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in ("format_version", "meta") if k in z.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
-        raise ShardError(f"shard {path} is truncated or corrupted ({type(exc).__name__}: {exc}); delete it and re-generate") from None
+    arrays = _read_members(path, ("format_version", "meta"))
     _version_of(path, arrays)
-    return json.loads(str(arrays["meta"])) if "meta" in arrays else {}
+    return _meta_of(path, arrays)
 
 
 def read_shard(path: str | os.PathLike) -> Shard:
     """Load and validate a shard (see the module docstring); ShardError on any problem."""
     path = Path(path)
-    arrays = _load(path)
+    arrays = _read_members(path)
     _version_of(path, arrays)
+    meta = _meta_of(path, arrays)
     _validate(path, arrays)
-    meta = json.loads(str(arrays.pop("meta"))) if "meta" in arrays else {}
+    arrays.pop("meta", None)
     arrays.pop("format_version", None)
     return Shard(path, arrays, meta)
 
