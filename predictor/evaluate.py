@@ -16,8 +16,9 @@ import numpy as np
 
 from predictor.atomic_io import write_text_atomic
 from predictor.data import LEVEL_NAMES, focal_complete, load_split
+from predictor.errors import PredictorInputError
 from predictor.metrics import grouped_metrics, per_agent_metrics, summarise
-from predictor.sample import HISTORY_STEPS, NUM_MODES, history_only
+from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, NUM_MODES, history_only
 
 PREDICTORS = ("pioformer", "ctn", "cv")
 METRIC_KEYS = ("minADE6", "minFDE6", "MR6", "brier_minFDE6", "p_best6", "top1_is_best6")
@@ -78,7 +79,8 @@ def evaluate_samples(samples: Sequence[Mapping[str, Any]], predictor: str, check
                      batch_size: int = 32) -> dict[str, Any]:
     keep = focal_complete(samples)
     if not keep:
-        raise ValueError("no sample of this split has a focal agent with all 30 future steps observed")
+        raise PredictorInputError(f"no sample of this split ({len(samples)} samples) has a focal agent with all "
+                                  f"{FUTURE_STEPS} future steps observed; expected at least one to score")
     chosen = [samples[i] for i in keep]
     info: dict[str, Any] = {"predictor": predictor}
     if predictor == "cv":
@@ -126,7 +128,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     if args.predictor == "cv" and args.checkpoint:
-        raise ValueError("--checkpoint does not apply to --predictor cv")
+        raise PredictorInputError("--checkpoint does not apply to --predictor cv; drop it or choose pioformer / ctn")
     if args.predictor != "cv":
         import torch
 

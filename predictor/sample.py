@@ -57,19 +57,20 @@ ARRAY_KEYS = AGENT_KEYS + LANE_KEYS + SCALAR_KEYS
 #: [m] largest coordinate a position or lane point may have: 1000 km is far beyond any scene, and
 #: keeps every scene-centred distance exact in float32 and finite in float64 arithmetic.
 MAX_ABS_COORDINATE = 1e9
-#: dtype kinds accepted for numeric arrays (bool, int, unsigned, float); complex, object, str are not.
-NUMERIC_KINDS = "biuf"
-INTEGER_KINDS = "iu"
+#: dtype kinds accepted (numpy `dtype.kind`): coordinates and sizes int or float, `agent_valid` bool
+#: (or 0 / 1 integers), indices and ids integers; never complex, object, str or bytes.
+REAL_KINDS, VALID_KINDS, INTEGER_KINDS = "iuf", "biu", "iu"
+_KIND_NAMES = {REAL_KINDS: "a float (or int)", VALID_KINDS: "a bool", INTEGER_KINDS: "an integer"}
 
 
-def _array(sample: Mapping[str, Any], key: str) -> np.ndarray:
-    """sample[key] as an ndarray of numbers (never object / str / complex), or SampleError."""
+def _array(sample: Mapping[str, Any], key: str, kinds: str = REAL_KINDS) -> np.ndarray:
+    """sample[key] as an ndarray whose dtype kind is one of `kinds`, or SampleError."""
     try:
         arr = np.asarray(sample[key])
     except (ValueError, TypeError) as exc:  # ragged nested lists
         raise SampleError(f"sample field {key} is not a rectangular array ({exc}); expected a numeric ndarray") from None
-    if arr.dtype.kind not in NUMERIC_KINDS:
-        raise SampleError(f"sample field {key} has dtype {arr.dtype}; expected a numeric (float / int) array")
+    if arr.dtype.kind not in kinds:
+        raise SampleError(f"sample field {key} has dtype {arr.dtype}; expected {_KIND_NAMES[kinds]} array")
     return arr
 
 
@@ -149,8 +150,8 @@ def validate_sample(sample: Mapping[str, Any], steps: int | None = None) -> None
     if missing:
         raise SampleError(f"sample is missing {', '.join(missing)}; see predictor/sample.py for the keys")
     pos = _array(sample, "agent_pos")
-    if pos.ndim != 3 or pos.shape[-1] != 2 or pos.dtype.kind == "b":
-        raise SampleError(f"agent_pos must be a float array [N, T, 2], got shape {pos.shape} dtype {pos.dtype}")
+    if pos.ndim != 3 or pos.shape[-1] != 2:
+        raise SampleError(f"agent_pos must be [N, T, 2], got shape {pos.shape}")
     n, t, _ = pos.shape
     if steps is not None and t != steps:
         raise SampleError(f"agent_pos has {t} steps, expected {steps}")
@@ -159,13 +160,14 @@ def validate_sample(sample: Mapping[str, Any], steps: int | None = None) -> None
     if n < 1:
         raise SampleError("agent_pos has no agents; a sample needs at least its focal agent")
     _check_shape("agent_heading", _array(sample, "agent_heading"), (n, t), "[N, T] of agent_pos")
-    valid = _array(sample, "agent_valid")
+    valid = _array(sample, "agent_valid", VALID_KINDS)
     _check_shape("agent_valid", valid, (n, t), "[N, T] of agent_pos")
     if valid.dtype.kind != "b" and not np.isin(valid, (0, 1)).all():
         raise SampleError(f"agent_valid has dtype {valid.dtype} with values other than 0 / 1; expected a bool array")
-    for key, shape in (("agent_size", (n, 2)), ("agent_type", (n,)), ("agent_id", (n,))):
+    for key, shape, kinds in (("agent_size", (n, 2), REAL_KINDS), ("agent_type", (n,), INTEGER_KINDS),
+                              ("agent_id", (n,), INTEGER_KINDS)):
         if key in sample:
-            _check_shape(key, _array(sample, key), shape, "[N, 2]" if key == "agent_size" else "[N]")
+            _check_shape(key, _array(sample, key, kinds), shape, "[N, 2]" if key == "agent_size" else "[N]")
     lane_start = _array(sample, "lane_start")
     num_lanes = lane_start.shape[0] if lane_start.ndim == 2 else -1
     for key, width in (("lane_start", 2), ("lane_vec", 2), ("lane_attr", LANE_ATTR_DIM)):

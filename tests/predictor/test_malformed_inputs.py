@@ -30,7 +30,7 @@ from predictor.inference import PioformerPredictor, load_predictor_model, shippe
 from predictor.pioformer import Pioformer
 from predictor.sample import HISTORY_STEPS, history_only, validate_sample
 from predictor.shards import FORMAT_VERSION, check_shard, pack, read_shard, shard_bytes
-from predictor.synthetic import synthetic_scene
+from predictor.synthetic import synthetic_scene, write_synthetic_dataset
 
 TINY = dict(embed_dim=16, num_heads=2, num_temporal_layers=1, num_global_layers=1)
 SEED = 14
@@ -570,6 +570,33 @@ def test_tensor_path_rejects_nan_at_a_valid_step_naming_the_sample():
     scene_tensors(sample, 50.0, validate=False)
 
 
+def test_evaluate_rejects_a_nan_at_a_valid_step(tiny_model, checkpoint, tmp_path):
+    """`pioformer evaluate` used to exit 0 with other metrics (the tensor path turned NaN into 0)."""
+    import argparse
+
+    from predictor import evaluate
+
+    folder = tmp_path / "data"
+    manifest = write_synthetic_dataset(folder, {"test": 4}, agents=(2, 4), per_shard=4)
+    shard = folder / manifest["shards"][0]["path"]
+    arrays = read_shard(shard).arrays
+    samples = list(read_shard(shard))
+    args = dict(data=str(folder), split="test", json=None, batch_size=4, threads=1)
+    for predictor, ckpt in (("cv", None), ("pioformer", str(checkpoint[0]))):
+        assert evaluate.main(argparse.Namespace(predictor=predictor, checkpoint=ckpt, **args)) == 0
+    focal = int(arrays["focal"][2]) + int(arrays["agent_offsets"][2])
+    arrays["agent_pos"][focal, HISTORY_STEPS + 4, 1] = np.nan  # sample 2's focal agent, a valid future step
+    _write_raw(shard, {"format_version": np.array(FORMAT_VERSION), "meta": np.array("{}"), **arrays})
+    for predictor, ckpt in (("cv", None), ("pioformer", str(checkpoint[0]))):
+        with pytest.raises(ShardError, match=rf"sample 2: agent_pos of agent {int(arrays['focal'][2])} .* step 24"):
+            evaluate.main(argparse.Namespace(predictor=predictor, checkpoint=ckpt, **args))
+    samples[1] = {**samples[1], "agent_pos": samples[1]["agent_pos"].copy()}
+    samples[1]["agent_pos"][int(samples[1]["focal"]), 3, 0] = np.inf  # in memory: the tensor path itself
+    for predictor, ckpt in (("cv", None), ("pioformer", str(checkpoint[0]))):
+        with pytest.raises(SampleError, match="agent_pos of agent .* at step 3, a valid step, is not finite"):
+            evaluate.evaluate_samples(samples, predictor, ckpt)
+
+
 # --------------------------------------------------------------------------- samples
 def _set_key(key: str, value: Any) -> Callable[[dict], dict]:
     return lambda s: {**s, key: value}
@@ -611,6 +638,10 @@ def sample_damages(scene: dict) -> list[Damage]:
         Damage("agent_valid one agent short", _map_key("agent_valid", lambda x: x[1:]), ("agent_valid",)),
         Damage("agent_size [N, 3]", _map_key("agent_size", lambda x: np.zeros((n, 3))), ("agent_size",)),
         Damage("agent_id str", _map_key("agent_id", lambda x: x.astype(str)), ("agent_id",)),
+        Damage("agent_id float", _map_key("agent_id", lambda x: x.astype(float)), ("agent_id",)),
+        Damage("agent_heading bool", _map_key("agent_heading", lambda x: x > 0), ("agent_heading",)),
+        Damage("lane_vec bool", _map_key("lane_vec", lambda x: x > 0), ("lane_vec",)),
+        Damage("lane_attr bytes", _map_key("lane_attr", lambda x: x.astype(bytes)), ("lane_attr",)),
         Damage("lane_start object", _map_key("lane_start", lambda x: x.astype(object)), ("lane_start",)),
         Damage("lane_start str", _map_key("lane_start", lambda x: x.astype(str)), ("lane_start",)),
         Damage("lane_start [L, 3]", _map_key("lane_start", lambda x: np.concatenate([x, x[:, :1]], 1)), ("lane_start",)),
