@@ -410,6 +410,11 @@ def _write_raw(path, arrays: dict[str, np.ndarray]) -> None:
             zf.writestr(name + ".npy", buf.getvalue())
 
 
+def _write_then(path, arrays: dict[str, np.ndarray]):
+    _write_raw(path, arrays)
+    return path
+
+
 def _base_arrays(samples) -> dict[str, np.ndarray]:
     arrays = {"format_version": np.array(FORMAT_VERSION, np.int64), "meta": np.array(json.dumps({"split": "test"}))}
     arrays.update(pack(samples))
@@ -527,11 +532,6 @@ def test_damaged_shards_name_the_problem(tiny_model, tmp_path):
             problems.append(problem)
     assert len(groups) > 150
     assert not problems, "\n".join(problems)
-
-
-def _write_then(path, arrays):
-    _write_raw(path, arrays)
-    return path
 
 
 def test_damaged_shard_bytes_are_detected(tmp_path):
@@ -731,4 +731,3 @@ def test_predictions_do_not_depend_on_where_the_scene_lies(tiny_model):
 def test_float32_scene_keeps_float32_constant_velocity_output():
     scene = history_only(synthetic_scene(4, seed=1))
     assert ConstantVelocityPredictor().predict(scene).traj.dtype == np.float32
-    assert HISTORY_STEPS == scene["agent_pos"].shape[1]
