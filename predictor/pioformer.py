@@ -68,11 +68,21 @@ class Pioformer(nn.Module):
             parts += PRN_PARTS
         return parts
 
-    def init_main_decoder_from_aux(self) -> None:
-        """Stage 2 start (Sec. 4.5): the main decoder begins as a copy of the auxiliary decoder."""
+    def init_tpn_as_ctn(self) -> None:
+        """Stage 2 start (Sec. 4.5): the TPN begins as the identity on stage 1's output.
+
+        The main decoder is a copy of the auxiliary decoder and `hyper_proj` starts at zero, so
+        hyper_modes = global_modes + 0 and the first stage-2 forward returns exactly the stage-1
+        (auxiliary) trajectories and probabilities (eq. 16 = eq. 7). The zero projection still
+        receives a gradient (dL/dW = dL/d(hyper_modes) psi_hyper^T), so the Hyper-Interactor
+        starts learning from the second step on, adding to stage 1's output instead of first
+        undoing a random perturbation of it.
+        """
         if not self.cfg.use_tpn:
-            raise ValueError(f"variant {self.cfg.variant!r} has no main decoder to initialise")
+            raise ValueError(f"variant {self.cfg.variant!r} has no TPN to initialise")
         self.main_decoder.load_state_dict(self.aux_decoder.state_dict())
+        nn.init.zeros_(self.hyper_proj.weight)
+        nn.init.zeros_(self.hyper_proj.bias)
 
     def forward(self, batch: SceneBatch, stage: int | None = None, need_aux: bool | None = None) -> PioformerOutput:
         """Run the parts of `stage` (default: all the variant has). `need_aux` (default: training)

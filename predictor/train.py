@@ -186,7 +186,7 @@ def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig
             raise FileNotFoundError(f"stage {stage} needs {prev_path}; train stage {prev} first (or --stage all)")
         load_weights(model, read_checkpoint(prev_path)["state_dict"], prev_path)
         if int(stage) == 2:
-            model.init_main_decoder_from_aux()
+            model.init_tpn_as_ctn()
     model.to(dist.device)
     parts = model.stage_parts(forward_stage)
     optimizer = torch.optim.AdamW(param_groups(model, parts, tcfg.weight_decay), lr=tcfg.lr)
