@@ -7,6 +7,7 @@ decoder, the best mode k* is the one with the smallest sum of L2 errors over val
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import torch
 import torch.nn.functional as F
@@ -33,52 +34,107 @@ def winner_takes_all(loc: torch.Tensor, y: torch.Tensor, mask: torch.Tensor) -> 
     return WinnerTakesAll(best=l2.argmin(0), soft_target=soft, agents=agents)
 
 
-def laplace_nll(out: ModeOutput, y: torch.Tensor, mask: torch.Tensor, wta: WinnerTakesAll) -> torch.Tensor:
-    """Eq. 24 / 28: -log Laplace(y | mu_k*, b_k*), mean over valid steps and both coordinates."""
+#: A loss term before normalisation: (sum over its elements, number of elements).
+SumCount = tuple[torch.Tensor, torch.Tensor]
+#: Sums a vector of element counts over every training process (identity for one process).
+CountReducer = Callable[[torch.Tensor], torch.Tensor]
+
+
+def _sum_count(values: torch.Tensor, valid: torch.Tensor, anchor: torch.Tensor) -> SumCount:
+    """Sum and count of `values[valid]`; an empty selection gives a zero sum that keeps `anchor`'s graph."""
+    if valid.any():
+        return values[valid].sum(), valid.sum().to(values.dtype)
+    zero = anchor.sum() * 0.0
+    return zero, zero.detach()
+
+
+def laplace_nll_sum(out: ModeOutput, y: torch.Tensor, mask: torch.Tensor, wta: WinnerTakesAll) -> SumCount:
+    """Eq. 24 / 28 before the mean: -log Laplace(y | mu_k*, b_k*) summed over valid steps and both coordinates."""
     m = wta.agents
     loc = out.loc[wta.best, m]  # [M, F, 2]
     scale = out.scale[wta.best, m]
-    valid = mask[m]
     nll = torch.log(2.0 * scale) + (y[m] - loc).abs() / scale
-    return nll[valid].mean() if valid.any() else loc.sum() * 0.0
+    return _sum_count(nll, mask[m], loc)
+
+
+def soft_cross_entropy_sum(logits: torch.Tensor, wta: WinnerTakesAll) -> SumCount:
+    """Eq. 25 / 29 / 32 before the mean: -sum_k pi_k log softmax(logits)_k, summed over supervised agents."""
+    per_agent = -(wta.soft_target * F.log_softmax(logits[wta.agents], -1)).sum(-1)  # [M]
+    return _sum_count(per_agent, torch.ones_like(per_agent, dtype=torch.bool), logits)
+
+
+def smooth_l1_displacement_sum(loc: torch.Tensor, y: torch.Tensor, mask: torch.Tensor, wta: WinnerTakesAll) -> SumCount:
+    """Eq. 30-31 before the mean: SmoothL1 of the per-step displacement norm ||Y_k* - Y||
+    (0.5 d^2 below 1 m, d - 0.5 above), summed over valid steps."""
+    m = wta.agents
+    d = (loc[wta.best, m] - y[m]).norm(dim=-1)  # [M, F]
+    per_step = torch.where(d < 1.0, 0.5 * d ** 2, d - 0.5)
+    return _sum_count(per_step, mask[m], loc)
+
+
+def _mean(term: SumCount) -> torch.Tensor:
+    total, count = term
+    return total / count.clamp_min(1.0)
+
+
+def laplace_nll(out: ModeOutput, y: torch.Tensor, mask: torch.Tensor, wta: WinnerTakesAll) -> torch.Tensor:
+    """Eq. 24 / 28: -log Laplace(y | mu_k*, b_k*), mean over valid steps and both coordinates."""
+    return _mean(laplace_nll_sum(out, y, mask, wta))
 
 
 def soft_cross_entropy(logits: torch.Tensor, wta: WinnerTakesAll) -> torch.Tensor:
     """Eq. 25 / 29 / 32: -sum_k pi_k log softmax(logits)_k, mean over supervised agents."""
-    if wta.agents.numel() == 0:
-        return logits.sum() * 0.0
-    return -(wta.soft_target * F.log_softmax(logits[wta.agents], -1)).sum(-1).mean()
+    return _mean(soft_cross_entropy_sum(logits, wta))
 
 
 def smooth_l1_displacement(loc: torch.Tensor, y: torch.Tensor, mask: torch.Tensor, wta: WinnerTakesAll) -> torch.Tensor:
-    """Eq. 30-31: SmoothL1 of the per-step displacement norm ||Y_k* - Y|| (0.5 d^2 below 1 m, d - 0.5 above)."""
-    m = wta.agents
-    d = (loc[wta.best, m] - y[m]).norm(dim=-1)  # [M, F]
-    valid = mask[m]
-    per_step = torch.where(d < 1.0, 0.5 * d ** 2, d - 0.5)
-    return per_step[valid].mean() if valid.any() else loc.sum() * 0.0
+    """Eq. 30-31: SmoothL1 of the per-step displacement norm, mean over valid steps."""
+    return _mean(smooth_l1_displacement_sum(loc, y, mask, wta))
 
 
-def pioformer_loss(out: PioformerOutput, y: torch.Tensor, mask: torch.Tensor, cfg: LossConfig) -> tuple[torch.Tensor, dict[str, float]]:
-    """L_s1 (eq. 26), + lambda1 (eq. 28 + 29) = L_s2 (eq. 27), + lambda2 (eq. 30 + 32) = L_s3 (eq. 33).
-
-    The terms present are those of the parts that ran (out.main / out.refined_loc not None).
-    """
-    parts: dict[str, torch.Tensor] = {}
-    total = y.new_zeros(())
+def loss_terms(out: PioformerOutput, y: torch.Tensor, mask: torch.Tensor) -> dict[str, SumCount]:
+    """Every term of the parts that ran (out.main / out.refined_loc not None), before normalisation."""
+    terms: dict[str, SumCount] = {}
     if out.aux is not None:
         wta = winner_takes_all(out.aux.loc, y, mask)
-        parts["reg_aux"] = laplace_nll(out.aux, y, mask, wta)
-        parts["cls_aux"] = soft_cross_entropy(out.aux.logits, wta)
-        total = total + parts["reg_aux"] + parts["cls_aux"]
+        terms["reg_aux"] = laplace_nll_sum(out.aux, y, mask, wta)
+        terms["cls_aux"] = soft_cross_entropy_sum(out.aux.logits, wta)
     if out.main is not None:
         wta = winner_takes_all(out.main.loc, y, mask)
-        parts["reg_base"] = laplace_nll(out.main, y, mask, wta)
-        parts["cls_base"] = soft_cross_entropy(out.main.logits, wta)
-        total = total + cfg.lambda1 * (parts["reg_base"] + parts["cls_base"])
+        terms["reg_base"] = laplace_nll_sum(out.main, y, mask, wta)
+        terms["cls_base"] = soft_cross_entropy_sum(out.main.logits, wta)
     if out.refined_loc is not None:
         wta = winner_takes_all(out.refined_loc, y, mask)
-        parts["reg_refine"] = smooth_l1_displacement(out.refined_loc, y, mask, wta)
-        parts["cls_refine"] = soft_cross_entropy(out.refined_logits, wta)
-        total = total + cfg.lambda2 * (parts["reg_refine"] + parts["cls_refine"])
+        terms["reg_refine"] = smooth_l1_displacement_sum(out.refined_loc, y, mask, wta)
+        terms["cls_refine"] = soft_cross_entropy_sum(out.refined_logits, wta)
+    return terms
+
+
+def _term_weight(name: str, cfg: LossConfig) -> float:
+    """1 for the auxiliary terms (L_s1, eq. 26), lambda1 for the main decoder's (eq. 28 + 29),
+    lambda2 for the refinement's (eq. 30 + 32)."""
+    if name.endswith("_aux"):
+        return 1.0
+    return cfg.lambda1 if name.endswith("_base") else cfg.lambda2
+
+
+def pioformer_loss(out: PioformerOutput, y: torch.Tensor, mask: torch.Tensor, cfg: LossConfig,
+                   reduce_counts: CountReducer | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+    """L_s1 (eq. 26), + lambda1 (eq. 28 + 29) = L_s2 (eq. 27), + lambda2 (eq. 30 + 32) = L_s3 (eq. 33).
+
+    Each term is a mean over its elements (valid steps, or supervised agents). With
+    `reduce_counts` (data-parallel training) the element counts are summed over every process
+    first, so each process's terms are its share of the mean over the *global* batch: summed
+    over the processes they equal the single-process loss of the whole batch, whatever the
+    split. The logged parts are this process's shares then (the caller sums them).
+    """
+    terms = loss_terms(out, y, mask)
+    names = list(terms)
+    counts = torch.stack([terms[n][1] for n in names]) if names else y.new_zeros(0)
+    if reduce_counts is not None:
+        counts = reduce_counts(counts)
+    parts = {n: terms[n][0] / counts[i].clamp_min(1.0) for i, n in enumerate(names)}
+    total = y.new_zeros(())
+    for n, value in parts.items():
+        total = total + _term_weight(n, cfg) * value
     return total, {k: float(v.detach()) for k, v in parts.items()}
