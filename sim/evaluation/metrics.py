@@ -39,6 +39,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from sim.scene.boxes import box_corners, box_distance, boxes_overlap
+from sim.scene.geometry import polyline_arclength, polyline_length, project_on_polyline, wrap_angle
 from sim.loop.episode_log import NO_PLAN, SOLVER_PLAN, EpisodeLog
 
 #: nuPlan TTC: constant-velocity projection horizon and step [s], pass bound [s].
@@ -70,10 +71,9 @@ HEAD_ON_MIN_ANGLE = 3.0 * np.pi / 4.0
 SAME_DIRECTION_MAX_ANGLE = np.pi / 4.0
 #: Fraction of the route length counted as "reached the end".
 ROUTE_COMPLETE_FRACTION = 0.98
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+#: Progress along the route: each point is searched within this arc length of the previous one
+#: (a vehicle moves < 10 m per 0.1 s step) [m].
+ROUTE_TRACK_SEARCH_M = 20.0
 
 
 def _finite_or_none(x: float | None) -> float | None:
@@ -236,46 +236,14 @@ def min_distance(log: EpisodeLog) -> float | None:
 # --- route --------------------------------------------------------------------------------
 
 
-def project_on_polyline(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(arc length [n], lateral distance [n]) of points [n, 2] on the polyline line [m, 2]."""
-    points = np.asarray(points, np.float64)
-    line = np.asarray(line, np.float64)
-    if len(line) < 2:
-        raise ValueError("route_line needs at least 2 points")
-    seg0, seg = line[:-1], np.diff(line, axis=0)  # [m-1, 2]
-    seg_len = np.linalg.norm(seg, axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-    rel = points[:, None, :] - seg0[None]  # [n, m-1, 2]
-    t = np.clip(np.sum(rel * seg[None], -1) / np.maximum(seg_len**2, 1e-12)[None], 0.0, 1.0)
-    foot = seg0[None] + t[..., None] * seg[None]
-    d = np.linalg.norm(points[:, None, :] - foot, axis=-1)
-    best = np.argmin(d, axis=1)
-    rows = np.arange(len(points))
-    return cum[best] + t[rows, best] * seg_len[best], d[rows, best]
-
-
-def route_length(line: np.ndarray) -> float:
-    return float(np.linalg.norm(np.diff(np.asarray(line, np.float64), axis=0), axis=1).sum())
-
-
 def _project_along_route(xy: np.ndarray, line: np.ndarray) -> np.ndarray:
-    """Arc lengths of a trajectory on a route that may pass near itself (roundabout):
-    each point is projected within a window ahead of the previous one."""
-    s_line = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+    """Arc lengths [n] of a trajectory [n, 2] on a route [m, 2] that may pass near itself
+    (roundabout): each point is projected within ROUTE_TRACK_SEARCH_M of the previous one."""
+    arclength = polyline_arclength(line)
     out = np.empty(len(xy))
     prev = None
     for i, p in enumerate(xy):
-        if prev is None:
-            out[i] = project_on_polyline(p[None], line)[0][0]
-        else:
-            # Search only near the previous arc length: a vehicle moves < 10 m per step.
-            lo = max(0, int(np.searchsorted(s_line, prev - 20.0)) - 1)
-            hi = min(len(line), int(np.searchsorted(s_line, prev + 20.0)) + 2)
-            if hi - lo >= 2:
-                s_loc, _ = project_on_polyline(p[None], line[lo:hi])
-                out[i] = s_line[lo] + s_loc[0]
-            else:
-                out[i] = project_on_polyline(p[None], line)[0][0]
+        out[i] = project_on_polyline(p, line, arclength, prev, ROUTE_TRACK_SEARCH_M)[0][0]
         prev = out[i]
     return out
 
@@ -450,7 +418,7 @@ def episode_metrics(log: EpisodeLog) -> dict[str, Any]:
     route = log["route_line"].astype(np.float64)
     if len(ego_state) and len(route) >= 2:
         s = _project_along_route(ego_state[:, :2], route)
-        total = route_length(route)
+        total = polyline_length(route)
         progress = float(s[-1] - s[0])
         remaining = total - float(s[0])
         out["progress_m"] = progress

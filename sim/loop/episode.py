@@ -97,7 +97,7 @@ def _vehicle_states(env) -> list[VehicleState]:
 
 def _log_geometry(env, route: EgoRoute, s0: float, duration_s: float) -> tuple[list[np.ndarray], list[float], np.ndarray]:
     """(lane polylines, widths, route line) cropped to what the ego can reach in the episode."""
-    from sim.scene.route import sample_lane_points
+    from sim.scene.lanes import sample_lane
 
     reach = MAX_SPEED_MPS * duration_s + LOG_MARGIN_M
     r = route.route
@@ -106,7 +106,7 @@ def _log_geometry(env, route: EgoRoute, s0: float, duration_s: float) -> tuple[l
     lo, hi = route_pts.min(0) - LOG_MARGIN_M, route_pts.max(0) + LOG_MARGIN_M
     lanes, widths = [], []
     for lane in env.road.network.lanes_list():
-        pts = sample_lane_points(lane, LOG_LANE_SPACING_M)
+        pts = sample_lane(lane, LOG_LANE_SPACING_M)
         inside = np.all((pts >= lo) & (pts <= hi), axis=1)
         if inside.sum() < 2:
             continue

@@ -29,6 +29,7 @@ from typing import Hashable
 import numpy as np
 
 from predictor.sample import LANE_ATTR_DIM, LANE_ATTRS, TURN_LEFT, TURN_NONE, TURN_RIGHT
+from sim.scene.geometry import wrap_angle
 
 #: Target length of a lane segment [m]. Chord error on highway-env's tightest curve (the
 #: intersection's 9 m right turn) is s^2 / (8 r) = 0.056 m at 2 m; see README "Lane segments".
@@ -40,17 +41,14 @@ MAX_PRIORITY = 3
 
 _COL = {name: i for i, name in enumerate(LANE_ATTRS)}
 
+#: A highway-env lane index: (from node, to node, lane id).
 LaneIndex = tuple[Hashable, Hashable, int]
 
 
-def _wrap(angle: np.ndarray | float) -> np.ndarray | float:
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
-
-
-def sample_lane(lane, segment_length: float = SEGMENT_LENGTH_M) -> np.ndarray:
-    """[n + 1, 2] points of the lane centre line at equal spacing <= segment_length, ends included."""
+def sample_lane(lane, spacing: float = SEGMENT_LENGTH_M) -> np.ndarray:
+    """[n + 1, 2] points of the lane centre line at equal spacing <= `spacing` [m], ends included."""
     length = float(lane.length)
-    n = max(1, int(math.ceil(length / segment_length - 1e-9)))
+    n = max(1, int(math.ceil(length / spacing - 1e-9)))
     s = np.linspace(0.0, length, n + 1)
     if type(lane).__name__ == "StraightLane":  # exact and vectorised; subclasses (SineLane) bend
         return np.asarray(lane.start, float)[None, :] + s[:, None] * np.asarray(lane.direction, float)[None, :]
@@ -63,7 +61,7 @@ def lane_turn_direction(lane, threshold: float = TURN_THRESHOLD_RAD) -> int:
     length = float(lane.length)
     s = np.linspace(0.0, length, 9)
     headings = np.array([lane.heading_at(float(x)) for x in s])
-    change = float(np.sum(_wrap(np.diff(headings))))
+    change = float(np.sum(wrap_angle(np.diff(headings))))
     if change > threshold:
         return TURN_RIGHT
     if change < -threshold:

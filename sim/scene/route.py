@@ -22,6 +22,9 @@ from typing import Hashable
 
 import numpy as np
 
+from sim.scene.geometry import polyline_arclength, project_on_polyline
+from sim.scene.lanes import LaneIndex, sample_lane
+
 #: Spacing of route centre-line points [m].
 POINT_SPACING_M = 1.0
 #: A route without a destination is followed at most this far [m].
@@ -36,9 +39,6 @@ TRACK_SEARCH_M = 30.0
 CONTINUITY_TOLERANCE_M = 0.05
 #: Speed limit used where a lane has none [m/s].
 DEFAULT_SPEED_LIMIT_MPS = 20.0
-
-LaneIndex = tuple[Hashable, Hashable, int]
-
 
 @dataclass
 class RouteLine:
@@ -56,17 +56,8 @@ class RouteLine:
     def project(self, xy: np.ndarray, near_s: float | None = None) -> tuple[float, float]:
         """(arc length, unsigned lateral distance) of a point; with `near_s`, only the part of the
         line within TRACK_SEARCH_M of it is searched (a route that passes near itself)."""
-        lo, hi = 0, len(self.points)
-        if near_s is not None:
-            lo = max(0, int(np.searchsorted(self.arclength, near_s - TRACK_SEARCH_M)) - 1)
-            hi = min(len(self.points), int(np.searchsorted(self.arclength, near_s + TRACK_SEARCH_M)) + 2)
-        pts = self.points[lo:hi]
-        seg0, seg = pts[:-1], np.diff(pts, axis=0)
-        seg_len2 = np.maximum((seg**2).sum(1), 1e-12)
-        t = np.clip(((np.asarray(xy) - seg0) * seg).sum(1) / seg_len2, 0.0, 1.0)
-        d = np.linalg.norm(seg0 + t[:, None] * seg - xy, axis=1)
-        i = int(np.argmin(d))
-        return float(self.arclength[lo + i] + t[i] * np.sqrt(seg_len2[i])), float(d[i])
+        s, d = project_on_polyline(xy, self.points, self.arclength, near_s, TRACK_SEARCH_M)
+        return float(s[0]), float(d[0])
 
     def window(self, s: float, behind: float = WINDOW_BEHIND_M, ahead: float = WINDOW_AHEAD_M) -> tuple[np.ndarray, np.ndarray]:
         """(points [p, 2], speed limit [p]) of the line between s - behind and s + ahead (>= 2 points)."""
@@ -75,15 +66,6 @@ class RouteLine:
         hi = max(hi, min(len(self.points), lo + 2))
         lo = min(lo, hi - 2)
         return self.points[lo:hi], self.speed_limit[lo:hi]
-
-
-def sample_lane_points(lane, spacing: float) -> np.ndarray:
-    """[n + 1, 2] points of the lane centre line every <= spacing metres, ends included."""
-    n = max(1, int(np.ceil(float(lane.length) / spacing)))
-    s = np.linspace(0.0, float(lane.length), n + 1)
-    if type(lane).__name__ == "StraightLane":
-        return np.asarray(lane.start, float)[None] + s[:, None] * np.asarray(lane.direction, float)[None]
-    return np.array([lane.position(float(x), 0.0) for x in s], dtype=float)
 
 
 def _continuing_lane(network, current: LaneIndex, road: tuple[Hashable, Hashable]) -> LaneIndex:
@@ -146,7 +128,7 @@ def route_line(network, lanes: list[LaneIndex], spacing: float = POINT_SPACING_M
     pts, limits = [], []
     for index in lanes:
         lane = network.get_lane(index)
-        p = sample_lane_points(lane, spacing)
+        p = sample_lane(lane, spacing)
         if pts:
             p = p[1:] if np.linalg.norm(p[0] - pts[-1][-1]) < 1e-6 else p
         limit = lane.speed_limit if lane.speed_limit is not None else DEFAULT_SPEED_LIMIT_MPS
@@ -157,8 +139,7 @@ def route_line(network, lanes: list[LaneIndex], spacing: float = POINT_SPACING_M
     keep = np.concatenate([[True], seg > 1e-6])  # drop duplicates where lanes meet
     points = points[keep]
     speed = np.concatenate(limits)[keep]
-    arclength = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    return RouteLine(lanes=tuple(lanes), points=points, arclength=arclength, speed_limit=speed)
+    return RouteLine(lanes=tuple(lanes), points=points, arclength=polyline_arclength(points), speed_limit=speed)
 
 
 class EgoRoute:
