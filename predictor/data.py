@@ -9,7 +9,6 @@ concatenates scenes and offsets the indices; nothing is ever an N x N x T mask.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -18,6 +17,8 @@ import numpy as np
 import torch
 
 from predictor.geometry import agent_headings, rotate, rotation_matrices
+from predictor.manifest import MANIFEST, read_manifest
+from scenarios import InteractionLevel
 from predictor.sample import (
     FUTURE_STEPS, HISTORY_STEPS, LANE_ATTR_CARDINALITY, LANE_ATTRS, validate_sample,
 )
@@ -26,8 +27,8 @@ from predictor.sample import (
 LANE_CATEGORICAL = ("is_intersection", "turn_direction", "forbidden", "priority")
 #: [m/s] speed limits are divided by this before embedding.
 SPEED_LIMIT_SCALE = 30.0
-#: Level names by label (DESIGN.md section 7).
-LEVEL_NAMES = ("slight", "moderate", "strong")
+#: Level names by label (DESIGN.md section 7), in label order.
+LEVEL_NAMES = tuple(level.label for level in InteractionLevel)
 
 
 @dataclass
@@ -224,14 +225,6 @@ class SampleDataset(torch.utils.data.Dataset):
         return scene_tensors(self.samples[i], self.local_radius, validate=False)
 
 
-def read_manifest(data_dir: str | Path) -> dict[str, Any]:
-    path = Path(data_dir) / "manifest.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} not found; --data must be a dataset folder made by `pioformer generate`")
-    with open(path) as f:
-        return json.load(f)
-
-
 class SplitSamples(Sequence):
     """The samples of several shards as one read-only sequence; samples are sliced on access."""
 
@@ -261,7 +254,7 @@ def load_split(data_dir: str | Path, split: str) -> SplitSamples:
     manifest = read_manifest(data_dir)
     entries = manifest.get("shards")
     if not isinstance(entries, list):
-        raise ValueError(f"{Path(data_dir) / 'manifest.json'} has no 'shards' list; re-generate the dataset")
+        raise ValueError(f"{Path(data_dir) / MANIFEST} has no 'shards' list; re-generate the dataset")
     splits = sorted({str(e.get("split")) for e in entries})
     if split not in splits:
         raise ValueError(f"dataset {data_dir} has no split {split!r}; it has {', '.join(splits)}")

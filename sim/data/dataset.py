@@ -34,14 +34,13 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from predictor.atomic_io import write_text_atomic
+from predictor.manifest import MANIFEST, read_manifest
 from predictor.sample import TOTAL_STEPS
 from predictor.shards import FORMAT_VERSION, ShardError, read_meta, read_shard, write_shard
-from scenarios import SCENARIOS, Scenario, get_scenario, parse_scenarios
-from predictor.atomic_io import write_text_atomic
+from scenarios import SCENARIOS, InteractionLevel, Scenario, get_scenario, parse_scenarios
 
 SPLITS = ("train", "val", "test")
-LEVEL_NAMES = ("slight", "moderate", "strong")
-MANIFEST = "manifest.json"
 SHARD_DIR = "shards"
 
 
@@ -164,7 +163,7 @@ def episode_samples(scenario: Scenario, seed: int, settings: GenerationSettings)
 
 def _counts(samples: Sequence[Mapping[str, Any]]) -> dict[str, int]:
     c = Counter(int(s["level"]) for s in samples)
-    return {LEVEL_NAMES[i]: int(c.get(i, 0)) for i in range(3)}
+    return {level.label: int(c.get(int(level), 0)) for level in InteractionLevel}
 
 
 def _settings_dict(settings: GenerationSettings) -> dict:
@@ -254,13 +253,14 @@ def _existing_meta(path: Path, task: Task) -> dict | None:
 def build_manifest(out: Path, tasks: Sequence[Task], metas: Mapping[tuple[str, int], dict], extra: Mapping[str, Any]) -> dict:
     """The manifest from the shards' metadata (independent of how they were produced)."""
     by_scene: dict[str, dict] = {}
-    by_split = {s: {"episodes": 0, "samples": 0, **{lv: 0 for lv in LEVEL_NAMES}} for s in SPLITS}
-    by_level = {lv: 0 for lv in LEVEL_NAMES}
+    levels = [level.label for level in InteractionLevel]
+    by_split = {s: {"episodes": 0, "samples": 0, **{lv: 0 for lv in levels}} for s in SPLITS}
+    by_level = {lv: 0 for lv in levels}
     shards = []
     for task in sorted(tasks, key=lambda t: (t.scenario, t.seed)):
         m = metas[(task.scenario, task.seed)]
         scene = by_scene.setdefault(task.scenario, {
-            "episodes": 0, "samples": 0, "levels": {lv: 0 for lv in LEVEL_NAMES},
+            "episodes": 0, "samples": 0, "levels": {lv: 0 for lv in levels},
             "splits": {s: 0 for s in SPLITS}, "seeds": [], "crashed_episodes": 0,
         })
         scene["episodes"] += 1
@@ -268,7 +268,7 @@ def build_manifest(out: Path, tasks: Sequence[Task], metas: Mapping[tuple[str, i
         scene["splits"][m["split"]] += m["samples"]
         scene["seeds"].append(task.seed)
         scene["crashed_episodes"] += int(m["episode"]["first_crash_step"] is not None)
-        for lv in LEVEL_NAMES:
+        for lv in levels:
             scene["levels"][lv] += m["levels"][lv]
             by_split[m["split"]][lv] += m["levels"][lv]
             by_level[lv] += m["levels"][lv]
@@ -377,21 +377,13 @@ def generate(
     return manifest
 
 
-def load_manifest(folder: str | os.PathLike) -> dict:
-    path = Path(folder) / MANIFEST
-    if not path.exists():
-        raise FileNotFoundError(f"no {MANIFEST} in {folder}: not a dataset folder (run `pioformer generate`)")
-    with open(path) as f:
-        return json.load(f)
-
-
 def shard_paths(folder: str | os.PathLike, split: str | None = None, scenes: Sequence[str] | None = None) -> list[Path]:
     """The shard files of a dataset folder (optionally one split / some scenes), manifest order."""
     folder = Path(folder)
     if split is not None and split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; use one of {', '.join(SPLITS)}")
     out = []
-    for entry in load_manifest(folder)["shards"]:
+    for entry in read_manifest(folder)["shards"]:
         if split is not None and entry["split"] != split:
             continue
         if scenes is not None and entry["scene"] not in scenes:

@@ -25,12 +25,12 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from predictor.sample import LANE_ATTRS, STEP_S, TURN_NONE
+from scenarios import InteractionLevel
 
 from sim.scene.env import HistoryBuffer
 from sim.scene.lanes import LaneMap
 
-SLIGHT, MODERATE, STRONG = 0, 1, 2
-LEVEL_NAMES = ("slight", "moderate", "strong")
+SLIGHT, MODERATE, STRONG = InteractionLevel.SLIGHT, InteractionLevel.MODERATE, InteractionLevel.STRONG
 _INTERSECTION = LANE_ATTRS.index("is_intersection")
 _TURN = LANE_ATTRS.index("turn_direction")
 
@@ -59,7 +59,7 @@ DEFAULT_LABELS = LabelConfig()
 
 @dataclass(frozen=True)
 class LabelResult:
-    level: int
+    level: InteractionLevel
     max_neighbours: int
     turning: bool  #: the vehicle turns in a junction
     turning_around: bool  #: a vehicle around it turns in a junction
@@ -70,7 +70,7 @@ class LabelResult:
 
     @property
     def name(self) -> str:
-        return LEVEL_NAMES[self.level]
+        return InteractionLevel(self.level).label
 
 
 def _window(history: HistoryBuffer, t_start: int, t_end: int) -> slice:

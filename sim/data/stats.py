@@ -5,7 +5,9 @@ import argparse
 import json
 from typing import Any, Mapping
 
-LEVELS = ("slight", "moderate", "strong")
+from scenarios import InteractionLevel
+
+LEVELS = tuple(level.label for level in InteractionLevel)
 SPLITS = ("train", "val", "test")
 
 
@@ -35,9 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from sim.data.dataset import load_manifest
+    from predictor.manifest import read_manifest
 
-    manifest = load_manifest(args.dir)
+    manifest = read_manifest(args.dir)
     if args.json:
         print(json.dumps(manifest["counts"], indent=2))
     else:

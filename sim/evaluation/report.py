@@ -18,7 +18,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from scenarios import SCENARIOS
+from scenarios import SCENARIOS, InteractionLevel
 from sim.evaluation.aggregate import SUMMARY_COLUMNS, Estimate, group_by, mean, paired_differences, rate
 from predictor.atomic_io import write_text_atomic
 
@@ -35,7 +35,7 @@ CV_POLICY = "cv-planner"
 ZERO_COLLISION_SCENARIOS = ("highway", "merge")
 COMFORT_TARGET = 0.95
 PROGRESS_TARGET = 0.90
-LEVEL_ORDER = ("slight", "moderate", "strong")
+LEVEL_ORDER = tuple(level.label for level in InteractionLevel)
 #: Scenarios in catalogue order.
 SCENARIO_ORDER = tuple(SCENARIOS)
 

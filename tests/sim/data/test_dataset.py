@@ -8,7 +8,8 @@ from predictor.sample import TOTAL_STEPS, validate_sample
 from predictor.shards import read_shard
 from scenarios import get_scenario
 from sim import cli
-from sim.data.dataset import DEFAULT_SPLITS, MANIFEST, generate, load_manifest, plan_tasks, shard_paths
+from predictor.manifest import MANIFEST, read_manifest as load_manifest
+from sim.data.dataset import DEFAULT_SPLITS, generate, plan_tasks, shard_paths
 
 SCENES = ["roundabout", "intersection"]
 
