@@ -28,7 +28,8 @@ Definitions (nuPlan's where nuPlan has one):
   order-2 derivative), then the same filters as nuPlan.
 - Online prediction error: every logged prediction of a non-ego vehicle whose next
   T steps are all in the log; minFDE over modes, minADE of that same mode (DESIGN.md
-  section 4), and the top-probability mode's ADE/FDE.
+  section 4; the rule is predictor.metrics.per_agent_metrics), and the top-probability
+  mode's ADE/FDE.
 """
 from __future__ import annotations
 
@@ -38,6 +39,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import savgol_filter
 
+from predictor.metrics import per_agent_metrics
 from sim.scene.boxes import box_corners, box_distance, boxes_overlap
 from sim.scene.geometry import polyline_arclength, polyline_length, project_on_polyline, wrap_angle
 from sim.loop.episode_log import NO_PLAN, SOLVER_PLAN, EpisodeLog
@@ -330,15 +332,16 @@ def online_prediction_error(log: EpisodeLog) -> dict[str, Any]:
         return out
     truth = log["state"][future_idx, veh, :2].astype(np.float64)  # [r, T, 2]
     traj = log.pred_traj()[rows]  # [r, K, T, 2]
-    err = np.linalg.norm(traj - truth[:, None], axis=-1)  # [r, K, T]
-    fde, ade = err[..., -1], err.mean(-1)
+    probs = log["pred_probs"][rows]  # [r, K]
+    every_step = np.ones(truth.shape[:2], bool)  # [r, T]: only fully observed futures are kept above
+    best = per_agent_metrics(traj, probs, truth, every_step)  # the minFDE mode and its ADE
     r = np.arange(len(rows))
-    best = np.argmin(fde, axis=1)
-    top = np.argmax(log["pred_probs"][rows], axis=1)
+    top_traj = traj[r, np.argmax(probs, axis=1)][:, None]  # [r, 1, T, 2]
+    top = per_agent_metrics(top_traj, np.ones((len(rows), 1)), truth, every_step)  # the one mode's ADE/FDE
     out.update(
         pred_count=int(len(rows)),
-        pred_min_ade_m=float(ade[r, best].mean()), pred_min_fde_m=float(fde[r, best].mean()),
-        pred_top_ade_m=float(ade[r, top].mean()), pred_top_fde_m=float(fde[r, top].mean()),
+        pred_min_ade_m=float(best["minADE"].mean()), pred_min_fde_m=float(best["minFDE"].mean()),
+        pred_top_ade_m=float(top["minADE"].mean()), pred_top_fde_m=float(top["minFDE"].mean()),
     )
     return out
 
