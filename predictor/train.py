@@ -285,8 +285,8 @@ def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig
         if stop:
             break
     if dist.main:
-        with open(sdir / DONE_FILE, "w") as f:
-            json.dump({"stage": stage, "steps": step, "best_minFDE6": best, "train_wall_s": round(wall, 1)}, f)
+        write_text_atomic(sdir / DONE_FILE, json.dumps(
+            {"stage": stage, "steps": step, "best_minFDE6": best, "train_wall_s": round(wall, 1)}))
     dist.barrier()
     return best_path
 
@@ -368,6 +368,6 @@ def main(args: argparse.Namespace) -> int:
     if dist.main and best is not None:
         final = {"checkpoint": str(best.relative_to(run)), "stages": [str(s) for s in stages],
                  "metrics": read_checkpoint(best).get("metrics", {}), "wall_s_this_invocation": round(time.perf_counter() - t0, 1)}
-        (run / "final.json").write_text(json.dumps(final, indent=2))
+        write_text_atomic(run / "final.json", json.dumps(final, indent=2))
         print(f"done: {run / final['checkpoint']}  val {final['metrics']}", file=sys.stderr)
     return 0

@@ -9,6 +9,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from predictor.atomic_io import write_text_atomic
 from scenarios import parse_scenarios
 
 
@@ -58,6 +59,5 @@ def main(args: argparse.Namespace) -> int:
     text = json.dumps(result, indent=2)
     print(text)
     if args.json_out:
-        Path(args.json_out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json_out).write_text(text + "\n")
+        write_text_atomic(args.json_out, text + "\n")
     return 0

@@ -6,12 +6,12 @@ the GIF looks like highway-env's own rendering.
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from predictor.atomic_io import write_bytes_atomic
 from sim.scene.boxes import box_corners
 from sim.loop.episode_log import EpisodeLog
 
@@ -120,10 +120,6 @@ def write_gif(log: EpisodeLog, path: str | Path, config: RenderConfig = RenderCo
     """Render the episode and write it as a looping GIF, atomically."""
     import imageio.v3 as iio
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     frames = render_frames(log, config)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.gif")
-    iio.imwrite(tmp, np.stack(frames), duration=config.frame_ms, loop=0)
-    os.replace(tmp, path)
-    return path
+    data = iio.imwrite("<bytes>", np.stack(frames), extension=".gif", duration=config.frame_ms, loop=0)
+    return write_bytes_atomic(path, data)

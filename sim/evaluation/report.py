@@ -11,7 +11,6 @@ import argparse
 import base64
 import html
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -20,7 +19,7 @@ import numpy as np
 
 from scenarios import SCENARIOS, InteractionLevel
 from sim.evaluation.aggregate import SUMMARY_COLUMNS, Estimate, group_by, mean, paired_differences, rate
-from predictor.atomic_io import write_text_atomic
+from predictor.atomic_io import write_bytes_atomic, write_text_atomic
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"
@@ -345,9 +344,7 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> P
             gif_figures.append(Figure(f"{why}: {r.get('scenario')} / {r.get('policy')} / seed {r.get('seed')}",
                                       f"{FILES_DIR}/{gif.name}", gif.read_bytes(), "image/gif"))
     for fig in figures:
-        tmp = run_dir / (fig.file + ".tmp")
-        tmp.write_bytes(fig.data)
-        os.replace(tmp, run_dir / fig.file)
+        write_bytes_atomic(run_dir / fig.file, fig.data)
 
     provenance = next((r.get("provenance") for r in ok_rows if r.get("provenance")), None)
     sections: list[tuple[str, str, str]] = []  # (title, html, markdown)

@@ -46,13 +46,14 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import numpy as np
+
+from predictor.atomic_io import write_atomic
 
 #: Format version written into every log; bump when a key changes meaning.
 LOG_FORMAT_VERSION = 1
@@ -128,14 +129,14 @@ class EpisodeLog:
         path = Path(path)
         if path.suffix != LOG_SUFFIX:
             raise ValueError(f"episode log path must end in {LOG_SUFFIX}, got {path}")
-        path.parent.mkdir(parents=True, exist_ok=True)
         payload = dict(self.arrays)
         payload["meta_json"] = np.frombuffer(json.dumps(self.meta, sort_keys=True).encode(), dtype=np.uint8)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **payload)
-        os.replace(tmp, path)
-        return path
+
+        def write(tmp: str) -> None:
+            with open(tmp, "wb") as fh:  # a file object: savez would append ".npz" to a name
+                np.savez_compressed(fh, **payload)
+
+        return write_atomic(path, write)
 
 
 def load_episode_log(path: str | Path) -> EpisodeLog:
