@@ -80,14 +80,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from sim.loop.episode import PolicyRuntime
     from sim.loop.policies import get_policy
-    from sim.loop.runner import _fix_threads, code_version, package_versions
+    from sim.loop.provenance import code_version, package_versions
+    from sim.scene.process import fix_threads
 
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
     spec = get_policy(args.policy)
     if not spec.uses_planner:
         raise ValueError(f"--policy {args.policy} has no predictor or planner to time; pick a planner policy")
-    _fix_threads()
+    fix_threads()
     t0 = time.perf_counter()
     runtime = PolicyRuntime.build(spec)
     build_s = time.perf_counter() - t0

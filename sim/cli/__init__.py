@@ -1,9 +1,9 @@
 """The `pioformer` command line.
 
-Each subcommand lives in the module that owns its work and exposes
-`add_arguments(parser)` and `main(args) -> int`. This file only lists them, so that
-`pioformer --help` is instant and a subcommand imports torch or highway-env only
-when it runs.
+Each subcommand is a module exposing `add_arguments(parser)` and `main(args) -> int`:
+a thin argparse shim in sim/cli/ over the layer that does the work (sim's commands), or
+predictor's / planner's own command modules. This file only lists them, so that
+`pioformer --help` is instant and a subcommand imports torch or highway-env only when it runs.
 """
 from __future__ import annotations
 
@@ -22,15 +22,15 @@ class Command:
 
 COMMANDS: tuple[Command, ...] = (
     Command("scenarios", "sim.cli.scenarios", "list the named scenarios (scene, traffic, route, interaction level)"),
-    Command("generate", "sim.data.dataset", "roll out highway-env episodes and write a training dataset of scene samples"),
-    Command("dataset-stats", "sim.data.stats", "print a dataset's sample counts per scene, split and interaction level"),
+    Command("generate", "sim.cli.generate", "roll out highway-env episodes and write a training dataset of scene samples"),
+    Command("dataset-stats", "sim.cli.dataset_stats", "print a dataset's sample counts per scene, split and interaction level"),
     Command("model-info", "predictor.model_info", "print Pioformer's parameter counts per part and stage"),
     Command("train", "predictor.train", "train Pioformer (stage 1, 2, 3 or all) or the CTN baseline on a dataset"),
     Command("evaluate", "predictor.evaluate", "open-loop Argoverse metrics (minADE/minFDE/MR/brier) of a predictor on a split"),
-    Command("run", "sim.loop.runner", "closed-loop episodes: predictor + planner drive the ego; writes a report"),
-    Command("compare", "sim.evaluation.compare", "run the scenario x policy x seed grid and compare policies by interaction level"),
-    Command("report", "sim.evaluation.report", "rebuild a run's HTML/Markdown report (tables, plots, GIFs) from its logs"),
-    Command("evaluate-planning", "sim.evaluation.open_loop_planning", "open-loop planning check on dataset samples (paper Sec. 5.4.3)"),
+    Command("run", "sim.cli.run", "closed-loop episodes: predictor + planner drive the ego; writes a report"),
+    Command("compare", "sim.cli.compare", "run the scenario x policy x seed grid and compare policies by interaction level"),
+    Command("report", "sim.cli.report", "rebuild a run's HTML/Markdown report (tables, plots, GIFs) from its logs"),
+    Command("evaluate-planning", "sim.cli.evaluate_planning", "open-loop planning check on dataset samples (paper Sec. 5.4.3)"),
     Command("planner-compile", "planner.compiled", "compile the planner's CasADi Functions to C once (minutes); planners then use them"),
     Command("bench", "sim.cli.bench", "benchmarks printing JSON: planner, predictor, generate, loop"),
 )

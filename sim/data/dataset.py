@@ -1,4 +1,4 @@
-"""`pioformer generate`: roll out highway-env episodes and write a dataset of scene samples.
+"""Dataset generation (`pioformer generate`, sim/cli/generate.py): highway-env episodes -> shards of scene samples.
 
 Each episode (scenario, episode seed) runs with every vehicle, the ego included, on
 highway-env's own models (the ego an `IDMVehicle` along the scenario's route). The episode is
@@ -18,7 +18,6 @@ is valid and was made with the same settings; the manifest is rebuilt from the s
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import multiprocessing as mp
@@ -38,7 +37,8 @@ from predictor.atomic_io import write_text_atomic
 from predictor.manifest import MANIFEST, read_manifest
 from predictor.sample import TOTAL_STEPS
 from predictor.shards import FORMAT_VERSION, ShardError, read_meta, read_shard, write_shard
-from scenarios import SCENARIOS, InteractionLevel, Scenario, get_scenario, parse_scenarios
+from scenarios import SCENARIOS, InteractionLevel, Scenario, get_scenario
+from sim.scene.process import fix_threads
 
 SPLITS = ("train", "val", "test")
 SHARD_DIR = "shards"
@@ -170,7 +170,7 @@ def _settings_dict(settings: GenerationSettings) -> dict:
     return asdict(settings)
 
 
-def run_task(task: Task, out_dir: str) -> dict:
+def generate_shard(task: Task, out_dir: str) -> dict:
     """Generate one episode's shard; returns its metadata (what the manifest is built from)."""
     scenario = get_scenario(task.scenario)
     t = time.perf_counter()
@@ -189,19 +189,8 @@ def run_task(task: Task, out_dir: str) -> dict:
     return meta
 
 
-def _init_worker() -> None:
-    os.environ["OMP_NUM_THREADS"] = "1"
-    os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
-    try:  # torch is never imported by generation; keep it single-threaded if something does
-        import torch  # noqa: F401
-
-        torch.set_num_threads(1)
-    except Exception:  # pragma: no cover
-        pass
-
-
-def _run_task_star(args: tuple[Task, str]) -> dict:
-    return run_task(*args)
+def _generate_shard_star(args: tuple[Task, str]) -> dict:
+    return generate_shard(*args)
 
 
 # --------------------------------------------------------------------------- the dataset
@@ -347,12 +336,12 @@ def generate(
     try:
         if todo:
             if workers == 1:
-                results = (run_task(t, str(out)) for t in todo)
+                results = (generate_shard(t, str(out)) for t in todo)
                 pool = None
             else:
                 os.environ["OMP_NUM_THREADS"] = "1"
-                pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker)
-                results = pool.imap_unordered(_run_task_star, [(t, str(out)) for t in todo], chunksize=1)
+                pool = mp.get_context("spawn").Pool(workers, initializer=fix_threads)
+                results = pool.imap_unordered(_generate_shard_star, [(t, str(out)) for t in todo], chunksize=1)
             try:
                 for meta in results:
                     meta.pop("_seconds", None)
@@ -390,49 +379,3 @@ def shard_paths(folder: str | os.PathLike, split: str | None = None, scenes: Seq
             continue
         out.append(folder / entry["path"])
     return out
-
-
-# --------------------------------------------------------------------------- CLI
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    d = DEFAULT_DATASET
-    parser.add_argument("--scenarios", default=None,
-                        help=f"comma-separated scenario names or 'all' (default: all, known: {', '.join(SCENARIOS)})")
-    parser.add_argument("--episodes", type=int, default=None,
-                        help="episodes per scenario (default: the default dataset's per-scenario counts "
-                             + ", ".join(f"{k} {v}" for k, v in d.episodes.items()) + ")")
-    parser.add_argument("--seed", type=int, default=d.seed, help=f"first episode seed (default {d.seed}); seeds seed..seed+N-1")
-    parser.add_argument("--out", default=None, help=f"output folder (default {d.out} for the default dataset; required otherwise)")
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="parallel worker processes (default 2)")
-    parser.add_argument("--stride", type=int, default=d.stride, help=f"steps between window starts (default {d.stride} = 1 s)")
-    parser.add_argument("--focal-per-window", type=int, default=None,
-                        help="focal vehicles per window, seeded subsample, 0 = all (default per scenario: "
-                             + ", ".join(f"{k} {v}" for k, v in d.focal_per_window.items()) + ")")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def main(args: argparse.Namespace) -> int:
-    d = DEFAULT_DATASET
-    is_default = args.scenarios is None and args.episodes is None
-    if args.out is None and not is_default:
-        raise ValueError("--out DIR is required when --scenarios or --episodes is given "
-                         f"(the default dataset goes to {d.out})")
-    out = Path(args.out or d.out)
-    scenarios = parse_scenarios(args.scenarios)
-    for sc in scenarios:
-        if args.episodes is None and sc.name not in d.episodes:
-            raise ValueError(f"scenario {sc.name!r} has no default episode count: pass --episodes")
-    if args.episodes is not None and args.episodes <= 0:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    episodes = {sc.name: (args.episodes if args.episodes is not None else d.episodes[sc.name]) for sc in scenarios}
-    focal = {sc.name: (args.focal_per_window if args.focal_per_window is not None else d.focal_per_window.get(sc.name, 0))
-             for sc in scenarios}
-    tasks = plan_tasks(scenarios, episodes, args.seed, args.stride, focal)
-    extra = {"command": "pioformer generate " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "pioformer generate",
-             "base_seed": args.seed, "default_dataset": is_default}
-    manifest = generate(out, tasks, workers=args.workers, progress=not args.no_progress, extra=extra)
-    c = manifest["counts"]
-    print(f"wrote {out}/{MANIFEST}: {c['samples']} samples from {c['episodes']} episodes in {manifest['_elapsed_s']:.1f} s")
-    from sim.data.stats import format_stats
-
-    print(format_stats(manifest))
-    return 0

@@ -1,14 +1,12 @@
-"""`pioformer dataset-stats DIR`: sample counts per scene, split and interaction level."""
+"""A dataset manifest's sample counts per scene, split and interaction level, as a table."""
 from __future__ import annotations
 
-import argparse
-import json
 from typing import Any, Mapping
 
 from scenarios import InteractionLevel
+from sim.data.dataset import SPLITS
 
 LEVELS = tuple(level.label for level in InteractionLevel)
-SPLITS = ("train", "val", "test")
 
 
 def format_stats(manifest: Mapping[str, Any]) -> str:
@@ -29,19 +27,3 @@ def format_stats(manifest: Mapping[str, Any]) -> str:
     lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths)), "  ".join("-" * w for w in widths)]
     lines += ["  ".join(v.ljust(w) for v, w in zip(r, widths)) for r in rows]
     return "\n".join(lines)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dir", help="dataset folder (holds manifest.json)")
-    parser.add_argument("--json", action="store_true", help="print the counts as JSON")
-
-
-def main(args: argparse.Namespace) -> int:
-    from predictor.manifest import read_manifest
-
-    manifest = read_manifest(args.dir)
-    if args.json:
-        print(json.dumps(manifest["counts"], indent=2))
-    else:
-        print(format_stats(manifest))
-    return 0

@@ -26,6 +26,10 @@ class Estimate:
     n: int
     missing: int = 0
 
+    def as_dict(self) -> dict[str, Any]:
+        """The estimate as plain JSON values (summary.json, comparison.json)."""
+        return {"value": self.value, "low": self.low, "high": self.high, "n": self.n, "missing": self.missing}
+
     def format(self, fmt: str = "{:.2f}", scale: float = 1.0, suffix: str = "") -> str:
         if self.value is None:
             return f"n/a ({self.missing} missing)" if self.missing else "n/a"
@@ -137,11 +141,17 @@ PAIRED_METRICS: tuple[tuple[str, bool], ...] = (
 )
 
 
+def pairing_key(row: Mapping[str, Any]) -> tuple:
+    """What pairs two policies' episodes: the same scenario and seed (one seed is one episode
+    per scenario, so groups spanning scenarios, e.g. an interaction level, pair within each)."""
+    return (row.get("scenario"), row["seed"])
+
+
 def paired_differences(
     rows: Sequence[Mapping[str, Any]], policy: str, baseline: str, metrics: Sequence[tuple[str, bool]] = PAIRED_METRICS
 ) -> list[PairedDifference]:
-    """Per metric, the mean difference policy - baseline over the seeds both have (rows of one scenario)."""
-    by_seed = {p: {r["seed"]: r for r in rows if r.get("policy") == p} for p in (policy, baseline)}
+    """Per metric, the mean difference policy - baseline over the episodes both have (`pairing_key`)."""
+    by_seed = {p: {pairing_key(r): r for r in rows if r.get("policy") == p} for p in (policy, baseline)}
     seeds = sorted(set(by_seed[policy]) & set(by_seed[baseline]))
     out = []
     for key, boolean in metrics:

@@ -1,29 +1,20 @@
-"""`pioformer compare`: the scenario x policy x seed grid, grouped by scenario and interaction level,
-with every policy's difference to `idm` paired by seed (95 % intervals).
-
-The grid runs exactly as `pioformer run` (same episodes.jsonl / summary.json / logs layout,
-resumable), then writes `comparison.json` and the report, and prints the comparison.
+"""Policies compared on a scenario x policy x seed grid (`pioformer compare`, sim/cli/compare.py):
+grouped by scenario and interaction level, with every policy's difference to `idm` paired by
+seed (95 % intervals), as comparison.json's content and as printed text.
 """
 from __future__ import annotations
 
-import argparse
-import json
-from pathlib import Path
 from typing import Any, Sequence
 
-from scenarios import parse_scenarios
-from predictor.atomic_io import write_text_atomic
+from sim.evaluation.aggregate import SUMMARY_COLUMNS, group_by, paired_differences
+from sim.evaluation.report import LEVEL_ORDER
 
 BASELINE = "idm"
-DEFAULT_POLICIES = "pioformer-planner,ctn-planner,cv-planner,static-planner,idm"
-DEFAULT_EPISODES = 20
 #: Printed per group: (metric key, title, is a rate).
 PRINTED = (("ego_collision", "collision", True), ("comfortable", "comfort", True), ("progress_m", "progress m", False))
 
 
 def _order(key: str, value: Any) -> tuple:
-    from sim.evaluation.report import LEVEL_ORDER
-
     if key == "level" and value in LEVEL_ORDER:
         return (LEVEL_ORDER.index(value), "")
     return (len(LEVEL_ORDER), str(value))
@@ -31,19 +22,14 @@ def _order(key: str, value: Any) -> tuple:
 
 def comparison(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Per scenario and per level: each policy's estimates and its paired difference to idm."""
-    from sim.evaluation.aggregate import SUMMARY_COLUMNS, group_by, paired_differences
-
     out: dict[str, Any] = {"baseline": BASELINE, "by_scenario": [], "by_level": []}
     for key, target in (("scenario", "by_scenario"), ("level", "by_level")):
         groups = group_by(rows, key)
         for (k,), group in sorted(groups.items(), key=lambda kv: _order(key, kv[0][0])):
-            if key == "level":  # pair within a scenario: one seed is one episode per scenario
-                group = [dict(r, seed=f"{r.get('scenario')}#{r.get('seed')}") for r in group]
             for (policy,), prow in sorted(group_by(group, "policy").items()):
                 entry: dict[str, Any] = {key: k, "policy": policy, "episodes": len(prow)}
                 for col in SUMMARY_COLUMNS:
-                    e = col.estimate(prow)
-                    entry[col.title] = {"value": e.value, "low": e.low, "high": e.high, "n": e.n, "missing": e.missing}
+                    entry[col.title] = col.estimate(prow).as_dict()
                 if policy != BASELINE and any(r.get("policy") == BASELINE for r in group):
                     entry[f"minus_{BASELINE}"] = {
                         d.metric: {"value": d.estimate.value, "low": d.estimate.low, "high": d.estimate.high,
@@ -74,49 +60,3 @@ def format_comparison(comp: dict[str, Any]) -> str:
         lines.append("")
     lines.append(f"d = difference to {BASELINE} paired by seed (rates in points), 95 % interval")
     return "\n".join(lines)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from sim.loop.runner import BACKENDS, DEFAULT_WORKERS
-
-    parser.add_argument("--scenarios", default=None, help="comma list of scenarios or 'all' (default all)")
-    parser.add_argument("--policies", default=DEFAULT_POLICIES, help=f"comma list of policies (default {DEFAULT_POLICIES})")
-    parser.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="seeds per scenario and policy")
-    parser.add_argument("--seed", type=int, default=0, help="first seed; the same seeds for every policy")
-    parser.add_argument("--out", required=True, help="run directory (resumed if it exists)")
-    parser.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help="worker processes")
-    parser.add_argument("--backend", choices=BACKENDS, default="local")
-    parser.add_argument("--gif", action="store_true", help="GIFs of chosen episodes in the report")
-    parser.add_argument("--max-steps", type=int, default=None, help="cut every episode after this many steps (smoke tests)")
-    parser.add_argument("--planner-config", default=None,
-                        help="JSON file of planner overrides (PlannerConfig fields; nested weights/margins/solver)")
-
-
-def main(args: argparse.Namespace) -> int:
-    from sim.loop.policies import parse_policies
-    from sim.evaluation.report import read_episodes
-    from sim.loop.runner import check_policies, finish_run, make_tasks, read_planner_overrides, run_grid
-
-    scenarios = [s.name for s in parse_scenarios(args.scenarios)]
-    policies = parse_policies(args.policies)
-    check_policies(policies)
-    names = [p.name for p in policies]
-    if BASELINE not in names:
-        print(f"note: {BASELINE} is not in --policies; no paired differences will be computed")
-    out_dir = Path(args.out)
-    tasks = make_tasks(scenarios, names, args.episodes, args.seed, args.max_steps,
-                       read_planner_overrides(args.planner_config))
-    ran, skipped = run_grid(tasks, out_dir, workers=args.workers, backend=args.backend)
-    print(f"{ran} episodes run, {skipped} already done in {out_dir}")
-    wanted = {t.key for t in tasks}
-    rows = [r for r in read_episodes(out_dir) if r.get("key") in wanted and not r.get("error")]
-    comp = comparison(rows)
-    comp.update(scenarios=scenarios, policies=names, episodes=args.episodes, seed=args.seed)
-    from sim.loop.runner import json_safe
-
-    path = out_dir / "comparison.json"
-    write_text_atomic(path, json.dumps(json_safe(comp), indent=1, allow_nan=False))
-    print(format_comparison(comp))
-    print(f"comparison: {path}")
-    finish_run(out_dir, gifs=args.gif)
-    return 0

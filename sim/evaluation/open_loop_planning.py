@@ -1,4 +1,4 @@
-"""`pioformer evaluate-planning`: the open-loop planning check of paper Sec. 5.4.3 on dataset samples.
+"""The open-loop planning check of paper Sec. 5.4.3 on dataset samples (`pioformer evaluate-planning`).
 
 For each sample whose focal vehicle has its whole 3 s future: predict every agent from the
 2 s history, plan for the focal vehicle from the predictions of the others (initial plan:
@@ -17,15 +17,13 @@ closed loop (sim.loop.policies.planner_config).
 """
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from typing import Any
 
 import numpy as np
 
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, LANE_ATTRS, STEP_S, history_only
-from predictor.atomic_io import write_text_atomic
+from sim.scene.process import fix_threads
 
 #: A lane segment can carry the focal vehicle if it passes this close [m] ...
 LANE_MAX_DISTANCE_M = 3.0
@@ -162,57 +160,45 @@ def evaluate_sample(sample: dict, predictor, planner) -> dict[str, Any] | None:
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     from sim.evaluation.aggregate import mean, rate
 
-    def est(e):
-        return {"value": e.value, "low": e.low, "high": e.high, "n": e.n, "missing": e.missing}
-
     out: dict[str, Any] = {"samples": len(rows)}
     for key in ("plan_ade_m", "plan_fde_m", "top_ade_m", "top_fde_m", "plan_time_ms", "predict_time_ms"):
-        out[key] = est(mean(r[key] for r in rows))
+        out[key] = mean(r[key] for r in rows).as_dict()
     for key in ("plan_min_distance_m", "top_min_distance_m"):
-        out[key] = est(mean(r[key] if np.isfinite(r[key]) else None for r in rows))
+        out[key] = mean(r[key] if np.isfinite(r[key]) else None for r in rows).as_dict()
     for key in ("plan_conflict", "top_conflict", "fallback"):
-        out[key] = est(rate(r[key] for r in rows))
+        out[key] = rate(r[key] for r in rows).as_dict()
     return out
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, help="dataset folder made by `pioformer generate`")
-    parser.add_argument("--predictor", default="cv", help="comma list of predictors: cv, pioformer, ctn")
-    parser.add_argument("--split", default="val", help="dataset split (default val)")
-    parser.add_argument("--samples", type=int, default=DEFAULT_SAMPLES,
-                        help="N samples with a full focal future, evenly spread over the split")
-    parser.add_argument("--json", default=None, help="also write the JSON result here")
-
-
 def _predictor(kind: str):
-    from sim.loop.policies import PolicySpec, build_predictor
+    from sim.loop.policies import PREDICTOR_KINDS, PolicySpec, build_predictor
 
-    if kind not in ("cv", "pioformer", "ctn"):
-        raise ValueError(f"--predictor {kind!r} is unknown; choose from cv, pioformer, ctn")
+    if kind not in PREDICTOR_KINDS:
+        raise ValueError(f"--predictor {kind!r} is unknown; choose from {', '.join(PREDICTOR_KINDS)}")
     return build_predictor(PolicySpec(name=f"{kind}-planner", description="", predictor=kind))
 
 
-def main(args: argparse.Namespace) -> int:
+def evaluate_planning(data: str, split: str, samples: int, kinds: list[str]) -> dict[str, Any]:
+    """The check on `samples` samples with a complete focal future, evenly spread over `split` of
+    dataset folder `data`, for each predictor kind; overall, per scene and per level."""
     from planner import Planner
     from predictor.data import focal_complete, load_split
 
     from sim.loop.policies import planner_config
-    from sim.loop.runner import _fix_threads, json_safe
 
-    _fix_threads()
-    if args.samples < 1:
-        raise ValueError(f"--samples must be >= 1, got {args.samples}")
-    kinds = [k.strip() for k in args.predictor.split(",") if k.strip()]
+    fix_threads()
+    if samples < 1:
+        raise ValueError(f"--samples must be >= 1, got {samples}")
     predictors = {k: _predictor(k) for k in kinds}  # fail early on a missing checkpoint
-    samples = load_split(args.data, args.split)
-    complete = focal_complete(samples)
+    split_samples = load_split(data, split)
+    complete = focal_complete(split_samples)
     # Evenly spread over the split (its shards are ordered by scene), deterministic.
-    picks = np.unique(np.linspace(0, len(complete) - 1, min(args.samples, len(complete))).round().astype(int))
-    chosen = [samples[complete[i]] for i in picks] if complete else []
+    picks = np.unique(np.linspace(0, len(complete) - 1, min(samples, len(complete))).round().astype(int))
+    chosen = [split_samples[complete[i]] for i in picks] if complete else []
     if not chosen:
-        raise ValueError(f"{args.data} split {args.split!r} has no sample with a complete focal future")
+        raise ValueError(f"{data} split {split!r} has no sample with a complete focal future")
     planner = Planner(planner_config())  # the closed loop's planner configuration
-    result: dict[str, Any] = {"data": str(args.data), "split": args.split, "predictors": {}}
+    result: dict[str, Any] = {"data": str(data), "split": split, "predictors": {}}
     for kind, predictor in predictors.items():
         rows = [r for r in (evaluate_sample(s, predictor, planner) for s in chosen) if r is not None]
         entry = summarise(rows)
@@ -222,8 +208,4 @@ def main(args: argparse.Namespace) -> int:
         entry["by_level"] = {str(level): summarise([r for r in rows if r["level"] == level])
                              for level in sorted({r["level"] for r in rows})}
         result["predictors"][kind] = entry
-    text = json.dumps(json_safe(result), indent=1, allow_nan=False)
-    print(text)
-    if args.json:
-        write_text_atomic(args.json, text + "\n")
-    return 0
+    return result

@@ -1,13 +1,12 @@
-"""`pioformer report DIR`: the run's report rebuilt from its logs (HTML, self-contained, and a Markdown twin).
+"""A run's report rebuilt from its logs (HTML, self-contained, and a Markdown twin; `pioformer report DIR`).
 
-A run directory holds `episodes.jsonl` (one summary line per finished episode, with
+A run directory (sim/loop/run_dir.py) holds `episodes.jsonl` (one summary line per finished episode, with
 provenance), `logs/*.npz` (sim/loop/episode_log.py) and, once reported, `report.html`,
 `report.md` and `report_files/` (plots and GIFs). Metrics are recomputed from the
 logs, so a change in sim/evaluation/metrics.py shows in a rebuilt report without re-simulating.
 """
 from __future__ import annotations
 
-import argparse
 import base64
 import html
 import json
@@ -20,11 +19,8 @@ import numpy as np
 from scenarios import SCENARIOS, InteractionLevel
 from sim.evaluation.aggregate import SUMMARY_COLUMNS, Estimate, group_by, mean, paired_differences, rate
 from predictor.atomic_io import write_bytes_atomic, write_text_atomic
+from sim.loop.run_dir import EPISODES_FILE, FILES_DIR, LOG_DIR, REPORT_HTML, REPORT_MD, read_episodes
 
-EPISODES_FILE = "episodes.jsonl"
-SUMMARY_FILE = "summary.json"
-LOG_DIR = "logs"
-FILES_DIR = "report_files"
 #: The policy every other is compared to, paired by seed.
 BASELINE_POLICY = "idm"
 #: The policy the issue's targets are about, and its other reference.
@@ -37,24 +33,6 @@ PROGRESS_TARGET = 0.90
 LEVEL_ORDER = tuple(level.label for level in InteractionLevel)
 #: Scenarios in catalogue order.
 SCENARIO_ORDER = tuple(SCENARIOS)
-
-
-def read_episodes(run_dir: Path) -> list[dict[str, Any]]:
-    """The summary lines of `run_dir/episodes.jsonl` (a torn last line from a kill is skipped)."""
-    path = run_dir / EPISODES_FILE
-    rows = []
-    if not path.is_file():
-        return rows
-    with open(path) as fh:
-        for line in fh:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return rows
 
 
 def episode_rows(run_dir: Path, recompute: bool = True) -> list[dict[str, Any]]:
@@ -263,9 +241,6 @@ def _paired_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[s
     header = None
     for k in _ordered((r.get(key) for r in rows), order):
         sub = [r for r in rows if r.get(key) == k]
-        if key == "level":
-            # Pair within a scenario (a seed means one episode per scenario), then pool.
-            sub = [dict(r, seed=(r.get("scenario"), r.get("seed"))) for r in sub]
         for p in policies:
             diffs = paired_differences(sub, p, BASELINE_POLICY)
             if header is None:
@@ -407,18 +382,7 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> P
         md_parts.append(f"\n## Provenance\n\n```json\n{prov}\n```\n")
     html_parts.append("</body></html>")
 
-    out_html, out_md = run_dir / "report.html", run_dir / "report.md"
+    out_html, out_md = run_dir / REPORT_HTML, run_dir / REPORT_MD
     for path, text in ((out_html, "".join(html_parts)), (out_md, "".join(md_parts))):
         write_text_atomic(path, text)
     return out_html
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("run_dir", metavar="DIR", help="a run directory written by `pioformer run` or `pioformer compare`")
-    parser.add_argument("--no-gif", action="store_true", help="skip rendering the episode GIFs")
-
-
-def main(args: argparse.Namespace) -> int:
-    path = build_report(args.run_dir, gifs=not args.no_gif)
-    print(f"report: {path} (Markdown twin: {path.with_suffix('.md')})")
-    return 0

@@ -9,14 +9,21 @@ names without them); predictors are built on demand by `build_predictor`.
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Literal, Mapping, Sequence, get_args
 
 import numpy as np
 
 #: The commands that train the checkpoints the learned policies need (predictor/train.py).
 TRAIN_COMMAND = "pioformer generate --out data/sim && pioformer train --data data/sim --out runs/train --stage all"
 CTN_TRAIN_COMMAND = "pioformer train --data data/sim --out runs/train-ctn --variant ctn"
+
+#: The predictors a planner policy can plan on: the shipped learned checkpoints, or constant velocity.
+PredictorKind = Literal["pioformer", "ctn", "cv"]
+PREDICTOR_KINDS: tuple[str, ...] = get_args(PredictorKind)
+#: The kinds that load a shipped checkpoint (and so can be missing).
+LEARNED_PREDICTORS: tuple[str, ...] = ("pioformer", "ctn")
 
 
 @dataclass(frozen=True)
@@ -27,10 +34,15 @@ class PolicySpec:
     description: str
     #: Which predictor forecasts the agents: "pioformer" / "ctn" (shipped checkpoints via
     #: predictor.load_pretrained), "cv" (constant velocity); None for no planner (IDM ego).
-    predictor: str | None
+    predictor: PredictorKind | None
     #: Neighbours held still at their current position (the ego's own forecast is kept as
     #: the planner's initial plan).
     hold_neighbours_still: bool = False
+
+    def __post_init__(self) -> None:
+        if self.predictor is not None and self.predictor not in PREDICTOR_KINDS:
+            raise ValueError(f"policy {self.name!r}: predictor {self.predictor!r} is unknown; "
+                             f"choose from {', '.join(PREDICTOR_KINDS)} (or None for the IDM ego)")
 
     @property
     def uses_planner(self) -> bool:
@@ -48,8 +60,8 @@ _DEFINITIONS: tuple[PolicySpec, ...] = (
 
 POLICIES: dict[str, PolicySpec] = {p.name: p for p in _DEFINITIONS}
 POLICY_NAMES: tuple[str, ...] = tuple(POLICIES)
-#: What `pioformer run` runs with no arguments, and its fallback while no checkpoint ships.
-DEFAULT_POLICIES: tuple[str, ...] = ("pioformer-planner", "idm")
+#: What `pioformer run` runs with no --policy, and its fallback while no checkpoint ships.
+RUN_POLICIES: tuple[str, ...] = ("pioformer-planner", "idm")
 FALLBACK_POLICIES: tuple[str, ...] = ("cv-planner", "idm")
 
 
@@ -102,7 +114,7 @@ def get_policy(name: str) -> PolicySpec:
         raise ValueError(f"unknown policy {name!r}; known policies: {', '.join(POLICY_NAMES)}") from None
 
 
-def parse_policies(spec: str | None, default: tuple[str, ...] = DEFAULT_POLICIES) -> list[PolicySpec]:
+def parse_policies(spec: str | None, default: tuple[str, ...] = RUN_POLICIES) -> list[PolicySpec]:
     """A comma-separated list of policy names (None/empty/"all" handled), each checked."""
     if spec is None or not spec.strip():
         return [POLICIES[n] for n in default]
@@ -205,3 +217,26 @@ def checkpoint_checksum(predictor: Any) -> str | None:
         if isinstance(value, str):
             return value
     return None
+
+
+def check_policies(policies: Sequence[PolicySpec]) -> None:
+    """Fail early, in the main process, if a policy's predictor cannot be built (missing checkpoint)."""
+    for spec in policies:
+        if spec.predictor in LEARNED_PREDICTORS:
+            build_predictor(spec)
+
+
+def resolve_policies(spec: str | None) -> list[PolicySpec]:
+    """The policies to run; with no --policy, RUN_POLICIES, or FALLBACK_POLICIES while no
+    checkpoint ships (said loudly on stderr)."""
+    policies = parse_policies(spec)
+    if spec is None:
+        try:
+            check_policies(policies)
+        except FileNotFoundError as exc:
+            print(f"WARNING: {exc}\nWARNING: running {', '.join(FALLBACK_POLICIES)} instead of the default "
+                  f"{','.join(RUN_POLICIES)}", file=sys.stderr)
+            policies = parse_policies(",".join(FALLBACK_POLICIES))
+    else:
+        check_policies(policies)
+    return policies

@@ -1,4 +1,4 @@
-"""`pioformer run`: resume after a kill, bad input, the no-checkpoint fallback."""
+"""`pioformer run` (sim/cli/run.py over sim/loop/runner.py): resume after a kill, bad input, the no-checkpoint fallback."""
 import json
 import os
 import signal
@@ -10,8 +10,10 @@ import pytest
 
 import predictor
 from sim import cli
-from sim.evaluation.report import EPISODES_FILE
-from sim.loop.runner import EpisodeTask, done_keys, make_tasks, resolve_policies, run_grid
+from sim.evaluation.experiment import run_grid
+from sim.loop.policies import resolve_policies
+from sim.loop.run_dir import EPISODES_FILE, done_keys
+from sim.loop.runner import EpisodeTask, make_tasks
 
 MAX_STEPS = 24  # takeover at 19: a handful of policy steps
 

@@ -1,0 +1,53 @@
+"""`pioformer compare`: run the scenario x policy x seed grid and compare policies by interaction level.
+
+The grid runs exactly as `pioformer run` (same run directory, resumable), then writes
+comparison.json (sim/evaluation/compare.py) and the report, and prints the comparison.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from scenarios import parse_scenarios
+from sim.cli.grid import add_grid_arguments, grid_tasks
+
+#: The policies `pioformer compare` compares with no --policies.
+COMPARISON_POLICIES: tuple[str, ...] = ("pioformer-planner", "ctn-planner", "cv-planner", "static-planner", "idm")
+DEFAULT_EPISODES = 20
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    default = ",".join(COMPARISON_POLICIES)
+    parser.add_argument("--scenarios", default=None, help="comma list of scenarios or 'all' (default all)")
+    parser.add_argument("--policies", default=default, help=f"comma list of policies (default {default})")
+    add_grid_arguments(parser, episodes=DEFAULT_EPISODES, out=None)
+
+
+def main(args: argparse.Namespace) -> int:
+    from predictor.atomic_io import write_text_atomic
+    from sim.evaluation.compare import BASELINE, comparison, format_comparison
+    from sim.evaluation.experiment import finish_run, run_grid
+    from sim.loop.policies import check_policies, parse_policies
+    from sim.loop.run_dir import COMPARISON_FILE, json_safe, read_episodes
+
+    scenarios = [s.name for s in parse_scenarios(args.scenarios)]
+    policies = parse_policies(args.policies)
+    check_policies(policies)
+    names = [p.name for p in policies]
+    if BASELINE not in names:
+        print(f"note: {BASELINE} is not in --policies; no paired differences will be computed")
+    out_dir = Path(args.out)
+    tasks = grid_tasks(args, scenarios, names)
+    ran, skipped = run_grid(tasks, out_dir, workers=args.workers, backend=args.backend)
+    print(f"{ran} episodes run, {skipped} already done in {out_dir}")
+    wanted = {t.key for t in tasks}
+    rows = [r for r in read_episodes(out_dir) if r.get("key") in wanted and not r.get("error")]
+    comp = comparison(rows)
+    comp.update(scenarios=scenarios, policies=names, episodes=args.episodes, seed=args.seed)
+    path = out_dir / COMPARISON_FILE
+    write_text_atomic(path, json.dumps(json_safe(comp), indent=1, allow_nan=False))
+    print(format_comparison(comp))
+    print(f"comparison: {path}")
+    finish_run(out_dir, gifs=args.gif)
+    return 0

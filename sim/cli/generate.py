@@ -1,0 +1,60 @@
+"""`pioformer generate`: roll out highway-env episodes and write a dataset of scene samples (sim/data/dataset.py)."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from predictor.manifest import MANIFEST
+from scenarios import SCENARIOS, parse_scenarios
+
+#: Parallel worker processes by default.
+DEFAULT_WORKERS = min(2, os.cpu_count() or 1)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from sim.data.dataset import DEFAULT_DATASET as d
+
+    parser.add_argument("--scenarios", default=None,
+                        help=f"comma-separated scenario names or 'all' (default: all, known: {', '.join(SCENARIOS)})")
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="episodes per scenario (default: the default dataset's per-scenario counts "
+                             + ", ".join(f"{k} {v}" for k, v in d.episodes.items()) + ")")
+    parser.add_argument("--seed", type=int, default=d.seed, help=f"first episode seed (default {d.seed}); seeds seed..seed+N-1")
+    parser.add_argument("--out", default=None, help=f"output folder (default {d.out} for the default dataset; required otherwise)")
+    parser.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help="parallel worker processes (default 2)")
+    parser.add_argument("--stride", type=int, default=d.stride, help=f"steps between window starts (default {d.stride} = 1 s)")
+    parser.add_argument("--focal-per-window", type=int, default=None,
+                        help="focal vehicles per window, seeded subsample, 0 = all (default per scenario: "
+                             + ", ".join(f"{k} {v}" for k, v in d.focal_per_window.items()) + ")")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def main(args: argparse.Namespace) -> int:
+    from sim.data.dataset import DEFAULT_DATASET as d
+    from sim.data.dataset import generate, plan_tasks
+    from sim.data.stats import format_stats
+
+    is_default = args.scenarios is None and args.episodes is None
+    if args.out is None and not is_default:
+        raise ValueError("--out DIR is required when --scenarios or --episodes is given "
+                         f"(the default dataset goes to {d.out})")
+    out = Path(args.out or d.out)
+    scenarios = parse_scenarios(args.scenarios)
+    for sc in scenarios:
+        if args.episodes is None and sc.name not in d.episodes:
+            raise ValueError(f"scenario {sc.name!r} has no default episode count: pass --episodes")
+    if args.episodes is not None and args.episodes <= 0:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    episodes = {sc.name: (args.episodes if args.episodes is not None else d.episodes[sc.name]) for sc in scenarios}
+    focal = {sc.name: (args.focal_per_window if args.focal_per_window is not None else d.focal_per_window.get(sc.name, 0))
+             for sc in scenarios}
+    tasks = plan_tasks(scenarios, episodes, args.seed, args.stride, focal)
+    extra = {"command": "pioformer generate " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "pioformer generate",
+             "base_seed": args.seed, "default_dataset": is_default}
+    manifest = generate(out, tasks, workers=args.workers, progress=not args.no_progress, extra=extra)
+    c = manifest["counts"]
+    print(f"wrote {out}/{MANIFEST}: {c['samples']} samples from {c['episodes']} episodes in {manifest['_elapsed_s']:.1f} s")
+    print(format_stats(manifest))
+    return 0

@@ -1,0 +1,39 @@
+"""`pioformer run`: closed-loop episodes (predictor + planner drive the ego), then summary.json and a report.
+
+The run directory's layout and resume rule: sim/loop/run_dir.py.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from scenarios import DEFAULT_SCENARIOS, parse_scenarios
+from sim.cli.grid import add_grid_arguments, grid_tasks
+
+#: Defaults of the main job (`pioformer run` with no arguments): a few minutes on 2 cores.
+DEFAULT_EPISODES = 3
+DEFAULT_OUT = "runs/main"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default=None,
+                        help=f"scenario name, comma list or 'all' (default: {', '.join(DEFAULT_SCENARIOS)})")
+    parser.add_argument("--policy", default=None,
+                        help="comma list of policies (default: pioformer-planner,idm; "
+                             "falls back to cv-planner,idm while no checkpoint ships)")
+    add_grid_arguments(parser, episodes=DEFAULT_EPISODES, out=DEFAULT_OUT)
+    parser.add_argument("--no-report", action="store_true", help="skip the report")
+
+
+def main(args: argparse.Namespace) -> int:
+    from sim.evaluation.experiment import finish_run, run_grid
+    from sim.loop.policies import resolve_policies
+
+    scenarios = [s.name for s in parse_scenarios(args.scenario)]
+    policies = resolve_policies(args.policy)
+    tasks = grid_tasks(args, scenarios, [p.name for p in policies])
+    out_dir = Path(args.out)
+    ran, skipped = run_grid(tasks, out_dir, workers=args.workers, backend=args.backend)
+    print(f"{ran} episodes run, {skipped} already done in {out_dir}")
+    finish_run(out_dir, gifs=args.gif, report=not args.no_report)
+    return 0

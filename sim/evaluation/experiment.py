@@ -1,0 +1,51 @@
+"""The closed-loop experiment behind `pioformer run` and `pioformer compare`.
+
+`run_grid` runs a task grid (sim/loop/runner.py) with every episode scored by
+`episode_metrics`; `finish_run` then writes summary.json (every SUMMARY_COLUMNS estimate per
+scenario and per interaction level) and the report.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from predictor.atomic_io import write_text_atomic
+from sim.evaluation.aggregate import SUMMARY_COLUMNS, group_by
+from sim.evaluation.metrics import episode_metrics
+from sim.loop.run_dir import SUMMARY_FILE, read_episodes
+from sim.loop.runner import Backend, EpisodeTask, run_tasks
+
+
+def run_grid(tasks: list[EpisodeTask], out_dir: Path, workers: int = 1, backend: Backend = "local",
+             progress: bool = True) -> tuple[int, int]:
+    """Run the tasks not yet done in out_dir, each line with its episode_metrics; (ran, skipped)."""
+    return run_tasks(tasks, out_dir, episode_metrics, workers=workers, backend=backend, progress=progress)
+
+
+def write_summary(out_dir: Path) -> Path:
+    """summary.json: per (scenario, policy) and (level, policy), every SUMMARY_COLUMNS estimate."""
+    lines = read_episodes(out_dir)
+    rows = [r for r in lines if not r.get("error")]
+    summary: dict[str, Any] = {"episodes": len(rows), "failed": len(lines) - len(rows),
+                               "by_scenario": [], "by_level": []}
+    for key, target in (("scenario", "by_scenario"), ("level", "by_level")):
+        for (k, policy), group in sorted(group_by(rows, key, "policy").items(), key=lambda kv: str(kv[0])):
+            entry: dict[str, Any] = {key: k, "policy": policy, "episodes": len(group)}
+            for col in SUMMARY_COLUMNS:
+                entry[col.title] = col.estimate(group).as_dict()
+            summary[target].append(entry)
+    path = out_dir / SUMMARY_FILE
+    write_text_atomic(path, json.dumps(summary, indent=1, allow_nan=False))
+    return path
+
+
+def finish_run(out_dir: Path, gifs: bool, report: bool = True) -> None:
+    """summary.json and (unless `report` is False) the report of a run directory, paths printed."""
+    summary = write_summary(out_dir)
+    print(f"summary: {summary}")
+    if report:
+        from sim.evaluation.report import build_report
+
+        html = build_report(out_dir, gifs=gifs)
+        print(f"report: {html} (Markdown: {html.with_suffix('.md')})")
