@@ -72,6 +72,8 @@ def write_synthetic_dataset(folder, samples_per_split: dict[str, int], agents: t
     import json
     from pathlib import Path
 
+    from predictor.atomic_io import write_text_atomic
+    from predictor.manifest import MANIFEST
     from predictor.shards import write_shard
 
     folder = Path(folder)
@@ -91,5 +93,5 @@ def write_synthetic_dataset(folder, samples_per_split: dict[str, int], agents: t
             write_shard(folder / name, samples, {"split": split})
             entries.append({"path": name, "scene": "synthetic", "split": split, "samples": len(samples)})
     manifest = {"format_version": 1, "shards": entries}
-    (folder / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    write_text_atomic(folder / MANIFEST, json.dumps(manifest, indent=2))
     return manifest

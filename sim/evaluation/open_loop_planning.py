@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, LANE_ATTRS, STEP_S, history_only
+from sim.scene.geometry import project_on_segments
 from sim.scene.process import fix_threads
 
 #: A lane segment can carry the focal vehicle if it passes this close [m] ...
@@ -55,8 +56,7 @@ def reference_from_segments(lane_start: np.ndarray, lane_vec: np.ndarray, lane_a
         return None
     end = start + vec
     direction = _unit(vec)
-    t = np.clip(((xy - start) * vec).sum(1) / np.maximum((vec**2).sum(1), 1e-12), 0.0, 1.0)
-    dist = np.linalg.norm(start + t[:, None] * vec - xy, axis=1)
+    t, dist = project_on_segments(np.asarray(xy, np.float64), start, vec)
     aligned = (direction @ np.array([np.cos(heading), np.sin(heading)])) >= np.cos(LANE_MAX_HEADING_GAP_RAD)
     ok = aligned & (dist <= LANE_MAX_DISTANCE_M)
     if not ok.any():

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sim.scene.geometry import project_on_segments
+
 #: Corner order around the box, in units of (half length, half width).
 _CORNER_SIGNS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
 
@@ -41,9 +43,7 @@ def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _point_segment_distance(p: np.ndarray, s0: np.ndarray, s1: np.ndarray) -> np.ndarray:
-    d = s1 - s0
-    t = np.clip(np.sum((p - s0) * d, -1) / np.maximum(np.sum(d * d, -1), 1e-12), 0.0, 1.0)
-    return np.linalg.norm(p - (s0 + t[..., None] * d), axis=-1)
+    return project_on_segments(p, s0, s1 - s0)[1]
 
 
 def box_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:

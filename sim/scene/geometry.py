@@ -1,6 +1,6 @@
 """Plane geometry on polylines and angles, in highway-env's world frame (x right, y down).
 
-The one home of angle wrapping, polyline arc length and point-to-polyline projection for
+The one home of angle wrapping, polyline arc length and point-to-segment / polyline projection for
 `sim`: the route tracker (sim/scene/route.py), the lane map (sim/scene/lanes.py) and the
 closed-loop metrics (sim/evaluation/metrics.py) all use these.
 """
@@ -26,6 +26,13 @@ def polyline_arclength(line: np.ndarray) -> np.ndarray:
 def polyline_length(line: np.ndarray) -> float:
     """Total length [m] of a polyline [m, 2]."""
     return float(np.linalg.norm(np.diff(np.asarray(line, np.float64), axis=0), axis=1).sum())
+
+
+def project_on_segments(points: np.ndarray, start: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Foot of points on segments `start + t vec`, t in [0, 1] (all [..., 2], broadcast together):
+    (t [...], distance to the foot [...])."""
+    t = np.clip(((points - start) * vec).sum(-1) / np.maximum((vec * vec).sum(-1), MIN_SEGMENT_LENGTH2_M2), 0.0, 1.0)
+    return t, np.linalg.norm(start + t[..., None] * vec - points, axis=-1)
 
 
 def project_on_polyline(
@@ -58,9 +65,8 @@ def project_on_polyline(
             lo, hi = 0, len(line)
     window = line[lo:hi]
     seg0, seg = window[:-1], np.diff(window, axis=0)  # [S, 2]
-    seg_len2 = np.maximum((seg**2).sum(1), MIN_SEGMENT_LENGTH2_M2)  # [S]
-    t = np.clip(((pts[:, None, :] - seg0[None]) * seg[None]).sum(-1) / seg_len2[None], 0.0, 1.0)  # [n, S]
-    d = np.linalg.norm(seg0[None] + t[..., None] * seg[None] - pts[:, None, :], axis=-1)  # [n, S]
+    t, d = project_on_segments(pts[:, None, :], seg0[None], seg[None])  # [n, S]
     best = np.argmin(d, axis=1)  # [n]
     rows = np.arange(len(pts))
-    return arclength[lo + best] + t[rows, best] * np.sqrt(seg_len2[best]), d[rows, best]
+    seg_len = np.sqrt(np.maximum((seg * seg).sum(-1), MIN_SEGMENT_LENGTH2_M2))  # [S]
+    return arclength[lo + best] + t[rows, best] * seg_len[best], d[rows, best]
