@@ -20,7 +20,7 @@ import numpy as np
 
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS
 from scenarios import Scenario
-from sim.loop.episode_log import EpisodeLog, EpisodeRecorder, VehicleState
+from sim.loop.episode_log import EpisodeLog, EpisodeRecorder
 from sim.loop.policies import PolicySpec, build_predictor, checkpoint_checksum
 from sim.scene.route import EgoRoute, RouteLine
 
@@ -84,29 +84,15 @@ class PolicyRuntime:
         return cls(spec=spec, predictor=predictor, planner=planner, planner_config=planner_config)
 
 
-def _vehicle_states(env) -> list[VehicleState]:
-    out = []
-    for vid, v in env.vehicles_by_id().items():
-        out.append(VehicleState(
-            vehicle_id=vid, x=float(v.position[0]), y=float(v.position[1]), heading=float(v.heading),
-            speed=float(v.speed), length=float(v.LENGTH), width=float(v.WIDTH),
-            crashed=bool(v.crashed), on_road=bool(v.on_road),
-        ))
-    return out
-
-
 def _log_geometry(env, route: EgoRoute, s0: float, duration_s: float) -> tuple[list[np.ndarray], list[float], np.ndarray]:
     """(lane polylines, widths, route line) cropped to what the ego can reach in the episode."""
-    from sim.scene.lanes import sample_lane
-
     reach = MAX_SPEED_MPS * duration_s + LOG_MARGIN_M
     r = route.route
     keep = (r.arclength >= s0 - LOG_MARGIN_M) & (r.arclength <= s0 + reach)
     route_pts = r.points[keep] if keep.sum() >= 2 else r.points
     lo, hi = route_pts.min(0) - LOG_MARGIN_M, route_pts.max(0) + LOG_MARGIN_M
     lanes, widths = [], []
-    for lane in env.road.network.lanes_list():
-        pts = sample_lane(lane, LOG_LANE_SPACING_M)
+    for pts, width in env.lane_polylines(LOG_LANE_SPACING_M):
         inside = np.all((pts >= lo) & (pts <= hi), axis=1)
         if inside.sum() < 2:
             continue
@@ -115,7 +101,7 @@ def _log_geometry(env, route: EgoRoute, s0: float, duration_s: float) -> tuple[l
         for run in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1):
             if len(run) >= 2:
                 lanes.append(pts[run].astype(np.float32))
-                widths.append(float(lane.width_at(0.0)))
+                widths.append(width)
     return lanes, widths, route_pts
 
 
@@ -181,6 +167,105 @@ class _LinePlanner:
         return best, best_i
 
 
+def _episode_meta(scenario: Scenario, runtime: PolicyRuntime, seed: int, config: EpisodeConfig,
+                  route: EgoRoute, extra: dict[str, Any] | None) -> dict[str, Any]:
+    """What the episode ran with (its log's meta), plus the caller's `extra`."""
+    spec = runtime.spec
+    meta = {
+        "scenario": scenario.name, "policy": spec.name, "seed": int(seed), "level": scenario.level.label,
+        "policy_description": spec.description, "predictor": getattr(runtime.predictor, "name", None),
+        "checkpoint_sha256": checkpoint_checksum(runtime.predictor),
+        "env_config": scenario.env_config(), "takeover_step": TAKEOVER_STEP,
+        "episode_config": asdict(config),
+        "planner_config": asdict(runtime.planner_config) if runtime.planner_config is not None else None,
+        "route_lanes": [list(map(str, lane)) for lane in route.route.lanes],
+    }
+    meta.update(extra or {})
+    return meta
+
+
+class _PlannerDriver:
+    """The planner policies' decision at each step: extract the scene, predict, plan on the
+    route's reference line(s), and convert the plan's first control into highway-env's action.
+
+    A planner exception keeps the episode going: the previous plan shifted by one step (or
+    braking in lane if there is none) is applied and a "solver_error" event is logged.
+    """
+
+    def __init__(self, runtime: PolicyRuntime, route: EgoRoute, choice: LaneChoice) -> None:
+        runtime.planner.reset()
+        self.predictor = runtime.predictor
+        self.lines = _LinePlanner(runtime.planner, route, choice)
+        self.bounds = None
+        self.previous_plan: np.ndarray | None = None  # [T, 2] controls of the last applied plan
+
+    def take_over(self, env) -> None:
+        """The ego leaves highway-env's IDM for the continuous kinematic model the planner drives."""
+        env.make_ego_controlled()
+        self.bounds = env.control_bounds()
+
+    def _plan(self, recorder: EpisodeRecorder, step: int, make_input, ego_xy: np.ndarray, lane_index):
+        """(controls [T, 2], states or None, fallback name, cost, iterations, reference line index)."""
+        try:
+            plan, ref_index = self.lines.plan(make_input, ego_xy, lane_index)
+            return plan.controls, plan.states, (plan.fallback or ""), plan.total_cost, plan.iterations, ref_index
+        except Exception as exc:  # noqa: BLE001 - any planner failure: keep driving on the fallback
+            recorder.add_event(step, "solver_error", error=f"{type(exc).__name__}: {exc}")
+            if self.previous_plan is not None:
+                controls = np.vstack([self.previous_plan[1:], self.previous_plan[-1:]])
+            else:
+                controls = np.tile([EMERGENCY_DECELERATION, 0.0], (FUTURE_STEPS, 1))
+            return controls, None, FALLBACK_EXCEPTION, float("nan"), -1, -1
+
+    def decide(self, env, recorder: EpisodeRecorder, step: int) -> np.ndarray:
+        """The normalised action of this step; the decision (prediction, plan, timings) is recorded."""
+        from sim.data.extract import scene_from_env
+
+        t0 = time.perf_counter()
+        scene = scene_from_env(env)
+        t1 = time.perf_counter()
+        prediction = self.predictor.predict(scene)
+        t2 = time.perf_counter()
+        ego = env.ego_state()
+        ego_state = np.array([ego.x, ego.y, ego.heading, ego.speed], np.float64)
+        ego_size = (ego.length, ego.width)
+        prev_u = None if self.previous_plan is None else self.previous_plan[0]
+
+        def make_input(pts: np.ndarray, speed: np.ndarray):
+            return _planning_input(scene, prediction, pts, speed, ego_state, ego_size, prev_u)
+
+        controls, states, fallback, cost, iters, ref_index = self._plan(
+            recorder, step, make_input, ego_state[:2], env.ego_lane_index)
+        t3 = time.perf_counter()
+        self.previous_plan = np.asarray(controls, np.float64)
+        control = self.previous_plan[0]
+        action = self.bounds.to_normalised(float(control[0]), float(control[1]))
+        predicted = np.asarray(prediction.predicted, bool)
+        recorder.record_decision(
+            step, control=np.array(self.bounds.to_physical(action)),
+            pred_vehicle_ids=np.asarray(scene["agent_id"])[predicted],
+            pred_traj=np.asarray(prediction.traj)[predicted], pred_probs=np.asarray(prediction.probs)[predicted],
+            plan_states=states, plan_cost=cost, plan_fallback=fallback, plan_iterations=iters,
+            plan_reference=ref_index, timings={"extract": t1 - t0, "predict": t2 - t1, "plan": t3 - t2},
+        )
+        return action
+
+
+def _termination(env, route: EgoRoute, recorder: EpisodeRecorder, step: int) -> str | None:
+    """Why the episode ends after `step` (logged as an event), or None while it goes on."""
+    ego = env.ego_state()
+    if ego.crashed:
+        reason = "ego_collision"
+    elif not ego.on_road:
+        reason = "offroad"
+    elif route.remaining(np.array([ego.x, ego.y])) < ROUTE_END_MARGIN_M:
+        reason = "route_end"
+    else:
+        return None
+    recorder.add_event(step + 1, reason)
+    return reason
+
+
 def run_episode(
     scenario: Scenario,
     runtime: PolicyRuntime,
@@ -190,105 +275,41 @@ def run_episode(
 ) -> EpisodeLog:
     """Simulate one episode and return its log (sim/loop/episode_log.py)."""
     from sim.scene.env import SceneEnv
-    from sim.data.extract import scene_from_env
 
     spec = runtime.spec
     env = SceneEnv(scenario, seed)
     env.reset()
     env.make_ego_idm()
-    start_lane = env.ego.lane_index
-    route = EgoRoute(env.road.network, start_lane, scenario.route.destination)
-    s_start = route.progress(env.ego.position)
+    route = env.ego_route()
+    ego = env.ego_state()
+    s_start = route.progress(np.array([ego.x, ego.y]))
     lanes, widths, route_pts = _log_geometry(env, route, s_start, scenario.duration_s)
-    episode_meta = {
-        "scenario": scenario.name, "policy": spec.name, "seed": int(seed), "level": scenario.level.label,
-        "policy_description": spec.description, "predictor": getattr(runtime.predictor, "name", None),
-        "checkpoint_sha256": checkpoint_checksum(runtime.predictor),
-        "env_config": scenario.env_config(), "takeover_step": TAKEOVER_STEP,
-        "episode_config": asdict(config),
-        "planner_config": asdict(runtime.planner_config) if runtime.planner_config is not None else None,
-        "route_lanes": [list(map(str, lane)) for lane in route.route.lanes],
-    }
-    episode_meta.update(meta or {})
-    recorder = EpisodeRecorder(episode_meta, ego_id=env.ego_id, lanes=lanes, lane_widths=widths,
-                               route_line=route_pts, plan_steps=FUTURE_STEPS, step_s=env.dt)
+    recorder = EpisodeRecorder(_episode_meta(scenario, runtime, seed, config, route, meta), ego_id=env.ego_id,
+                               lanes=lanes, lane_widths=widths, route_line=route_pts, plan_steps=FUTURE_STEPS,
+                               step_s=env.dt)
     last_step = scenario.steps if config.max_steps is None else min(scenario.steps, config.max_steps)
     termination = "duration"
-    recorder.record_state(0, _vehicle_states(env), policy_active=False)
-    line_planner = None
-    if runtime.planner is not None:
-        runtime.planner.reset()
-        line_planner = _LinePlanner(runtime.planner, route, config.lane_choice)
-    bounds = None
-    previous_plan: np.ndarray | None = None  # [T, 2] controls last applied plan
+    recorder.record_state(0, env.vehicle_states(), policy_active=False)
+    driver = _PlannerDriver(runtime, route, config.lane_choice) if runtime.planner is not None else None
     for step in range(last_step):
         active = step >= TAKEOVER_STEP
-        if active and spec.uses_planner and env.ego_is_idm:
-            env.make_ego_controlled()
-            bounds = env.control_bounds()
-        timings: dict[str, float] = {}
-        action = None
+        planned = active and spec.uses_planner
+        if planned and env.ego_is_idm:
+            driver.take_over(env)
         t_step = time.perf_counter()
-        if active and spec.uses_planner:
-            t0 = time.perf_counter()
-            scene = scene_from_env(env)
-            t1 = time.perf_counter()
-            prediction = runtime.predictor.predict(scene)
-            t2 = time.perf_counter()
-            ego = env.ego
-            ego_state = np.array([ego.position[0], ego.position[1], ego.heading, ego.speed], np.float64)
-            prev_u = None if previous_plan is None else previous_plan[0]
-
-            def make_input(pts, speed, _scene=scene, _pred=prediction, _state=ego_state, _prev=prev_u):
-                return _planning_input(_scene, _pred, pts, speed, _state, (float(ego.LENGTH), float(ego.WIDTH)), _prev)
-
-            try:
-                plan, ref_index = line_planner.plan(make_input, ego_state[:2], ego.lane_index)
-                controls, states, fallback = plan.controls, plan.states, (plan.fallback or "")
-                cost, iters = plan.total_cost, plan.iterations
-            except Exception as exc:  # noqa: BLE001 - any planner failure: keep driving on the fallback
-                recorder.add_event(step, "solver_error", error=f"{type(exc).__name__}: {exc}")
-                if previous_plan is not None:
-                    controls = np.vstack([previous_plan[1:], previous_plan[-1:]])
-                else:
-                    controls = np.tile([EMERGENCY_DECELERATION, 0.0], (FUTURE_STEPS, 1))
-                states, fallback, cost, iters, ref_index = None, FALLBACK_EXCEPTION, float("nan"), -1, -1
-            t3 = time.perf_counter()
-            previous_plan = np.asarray(controls, np.float64)
-            control = previous_plan[0]
-            action = bounds.to_normalised(float(control[0]), float(control[1]))
-            applied = np.array(bounds.to_physical(action))
-            predicted = np.asarray(prediction.predicted, bool)
-            timings = {"extract": t1 - t0, "predict": t2 - t1, "plan": t3 - t2}
-            recorder.record_decision(
-                step, control=applied,
-                pred_vehicle_ids=np.asarray(scene["agent_id"])[predicted],
-                pred_traj=np.asarray(prediction.traj)[predicted], pred_probs=np.asarray(prediction.probs)[predicted],
-                plan_states=states, plan_cost=cost, plan_fallback=fallback, plan_iterations=iters,
-                plan_reference=ref_index, timings=timings,
-            )
+        action = driver.decide(env, recorder, step) if planned else None
         t_sim = time.perf_counter()
         env.step(action)
         recorder.record_sim_time(step, time.perf_counter() - t_sim)
         if active and not spec.uses_planner:
-            act = getattr(env.ego, "action", None) or {}
-            recorder.record_decision(step, control=np.array([act.get("acceleration", np.nan),
-                                                             act.get("steering", np.nan)], np.float64))
-        recorder.record_state(step + 1, _vehicle_states(env), policy_active=step + 1 >= TAKEOVER_STEP)
-        if active:
-            recorder.record_step_time(step, time.perf_counter() - t_step)
-        ego = env.ego
-        if ego.crashed and active:
-            recorder.add_event(step + 1, "ego_collision")
-            termination = "ego_collision"
-            break
-        if not ego.on_road and active:
-            recorder.add_event(step + 1, "offroad")
-            termination = "offroad"
-            break
-        if active and route.remaining(ego.position) < ROUTE_END_MARGIN_M:
-            recorder.add_event(step + 1, "route_end")
-            termination = "route_end"
+            recorder.record_decision(step, control=env.ego_applied_control())
+        recorder.record_state(step + 1, env.vehicle_states(), policy_active=step + 1 >= TAKEOVER_STEP)
+        if not active:
+            continue
+        recorder.record_step_time(step, time.perf_counter() - t_step)
+        reason = _termination(env, route, recorder, step)
+        if reason is not None:
+            termination = reason
             break
     env.close()
     return recorder.finish(termination)

@@ -54,6 +54,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from predictor.atomic_io import write_atomic
+from sim.scene.state import VehicleState
 
 #: Format version written into every log; bump when a key changes meaning.
 LOG_FORMAT_VERSION = 1
@@ -161,21 +162,6 @@ def load_episode_log(path: str | Path) -> EpisodeLog:
     if missing:
         raise ValueError(f"episode log {path} lacks {', '.join(missing)}; re-run the episodes")
     return EpisodeLog(meta=meta, arrays=arrays)
-
-
-@dataclass
-class VehicleState:
-    """One vehicle at one step, as sim reads it from highway-env."""
-
-    vehicle_id: int
-    x: float
-    y: float
-    heading: float
-    speed: float
-    length: float
-    width: float
-    crashed: bool = False
-    on_road: bool = True
 
 
 @dataclass

@@ -45,7 +45,9 @@ from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 
 from scenarios.types import FREQUENCY_HZ, Scenario  # noqa: E402
 
-from sim.scene.lanes import LaneMap  # noqa: E402
+from sim.scene.lanes import LaneMap, LaneIndex, sample_lane  # noqa: E402
+from sim.scene.route import EgoRoute  # noqa: E402
+from sim.scene.state import VehicleState  # noqa: E402
 
 #: Attribute set on every highway-env vehicle object: our stable integer id.
 ID_ATTR = "_pioformer_id"
@@ -287,6 +289,32 @@ class SceneEnv:
         """{id: vehicle} for the vehicles on the road now."""
         return {self.vehicle_id(v): v for v in self.road.vehicles}
 
+    def vehicle_states(self) -> list[VehicleState]:
+        """The state of every vehicle on the road now, in road order."""
+        return [_state_of(vid, v) for vid, v in self.vehicles_by_id().items()]
+
+    def ego_state(self) -> VehicleState:
+        """The ego's state now."""
+        return _state_of(self.ego_id, self.ego)
+
+    @property
+    def ego_lane_index(self) -> LaneIndex | None:
+        """The lane highway-env places the ego on now."""
+        return self.ego.lane_index
+
+    def ego_applied_control(self) -> np.ndarray:
+        """[2] (acceleration, steering) highway-env's own ego model applied last step (NaN where none)."""
+        act = getattr(self.ego, "action", None) or {}
+        return np.array([act.get("acceleration", np.nan), act.get("steering", np.nan)], np.float64)
+
+    def ego_route(self, adjacent_lanes: bool = True) -> EgoRoute:
+        """The ego's route from its lane now to the scenario's destination (sim/scene/route.py)."""
+        return EgoRoute(self.road.network, self.ego.lane_index, self.scenario.route.destination, adjacent_lanes)
+
+    def lane_polylines(self, spacing: float) -> list[tuple[np.ndarray, float]]:
+        """(centre line [n, 2] sampled every <= spacing m, width [m]) of every lane of the road network."""
+        return [(sample_lane(lane, spacing), float(lane.width_at(0.0))) for lane in self.road.network.lanes_list()]
+
     def control_bounds(self) -> ControlBounds:
         """The continuous ego's acceleration and steering ranges, to convert physical controls."""
         at = self.env.action_type
@@ -381,6 +409,14 @@ class SceneEnv:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def _state_of(vehicle_id: int, v) -> VehicleState:
+    return VehicleState(
+        vehicle_id=vehicle_id, x=float(v.position[0]), y=float(v.position[1]), heading=float(v.heading),
+        speed=float(v.speed), length=float(v.LENGTH), width=float(v.WIDTH),
+        crashed=bool(v.crashed), on_road=bool(v.on_road),
+    )
 
 
 def rollout_idm(scenario: Scenario, seed: int, steps: int | None = None) -> SceneEnv:

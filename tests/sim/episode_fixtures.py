@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.loop.episode_log import EpisodeLog, EpisodeRecorder, VehicleState
+from sim.loop.episode_log import EpisodeLog, EpisodeRecorder
+from sim.scene.state import VehicleState
 
 STEP_S = 0.1
 LANE_LENGTH_M = 400.0

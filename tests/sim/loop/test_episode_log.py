@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from sim.loop.episode_log import EpisodeRecorder, VehicleState, load_episode_log
+from sim.loop.episode_log import EpisodeRecorder, load_episode_log
+from sim.scene.state import VehicleState
 from tests.sim.episode_fixtures import build_log, constant_speed_track, straight_lanes
 
 
