@@ -7,10 +7,8 @@ logs, so a change in sim/evaluation/metrics.py shows in a rebuilt report without
 """
 from __future__ import annotations
 
-import base64
-import html
+import io
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -19,6 +17,8 @@ import numpy as np
 from scenarios import SCENARIOS, InteractionLevel
 from sim.evaluation.aggregate import SUMMARY_COLUMNS, Estimate, group_by, mean, paired_differences, rate
 from predictor.atomic_io import write_bytes_atomic, write_text_atomic
+from sim.evaluation.document import (Cell, Figure, Gallery, Paragraph, Preformatted, Section, Table, render_html,
+                                     render_markdown)
 from sim.loop.run_dir import EPISODES_FILE, FILES_DIR, LOG_DIR, REPORT_HTML, REPORT_MD, read_episodes
 
 #: The policy every other is compared to, paired by seed.
@@ -60,26 +60,15 @@ def episode_rows(run_dir: Path, recompute: bool = True) -> list[dict[str, Any]]:
     return rows
 
 
-def _png_b64(fig) -> str:
-    import io
-
+def _png_bytes(fig) -> bytes:
+    """A matplotlib figure as PNG bytes."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    return base64.b64encode(buf.getvalue()).decode()
-
-
-@dataclass
-class Figure:
-    title: str
-    file: str  # relative to the run directory
-    data: bytes
-    mime: str
+    return buf.getvalue()
 
 
 def _bar_chart(rows: Sequence[Mapping[str, Any]], key: str, title: str, as_rate: bool, policies: list[str],
                scenarios: list[str]) -> bytes:
-    import io
-
     from matplotlib.figure import Figure as MplFigure
 
     fig = MplFigure(figsize=(max(5.0, 1.3 * len(scenarios)), 3.2))
@@ -104,14 +93,10 @@ def _bar_chart(rows: Sequence[Mapping[str, Any]], key: str, title: str, as_rate:
     if as_rate:
         ax.set_ylim(0, 1.05)
     ax.legend(fontsize=7)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    return buf.getvalue()
+    return _png_bytes(fig)
 
 
 def _distribution(rows: Sequence[Mapping[str, Any]], key: str, title: str, policies: list[str]) -> bytes:
-    import io
-
     from matplotlib.figure import Figure as MplFigure
 
     fig = MplFigure(figsize=(5.0, 3.0))
@@ -129,9 +114,7 @@ def _distribution(rows: Sequence[Mapping[str, Any]], key: str, title: str, polic
     else:
         ax.text(0.5, 0.5, "no values", ha="center", va="center")
     ax.set_title(title + " (all scenarios)", fontsize=9)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    return buf.getvalue()
+    return _png_bytes(fig)
 
 
 def _ordered(values: Iterable[Any], order: Sequence[str] = ()) -> list:
@@ -209,17 +192,7 @@ def target_checks(rows: Sequence[Mapping[str, Any]], policy: str = MAIN_POLICY) 
     return out
 
 
-def _table(header: Sequence[str], body: Sequence[Sequence[str]]) -> tuple[str, str]:
-    """(html, markdown) of one table."""
-    h = "<table><thead><tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in header) + "</tr></thead><tbody>"
-    h += "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in body)
-    h += "</tbody></table>"
-    md = "| " + " | ".join(header) + " |\n|" + "---|" * len(header) + "\n"
-    md += "".join("| " + " | ".join(str(c).replace("|", "/") for c in row) + " |\n" for row in body)
-    return h, md
-
-
-def _summary_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str]) -> tuple[str, str]:
+def _summary_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str]) -> Table:
     header = [key, "policy", "episodes"] + [c.title for c in SUMMARY_COLUMNS]
     body = []
     groups = group_by(rows, key, "policy")
@@ -228,10 +201,10 @@ def _summary_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[
             g = groups.get((k, p))
             if g:
                 body.append([str(k), p, str(len(g))] + [c.cell(g) for c in SUMMARY_COLUMNS])
-    return _table(header, body)
+    return Table.of(header, body)
 
 
-def _paired_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str]) -> tuple[str, str] | None:
+def _paired_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str]) -> Table | None:
     policies = [p for p in _policy_order(r.get("policy") for r in rows) if p != BASELINE_POLICY]
     if BASELINE_POLICY not in {r.get("policy") for r in rows} or not policies:
         return None
@@ -253,24 +226,96 @@ def _paired_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[s
             ])
     if not body:
         return None
-    return _table(header, body)
+    return Table.of(header, body)
 
 
-HTML_STYLE = """
-body{font-family:sans-serif;margin:1.5em;max-width:1400px}
-table{border-collapse:collapse;margin:0.5em 0 1.5em 0;font-size:12px}
-th,td{border:1px solid #ccc;padding:3px 6px;text-align:left}
-th{background:#eee} .met{color:#060} .missed{color:#a00;font-weight:bold}
-img{margin:4px;border:1px solid #ddd} figure{display:inline-block;margin:4px}
-figcaption{font-size:12px}
-"""
+#: Bar charts per scenario: (metric key, title, is a rate).
+BAR_CHARTS = (
+    ("ego_collision", "ego collision rate", True),
+    ("comfortable", "comfort pass rate", True),
+    ("progress_m", "progress along the route [m]", False),
+    ("mean_speed_mps", "mean speed [m/s]", False),
+    ("min_ttc_s", "min TTC [s] (3 s = none within horizon)", False),
+    ("pred_min_fde_m", "online prediction minFDE [m]", False),
+)
+#: Distributions over all scenarios: (metric key, title).
+DISTRIBUTIONS = (("min_ttc_s", "min TTC [s]"), ("progress_m", "progress [m]"),
+                 ("time_plan_mean_ms", "planner time per step [ms]"))
+REPORT_HEADING = "Pioformer-Sim closed-loop report"
+GIF_LEGEND = ("Red: ego; blue: traffic; grey: crashed; purple: predicted modes "
+              "(opacity = probability); green: the ego's plan; orange: the route.")
+#: Status cell of a target check, marked for the HTML page.
+MET, MISSED = Cell("met", css="met"), Cell("MISSED", css="missed")
 
 
-def _html_figure(fig) -> str:
-    """A figure embedded in the page as base64, with its title as alt text and caption."""
-    b64 = base64.b64encode(fig.data).decode()
-    title = html.escape(fig.title)
-    return f"<figure><img alt='{title}' src='data:{fig.mime};base64,{b64}'><figcaption>{title}</figcaption></figure>"
+def _charts(rows: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str]) -> list[Figure]:
+    """The bar charts and distributions (PNG) of the report."""
+    figures = [Figure(title, f"{FILES_DIR}/bar_{key}.png", _bar_chart(rows, key, title, as_rate, policies, scenarios),
+                      "image/png") for key, title, as_rate in BAR_CHARTS]
+    figures += [Figure(title + " distribution", f"{FILES_DIR}/dist_{key}.png",
+                       _distribution(rows, key, title, policies), "image/png") for key, title in DISTRIBUTIONS]
+    return figures
+
+
+def _gifs(run_dir: Path, rows: Sequence[Mapping[str, Any]], max_gifs: int) -> list[Figure]:
+    """GIFs of the episodes `choose_gif_episodes` picks, written into FILES_DIR."""
+    from sim.evaluation.render import write_gif
+    from sim.loop.episode_log import load_episode_log
+
+    out = []
+    for why, r in choose_gif_episodes(rows)[:max_gifs]:
+        log_path = run_dir / r["log"]
+        if not log_path.is_file():
+            continue
+        gif = write_gif(load_episode_log(log_path), run_dir / FILES_DIR / f"{Path(r['log']).stem}.gif")
+        out.append(Figure(f"{why}: {r.get('scenario')} / {r.get('policy')} / seed {r.get('seed')}",
+                          f"{FILES_DIR}/{gif.name}", gif.read_bytes(), "image/gif"))
+    return out
+
+
+def _targets_section(rows: Sequence[Mapping[str, Any]], policies: list[str]) -> Section | None:
+    target_policy = MAIN_POLICY if MAIN_POLICY in policies else (CV_POLICY if CV_POLICY in policies else None)
+    checks = target_checks(rows, target_policy) if target_policy else []
+    if not checks:
+        return None
+    body = [[c["scenario"], c["target"], c["value"], MET if c["met"] else MISSED, c["miss"] or ""] for c in checks]
+    blocks: list = [Table.of(["scenario", f"target ({target_policy})", "value", "status", "missed by"], body)]
+    if target_policy != MAIN_POLICY:
+        blocks.insert(0, Paragraph(f"The targets of issue #5 are for {MAIN_POLICY}, which this run does not include; "
+                                   f"they are applied to {target_policy} for reference."))
+    return Section("Targets", tuple(blocks))
+
+
+def _sections(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, Any]], policies: list[str],
+              scenarios: list[str]) -> list[Section]:
+    """The report's text and tables: run, targets, per scenario / level (and paired), fallbacks,
+    failures, background traffic."""
+    intro = (f"{len(ok_rows)} episodes ({len(failed)} failed) of {len(scenarios)} scenarios x "
+             f"{len(policies)} policies: {', '.join(policies)}. Intervals are 95 % (Wilson for rates, "
+             f"Student t for means); n/a = not computable, with the count of such episodes.")
+    sections = [Section("Run", (Paragraph(intro),))]
+    targets = _targets_section(ok_rows, policies)
+    if targets:
+        sections.append(targets)
+    for key, title, order in (("scenario", "Per scenario", SCENARIO_ORDER), ("level", "Per interaction level", LEVEL_ORDER)):
+        sections.append(Section(title, (_summary_table(ok_rows, key, order),)))
+        paired = _paired_table(ok_rows, key, order)
+        if paired:
+            sections.append(Section(f"{title}: difference to {BASELINE_POLICY}, paired by seed", (paired,)))
+    fb_rows = [r for r in ok_rows if r.get("planner_fallbacks") or r.get("solver_errors")]
+    if fb_rows:
+        body = [[r.get("scenario"), r.get("policy"), r.get("seed"), r.get("planner_fallbacks"),
+                 r.get("solver_errors", 0), json.dumps(r.get("planner_fallback_reasons", {}))] for r in fb_rows]
+        sections.append(Section("Planner fallbacks (the episode went on with the fallback plan)", (
+            Table.of(["scenario", "policy", "seed", "fallback steps", "solver errors", "reasons"], body),)))
+    if failed:
+        body = [[r.get("scenario"), r.get("policy"), r.get("seed"), r.get("error")] for r in failed]
+        sections.append(Section("Failed episodes", (Table.of(["scenario", "policy", "seed", "error"], body),)))
+    bg = sum(int(r.get("background_crash_events") or 0) for r in ok_rows)
+    sections.append(Section("Background traffic", (Paragraph(
+        f"Background crashes (vehicles other than the ego crashing into each other): {bg} events over "
+        f"{len(ok_rows)} episodes; reported, not charged to any policy."),)))
+    return sections
 
 
 def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> Path:
@@ -283,106 +328,26 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> P
         raise FileNotFoundError(
             f"{run_dir} has no {EPISODES_FILE} and no {LOG_DIR}/*.npz; run `pioformer run --out {run_dir}` first"
         )
-    files_dir = run_dir / FILES_DIR
-    files_dir.mkdir(exist_ok=True)
+    (run_dir / FILES_DIR).mkdir(exist_ok=True)
     ok_rows = [r for r in rows if not r.get("error")]
     failed = [r for r in rows if r.get("error")]
     policies = _policy_order(r.get("policy") for r in ok_rows)
     scenarios = _ordered((r.get("scenario") for r in ok_rows), SCENARIO_ORDER)
 
-    figures: list[Figure] = []
-    for key, title, as_rate in (
-        ("ego_collision", "ego collision rate", True),
-        ("comfortable", "comfort pass rate", True),
-        ("progress_m", "progress along the route [m]", False),
-        ("mean_speed_mps", "mean speed [m/s]", False),
-        ("min_ttc_s", "min TTC [s] (3 s = none within horizon)", False),
-        ("pred_min_fde_m", "online prediction minFDE [m]", False),
-    ):
-        figures.append(Figure(title, f"{FILES_DIR}/bar_{key}.png",
-                              _bar_chart(ok_rows, key, title, as_rate, policies, scenarios), "image/png"))
-    for key, title in (("min_ttc_s", "min TTC [s]"), ("progress_m", "progress [m]"),
-                       ("time_plan_mean_ms", "planner time per step [ms]")):
-        figures.append(Figure(title + " distribution", f"{FILES_DIR}/dist_{key}.png",
-                              _distribution(ok_rows, key, title, policies), "image/png"))
-    gif_figures: list[Figure] = []
-    if gifs:
-        from sim.loop.episode_log import load_episode_log
-        from sim.evaluation.render import write_gif
-
-        for why, r in choose_gif_episodes(ok_rows)[:max_gifs]:
-            log_path = run_dir / r["log"]
-            if not log_path.is_file():
-                continue
-            name = Path(r["log"]).stem
-            gif = write_gif(load_episode_log(log_path), files_dir / f"{name}.gif")
-            gif_figures.append(Figure(f"{why}: {r.get('scenario')} / {r.get('policy')} / seed {r.get('seed')}",
-                                      f"{FILES_DIR}/{gif.name}", gif.read_bytes(), "image/gif"))
-    for fig in figures:
+    charts = _charts(ok_rows, policies, scenarios)
+    gif_figures = _gifs(run_dir, ok_rows, max_gifs) if gifs else []
+    for fig in charts:
         write_bytes_atomic(run_dir / fig.file, fig.data)
 
-    provenance = next((r.get("provenance") for r in ok_rows if r.get("provenance")), None)
-    sections: list[tuple[str, str, str]] = []  # (title, html, markdown)
-    intro = (f"{len(ok_rows)} episodes ({len(failed)} failed) of {len(scenarios)} scenarios x "
-             f"{len(policies)} policies: {', '.join(policies)}. Intervals are 95 % (Wilson for rates, "
-             f"Student t for means); n/a = not computable, with the count of such episodes.")
-    sections.append(("Run", f"<p>{html.escape(intro)}</p>", intro + "\n"))
-    target_policy = MAIN_POLICY if MAIN_POLICY in policies else (CV_POLICY if CV_POLICY in policies else None)
-    checks = target_checks(ok_rows, target_policy) if target_policy else []
-    if checks:
-        body = [[c["scenario"], c["target"], c["value"], "met" if c["met"] else "MISSED", c["miss"] or ""] for c in checks]
-        h, md = _table(["scenario", f"target ({target_policy})", "value", "status", "missed by"], body)
-        h = h.replace("<td>MISSED</td>", '<td class="missed">MISSED</td>').replace("<td>met</td>", '<td class="met">met</td>')
-        if target_policy != MAIN_POLICY:
-            note = (f"The targets of issue #5 are for {MAIN_POLICY}, which this run does not include; "
-                    f"they are applied to {target_policy} for reference.")
-            h, md = f"<p>{html.escape(note)}</p>" + h, note + "\n\n" + md
-        sections.append(("Targets", h, md))
-    for key, title, order in (("scenario", "Per scenario", SCENARIO_ORDER), ("level", "Per interaction level", LEVEL_ORDER)):
-        h, md = _summary_table(ok_rows, key, order)
-        sections.append((title, h, md))
-        paired = _paired_table(ok_rows, key, order)
-        if paired:
-            sections.append((f"{title}: difference to {BASELINE_POLICY}, paired by seed", *paired))
-    fb_rows = [r for r in ok_rows if r.get("planner_fallbacks") or r.get("solver_errors")]
-    if fb_rows:
-        body = [[r.get("scenario"), r.get("policy"), r.get("seed"), r.get("planner_fallbacks"),
-                 r.get("solver_errors", 0), json.dumps(r.get("planner_fallback_reasons", {}))] for r in fb_rows]
-        sections.append(("Planner fallbacks (the episode went on with the fallback plan)",
-                          *_table(["scenario", "policy", "seed", "fallback steps", "solver errors", "reasons"], body)))
-    if failed:
-        body = [[r.get("scenario"), r.get("policy"), r.get("seed"), r.get("error")] for r in failed]
-        sections.append(("Failed episodes", *_table(["scenario", "policy", "seed", "error"], body)))
-    bg = sum(int(r.get("background_crash_events") or 0) for r in ok_rows)
-    note = (f"Background crashes (vehicles other than the ego crashing into each other): {bg} events over "
-            f"{len(ok_rows)} episodes; reported, not charged to any policy.")
-    sections.append(("Background traffic", f"<p>{html.escape(note)}</p>", note + "\n"))
-
-    html_parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>Pioformer-Sim report: {html.escape(run_dir.name)}"
-                  f"</title><style>{HTML_STYLE}</style></head><body><h1>Pioformer-Sim closed-loop report</h1>"]
-    md_parts = ["# Pioformer-Sim closed-loop report\n"]
-    for title, h, md in sections:
-        html_parts.append(f"<h2>{html.escape(title)}</h2>{h}")
-        md_parts.append(f"\n## {title}\n\n{md}")
-    html_parts.append("<h2>Charts</h2>")
-    md_parts.append("\n## Charts\n\n")
-    for fig in figures:
-        html_parts.append(_html_figure(fig))
-        md_parts.append(f"![{fig.title}]({fig.file})\n")
+    sections = _sections(ok_rows, failed, policies, scenarios)
+    sections.append(Section("Charts", (Gallery(tuple(charts)),)))
     if gif_figures:
-        html_parts.append("<h2>Episodes</h2><p>Red: ego; blue: traffic; grey: crashed; purple: predicted modes "
-                          "(opacity = probability); green: the ego's plan; orange: the route.</p>")
-        md_parts.append("\n## Episodes\n\n")
-        for fig in gif_figures:
-            html_parts.append(_html_figure(fig))
-            md_parts.append(f"![{fig.title}]({fig.file})\n\n{fig.title}\n\n")
+        sections.append(Section("Episodes", (Gallery(tuple(gif_figures), legend=GIF_LEGEND, captions=True),)))
+    provenance = next((r.get("provenance") for r in ok_rows if r.get("provenance")), None)
     if provenance:
-        prov = json.dumps(provenance, indent=1, sort_keys=True)
-        html_parts.append(f"<h2>Provenance</h2><pre>{html.escape(prov)}</pre>")
-        md_parts.append(f"\n## Provenance\n\n```json\n{prov}\n```\n")
-    html_parts.append("</body></html>")
+        sections.append(Section("Provenance", (Preformatted(json.dumps(provenance, indent=1, sort_keys=True), "json"),)))
 
     out_html, out_md = run_dir / REPORT_HTML, run_dir / REPORT_MD
-    for path, text in ((out_html, "".join(html_parts)), (out_md, "".join(md_parts))):
-        write_text_atomic(path, text)
+    write_text_atomic(out_html, render_html(f"Pioformer-Sim report: {run_dir.name}", REPORT_HEADING, sections))
+    write_text_atomic(out_md, render_markdown(REPORT_HEADING, sections))
     return out_html
