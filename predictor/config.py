@@ -2,16 +2,23 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any, Mapping
+from typing import Any, Literal, Mapping, get_args
 
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, NUM_MODES
 
 #: Model variants: the full model, the CTN alone (stage 1 / HiVT baseline), and the
 #: ablations of paper Table 5 (without TPN, without PRN) and Table 6 (pairwise GNN).
-VARIANTS = ("pioformer", "ctn", "no-tpn", "no-prn", "gnn")
+Variant = Literal["pioformer", "ctn", "no-tpn", "no-prn", "gnn"]
+VARIANTS: tuple[str, ...] = get_args(Variant)
 #: Hyperedge search methods for eq. 10; "auto" = exhaustive up to `exhaustive_max_agents`, greedy above.
-HYPEREDGE_SEARCHES = ("auto", "exhaustive", "greedy", "topk")
-TRAJECTORY_PARAMS = ("position", "displacement", "velocity-residual")
+HyperedgeSearch = Literal["auto", "exhaustive", "greedy", "topk"]
+HYPEREDGE_SEARCHES: tuple[str, ...] = get_args(HyperedgeSearch)
+#: How the decoders' location output becomes positions (ModelConfig.trajectory_param).
+TrajectoryParam = Literal["position", "displacement", "velocity-residual"]
+TRAJECTORY_PARAMS: tuple[str, ...] = get_args(TrajectoryParam)
+#: The TPN's interactor: hypergraph (eq. 11-12) or pairwise graph (paper Table 6).
+Interactor = Literal["hgnn", "gnn"]
+INTERACTORS: tuple[str, ...] = get_args(Interactor)
 #: ModelConfig fields the CTN does not depend on (the variant and the TPN / PRN settings):
 #: a stage-1 checkpoint serves every config that agrees on the other fields.
 NON_CTN_FIELDS = ("variant", "hyperedge_size", "hyperedge_search", "exhaustive_max_agents",
@@ -22,7 +29,7 @@ NON_CTN_FIELDS = ("variant", "hyperedge_size", "hyperedge_search", "exhaustive_m
 class ModelConfig:
     """Architecture. Defaults: Pioformer-64 (HiVT-64 hyperparameters for the CTN)."""
 
-    variant: str = "pioformer"
+    variant: Variant = "pioformer"
     embed_dim: int = 64  #: 64 for Pioformer, 128 for Pioformer-L
     num_heads: int = 8
     dropout: float = 0.1
@@ -38,10 +45,10 @@ class ModelConfig:
     #: "velocity-residual": per-step displacements added to the agent's last observed
     #: displacement, summed (the MLP learns the departure from constant velocity). Both
     #: non-HiVT options are recorded deviations for a training budget of a few thousand steps.
-    trajectory_param: str = "velocity-residual"
+    trajectory_param: TrajectoryParam = "velocity-residual"
     # TPN, Hyper-Interactor (eq. 9-15)
     hyperedge_size: int = 4  #: S, agents per hyperedge
-    hyperedge_search: str = "auto"
+    hyperedge_search: HyperedgeSearch = "auto"
     exhaustive_max_agents: int = 12  #: "auto" searches exhaustively up to this many agents per scene
     # PRN (eq. 17-23)
     refine_neighbours: int = 8  #: the reused GI runs per mode over each agent's nearest neighbours only
@@ -57,7 +64,7 @@ class ModelConfig:
         return self.variant in ("pioformer", "no-tpn", "gnn")
 
     @property
-    def interactor(self) -> str:
+    def interactor(self) -> Interactor:
         """"hgnn" (hypergraph, eq. 11-12) or "gnn" (pairwise graph, paper Table 6)."""
         return "gnn" if self.variant == "gnn" else "hgnn"
 
