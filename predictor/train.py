@@ -21,7 +21,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -165,130 +165,188 @@ def _previous(stages_available: list[int], stage: int) -> int | None:
     return before[-1] if before else None
 
 
-def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig, train_samples: Sequence[dict],
-                val_samples: Sequence[dict], dist: Distributed, resume: bool, progress: bool) -> Path:
-    """Train one stage; returns the path of its best checkpoint."""
-    sdir = run / f"stage{stage}"
-    best_path = sdir / BEST_FILE
-    if resume and (sdir / DONE_FILE).exists() and best_path.exists():
-        if dist.main:
-            print(f"stage {stage}: already done, skipping ({best_path})", file=sys.stderr)
-        return best_path
-    sdir.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(tcfg.seed * 1000 + (0 if stage == END_TO_END else int(stage)))
-    model = Pioformer(cfg)
-    forward_stage = model.max_stage if stage == END_TO_END else int(stage)
-    stages_available = [1] + ([2] if cfg.use_tpn else []) + ([3] if cfg.use_prn else [])
-    prev = None if stage == END_TO_END else _previous(stages_available, int(stage))
-    if prev is not None:  # reload the previous stage's best weights (Sec. 4.5)
+@dataclass
+class StageProgress:
+    """Where a stage's training stands; saved in last.pt after every epoch, so --resume continues it."""
+
+    epoch: int = 0  #: epochs finished
+    step_in_epoch: int = 0  #: batches of epoch `epoch` already done (a mid-epoch checkpoint)
+    step: int = 0  #: optimisation steps so far
+    best: float = math.inf  #: best validation minFDE6 so far
+    wall_s: float = 0.0  #: training wall time so far (batches only)
+
+
+class StageTrainer:
+    """One stage's model, optimiser and schedule (paper Sec. 4.5), and its checkpoints in RUN/stage<s>/."""
+
+    def __init__(self, run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig, n_train: int,
+                 dist: Distributed) -> None:
+        self.stage, self.tcfg, self.dist = stage, tcfg, dist
+        self.sdir = run / f"stage{stage}"
+        self.best_path, self.state_path = self.sdir / BEST_FILE, self.sdir / STATE_FILE
+        torch.manual_seed(tcfg.seed * 1000 + (0 if stage == END_TO_END else int(stage)))
+        self.model = Pioformer(cfg)
+        self.forward_stage = self.model.max_stage if stage == END_TO_END else int(stage)
+        self._load_previous_stage(run, cfg)
+        self.model.to(dist.device)
+        parts = self.model.stage_parts(self.forward_stage)
+        self.optimizer = torch.optim.AdamW(param_groups(self.model, parts, tcfg.weight_decay), lr=tcfg.lr)
+        steps_per_epoch = max(1, math.ceil(epoch_size(n_train, tcfg.epoch_samples) / (tcfg.batch_size * dist.world)))
+        total_steps = tcfg.epochs * steps_per_epoch
+        if tcfg.max_steps:
+            total_steps = min(total_steps, tcfg.max_steps)
+        self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(self.optimizer, T_max=max(1, total_steps))
+
+    def _load_previous_stage(self, run: Path, cfg: ModelConfig) -> None:
+        """Start from the previous stage's best weights (Sec. 4.5); stage 2 also copies the
+        auxiliary decoder into the main one."""
+        if self.stage == END_TO_END:
+            return
+        stages_available = [1] + ([2] if cfg.use_tpn else []) + ([3] if cfg.use_prn else [])
+        prev = _previous(stages_available, int(self.stage))
+        if prev is None:
+            return
         prev_path = run / f"stage{prev}" / BEST_FILE
         if not prev_path.exists():
-            raise FileNotFoundError(f"stage {stage} needs {prev_path}; train stage {prev} first (or --stage all)")
-        load_weights(model, read_checkpoint(prev_path)["state_dict"], prev_path)
-        if int(stage) == 2:
-            model.init_main_decoder_from_aux()
-    model.to(dist.device)
-    parts = model.stage_parts(forward_stage)
-    optimizer = torch.optim.AdamW(param_groups(model, parts, tcfg.weight_decay), lr=tcfg.lr)
-    world = dist.world
-    steps_per_epoch = max(1, math.ceil(epoch_size(len(train_samples), tcfg.epoch_samples) / (tcfg.batch_size * world)))
-    total_steps = tcfg.epochs * steps_per_epoch
-    if tcfg.max_steps:
-        total_steps = min(total_steps, tcfg.max_steps)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(1, total_steps))
-    start_epoch, skip_steps, step, best, wall = 0, 0, 0, math.inf, 0.0
-    state_path = sdir / STATE_FILE
-    if resume and state_path.exists():
-        st = read_checkpoint(state_path)
-        load_weights(model, st["state_dict"], state_path)
-        optimizer.load_state_dict(st["optimizer"])
-        scheduler.load_state_dict(st["scheduler"])
-        start_epoch, skip_steps, step = int(st["epoch"]), int(st["step_in_epoch"]), int(st["step"])
-        best, wall = float(st["best"]), float(st["wall_s"])
-        torch.set_rng_state(st["rng"])
-        if dist.main:
-            print(f"stage {stage}: resuming at epoch {start_epoch + 1}, step {step}", file=sys.stderr)
-    net = dist.wrap(model)
-    dataset = SampleDataset(train_samples, cfg.local_radius)
+            raise FileNotFoundError(f"stage {self.stage} needs {prev_path}; train stage {prev} first (or --stage all)")
+        load_weights(self.model, read_checkpoint(prev_path)["state_dict"], prev_path)
+        if int(self.stage) == 2:
+            self.model.init_main_decoder_from_aux()
 
-    def save_state(epoch: int, step_in_epoch: int) -> None:
-        if not dist.main:
+    def resume(self) -> StageProgress:
+        """The progress saved in last.pt (weights, optimiser, schedule and RNG restored), or a fresh start."""
+        if not self.state_path.exists():
+            return StageProgress()
+        st = read_checkpoint(self.state_path)
+        load_weights(self.model, st["state_dict"], self.state_path)
+        self.optimizer.load_state_dict(st["optimizer"])
+        self.scheduler.load_state_dict(st["scheduler"])
+        progress = StageProgress(int(st["epoch"]), int(st["step_in_epoch"]), int(st["step"]), float(st["best"]),
+                                 float(st["wall_s"]))
+        torch.set_rng_state(st["rng"])
+        if self.dist.main:
+            print(f"stage {self.stage}: resuming at epoch {progress.epoch + 1}, step {progress.step}", file=sys.stderr)
+        return progress
+
+    def save_progress(self, progress: StageProgress) -> None:
+        """last.pt: everything --resume needs to continue from `progress` (main process only)."""
+        if not self.dist.main:
             return
-        save_checkpoint(state_path, model, forward_stage, extra={
-            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
-            "step_in_epoch": step_in_epoch, "step": step, "best": best, "wall_s": wall, "rng": torch.get_rng_state(),
+        save_checkpoint(self.state_path, self.model, self.forward_stage, extra={
+            "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+            "epoch": progress.epoch, "step_in_epoch": progress.step_in_epoch, "step": progress.step,
+            "best": progress.best, "wall_s": progress.wall_s, "rng": torch.get_rng_state(),
         })
 
-    stop = False
-    for epoch in range(start_epoch, tcfg.epochs):
-        order = epoch_order(len(dataset), tcfg.seed, stage, epoch, tcfg.epoch_samples)[dist.rank::world]
+    def train_epoch(self, net: nn.Module, dataset: SampleDataset, epoch: int, first: int, progress: StageProgress,
+                    show_progress: bool) -> tuple[dict[str, float], int, bool]:
+        """Batches `first`.. of `epoch`: (summed loss parts, batches run, whether max_steps was reached)."""
+        tcfg, dist = self.tcfg, self.dist
+        order = epoch_order(len(dataset), tcfg.seed, self.stage, epoch, tcfg.epoch_samples)[dist.rank::dist.world]
         batches = [order[i:i + tcfg.batch_size] for i in range(0, len(order), tcfg.batch_size)]
-        first = skip_steps if epoch == start_epoch else 0
         bar = None
-        if progress and dist.main:
+        if show_progress and dist.main:
             from tqdm import tqdm
 
-            bar = tqdm(total=len(batches), initial=first, desc=f"stage {stage} epoch {epoch + 1}/{tcfg.epochs}",
+            bar = tqdm(total=len(batches), initial=first, desc=f"stage {self.stage} epoch {epoch + 1}/{tcfg.epochs}",
                        unit="batch", dynamic_ncols=True, file=sys.stderr, mininterval=1.0 if sys.stderr.isatty() else 30.0)
         net.train()
         sums: dict[str, float] = {}
         count = 0
-        t_epoch = time.perf_counter()
+        stop = False
         for b_idx in range(first, len(batches)):
             t0 = time.perf_counter()
             batch = collate([dataset[i] for i in batches[b_idx]]).to(dist.device)
-            out = net(batch, stage=forward_stage, need_aux=True)
+            out = net(batch, stage=self.forward_stage, need_aux=True)
             loss, parts_log = pioformer_loss(out, batch.y, batch.y_valid, tcfg.loss)
             if not torch.isfinite(loss):
-                raise ValueError(f"stage {stage}: loss became {float(loss)} at step {step}; lower --lr or check the data")
-            optimizer.zero_grad(set_to_none=True)
+                raise ValueError(f"stage {self.stage}: loss became {float(loss)} at step {progress.step}; "
+                                 "lower --lr or check the data")
+            self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            optimizer.step()
-            scheduler.step()
-            step += 1
+            self.optimizer.step()
+            self.scheduler.step()
+            progress.step += 1
             count += 1
             for k, v in {"loss": float(loss.detach()), **parts_log}.items():
                 sums[k] = sums.get(k, 0.0) + v
             dt = time.perf_counter() - t0
-            wall += dt
+            progress.wall_s += dt
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(loss=f"{sums['loss'] / count:.3f}", samples_s=f"{len(batches[b_idx]) * world / dt:.1f}",
+                bar.set_postfix(loss=f"{sums['loss'] / count:.3f}", samples_s=f"{len(batches[b_idx]) * dist.world / dt:.1f}",
                                 refresh=False)
-            if tcfg.checkpoint_every_steps and step % tcfg.checkpoint_every_steps == 0:
-                save_state(epoch, b_idx + 1)
-            if tcfg.max_steps and step >= tcfg.max_steps:
+            if tcfg.checkpoint_every_steps and progress.step % tcfg.checkpoint_every_steps == 0:
+                progress.epoch, progress.step_in_epoch = epoch, b_idx + 1
+                self.save_progress(progress)
+            if tcfg.max_steps and progress.step >= tcfg.max_steps:
                 stop = True
                 break
         if bar is not None:
             bar.close()
+        return sums, count, stop
+
+    def end_epoch(self, epoch: int, val_samples: Sequence[dict], sums: dict[str, float], count: int,
+                  progress: StageProgress, epoch_s: float) -> None:
+        """Validate, keep best.pt, append the epoch to history.jsonl and save last.pt (main process)."""
+        val = validate(self.model, val_samples, self.forward_stage, self.dist.device, self.tcfg.batch_size)
+        fde = val.get("minFDE6")
+        if fde is not None and fde < progress.best:
+            progress.best = float(fde)
+            save_checkpoint(self.best_path, self.model, self.forward_stage,
+                            metrics={k: v for k, v in val.items() if v is not None},
+                            extra={"epoch": epoch + 1, "step": progress.step})
+        elif not self.best_path.exists():
+            save_checkpoint(self.best_path, self.model, self.forward_stage, extra={"epoch": epoch + 1, "step": progress.step})
+        record = {"stage": self.stage, "epoch": epoch + 1, "step": progress.step,
+                  "train": {k: v / max(count, 1) for k, v in sums.items()}, "val": val,
+                  "best_minFDE6": progress.best, "epoch_s": round(epoch_s, 1), "lr": self.scheduler.get_last_lr()[0]}
+        _append_line(self.sdir / HISTORY_FILE, json.dumps(record))
+        print(f"stage {self.stage} epoch {epoch + 1}: loss {record['train'].get('loss', float('nan')):.4f}  "
+              f"val minFDE6 {fde if fde is None else round(fde, 4)}  best {progress.best:.4f}  ({record['epoch_s']} s)",
+              file=sys.stderr)
+        progress.epoch, progress.step_in_epoch = epoch + 1, 0
+        self.save_progress(progress)
+
+    def finish(self, progress: StageProgress) -> None:
+        """done.json: the stage has finished (main process)."""
+        write_text_atomic(self.sdir / DONE_FILE, json.dumps(
+            {"stage": self.stage, "steps": progress.step, "best_minFDE6": progress.best,
+             "train_wall_s": round(progress.wall_s, 1)}))
+
+
+def _append_line(path: Path, line: str) -> None:
+    """Append one line to a small log file, rewriting it atomically (predictor.atomic_io)."""
+    old = path.read_text() if path.exists() else ""
+    write_text_atomic(path, old + line + "\n")
+
+
+def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig, train_samples: Sequence[dict],
+                val_samples: Sequence[dict], dist: Distributed, resume: bool, progress: bool) -> Path:
+    """Train one stage (or continue it with `resume`); returns the path of its best checkpoint."""
+    sdir = run / f"stage{stage}"
+    if resume and (sdir / DONE_FILE).exists() and (sdir / BEST_FILE).exists():
         if dist.main:
-            val = validate(model, val_samples, forward_stage, dist.device, tcfg.batch_size)
-            fde = val.get("minFDE6")
-            improved = fde is not None and fde < best
-            if improved:
-                best = float(fde)
-                save_checkpoint(best_path, model, forward_stage, metrics={k: v for k, v in val.items() if v is not None},
-                                extra={"epoch": epoch + 1, "step": step})
-            elif not best_path.exists():
-                save_checkpoint(best_path, model, forward_stage, extra={"epoch": epoch + 1, "step": step})
-            record = {"stage": stage, "epoch": epoch + 1, "step": step, "train": {k: v / max(count, 1) for k, v in sums.items()},
-                      "val": val, "best_minFDE6": best, "epoch_s": round(time.perf_counter() - t_epoch, 1),
-                      "lr": scheduler.get_last_lr()[0]}
-            with open(sdir / HISTORY_FILE, "a") as f:
-                f.write(json.dumps(record) + "\n")
-            print(f"stage {stage} epoch {epoch + 1}: loss {record['train'].get('loss', float('nan')):.4f}  "
-                  f"val minFDE6 {fde if fde is None else round(fde, 4)}  best {best:.4f}  ({record['epoch_s']} s)",
-                  file=sys.stderr)
-            save_state(epoch + 1, 0)
+            print(f"stage {stage}: already done, skipping ({sdir / BEST_FILE})", file=sys.stderr)
+        return sdir / BEST_FILE
+    sdir.mkdir(parents=True, exist_ok=True)
+    trainer = StageTrainer(run, stage, cfg, tcfg, len(train_samples), dist)
+    state = trainer.resume() if resume else StageProgress()
+    net = dist.wrap(trainer.model)
+    dataset = SampleDataset(train_samples, cfg.local_radius)
+    start_epoch, skip = state.epoch, state.step_in_epoch
+    for epoch in range(start_epoch, tcfg.epochs):
+        t_epoch = time.perf_counter()
+        sums, count, stop = trainer.train_epoch(net, dataset, epoch, skip if epoch == start_epoch else 0, state, progress)
+        if dist.main:
+            trainer.end_epoch(epoch, val_samples, sums, count, state, time.perf_counter() - t_epoch)
         dist.barrier()
         if stop:
             break
     if dist.main:
-        write_text_atomic(sdir / DONE_FILE, json.dumps(
-            {"stage": stage, "steps": step, "best_minFDE6": best, "train_wall_s": round(wall, 1)}))
+        trainer.finish(state)
     dist.barrier()
-    return best_path
+    return trainer.best_path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
