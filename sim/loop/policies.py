@@ -1,0 +1,242 @@
+"""Ego policies of the closed loop. A policy is one `PolicySpec`; adding one is one definition in `_DEFINITIONS`.
+
+Planner policies drive the ego with the CasADi planner from a predictor's forecasts of every
+agent in range; each initialises the planner from its own predictor's top mode for the ego
+(paper Sec. 4.6). `idm` leaves the ego on highway-env's own IDM/MOBIL model.
+
+This module imports neither torch nor highway-env at import time (the report lists policy
+names without them); predictors are built on demand by `build_predictor`.
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from typing import Any, Callable, Literal, Mapping, Sequence, get_args
+
+import numpy as np
+
+#: The commands that train the checkpoints the learned policies need (predictor/train.py).
+TRAIN_COMMAND = "pioformer generate --out data/sim && pioformer train --data data/sim --out runs/train --stage all"
+CTN_TRAIN_COMMAND = "pioformer train --data data/sim --out runs/train-ctn --variant ctn"
+
+#: The predictors a planner policy can plan on: the shipped learned checkpoints, or constant velocity.
+PredictorKind = Literal["pioformer", "ctn", "cv"]
+PREDICTOR_KINDS: tuple[str, ...] = get_args(PredictorKind)
+#: The kinds that load a shipped checkpoint (and so can be missing).
+LEARNED_PREDICTORS: tuple[str, ...] = ("pioformer", "ctn")
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """One ego policy."""
+
+    name: str
+    description: str
+    #: Which predictor forecasts the agents: "pioformer" / "ctn" (shipped checkpoints via
+    #: predictor.load_pretrained), "cv" (constant velocity); None for no planner (IDM ego).
+    predictor: PredictorKind | None
+    #: Neighbours held still at their current position (the ego's own forecast is kept as
+    #: the planner's initial plan).
+    hold_neighbours_still: bool = False
+
+    def __post_init__(self) -> None:
+        if self.predictor is not None and self.predictor not in PREDICTOR_KINDS:
+            raise ValueError(f"policy {self.name!r}: predictor {self.predictor!r} is unknown; "
+                             f"choose from {', '.join(PREDICTOR_KINDS)} (or None for the IDM ego)")
+
+    @property
+    def uses_planner(self) -> bool:
+        return self.predictor is not None
+
+
+_DEFINITIONS: tuple[PolicySpec, ...] = (
+    PolicySpec("pioformer-planner", "CasADi planner on Pioformer's forecasts (shipped checkpoint)", "pioformer"),
+    PolicySpec("ctn-planner", "CasADi planner on the CTN (stage-1 / HiVT) baseline's forecasts", "ctn"),
+    PolicySpec("cv-planner", "CasADi planner on constant-velocity forecasts", "cv"),
+    PolicySpec("static-planner", "CasADi planner with neighbours held still; ego initial plan from constant velocity",
+               "cv", hold_neighbours_still=True),
+    PolicySpec("idm", "highway-env's own IDM/MOBIL ego along its route", None),
+)
+
+POLICIES: dict[str, PolicySpec] = {p.name: p for p in _DEFINITIONS}
+POLICY_NAMES: tuple[str, ...] = tuple(POLICIES)
+#: What `pioformer run` runs with no --policy, and its fallback while no checkpoint ships.
+RUN_POLICIES: tuple[str, ...] = ("pioformer-planner", "idm")
+FALLBACK_POLICIES: tuple[str, ...] = ("cv-planner", "idm")
+
+
+#: Closed-loop changes to the planner's defaults (planner/config.py), tuned on seeds 1000+
+#: (never on the reported seeds 0-19): nested dicts address CostWeights / SafetyMargins /
+#: SolverSettings fields. See README "Closed-loop tuning".
+#: Tuned with cv-planner on seeds 1000-1007, never on the reported seeds 0-19 (README
+#: "Closed-loop tuning"). The planner's defaults accelerate at the +5 m/s^2 bound towards the
+#: lane speed limit at takeover (0 of 20 episodes comfortable on seeds 1000-1003) and swerve
+#: out of the lane around predicted cut-ins (9 of 20 off the road). An acceleration bound of
+#: 2 m/s^2 and more lateral-acceleration and jerk weight made 14 of 15 comfortable; stiffer
+#: lane keeping then cut off-road exits on highway-dense/intersection/roundabout from 6 to 1
+#: of 24 at about the same collisions (4 vs 4) and 5-10 % less progress.
+CLOSED_LOOP_PLANNER_OVERRIDES: dict[str, Any] = {
+    "acceleration_range": (-5.0, 2.0),  # nuPlan's comfort bound is 2.40 m/s^2; braking keeps -5
+    "weights": {"lane_lateral": 3.5, "lane_heading": 4.0, "lateral_acceleration": 1.0, "jerk": 0.5},
+}
+
+
+def planner_config(overrides: Mapping[str, Any] | None = None):
+    """The planner configuration of the closed loop: defaults, CLOSED_LOOP_PLANNER_OVERRIDES, then `overrides`.
+
+    Unknown fields raise ValueError naming the field and the valid ones.
+    """
+    from dataclasses import fields, is_dataclass, replace
+
+    from planner import PlannerConfig
+
+    def apply(obj: Any, changes: Mapping[str, Any], where: str) -> Any:
+        names = {f.name for f in fields(obj)}
+        updates = {}
+        for key, value in changes.items():
+            if key not in names:
+                raise ValueError(f"planner override {where}{key} is not a field; valid: {', '.join(sorted(names))}")
+            current = getattr(obj, key)
+            if is_dataclass(current) and isinstance(value, Mapping):
+                updates[key] = apply(current, value, f"{where}{key}.")
+            else:
+                updates[key] = tuple(value) if isinstance(current, tuple) else value
+        return replace(obj, **updates)
+
+    config = apply(PlannerConfig(), CLOSED_LOOP_PLANNER_OVERRIDES, "")
+    return apply(config, overrides or {}, "")
+
+
+def get_policy(name: str) -> PolicySpec:
+    try:
+        return POLICIES[name]
+    except KeyError:
+        raise ValueError(f"unknown policy {name!r}; known policies: {', '.join(POLICY_NAMES)}") from None
+
+
+def parse_policies(spec: str | None, default: tuple[str, ...] = RUN_POLICIES) -> list[PolicySpec]:
+    """A comma-separated list of policy names (None/empty/"all" handled), each checked."""
+    if spec is None or not spec.strip():
+        return [POLICIES[n] for n in default]
+    if spec.strip() == "all":
+        return list(POLICIES.values())
+    names = [n.strip() for n in spec.split(",") if n.strip()]
+    out = [get_policy(n) for n in names]
+    if len({p.name for p in out}) != len(out):
+        raise ValueError(f"--policy lists a policy twice: {spec!r}")
+    return out
+
+
+class StationaryNeighbours:
+    """Wraps a predictor: every agent but the ego is predicted standing at its last position.
+
+    The ego row keeps the wrapped predictor's forecast (the planner's initial plan).
+    """
+
+    def __init__(self, base: Any) -> None:
+        self.base = base
+        self.name = f"{getattr(base, 'name', 'predictor')}-static"
+
+    def predict(self, scene: Mapping[str, Any]):
+        from predictor.prediction import Prediction
+
+        pred = self.base.predict(scene)
+        ego = int(scene["ego"])
+        pos = np.asarray(scene["agent_pos"], np.float64)
+        valid = np.asarray(scene["agent_valid"], bool)
+        last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)  # [N] last valid step
+        here = pos[np.arange(len(pos)), last]  # [N, 2]
+        traj = np.broadcast_to(here[:, None, None, :], pred.traj.shape).astype(np.float32).copy()
+        probs = np.full(pred.probs.shape, 1.0 / pred.probs.shape[1], np.float32)
+        traj[~pred.predicted] = np.nan
+        probs[~pred.predicted] = np.nan
+        if 0 <= ego < len(traj):
+            traj[ego], probs[ego] = pred.traj[ego], pred.probs[ego]
+        return Prediction(traj=traj, probs=probs, predicted=pred.predicted.copy(), scales=None)
+
+
+def _load_learned(kind: str) -> Callable[[], Any]:
+    def load() -> Any:
+        import predictor
+
+        command = CTN_TRAIN_COMMAND if kind == "ctn" else TRAIN_COMMAND
+        try:
+            model = predictor.load_pretrained(kind)
+        except (ImportError, FileNotFoundError, ValueError) as exc:
+            raise FileNotFoundError(
+                f"the '{kind}' policy needs the shipped {kind} checkpoint, which could not be loaded ({exc}); "
+                f"train one with `{command}` and ship its best.pt as predictor/weights/ (see README), "
+                "or run the cv-planner / idm policies"
+            ) from None
+        model.checkpoint_sha256 = _shipped_sha256(kind)
+        return model
+
+    return load
+
+
+def _shipped_sha256(kind: str) -> str | None:
+    """sha256 of the shipped checkpoint file of `kind` (provenance)."""
+    import hashlib
+
+    try:
+        from predictor.inference import shipped_paths
+
+        path = shipped_paths(kind)[0]
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except (ImportError, OSError, ValueError):
+        return None
+
+
+def _load_cv() -> Any:
+    from predictor.baselines import ConstantVelocityPredictor
+
+    return ConstantVelocityPredictor()
+
+
+_LOADERS: dict[str, Callable[[], Any]] = {
+    "pioformer": _load_learned("pioformer"),
+    "ctn": _load_learned("ctn"),
+    "cv": _load_cv,
+}
+
+
+def build_predictor(spec: PolicySpec) -> Any:
+    """The TrajectoryPredictor the policy plans on (None for IDM)."""
+    if spec.predictor is None:
+        return None
+    predictor = _LOADERS[spec.predictor]()
+    return StationaryNeighbours(predictor) if spec.hold_neighbours_still else predictor
+
+
+def checkpoint_checksum(predictor: Any) -> str | None:
+    """The predictor's checkpoint checksum if it exposes one (learned predictors), else None."""
+    for attr in ("checkpoint_sha256", "checksum", "sha256"):
+        value = getattr(predictor, attr, None)
+        if value is None and hasattr(predictor, "base"):
+            value = getattr(predictor.base, attr, None)
+        if isinstance(value, str):
+            return value
+    return None
+
+
+def check_policies(policies: Sequence[PolicySpec]) -> None:
+    """Fail early, in the main process, if a policy's predictor cannot be built (missing checkpoint)."""
+    for spec in policies:
+        if spec.predictor in LEARNED_PREDICTORS:
+            build_predictor(spec)
+
+
+def resolve_policies(spec: str | None) -> list[PolicySpec]:
+    """The policies to run; with no --policy, RUN_POLICIES, or FALLBACK_POLICIES while no
+    checkpoint ships (said loudly on stderr)."""
+    policies = parse_policies(spec)
+    if spec is None:
+        try:
+            check_policies(policies)
+        except FileNotFoundError as exc:
+            print(f"WARNING: {exc}\nWARNING: running {', '.join(FALLBACK_POLICIES)} instead of the default "
+                  f"{','.join(RUN_POLICIES)}", file=sys.stderr)
+            policies = parse_policies(",".join(FALLBACK_POLICIES))
+    else:
+        check_policies(policies)
+    return policies

@@ -1,0 +1,72 @@
+"""Plane geometry on polylines and angles, in highway-env's world frame (x right, y down).
+
+The one home of angle wrapping, polyline arc length and point-to-segment / polyline projection for
+`sim`: the route tracker (sim/scene/route.py), the lane map (sim/scene/lanes.py) and the
+closed-loop metrics (sim/evaluation/metrics.py) all use these.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+#: Squared segment lengths are floored at this before dividing (repeated vertices) [m^2].
+MIN_SEGMENT_LENGTH2_M2 = 1e-12
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
+    """Angle(s) wrapped into [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def polyline_arclength(line: np.ndarray) -> np.ndarray:
+    """Arc length [m] at each vertex of a polyline [m, 2] (cumulative, starting at 0)."""
+    line = np.asarray(line, np.float64)
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+
+
+def polyline_length(line: np.ndarray) -> float:
+    """Total length [m] of a polyline [m, 2]."""
+    return float(np.linalg.norm(np.diff(np.asarray(line, np.float64), axis=0), axis=1).sum())
+
+
+def project_on_segments(points: np.ndarray, start: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Foot of points on segments `start + t vec`, t in [0, 1] (all [..., 2], broadcast together):
+    (t [...], distance to the foot [...])."""
+    t = np.clip(((points - start) * vec).sum(-1) / np.maximum((vec * vec).sum(-1), MIN_SEGMENT_LENGTH2_M2), 0.0, 1.0)
+    return t, np.linalg.norm(start + t[..., None] * vec - points, axis=-1)
+
+
+def project_on_polyline(
+    points: np.ndarray,
+    line: np.ndarray,
+    arclength: np.ndarray | None = None,
+    near_s: float | None = None,
+    search_m: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(arc length [n], unsigned lateral distance [n]) of points [n, 2] on the polyline `line` [m, 2].
+
+    Each point goes to its nearest foot on any segment. `arclength` [m] is the line's
+    `polyline_arclength` (computed if not given). With `near_s`, only the part of the line
+    within `search_m` of arc length `near_s` is searched (a route that passes near itself,
+    e.g. a roundabout); a window with fewer than two vertices falls back to the whole line.
+    """
+    pts = np.asarray(points, np.float64).reshape(-1, 2)
+    line = np.asarray(line, np.float64)
+    if len(line) < 2:
+        raise ValueError(f"a polyline needs at least 2 points to project on, got {len(line)}")
+    if arclength is None:
+        arclength = polyline_arclength(line)
+    lo, hi = 0, len(line)
+    if near_s is not None:
+        if search_m is None:
+            raise ValueError("project_on_polyline: near_s needs search_m (the half-width of the searched window [m])")
+        lo = max(0, int(np.searchsorted(arclength, near_s - search_m)) - 1)
+        hi = min(len(line), int(np.searchsorted(arclength, near_s + search_m)) + 2)
+        if hi - lo < 2:
+            lo, hi = 0, len(line)
+    window = line[lo:hi]
+    seg0, seg = window[:-1], np.diff(window, axis=0)  # [S, 2]
+    t, d = project_on_segments(pts[:, None, :], seg0[None], seg[None])  # [n, S]
+    best = np.argmin(d, axis=1)  # [n]
+    rows = np.arange(len(pts))
+    seg_len = np.sqrt(np.maximum((seg * seg).sum(-1), MIN_SEGMENT_LENGTH2_M2))  # [S]
+    return arclength[lo + best] + t[rows, best] * seg_len[best], d[rows, best]
