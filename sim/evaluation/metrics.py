@@ -19,13 +19,8 @@ Definitions (nuPlan's where nuPlan has one):
   behind the ego's rear (not the ego's responsibility) and steps where the ego is
   stopped are skipped. `min_ttc_s` is capped at TTC_HORIZON_S (= no collision course);
   `ttc_ok` is min TTC > TTC_BOUND_S.
-- Comfort: nuPlan's six checks on the ego's logged states over the policy phase. nuPlan
-  filters its logged accelerations with a Savitzky-Golay filter (window 8, order 2) and
-  differentiates with `approximate_derivatives` (Savitzky-Golay, window 5, order 2 for
-  yaw rate; order 3 and second derivative for yaw acceleration; window 15, order 2 for
-  jerk). We log no accelerations, so the raw longitudinal acceleration is the
-  derivative of speed and the lateral one speed x yaw rate (both with the window-5
-  order-2 derivative), then the same filters as nuPlan.
+- Comfort: nuPlan's six checks on the ego's logged states over the policy phase
+  (signals, filters and bounds in sim/loop/comfort.py).
 - Online prediction error: every logged prediction of a non-ego vehicle whose next
   T steps are all in the log; minFDE over modes, minADE of that same mode (DESIGN.md
   section 4; the rule is predictor.metrics.per_agent_metrics), and the top-probability
@@ -37,11 +32,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from predictor.metrics import per_agent_metrics
 from sim.scene.boxes import box_corners, box_distance, boxes_overlap
 from sim.scene.geometry import polyline_arclength, polyline_length, project_on_polyline, wrap_angle
+from sim.loop.comfort import (ABS_BOUNDS, COMFORT_CHECKS, MAX_LON_ACCEL, MIN_LON_ACCEL, MIN_STATES,
+                              comfort_extremes, comfort_passes, comfort_signals)
 from sim.loop.episode_log import NO_PLAN, SOLVER_PLAN, EpisodeLog
 
 #: nuPlan TTC: constant-velocity projection horizon and step [s], pass bound [s].
@@ -52,21 +48,6 @@ TTC_BOUND_S = 0.95
 STOPPED_SPEED_MPS = 5e-3
 #: Only vehicles within this centre distance of the ego can collide within the TTC horizon [m].
 TTC_RELEVANCE_RADIUS_M = 150.0
-
-#: nuPlan's comfort bounds (DESIGN.md section 6).
-MIN_LON_ACCEL = -4.05  # m/s^2
-MAX_LON_ACCEL = 2.40  # m/s^2
-MAX_ABS_LAT_ACCEL = 4.89  # m/s^2
-MAX_ABS_YAW_RATE = 0.95  # rad/s
-MAX_ABS_YAW_ACCEL = 1.93  # rad/s^2
-MAX_ABS_LON_JERK = 4.13  # m/s^3
-MAX_ABS_JERK = 8.37  # m/s^3
-#: nuPlan's Savitzky-Golay set-up: (window, polynomial order).
-DERIVATIVE_FILTER = (5, 2)  # approximate_derivatives default (yaw rate, our raw accelerations)
-YAW_ACCEL_FILTER = (5, 3)  # second derivative of heading
-ACCEL_FILTER = (8, 2)  # smoothing of accelerations
-JERK_FILTER = (15, 2)  # derivative of the smoothed accelerations
-COMFORT_CHECKS = ("lon_accel", "lat_accel", "yaw_rate", "yaw_accel", "lon_jerk", "jerk")
 
 #: Collision geometry: heading difference above this is head-on, below the next is "same direction" [rad].
 HEAD_ON_MIN_ANGLE = 3.0 * np.pi / 4.0
@@ -253,56 +234,25 @@ def _project_along_route(xy: np.ndarray, line: np.ndarray) -> np.ndarray:
 # --- comfort ------------------------------------------------------------------------------
 
 
-def _savgol(y: np.ndarray, window: int, order: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
-    window = min(window, len(y))
-    if order >= window:
-        raise ValueError(f"Savitzky-Golay order {order} needs more than {window} samples")
-    return savgol_filter(y, window_length=window, polyorder=order, deriv=deriv, delta=delta)
-
-
-def comfort_signals(speed: np.ndarray, heading: np.ndarray, dt: float) -> dict[str, np.ndarray]:
-    """The six nuPlan comfort signals of an ego trajectory (speed [n], heading [n] at dt)."""
-    psi = np.unwrap(heading)
-    yaw_rate = _savgol(psi, *DERIVATIVE_FILTER, deriv=1, delta=dt)
-    yaw_accel = _savgol(psi, *YAW_ACCEL_FILTER, deriv=2, delta=dt)
-    lon_raw = _savgol(speed, *DERIVATIVE_FILTER, deriv=1, delta=dt)
-    lat_raw = speed * yaw_rate
-    lon_accel = _savgol(lon_raw, *ACCEL_FILTER)
-    lat_accel = _savgol(lat_raw, *ACCEL_FILTER)
-    magnitude = _savgol(np.hypot(lon_raw, lat_raw), *ACCEL_FILTER)
-    return {
-        "lon_accel": lon_accel,
-        "lat_accel": lat_accel,
-        "yaw_rate": yaw_rate,
-        "yaw_accel": yaw_accel,
-        "lon_jerk": _savgol(lon_accel, *JERK_FILTER, deriv=1, delta=dt),
-        "jerk": _savgol(magnitude, *JERK_FILTER, deriv=1, delta=dt),
-    }
-
-
 def comfort_checks(speed: np.ndarray, heading: np.ndarray, dt: float) -> dict[str, Any]:
-    """Each check's pass flag and extreme value; None values when the trajectory is too short."""
-    need = YAW_ACCEL_FILTER[1] + 1  # the highest filter order must stay below the (clipped) window
-    if len(speed) < need:
+    """Each check's pass flag and extreme value (sim/loop/comfort.py); None values when the trajectory is too short."""
+    if len(speed) < MIN_STATES:
         return {f"comfort_{c}_ok": None for c in COMFORT_CHECKS} | {"comfortable": None}
     sig = comfort_signals(np.asarray(speed, np.float64), np.asarray(heading, np.float64), dt)
+    extremes = comfort_extremes(sig)
+    passes = comfort_passes(extremes)
     out: dict[str, Any] = {}
-    lon = sig["lon_accel"]
-    out["comfort_lon_accel_min"], out["comfort_lon_accel_max"] = float(lon.min()), float(lon.max())
-    out["comfort_lon_accel_ok"] = bool(lon.min() >= MIN_LON_ACCEL and lon.max() <= MAX_LON_ACCEL)
-    for name, bound in (
-        ("lat_accel", MAX_ABS_LAT_ACCEL), ("yaw_rate", MAX_ABS_YAW_RATE), ("yaw_accel", MAX_ABS_YAW_ACCEL),
-        ("lon_jerk", MAX_ABS_LON_JERK), ("jerk", MAX_ABS_JERK),
-    ):
-        peak = float(np.abs(sig[name]).max())
-        out[f"comfort_{name}_max_abs"] = peak
-        out[f"comfort_{name}_ok"] = bool(peak <= bound)
+    out["comfort_lon_accel_min"] = float(extremes["lon_accel_min"])
+    out["comfort_lon_accel_max"] = float(extremes["lon_accel_max"])
+    out["comfort_lon_accel_ok"] = bool(passes["lon_accel"])
+    for name, _ in ABS_BOUNDS:
+        out[f"comfort_{name}_max_abs"] = float(extremes[f"{name}_max_abs"])
+        out[f"comfort_{name}_ok"] = bool(passes[name])
     out["comfortable"] = all(out[f"comfort_{c}_ok"] for c in COMFORT_CHECKS)
     # How far the worst check is beyond its bound, as a fraction of the bound (0 if all pass).
     excess = [max(0.0, MIN_LON_ACCEL - out["comfort_lon_accel_min"]) / abs(MIN_LON_ACCEL),
               max(0.0, out["comfort_lon_accel_max"] - MAX_LON_ACCEL) / MAX_LON_ACCEL]
-    for name, bound in (("lat_accel", MAX_ABS_LAT_ACCEL), ("yaw_rate", MAX_ABS_YAW_RATE),
-                        ("yaw_accel", MAX_ABS_YAW_ACCEL), ("lon_jerk", MAX_ABS_LON_JERK), ("jerk", MAX_ABS_JERK)):
+    for name, bound in ABS_BOUNDS:
         excess.append(max(0.0, out[f"comfort_{name}_max_abs"] - bound) / bound)
     out["comfort_worst_excess"] = float(max(excess))
     return out

@@ -13,7 +13,7 @@ Each step:
 3. Each simulated proposal is scored against the others' forecasts with nuPlan's closed-loop
    terms (`score_proposals`): multipliers no at-fault collision and drivable-area compliance;
    weighted mean of TTC within bound (5), progress relative to the best proposal (5), speed-
-   limit compliance (4) and comfort (2; the six checks of sim/evaluation/metrics.py).
+   limit compliance (4) and comfort (2; the six checks of sim/loop/comfort.py).
    Forecasts with several modes (pdm-closed-pioformer) give each agent's terms in expectation
    over its modes: P(no at-fault collision) = prod_agents (1 - sum_k p_k collides_k).
 4. The best-scoring proposal's first control is driven.
@@ -38,9 +38,11 @@ import numpy as np
 from predictor.prediction import Prediction
 from planner.config import HIGHWAY_ENV_WHEELBASE
 from predictor.sample import FUTURE_STEPS, STEP_S
+from sim.loop.comfort import comfortable
 from sim.loop.policies import CLOSED_LOOP_PLANNER_OVERRIDES
 from sim.loop.policy import Decision, Observation, Policy, PolicyContext
 from sim.scene.boxes import box_corners, boxes_overlap
+from sim.scene.geometry import project_on_segments
 
 #: Published PDM-Closed: 3 lateral offsets x 5 target speeds, 4 s at 10 Hz.
 LATERAL_OFFSETS_M = (0.0, -1.0, 1.0)  # the centre line first: ties go to it
@@ -165,15 +167,13 @@ class CentreLine:
             lo = max(0, int(np.searchsorted(self.arclength, s_range[0], side="right")) - 1)
             hi = min(hi, max(lo + 1, int(np.searchsorted(self.arclength, s_range[1])) ))
         p0, seg = self.points[lo:hi], np.diff(self.points[lo:hi + 1], axis=0)  # [w, 2]
-        seg_len = self.arclength[lo + 1:hi + 1] - self.arclength[lo:hi]
-        rel = flat[:, None, :] - p0[None]  # [n, W-1, 2]
-        t = np.clip((rel * seg[None]).sum(-1) / (seg_len**2)[None], 0.0, 1.0)
-        d2 = ((rel - t[..., None] * seg[None]) ** 2).sum(-1)
-        i = np.argmin(d2, axis=1)
+        seg_len = self.arclength[lo + 1:hi + 1] - self.arclength[lo:hi]  # [w]
+        t, distance = project_on_segments(flat[:, None, :], p0[None], seg[None])  # [n, w]
+        i = np.argmin(distance, axis=1)  # [n] nearest segment
         rows = np.arange(len(flat))
         s = self.arclength[lo + i] + t[rows, i] * seg_len[i]
         tan = seg[i] / seg_len[i, None]
-        r = rel[rows, i]
+        r = flat - p0[i]
         lateral = tan[:, 0] * r[:, 1] - tan[:, 1] * r[:, 0]
         return s.reshape(xy.shape[:-1]), lateral.reshape(xy.shape[:-1])
 
@@ -197,11 +197,11 @@ class DrivableArea:
     def __init__(self, network, spacing: float, tolerance: float) -> None:
         from scipy.spatial import cKDTree
 
-        from sim.scene.route import sample_lane_points
+        from sim.scene.lanes import sample_lane
 
         pts, half = [], []
         for lane in network.lanes_list():
-            p = sample_lane_points(lane, spacing)
+            p = sample_lane(lane, spacing)
             pts.append(p)
             half.append(np.full(len(p), 0.5 * float(lane.width_at(0.0))))
         self._tree = cKDTree(np.concatenate(pts))
@@ -386,40 +386,6 @@ class Scores:
         return {k: np.asarray(v).round(6).tolist() for k, v in asdict(self).items()}
 
 
-def proposal_comfort(speed: np.ndarray, heading: np.ndarray, dt: float) -> np.ndarray:
-    """Whether each trajectory passes nuPlan's six comfort checks: speed, heading [P, n] -> [P] bool.
-
-    sim/evaluation/metrics.py's `comfort_signals` and bounds, batched over rows (its `_savgol`
-    clips the window with len(y), so it takes one trajectory at a time); equal to
-    `comfort_checks(...)["comfortable"]` per row (tests/sim/loop/test_pdm.py).
-    """
-    from scipy.signal import savgol_filter
-
-    from sim.evaluation import metrics as m
-
-    n = speed.shape[-1]
-
-    def sg(y, window_order, deriv=0, delta=1.0):
-        window, order = min(window_order[0], n), window_order[1]
-        return savgol_filter(y, window_length=window, polyorder=order, deriv=deriv, delta=delta, axis=-1)
-
-    psi = np.unwrap(heading, axis=-1)
-    yaw_rate = sg(psi, m.DERIVATIVE_FILTER, 1, dt)
-    yaw_accel = sg(psi, m.YAW_ACCEL_FILTER, 2, dt)
-    lon_raw = sg(speed, m.DERIVATIVE_FILTER, 1, dt)
-    lat_raw = speed * yaw_rate
-    lon = sg(lon_raw, m.ACCEL_FILTER)
-    lat = sg(lat_raw, m.ACCEL_FILTER)
-    magnitude = sg(np.hypot(lon_raw, lat_raw), m.ACCEL_FILTER)
-    lon_jerk = sg(lon, m.JERK_FILTER, 1, dt)
-    jerk = sg(magnitude, m.JERK_FILTER, 1, dt)
-    ok = (lon.min(-1) >= m.MIN_LON_ACCEL) & (lon.max(-1) <= m.MAX_LON_ACCEL)
-    for signal, bound in ((lat, m.MAX_ABS_LAT_ACCEL), (yaw_rate, m.MAX_ABS_YAW_RATE), (yaw_accel, m.MAX_ABS_YAW_ACCEL),
-                          (lon_jerk, m.MAX_ABS_LON_JERK), (jerk, m.MAX_ABS_JERK)):
-        ok &= np.abs(signal).max(-1) <= bound
-    return ok
-
-
 def _agent_event_probability(hit: np.ndarray, probs: np.ndarray) -> np.ndarray:
     """P(an event with any agent) [P] from per-mode events hit [P, M, K] and probabilities [M, K],
     agents independent: 1 - prod_m (1 - sum_k p_mk hit_pmk)."""
@@ -485,7 +451,7 @@ def score_proposals(proposals: Proposals, forecast: Forecast, line: CentreLine, 
     limit = line.limit_at(proposals.arclength[:, 1:])
     speed_limit = np.clip(1.0 - np.maximum(v - limit, 0.0).mean(1) / MAX_OVERSPEED_MPS, 0.0, 1.0)
     # Comfort: the six nuPlan checks on the whole proposal (current state included).
-    comfort = proposal_comfort(proposals.states[..., 3], proposals.states[..., 2], step_s).astype(float)
+    comfort = comfortable(proposals.states[..., 3], proposals.states[..., 2], step_s).astype(float)
     weighted = (WEIGHT_TTC * ttc + WEIGHT_PROGRESS * progress + WEIGHT_SPEED_LIMIT * speed_limit
                 + WEIGHT_COMFORT * comfort) / (WEIGHT_TTC + WEIGHT_PROGRESS + WEIGHT_SPEED_LIMIT + WEIGHT_COMFORT)
     return Scores(no_at_fault_collision=no_collision, drivable_area=drivable_ok, ttc=ttc, progress=progress,

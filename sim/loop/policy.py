@@ -21,9 +21,11 @@ from __future__ import annotations
 import abc
 import time
 from dataclasses import dataclass, field
-from typing import Any, Hashable
+from typing import Any
 
 import numpy as np
+
+from sim.scene.lanes import LaneIndex
 
 
 @dataclass(frozen=True)
@@ -65,12 +67,13 @@ class Observation:
     @property
     def ego_state(self) -> np.ndarray:
         """[4] x, y, heading, speed of the ego now (centre reference point)."""
-        ego = self.env.ego
-        return np.array([ego.position[0], ego.position[1], ego.heading, ego.speed], np.float64)
+        ego = self.env.ego_state()
+        return np.array([ego.x, ego.y, ego.heading, ego.speed], np.float64)
 
     @property
-    def ego_lane_index(self) -> tuple[Hashable, Hashable, int] | None:
-        return getattr(self.env.ego, "lane_index", None)
+    def ego_lane_index(self) -> LaneIndex | None:
+        """The lane highway-env places the ego on now."""
+        return self.env.ego_lane_index
 
     def scene(self, radius: float | None = None) -> dict:
         """The closed-loop scene sample (predictor/sample.py), history only, centred on the ego; agents
@@ -134,8 +137,8 @@ class Policy(abc.ABC):
 
 def context_from_env(env, route) -> PolicyContext:
     """The `PolicyContext` of a reset `SceneEnv` and the ego's `EgoRoute`."""
-    ego = env.ego
+    ego = env.ego_state()
     return PolicyContext(
         scenario=env.scenario, seed=int(env.seed), network=env.road.network, lanes=env.lanes, route=route,
-        ego_size=(float(ego.LENGTH), float(ego.WIDTH)), control_bounds=env.control_bounds(), step_s=float(env.dt),
+        ego_size=(ego.length, ego.width), control_bounds=env.control_bounds(), step_s=float(env.dt),
     )

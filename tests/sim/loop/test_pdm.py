@@ -10,8 +10,9 @@ from planner.dynamics import rollout
 from predictor.prediction import Prediction
 from scenarios import get_scenario
 from sim.evaluation.metrics import comfort_checks
+from sim.loop.comfort import comfortable
 from sim.loop.pdm import (CentreLine, DrivableArea, Forecast, PdmClosedPolicy, PdmConfig, bicycle_step,
-                          choose_proposal, proposal_comfort, score_proposals, simulate_proposals)
+                          choose_proposal, score_proposals, simulate_proposals)
 from tests.sim.loop.policy_driver import drive
 
 DT = 0.1
@@ -35,7 +36,7 @@ def test_batched_comfort_equals_the_metric_per_trajectory():
     t = np.arange(41) * DT
     speed = 10 + np.cumsum(rng.normal(0, [[0.05], [0.3], [0.6], [0.0]], size=(4, 41)), axis=1)
     heading = np.stack([0.0 * t, 0.2 * np.sin(t), 1.5 * np.sin(2 * t), 0.01 * t])
-    batched = proposal_comfort(speed, heading, DT)
+    batched = comfortable(speed, heading, DT)
     single = [comfort_checks(speed[i], heading[i], DT)["comfortable"] for i in range(4)]
     assert batched.tolist() == single and any(single) and not all(single)
 
