@@ -47,14 +47,14 @@ def _stats(values: list[float]) -> dict[str, float | None]:
             "p95_ms": float(np.percentile(v, 95) * 1e3)}
 
 
-def bench_scene(scenario, runtime, steps: int, seed: int) -> dict:
+def bench_scene(scenario, policy, steps: int, seed: int) -> dict:
     from sim.loop.episode import EpisodeConfig, run_episode
 
     times: dict[str, list[float]] = {p: [] for p in PARTS}
     agents: list[int] = []
     episodes = 0
     while len(times["step"]) < steps:
-        log = run_episode(scenario, runtime, seed + episodes, EpisodeConfig())
+        log = run_episode(scenario, policy, seed + episodes, EpisodeConfig())
         episodes += 1
         active = np.flatnonzero(np.isfinite(log["time_step"]))
         for p in PARTS:
@@ -71,35 +71,31 @@ def bench_scene(scenario, runtime, steps: int, seed: int) -> dict:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--policy", default="pioformer-planner", help="planner policy to time (default pioformer-planner)")
+    parser.add_argument("--policy", default="pioformer-planner", help="policy to time (default pioformer-planner)")
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="policy steps timed per scene")
     parser.add_argument("--seed", type=int, default=1000, help="first episode seed (away from the reported seeds)")
     parser.add_argument("--json", default=None, help="also write the JSON to this file")
 
 
 def main(args: argparse.Namespace) -> int:
-    from sim.loop.episode import PolicyRuntime
-    from sim.loop.policies import get_policy
     from sim.loop.provenance import code_version, package_versions
+    from sim.loop.registry import build_policy
     from sim.scene.process import fix_threads
 
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
-    spec = get_policy(args.policy)
-    if not spec.uses_planner:
-        raise ValueError(f"--policy {args.policy} has no predictor or planner to time; pick a planner policy")
     fix_threads()
     t0 = time.perf_counter()
-    runtime = PolicyRuntime.build(spec)
+    policy = build_policy(args.policy)
     build_s = time.perf_counter() - t0
     result = {
-        "benchmark": "loop", "policy": spec.name, "steps_per_scene": args.steps,
+        "benchmark": "loop", "policy": policy.name, "steps_per_scene": args.steps,
         "setup_s": build_s, "threads": 1, "cpu": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(), "code_version": code_version(), "packages": package_versions(),
         "required_median_ms": REQUIRED_MEDIAN_MS, "target_median_ms": TARGET_MEDIAN_MS, "scenes": {},
     }
     for name, scenario in bench_scenes().items():
-        result["scenes"][name] = bench_scene(scenario, runtime, args.steps, args.seed)
+        result["scenes"][name] = bench_scene(scenario, policy, args.steps, args.seed)
     text = json.dumps(result, indent=1)
     print(text)
     if args.json:

@@ -28,7 +28,7 @@ def main(args: argparse.Namespace) -> int:
     from predictor.atomic_io import write_text_atomic
     from sim.evaluation.compare import BASELINE, comparison, format_comparison
     from sim.evaluation.experiment import finish_run, run_grid
-    from sim.loop.policies import check_policies, parse_policies
+    from sim.loop.registry import check_policies, parse_policies
     from sim.loop.run_dir import COMPARISON_FILE, json_safe, read_episodes
 
     scenarios = [s.name for s in parse_scenarios(args.scenarios)]

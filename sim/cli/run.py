@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from sim.evaluation.experiment import finish_run, run_grid
-    from sim.loop.policies import resolve_policies
+    from sim.loop.registry import resolve_policies
 
     scenarios = [s.name for s in parse_scenarios(args.scenario)]
     policies = resolve_policies(args.policy)

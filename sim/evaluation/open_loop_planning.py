@@ -171,11 +171,11 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _predictor(kind: str):
-    from sim.loop.policies import PREDICTOR_KINDS, PolicySpec, build_predictor
+    from sim.loop.policies import PREDICTOR_KINDS, build_predictor
 
     if kind not in PREDICTOR_KINDS:
         raise ValueError(f"--predictor {kind!r} is unknown; choose from {', '.join(PREDICTOR_KINDS)}")
-    return build_predictor(PolicySpec(name=f"{kind}-planner", description="", predictor=kind))
+    return build_predictor(kind)
 
 
 def evaluate_planning(data: str, split: str, samples: int, kinds: list[str]) -> dict[str, Any]:

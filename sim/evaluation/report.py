@@ -123,7 +123,7 @@ def _ordered(values: Iterable[Any], order: Sequence[str] = ()) -> list:
 
 
 def _policy_order(policies: Iterable[str]) -> list[str]:
-    from sim.loop.policies import POLICY_NAMES
+    from sim.loop.registry import POLICY_NAMES
 
     return _ordered(policies, POLICY_NAMES)
 

@@ -2,8 +2,7 @@
 
 One step: forecast every agent of the scene -> plan on the route's reference line(s)
 (`LinePlanner`: the ego's lane and, when useful, its neighbours) -> the plan's first control.
-This is the planner step of sim/loop/episode.py's `run_episode`, moved behind the policy seam:
-a planner exception keeps driving on the previous plan shifted by one step (braking in lane if
+A planner exception keeps driving on the previous plan shifted by one step (braking in lane if
 there is none), with a "solver_error" event and the fallback FALLBACK_EXCEPTION.
 
 The forecaster is any TrajectoryPredictor (`predict(scene) -> Prediction`, rows = the scene's
@@ -13,7 +12,7 @@ whole observation.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -26,6 +25,21 @@ from sim.scene.route import EgoRoute, RouteLine
 EMERGENCY_DECELERATION = -4.0
 #: Name of the fallback an exception in Planner.plan triggers.
 FALLBACK_EXCEPTION = "exception_previous_shifted"
+
+
+@dataclass(frozen=True)
+class LaneChoice:
+    """When the planner also tries the adjacent lanes' centre lines (multi-lane roads).
+
+    Alternatives are planned when the plan on the current line falls back or ends slower
+    than `slow_fraction` of the line's speed limit; an alternative replaces the current line
+    only if its total cost is lower by more than `hysteresis` (relative), so the ego does
+    not dither between lanes.
+    """
+
+    enabled: bool = True
+    slow_fraction: float = 0.9
+    hysteresis: float = 0.2
 
 
 def planning_input(scene: dict, prediction, line_pts: np.ndarray, speed: np.ndarray, ego_state: np.ndarray,
@@ -57,10 +71,10 @@ def line_key(line: RouteLine) -> str:
 class LinePlanner:
     """Plans on the current reference line and, when useful, its adjacent lanes' lines.
 
-    `choice` is a sim.loop.episode.LaneChoice (enabled, slow_fraction, hysteresis).
+    `choice` is a LaneChoice (enabled, slow_fraction, hysteresis).
     """
 
-    def __init__(self, planner, route: EgoRoute, choice) -> None:
+    def __init__(self, planner, route: EgoRoute, choice: LaneChoice) -> None:
         self.planner, self.route, self.choice = planner, route, choice
         self.committed: RouteLine | None = None
         self._s: dict[str, float] = {}
@@ -98,17 +112,16 @@ class PlannerPolicy(Policy):
     drives_ego = True
 
     def __init__(self, name: str, description: str, forecaster: Any, planner_config: Any = None,
-                 lane_choice: Any = None) -> None:
+                 lane_choice: LaneChoice = LaneChoice()) -> None:
         from planner import Planner
 
-        from sim.loop.episode import LaneChoice
         from sim.loop.policies import planner_config as closed_loop_config
 
         self.name, self.description = name, description
         self.forecaster = forecaster
         self.planner_config = planner_config if planner_config is not None else closed_loop_config()
         self.planner = Planner(self.planner_config)
-        self.lane_choice = lane_choice if lane_choice is not None else LaneChoice()
+        self.lane_choice = lane_choice
         self.context: PolicyContext | None = None
         self._lines: LinePlanner | None = None
         self.previous_plan: np.ndarray | None = None  #: [T, 2] controls of the last decision
@@ -164,5 +177,5 @@ class PlannerPolicy(Policy):
         return super().metadata() | {
             "predictor": getattr(self.forecaster, "name", None),
             "checkpoint_sha256": checkpoint_checksum(self.forecaster),
-            "planner_config": asdict(self.planner_config),
+            "planner_config": asdict(self.planner_config), "lane_choice": asdict(self.lane_choice),
         }

@@ -1,19 +1,15 @@
-"""Ego policies of the closed loop. A policy is one `PolicySpec`; adding one is one definition in `_DEFINITIONS`.
-
-Planner policies drive the ego with the CasADi planner from a predictor's forecasts of every
-agent in range; each initialises the planner from its own predictor's top mode for the ego
-(paper Sec. 4.6). `idm` leaves the ego on highway-env's own IDM/MOBIL model.
+"""What the closed loop's policies (sim/loop/registry.py) are built from: the predictors
+(`build_predictor`) and the closed-loop planner configuration (`planner_config`).
 
 This module imports neither torch nor highway-env at import time (the report lists policy
 names without them); predictors are built on demand by `build_predictor`.
 """
 from __future__ import annotations
 
-import sys
-from dataclasses import dataclass
-from typing import Any, Callable, Literal, Mapping, Sequence, get_args
+from typing import Any, Callable, Literal, Mapping, get_args
 
 import numpy as np
+
 
 #: The commands that train the checkpoints the learned policies need (predictor/train.py).
 TRAIN_COMMAND = "pioformer generate --out data/sim && pioformer train --data data/sim --out runs/train --stage all"
@@ -25,44 +21,6 @@ PREDICTOR_KINDS: tuple[str, ...] = get_args(PredictorKind)
 #: The kinds that load a shipped checkpoint (and so can be missing).
 LEARNED_PREDICTORS: tuple[str, ...] = ("pioformer", "ctn")
 
-
-@dataclass(frozen=True)
-class PolicySpec:
-    """One ego policy."""
-
-    name: str
-    description: str
-    #: Which predictor forecasts the agents: "pioformer" / "ctn" (shipped checkpoints via
-    #: predictor.load_pretrained), "cv" (constant velocity); None for no planner (IDM ego).
-    predictor: PredictorKind | None
-    #: Neighbours held still at their current position (the ego's own forecast is kept as
-    #: the planner's initial plan).
-    hold_neighbours_still: bool = False
-
-    def __post_init__(self) -> None:
-        if self.predictor is not None and self.predictor not in PREDICTOR_KINDS:
-            raise ValueError(f"policy {self.name!r}: predictor {self.predictor!r} is unknown; "
-                             f"choose from {', '.join(PREDICTOR_KINDS)} (or None for the IDM ego)")
-
-    @property
-    def uses_planner(self) -> bool:
-        return self.predictor is not None
-
-
-_DEFINITIONS: tuple[PolicySpec, ...] = (
-    PolicySpec("pioformer-planner", "CasADi planner on Pioformer's forecasts (shipped checkpoint)", "pioformer"),
-    PolicySpec("ctn-planner", "CasADi planner on the CTN (stage-1 / HiVT) baseline's forecasts", "ctn"),
-    PolicySpec("cv-planner", "CasADi planner on constant-velocity forecasts", "cv"),
-    PolicySpec("static-planner", "CasADi planner with neighbours held still; ego initial plan from constant velocity",
-               "cv", hold_neighbours_still=True),
-    PolicySpec("idm", "highway-env's own IDM/MOBIL ego along its route", None),
-)
-
-POLICIES: dict[str, PolicySpec] = {p.name: p for p in _DEFINITIONS}
-POLICY_NAMES: tuple[str, ...] = tuple(POLICIES)
-#: What `pioformer run` runs with no --policy, and its fallback while no checkpoint ships.
-RUN_POLICIES: tuple[str, ...] = ("pioformer-planner", "idm")
-FALLBACK_POLICIES: tuple[str, ...] = ("cv-planner", "idm")
 
 
 #: Closed-loop changes to the planner's defaults (planner/config.py), tuned on seeds 1000+
@@ -105,26 +63,6 @@ def planner_config(overrides: Mapping[str, Any] | None = None):
 
     config = apply(PlannerConfig(), CLOSED_LOOP_PLANNER_OVERRIDES, "")
     return apply(config, overrides or {}, "")
-
-
-def get_policy(name: str) -> PolicySpec:
-    try:
-        return POLICIES[name]
-    except KeyError:
-        raise ValueError(f"unknown policy {name!r}; known policies: {', '.join(POLICY_NAMES)}") from None
-
-
-def parse_policies(spec: str | None, default: tuple[str, ...] = RUN_POLICIES) -> list[PolicySpec]:
-    """A comma-separated list of policy names (None/empty/"all" handled), each checked."""
-    if spec is None or not spec.strip():
-        return [POLICIES[n] for n in default]
-    if spec.strip() == "all":
-        return list(POLICIES.values())
-    names = [n.strip() for n in spec.split(",") if n.strip()]
-    out = [get_policy(n) for n in names]
-    if len({p.name for p in out}) != len(out):
-        raise ValueError(f"--policy lists a policy twice: {spec!r}")
-    return out
 
 
 class StationaryNeighbours:
@@ -200,12 +138,13 @@ _LOADERS: dict[str, Callable[[], Any]] = {
 }
 
 
-def build_predictor(spec: PolicySpec) -> Any:
-    """The TrajectoryPredictor the policy plans on (None for IDM)."""
-    if spec.predictor is None:
-        return None
-    predictor = _LOADERS[spec.predictor]()
-    return StationaryNeighbours(predictor) if spec.hold_neighbours_still else predictor
+def build_predictor(kind: PredictorKind, hold_neighbours_still: bool = False) -> Any:
+    """The TrajectoryPredictor of `kind`; with `hold_neighbours_still`, every agent but the ego
+    forecast standing (StationaryNeighbours)."""
+    if kind not in PREDICTOR_KINDS:
+        raise ValueError(f"predictor {kind!r} is unknown; choose from {', '.join(PREDICTOR_KINDS)}")
+    predictor = _LOADERS[kind]()
+    return StationaryNeighbours(predictor) if hold_neighbours_still else predictor
 
 
 def checkpoint_checksum(predictor: Any) -> str | None:
@@ -217,26 +156,3 @@ def checkpoint_checksum(predictor: Any) -> str | None:
         if isinstance(value, str):
             return value
     return None
-
-
-def check_policies(policies: Sequence[PolicySpec]) -> None:
-    """Fail early, in the main process, if a policy's predictor cannot be built (missing checkpoint)."""
-    for spec in policies:
-        if spec.predictor in LEARNED_PREDICTORS:
-            build_predictor(spec)
-
-
-def resolve_policies(spec: str | None) -> list[PolicySpec]:
-    """The policies to run; with no --policy, RUN_POLICIES, or FALLBACK_POLICIES while no
-    checkpoint ships (said loudly on stderr)."""
-    policies = parse_policies(spec)
-    if spec is None:
-        try:
-            check_policies(policies)
-        except FileNotFoundError as exc:
-            print(f"WARNING: {exc}\nWARNING: running {', '.join(FALLBACK_POLICIES)} instead of the default "
-                  f"{','.join(RUN_POLICIES)}", file=sys.stderr)
-            policies = parse_policies(",".join(FALLBACK_POLICIES))
-    else:
-        check_policies(policies)
-    return policies

@@ -94,7 +94,8 @@ class Decision:
     `prediction` rows are the scene's agents; `prediction_ids` their vehicle ids (the log keeps
     the predicted rows only). `plan_states` is the ego's planned [T, 4] (x, y, psi, v) after each
     step; `plan_reference` the index of the reference line among the step's candidates (0: the
-    line kept last step). `fallback` names the fallback the step used ("" for none).
+    line kept last step). `fallback` names the fallback the step used: "" for none, None when the
+step made no plan (the IDM ego).
     """
 
     control: np.ndarray | None  #: [2] physical (a [m/s^2], delta [rad]); None: highway-env drives the ego
@@ -104,7 +105,7 @@ class Decision:
     plan_cost: float = float("nan")
     plan_iterations: int = -1
     plan_reference: int = -1
-    fallback: str = ""
+    fallback: str | None = None
     #: Seconds per part of the decision: "extract", "predict", "plan" (the episode log's columns).
     timings: dict[str, float] = field(default_factory=dict)
     #: (name, fields) events for the episode log, e.g. ("solver_error", {"error": "..."}).
@@ -131,8 +132,10 @@ class Policy(abc.ABC):
         """The decision for the observation's state."""
 
     def metadata(self) -> dict[str, Any]:
-        """Provenance for the episode's metadata (predictor name, checkpoint checksum, configs)."""
-        return {"policy": self.name, "policy_description": self.description}
+        """Provenance for the episode's metadata (predictor name, checkpoint checksum, configs);
+        a policy with a predictor or a planner overrides the None entries."""
+        return {"policy": self.name, "policy_description": self.description, "predictor": None,
+                "checkpoint_sha256": None, "planner_config": None}
 
 
 def context_from_env(env, route) -> PolicyContext:

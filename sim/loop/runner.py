@@ -80,21 +80,20 @@ def read_planner_overrides(path: str | None) -> str:
 
 
 @functools.lru_cache(maxsize=None)
-def _runtime(policy: str, planner_overrides: str = ""):
-    """This process's predictor + planner of a policy, built once (the planner build takes seconds)."""
-    from sim.loop.episode import PolicyRuntime
-    from sim.loop.policies import get_policy, planner_config
+def _policy(policy: str, planner_overrides: str = ""):
+    """This process's policy (sim.loop.registry), built once (a planner build takes seconds) and
+    reset by each episode."""
+    from sim.loop.policies import planner_config
+    from sim.loop.registry import build_policy
 
-    spec = get_policy(policy)
-    config = planner_config(json.loads(planner_overrides)) if planner_overrides and spec.uses_planner else None
-    return PolicyRuntime.build(spec, config)
+    return build_policy(policy, planner_config(json.loads(planner_overrides)) if planner_overrides else None)
 
 
 def _simulate(task: EpisodeTask, scenario: Scenario) -> EpisodeLog:
     from sim.loop.episode import EpisodeConfig, run_episode
 
-    runtime = _runtime(task.policy, task.planner_overrides)
-    return run_episode(scenario, runtime, task.seed, EpisodeConfig(max_steps=task.max_steps))
+    return run_episode(scenario, _policy(task.policy, task.planner_overrides), task.seed,
+                       EpisodeConfig(max_steps=task.max_steps))
 
 
 def _episode_provenance(provenance: Mapping[str, Any], log: EpisodeLog, scenario: Scenario, seed: int) -> dict:

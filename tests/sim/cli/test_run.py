@@ -11,7 +11,7 @@ import pytest
 import predictor
 from sim import cli
 from sim.evaluation.experiment import run_grid
-from sim.loop.policies import resolve_policies
+from sim.loop.registry import resolve_policies
 from sim.loop.run_dir import EPISODES_FILE, done_keys
 from sim.loop.runner import EpisodeTask, make_tasks
 

@@ -3,9 +3,10 @@ import numpy as np
 import pytest
 
 from scenarios import DEFAULT_SCENARIOS, SCENARIOS
-from sim.loop.episode import FALLBACK_EXCEPTION, TAKEOVER_STEP, EpisodeConfig, PolicyRuntime, run_episode
+from sim.loop.episode import TAKEOVER_STEP, EpisodeConfig, run_episode
 from sim.evaluation.metrics import episode_metrics
-from sim.loop.policies import get_policy
+from sim.loop.planner_policy import FALLBACK_EXCEPTION, LaneChoice
+from sim.loop.registry import build_policy
 
 #: Takeover after 20 states, then 8 planned steps: enough to exercise every part, fast.
 SHORT = EpisodeConfig(max_steps=TAKEOVER_STEP + 8)
@@ -13,7 +14,7 @@ SHORT = EpisodeConfig(max_steps=TAKEOVER_STEP + 8)
 
 @pytest.fixture(scope="module")
 def cv_runtime():
-    return PolicyRuntime.build(get_policy("cv-planner"))  # builds the CasADi problem once (seconds)
+    return build_policy("cv-planner")  # builds the CasADi problem once (seconds)
 
 
 @pytest.mark.parametrize("scenario", DEFAULT_SCENARIOS)
@@ -47,7 +48,7 @@ def test_same_seed_same_episode(cv_runtime):
 
 
 def test_idm_policy_logs_its_own_controls():
-    log = run_episode(SCENARIOS["merge"], PolicyRuntime.build(get_policy("idm")), seed=0, config=SHORT)
+    log = run_episode(SCENARIOS["merge"], build_policy("idm"), seed=0, config=SHORT)
     assert log["policy_active"][TAKEOVER_STEP:].all()
     assert (log["plan_fallback"] == -1).all() and log["pred_step"].size == 0
     assert np.isfinite(log["ego_control"][TAKEOVER_STEP:-1]).all()
@@ -70,12 +71,12 @@ class _FailingPlanner:
 
 
 def test_solver_failure_continues_on_the_fallback_and_is_counted(cv_runtime):
-    failing = PolicyRuntime(spec=cv_runtime.spec, predictor=cv_runtime.predictor,
-                            planner=_FailingPlanner(cv_runtime.planner, {3, 4}),
-                            planner_config=cv_runtime.planner_config)
-    log = run_episode(SCENARIOS["highway"], failing, seed=1,
-                      config=EpisodeConfig(max_steps=TAKEOVER_STEP + 8,
-                                           lane_choice=SHORT.lane_choice.__class__(enabled=False)))
+    from sim.loop.planner_policy import PlannerPolicy
+
+    failing = PlannerPolicy("cv-planner", "", cv_runtime.forecaster, cv_runtime.planner_config,
+                            lane_choice=LaneChoice(enabled=False))
+    failing.planner = _FailingPlanner(cv_runtime.planner, {3, 4})
+    log = run_episode(SCENARIOS["highway"], failing, seed=1, config=EpisodeConfig(max_steps=TAKEOVER_STEP + 8))
     assert log.num_steps == TAKEOVER_STEP + 9  # the episode ran to its end
     errors = [e for e in log.meta["events"] if e["kind"] == "solver_error"]
     assert [e["step"] for e in errors] == [TAKEOVER_STEP + 2, TAKEOVER_STEP + 3]

@@ -1,18 +1,21 @@
-"""Policy catalogue, parsing, the held-still wrapper and the missing-checkpoint message."""
+"""Policy names, parsing, the held-still wrapper and the missing-checkpoint message."""
 import numpy as np
 import pytest
 
 import predictor
 from predictor.baselines import ConstantVelocityPredictor
 from sim.loop import policies
-from sim.loop.policies import POLICY_NAMES, StationaryNeighbours, build_predictor, get_policy, parse_policies
+from sim.loop.policies import StationaryNeighbours, build_predictor
+from sim.loop.registry import POLICY_NAMES, build_policy, parse_policies
 
 
 def test_catalogue_and_parsing():
-    assert set(POLICY_NAMES) == {"pioformer-planner", "ctn-planner", "cv-planner", "static-planner", "idm"}
+    assert set(POLICY_NAMES) == {"pioformer-planner", "ctn-planner", "cv-planner", "static-planner", "idm",
+                                 "pioformer-planner-dipp", "oracle-planner", "pdm-closed", "pdm-closed-pioformer"}
     assert [p.name for p in parse_policies("cv-planner, idm")] == ["cv-planner", "idm"]
     assert [p.name for p in parse_policies(None)] == ["pioformer-planner", "idm"]
-    assert not get_policy("idm").uses_planner and get_policy("static-planner").hold_neighbours_still
+    assert not build_policy("idm").drives_ego
+    assert isinstance(build_policy("static-planner").forecaster, StationaryNeighbours)
 
 
 def test_unknown_policy_lists_the_valid_ones():
@@ -45,7 +48,7 @@ def test_missing_checkpoint_names_the_training_command(monkeypatch):
         raise FileNotFoundError(f"shipped weights {kind}-64.pt not found")
 
     monkeypatch.setattr(predictor, "load_pretrained", missing)
-    for name, command in (("pioformer-planner", policies.TRAIN_COMMAND), ("ctn-planner", policies.CTN_TRAIN_COMMAND)):
+    for kind, command in (("pioformer", policies.TRAIN_COMMAND), ("ctn", policies.CTN_TRAIN_COMMAND)):
         with pytest.raises(FileNotFoundError) as info:
-            build_predictor(get_policy(name))
+            build_predictor(kind)
         assert command in str(info.value) and "not found" in str(info.value)

@@ -6,18 +6,26 @@ import pytest
 
 from planner.config import SAFETY_ALL_MODES, SAFETY_DIPP_CLOSEST_AHEAD
 from scenarios import get_scenario
-from sim.loop.policies import POLICIES, planner_config
+from sim.loop.policies import planner_config
 from sim.loop.policy import Policy
 from sim.loop.registry import REGISTRY, build_policy, dipp_planner_config
 from tests.sim.loop.policy_driver import drive
 
+#: The policies before the seam, with their descriptions (what reports and logs already show).
+EXISTING_POLICIES = {
+    "pioformer-planner": "CasADi planner on Pioformer's forecasts (shipped checkpoint)",
+    "ctn-planner": "CasADi planner on the CTN (stage-1 / HiVT) baseline's forecasts",
+    "cv-planner": "CasADi planner on constant-velocity forecasts",
+    "static-planner": "CasADi planner with neighbours held still; ego initial plan from constant velocity",
+    "idm": "highway-env's own IDM/MOBIL ego along its route",
+}
 NEW_POLICIES = {"oracle-planner", "pdm-closed", "pdm-closed-pioformer", "pioformer-planner-dipp"}
 
 
 def test_registry_has_every_policy_once_and_the_existing_ones_unchanged():
-    assert set(REGISTRY) == set(POLICIES) | NEW_POLICIES
-    for name, spec in POLICIES.items():
-        assert REGISTRY[name].description == spec.description
+    assert set(REGISTRY) == set(EXISTING_POLICIES) | NEW_POLICIES
+    for name, description in EXISTING_POLICIES.items():
+        assert REGISTRY[name].description == description
     with pytest.raises(ValueError) as info:
         build_policy("warp-drive")
     assert "warp-drive" in str(info.value) and all(n in str(info.value) for n in REGISTRY)
@@ -69,15 +77,14 @@ def test_pdm_closed_pioformer_scores_the_predictors_modes():
         assert d.info["scores"].total.shape == (15,)
 
 
-def test_planner_policy_drives_exactly_as_run_episode():
-    """The port of the planner step behind the seam changes nothing: cv-planner through PlannerPolicy
+def test_policy_driver_drives_as_run_episode():
+    """The test driver (tests/sim/loop/policy_driver.py) is the episode loop: cv-planner through it
     applies the controls run_episode applies, on the same seed."""
-    from sim.loop.episode import TAKEOVER_STEP, EpisodeConfig, PolicyRuntime, run_episode
-    from sim.loop.policies import get_policy
+    from sim.loop.episode import TAKEOVER_STEP, EpisodeConfig, run_episode
 
     steps = 8
     scenario = get_scenario("highway")
-    log = run_episode(scenario, PolicyRuntime.build(get_policy("cv-planner")), 100002,
+    log = run_episode(scenario, build_policy("cv-planner"), 100002,
                       EpisodeConfig(max_steps=TAKEOVER_STEP + steps))
     result = drive(scenario, 100002, build_policy("cv-planner"), steps)
     applied = np.array([d.control for d in result.decisions])
