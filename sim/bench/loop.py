@@ -48,13 +48,15 @@ def _stats(values: list[float]) -> dict[str, float | None]:
 
 
 def bench_scene(scenario, policy, steps: int, seed: int) -> dict:
-    from sim.loop.episode import EpisodeConfig, run_episode
+    from sim.loop.episode import TAKEOVER_STEP, EpisodeConfig, run_episode
 
     times: dict[str, list[float]] = {p: [] for p in PARTS}
     agents: list[int] = []
     episodes = 0
     while len(times["step"]) < steps:
-        log = run_episode(scenario, policy, seed + episodes, EpisodeConfig())
+        # Only the steps still to time (an episode ending early leaves the rest to the next seed).
+        remaining = steps - len(times["step"])
+        log = run_episode(scenario, policy, seed + episodes, EpisodeConfig(max_steps=TAKEOVER_STEP + remaining))
         episodes += 1
         active = np.flatnonzero(np.isfinite(log["time_step"]))
         for p in PARTS:
