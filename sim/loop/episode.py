@@ -32,6 +32,8 @@ MAX_SPEED_MPS = 40.0
 LOG_MARGIN_M = 60.0
 #: Lane geometry in the log is sampled every LOG_LANE_SPACING_M [m].
 LOG_LANE_SPACING_M = 2.0
+
+
 @dataclass(frozen=True)
 class EpisodeConfig:
     #: Stop at the scenario's duration; a shorter max_steps cuts episodes (tests, benchmarks).

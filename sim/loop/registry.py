@@ -4,13 +4,13 @@
     policy = build_policy("cv-planner", planner_config=planner_config({"max_neighbours": 6}))
 
 Adding a policy is one class (a `Policy`) and one line in `_ENTRIES`. The CLI's --policy lists
-are parsed and checked here too (`parse_policies`, `check_policies`, `resolve_policies`). Heavy parts (CasADi
-Functions, checkpoints) are built by `build_policy`, never at import.
+are parsed and checked here too (`parse_policies`, `check_policies`, `resolve_policies`). Heavy
+parts (CasADi Functions, checkpoints) are built by `build_policy`, never at import.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
 import sys
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Sequence
 
 from sim.loop.policy import Policy
