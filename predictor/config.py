@@ -23,6 +23,9 @@ INTERACTORS: tuple[str, ...] = get_args(Interactor)
 #: a stage-1 checkpoint serves every config that agrees on the other fields.
 NON_CTN_FIELDS = ("variant", "hyperedge_size", "hyperedge_search", "exhaustive_max_agents",
                   "refine_neighbours", "refine_global_layers", "position_scale")
+#: ModelConfig fields the CTN + TPN (stages 1-2) do not depend on: a stage-2 checkpoint serves
+#: every config that agrees on the other fields (e.g. the no-PRN control of stage 3).
+NON_TPN_FIELDS = ("variant", "refine_neighbours", "refine_global_layers", "position_scale")
 
 
 @dataclass(frozen=True)

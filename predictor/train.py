@@ -11,7 +11,12 @@ Stage 2 starts from stage 1's best weights and copies the auxiliary decoder into
 decoder; stage 3 starts from stage 2's best. `--resume` continues a killed run where its
 last checkpoint left it (the shuffling of each epoch is a function of seed, stage and
 epoch, so a resumed epoch sees the same batches). CPU by default, CUDA when present;
-multi-GPU with `torchrun --nproc_per_node G -m sim.cli train ...` (DistributedDataParallel).
+multi-process with `torchrun --nproc_per_node G -m sim.cli train ...` (DistributedDataParallel,
+gloo on CPU, NCCL on GPUs): --batch-size is the global batch, each process takes every G-th
+sample of it, and each loss term is normalised over the global batch, so G processes take the
+same steps as one process would (tests/predictor/test_training_controls.py).
+`--variant no-prn --stage 3 --stage2-from CKPT` is the no-PRN control: stage 3's schedule and
+batches on the stage-2 losses, every part but the PRN trained, from the same stage-2 weights.
 """
 from __future__ import annotations
 
@@ -31,11 +36,12 @@ from torch import nn
 
 from predictor.atomic_io import write_text_atomic
 from predictor.checkpoint import CheckpointError, check_config, load_weights, read_checkpoint, save_checkpoint, sha256_of
-from predictor.config import NON_CTN_FIELDS, VARIANTS, LossConfig, ModelConfig, TrainConfig
+from predictor.config import (NON_CTN_FIELDS, NON_TPN_FIELDS, TRAJECTORY_PARAMS, VARIANTS, LossConfig, ModelConfig,
+                              TrainConfig)
 from predictor.data import SampleDataset, collate, focal_complete, load_split, spread_subset
 from predictor.losses import pioformer_loss
 from predictor.metrics import per_agent_metrics, summarise
-from predictor.pioformer import CTN_PARTS, Pioformer
+from predictor.pioformer import CTN_PARTS, TPN_PARTS, Pioformer
 
 #: Stage label of end-to-end training (all parts at once from scratch, paper Table 4).
 END_TO_END = "e2e"
@@ -97,6 +103,16 @@ class Distributed:
 
             dist.barrier()
 
+    def sum_over_processes(self, values: torch.Tensor) -> torch.Tensor:
+        """The element-wise sum of `values` over every process (the tensor itself for one process)."""
+        if self.world == 1:
+            return values
+        import torch.distributed as dist
+
+        total = values.detach().clone()
+        dist.all_reduce(total)
+        return total
+
 
 def epoch_size(n: int, epoch_samples: int) -> int:
     """Samples per epoch: `epoch_samples` when 0 < it < n, else the whole training set n."""
@@ -118,6 +134,16 @@ def epoch_order(n: int, seed: int, stage: int | str, epoch: int, epoch_samples: 
     return torch.randperm(n, generator=g)[chunk * per_epoch:(chunk + 1) * per_epoch].tolist()
 
 
+def epoch_batches(n: int, seed: int, stage: int | str, epoch: int, epoch_samples: int, batch_size: int,
+                  world: int = 1) -> list[list[int]]:
+    """The global batches of one epoch (each process takes every world-th sample of each, so
+    the batch is `batch_size` in total whatever the number of processes). A last batch with
+    fewer samples than processes is dropped: every process must have a sample to step with."""
+    order = epoch_order(n, seed, stage, epoch, epoch_samples)
+    batches = [order[i:i + batch_size] for i in range(0, len(order), batch_size)]
+    return [b for b in batches if len(b) >= world]
+
+
 def validate(model: Pioformer, samples: Sequence[dict], stage: int, device: torch.device, batch_size: int) -> dict[str, Any]:
     """Validation metrics of the stage's final output for focal agents with complete futures."""
     from predictor.evaluate import model_focal_outputs
@@ -135,28 +161,37 @@ def _stage_list(model: Pioformer, stage_arg: str, end_to_end: bool) -> list[int 
     if stage_arg == "all":
         return available
     s = int(stage_arg)
+    if s == 3 and model.cfg.use_tpn and not model.cfg.use_prn:
+        return [3]  # the no-PRN control: stage 3's schedule on the stage-2 losses, from stage 2's best
     if s not in available:
         raise ValueError(f"--stage {s} does not exist for --variant {model.cfg.variant} (stages {available})")
     return [s]
 
 
-def adopt_stage1(run: Path, cfg: ModelConfig, source: str | os.PathLike) -> Path:
-    """Write RUN/stage1/best.pt from the CTN weights of another run's checkpoint (any variant of
-    the same CTN config); the TPN / PRN weights of `source`, if any, are not taken."""
+#: What an adopted stage-s checkpoint provides: its parts, and the config fields it does not depend on.
+ADOPTABLE_STAGES = {1: (CTN_PARTS, NON_CTN_FIELDS), 2: (CTN_PARTS + TPN_PARTS, NON_TPN_FIELDS)}
+
+
+def adopt_stage(run: Path, cfg: ModelConfig, source: str | os.PathLike, stage: int) -> Path:
+    """Write RUN/stage<stage>/best.pt from the weights of another run's checkpoint: the CTN for
+    stage 1, the CTN and TPN for stage 2 (any variant that agrees on the config fields those
+    parts depend on); the later parts of `source`, if any, are not taken."""
+    parts, free_fields = ADOPTABLE_STAGES[stage]
     source = Path(source)
     data = read_checkpoint(source)
     src_cfg = ModelConfig.from_dict(data["model_config"])
-    check_config(source, src_cfg.with_(**{f: getattr(cfg, f) for f in NON_CTN_FIELDS}), cfg)
+    check_config(source, src_cfg.with_(**{f: getattr(cfg, f) for f in free_fields}), cfg)
     model = Pioformer(cfg)
-    ctn_keys = [k for k in model.state_dict() if k.split(".", 1)[0] in CTN_PARTS]
-    missing = [k for k in ctn_keys if k not in data["state_dict"]]
+    keys = [k for k in model.state_dict() if k.split(".", 1)[0] in parts]
+    missing = [k for k in keys if k not in data["state_dict"]]
     if missing:
-        raise CheckpointError(f"--stage1-from {source} lacks {len(missing)} CTN weights (e.g. {missing[0]})")
-    model.load_state_dict({k: data["state_dict"][k] for k in ctn_keys}, strict=False)
-    sdir = run / "stage1"
+        raise CheckpointError(f"--stage{stage}-from {source} lacks {len(missing)} weights of {', '.join(parts)} "
+                              f"(e.g. {missing[0]}); is it a stage-{stage} checkpoint or later?")
+    model.load_state_dict({k: data["state_dict"][k] for k in keys}, strict=False)
+    sdir = run / f"stage{stage}"
     sdir.mkdir(parents=True, exist_ok=True)
-    best = save_checkpoint(sdir / BEST_FILE, model, 1, metrics=data.get("metrics", {}))
-    write_text_atomic(sdir / DONE_FILE, json.dumps({"stage": 1, "adopted_from": str(source), "sha256": sha256_of(source)}))
+    best = save_checkpoint(sdir / BEST_FILE, model, stage, metrics=data.get("metrics", {}))
+    write_text_atomic(sdir / DONE_FILE, json.dumps({"stage": stage, "adopted_from": str(source), "sha256": sha256_of(source)}))
     return best
 
 
@@ -186,12 +221,14 @@ class StageTrainer:
         self.best_path, self.state_path = self.sdir / BEST_FILE, self.sdir / STATE_FILE
         torch.manual_seed(tcfg.seed * 1000 + (0 if stage == END_TO_END else int(stage)))
         self.model = Pioformer(cfg)
-        self.forward_stage = self.model.max_stage if stage == END_TO_END else int(stage)
+        # A variant without the PRN trains its third stage on the stage-2 losses (the no-PRN control).
+        self.forward_stage = self.model.max_stage if stage == END_TO_END else min(int(stage), self.model.max_stage)
         self._load_previous_stage(run, cfg)
         self.model.to(dist.device)
         parts = self.model.stage_parts(self.forward_stage)
         self.optimizer = torch.optim.AdamW(param_groups(self.model, parts, tcfg.weight_decay), lr=tcfg.lr)
-        steps_per_epoch = max(1, math.ceil(epoch_size(n_train, tcfg.epoch_samples) / (tcfg.batch_size * dist.world)))
+        steps_per_epoch = max(1, len(epoch_batches(n_train, tcfg.seed, stage, 0, tcfg.epoch_samples, tcfg.batch_size,
+                                                   dist.world)))
         total_steps = tcfg.epochs * steps_per_epoch
         if tcfg.max_steps:
             total_steps = min(total_steps, tcfg.max_steps)
@@ -242,8 +279,9 @@ class StageTrainer:
                     show_progress: bool) -> tuple[dict[str, float], int, bool]:
         """Batches `first`.. of `epoch`: (summed loss parts, batches run, whether max_steps was reached)."""
         tcfg, dist = self.tcfg, self.dist
-        order = epoch_order(len(dataset), tcfg.seed, self.stage, epoch, tcfg.epoch_samples)[dist.rank::dist.world]
-        batches = [order[i:i + tcfg.batch_size] for i in range(0, len(order), tcfg.batch_size)]
+        batches = epoch_batches(len(dataset), tcfg.seed, self.stage, epoch, tcfg.epoch_samples, tcfg.batch_size,
+                                dist.world)
+        reduce_counts = dist.sum_over_processes if dist.world > 1 else None
         bar = None
         if show_progress and dist.main:
             from tqdm import tqdm
@@ -256,25 +294,32 @@ class StageTrainer:
         stop = False
         for b_idx in range(first, len(batches)):
             t0 = time.perf_counter()
-            batch = collate([dataset[i] for i in batches[b_idx]]).to(dist.device)
+            batch = collate([dataset[i] for i in batches[b_idx][dist.rank::dist.world]]).to(dist.device)
             out = net(batch, stage=self.forward_stage, need_aux=True)
-            loss, parts_log = pioformer_loss(out, batch.y, batch.y_valid, tcfg.loss)
+            # This process's share of the loss over the global batch (the shares sum to it).
+            loss, parts_log = pioformer_loss(out, batch.y, batch.y_valid, tcfg.loss, reduce_counts=reduce_counts)
             if not torch.isfinite(loss):
                 raise ValueError(f"stage {self.stage}: loss became {float(loss)} at step {progress.step}; "
                                  "lower --lr or check the data")
             self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            # DDP averages the gradients over the processes: scaled by the world size, the average
+            # is the gradient of the summed shares, i.e. of the global batch's loss.
+            (loss * dist.world).backward()
             self.optimizer.step()
             self.scheduler.step()
             progress.step += 1
             count += 1
-            for k, v in {"loss": float(loss.detach()), **parts_log}.items():
+            logged = {"loss": float(loss.detach()), **parts_log}
+            if dist.world > 1:
+                totals = dist.sum_over_processes(torch.tensor(list(logged.values()), dtype=torch.float64))
+                logged = dict(zip(logged, totals.tolist()))
+            for k, v in logged.items():
                 sums[k] = sums.get(k, 0.0) + v
             dt = time.perf_counter() - t0
             progress.wall_s += dt
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(loss=f"{sums['loss'] / count:.3f}", samples_s=f"{len(batches[b_idx]) * dist.world / dt:.1f}",
+                bar.set_postfix(loss=f"{sums['loss'] / count:.3f}", samples_s=f"{len(batches[b_idx]) / dt:.1f}",
                                 refresh=False)
             if tcfg.checkpoint_every_steps and progress.step % tcfg.checkpoint_every_steps == 0:
                 progress.epoch, progress.step_in_epoch = epoch, b_idx + 1
@@ -350,7 +395,7 @@ def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    t = TrainConfig()
+    t, m = TrainConfig(), ModelConfig()
     parser.add_argument("--data", required=True, help="dataset folder (manifest.json + shards)")
     parser.add_argument("--stage", default="all", choices=("1", "2", "3", "all"), help="stage to train (default all: 1, 2, 3 in sequence)")
     parser.add_argument("--epochs", type=int, default=t.epochs, help=f"epochs per stage (default {t.epochs})")
@@ -362,9 +407,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stage1-from", default=None, metavar="CKPT",
                         help="take stage 1 (the CTN) from this checkpoint instead of training it, so ablations "
                              "share one CTN and differ only in what they ablate")
+    parser.add_argument("--stage2-from", default=None, metavar="CKPT",
+                        help="take stages 1-2 (CTN + TPN) from this checkpoint and train stage 3 only; with "
+                             "--variant no-prn --stage 3 this is the no-PRN control of stage 3")
+    parser.add_argument("--dropout", type=float, default=m.dropout, help=f"dropout rate (default {m.dropout})")
+    parser.add_argument("--trajectory-param", default=m.trajectory_param, choices=TRAJECTORY_PARAMS,
+                        help="how the decoders' output becomes positions (default %(default)s; 'position' is HiVT's)")
     parser.add_argument("--seed", type=int, default=t.seed)
     parser.add_argument("--max-steps", type=int, default=0, help="stop each stage after this many optimisation steps")
-    parser.add_argument("--batch-size", type=int, default=t.batch_size)
+    parser.add_argument("--batch-size", type=int, default=t.batch_size,
+                        help="samples per optimisation step, in total over every process (torchrun)")
     parser.add_argument("--lr", type=float, default=t.lr)
     parser.add_argument("--weight-decay", type=float, default=t.weight_decay)
     parser.add_argument("--checkpoint-every", type=int, default=0, help="also save the resume state every M steps")
@@ -382,7 +434,8 @@ def main(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     if args.epochs < 1:
         raise ValueError(f"--epochs must be >= 1, got {args.epochs}")
-    cfg = ModelConfig(variant=args.variant, embed_dim=args.dim)
+    cfg = ModelConfig(variant=args.variant, embed_dim=args.dim, dropout=args.dropout,
+                      trajectory_param=args.trajectory_param)
     tcfg = TrainConfig(lr=args.lr, weight_decay=args.weight_decay, batch_size=args.batch_size, epochs=args.epochs,
                        seed=args.seed, checkpoint_every_steps=args.checkpoint_every, max_steps=args.max_steps,
                        epoch_samples=args.epoch_samples,
@@ -412,13 +465,22 @@ def main(args: argparse.Namespace) -> int:
         print(f"train {len(train_samples)} samples, val {len(val_samples)} focal agents; device {dist.device}; "
               f"variant {cfg.variant}, dim {cfg.embed_dim}", file=sys.stderr)
     stages = _stage_list(Pioformer(cfg), args.stage, args.end_to_end)
-    if args.stage1_from:
+    adopted = [(stage, src) for stage, src in ((1, args.stage1_from), (2, args.stage2_from)) if src]
+    if len(adopted) > 1:
+        raise ValueError("--stage1-from and --stage2-from exclude each other (--stage2-from brings the CTN too)")
+    for adopted_stage, source in adopted:
         if args.end_to_end:
-            raise ValueError("--stage1-from and --end-to-end exclude each other (end-to-end trains everything from scratch)")
-        if dist.main and not (args.resume and (run / "stage1" / DONE_FILE).exists()):
-            adopt_stage1(run, cfg, args.stage1_from)
+            raise ValueError(f"--stage{adopted_stage}-from and --end-to-end exclude each other "
+                             "(end-to-end trains everything from scratch)")
+        if adopted_stage == 2 and not cfg.use_tpn:
+            raise ValueError(f"--stage2-from needs a variant with a TPN; --variant {cfg.variant} has none")
+        if dist.main and not (args.resume and (run / f"stage{adopted_stage}" / DONE_FILE).exists()):
+            adopt_stage(run, cfg, source, adopted_stage)
         dist.barrier()
-        stages = [s for s in stages if s != 1]
+        stages = [s for s in stages if s != END_TO_END and s > adopted_stage]
+        if not stages:
+            raise ValueError(f"--stage{adopted_stage}-from leaves nothing to train with --stage {args.stage} "
+                             f"--variant {cfg.variant}")
     t0 = time.perf_counter()
     best = None
     for stage in stages:
