@@ -76,7 +76,9 @@ def metric_table(samples: Sequence[Mapping[str, Any]], traj: np.ndarray, probs: 
 
 
 def evaluate_samples(samples: Sequence[Mapping[str, Any]], predictor: str, checkpoint: str | None = None,
-                     batch_size: int = 32) -> dict[str, Any]:
+                     batch_size: int = 32, output_stage: int | None = None) -> dict[str, Any]:
+    """Metrics of the predictor's focal-agent predictions; `output_stage` scores an earlier stage's
+    output of a later-stage model (2 on a stage-3 Pioformer: the main decoder, PRN offsets off)."""
     keep = focal_complete(samples)
     if not keep:
         raise PredictorInputError(f"no sample of this split ({len(samples)} samples) has a focal agent with all "
@@ -89,6 +91,11 @@ def evaluate_samples(samples: Sequence[Mapping[str, Any]], predictor: str, check
         from predictor.inference import load_predictor_model
 
         model, meta = load_predictor_model(predictor, checkpoint)
+        if output_stage is not None:
+            if not 1 <= output_stage <= meta["stage"]:
+                raise PredictorInputError(f"--output-stage {output_stage}: the checkpoint's model is stage "
+                                          f"{meta['stage']}; expected 1..{meta['stage']}")
+            meta = {**meta, "stage": output_stage, "output_stage": output_stage}
         info.update(meta)
         traj, probs, gt = model_focal_outputs(model, chosen, stage=meta["stage"], batch_size=batch_size)
     info.update(metric_table(chosen, traj, probs, gt))
@@ -123,6 +130,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="checkpoint .pt (default: the shipped weights of --predictor)")
     parser.add_argument("--json", default=None, help="write the result JSON here")
     parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--output-stage", type=int, default=None, choices=(1, 2, 3),
+                        help="score this stage's output of the model (default: its last stage; 2 on a stage-3 "
+                             "Pioformer = the main decoder's proposals, PRN offsets switched off)")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
 
 
@@ -135,7 +145,9 @@ def main(args: argparse.Namespace) -> int:
         torch.set_num_threads(max(1, args.threads))
     t0 = time.perf_counter()
     samples = load_split(args.data, args.split)
-    result = evaluate_samples(samples, args.predictor, args.checkpoint, args.batch_size)
+    if args.output_stage is not None and args.predictor == "cv":
+        raise PredictorInputError("--output-stage does not apply to --predictor cv; drop it")
+    result = evaluate_samples(samples, args.predictor, args.checkpoint, args.batch_size, args.output_stage)
     result.update({"data": str(args.data), "split": args.split, "samples_in_split": len(samples),
                    "seconds": round(time.perf_counter() - t0, 2)})
     for group in [result["overall"], *result["by_level"].values(), *result["by_scene"].values()]:

@@ -26,6 +26,8 @@ COMMANDS: tuple[Command, ...] = (
     Command("dataset-stats", "sim.cli.dataset_stats", "print a dataset's sample counts per scene, split and interaction level"),
     Command("model-info", "predictor.model_info", "print Pioformer's parameter counts per part and stage"),
     Command("train", "predictor.train", "train Pioformer (stage 1, 2, 3 or all) or the CTN baseline on a dataset"),
+    Command("reproduce-predictor", "predictor.recipe",
+            "the predictor study (Pioformer vs CTN over seeds, controls), resumable; keeps results/ to commit"),
     Command("evaluate", "predictor.evaluate", "open-loop Argoverse metrics (minADE/minFDE/MR/brier) of a predictor on a split"),
     Command("run", "sim.cli.run", "closed-loop episodes: predictor + planner drive the ego; writes a report"),
     Command("compare", "sim.cli.compare", "run the scenario x policy x seed grid and compare policies by interaction level"),
