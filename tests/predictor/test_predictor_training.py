@@ -149,7 +149,7 @@ def test_evaluate_cv_writes_tables(dataset, tmp_path):
 
     out = tmp_path / "cv.json"
     args = argparse.Namespace(data=str(dataset), split="test", predictor="cv", checkpoint=None, json=str(out),
-                              batch_size=32, threads=1)
+                              batch_size=32, threads=1, output_stage=None)
     assert evaluate.main(args) == 0
     result = json.loads(out.read_text())
     assert result["overall"]["count"] == 4
