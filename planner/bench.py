@@ -1,11 +1,16 @@
-"""Planner solve times cold and warm (ours vs CasADi sqpmethod vs scipy least_squares) on random instances.
+"""Planner solve times cold and warm (ours vs CasADi sqpmethod vs scipy least_squares) on two instance mixes.
 
-Instances (random_inputs.py): 10 neighbours x 6 modes, alternately straight and curved
-lanes. Per instance: a cold plan (from the inverse-kinematics start), then the next
-cycle (ego moved along its plan, predictions shifted one step and perturbed) planned warm.
-On exactly those two problems, from exactly the starts our planner used, the benchmark
-times our projected Levenberg-Marquardt, CasADi's sqpmethod (Gauss-Newton Hessian,
-qrqp) and scipy's least_squares (trf, the cost reference), in one run, interleaved.
+"random" (random_inputs.py): 10 neighbours x 6 modes, alternately straight and curved
+lanes; per instance a cold plan, then the next cycle (ego moved along its plan,
+predictions shifted one step and perturbed) planned warm. "conflict"
+(conflict_scenarios.py): issue 10's scripted situations (lead braking, stopped car, car
+across the lane, crossing from either side, cut-in, on-ramp merge, slow lead plus crossing,
+oncoming), straight and on an arc, the ego's speed scaled by 0.9-1; cold at t = 0, warm
+at the next cycle with exact predictions. On exactly those problems, from exactly the
+start our planner returned (its own yield decisions), the benchmark times our projected
+Levenberg-Marquardt, CasADi's sqpmethod (Gauss-Newton Hessian, qrqp) and scipy's
+least_squares (trf, the cost reference), in one run, interleaved; `plan` is the whole
+plan() call, every start it solved included.
 """
 from __future__ import annotations
 
@@ -24,6 +29,12 @@ from .config import BACKEND_AUTO, BACKEND_COMPILED, BACKENDS, SolverSettings
 TARGET_WARM_MEDIAN_S = 0.010
 TARGET_WARM_P95_S = 0.030
 TARGET_SQP_RATIO = 0.5
+#: Issue 10: the whole plan() call, all starts included, median <= 20 ms; >= 99 % of warm solves at scipy's cost.
+TARGET_PLAN_WARM_MEDIAN_S = 0.020
+TARGET_SAME_OPTIMUM_FRACTION = 0.99
+MIXES = ("random", "conflict")
+#: Ego speed scale of the conflict instances (below 1: still avoidable by braking at -4 m/s^2).
+CONFLICT_SPEED_SCALE = (0.9, 1.0)
 #: The relative cost gap to the reference counted as "the same optimum".
 SAME_OPTIMUM_GAP = 1e-3
 #: scipy least_squares settings of the reference (tight; capped so one bad instance cannot stall).
@@ -45,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=DEFAULT_REPEATS,
                         help=f"runs of each timed call, the fastest counts (default {DEFAULT_REPEATS}; the first "
                              "run's times are reported too, as time_ms_first)")
+    parser.add_argument("--mix", default="both", choices=MIXES + ("both",),
+                        help="instances: random (10 neighbours x 6 modes), conflict (issue 10's scripted situations), "
+                             "or both (default; each reported on its own)")
     parser.add_argument("--no-reference", action="store_true",
                         help="skip scipy least_squares (no cost gaps; much faster)")
     parser.add_argument("--backend", default="auto", choices=BACKENDS,
@@ -61,7 +75,7 @@ def main(args: argparse.Namespace) -> int:
     if args.repeats < 1:
         raise ValueError(f"--repeats={args.repeats} must be at least 1")
     result = run_benchmark(args.instances, args.seed, reference=not args.no_reference, backend=args.backend,
-                           repeats=args.repeats)
+                           repeats=args.repeats, mixes=MIXES if args.mix == "both" else (args.mix,))
     text = json.dumps(result, indent=2)
     if args.json:
         write_json_atomic(args.json, text)
@@ -85,14 +99,14 @@ def write_json_atomic(path: str, text: str) -> None:
 
 
 def run_benchmark(instances: int, seed: int, reference: bool = True, backend: str = BACKEND_AUTO,
-                  repeats: int = DEFAULT_REPEATS) -> dict:
+                  repeats: int = DEFAULT_REPEATS, mixes: tuple[str, ...] = ("random",)) -> dict:
+    """The benchmark's JSON: the first mix's results at the top level (as before mixes existed),
+    every mix's under "mixes"."""
     import casadi
     import scipy
-    from scipy.optimize import least_squares
 
     from .config import PlannerConfig
-    from .planner import Plan, Planner, residual_jacobian, residual_vector, total_cost
-    from .random_inputs import next_cycle, random_input
+    from .planner import Planner
     from .residuals import build_problem
     from .solver import ProjectedLevenbergMarquardt, SqpReference
 
@@ -111,63 +125,18 @@ def run_benchmark(instances: int, seed: int, reference: bool = True, backend: st
     t0 = time.perf_counter()
     sqp = SqpReference(symbolic, planner.lower, planner.upper)
     sqp_build_s = time.perf_counter() - t0
-    rng = np.random.default_rng(seed)
-    rows: dict[str, list] = {f"{who}_{phase}": [] for who in ("plan", "ours", "ours_interpreted", "sqp", "reference")
-                             for phase in ("cold", "warm")}
-    curved_flags = []
-    for n in range(instances):
-        curved = n % 2 == 1
-        curved_flags.append(curved)
-        inp = random_input(rng, curved=curved)
-
-        def plan_cold() -> Plan:
-            planner.reset()
-            return planner.plan(inp)
-
-        planner.reset()  # the state build_instance sees: a new episode
-        cold_inst = planner.build_instance(inp)
-        cold, cold_times = _timed(plan_cold, repeats, lambda p: p.solve_time_s)
-        nxt = next_cycle(inp, cold, rng)
-
-        def plan_warm() -> Plan:
-            planner.set_previous_plan(cold.controls)
-            return planner.plan(nxt)
-
-        planner.set_previous_plan(cold.controls)  # the state build_instance sees: after the cold plan
-        warm_inst = planner.build_instance(nxt)
-        warm, warm_times = _timed(plan_warm, repeats, lambda p: p.solve_time_s)
-        for phase, inst, plan, plan_times in (("cold", cold_inst, cold, cold_times), ("warm", warm_inst, warm, warm_times)):
-            u0 = (inst.warm if plan.start == "warm" else inst.initial).reshape(-1)
-            rows[f"plan_{phase}"].append({**plan_times, "solver_time_s": plan.solver_time_s,
-                                          "iterations": plan.iterations, "success": plan.success,
-                                          "fallback": plan.fallback})
-            ours, times = _timed(lambda: planner.solver.solve(u0, inst.params), repeats, lambda r: r.solve_time_s)
-            rows[f"ours_{phase}"].append({**times, "iterations": ours.iterations,
-                                          "cost": ours.cost, "converged": ours.converged})
-            if interpreted is not None:
-                again, times = _timed(lambda: interpreted.solve(u0, inst.params), repeats, lambda r: r.solve_time_s)
-                rows[f"ours_interpreted_{phase}"].append({**times, "iterations": again.iterations,
-                                                          "cost": again.cost, "converged": again.converged})
-            theirs, times = _timed(lambda: sqp.solve(u0, inst.params), repeats, lambda r: r.solve_time_s)
-            rows[f"sqp_{phase}"].append({**times, "iterations": theirs.iterations,
-                                         "cost": total_cost(theirs.controls, inst),
-                                         "converged": theirs.status == "Solve_Succeeded"})
-            if reference:
-                t0 = time.perf_counter()
-                ref = least_squares(residual_vector, u0, jac=residual_jacobian, bounds=(inst.lower, inst.upper),
-                                    args=(inst,), method="trf", xtol=REFERENCE_TOLERANCE,
-                                    ftol=REFERENCE_TOLERANCE, gtol=REFERENCE_TOLERANCE,
-                                    max_nfev=REFERENCE_MAX_EVALUATIONS)
-                elapsed = time.perf_counter() - t0
-                rows[f"reference_{phase}"].append({"time_s": elapsed, "first_time_s": elapsed, "iterations": int(ref.nfev),
-                                                   "cost": total_cost(ref.x, inst),
-                                                   "converged": bool(ref.status > 0)})
-
+    by_mix = {}
+    for mix in mixes:
+        rng = np.random.default_rng(seed)
+        cases = _random_cases(rng, instances) if mix == "random" else _conflict_cases(rng, instances)
+        by_mix[mix] = _measure(planner, sqp, interpreted, cases, reference, repeats)
+    first = by_mix[mixes[0]]
     summary: dict = {
         "benchmark": "planner",
         "instances": instances,
-        "straight": int(instances - sum(curved_flags)),
-        "curved": int(sum(curved_flags)),
+        "mix": mixes[0],
+        "straight": first["straight"],
+        "curved": first["curved"],
         "neighbours": config.max_neighbours,
         "modes": config.num_modes,
         "steps": config.horizon_steps,
@@ -178,46 +147,152 @@ def run_benchmark(instances: int, seed: int, reference: bool = True, backend: st
         "build_s": round(build_s, 3),
         "sqpmethod_build_s": round(sqp_build_s, 3),
         "setups": {
-            "plan": "Planner.plan() whole call (sanitise, inverse kinematics, projection, solve, checks)",
-            "ours": f"projected Levenberg-Marquardt on the condensed Gauss-Newton pieces, {planner.backend} CasADi",
+            "plan": "Planner.plan() whole call (sanitise, conflicts, starts, solves, safety check, fallbacks)",
+            "ours": f"projected Levenberg-Marquardt on the condensed Gauss-Newton pieces, {planner.backend} CasADi, "
+                    "from the start plan() returned, on that start's problem",
             "ours_interpreted": "the same solver with the interpreted Functions (only when ours is compiled)",
             "sqp": "CasADi sqpmethod, Gauss-Newton hess_lag, qrqp, same start",
             "reference": "scipy.optimize.least_squares trf, exact Jacobian, same start",
         },
-        "results": {},
+        "results": first["results"],
+        "targets": first["targets"],
+        "mixes": by_mix,
         "environment": {"python": platform.python_version(), "casadi": casadi.__version__,
                         "scipy": scipy.__version__, "numpy": np.__version__, "cpus": os.cpu_count(),
                         "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
                         "load_average_1min_before_after": [round(load_before[0], 2), round(os.getloadavg()[0], 2)]},
     }
+    if "ours_interpreted_warm" in first["results"]:
+        summary["interpreted_over_compiled_warm_median"] = round(
+            first["results"]["ours_interpreted_warm"]["time_ms"]["median"]
+            / first["results"]["ours_warm"]["time_ms"]["median"], 3)
+    return summary
+
+
+def _random_cases(rng: np.random.Generator, instances: int) -> list:
+    """(curved, cold input, next-cycle input from the cold plan) of the random mix."""
+    from .random_inputs import next_cycle, random_input
+
+    cases = []
+    for n in range(instances):
+        curved = n % 2 == 1
+        inp = random_input(rng, curved=curved)
+        noise = np.random.default_rng(rng.integers(1 << 32))
+        cases.append((curved, inp, lambda plan, inp=inp, noise=noise: next_cycle(inp, plan, noise)))
+    return cases
+
+
+def _conflict_cases(rng: np.random.Generator, instances: int) -> list:
+    """(curved, cold input, next-cycle input) of the conflict mix: the situations in turn, straight and arc."""
+    from dataclasses import replace
+
+    from .conflict_scenarios import scenarios
+
+    situations = scenarios(False) + scenarios(True)
+    cases = []
+    for n in range(instances):
+        sc = situations[n % len(situations)]
+        sc = replace(sc, ego_speed=sc.ego_speed * float(rng.uniform(*CONFLICT_SPEED_SCALE)))
+        cold = sc.planning_input(sc.ego_state(), 0.0)
+        step = 0.1
+
+        def next_input(plan, sc=sc, step=step):
+            return sc.planning_input(plan.states[0].copy(), step, previous_control=plan.controls[0].copy())
+        cases.append((sc.lane.radius is not None, cold, next_input))
+    return cases
+
+
+def _measure(planner, sqp, interpreted, cases: list, reference: bool, repeats: int) -> dict:
+    from scipy.optimize import least_squares
+
+    from .planner import Plan, residual_jacobian, residual_vector, total_cost
+
+    rows: dict[str, list] = {f"{who}_{phase}": [] for who in ("plan", "ours", "ours_interpreted", "sqp", "reference")
+                             for phase in ("cold", "warm")}
+    curved_flags = []
+    for curved, inp, next_input in cases:
+        curved_flags.append(curved)
+
+        def plan_cold() -> Plan:
+            planner.reset()
+            return planner.plan(inp)
+
+        planner.reset()  # the state build_instance sees: a new episode
+        cold_inst = planner.build_instance(inp)
+        cold, cold_times = _timed(plan_cold, repeats, lambda p: p.solve_time_s)
+        nxt = next_input(cold)
+
+        def plan_warm() -> Plan:
+            planner.set_previous_plan(cold.controls)
+            return planner.plan(nxt)
+
+        planner.set_previous_plan(cold.controls)  # the state build_instance sees: after the cold plan
+        warm_inst = planner.build_instance(nxt)
+        warm, warm_times = _timed(plan_warm, repeats, lambda p: p.solve_time_s)
+        for phase, inst, plan, plan_times in (("cold", cold_inst, cold, cold_times), ("warm", warm_inst, warm, warm_times)):
+            start = inst.starts[plan.start]
+            u0, params = start.controls.reshape(-1), start.params
+            rows[f"plan_{phase}"].append({**plan_times, "solver_time_s": plan.solver_time_s,
+                                          "iterations": plan.iterations, "success": plan.success,
+                                          "fallback": plan.fallback, "starts_solved": len(plan.starts_solved)})
+            ours, times = _timed(lambda: planner.solver.solve(u0, params), repeats, lambda r: r.solve_time_s)
+            rows[f"ours_{phase}"].append({**times, "iterations": ours.iterations,
+                                          "cost": ours.cost, "converged": ours.converged})
+            if interpreted is not None:
+                again, times = _timed(lambda: interpreted.solve(u0, params), repeats, lambda r: r.solve_time_s)
+                rows[f"ours_interpreted_{phase}"].append({**times, "iterations": again.iterations,
+                                                          "cost": again.cost, "converged": again.converged})
+            theirs, times = _timed(lambda: sqp.solve(u0, params), repeats, lambda r: r.solve_time_s)
+            inst_s = _with_params(inst, params)
+            rows[f"sqp_{phase}"].append({**times, "iterations": theirs.iterations,
+                                         "cost": total_cost(theirs.controls, inst_s),
+                                         "converged": theirs.status == "Solve_Succeeded"})
+            if reference:
+                t0 = time.perf_counter()
+                ref = least_squares(residual_vector, u0, jac=residual_jacobian, bounds=(inst.lower, inst.upper),
+                                    args=(inst_s,), method="trf", xtol=REFERENCE_TOLERANCE,
+                                    ftol=REFERENCE_TOLERANCE, gtol=REFERENCE_TOLERANCE,
+                                    max_nfev=REFERENCE_MAX_EVALUATIONS)
+                elapsed = time.perf_counter() - t0
+                rows[f"reference_{phase}"].append({"time_s": elapsed, "first_time_s": elapsed, "iterations": int(ref.nfev),
+                                                   "cost": total_cost(ref.x, inst_s),
+                                                   "converged": bool(ref.status > 0)})
+    out: dict = {"instances": len(cases), "straight": int(len(cases) - sum(curved_flags)),
+                 "curved": int(sum(curved_flags)), "results": {}}
     for key, values in rows.items():
         if values:
-            summary["results"][key] = _stats(values)
+            out["results"][key] = _stats(values)
+    res = out["results"]
     if reference:
         for who in ("ours", "sqp"):
             for phase in ("cold", "warm"):
                 gap = np.array([_gap(a["cost"], b["cost"])
                                 for a, b in zip(rows[f"{who}_{phase}"], rows[f"reference_{phase}"])])
-                summary["results"][f"{who}_{phase}"]["gap_to_reference"] = {
+                res[f"{who}_{phase}"]["gap_to_reference"] = {
                     "median": float(np.median(gap)), "p95": float(np.percentile(gap, 95)),
                     "max": float(np.max(gap)), "min": float(np.min(gap)),
                     "fraction_within_1e-3": float(np.mean(gap <= SAME_OPTIMUM_GAP)),
                 }
-    res = summary["results"]
     ours_warm, sqp_warm = res["ours_warm"]["time_ms"], res["sqp_warm"]["time_ms"]
     plan_warm = res["plan_warm"]["time_ms"]
-    summary["targets"] = {
+    out["targets"] = {
         "ours_warm_median_over_sqp_warm_median": round(ours_warm["median"] / sqp_warm["median"], 3),
         "ours_warm_median_le_half_sqp": ours_warm["median"] <= TARGET_SQP_RATIO * sqp_warm["median"],
         "ours_warm_median_le_10ms": ours_warm["median"] <= 1e3 * TARGET_WARM_MEDIAN_S,
         "ours_warm_p95_le_30ms": ours_warm["p95"] <= 1e3 * TARGET_WARM_P95_S,
-        "plan_warm_median_le_10ms": plan_warm["median"] <= 1e3 * TARGET_WARM_MEDIAN_S,
-        "plan_warm_p95_le_30ms": plan_warm["p95"] <= 1e3 * TARGET_WARM_P95_S,
+        "plan_warm_median_le_20ms": plan_warm["median"] <= 1e3 * TARGET_PLAN_WARM_MEDIAN_S,
     }
-    if "ours_interpreted_warm" in res:
-        summary["interpreted_over_compiled_warm_median"] = round(
-            res["ours_interpreted_warm"]["time_ms"]["median"] / ours_warm["median"], 3)
-    return summary
+    if reference:
+        out["targets"]["ours_warm_within_1e-3_of_scipy_ge_99pct"] = (
+            res["ours_warm"]["gap_to_reference"]["fraction_within_1e-3"] >= TARGET_SAME_OPTIMUM_FRACTION)
+    return out
+
+
+def _with_params(inst, params: np.ndarray):
+    """The instance with another parameter vector (a start's problem), for residual_vector and total_cost."""
+    from dataclasses import replace
+
+    return replace(inst, params=params)
 
 
 def _timed(call, repeats: int, seconds) -> tuple:
@@ -252,6 +327,7 @@ def _stats(values: list[dict]) -> dict:
             if v["fallback"]:
                 fallbacks[v["fallback"]] = fallbacks.get(v["fallback"], 0) + 1
         out["fallbacks"] = fallbacks
+        out["starts_solved_mean"] = float(np.mean([v["starts_solved"] for v in values]))
     if "converged" in values[0]:
         out["converged_fraction"] = float(np.mean([v["converged"] for v in values]))
     return out

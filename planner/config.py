@@ -1,18 +1,28 @@
 """Planner configuration: horizon, vehicle model, control bounds, cost weights, solver settings.
 
 Every field is validated at construction (`PlannerConfig.__post_init__`), so a bad
-configuration fails before any CasADi graph is built, with a message naming the field.
+configuration fails before any CasADi graph is built, with a `PlannerConfigError` (a
+ValueError) naming the field, what was found and what is expected.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, fields
 
+from .errors import PlannerConfigError
+
 #: highway-env ContinuousAction defaults (notes/highway-env.md, "Ego control").
 HIGHWAY_ENV_ACCELERATION_BOUND = 5.0  # [m/s^2]
 HIGHWAY_ENV_STEERING_BOUND = math.pi / 4  # [rad] front-wheel angle
 #: highway-env's kinematic Vehicle: LENGTH 5 m, reference point at the centre.
 HIGHWAY_ENV_WHEELBASE = 5.0  # [m]
+#: nuPlan's comfort bounds (DESIGN.md section 6): longitudinal acceleration in [-4.05, 2.40] m/s^2,
+#: |longitudinal jerk| <= 4.13 m/s^3. Normal plans brake no harder than COMFORT_BRAKING.
+NUPLAN_MAX_LONGITUDINAL_ACCELERATION = 2.40  # [m/s^2]
+COMFORT_BRAKING = -4.0  # [m/s^2], inside nuPlan's -4.05
+NUPLAN_MAX_LONGITUDINAL_JERK = 4.13  # [m/s^3]
+#: The emergency stop's deceleration: a tyre limit on dry asphalt (about 0.8 g).
+EMERGENCY_DECELERATION = -8.0  # [m/s^2]
 
 #: Backends of the per-iteration CasADi Functions (planner/compiled.py): "auto" uses a cached
 #: compiled library when one was built for this problem and the interpreted Functions otherwise;
@@ -40,6 +50,8 @@ class CostWeights:
     steering: float = 1.0  #: per rad
     steering_rate: float = 1.0  #: per rad/s
     lateral_acceleration: float = 0.1  #: per m/s^2
+    #: Longitudinal jerk beyond PlannerConfig.max_jerk (a smooth hinge: softplus of |jerk| - bound).
+    jerk_limit: float = 3.0  #: per m/s^3 beyond the bound
     # Lane adherence (distance and heading to the route's centre line, exact on arcs).
     lane_lateral: float = 1.0  #: per m
     lane_heading: float = 3.0  #: per sin(rad)
@@ -47,6 +59,8 @@ class CostWeights:
     speed: float = 0.5  #: per m/s
     # Safety: penetration into the size-dependent margin around each neighbour mode.
     safety: float = 10.0  #: per m, times sqrt(mode probability)
+    #: Yield: the ego's front this far [m] past its speed-dependent gap behind a conflict's entry (conflicts.py).
+    yield_gap: float = 10.0  #: per m
     # v >= 0 as a stiff residual (DESIGN.md section 5: weight >= 1e3).
     nonnegative_speed: float = 1.0e3  #: per m/s of negative speed
 
@@ -57,21 +71,45 @@ MIN_NONNEGATIVE_SPEED_WEIGHT = 1.0e3
 
 @dataclass(frozen=True)
 class SafetyMargins:
-    """Size-dependent safety region around a neighbour's predicted centre.
+    """The footprint clearance residual (residuals.py, "safety").
 
-    The region is an ellipse in the neighbour's frame (its direction of motion) with
-    semi-axes (L_ego + L_nbr)/2 + longitudinal_buffer and (W_ego + W_nbr)/2 + lateral_buffer,
-    so a car in the adjacent lane (4 m away) is not penalised while one ahead is kept at
-    a car length plus the buffer. The residual is the longitudinal semi-axis minus the
-    ellipse-scaled distance, when positive (a hinge, as DIPP's s_eps - d).
+    The ego is `ego_discs` discs along its axis (at its planned heading) that cover its box;
+    each neighbour mode is a capsule along its predicted heading at that step (the segment
+    of half length (L - W) / 2, radius W / 2). Each ego disc's residual is
+    footprint_buffer - (disc-to-segment distance - r_disc - r_capsule), when positive: the
+    clearance between the two footprints below the buffer, whatever the two headings.
+    A car in the adjacent lane (centres 4 m apart, side by side) clears by 1.7 m; the
+    distance kept to a car ahead in the ego's corridor is the yield residual's (ConflictSettings).
     """
 
-    longitudinal_buffer: float = 3.0  #: [m] beyond bumper-to-bumper contact
-    lateral_buffer: float = 0.6  #: [m] beyond side-to-side contact
+    footprint_buffer: float = 0.5  #: [m] clearance wanted beyond footprint contact
+    ego_discs: int = 3  #: discs covering the ego's box
     smoothing: float = 0.1  #: [m] eps of the smooth distance sqrt(d^2 + eps^2): finite at d = 0
     #: Below this predicted displacement per step [m] a neighbour's direction is taken from
     #: its given heading (or its other steps) rather than from noise.
     min_motion: float = 0.05
+
+
+@dataclass(frozen=True)
+class ConflictSettings:
+    """Yield-or-pass before the solve, and the safety check after it (conflicts.py, safety_check.py).
+
+    A neighbour mode with probability >= mode_probability_threshold whose predicted box
+    reaches into the ego's corridor (the reference line +- W_ego / 2 + corridor_buffer) is a
+    conflict; the ego passes it only if the start plan's rear is beyond the conflict zone
+    pass_time_margin before the neighbour gets there, and yields otherwise: its front stays
+    standstill_gap + time_gap * v behind the conflict's entry point. The same threshold picks
+    the modes the returned plan's box-overlap check runs against.
+    """
+
+    mode_probability_threshold: float = 0.1  #: modes at or above it are conflicts and are checked
+    corridor_buffer: float = 0.5  #: [m] beyond the ego's half width
+    pass_time_margin: float = 1.0  #: [s]
+    standstill_gap: float = 2.0  #: [m] front to the conflict's entry at rest
+    time_gap: float = 1.0  #: [s] of speed added to the gap
+    #: A neighbour behind the ego in its corridor heading within this [rad] of the lane closes from
+    #: behind: no conflict, and the check ignores it (braking for it would only make things worse).
+    same_direction_angle: float = 0.7854
 
 
 @dataclass(frozen=True)
@@ -101,8 +139,13 @@ class PlannerConfig:
     horizon_steps: int = 30  #: T, as the predictor's FUTURE_STEPS
     step_s: float = 0.1  #: dt, equal to highway-env's 1 / simulation_frequency at 10 Hz
     wheelbase: float = HIGHWAY_ENV_WHEELBASE  #: L of highway-env's kinematic bicycle [m]
-    #: (min, max) acceleration [m/s^2], highway-env ContinuousAction's acceleration_range.
-    acceleration_range: tuple[float, float] = (-HIGHWAY_ENV_ACCELERATION_BOUND, HIGHWAY_ENV_ACCELERATION_BOUND)
+    #: (min, max) acceleration [m/s^2] of normal plans (and of every fallback but the emergency stop):
+    #: comfortable, inside highway-env ContinuousAction's (-5, 5) and nuPlan's [-4.05, 2.40].
+    acceleration_range: tuple[float, float] = (COMFORT_BRAKING, NUPLAN_MAX_LONGITUDINAL_ACCELERATION)
+    #: The emergency stop's acceleration [m/s^2] (the last fallback only): below acceleration_range[0].
+    emergency_deceleration: float = EMERGENCY_DECELERATION
+    #: |longitudinal jerk| bound [m/s^3] of normal plans (the jerk_limit residual), nuPlan's.
+    max_jerk: float = NUPLAN_MAX_LONGITUDINAL_JERK
     #: (min, max) front-wheel steering [rad], highway-env ContinuousAction's steering_range.
     steering_range: tuple[float, float] = (-HIGHWAY_ENV_STEERING_BOUND, HIGHWAY_ENV_STEERING_BOUND)
     #: Lateral acceleration allowed when choosing the reference speed on a curve [m/s^2].
@@ -115,7 +158,15 @@ class PlannerConfig:
     dipp_corridor_half_width: float = 2.0
     weights: CostWeights = field(default_factory=CostWeights)
     margins: SafetyMargins = field(default_factory=SafetyMargins)
+    conflicts: ConflictSettings = field(default_factory=ConflictSettings)
     solver: SolverSettings = field(default_factory=SolverSettings)
+    #: Starts solved, cheapest (by start cost) first (planner.py): "initial" (inverse kinematics
+    #: of the ego's top mode), "warm" (previous plan shifted), "car_following" (IDM-like braking
+    #: for the nearest conflict).
+    starts: tuple[str, ...] = ("initial", "warm", "car_following")
+    #: Stop at the first start whose solution passes the safety check (the time budget); False:
+    #: solve every start and keep the cheapest safe solution.
+    stop_at_first_safe: bool = True
     #: A returned plan whose speed dips below this [m/s] is rejected (DESIGN.md section 5).
     min_plan_speed: float = -0.05
     #: Re-project the solution on the centre line and re-solve (warm) when the local circle's
@@ -134,42 +185,58 @@ class PlannerConfig:
         _range(self, "steering_range", math.pi / 2, "highway-env's default is (-pi/4, pi/4); "
                "|delta| must stay below pi/2 where tan(delta) diverges")
         if self.safety_selection not in SAFETY_SELECTIONS:
-            raise ValueError(
+            raise PlannerConfigError(
                 f"PlannerConfig.safety_selection={self.safety_selection!r} is unknown; "
                 f"choose one of {SAFETY_SELECTIONS}")
         if not (math.isfinite(self.min_plan_speed) and self.min_plan_speed <= 0):
-            raise ValueError(f"PlannerConfig.min_plan_speed={self.min_plan_speed} must be <= 0")
+            raise PlannerConfigError(f"PlannerConfig.min_plan_speed={self.min_plan_speed} must be <= 0")
         if not (math.isfinite(self.reprojection_curvature_tolerance)
                 and self.reprojection_curvature_tolerance > 0):
-            raise ValueError(
+            raise PlannerConfigError(
                 f"PlannerConfig.reprojection_curvature_tolerance={self.reprojection_curvature_tolerance} "
                 "must be > 0 [1/m]")
         for f in fields(self.weights):
             value = getattr(self.weights, f.name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(
+                raise PlannerConfigError(
                     f"PlannerConfig.weights.{f.name}={value!r} must be a finite number >= 0")
         if self.weights.nonnegative_speed < MIN_NONNEGATIVE_SPEED_WEIGHT:
-            raise ValueError(
+            raise PlannerConfigError(
                 f"PlannerConfig.weights.nonnegative_speed={self.weights.nonnegative_speed} must be "
                 f">= {MIN_NONNEGATIVE_SPEED_WEIGHT:g}: a softer v >= 0 residual lets the plan reverse")
-        for name in ("longitudinal_buffer", "lateral_buffer"):
-            value = getattr(self.margins, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"PlannerConfig.margins.{name}={value} must be >= 0")
+        _number(self.margins, "margins.footprint_buffer", 0.0, False)
         for name in ("smoothing", "min_motion"):
-            value = getattr(self.margins, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"PlannerConfig.margins.{name}={value} must be > 0")
+            _number(self.margins, f"margins.{name}", 0.0, True)
+        if not (isinstance(self.margins.ego_discs, int) and 1 <= self.margins.ego_discs <= MAX_EGO_DISCS):
+            raise PlannerConfigError(
+                f"PlannerConfig.margins.ego_discs={self.margins.ego_discs!r}; expected an int in 1..{MAX_EGO_DISCS}")
+        c = self.conflicts
+        _number(c, "conflicts.mode_probability_threshold", 0.0, True)
+        if c.mode_probability_threshold > 1:
+            raise PlannerConfigError(
+                f"PlannerConfig.conflicts.mode_probability_threshold={c.mode_probability_threshold}; expected in (0, 1]")
+        for name in ("corridor_buffer", "pass_time_margin", "standstill_gap", "time_gap"):
+            _number(c, f"conflicts.{name}", 0.0, False)
+        _number(c, "conflicts.same_direction_angle", 0.0, True)
+        if not (isinstance(self.emergency_deceleration, (int, float)) and math.isfinite(self.emergency_deceleration)
+                and self.emergency_deceleration <= self.acceleration_range[0]):
+            raise PlannerConfigError(
+                f"PlannerConfig.emergency_deceleration={self.emergency_deceleration!r}; expected a finite number "
+                f"<= acceleration_range[0]={self.acceleration_range[0]} (e.g. {EMERGENCY_DECELERATION})")
+        _number(self, "max_jerk", 0.0, True)
+        if (not isinstance(self.starts, tuple) or not self.starts or len(set(self.starts)) != len(self.starts)
+                or any(name not in START_NAMES for name in self.starts)):
+            raise PlannerConfigError(
+                f"PlannerConfig.starts={self.starts!r}; expected a non-empty tuple of distinct names from {START_NAMES}")
         s = self.solver
         if not (isinstance(s.max_iterations, int) and s.max_iterations >= 1):
-            raise ValueError(f"PlannerConfig.solver.max_iterations={s.max_iterations!r} must be an int >= 1")
+            raise PlannerConfigError(f"PlannerConfig.solver.max_iterations={s.max_iterations!r} must be an int >= 1")
         for name in ("stationarity_tolerance", "relative_cost_tolerance", "initial_damping", "max_damping"):
             value = getattr(s, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"PlannerConfig.solver.{name}={value} must be > 0")
+                raise PlannerConfigError(f"PlannerConfig.solver.{name}={value} must be > 0")
         if s.backend not in BACKENDS:
-            raise ValueError(f"PlannerConfig.solver.backend={s.backend!r} is unknown; choose one of {BACKENDS}")
+            raise PlannerConfigError(f"PlannerConfig.solver.backend={s.backend!r} is unknown; choose one of {BACKENDS}")
 
     @property
     def control_lower(self) -> tuple[float, float]:
@@ -185,16 +252,32 @@ class PlannerConfig:
         return asdict(self)
 
 
+#: The starts PlannerConfig.starts may name (planner.py).
+START_NAMES = ("initial", "warm", "car_following")
+#: More ego discs than this only grow the problem (3 cover a 5 m x 2 m car within 0.3 m).
+MAX_EGO_DISCS = 6
+
+
+def _number(obj, name: str, low: float, strict: bool) -> None:
+    """obj.<last part of name> must be a finite number > low (strict) or >= low."""
+    value = getattr(obj, name.split(".")[-1])
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
+        and (value > low if strict else value >= low)
+    if not ok:
+        raise PlannerConfigError(
+            f"PlannerConfig.{name}={value!r}; expected a finite number {'>' if strict else '>='} {low:g}")
+
+
 def _positive_int(cfg: PlannerConfig, name: str, hint: str) -> None:
     value = getattr(cfg, name)
     if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-        raise ValueError(f"PlannerConfig.{name}={value!r} must be a positive int, {hint}")
+        raise PlannerConfigError(f"PlannerConfig.{name}={value!r} must be a positive int, {hint}")
 
 
 def _positive_float(cfg: PlannerConfig, name: str) -> None:
     value = getattr(cfg, name)
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ValueError(
+        raise PlannerConfigError(
             f"PlannerConfig.{name}={value!r} must be a finite number > 0")
 
 
@@ -203,11 +286,11 @@ def _range(cfg: PlannerConfig, name: str, magnitude_limit: float, hint: str) -> 
     try:
         low, high = (float(v) for v in value)
     except (TypeError, ValueError):
-        raise ValueError(f"PlannerConfig.{name}={value!r} must be a (min, max) pair; {hint}") from None
+        raise PlannerConfigError(f"PlannerConfig.{name}={value!r} must be a (min, max) pair; {hint}") from None
     if not (math.isfinite(low) and math.isfinite(high)):
-        raise ValueError(f"PlannerConfig.{name}={value!r} must be finite; {hint}")
+        raise PlannerConfigError(f"PlannerConfig.{name}={value!r} must be finite; {hint}")
     if not low < 0 < high:
-        raise ValueError(
+        raise PlannerConfigError(
             f"PlannerConfig.{name}={value!r} is inverted or excludes 0: need min < 0 < max; {hint}")
     if max(-low, high) >= magnitude_limit:
-        raise ValueError(f"PlannerConfig.{name}={value!r} is too wide; {hint}")
+        raise PlannerConfigError(f"PlannerConfig.{name}={value!r} is too wide; {hint}")

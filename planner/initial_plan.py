@@ -1,4 +1,5 @@
-"""Initial plans: inverse kinematics of a predicted ego trajectory, constant velocity, braking in lane.
+"""Initial plans: inverse kinematics of a predicted ego trajectory, constant velocity, car following,
+braking in lane (also the emergency stop, at its own deceleration).
 
 Inverse kinematics (paper Sec. 4.6: the ego's top-mode prediction "converted into control
 sequences"): smooth the predicted points with a Whittaker smoother (notes/planner.md: plain
@@ -21,6 +22,13 @@ WHITTAKER_LAMBDA = 20.0
 ANCHOR_WEIGHT = 1e4
 #: Below this displacement per step [m] (0.1 m/s at 10 Hz) the heading is held.
 STANDSTILL_DISPLACEMENT = 0.01
+#: IDM's acceleration exponent delta (Treiber et al. 2000), and the gaps [m] beyond which no
+#: leader counts / below which the gap is floored (a finite interaction term).
+IDM_EXPONENT = 4.0
+IDM_NO_LEADER_GAP = 1.0e3
+IDM_MIN_GAP = 0.1
+#: Desired speed floor [m/s] (a speed limit of 0 would divide by zero).
+IDM_MIN_DESIRED_SPEED = 0.1
 
 
 def whittaker_smooth(points: np.ndarray, lam: float = WHITTAKER_LAMBDA,
@@ -59,8 +67,7 @@ def track_points(state0: np.ndarray, targets: np.ndarray, step_s: float, wheelba
             beta = min(max(_wrap(math.atan2(dy, dx) - psi), -max_beta), max_beta)
         delta = min(max(math.atan(2.0 * math.tan(beta)), lower[1]), upper[1])
         a = min(max((next_speed - v) / step_s, lower[0]), upper[0])
-        if v + a * step_s < 0:  # never plan to reverse
-            a = -v / step_s
+        a = no_reverse_acceleration(a, v, step_s, upper[0])
         controls[t] = (a, delta)
         beta = math.atan(0.5 * math.tan(delta))
         prev_x, prev_y = tx[t], ty[t]
@@ -89,31 +96,79 @@ def constant_velocity(state0: np.ndarray, steps: int, step_s: float) -> np.ndarr
     return np.stack([x + v * t * np.cos(psi), y + v * t * np.sin(psi)], axis=1)
 
 
+def no_reverse_acceleration(a: float, v: float, step_s: float, upper: float) -> float:
+    """a raised where it would take the speed v below zero within the step, inside the bound `upper`:
+    from a negative speed this accelerates towards rest (at most `upper`), never beyond the bounds."""
+    return min(max(a, min(-v / step_s, upper)), upper)
+
+
+def along_line(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.ndarray, start_arclength: float,
+               accelerations: np.ndarray, step_s: float, wheelbase: float,
+               lower: tuple[float, float], upper: tuple[float, float]) -> np.ndarray:
+    """Controls [T, 2]: the given accelerations [T] (inside the bounds, never reversing), steering along
+    the centre line (line_points [P, 2], line_arclength [P]; start_arclength the ego's projection)."""
+    v, s = float(state0[3]), start_arclength
+    targets = np.zeros((len(accelerations), 2))
+    for t, a in enumerate(accelerations):
+        s += max(v, 0.0) * step_s
+        v = v + a * step_s
+        targets[t] = [np.interp(s, line_arclength, line_points[:, 0]), np.interp(s, line_arclength, line_points[:, 1])]
+    controls = track_points(state0, targets, step_s, wheelbase, lower, upper)
+    controls[:, 0] = accelerations
+    return controls
+
+
+def stopping_accelerations(speed: float, steps: int, step_s: float, deceleration: float, upper: float) -> np.ndarray:
+    """[T] braking at `deceleration` (< 0) to rest, then 0; from a negative speed, towards rest at most `upper`."""
+    out = np.zeros(steps)
+    v = float(speed)
+    for t in range(steps):
+        out[t] = no_reverse_acceleration(deceleration if v > 0 else 0.0, v, step_s, upper)
+        v += out[t] * step_s
+    return out
+
+
 def braking_in_lane(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.ndarray,
                     start_arclength: float, steps: int, step_s: float, wheelbase: float,
-                    lower: tuple[float, float], upper: tuple[float, float]) -> np.ndarray:
-    """Controls [T, 2]: full braking to a stop (never reversing) while steering along the centre line.
+                    lower: tuple[float, float], upper: tuple[float, float],
+                    deceleration: float | None = None) -> np.ndarray:
+    """Controls [T, 2]: braking to a stop (never reversing) at `deceleration` (default lower[0]) while
+    steering along the centre line. line_points [P, 2] and line_arclength [P] describe the centre
+    line; start_arclength is the ego's projection on it."""
+    decel = lower[0] if deceleration is None else deceleration
+    acc = stopping_accelerations(float(state0[3]), steps, step_s, decel, upper[0])
+    return along_line(state0, line_points, line_arclength, start_arclength, acc, step_s, wheelbase,
+                      (min(lower[0], decel), lower[1]), upper)
 
-    line_points [P, 2] and line_arclength [P] describe the centre line; start_arclength
-    is the ego's projection on it.
+
+def car_following(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.ndarray, start_arclength: float,
+                  limit: np.ndarray, speed: np.ndarray, standstill_gap: float, time_gap: float, step_s: float,
+                  wheelbase: float, lower: tuple[float, float], upper: tuple[float, float]) -> np.ndarray:
+    """Controls [T, 2] of the Intelligent Driver Model along the centre line behind `limit` [T].
+
+    limit[t] is the arc length the ego's centre must stay behind at step t (conflicts.py; its
+    rate of change is the "leader's" speed), speed [T] the desired speed. IDM (Treiber et al.
+    2000): a = a_max (1 - (v / v0)^4 - (s* / s)^2), s* = s0 + v tau + v dv / (2 sqrt(a_max b)),
+    with a_max = upper[0], b = -lower[0], clipped to the bounds, never reversing.
     """
-    v = max(float(state0[3]), 0.0)
-    decel = -lower[0]
-    speeds, s = [], start_arclength
-    targets = np.zeros((steps, 2))
-    for t in range(steps):
-        s += v * step_s
-        v = max(v - decel * step_s, 0.0)
-        speeds.append(v)
-        targets[t] = [np.interp(s, line_arclength, line_points[:, 0]),
-                      np.interp(s, line_arclength, line_points[:, 1])]
-    controls = track_points(state0, targets, step_s, wheelbase, lower, upper)
-    # Acceleration: exactly the braking profile, clipped at standstill.
-    v = max(float(state0[3]), 0.0)
-    for t in range(steps):
-        controls[t, 0] = max(-decel, -v / step_s) if v > 0 else 0.0
-        v = max(v + controls[t, 0] * step_s, 0.0)
-    return controls
+    T = len(limit)
+    a_max, b = upper[0], -lower[0]
+    lead_speed = np.maximum(np.diff(np.concatenate([limit[:1], limit])) / step_s, 0.0)
+    acc = np.zeros(T)
+    v, s = float(state0[3]), start_arclength
+    for t in range(T):
+        v0 = max(float(speed[t]), IDM_MIN_DESIRED_SPEED)
+        free = 1.0 - (max(v, 0.0) / v0) ** IDM_EXPONENT
+        gap = limit[t] - s
+        interaction = 0.0
+        if gap < IDM_NO_LEADER_GAP:
+            wanted = standstill_gap + max(v, 0.0) * time_gap + max(v, 0.0) * (v - lead_speed[t]) / (2 * math.sqrt(a_max * b))
+            interaction = (max(wanted, 0.0) / max(gap, IDM_MIN_GAP)) ** 2
+        a = min(max(a_max * (free - interaction), lower[0]), upper[0])
+        acc[t] = no_reverse_acceleration(a, v, step_s, upper[0])
+        s += max(v, 0.0) * step_s
+        v += acc[t] * step_s
+    return along_line(state0, line_points, line_arclength, start_arclength, acc, step_s, wheelbase, lower, upper)
 
 
 def _wrap(angle: float) -> float:

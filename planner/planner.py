@@ -1,4 +1,16 @@
-"""`Planner.plan`: inputs -> sanitised problem -> warm-started solve -> checked plan or a fallback.
+"""`Planner.plan`: inputs -> sanitised problem -> conflicts decided -> solves from several starts ->
+a plan that passed the safety check, or a checked fallback, or the emergency stop.
+
+Starts (PlannerConfig.starts), solved cheapest first (by their cost on their own problem):
+"initial" (inverse kinematics of the ego's top-mode prediction, as the paper does), "warm"
+(the previous plan shifted), "car_following" (IDM braking for the nearest conflict). Each
+start decides its conflicts yield-or-pass from its own path (conflicts.py). A solution is
+kept if finite, no worse than its start, not reversing and clear of every probable
+neighbour mode (safety_check.py); the cheapest kept one is returned (with
+stop_at_first_safe, the first). Without one: the first of previous plan shifted, inverse
+kinematics clipped, car following, braking in lane that passes the check; else the
+emergency stop in lane at `emergency_deceleration`. Every returned plan is rolled out with
+the bicycle of dynamics.py from controls inside its mode's bounds.
 
 One Planner builds its CasADi Functions once (1.5-5 s for 10 neighbours x 6 modes on
 these shared 2 cores) and is then called every step. Warm starts are kept per `warm_start_key`, so one planner can
@@ -15,17 +27,24 @@ import numpy as np
 
 from .compiled import resolve_backend
 from .config import SAFETY_DIPP_CLOSEST_AHEAD, PlannerConfig
+from .conflicts import ConflictDecision, CorridorOccupancy, corridor_occupancy, decide, nearest_conflict_limit
 from .dynamics import CONTROL_DIM, STATE_DIM, rollout
-from .initial_plan import braking_in_lane, constant_velocity, inverse_kinematics
-from .reference import (LaneReference, clean_polyline, lane_reference, project_on_polyline, reference_speed,
-                        speed_limit_at, vertex_arclength)
-from .residuals import TERMS, ProblemFunctions, build_problem, weight_vector
+from .errors import PlannerConfigError, PlannerInputError
+from .initial_plan import (braking_in_lane, car_following, constant_velocity, inverse_kinematics,
+                           no_reverse_acceleration, stopping_accelerations)
+from .reference import LaneReference, clean_polyline, lane_reference, reference_speed, speed_limit_at, vertex_arclength
+from .residuals import NO_YIELD_LIMIT, TERMS, ProblemFunctions, build_problem, weight_vector
+from .safety_check import CheckResult, check_plan
 from .solver import CONVERGED_STATUSES, ProjectedLevenbergMarquardt, SolveResult
 
 #: Fallbacks in the order they are tried (notes/planner.md, "Degenerate inputs").
 FALLBACK_PREVIOUS = "previous_shifted"
 FALLBACK_INITIAL = "initial_clipped"
+FALLBACK_CAR_FOLLOWING = "car_following"
 FALLBACK_BRAKE = "brake_in_lane"
+#: The last resort, beyond the normal acceleration range: braking at PlannerConfig.emergency_deceleration.
+FALLBACK_EMERGENCY = "emergency_stop"
+START_INITIAL, START_WARM, START_CAR_FOLLOWING = "initial", "warm", "car_following"
 #: Default warm-start slot.
 DEFAULT_WARM_START_KEY = "default"
 #: A solution may exceed its start's cost by this relative amount (round-off) and still count as no worse.
@@ -55,18 +74,40 @@ class Plan:
     costs: dict[str, float]  #: 1/2 ||xi_i C_i||^2 per term (residuals.TERMS)
     total_cost: float
     status: str  #: solver status (solver.py), or why no solve ran
-    success: bool  #: the solver converged and its plan was accepted (fallback None)
+    success: bool  #: the solver converged, its plan was accepted and passed the safety check (fallback None)
     iterations: int
     solve_time_s: float  #: whole plan() call
     solver_time_s: float = 0.0  #: inside the solver (both solves when re-projected)
-    fallback: str | None = None  #: "previous_shifted" | "initial_clipped" | "brake_in_lane"
+    #: None (a solution), or "previous_shifted" | "initial_clipped" | "car_following" | "brake_in_lane" |
+    #: "emergency_stop"
+    fallback: str | None = None
     #: Why a fallback was used, or why an accepted plan is not a success (not converged).
     fallback_reason: str | None = None
-    start: str = "initial"  #: which start the solver used: "initial" (inverse kinematics) or "warm"
+    start: str = "initial"  #: the start of the returned solution: "initial", "warm" or "car_following"
+    #: The returned plan's box-overlap check against every probable neighbour mode (safety_check.py).
+    safety_check_passed: bool = True
+    min_clearance: float = float("inf")  #: [m] smallest predicted box clearance (<= 0: overlap)
+    conflicts: tuple[ConflictDecision, ...] = ()  #: yield/pass decisions of the returned start
+    starts_solved: tuple[str, ...] = ()  #: the starts solved, in order
     projected_gradient: float = float("nan")  #: infinity norm of the projected gradient
     stationarity: float = float("nan")  #: solver.stationarity at the solution (converged: below tolerance)
     notes: tuple[str, ...] = ()  #: input sanitation: dropped modes, masked neighbours
     reference: LaneReference | None = field(default=None, repr=False)
+
+
+@dataclass
+class Start:
+    """One start of the solver and the problem it decided (conflicts.py)."""
+
+    controls: np.ndarray  #: [T, 2]
+    params: np.ndarray  #: [P] its problem (yield limits from its own path)
+    reference: LaneReference  #: lane reference points from its path
+    decisions: tuple[ConflictDecision, ...]
+    cost: float  #: 1/2 ||r||^2 of the start on its problem
+    #: [T] the progress term's reference speed is capped by the car-following speed behind the
+    #: yielded conflicts (else the speed term pushes against the yield, and the plan looks for
+    #: progress it can lose elsewhere, e.g. drifting to the outside of a curve); inf: no cap.
+    speed_cap: np.ndarray
 
 
 @dataclass
@@ -96,7 +137,7 @@ class ProblemInstance:
     state0: np.ndarray  #: [4]
     initial: np.ndarray  #: [T, 2] inverse-kinematics plan
     warm: np.ndarray | None  #: [T, 2] previous plan shifted, or None
-    reference: LaneReference
+    reference: LaneReference  #: of the first start solved (the cheapest)
     line: np.ndarray  #: [P', 2] the reference line without repeated points
     raw_line: np.ndarray  #: [P, 2] as given (speed_limit may have one value per point)
     speed_limit: float | np.ndarray
@@ -105,6 +146,11 @@ class ProblemInstance:
     neighbours: _Neighbours
     slots: list
     notes: tuple[str, ...]
+    directions: np.ndarray = None  #: [M, K, T, 2] unit heading of every sanitised neighbour mode
+    occupancy: CorridorOccupancy | None = None
+    ego_arclength: float = 0.0  #: the ego centre's arc length on `line`
+    #: Per start, cheapest first: name -> (controls [T, 2], params [P], reference, decisions, start cost).
+    starts: dict = field(default_factory=dict)
 
 
 def residual_vector(U: np.ndarray, instance: ProblemInstance) -> np.ndarray:
@@ -128,7 +174,7 @@ class Planner:
     def __init__(self, config: PlannerConfig | None = None) -> None:
         self.config = PlannerConfig() if config is None else config
         if not isinstance(self.config, PlannerConfig):
-            raise ValueError(f"Planner expects a PlannerConfig, got {type(self.config).__name__}")
+            raise PlannerConfigError(f"Planner expects a PlannerConfig, got {type(self.config).__name__}")
         cfg = self.config
         #: The Functions the solver calls: interpreted, or compiled (compiled.py, SolverSettings.backend).
         self.problem: ProblemFunctions
@@ -153,7 +199,7 @@ class Planner:
         controls = np.asarray(controls, dtype=float)
         T = self.config.horizon_steps
         if controls.shape != (T, CONTROL_DIM) or not np.all(np.isfinite(controls)):
-            raise ValueError(f"set_previous_plan: controls must be finite [{T}, {CONTROL_DIM}], got {controls.shape}")
+            raise PlannerInputError(f"set_previous_plan: controls must be finite [{T}, {CONTROL_DIM}], got {controls.shape}")
         self._warm[warm_start_key] = controls.copy()
 
     def warm_start(self, warm_start_key: str = DEFAULT_WARM_START_KEY) -> np.ndarray | None:
@@ -174,10 +220,10 @@ class Planner:
         neighbours, notes = self._sanitise_neighbours(inp)
 
         # Initial plan: inverse kinematics of the ego's top-mode prediction.
-        initial_traj = None if inp.initial_traj is None else np.asarray(inp.initial_traj, dtype=float)
+        initial_traj = None if inp.initial_traj is None else _float_array(inp.initial_traj, "initial_traj", "[T, 2]")
         if initial_traj is not None:
             if initial_traj.ndim != 2 or initial_traj.shape[1] != 2 or initial_traj.shape[0] < T:
-                raise ValueError(
+                raise PlannerInputError(
                     f"PlanningInput.initial_traj has shape {initial_traj.shape}; expected [T>={T}, 2] "
                     "ego positions (or None for constant velocity)")
             initial_traj = initial_traj[:T]
@@ -188,24 +234,58 @@ class Planner:
             initial_traj = constant_velocity(state0, T, cfg.step_s)
         lo, hi = cfg.control_lower, cfg.control_upper
         initial = _no_reverse(
-            inverse_kinematics(state0, initial_traj, cfg.step_s, cfg.wheelbase, lo, hi), state0, cfg.step_s)
+            inverse_kinematics(state0, initial_traj, cfg.step_s, cfg.wheelbase, lo, hi), state0, cfg.step_s, hi[0])
         warm = self.warm_start(warm_start_key)
         if warm is not None:
-            warm = _no_reverse(np.clip(warm, lo, hi), state0, cfg.step_s)
+            warm = _no_reverse(np.clip(warm, lo, hi), state0, cfg.step_s, hi[0])
 
         previous = self._previous_control(inp, warm_start_key)
-        # The lane reference from the start whose path we trust most: the warm plan if any.
+        # Neighbour selection from the start whose path we trust most: the warm plan if any.
         query_controls = warm if warm is not None else initial
         query = rollout(state0, query_controls, cfg.step_s, cfg.wheelbase)[:, :2]
-        ref = lane_reference(line, query)
         slots = self._select_neighbours(neighbours, query, line, state0)
+        headings = np.full(len(neighbours.valid), np.nan) if neighbours.heading is None else neighbours.heading
+        directions = _motion_directions(neighbours.traj, headings, line, cfg.margins.min_motion)
+        ego_s0 = float(lane_reference(line, state0[None, :2]).arclength[0])
+        occupancy = corridor_occupancy(line, neighbours.traj, directions, neighbours.probs, neighbours.valid,
+                                       neighbours.size, ego_s0, ego_size, cfg.conflicts)
         instance = ProblemInstance(
             problem=self.problem, params=np.zeros(0), lower=self.lower, upper=self.upper,
-            state0=state0, initial=initial, warm=warm, reference=ref, line=line,
-            raw_line=np.asarray(inp.reference_line, dtype=float),
+            state0=state0, initial=initial, warm=warm, reference=None, line=line,
+            raw_line=_float_array(inp.reference_line, "reference_line", "[P, 2]"),
             speed_limit=inp.speed_limit, previous_control=previous, ego_size=ego_size,
-            neighbours=neighbours, slots=slots, notes=tuple(notes))
-        instance.params = self._pack(instance, ref)
+            neighbours=neighbours, slots=slots, notes=tuple(notes), directions=directions,
+            occupancy=occupancy, ego_arclength=ego_s0)
+        speed_limit_at(instance.raw_line, inp.speed_limit, np.zeros(1))  # validates speed_limit
+        start_controls = {START_INITIAL: initial, START_WARM: warm}
+        following_limit = nearest_conflict_limit(occupancy, ego_s0, ego_size[0])
+        if START_CAR_FOLLOWING in cfg.starts:
+            start_controls[START_CAR_FOLLOWING] = self._car_following(instance, following_limit)
+        braking = stopping_accelerations(state0[3], T, cfg.step_s, cfg.acceleration_range[0], cfg.acceleration_range[1])
+        braking_speed = state0[3] + cfg.step_s * np.cumsum(braking)
+        braking_s = ego_s0 + cfg.step_s * np.cumsum(np.maximum(np.concatenate([[state0[3]], braking_speed[:-1]]), 0.0))
+        starts = []
+        for name in cfg.starts:
+            controls = start_controls.get(name)
+            if controls is None:
+                continue
+            path = rollout(state0, controls, cfg.step_s, cfg.wheelbase)
+            ref = lane_reference(line, path[:, :2])
+            limit, decisions = decide(occupancy, ref.arclength, ego_s0, ego_size[0], cfg.step_s, cfg.conflicts,
+                                      braking_s, braking_speed)
+            cap = np.full(T, np.inf)
+            if np.any(limit < NO_YIELD_LIMIT):
+                follow = controls if name == START_CAR_FOLLOWING and np.array_equal(limit, following_limit) \
+                    else self._car_following(instance, limit)
+                cap = np.maximum(state0[3] + cfg.step_s * np.cumsum(follow[:, 0]), 0.0)
+            params = self._pack(instance, ref, limit, cap)
+            cost = self.solver.cost(controls.reshape(-1), params)
+            starts.append((name, Start(controls, params, ref, tuple(decisions), cost, cap)))
+        # cheapest first (stable: config order on ties)
+        starts.sort(key=lambda item: item[1].cost if np.isfinite(item[1].cost) else np.inf)
+        instance.starts = dict(starts)
+        first = starts[0][1]
+        instance.params, instance.reference = first.params, first.reference
         return instance
 
     def plan(self, inp: PlanningInput, warm_start_key: str = DEFAULT_WARM_START_KEY) -> Plan:
@@ -214,58 +294,88 @@ class Planner:
         cfg = self.config
         T = cfg.horizon_steps
         inst = self.build_instance(inp, warm_start_key)
-        state0, warm, initial, line, ref, params = (inst.state0, inst.warm, inst.initial, inst.line,
-                                                    inst.reference, inst.params)
-        starts = {"initial": initial.reshape(-1)}
-        if warm is not None:
-            starts["warm"] = warm.reshape(-1)
-        start_costs = {k: self.solver.cost(u, params) for k, u in starts.items()}
-        finite_starts = {k: c for k, c in start_costs.items() if np.isfinite(c)}
-        start_name = min(finite_starts, key=finite_starts.get) if finite_starts else "initial"
-        u0 = starts[start_name]
-
-        result = self.solver.solve(u0, params)
-        iterations = result.iterations
-        solver_time = result.solve_time_s
-        # Re-project on the centre line where the solution left the reference points (curve transitions).
-        if (cfg.reproject and np.all(np.isfinite(result.controls))
-                and result.status in CONVERGED_STATUSES):
-            path = rollout(state0, result.controls.reshape(T, CONTROL_DIM), cfg.step_s, cfg.wheelbase)[:, :2]
-            new_ref = lane_reference(line, path)
-            if np.max(np.abs(new_ref.curvature - ref.curvature)) > cfg.reprojection_curvature_tolerance:
-                ref = new_ref
-                params = self.problem.layout.replace(inst.params, **self._reference_blocks(inst, ref))
-                second = self.solver.solve(result.controls, params)
-                iterations += second.iterations
-                solver_time += second.solve_time_s
-                result = second
-        # the acceptance test compares with the start's cost on the problem finally solved
-        start_cost_final = self.solver.cost(u0, params) if params is not inst.params else start_costs[start_name]
-
-        accepted, reason = self._accept(result, start_cost_final, state0)
-        if accepted:
+        state0 = inst.state0
+        solved: list[str] = []
+        kept = []  # (cost, name, result, params, ref, check, iterations, solver time)
+        reasons: list[str] = []
+        result = None
+        iterations, solver_time = 0, 0.0
+        for name, start in inst.starts.items():
+            u0 = start.controls
+            result, params, ref, its, secs = self._solve(inst, u0.reshape(-1), start.params, start.reference,
+                                                         start.speed_cap)
+            solved.append(name)
+            iterations += its
+            solver_time += secs
+            start_cost_final = self.solver.cost(u0.reshape(-1), params)
+            accepted, reason = self._accept(result, start_cost_final, state0)
+            if not accepted:
+                reasons.append(f"{name}: {reason}")
+                continue
+            check = self._check(inst, result.controls.reshape(T, CONTROL_DIM))
+            if not check.passed:
+                reasons.append(f"{name}: plan overlaps neighbour {check.overlapping[0][0]} mode "
+                               f"{check.overlapping[0][1]} at step {check.first_overlap_step + 1}")
+                continue
+            kept.append((result.cost, name, result, params, ref, check))
+            if cfg.stop_at_first_safe:
+                break
+        if kept:
+            _, start_name, result, params, ref, check = min(kept, key=lambda item: item[0])
             controls = result.controls.reshape(T, CONTROL_DIM)
-            fallback = None
+            fallback, reason = None, None
             if result.status not in CONVERGED_STATUSES:
                 reason = (f"solver did not converge (status {result.status}, {result.iterations} iterations); "
                           "its improved plan is used")
+            success = result.status in CONVERGED_STATUSES
         else:
-            controls, fallback, fb_reason = self._fallback(state0, warm, initial, line)
-            reason = f"{reason}; {fb_reason}" if fb_reason else reason
+            start_name = next(iter(inst.starts))
+            params, ref = inst.params, inst.reference
+            controls, fallback, check, fb_reason = self._fallback(inst)
+            reason = "; ".join(reasons + [fb_reason])
+            success = False
+        status = result.status if result is not None else "no_start"
         states = rollout(state0, controls, cfg.step_s, cfg.wheelbase)
         term_values = self.solver.term_costs(controls.reshape(-1), params)
         costs = {name: float(v) for name, v in zip(TERMS, term_values)}
         self._warm[warm_start_key] = controls.copy()
         return Plan(
             controls=controls, states=states, costs=costs, total_cost=float(np.sum(term_values)),
-            status=result.status, success=accepted and result.status in CONVERGED_STATUSES,
-            iterations=iterations,
+            status=status, success=success, iterations=iterations,
             solve_time_s=time.perf_counter() - t_start, solver_time_s=solver_time, fallback=fallback,
             fallback_reason=reason or None, start=start_name,
-            projected_gradient=result.projected_gradient, stationarity=result.stationarity, notes=inst.notes,
-            reference=ref)
+            projected_gradient=result.projected_gradient if result is not None else float("nan"),
+            stationarity=result.stationarity if result is not None else float("nan"), notes=inst.notes,
+            reference=ref, safety_check_passed=check.passed, min_clearance=check.min_clearance,
+            conflicts=inst.starts[start_name].decisions, starts_solved=tuple(solved))
 
     # ------------------------------------------------------------------ pieces
+    def _solve(self, inst: ProblemInstance, u0: np.ndarray, params: np.ndarray, ref: LaneReference,
+               speed_cap: np.ndarray) -> tuple[SolveResult, np.ndarray, LaneReference, int, float]:
+        """Solve from u0; re-project on the centre line where the solution left the reference
+        points (curve transitions) and re-solve warm. (result, params, ref, iterations, seconds)."""
+        cfg = self.config
+        result = self.solver.solve(u0, params)
+        iterations, seconds = result.iterations, result.solve_time_s
+        if (cfg.reproject and np.all(np.isfinite(result.controls))
+                and result.status in CONVERGED_STATUSES):
+            path = rollout(inst.state0, result.controls.reshape(-1, CONTROL_DIM), cfg.step_s, cfg.wheelbase)[:, :2]
+            new_ref = lane_reference(inst.line, path)
+            if np.max(np.abs(new_ref.curvature - ref.curvature)) > cfg.reprojection_curvature_tolerance:
+                ref = new_ref
+                params = self.problem.layout.replace(params, **self._reference_blocks(inst, ref, speed_cap))
+                result = self.solver.solve(result.controls, params)
+                iterations += result.iterations
+                seconds += result.solve_time_s
+        return result, params, ref, iterations, seconds
+
+    def _speed_floor(self, state0: np.ndarray) -> np.ndarray:
+        """[T] the lowest speed a plan may reach at each step: min_plan_speed, or lower where a
+        negative start speed cannot be brought back faster at the largest acceleration."""
+        cfg = self.config
+        recover = state0[3] + cfg.acceleration_range[1] * cfg.step_s * np.arange(1, cfg.horizon_steps + 1)
+        return np.minimum(cfg.min_plan_speed, recover) - 1e-9
+
     def _accept(self, result: SolveResult, start_cost: float, state0: np.ndarray) -> tuple[bool, str]:
         """Accept a solution if finite, no worse than its start and not reversing (converged or not)."""
         cfg = self.config
@@ -276,34 +386,76 @@ class Planner:
         states = rollout(state0, result.controls.reshape(-1, CONTROL_DIM), cfg.step_s, cfg.wheelbase)
         if not np.all(np.isfinite(states)):
             return False, "solution rollout is not finite"
-        if states[:, 3].min() < cfg.min_plan_speed:
+        if np.any(states[:, 3] < self._speed_floor(state0)):
             return False, f"solution reverses (min speed {states[:, 3].min():.3f} m/s < {cfg.min_plan_speed})"
         return True, ""
 
-    def _fallback(self, state0: np.ndarray, warm: np.ndarray | None, initial: np.ndarray,
-                  line: np.ndarray) -> tuple[np.ndarray, str, str]:
-        """The first usable of: previous plan shifted, inverse-kinematics plan, braking in lane."""
+    def _check(self, inst: ProblemInstance, controls: np.ndarray) -> CheckResult:
+        """The box-overlap check of controls [T, 2] against every probable mode (ConflictSettings),
+        ignoring a car closing from behind in the ego's corridor."""
         cfg = self.config
-        for name, candidate in ((FALLBACK_PREVIOUS, warm), (FALLBACK_INITIAL, initial)):
+        occ = inst.occupancy
+        states = rollout(inst.state0, controls, cfg.step_s, cfg.wheelbase)
+        use = ~occ.closing_from_behind
+        j, k = occ.neighbour[use], occ.mode[use]
+        d = inst.directions[j, k]  # [C, T, 2]
+        return check_plan(states, inst.ego_size, inst.neighbours.traj[j, k], np.arctan2(d[..., 1], d[..., 0]),
+                          inst.neighbours.size[j], j, k)
+
+    def _car_following(self, inst: ProblemInstance, limit: np.ndarray) -> np.ndarray:
+        """IDM behind `limit` [T] (conflicts.py) along the centre line: with every conflict ahead
+        yielded to (conflicts.nearest_conflict_limit), the car-following start."""
+        cfg = self.config
+        T = cfg.horizon_steps
+        s_line = vertex_arclength(inst.line)
+        s_ahead = inst.ego_arclength + np.maximum(inst.state0[3], 0.0) * cfg.step_s * np.arange(1, T + 1)
+        speed = reference_speed(speed_limit_at(inst.raw_line, inst.speed_limit, s_ahead),
+                                np.zeros(T), cfg.max_lateral_acceleration)
+        return car_following(inst.state0, inst.line, s_line, inst.ego_arclength, limit, speed,
+                             cfg.conflicts.standstill_gap, cfg.conflicts.time_gap, cfg.step_s, cfg.wheelbase,
+                             cfg.control_lower, cfg.control_upper)
+
+    def _fallback(self, inst: ProblemInstance) -> tuple[np.ndarray, str, CheckResult, str]:
+        """No solution passed: the first of previous plan shifted, inverse kinematics, car following,
+        braking in lane (normal bounds) that is finite, not reversing and passes the check; else the
+        emergency stop. (controls, name, its check, reason)."""
+        cfg = self.config
+        T = cfg.horizon_steps
+        state0 = inst.state0
+        s_line = vertex_arclength(inst.line)
+        candidates = [(FALLBACK_PREVIOUS, inst.warm), (FALLBACK_INITIAL, inst.initial)]
+        following = inst.starts.get(START_CAR_FOLLOWING)
+        candidates.append((FALLBACK_CAR_FOLLOWING, following.controls if following else self._car_following(
+            inst, nearest_conflict_limit(inst.occupancy, inst.ego_arclength, inst.ego_size[0]))))
+        candidates.append((FALLBACK_BRAKE, braking_in_lane(state0, inst.line, s_line, inst.ego_arclength, T,
+                                                           cfg.step_s, cfg.wheelbase, cfg.control_lower,
+                                                           cfg.control_upper)))
+        unusable = []
+        for name, candidate in candidates:
             if candidate is None:
                 continue
+            candidate = np.clip(candidate, self.lower.reshape(T, CONTROL_DIM), self.upper.reshape(T, CONTROL_DIM))
             states = rollout(state0, candidate, cfg.step_s, cfg.wheelbase)
-            if np.all(np.isfinite(candidate)) and np.all(np.isfinite(states)) \
-                    and states[:, 3].min() >= cfg.min_plan_speed:
-                skipped = "" if name == FALLBACK_PREVIOUS or warm is None else "previous plan unusable"
-                return candidate, name, skipped
-        s_vertex = vertex_arclength(line)
-        seg, frac = project_on_polyline(line, state0[None, :2])
-        s0 = float(s_vertex[seg[0]] + frac[0] * (s_vertex[seg[0] + 1] - s_vertex[seg[0]]))
-        controls = braking_in_lane(state0, line, s_vertex, s0, cfg.horizon_steps, cfg.step_s, cfg.wheelbase,
-                                   cfg.control_lower, cfg.control_upper)
-        return controls, FALLBACK_BRAKE, "previous and initial plans unusable"
+            if not (np.all(np.isfinite(candidate)) and np.all(np.isfinite(states))
+                    and np.all(states[:, 3] >= self._speed_floor(state0))):
+                unusable.append(f"{name} not finite or reversing")
+                continue
+            check = self._check(inst, candidate)
+            if check.passed:
+                return candidate, name, check, "; ".join(unusable) or f"no solution passed; {name} does"
+            unusable.append(f"{name} overlaps")
+        controls = braking_in_lane(state0, inst.line, s_line, inst.ego_arclength, T, cfg.step_s, cfg.wheelbase,
+                                   cfg.control_lower, cfg.control_upper, deceleration=cfg.emergency_deceleration)
+        check = self._check(inst, controls)
+        return controls, FALLBACK_EMERGENCY, check, (
+            f"{'; '.join(unusable)}: emergency stop at {cfg.emergency_deceleration:g} m/s^2 "
+            f"(predicted min clearance {check.min_clearance:.2f} m)")
 
     def _previous_control(self, inp: PlanningInput, key: str) -> np.ndarray | None:
         if inp.previous_control is not None:
-            prev = np.asarray(inp.previous_control, dtype=float)
+            prev = _float_array(inp.previous_control, "previous_control", "[2] (acceleration, steering)")
             if prev.shape != (CONTROL_DIM,) or not np.all(np.isfinite(prev)):
-                raise ValueError(
+                raise PlannerInputError(
                     f"PlanningInput.previous_control={inp.previous_control!r} must be 2 finite numbers "
                     "(acceleration, steering) or None")
             return prev
@@ -313,28 +465,28 @@ class Planner:
     def _sanitise_neighbours(self, inp: PlanningInput) -> tuple[_Neighbours, list[str]]:
         cfg = self.config
         T, K = cfg.horizon_steps, cfg.num_modes
-        traj = np.asarray(inp.neighbour_traj, dtype=float)
-        probs = np.asarray(inp.neighbour_probs, dtype=float)
-        size = np.asarray(inp.neighbour_size, dtype=float)
+        traj = _float_array(inp.neighbour_traj, "neighbour_traj", "[M, K, T, 2]")
+        probs = _float_array(inp.neighbour_probs, "neighbour_probs", "[M, K]")
+        size = _float_array(inp.neighbour_size, "neighbour_size", "[M, 2]")
         notes: list[str] = []
         if traj.size == 0 and traj.ndim != 4:
             traj = np.zeros((0, K, T, 2))
             probs = np.zeros((0, K))
             size = np.zeros((0, 2))
         if traj.ndim != 4 or traj.shape[3] != 2 or traj.shape[2] < T:
-            raise ValueError(
+            raise PlannerInputError(
                 f"PlanningInput.neighbour_traj has shape {traj.shape}; expected [M, K, T>={T}, 2] "
                 "(use np.zeros((0, K, T, 2)) for no neighbours)")
         M, k_in = traj.shape[:2]
         if probs.shape != (M, k_in):
-            raise ValueError(f"PlanningInput.neighbour_probs has shape {probs.shape}; expected [M, K]=({M}, {k_in})")
+            raise PlannerInputError(f"PlanningInput.neighbour_probs has shape {probs.shape}; expected [M, K]=({M}, {k_in})")
         if size.shape != (M, 2):
-            raise ValueError(f"PlanningInput.neighbour_size has shape {size.shape}; expected [M, 2]=({M}, 2)")
+            raise PlannerInputError(f"PlanningInput.neighbour_size has shape {size.shape}; expected [M, 2]=({M}, 2)")
         heading = None
         if inp.neighbour_heading is not None:
-            heading = np.asarray(inp.neighbour_heading, dtype=float)
+            heading = _float_array(inp.neighbour_heading, "neighbour_heading", "[M]")
             if heading.shape != (M,):
-                raise ValueError(f"PlanningInput.neighbour_heading has shape {heading.shape}; expected [M]=({M},)")
+                raise PlannerInputError(f"PlanningInput.neighbour_heading has shape {heading.shape}; expected [M]=({M},)")
         traj = traj[:, :, :T]
         mode_ok = np.all(np.isfinite(traj), axis=(2, 3)) & np.isfinite(probs) & (probs >= 0)
         dropped = int(np.sum(~mode_ok))
@@ -395,40 +547,51 @@ class Planner:
             idx = idx[np.argsort(d, kind="stable")[:cfg.max_neighbours]]
         return [(int(j), nb.probs[j]) for j in idx]
 
-    def _reference_blocks(self, inst: ProblemInstance, ref: LaneReference) -> dict[str, np.ndarray]:
+    def _reference_blocks(self, inst: ProblemInstance, ref: LaneReference, speed_cap: np.ndarray
+                          ) -> dict[str, np.ndarray]:
         """The parameter blocks that depend on the lane reference points (re-projection changes only these)."""
         limit = speed_limit_at(inst.raw_line, inst.speed_limit, ref.arclength)
-        v_ref = reference_speed(limit, ref.curvature, self.config.max_lateral_acceleration)
-        return dict(ref_xy=ref.points, ref_heading=ref.heading, ref_curvature=ref.curvature, ref_speed=v_ref)
+        v_ref = np.minimum(reference_speed(limit, ref.curvature, self.config.max_lateral_acceleration), speed_cap)
+        return dict(ref_xy=ref.points, ref_heading=ref.heading, ref_curvature=ref.curvature, ref_speed=v_ref,
+                    ref_arclength=ref.arclength)
 
-    def _pack(self, inst: ProblemInstance, ref: LaneReference) -> np.ndarray:
+    def _pack(self, inst: ProblemInstance, ref: LaneReference, yield_limit: np.ndarray, speed_cap: np.ndarray
+              ) -> np.ndarray:
         cfg = self.config
-        state0, previous, line = inst.state0, inst.previous_control, inst.line
-        nb, slots, ego_size = inst.neighbours, inst.slots, inst.ego_size
+        previous, nb, slots, ego_size = inst.previous_control, inst.neighbours, inst.slots, inst.ego_size
         layout = self.problem.layout
-        T, M, K = layout.steps, layout.neighbours, layout.modes
+        T, M, K, D = layout.steps, layout.neighbours, layout.modes, layout.discs
         pos = np.zeros((M, K, T, 2))
         direction = np.zeros((M, K, T, 2))
         direction[..., 0] = 1.0
         sqrt_w = np.zeros((M, K))
-        margin = np.ones((M, 2))
-        chosen = [j for j, _ in slots]
-        if chosen:
-            headings = np.full(len(chosen), np.nan) if nb.heading is None else nb.heading[chosen]
-            direction[:len(chosen)] = _motion_directions(nb.traj[chosen], headings, line, cfg.margins.min_motion)
+        margin = np.zeros((M, 2))
+        disc_r = ego_disc_radius(ego_size, D)
         for slot, (j, w) in enumerate(slots):
             pos[slot] = nb.traj[j]
+            direction[slot] = inst.directions[j]
             sqrt_w[slot] = np.sqrt(w)
-            m_lon = 0.5 * (ego_size[0] + nb.size[j, 0]) + cfg.margins.longitudinal_buffer
-            m_lat = 0.5 * (ego_size[1] + nb.size[j, 1]) + cfg.margins.lateral_buffer
-            margin[slot] = (m_lon, m_lon / m_lat)
+            length, width = nb.size[j]
+            margin[slot] = (0.5 * max(length - width, 0.0), disc_r + 0.5 * width + cfg.margins.footprint_buffer)
         return layout.pack(
-            state0=state0,
+            state0=inst.state0,
             previous_control=np.zeros(CONTROL_DIM) if previous is None else previous,
             previous_valid=np.array([0.0 if previous is None else 1.0]),
-            **self._reference_blocks(inst, ref),
+            **self._reference_blocks(inst, ref, speed_cap),
+            ego_disc_offset=ego_disc_offsets(ego_size, D),
             nbr_pos=pos, nbr_dir=direction, nbr_sqrt_weight=sqrt_w, nbr_margin=margin,
-            weights=weight_vector(cfg))
+            yield_limit=yield_limit, weights=weight_vector(cfg))
+
+
+def ego_disc_offsets(ego_size: tuple[float, float], discs: int) -> np.ndarray:
+    """[D] centres along the ego's axis of D equal discs covering its box (each covers L / D of it)."""
+    length = ego_size[0]
+    return -0.5 * length + length / discs * (np.arange(discs) + 0.5)
+
+
+def ego_disc_radius(ego_size: tuple[float, float], discs: int) -> float:
+    """The radius of those discs: the half diagonal of an L / D x W piece of the box."""
+    return float(np.hypot(0.5 * ego_size[0] / discs, 0.5 * ego_size[1]))
 
 
 def _motion_directions(traj: np.ndarray, headings: np.ndarray, line: np.ndarray, min_motion: float) -> np.ndarray:
@@ -459,20 +622,33 @@ def _motion_directions(traj: np.ndarray, headings: np.ndarray, line: np.ndarray,
     return out
 
 
-def _no_reverse(controls: np.ndarray, state0: np.ndarray, step_s: float) -> np.ndarray:
-    """Raise accelerations where they would drive the speed below zero (a >= -v / dt)."""
+def _no_reverse(controls: np.ndarray, state0: np.ndarray, step_s: float, upper: float) -> np.ndarray:
+    """Raise accelerations where they would drive the speed below zero, within the bound `upper`
+    (from a negative speed: towards rest, at most `upper`)."""
     controls = np.array(controls, dtype=float)
     v = float(state0[3])
     for t in range(len(controls)):
-        controls[t, 0] = max(controls[t, 0], -max(v, 0.0) / step_s)
+        controls[t, 0] = no_reverse_acceleration(controls[t, 0], v, step_s, upper)
         v = v + controls[t, 0] * step_s
     return controls
 
 
+def _float_array(value, name: str, expected: str) -> np.ndarray:
+    """value as a float64 array, or a PlannerInputError naming PlanningInput.<name>."""
+    if isinstance(value, (str, bytes)):
+        raise PlannerInputError(f"PlanningInput.{name} is a {type(value).__name__}; expected numbers {expected}")
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise PlannerInputError(
+            f"PlanningInput.{name} is not numeric ({type(exc).__name__}: {str(exc).splitlines()[0]}); "
+            f"expected numbers {expected}") from None
+
+
 def _ego_state(state) -> np.ndarray:
-    state = np.asarray(state, dtype=float)
+    state = _float_array(state, "ego_state", "[4] (x, y, heading, speed)")
     if state.shape != (STATE_DIM,) or not np.all(np.isfinite(state)):
-        raise ValueError(
+        raise PlannerInputError(
             f"PlanningInput.ego_state={state!r} must be 4 finite numbers (x, y, heading, speed)")
     return state
 
@@ -481,7 +657,7 @@ def _ego_size(size) -> tuple[float, float]:
     try:
         length, width = (float(v) for v in size)
     except (TypeError, ValueError):
-        raise ValueError(f"PlanningInput.ego_size={size!r} must be (length, width) in metres") from None
+        raise PlannerInputError(f"PlanningInput.ego_size={size!r} must be (length, width) in metres") from None
     if not (np.isfinite(length) and np.isfinite(width) and length > 0 and width > 0):
-        raise ValueError(f"PlanningInput.ego_size={size!r} must be positive (length, width) in metres")
+        raise PlannerInputError(f"PlanningInput.ego_size={size!r} must be positive (length, width) in metres")
     return length, width

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import PlannerInputError
+
 #: Below this |curvature| [1/m] (radius 1 km) the three vertices count as collinear.
 STRAIGHT_CURVATURE = 1e-4
 #: Polyline vertices closer than this [m] are merged (duplicates break segment directions).
@@ -38,18 +40,22 @@ class LaneReference:
 
 
 def clean_polyline(line: np.ndarray) -> np.ndarray:
-    """Validate a [P, 2] centre line and drop repeated vertices; raise ValueError if unusable."""
-    line = np.asarray(line, dtype=float)
+    """Validate a [P, 2] centre line and drop repeated vertices; raise PlannerInputError if unusable."""
+    try:
+        line = np.asarray(line, dtype=float)
+    except (TypeError, ValueError):
+        raise PlannerInputError(
+            f"PlanningInput.reference_line is not numeric ({type(line).__name__}); expected [P, 2] points") from None
     if line.ndim != 2 or line.shape[1] != 2:
-        raise ValueError(
+        raise PlannerInputError(
             f"PlanningInput.reference_line has shape {line.shape}; expected [P, 2] centre-line points")
     if not np.all(np.isfinite(line)):
-        raise ValueError("PlanningInput.reference_line contains NaN or inf; pass finite centre-line points")
+        raise PlannerInputError("PlanningInput.reference_line contains NaN or inf; pass finite centre-line points")
     keep = np.ones(len(line), dtype=bool)
     keep[1:] = np.linalg.norm(np.diff(line, axis=0), axis=1) > MIN_VERTEX_SPACING
     line = line[keep]
     if len(line) < 2:
-        raise ValueError(
+        raise PlannerInputError(
             "PlanningInput.reference_line needs at least 2 distinct points covering the horizon")
     return line
 
@@ -139,18 +145,22 @@ def _circumcentre(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
 
 def speed_limit_at(line: np.ndarray, speed_limit, arclength: np.ndarray) -> np.ndarray:
     """Speed limit [m/s] at the given arc lengths; `speed_limit` is a scalar or [P] per vertex."""
-    limit = np.asarray(speed_limit, dtype=float)
+    try:
+        limit = np.asarray(speed_limit, dtype=float)
+    except (TypeError, ValueError):
+        raise PlannerInputError(
+            f"PlanningInput.speed_limit={speed_limit!r} is not numeric; expected a number or [P] numbers [m/s]") from None
     if limit.ndim == 0:
         if not (np.isfinite(limit) and limit >= 0):
-            raise ValueError(f"PlanningInput.speed_limit={float(limit)} must be finite and >= 0 [m/s]")
+            raise PlannerInputError(f"PlanningInput.speed_limit={float(limit)} must be finite and >= 0 [m/s]")
         return np.full(arclength.shape, float(limit))
     line = np.asarray(line, dtype=float)
     if limit.shape != (len(line),):
-        raise ValueError(
+        raise PlannerInputError(
             f"PlanningInput.speed_limit has shape {limit.shape}; expected a scalar or "
             f"[P]={len(line)} values, one per reference_line point")
     if not (np.all(np.isfinite(limit)) and np.all(limit >= 0)):
-        raise ValueError("PlanningInput.speed_limit must be finite and >= 0 [m/s] at every point")
+        raise PlannerInputError("PlanningInput.speed_limit must be finite and >= 0 [m/s] at every point")
     keep = np.ones(len(line), dtype=bool)
     keep[1:] = np.linalg.norm(np.diff(line, axis=0), axis=1) > MIN_VERTEX_SPACING
     s_vertex = vertex_arclength(line[keep])

@@ -7,6 +7,7 @@ order), so one graph, and one compiled library (compiled.py), serves every weigh
 Residual blocks, in order (TERMS):
     acceleration          w_a a_t                                   [T]
     jerk                  w_j (a_t - a_{t-1}) / dt                 [T] (t = 0 against the applied control)
+    jerk_limit            w_jl softplus(|j_t| - j_max)             [T] (nuPlan's jerk bound, smooth)
     steering              w_d delta_t                               [T]
     steering_rate         w_dr (delta_t - delta_{t-1}) / dt        [T]
     lateral_acceleration  w_lat v_{t-1}^2 sin(beta_t) / (L/2)      [T] (v times yaw rate)
@@ -14,10 +15,16 @@ Residual blocks, in order (TERMS):
     lane_heading          w_h sin(psi - psi_r - atan2(k s, 1 - k l)) [T]
     speed                 w_v (v_t - v_ref,t)                       [T]
     nonnegative_speed     w_0 min(0, v_t)                           [T] (stiff: v >= 0)
-    safety                w_s sqrt(p_jk) max(0, m_lon - d_jkt)      [M K T]
+    safety                w_s sqrt(p_jk) max(0, c* - c_jkti)        [M K T D] footprint clearance
+    yield_gap             w_y max(0, s_t + g0 + tau v_t - lim_t)    [T] route arc length (conflicts.py)
 with (s, l) the step's position in the reference point's frame,
-q = 1 - 2 k l + k^2 (s^2 + l^2) (notes/planner.md), and d the ellipse-scaled smooth
-distance to neighbour j's mode k at step t (config.SafetyMargins).
+q = 1 - 2 k l + k^2 (s^2 + l^2) (notes/planner.md). Safety (config.SafetyMargins): ego
+disc i (of D, at offset o_i along the planned heading psi_t) against neighbour j's mode k
+at step t as a capsule (segment of half length h_j along its predicted direction, radius
+r_j): c_jkti = |disc centre - nearest segment point| (smooth) and the parameter
+c*_j = r_disc + r_j + buffer. Yield: s_t = s_ref,t + (the step's along-track offset from
+its reference point), the ego centre's arc length, monotone in progress; lim_t the
+arc length the ego's centre must stay behind (conflicts.py; +inf-like where no yield).
 
 The condensed Gauss-Newton Function (notes/planner.md): with r(S, U), A = dr/dS,
 B = dr/dU, Js = dS/dU through the rollout,
@@ -39,9 +46,13 @@ from .config import PlannerConfig
 from .dynamics import CONTROL_DIM, STATE_DIM, rollout_symbolic
 
 TERMS = (
-    "acceleration", "jerk", "steering", "steering_rate", "lateral_acceleration",
-    "lane_lateral", "lane_heading", "speed", "nonnegative_speed", "safety",
+    "acceleration", "jerk", "jerk_limit", "steering", "steering_rate", "lateral_acceleration",
+    "lane_lateral", "lane_heading", "speed", "nonnegative_speed", "safety", "yield_gap",
 )
+#: Softplus temperature [m/s^3] of the jerk_limit residual, and of |jerk| (its smooth absolute value).
+JERK_LIMIT_SOFTNESS = 0.2
+#: yield_limit value meaning "no yield at this step" (far beyond any horizon) [m].
+NO_YIELD_LIMIT = 1.0e4
 
 
 @dataclass(frozen=True)
@@ -51,6 +62,7 @@ class ProblemLayout:
     steps: int  #: T
     neighbours: int  #: M slots
     modes: int  #: K
+    discs: int = 3  #: D ego discs
 
     @property
     def blocks(self) -> tuple[tuple[str, tuple[int, ...]], ...]:
@@ -63,10 +75,13 @@ class ProblemLayout:
             ("ref_heading", (t,)),
             ("ref_curvature", (t,)),
             ("ref_speed", (t,)),  # min(speed limit, sqrt(a_lat_max / |k|))
+            ("ref_arclength", (t,)),  # route arc length of each reference point
+            ("ego_disc_offset", (self.discs,)),  # ego disc centres along its axis [m]
             ("nbr_pos", (m, k, t, 2)),  # predicted neighbour centres
             ("nbr_dir", (m, k, t, 2)),  # unit direction of motion (cos, sin)
             ("nbr_sqrt_weight", (m, k)),  # sqrt(probability * valid)
-            ("nbr_margin", (m, 2)),  # longitudinal semi-axis [m], lon / lat axis ratio
+            ("nbr_margin", (m, 2)),  # capsule half segment h_j [m], clearance target c*_j [m]
+            ("yield_limit", (t,)),  # arc length the ego centre (plus its gap) stays behind; NO_YIELD_LIMIT: none
             ("weights", (len(TERMS),)),  # xi_i of CostWeights in TERMS order
         )
 
@@ -90,7 +105,7 @@ class ProblemLayout:
     @property
     def term_sizes(self) -> dict[str, int]:
         sizes = {name: self.steps for name in TERMS}
-        sizes["safety"] = self.neighbours * self.modes * self.steps
+        sizes["safety"] = self.neighbours * self.modes * self.steps * self.discs
         return sizes
 
     def pack(self, **arrays: np.ndarray) -> np.ndarray:
@@ -122,7 +137,7 @@ def _block(p: ca.SX, layout: ProblemLayout, name: str) -> ca.SX:
 
 
 #: The hinge terms: residual = sign * max(0, z) with z a smooth function of one step's state.
-HINGE_TERMS = {"nonnegative_speed": -1.0, "safety": 1.0}
+HINGE_TERMS = {"nonnegative_speed": -1.0, "safety": 1.0, "yield_gap": 1.0}
 
 
 def weight_vector(config: PlannerConfig) -> np.ndarray:
@@ -145,7 +160,7 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
     """The smooth residual blocks, and the hinge arguments z of HINGE_TERMS (residual sign * max(0, z)).
 
     Every hinge argument depends on one step's state only: z_nonneg,t = -w_0 v_t,
-    z_safety,jkt = w_s sqrt(p_jk) (m_lon - d_jkt).
+    z_safety,jkti = w_s sqrt(p_jk) (c*_j - c_jkti), z_yield,t = w_y (s_t + g0 + tau v_t - lim_t).
     """
     T, M, K = layout.steps, layout.neighbours, layout.modes
     weights = _block(params, layout, "weights")
@@ -164,6 +179,9 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
     nbr_dir = _block(params, layout, "nbr_dir")
     nbr_w = _block(params, layout, "nbr_sqrt_weight")  # [M, K]
     nbr_margin = _block(params, layout, "nbr_margin")  # [M, 2]
+    ref_s = _block(params, layout, "ref_arclength")
+    disc_offset = _block(params, layout, "ego_disc_offset")
+    yield_limit = _block(params, layout, "yield_limit")
 
     a, delta = U[0, :].T, U[1, :].T  # [T]
     x, y, psi, v = S[0, :].T, S[1, :].T, S[2, :].T, S[3, :].T
@@ -176,6 +194,8 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
     blocks = {
         "acceleration": w.acceleration * a,
         "jerk": w.jerk * first_mask * (a - a_prev) / dt,
+        "jerk_limit": w.jerk_limit * first_mask * _softplus(
+            ca.sqrt(((a - a_prev) / dt) ** 2 + JERK_LIMIT_SOFTNESS ** 2) - config.max_jerk, JERK_LIMIT_SOFTNESS),
         "steering": w.steering * delta,
         "steering_rate": w.steering_rate * first_mask * (delta - d_prev) / dt,
         "lateral_acceleration": w.lateral_acceleration * v_start ** 2 * ca.sin(beta) / half_l,
@@ -192,30 +212,45 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
     blocks["speed"] = w.speed * (v - ref_v)
     hinge_args = {"nonnegative_speed": -w.nonnegative_speed * v}
 
+    # Yield: the centre's arc length along the route, exact to first order off the reference point.
+    gaps = config.conflicts
+    hinge_args["yield_gap"] = w.yield_gap * (ref_s + s_loc + gaps.standstill_gap + gaps.time_gap * v - yield_limit)
+
+    # Footprint clearance: ego discs against each neighbour mode's capsule (config.SafetyMargins).
     eps2 = config.margins.smoothing ** 2
+    D = layout.discs
     safety = []
+    cos_psi, sin_psi = ca.cos(psi), ca.sin(psi)
     for j in range(M):
-        m_lon, ratio = nbr_margin[2 * j], nbr_margin[2 * j + 1]
+        half_seg, target = nbr_margin[2 * j], nbr_margin[2 * j + 1]
         for k in range(K):
             weight = w.safety * nbr_w[j * K + k]
             base = (j * K + k) * T * 2
             for t in range(T):
                 i = base + 2 * t
-                ddx, ddy = x[t] - nbr_pos[i], y[t] - nbr_pos[i + 1]
-                c, s = nbr_dir[i], nbr_dir[i + 1]
-                lon = c * ddx + s * ddy
-                lat = -s * ddx + c * ddy
-                dist = ca.sqrt(lon ** 2 + (ratio * lat) ** 2 + eps2)
-                safety.append(weight * (m_lon - dist))
+                px, py, c, s = nbr_pos[i], nbr_pos[i + 1], nbr_dir[i], nbr_dir[i + 1]
+                for d in range(D):
+                    ddx = x[t] + disc_offset[d] * cos_psi[t] - px
+                    ddy = y[t] + disc_offset[d] * sin_psi[t] - py
+                    along = ca.fmin(ca.fmax(c * ddx + s * ddy, -half_seg), half_seg)
+                    ex, ey = ddx - along * c, ddy - along * s
+                    safety.append(weight * (target - ca.sqrt(ex ** 2 + ey ** 2 + eps2)))
     hinge_args["safety"] = ca.vertcat(*safety) if safety else ca.SX(0, 1)
     return blocks, hinge_args
+
+
+def _softplus(x, softness: float):
+    """softness * log(1 + exp(x / softness)), overflow-free: a smooth max(0, x)."""
+    return ca.fmax(x, 0) + softness * ca.log1p(ca.exp(-ca.fabs(x) / softness))
 
 
 def hinge_steps(layout: ProblemLayout) -> np.ndarray:
     """[Nh] the step whose state each hinge row (HINGE_TERMS order) depends on."""
     T = layout.steps
     steps = [np.arange(T)]  # nonnegative_speed
-    steps.append(np.tile(np.arange(T), layout.neighbours * layout.modes))  # safety, (j, k, t) order
+    # safety, (j, k, t, disc) order
+    steps.append(np.tile(np.repeat(np.arange(T), layout.discs), layout.neighbours * layout.modes))
+    steps.append(np.arange(T))  # yield
     return np.concatenate(steps)
 
 
@@ -293,7 +328,7 @@ def build_problem(config: PlannerConfig, neighbours: int | None = None) -> Probl
     """Build the symbolic problem and its Functions (seconds for 10 neighbours x 6 modes)."""
     layout = ProblemLayout(steps=config.horizon_steps,
                            neighbours=config.max_neighbours if neighbours is None else neighbours,
-                           modes=config.num_modes)
+                           modes=config.num_modes, discs=config.margins.ego_discs)
     T = layout.steps
     U = ca.SX.sym("U", layout.num_controls)
     P = ca.SX.sym("P", layout.size)

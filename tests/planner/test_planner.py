@@ -9,7 +9,8 @@ from scipy.optimize import least_squares
 
 from planner import Planner, PlannerConfig, PlanningInput, SolverSettings
 from planner.config import SAFETY_DIPP_CLOSEST_AHEAD
-from planner.planner import FALLBACK_BRAKE, FALLBACK_INITIAL, FALLBACK_PREVIOUS, residual_jacobian, residual_vector, total_cost
+from planner.planner import (FALLBACK_BRAKE, FALLBACK_CAR_FOLLOWING, FALLBACK_EMERGENCY, FALLBACK_INITIAL,
+                             FALLBACK_PREVIOUS, residual_jacobian, residual_vector, total_cost)
 from planner.random_inputs import Lane, next_cycle, random_input
 from planner.residuals import TERMS
 from planner.solver import CONVERGED_STATUSES, NON_FINITE, SolveResult, projected_gradient, stationarity
@@ -39,14 +40,20 @@ def _input(state, lane=None, neighbours=(), speed_limit=15.0, **kw):
     return PlanningInput(**fields)
 
 
-def _check_plan(plan, min_speed=-0.05):
+def _check_plan(plan, min_speed=-0.05, config=PlannerConfig()):
+    """Shapes, finite values, no reversing, controls inside the bounds of the plan's mode (issue 14:
+    the normal range, or the emergency deceleration for the emergency stop)."""
     assert plan.controls.shape == (T, 2) and plan.states.shape == (T, 4)
     assert np.all(np.isfinite(plan.controls)) and np.all(np.isfinite(plan.states))
     assert np.isfinite(plan.total_cost) and set(plan.costs) == set(TERMS)
     assert plan.states[:, 3].min() >= min_speed
-    assert np.all(plan.controls[:, 0] >= -5 - 1e-12) and np.all(np.abs(plan.controls[:, 1]) <= np.pi / 4 + 1e-12)
+    lowest = config.emergency_deceleration if plan.fallback == FALLBACK_EMERGENCY else config.acceleration_range[0]
+    assert np.all(plan.controls[:, 0] >= lowest - 1e-12)
+    assert np.all(plan.controls[:, 0] <= config.acceleration_range[1] + 1e-12)
+    assert np.all(np.abs(plan.controls[:, 1]) <= np.pi / 4 + 1e-12)
     if plan.success:
         assert plan.fallback is None and plan.status in CONVERGED_STATUSES and plan.fallback_reason is None
+        assert plan.safety_check_passed and plan.min_clearance > 0
     else:
         assert plan.fallback_reason  # a fallback, or an accepted plan that did not converge
         assert plan.fallback is not None or plan.status not in CONVERGED_STATUSES
@@ -215,11 +222,13 @@ def test_warm_start_per_key_and_reset(planner):
     inp = random_input(rng, curved=False, neighbours=TEST_NEIGHBOURS)
     planner.reset()
     first = planner.plan(inp, warm_start_key="ego_lane")
-    assert first.start == "initial"
+    assert first.start != "warm" and "warm" not in planner.build_instance(inp, warm_start_key="never_used").starts
     nxt = next_cycle(inp, first, rng)
     assert planner.warm_start("ego_lane") is not None and planner.warm_start("left") is None
+    assert "warm" not in planner.build_instance(nxt, warm_start_key="left").starts
+    assert "warm" in planner.build_instance(nxt, warm_start_key="ego_lane").starts
     other = planner.plan(nxt, warm_start_key="left")
-    assert other.start == "initial"
+    assert other.start != "warm"
     warm = planner.plan(nxt, warm_start_key="ego_lane")
     assert warm.success and warm.iterations <= first.iterations + 5
     np.testing.assert_allclose(planner.warm_start("ego_lane")[:-1], warm.controls[1:])
@@ -239,6 +248,9 @@ def test_unconverged_but_improved_solution_is_used_and_not_a_success():
 
 
 def test_failed_solve_falls_back_and_is_not_a_success(monkeypatch):
+    """Every solve fails: the fallbacks are tried in order and only one that passes the safety check
+    is returned. (Before issue 10 the inverse-kinematics plan was returned here although it drives
+    into the slow car ahead; now the car-following plan that brakes for it is.)"""
     fallible = Planner(PlannerConfig(max_neighbours=2))
     inp = _input([0, 0.0, 0, 12.0], neighbours=[(25.0, 0.0, 3.0)], speed_limit=12.0)
 
@@ -249,18 +261,31 @@ def test_failed_solve_falls_back_and_is_not_a_success(monkeypatch):
     monkeypatch.setattr(fallible.solver, "solve", broken_solve)
     plan = fallible.plan(inp)
     _check_plan(plan)
-    assert not plan.success and plan.fallback == FALLBACK_INITIAL and "non-finite" in plan.fallback_reason
+    assert not plan.success and plan.fallback == FALLBACK_CAR_FOLLOWING and "non-finite" in plan.fallback_reason
+    assert "initial_clipped overlaps" in plan.fallback_reason and plan.safety_check_passed
     nxt = replace(inp, ego_state=plan.states[0])
     plan2 = fallible.plan(nxt)
     _check_plan(plan2)
-    assert not plan2.success and plan2.fallback == FALLBACK_PREVIOUS
+    assert not plan2.success and plan2.fallback == FALLBACK_PREVIOUS and plan2.safety_check_passed
     np.testing.assert_allclose(plan2.controls[:-1], plan.controls[1:])
-    # Neither previous nor initial usable: brake in lane.
-    state = np.array([0.0, 0.0, 0.0, 10.0])
-    bad = np.full((T, 2), np.nan)
-    controls, name, reason = fallible._fallback(state, bad, bad, Lane(None).centre_line())
-    assert name == FALLBACK_BRAKE and reason
-    assert np.all(np.isfinite(controls)) and controls[0, 0] == -5.0
+    # Without a neighbour the inverse-kinematics plan is safe and comes first.
+    fallible.reset()
+    free = fallible.plan(replace(inp, neighbour_traj=np.zeros((0, K, T, 2)), neighbour_probs=np.zeros((0, K)),
+                                 neighbour_size=np.zeros((0, 2))))
+    assert free.fallback == FALLBACK_INITIAL and free.safety_check_passed
+
+
+def test_emergency_stop_when_every_plan_overlaps():
+    """A stopped car 8 m ahead (centre to centre) of an ego at 15 m/s: no plan in the normal range
+    avoids it, so the emergency stop at emergency_deceleration is returned, as its own fallback."""
+    cfg = PlannerConfig(max_neighbours=2)
+    planner = Planner(cfg)
+    plan = planner.plan(_input([0, 0, 0, 15.0], neighbours=[(8.0, 0.0, 0.0)], speed_limit=15.0))
+    _check_plan(plan)
+    assert plan.fallback == FALLBACK_EMERGENCY and not plan.success and not plan.safety_check_passed
+    assert plan.min_clearance <= 0 and "emergency stop" in plan.fallback_reason
+    assert plan.controls[0, 0] == cfg.emergency_deceleration and plan.states[-1, 3] == pytest.approx(0.0)
+    assert FALLBACK_BRAKE not in plan.fallback_reason or "brake_in_lane overlaps" in plan.fallback_reason
 
 
 def test_dipp_selection_keeps_only_the_closest_neighbour_ahead_on_its_top_mode():
@@ -301,8 +326,8 @@ def test_bad_inputs_are_rejected_with_the_field_named(planner, change, field):
 
 
 @pytest.fixture(scope="module")
-def default_planner():
-    return Planner(PlannerConfig(solver=SolverSettings(backend="interpreted")))
+def default_planner(default_config_planner):
+    return default_config_planner
 
 
 def test_default_planner_on_ten_neighbours_and_curves(default_planner):
@@ -313,9 +338,11 @@ def test_default_planner_on_ten_neighbours_and_curves(default_planner):
         plan = default_planner.plan(inp)
         _check_plan(plan)
         assert plan.success
-        plan2 = default_planner.plan(next_cycle(inp, plan, rng))
+        nxt = next_cycle(inp, plan, rng)
+        assert "warm" in default_planner.build_instance(nxt).starts
+        plan2 = default_planner.plan(nxt)
         _check_plan(plan2)
-        assert plan2.success and plan2.start == "warm"
+        assert plan2.success
 
 
 def test_warm_solves_near_the_steering_bound_do_not_crawl(default_planner):
@@ -328,7 +355,9 @@ def test_warm_solves_near_the_steering_bound_do_not_crawl(default_planner):
         inp = random_input(rng, curved=n % 2 == 1)
         default_planner.reset()
         cold = default_planner.plan(inp)
-        warm = default_planner.plan(next_cycle(inp, cold, rng))
+        # one solve from the warm start on its own problem (plan() may solve several starts)
+        warm_start = default_planner.build_instance(next_cycle(inp, cold, rng)).starts["warm"]
+        warm = default_planner.solver.solve(warm_start.controls.reshape(-1), warm_start.params)
         assert warm.status in CONVERGED_STATUSES, (n, warm.status)
         iterations.append(warm.iterations)
     assert max(iterations) <= 45 and np.percentile(iterations, 95) <= 35

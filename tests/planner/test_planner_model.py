@@ -5,7 +5,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from planner.config import CostWeights, PlannerConfig, SafetyMargins, SolverSettings
+from planner.config import ConflictSettings, CostWeights, PlannerConfig, SafetyMargins, SolverSettings
+from planner.errors import PlannerConfigError
 from planner.dynamics import rollout, rollout_symbolic
 from planner.initial_plan import braking_in_lane, inverse_kinematics
 from planner.random_inputs import Lane
@@ -131,13 +132,26 @@ def test_braking_in_lane_stops_without_reversing_and_follows_the_lane():
     ({"margins": SafetyMargins(smoothing=0.0)}, "margins.smoothing"),
     ({"solver": SolverSettings(max_iterations=0)}, "solver.max_iterations"),
     ({"safety_selection": "nearest"}, "safety_selection"),
+    ({"emergency_deceleration": -3.0}, "emergency_deceleration"),
+    ({"max_jerk": 0.0}, "max_jerk"),
+    ({"starts": ("initial", "magic")}, "starts"),
+    ({"starts": ()}, "starts"),
+    ({"margins": SafetyMargins(ego_discs=0)}, "margins.ego_discs"),
+    ({"margins": SafetyMargins(footprint_buffer=-1.0)}, "margins.footprint_buffer"),
+    ({"conflicts": ConflictSettings(mode_probability_threshold=0.0)}, "conflicts.mode_probability_threshold"),
+    ({"conflicts": ConflictSettings(time_gap=float("nan"))}, "conflicts.time_gap"),
 ])
 def test_bad_config_is_rejected_with_the_field_named(kwargs, field):
-    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+    with pytest.raises(PlannerConfigError, match=field.replace(".", r"\.")) as err:
         PlannerConfig(**kwargs)
+    assert isinstance(err.value, ValueError) and "\n" not in str(err.value)
 
 
-def test_default_bounds_are_highway_env_continuous_action_defaults():
+def test_default_bounds_are_comfortable_inside_highway_env_continuous_action():
+    """Issue 10 item 5: normal plans brake no harder than -4 m/s^2 (nuPlan's -4.05) and accelerate no
+    more than nuPlan's 2.40; highway-env's (-5, 5) still contains them; the emergency stop brakes beyond."""
     cfg = PlannerConfig()
-    assert cfg.control_lower == (-5.0, -math.pi / 4) and cfg.control_upper == (5.0, math.pi / 4)
+    assert cfg.control_lower == (-4.0, -math.pi / 4) and cfg.control_upper == (2.4, math.pi / 4)
+    assert -5.0 <= cfg.control_lower[0] and cfg.control_upper[0] <= 5.0
+    assert cfg.emergency_deceleration == -8.0 and cfg.max_jerk == 4.13
     assert cfg.step_s == 0.1 and cfg.wheelbase == 5.0 and cfg.weights.nonnegative_speed >= 1e3
