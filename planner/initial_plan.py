@@ -141,10 +141,10 @@ def braking_in_lane(state0: np.ndarray, line_points: np.ndarray, line_arclength:
                       (min(lower[0], decel), lower[1]), upper)
 
 
-def car_following(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.ndarray, start_arclength: float,
-                  limit: np.ndarray, speed: np.ndarray, standstill_gap: float, time_gap: float, step_s: float,
-                  wheelbase: float, lower: tuple[float, float], upper: tuple[float, float]) -> np.ndarray:
-    """Controls [T, 2] of the Intelligent Driver Model along the centre line behind `limit` [T].
+def idm_accelerations(speed0: float, start_arclength: float, limit: np.ndarray, speed: np.ndarray,
+                      standstill_gap: float, time_gap: float, step_s: float,
+                      lower: tuple[float, float], upper: tuple[float, float]) -> np.ndarray:
+    """[T] accelerations of the Intelligent Driver Model behind `limit` [T], from speed0 at start_arclength.
 
     limit[t] is the arc length the ego's centre must stay behind at step t (conflicts.py; its
     rate of change is the "leader's" speed), speed [T] the desired speed. IDM (Treiber et al.
@@ -155,7 +155,7 @@ def car_following(state0: np.ndarray, line_points: np.ndarray, line_arclength: n
     a_max, b = upper[0], -lower[0]
     lead_speed = np.maximum(np.diff(np.concatenate([limit[:1], limit])) / step_s, 0.0)
     acc = np.zeros(T)
-    v, s = float(state0[3]), start_arclength
+    v, s = float(speed0), start_arclength
     for t in range(T):
         v0 = max(float(speed[t]), IDM_MIN_DESIRED_SPEED)
         free = 1.0 - (max(v, 0.0) / v0) ** IDM_EXPONENT
@@ -168,6 +168,15 @@ def car_following(state0: np.ndarray, line_points: np.ndarray, line_arclength: n
         acc[t] = no_reverse_acceleration(a, v, step_s, upper[0])
         s += max(v, 0.0) * step_s
         v += acc[t] * step_s
+    return acc
+
+
+def car_following(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.ndarray, start_arclength: float,
+                  limit: np.ndarray, speed: np.ndarray, standstill_gap: float, time_gap: float, step_s: float,
+                  wheelbase: float, lower: tuple[float, float], upper: tuple[float, float]) -> np.ndarray:
+    """Controls [T, 2]: `idm_accelerations` behind `limit`, steering along the centre line."""
+    acc = idm_accelerations(float(state0[3]), start_arclength, limit, speed, standstill_gap, time_gap, step_s,
+                            lower, upper)
     return along_line(state0, line_points, line_arclength, start_arclength, acc, step_s, wheelbase, lower, upper)
 
 

@@ -12,8 +12,8 @@ kinematics clipped, car following, braking in lane that passes the check; else t
 emergency stop in lane at `emergency_deceleration`. Every returned plan is rolled out with
 the bicycle of dynamics.py from controls inside its mode's bounds.
 
-One Planner builds its CasADi Functions once (1.5-5 s for 10 neighbours x 6 modes on
-these shared 2 cores) and is then called every step. Warm starts are kept per `warm_start_key`, so one planner can
+One Planner builds its CasADi Functions once (12-30 s for 10 neighbours x 6 modes x 3
+ego discs on these shared 2 cores, by load) and is then called every step. Warm starts are kept per `warm_start_key`, so one planner can
 plan against several reference lines in one step (the ego's lane and its neighbours)
 without one line's solution warm-starting another's: call
 `plan(inp, warm_start_key="left")` etc. and `reset()` at a new episode.
@@ -30,7 +30,7 @@ from .config import SAFETY_DIPP_CLOSEST_AHEAD, PlannerConfig
 from .conflicts import ConflictDecision, CorridorOccupancy, corridor_occupancy, decide, nearest_conflict_limit
 from .dynamics import CONTROL_DIM, STATE_DIM, rollout
 from .errors import PlannerConfigError, PlannerInputError
-from .initial_plan import (braking_in_lane, car_following, constant_velocity, inverse_kinematics,
+from .initial_plan import (braking_in_lane, car_following, constant_velocity, idm_accelerations, inverse_kinematics,
                            no_reverse_acceleration, stopping_accelerations)
 from .reference import LaneReference, clean_polyline, lane_reference, reference_speed, speed_limit_at, vertex_arclength
 from .residuals import NO_YIELD_LIMIT, TERMS, ProblemFunctions, build_problem, weight_vector
@@ -149,7 +149,7 @@ class ProblemInstance:
     directions: np.ndarray = None  #: [M, K, T, 2] unit heading of every sanitised neighbour mode
     occupancy: CorridorOccupancy | None = None
     ego_arclength: float = 0.0  #: the ego centre's arc length on `line`
-    #: Per start, cheapest first: name -> (controls [T, 2], params [P], reference, decisions, start cost).
+    #: Per start, cheapest first: name -> Start (its controls, problem, reference, decisions, cost).
     starts: dict = field(default_factory=dict)
 
 
@@ -275,9 +275,8 @@ class Planner:
                                       braking_s, braking_speed)
             cap = np.full(T, np.inf)
             if np.any(limit < NO_YIELD_LIMIT):
-                follow = controls if name == START_CAR_FOLLOWING and np.array_equal(limit, following_limit) \
-                    else self._car_following(instance, limit)
-                cap = np.maximum(state0[3] + cfg.step_s * np.cumsum(follow[:, 0]), 0.0)
+                follow = self._car_following(instance, limit, speeds_only=True)
+                cap = np.maximum(state0[3] + cfg.step_s * np.cumsum(follow), 0.0)
             params = self._pack(instance, ref, limit, cap)
             cost = self.solver.cost(controls.reshape(-1), params)
             starts.append((name, Start(controls, params, ref, tuple(decisions), cost, cap)))
@@ -402,15 +401,19 @@ class Planner:
         return check_plan(states, inst.ego_size, inst.neighbours.traj[j, k], np.arctan2(d[..., 1], d[..., 0]),
                           inst.neighbours.size[j], j, k)
 
-    def _car_following(self, inst: ProblemInstance, limit: np.ndarray) -> np.ndarray:
-        """IDM behind `limit` [T] (conflicts.py) along the centre line: with every conflict ahead
-        yielded to (conflicts.nearest_conflict_limit), the car-following start."""
+    def _car_following(self, inst: ProblemInstance, limit: np.ndarray, speeds_only: bool = False) -> np.ndarray:
+        """IDM behind `limit` [T] (conflicts.py) along the centre line, controls [T, 2] (or its
+        accelerations [T] with speeds_only): with every conflict ahead yielded to
+        (conflicts.nearest_conflict_limit), the car-following start."""
         cfg = self.config
         T = cfg.horizon_steps
         s_line = vertex_arclength(inst.line)
         s_ahead = inst.ego_arclength + np.maximum(inst.state0[3], 0.0) * cfg.step_s * np.arange(1, T + 1)
         speed = reference_speed(speed_limit_at(inst.raw_line, inst.speed_limit, s_ahead),
                                 np.zeros(T), cfg.max_lateral_acceleration)
+        if speeds_only:
+            return idm_accelerations(inst.state0[3], inst.ego_arclength, limit, speed, cfg.conflicts.standstill_gap,
+                                     cfg.conflicts.time_gap, cfg.step_s, cfg.control_lower, cfg.control_upper)
         return car_following(inst.state0, inst.line, s_line, inst.ego_arclength, limit, speed,
                              cfg.conflicts.standstill_gap, cfg.conflicts.time_gap, cfg.step_s, cfg.wheelbase,
                              cfg.control_lower, cfg.control_upper)

@@ -37,6 +37,7 @@ arguments z and dz/dS_t, and the solver models them piecewise (solver.py).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from types import SimpleNamespace
 
 import casadi as ca
@@ -89,7 +90,7 @@ class ProblemLayout:
     def num_controls(self) -> int:
         return CONTROL_DIM * self.steps
 
-    @property
+    @cached_property
     def slices(self) -> dict[str, tuple[slice, tuple[int, ...]]]:
         out, at = {}, 0
         for name, shape in self.blocks:
@@ -98,7 +99,7 @@ class ProblemLayout:
             at += size
         return out
 
-    @property
+    @cached_property
     def size(self) -> int:
         return sum(int(np.prod(shape)) for _, shape in self.blocks)
 
