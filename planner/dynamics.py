@@ -6,9 +6,14 @@ u = (a, delta) with delta the front-wheel angle. One explicit Euler step of dt:
     x   += v cos(psi + beta) dt
     y   += v sin(psi + beta) dt
     psi += v sin(beta) / (L / 2) dt
-    v   += a dt
+    v   <- max(0, v + a dt)
 with the position and heading updates using the old psi and v, exactly as
-highway_env.vehicle.kinematics.Vehicle.step does.
+highway_env.vehicle.kinematics.Vehicle.step does, and the speed held at 0 instead of going
+below it, as our scenes clamp every vehicle (sim/scene/env.py: no reversing).
+
+`rollout_symbolic`, the solver's model, leaves out the clamp (its kink at v = 0 would stall
+Gauss-Newton steps); the planner keeps v >= 0 through its stiff nonnegative-speed residual
+instead, so the two models agree on every plan the planner accepts.
 """
 from __future__ import annotations
 
@@ -42,7 +47,7 @@ def rollout(state0: np.ndarray, controls: np.ndarray, step_s: float, wheelbase: 
             x + v * np.cos(psi + beta) * step_s,
             y + v * np.sin(psi + beta) * step_s,
             psi + v * np.sin(beta) / half * step_s,
-            v + a * step_s,
+            max(0.0, v + a * step_s),
         )
         out[t] = (x, y, psi, v)
     return out

@@ -76,7 +76,7 @@ FALLBACK_POLICIES: tuple[str, ...] = ("cv-planner", "idm")
 #: lane keeping then cut off-road exits on highway-dense/intersection/roundabout from 6 to 1
 #: of 24 at about the same collisions (4 vs 4) and 5-10 % less progress.
 CLOSED_LOOP_PLANNER_OVERRIDES: dict[str, Any] = {
-    "acceleration_range": (-5.0, 2.0),  # nuPlan's comfort bound is 2.40 m/s^2; braking keeps -5
+    "acceleration_range": (-4.0, 2.0),  # within nuPlan's comfort bounds (-4.05, 2.40 m/s^2); emergency stops brake harder
     "weights": {"lane_lateral": 3.5, "lane_heading": 4.0, "lateral_acceleration": 1.0, "jerk": 0.5},
 }
 

@@ -1,5 +1,4 @@
 """sim/data/extract.py: samples agree with the simulator; closed-loop scenes; frames; speed."""
-import time
 
 import numpy as np
 import pytest
@@ -94,14 +93,12 @@ def test_frame_round_trip():
         assert np.allclose(to_local(ahead, origin, heading), [10, 0], atol=1e-9)
 
 
-def test_scene_extraction_is_fast():
+def test_scene_extraction_of_a_whole_dense_scene():
+    """Every vehicle of a highway-dense scene (41) extracts; its time is `pioformer bench loop`'s
+    extract column (speed targets live in benchmarks, not in timed unit tests)."""
     env, _ = _rollout("highway-dense", 0, 25)
-    radius = 1000.0  # every vehicle of the scene (41)
+    radius = 1000.0
     s = extract_scene(env.history, env.lanes, env.ego_id, scene="x", seed=0, radius=radius)
     assert len(s["agent_id"]) >= 30
-    times = []
-    for _ in range(50):
-        t = time.perf_counter()
-        extract_scene(env.history, env.lanes, env.ego_id, scene="x", seed=0, radius=radius)
-        times.append(time.perf_counter() - t)
-    assert np.median(times) < 0.005, f"median {np.median(times) * 1e3:.2f} ms for {len(s['agent_id'])} vehicles"
+    again = extract_scene(env.history, env.lanes, env.ego_id, scene="x", seed=0, radius=radius)
+    assert all(np.array_equal(s[k], again[k]) for k in s if isinstance(s[k], np.ndarray))
