@@ -1,7 +1,22 @@
 """The named scenarios. Adding a scenario is adding one definition to `_DEFINITIONS`."""
 from __future__ import annotations
 
-from .types import InteractionLevel, Route, Scenario, TrafficSettings
+from .types import AGGRESSIVE_VEHICLE, DEFENSIVE_VEHICLE, InteractionLevel, Route, Scenario, TrafficSettings
+
+#: Mixed drivers of the dense scenes: shares of highway-env's Aggressive / Defensive vehicles
+#: among the background traffic (the rest keeps IDM/MOBIL).
+AGGRESSIVE_MIX: tuple[tuple[str, float], ...] = ((AGGRESSIVE_VEHICLE, 0.4), (DEFENSIVE_VEHICLE, 0.2))
+MIXED_DRIVERS: tuple[tuple[str, float], ...] = ((AGGRESSIVE_VEHICLE, 0.25), (DEFENSIVE_VEHICLE, 0.25))
+
+#: Traffic knobs of the dense scenes, tuned on agents per sample (README "Default dataset").
+#: (Aggressive / Defensive drivers, highway-env's LinearVehicle, do not leave the busy crossing
+#: cleanly: the intersection keeps IDM drivers.)
+INTERSECTION_DENSE_VEHICLES = 20
+INTERSECTION_DENSE_SPAWN = 0.2
+ROUNDABOUT_DENSE_VEHICLES = 20
+MERGE_DENSE_VEHICLES = 30
+HIGHWAY_CUTIN_VEHICLES = 50
+HIGHWAY_CUTIN_DENSITY = 3.5
 
 _DEFINITIONS: tuple[Scenario, ...] = (
     Scenario(
@@ -57,6 +72,54 @@ _DEFINITIONS: tuple[Scenario, ...] = (
             destination="o1",
             description="enter from the south, turn left to exit o1",
         ),
+        duration_s=15.0,
+    ),
+    # Dense scenes (issue 11): many vehicles interacting near the focal one.
+    Scenario(
+        name="intersection-dense",
+        env_id="intersection-v2",
+        description="busy 4-way unsignalised crossing, queues on every approach",
+        level=InteractionLevel.STRONG,
+        traffic=TrafficSettings(vehicles_count=INTERSECTION_DENSE_VEHICLES, spawn_probability=INTERSECTION_DENSE_SPAWN),
+        route=Route(
+            start_lane=("o0", "ir0", 0),
+            destination="o1",
+            description="enter from the south, turn left to exit o1",
+        ),
+        duration_s=15.0,
+    ),
+    Scenario(
+        name="roundabout-dense",
+        env_id="roundabout-generic-v1",
+        description="crowded 2-lane roundabout, entering traffic yields, mixed drivers",
+        level=InteractionLevel.STRONG,
+        traffic=TrafficSettings(vehicles_count=ROUNDABOUT_DENSE_VEHICLES, behaviour_mix=MIXED_DRIVERS),
+        route=Route(
+            start_lane=("ser", "ses", 0),
+            destination="nxs",
+            description="enter from the south, leave at the north exit",
+        ),
+        duration_s=15.0,
+        env_overrides={"roundabout_radius": 20, "roundabout_lanes": 2},
+    ),
+    Scenario(
+        name="merge-dense",
+        env_id="merge-generic-v1",
+        # highway-env's merge has a single ramp vehicle: dense, but few turns or cut-ins.
+        description="congested 3-lane road past an on-ramp, aggressive drivers",
+        level=InteractionLevel.MODERATE,
+        traffic=TrafficSettings(vehicles_count=MERGE_DENSE_VEHICLES, lanes_count=3, behaviour_mix=AGGRESSIVE_MIX),
+        route=Route(start_lane=("a", "b", 2), destination="d", description="right lane past the on-ramp"),
+        duration_s=15.0,
+    ),
+    Scenario(
+        name="highway-cutin",
+        env_id="highway-v0",
+        description="dense 4-lane motorway, aggressive drivers cutting in",
+        level=InteractionLevel.STRONG,
+        traffic=TrafficSettings(vehicles_count=HIGHWAY_CUTIN_VEHICLES, vehicles_density=HIGHWAY_CUTIN_DENSITY,
+                                lanes_count=4, behaviour_mix=AGGRESSIVE_MIX),
+        route=Route(start_lane=None, destination=None, description="keep driving along the motorway"),
         duration_s=15.0,
     ),
 )

@@ -55,6 +55,10 @@ class TrafficSettings:
     #: Intersection only: probability of a spawn per 0.1 s env step.
     spawn_probability: float | None = None
     behaviour_class: str = IDM_VEHICLE
+    #: Mixed drivers: (dotted class path, share) pairs; that share of the background vehicles
+    #: (a seeded draw per vehicle, the first time it is seen) drives with that class instead
+    #: of `behaviour_class`. Shares are in [0, 1] and sum to at most 1.
+    behaviour_mix: tuple[tuple[str, float], ...] = ()
 
     def validate(self, scenario: str) -> None:
         for name in ("vehicles_count", "lanes_count"):
@@ -70,10 +74,17 @@ class TrafficSettings:
                 f"scenario {scenario!r}: traffic.spawn_probability must be in [0, 1], "
                 f"got {self.spawn_probability}"
             )
-        if "." not in self.behaviour_class:
+        for path in (self.behaviour_class, *(p for p, _ in self.behaviour_mix)):
+            if "." not in path:
+                raise ValueError(
+                    f"scenario {scenario!r}: traffic behaviour classes must be dotted class paths "
+                    f"such as {IDM_VEHICLE!r}, got {path!r}"
+                )
+        shares = [share for _, share in self.behaviour_mix]
+        if any(not 0.0 <= share <= 1.0 for share in shares) or sum(shares) > 1.0 + 1e-9:
             raise ValueError(
-                f"scenario {scenario!r}: traffic.behaviour_class must be a dotted class path "
-                f"such as {IDM_VEHICLE!r}, got {self.behaviour_class!r}"
+                f"scenario {scenario!r}: traffic.behaviour_mix shares must lie in [0, 1] and sum to "
+                f"at most 1, got {shares}"
             )
 
 
@@ -166,6 +177,7 @@ class Scenario:
                 "lanes_count": self.traffic.lanes_count,
                 "spawn_probability": self.traffic.spawn_probability,
                 "behaviour_class": self.traffic.behaviour_class,
+                "behaviour_mix": [[path, share] for path, share in self.traffic.behaviour_mix],
             },
             "route": {
                 "start_lane": list(self.route.start_lane) if self.route.start_lane else None,

@@ -43,6 +43,9 @@ SPLITS = ("train", "val", "test")
 LEVEL_NAMES = ("slight", "moderate", "strong")
 MANIFEST = "manifest.json"
 SHARD_DIR = "shards"
+#: Bumped when the simulation or the labels change what a shard holds, so old shards are
+#: regenerated on resume (2: no reversing, towed crashes, issue-11 labels).
+DATA_REVISION = 2
 
 
 @dataclass(frozen=True)
@@ -70,7 +73,10 @@ class GenerationSettings:
     crop_radius_m: float = 50.0
     lane_radius_m: float = 50.0
     segment_length_m: float = 2.0
+    #: Crashed background vehicles leave the road right after their crash.
+    tow_crashed: bool = True
     format_version: int = FORMAT_VERSION
+    revision: int = DATA_REVISION
 
     def validate(self) -> None:
         if self.stride < 1:
@@ -83,20 +89,27 @@ class GenerationSettings:
 class DefaultDataset:
     """The default dataset every later figure refers to (`pioformer generate` without arguments).
 
-    Episodes and focal vehicles per window differ per scenario: the roundabout and the
-    intersection lose most windows to background crashes, so they get more episodes and all
-    their focal candidates; the highways subsample focal vehicles (their windows are many and
-    alike).
+    Every scene, the dense ones weighted most (issue 11): the dense scenes carry the samples
+    with many agents and the strong interactions, the sparse ones keep slight samples and the
+    original scenes in the data. Focal vehicles: all candidates, except the sparse highways and
+    merge (many alike windows) and the dense merge (8 per window: it has many candidates).
+    `cost` [CPU-s per episode, measured] orders the work, most expensive first.
     """
 
     out: str = "data/default"
     seed: int = 0
     stride: int = 10
     episodes: Mapping[str, int] = field(default_factory=lambda: {
-        "highway": 250, "highway-dense": 150, "merge": 250, "roundabout": 400, "intersection": 500,
+        "highway": 100, "highway-dense": 80, "merge": 100, "roundabout": 150, "intersection": 150,
+        "intersection-dense": 200, "roundabout-dense": 200, "merge-dense": 150, "highway-cutin": 250,
     })
     focal_per_window: Mapping[str, int] = field(default_factory=lambda: {
         "highway": 4, "highway-dense": 4, "merge": 4, "roundabout": 0, "intersection": 0,
+        "intersection-dense": 0, "roundabout-dense": 0, "merge-dense": 8, "highway-cutin": 0,
+    })
+    cost: Mapping[str, float] = field(default_factory=lambda: {
+        "highway": 0.7, "highway-dense": 2.1, "merge": 0.7, "roundabout": 0.7, "intersection": 0.7,
+        "intersection-dense": 1.9, "roundabout-dense": 1.5, "merge-dense": 2.1, "highway-cutin": 3.3,
     })
 
 
@@ -129,18 +142,22 @@ def episode_samples(scenario: Scenario, seed: int, settings: GenerationSettings)
         if settings.segment_length_m != env.lanes.segment_length:
             env.lanes = LaneMap(env.road.network, settings.segment_length_m)
         env.make_ego_idm()
+        towed = 0
         for _ in range(scenario.steps):
             env.step(None)
+            if settings.tow_crashed:
+                towed += env.remove_crashed()
         h, lanes, ego_id = env.history, env.lanes, env.ego_id
+        clamps, clamped = env.speed_clamp_events, env.speed_clamped_vehicles
     finally:
         env.close()
     crash = h.first_crash_step()
     nv = h.num_vehicles
     samples: list[dict] = []
-    windows = 0
+    windows = dropped = 0
     scene_hash = zlib.crc32(scenario.name.encode())
     for t0 in range(0, h.num_steps - TOTAL_STEPS + 1, settings.stride):
-        if crash is not None and t0 + TOTAL_STEPS > crash:
+        if not settings.tow_crashed and crash is not None and t0 + TOTAL_STEPS > crash:
             break
         w = slice(t0, t0 + TOTAL_STEPS)
         ok = h.valid[w, :nv].all(0) & h.on_road[w, :nv].all(0) & ~h.crashed[w, :nv].any(0)
@@ -152,19 +169,43 @@ def episode_samples(scenario: Scenario, seed: int, settings: GenerationSettings)
         if 0 < k < candidates.size:
             rng = np.random.default_rng([int(seed), scene_hash, t0])
             candidates = np.sort(rng.choice(candidates, size=k, replace=False))
+        crashed_in_window = h.crashed[w, :nv].any(0)  # [nv]
         for vid in candidates:
             level = label_level(h, lanes, int(vid), t0, t0 + TOTAL_STEPS)
-            samples.append(extract_sample(
+            sample = extract_sample(
                 h, lanes, int(vid), t0, scene=scenario.name, seed=seed, level=level, ego_id=ego_id,
                 radius=settings.crop_radius_m, lane_radius=settings.lane_radius_m,
-            ))
-    info = {"steps": int(h.num_steps), "vehicles": int(nv), "first_crash_step": crash, "windows": windows}
+            )
+            if crashed_in_window[sample["agent_id"]].any():
+                dropped += 1
+                continue
+            samples.append(sample)
+    info = {"steps": int(h.num_steps), "vehicles": int(nv), "first_crash_step": crash, "windows": windows,
+            "towed_vehicles": towed, "samples_dropped_crash": dropped,
+            "speed_clamps": clamps, "speed_clamped_vehicles": clamped}
     return samples, info
 
 
 def _counts(samples: Sequence[Mapping[str, Any]]) -> dict[str, int]:
     c = Counter(int(s["level"]) for s in samples)
     return {LEVEL_NAMES[i]: int(c.get(i, 0)) for i in range(3)}
+
+
+def agents_histogram(samples: Sequence[Mapping[str, Any]]) -> dict[str, list[int]]:
+    """{level name: [number of samples with n agents, n = 0, 1, ...]}: agents per sample by level."""
+    out: dict[str, list[int]] = {lv: [] for lv in LEVEL_NAMES}
+    for s in samples:
+        hist = out[LEVEL_NAMES[int(s["level"])]]
+        n = len(s["agent_id"])
+        hist.extend([0] * (n + 1 - len(hist)))
+        hist[n] += 1
+    return out
+
+
+def add_histograms(a: Sequence[int], b: Sequence[int]) -> list[int]:
+    """Element-wise sum of two count lists of any lengths."""
+    n = max(len(a), len(b))
+    return [(a[i] if i < len(a) else 0) + (b[i] if i < len(b) else 0) for i in range(n)]
 
 
 def _settings_dict(settings: GenerationSettings) -> dict:
@@ -182,6 +223,7 @@ def run_task(task: Task, out_dir: str) -> dict:
         "split": DEFAULT_SPLITS.split_of(task.seed),
         "samples": len(samples),
         "levels": _counts(samples),
+        "agents": agents_histogram(samples),
         "settings": _settings_dict(task.settings),
         "episode": info,
     }
@@ -262,12 +304,19 @@ def build_manifest(out: Path, tasks: Sequence[Task], metas: Mapping[tuple[str, i
         scene = by_scene.setdefault(task.scenario, {
             "episodes": 0, "samples": 0, "levels": {lv: 0 for lv in LEVEL_NAMES},
             "splits": {s: 0 for s in SPLITS}, "seeds": [], "crashed_episodes": 0,
+            "speed_clamps": 0, "speed_clamped_vehicles": 0, "episodes_with_clamps": 0, "towed_vehicles": 0,
+            "agents": {lv: [] for lv in LEVEL_NAMES},
         })
         scene["episodes"] += 1
         scene["samples"] += m["samples"]
         scene["splits"][m["split"]] += m["samples"]
         scene["seeds"].append(task.seed)
         scene["crashed_episodes"] += int(m["episode"]["first_crash_step"] is not None)
+        for key in ("speed_clamps", "speed_clamped_vehicles", "towed_vehicles"):
+            scene[key] += int(m["episode"][key])
+        scene["episodes_with_clamps"] += int(m["episode"]["speed_clamps"] > 0)
+        for lv in LEVEL_NAMES:
+            scene["agents"][lv] = add_histograms(scene["agents"][lv], m["agents"][lv])
         for lv in LEVEL_NAMES:
             scene["levels"][lv] += m["levels"][lv]
             by_split[m["split"]][lv] += m["levels"][lv]
@@ -292,6 +341,9 @@ def build_manifest(out: Path, tasks: Sequence[Task], metas: Mapping[tuple[str, i
             "per_scene": by_scene,
             "per_split": by_split,
             "per_level": by_level,
+            "speed_clamps": sum(s["speed_clamps"] for s in by_scene.values()),
+            "speed_clamped_vehicles": sum(s["speed_clamped_vehicles"] for s in by_scene.values()),
+            "episodes_with_clamps": sum(s["episodes_with_clamps"] for s in by_scene.values()),
         },
         "shards": shards,
     }
@@ -334,7 +386,7 @@ def generate(
         else:
             metas[(task.scenario, task.seed)] = meta
     # Expensive scenes first, for load balance; results do not depend on the order.
-    cost = {"highway-dense": 3.0, "highway": 1.0, "merge": 1.0, "roundabout": 1.0, "intersection": 0.8}
+    cost = DEFAULT_DATASET.cost
     todo.sort(key=lambda t: (-cost.get(t.scenario, 1.0), t.scenario, t.seed))
     t_start = time.perf_counter()
     bar = None

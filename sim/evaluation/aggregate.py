@@ -115,6 +115,7 @@ SUMMARY_COLUMNS: tuple[Column, ...] = (
     Column("plan [ms/step]", _field_mean("time_plan_mean_ms"), "{:.1f}"),
     Column("fallbacks/episode", _field_mean("planner_fallbacks"), "{:.1f}"),
     Column("background crashes/episode", _field_mean("background_crash_events"), "{:.1f}"),
+    Column("speed clamps/episode", _field_mean("speed_clamps"), "{:.1f}"),
 )
 
 

@@ -436,6 +436,9 @@ def episode_metrics(log: EpisodeLog) -> dict[str, Any]:
     n_bg, n_events = background_crashes(log, exclude)
     out["background_crashed_vehicles"] = n_bg
     out["background_crash_events"] = n_events
+    # Vehicles that would have reversed (speed clamped at 0, sim/scene/env.py SpeedClamp).
+    out["speed_clamps"] = log.meta.get("speed_clamps")
+    out["speed_clamped_vehicles"] = log.meta.get("speed_clamped_vehicles")
 
     ttc = time_to_collision(log)
     finite_ttc = ttc[~np.isnan(ttc)]

@@ -290,5 +290,6 @@ def run_episode(
             recorder.add_event(step + 1, "route_end")
             termination = "route_end"
             break
+    recorder.meta.update(speed_clamps=env.speed_clamp_events, speed_clamped_vehicles=env.speed_clamped_vehicles)
     env.close()
     return recorder.finish(termination)

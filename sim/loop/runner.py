@@ -198,6 +198,7 @@ def write_summary(out_dir: Path) -> Path:
 
     rows = [r for r in read_episodes(out_dir) if not r.get("error")]
     summary: dict[str, Any] = {"episodes": len(rows), "failed": len(read_episodes(out_dir)) - len(rows),
+                               "speed_clamps": sum(int(r.get("speed_clamps") or 0) for r in rows),
                                "by_scenario": [], "by_level": []}
     for key, target in (("scenario", "by_scenario"), ("level", "by_level")):
         for (k, policy), group in sorted(group_by(rows, key, "policy").items(), key=lambda kv: str(kv[0])):

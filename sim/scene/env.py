@@ -13,6 +13,12 @@
   (`make_ego_idm`, used by datasets, the first 2 s of closed loop and the `idm` policy) and a
   plain kinematic `Vehicle` driven by normalised continuous actions (`make_ego_controlled`);
   the ego keeps its id across the switch;
+* no reversing (issue 11): after every `road.step(dt)` of our scenes each vehicle's speed is
+  clamped at 0, so v <- max(0, v + a dt) while the position update of that step (which uses
+  the old, non-negative speed) is highway-env's own (`SpeedClamp`); the clamp lives on our
+  road objects only, highway-env's `Road` and `Vehicle` classes are untouched;
+* a scenario's `behaviour_mix` replaces a seeded share of the background vehicles, the first
+  time each is seen, by other highway-env behaviour classes (Aggressive / Defensive drivers);
 * process-wide state highway-env mutates (the IDM class constants the intersection scene
   rewrites) is restored around every reset and step (`ClassConstantGuard`), so scenes built in
   one process do not leak into each other.
@@ -29,7 +35,9 @@ Typical use::
 from __future__ import annotations
 
 import copy
+import importlib
 import os
+import zlib
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Iterator
@@ -49,6 +57,10 @@ from sim.scene.lanes import LaneMap  # noqa: E402
 
 #: Attribute set on every highway-env vehicle object: our stable integer id.
 ID_ATTR = "_pioformer_id"
+#: Attribute set on a vehicle the first time its speed is clamped at 0.
+CLAMPED_ATTR = "_pioformer_speed_clamped"
+#: The lowest speed any vehicle of our scenes drives at [m/s] (no reversing).
+MIN_SPEED_MPS = 0.0
 _EMPTY_OBS = np.zeros((1, 1), dtype=np.float32)
 
 
@@ -100,6 +112,60 @@ class ClassConstantGuard:
 
 #: highway-env's class constants as imported, before any env touched them.
 PRISTINE_CONSTANTS = ClassConstantGuard.snapshot()
+
+
+# --------------------------------------------------------------------------- no reversing
+class SpeedClamp:
+    """No reversing on one highway-env road: after each `road.step(dt)`, v <- max(0, v).
+
+    highway-env's explicit Euler step moves a vehicle with its old speed and then sets
+    v += a dt, with `Vehicle.MIN_SPEED` = -40 m/s, so IDM braking takes slow cars below 0.
+    Clamping right after the step gives exactly v <- max(0, v + a dt), positions unchanged.
+    Installed as an instance attribute of our road (never on highway-env's `Road` class).
+
+    events: (vehicle, simulation step) pairs clamped, i.e. steps at which a vehicle would have
+    reversed; vehicles: distinct vehicles clamped at least once.
+    """
+
+    def __init__(self, road) -> None:
+        self.events = 0
+        self.vehicles = 0
+        self._road = road
+        self._road_step = road.step
+        road.step = self.step
+
+    def step(self, dt: float) -> None:
+        self._road_step(dt)
+        for vehicle in self._road.vehicles:
+            if vehicle.speed < MIN_SPEED_MPS:
+                vehicle.speed = MIN_SPEED_MPS
+                self.events += 1
+                if not getattr(vehicle, CLAMPED_ATTR, False):
+                    setattr(vehicle, CLAMPED_ATTR, True)
+                    self.vehicles += 1
+
+
+def _road_of(env):
+    return env.__dict__.get("road")
+
+
+def _set_road(env, road) -> None:
+    """Every road our env builds (in reset, before its vehicles move) gets a `SpeedClamp`."""
+    env.__dict__["road"] = road
+    env.__dict__["speed_clamp"] = SpeedClamp(road) if road is not None else None
+
+
+def behaviour_class(path: str) -> type:
+    """The highway-env vehicle class at a dotted path (e.g. `...behavior.AggressiveVehicle`)."""
+    module, _, name = path.rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError):
+        raise ValueError(f"behaviour class {path!r} cannot be imported: use a dotted path such as "
+                         f"'highway_env.vehicle.behavior.AggressiveVehicle'") from None
+    if not (isinstance(cls, type) and issubclass(cls, IDMVehicle)):
+        raise ValueError(f"behaviour class {path!r} is not a highway-env IDMVehicle subclass")
+    return cls
 
 
 # --------------------------------------------------------------------------- history buffer
@@ -219,6 +285,7 @@ def make_raw_env(scenario: Scenario, render_mode: str | None = None):
             "_reward": lambda self, action: 0.0,
             "_rewards": lambda self, action: {},
             "_info": lambda self, obs, action=None: {"speed": self.vehicle.speed, "crashed": self.vehicle.crashed},
+            "road": property(_road_of, _set_road),
         })
         _QUIET_CLASSES[creator] = cls
     kwargs = dict(spec.kwargs or {})
@@ -245,6 +312,8 @@ class SceneEnv:
         self.step_index = 0
         self.ego_is_idm = False
         self.terminated = False
+        self._mix = [(behaviour_class(path), share) for path, share in scenario.traffic.behaviour_mix]
+        self._mix_rng: np.random.Generator | None = None  # seeded in reset
 
     # -- state guard
     @contextmanager
@@ -283,6 +352,16 @@ class SceneEnv:
             setattr(vehicle, ID_ATTR, vid)
         return vid
 
+    @property
+    def speed_clamp_events(self) -> int:
+        """(vehicle, simulation step) pairs whose speed was clamped at 0 since reset (`SpeedClamp`)."""
+        return int(self.env.speed_clamp.events)
+
+    @property
+    def speed_clamped_vehicles(self) -> int:
+        """Distinct vehicles clamped at 0 at least once since reset."""
+        return int(self.env.speed_clamp.vehicles)
+
     def vehicles_by_id(self) -> dict[int, Any]:
         """{id: vehicle} for the vehicles on the road now."""
         return {self.vehicle_id(v): v for v in self.road.vehicles}
@@ -311,9 +390,7 @@ class SceneEnv:
         self.step_index = 0
         self.ego_is_idm = False
         self.terminated = False
-        # Ids in the order highway-env lists the vehicles: deterministic for a seed.
-        for v in self.road.vehicles:
-            self.vehicle_id(v)
+        self._mix_rng = np.random.default_rng([self.seed, zlib.crc32(self.scenario.name.encode())])
         self._record()
 
     def step(self, action: np.ndarray | None = None) -> None:
@@ -331,7 +408,30 @@ class SceneEnv:
         self.step_index += 1
         self._record()
 
+    def _assign_behaviour(self, vehicle):
+        """A vehicle seen for the first time: with the scenario's `behaviour_mix`, a seeded draw
+        may replace it by another behaviour class at the same state. Returns the vehicle to keep."""
+        if not self._mix or vehicle is self.ego:
+            return vehicle
+        u = float(self._mix_rng.random())
+        for cls, share in self._mix:
+            if u < share:
+                if type(vehicle) is cls:
+                    return vehicle
+                with self._scene_constants():
+                    new = cls.create_from(vehicle)
+                vehicles = self.road.vehicles
+                vehicles[vehicles.index(vehicle)] = new
+                return new
+            u -= share
+        return vehicle
+
     def _record(self) -> None:
+        # New vehicles (after reset; intersection spawns) get their behaviour and our id, in the
+        # order highway-env lists them: deterministic for a seed.
+        for v in list(self.road.vehicles):
+            if getattr(v, ID_ATTR, None) is None:
+                self.vehicle_id(self._assign_behaviour(v))
         vehicles = list(self.road.vehicles)
         ids = [self.vehicle_id(v) for v in vehicles]
         code = self.lanes.code
@@ -369,6 +469,17 @@ class SceneEnv:
                                                  heading=old.heading, speed=old.speed)
         self._replace_ego(new)
         self.ego_is_idm = False
+
+    def remove_crashed(self) -> int:
+        """Tow away the crashed background vehicles (the ego stays): they leave the road now, so
+        from the next step on their tracks are invalid and nobody queues behind a wreck. Returns
+        how many were removed. (highway-env's IDM traffic crashes in most roundabout and
+        intersection episodes, notes/highway-env.md.)"""
+        ego = self.ego
+        kept = [v for v in self.road.vehicles if v is ego or not v.crashed]
+        removed = len(self.road.vehicles) - len(kept)
+        self.road.vehicles[:] = kept
+        return removed
 
     def render(self) -> np.ndarray | None:
         return self.env.render()

@@ -55,12 +55,18 @@ def test_manifest_counts_and_samples(one_worker):
     for entry in m["shards"]:
         shard = read_shard(out / entry["path"])
         assert len(shard) == entry["samples"] and entry["split"] == DEFAULT_SPLITS.split_of(entry["seed"])
-        crash = shard.meta["episode"]["first_crash_step"]
         for s in shard:
             validate_sample(s, TOTAL_STEPS)
             assert s["agent_valid"][s["focal"]].all()
-            assert crash is None or s["t0"] + TOTAL_STEPS <= crash  # no window overlaps a crash
             assert s["scene"] == entry["scene"] and s["seed"] == entry["seed"]
+        # Issue 11: crashed vehicles are towed and only samples holding a crash are dropped.
+        assert shard.meta["settings"]["tow_crashed"]
+        assert sum(sum(h) for h in shard.meta["agents"].values()) == len(shard)
+        assert shard.meta["episode"]["speed_clamps"] >= shard.meta["episode"]["speed_clamped_vehicles"] >= 0
+    for name, scene in c["per_scene"].items():
+        assert sum(sum(h) for h in scene["agents"].values()) == scene["samples"]
+        assert scene["speed_clamps"] >= 0
+    assert c["speed_clamps"] == sum(s["speed_clamps"] for s in c["per_scene"].values())
     assert shard_paths(out, split="train") == [out / e["path"] for e in m["shards"] if e["split"] == "train"]
 
 

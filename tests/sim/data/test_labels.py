@@ -96,16 +96,140 @@ def _along(lane, key, s0, speed):
     return out
 
 
+def _waiting_cars(crossing, per_approach):
+    """Cars standing on every approach, `per_approach` deep, 8 m apart from the junction's edge."""
+    tracks = {}
+    for key in [("o1", "ir1", 0), ("o2", "ir2", 0), ("o3", "ir3", 0), ("o0", "ir0", 0)]:
+        lane = crossing.lane(key)
+        for k in range(per_approach):
+            tracks[len(tracks) + 1] = _along(lane, key, lane.length - 8.0 - 8.0 * k, 0.0)
+    return tracks
+
+
 def test_dense_intersection_with_turning_car_is_strong(crossing):
     left = ("ir0", "il1", 0)  # the south approach's left turn
-    tracks = {0: _along(crossing.lane(left), left, 0.0, 4.0)}
-    # four cars waiting on the other approaches, close to the junction
-    for i, key in enumerate([("o1", "ir1", 0), ("o2", "ir2", 0), ("o3", "ir3", 0), ("o0", "ir0", 0)], start=1):
-        lane = crossing.lane(key)
-        tracks[i] = _along(lane, key, lane.length - 8.0, 0.0)
+    tracks = {0: _along(crossing.lane(left), left, 0.0, 4.0), **_waiting_cars(crossing, 2)}
     r = label_vehicle(_buffer(crossing, tracks), crossing, 0, 0, STEPS)
-    assert r.turning and r.in_junction and r.max_neighbours >= 3
+    assert r.turning and r.in_junction and r.max_neighbours >= DEFAULT_LABELS.strong_neighbours
     assert r.level == STRONG
+
+
+def test_turning_among_few_cars_is_moderate(crossing):
+    """Issue 11: strong needs more neighbours than moderate (it used to be >= 3 for both)."""
+    left = ("ir0", "il1", 0)
+    tracks = {0: _along(crossing.lane(left), left, 0.0, 4.0), **_waiting_cars(crossing, 1)}
+    r = label_vehicle(_buffer(crossing, tracks), crossing, 0, 0, STEPS)
+    assert r.turning and DEFAULT_LABELS.moderate_neighbours <= r.max_neighbours < DEFAULT_LABELS.strong_neighbours
+    assert r.level == MODERATE
+
+
+def test_strong_must_need_more_neighbours_than_moderate():
+    assert DEFAULT_LABELS.strong_neighbours > DEFAULT_LABELS.moderate_neighbours
+    with pytest.raises(ValueError, match="strong_neighbours"):
+        LabelConfig(moderate_neighbours=4, strong_neighbours=4)
+    with pytest.raises(ValueError, match="hard_brake_min_steps"):
+        LabelConfig(hard_brake_min_steps=0)
+
+
+def test_one_step_braking_is_not_hard_braking(straight):
+    """A single step below the threshold (a speed glitch) is not hard braking; 0.5 s of it is."""
+    track = _straight_track(100.0, 1, 25.0)
+    track[20] = (track[20][0], 0.0, 23.0, *track[20][3:])  # -20 m/s^2 for one step, then back
+    r = label_vehicle(_buffer(straight, {0: track}), straight, 0, 0, STEPS)
+    assert not r.hard_braking and r.level == SLIGHT
+    short = DEFAULT_LABELS.hard_brake_min_steps - 1
+    brake = _straight_track(100.0, 1, 25.0)
+    for t in range(10, STEPS):  # -6 m/s^2 for `short` steps only, constant speed afterwards
+        brake[t] = (brake[t][0], 0.0, 25.0 - 0.6 * min(t - 9, short), *brake[t][3:])
+    assert not label_vehicle(_buffer(straight, {0: brake}), straight, 0, 0, STEPS).hard_braking
+
+
+def _cut_in_scene(neighbours):
+    """Focal car 0 in lane 1; car 1 in lane 0, 10 m ahead, changes into lane 1 at step 20;
+    `neighbours` - 1 more cars in lanes 0 and 2 within 25 m, all at 20 m/s."""
+    tracks = {0: _straight_track(100.0, 1, 20.0)}
+    cut = _straight_track(110.0, 0, 20.0)
+    tracks[1] = [(p, hd, v, ("0", "1", 0 if t < 24 else 1), ("0", "1", 0 if t < 20 else 1))
+                 for t, (p, hd, v, _, _) in enumerate(cut)]
+    offsets = [-20.0, -10.0, 0.0, 10.0, 20.0, -25.0, 25.0]
+    for i in range(neighbours - 1):
+        tracks[2 + i] = _straight_track(100.0 + offsets[i // 2 % len(offsets)] + (i % 2), 2 if i % 2 else 0,
+                                        20.0)
+    return tracks
+
+
+def test_cut_in_in_dense_traffic_is_strong(straight):
+    r = label_vehicle(_buffer(straight, _cut_in_scene(8)), straight, 0, 0, STEPS)
+    assert r.cut_across and r.lane_change and not r.turning
+    assert r.max_neighbours >= DEFAULT_LABELS.strong_neighbours and r.level == STRONG
+
+
+def test_cut_in_in_light_traffic_is_moderate(straight):
+    r = label_vehicle(_buffer(straight, _cut_in_scene(2)), straight, 0, 0, STEPS)
+    assert r.cut_across and r.level == MODERATE
+
+
+def test_lane_change_far_from_anyone_is_not_cutting_across(straight):
+    change = [(p, hd, v, ("0", "1", 0 if t < 24 else 1), ("0", "1", 0 if t < 20 else 1))
+              for t, (p, hd, v, _, _) in enumerate(_straight_track(125.0, 0, 20.0))]
+    r = label_vehicle(_buffer(straight, {0: _straight_track(100.0, 1, 20.0), 1: change}), straight, 0, 0, STEPS)
+    assert r.lane_change and not r.cut_across and r.level == MODERATE
+
+
+@pytest.fixture(scope="module")
+def roundabout():
+    env = SceneEnv(get_scenario("roundabout-dense"), 0)
+    env.reset()
+    return env.lanes
+
+
+def _along_route(lanes, keys, s0, speed):
+    """A car driving through consecutive lanes `keys` from s0 on the first one."""
+    out, k, s = [], 0, s0
+    for _ in range(STEPS):
+        while s > lanes.lane(keys[k]).length and k + 1 < len(keys):
+            s -= lanes.lane(keys[k]).length
+            k += 1
+        lane = lanes.lane(keys[k])
+        s_c = min(s, lane.length - 0.01)
+        out.append((lane.position(s_c, 0.0), lane.heading_at(s_c), speed, keys[k], keys[k]))
+        s += speed * DT
+    return out
+
+
+_RING_NODES = ["se", "ex", "ee", "nx", "ne", "wx", "we", "sx", "se"]
+
+
+def _ring(lane_id):
+    return [(a, b, lane_id) for a, b in zip(_RING_NODES[:-1], _RING_NODES[1:])] * 2
+
+
+def _ring_traffic(lanes, s_focal):
+    """Ten cars circulating on both ring lanes, 10 m apart around arc length s_focal."""
+    offsets = (-20.0, -10.0, 0.0, 10.0, 20.0)
+    tracks = {}
+    for lane_id in (0, 1):
+        for ds in offsets:
+            if lane_id == 0 and ds == 0.0:
+                continue
+            tracks[len(tracks) + 1] = _along_route(lanes, _ring(lane_id), s_focal + ds, 8.0)
+    return tracks
+
+
+def test_circulating_on_the_ring_is_not_a_turn(roundabout):
+    """Issue 11: the ring is not a junction turn for every vehicle on it."""
+    tracks = {0: _along_route(roundabout, _ring(0), 110.0, 8.0), **_ring_traffic(roundabout, 110.0)}
+    r = label_vehicle(_buffer(roundabout, tracks), roundabout, 0, 0, STEPS)
+    assert r.in_junction and not r.turning and not r.turning_around
+    assert r.max_neighbours >= DEFAULT_LABELS.strong_neighbours and r.level == MODERATE
+
+
+def test_entering_the_ring_in_dense_traffic_is_strong(roundabout):
+    entry = [("ses", "se", 0), ("se", "ex", 0), ("ex", "ee", 0), ("ee", "nx", 0)]
+    tracks = {0: _along_route(roundabout, entry, roundabout.lane(entry[0]).length - 15.0, 6.0),
+              **_ring_traffic(roundabout, 115.0)}
+    r = label_vehicle(_buffer(roundabout, tracks), roundabout, 0, 0, STEPS)
+    assert r.turning and r.max_neighbours >= DEFAULT_LABELS.strong_neighbours and r.level == STRONG
 
 
 def test_lone_turning_car_is_not_strong(crossing):
@@ -118,7 +242,7 @@ def test_lone_turning_car_is_not_strong(crossing):
 def test_thresholds_are_configurable(straight):
     tracks = {i: _straight_track(100.0 + 12.0 * i, i % 3, 25.0) for i in range(5)}
     h = _buffer(straight, tracks)
-    assert label_level(h, straight, 2, 0, STEPS, LabelConfig(moderate_neighbours=10)) == SLIGHT
+    assert label_level(h, straight, 2, 0, STEPS, LabelConfig(moderate_neighbours=10, strong_neighbours=11)) == SLIGHT
 
 
 def test_labels_on_real_rollouts_cover_levels():
