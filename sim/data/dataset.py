@@ -1,15 +1,21 @@
 """`pioformer generate`: roll out highway-env episodes and write a dataset of scene samples.
 
 Each episode (scenario, episode seed) runs with every vehicle, the ego included, on
-highway-env's own models (the ego an `IDMVehicle` along the scenario's route). The episode is
-cut into 5 s windows (20 history + 30 future steps) every `stride` steps; windows that overlap
-or follow the first crash of any vehicle are dropped. In each window the focal candidates are
-the vehicles observed and on the road at all 50 steps; `focal_per_window` of them (a seeded
-subsample, 0 = all) become samples (sim/data/extract.py), labelled by sim/data/labels.py.
+highway-env's own models (the ego an `IDMVehicle` along the scenario's route). Speeds never go
+below 0 (`SpeedClamp`, sim/scene/env.py). Crashed background vehicles are towed away right
+after their crash (`SceneEnv.remove_crashed`, setting `tow_crashed`), so the rest of a busy
+scene stays usable. The episode is cut into 5 s windows (20 history + 30 future steps) every
+`stride` steps. In each window the focal candidates are the vehicles observed, on the road and
+never crashed at all 50 steps; `focal_per_window` of them (a seeded subsample, 0 = all) become
+samples (sim/data/extract.py), labelled by sim/data/labels.py; a sample is dropped when any of
+its agents is crashed at any step of its window. (Without `tow_crashed`, the windows that
+overlap or follow the first crash of any vehicle are dropped, as before.) Each shard's metadata
+counts the speed clamps, the towed vehicles and the agents per sample by level.
 
 One shard per episode (`shards/<scenario>-<seed>.npz`, predictor/shards.py), the split of an
 episode is a hash of its seed (train / val / test), `manifest.json` holds the format version,
-scenario settings, seeds, counts per scene / split / level and the generation settings.
+scenario settings, seeds, counts per scene / split / level, speed clamps, agents-per-sample
+histograms per scene and level, and the generation settings.
 Results do not depend on the number of workers; re-running skips episodes whose shard exists,
 is valid and was made with the same settings; the manifest is rebuilt from the shards.
 
@@ -108,8 +114,8 @@ class DefaultDataset:
         "intersection-dense": 0, "roundabout-dense": 0, "merge-dense": 8, "highway-cutin": 0,
     })
     cost: Mapping[str, float] = field(default_factory=lambda: {
-        "highway": 0.7, "highway-dense": 2.1, "merge": 0.7, "roundabout": 0.7, "intersection": 0.7,
-        "intersection-dense": 1.9, "roundabout-dense": 1.5, "merge-dense": 2.1, "highway-cutin": 3.3,
+        "highway": 1.15, "highway-dense": 2.71, "merge": 0.95, "roundabout": 1.07, "intersection": 1.0,
+        "intersection-dense": 1.95, "roundabout-dense": 2.12, "merge-dense": 2.71, "highway-cutin": 3.7,
     })
 
 
