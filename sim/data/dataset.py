@@ -44,6 +44,7 @@ from predictor.sample import TOTAL_STEPS
 from predictor.shards import FORMAT_VERSION, ShardError, read_meta, read_shard, write_shard
 from scenarios import SCENARIOS, Scenario, get_scenario, parse_scenarios
 from predictor.atomic_io import write_text_atomic
+from sim.data.stats import merge_histograms
 
 SPLITS = ("train", "val", "test")
 LEVEL_NAMES = ("slight", "moderate", "strong")
@@ -208,12 +209,6 @@ def agents_histogram(samples: Sequence[Mapping[str, Any]]) -> dict[str, list[int
     return out
 
 
-def add_histograms(a: Sequence[int], b: Sequence[int]) -> list[int]:
-    """Element-wise sum of two count lists of any lengths."""
-    n = max(len(a), len(b))
-    return [(a[i] if i < len(a) else 0) + (b[i] if i < len(b) else 0) for i in range(n)]
-
-
 def _settings_dict(settings: GenerationSettings) -> dict:
     return asdict(settings)
 
@@ -322,7 +317,7 @@ def build_manifest(out: Path, tasks: Sequence[Task], metas: Mapping[tuple[str, i
             scene[key] += int(m["episode"][key])
         scene["episodes_with_clamps"] += int(m["episode"]["speed_clamps"] > 0)
         for lv in LEVEL_NAMES:
-            scene["agents"][lv] = add_histograms(scene["agents"][lv], m["agents"][lv])
+            scene["agents"][lv] = merge_histograms([scene["agents"][lv], m["agents"][lv]])
         for lv in LEVEL_NAMES:
             scene["levels"][lv] += m["levels"][lv]
             by_split[m["split"]][lv] += m["levels"][lv]

@@ -106,7 +106,7 @@ def ring_lanes(lanes: LaneMap) -> np.ndarray:
     circular lane about the same centre (an intersection's turn lanes lead onto straight lanes)."""
     graph = lanes.network.graph
     out = np.zeros(lanes.num_lanes, bool)
-    for code, (start, end, _) in enumerate(lanes.keys):
+    for code, (_, end, _) in enumerate(lanes.keys):
         lane = lanes.lane(code)
         if not isinstance(lane, CircularLane):
             continue

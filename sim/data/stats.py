@@ -16,7 +16,8 @@ DENSE_AGENTS = 8
 EXHAUSTIVE_AGENTS = 12
 
 
-def _merge(hists: Sequence[Sequence[int]]) -> list[int]:
+def merge_histograms(hists: Sequence[Sequence[int]]) -> list[int]:
+    """Element-wise sum of count lists of any lengths (`hist[k]` = samples with k agents)."""
     n = max((len(h) for h in hists), default=0)
     return [sum(h[i] for h in hists if i < len(h)) for i in range(n)]
 
@@ -45,9 +46,9 @@ def agents_table(manifest: Mapping[str, Any]) -> dict[str, dict[str, dict]]:
     out: dict[str, dict[str, dict]] = {}
     for name, s in list(per_scene.items()) + [("all", None)]:
         scenes = per_scene.values() if s is None else [s]
-        by_level = {lv: _merge([sc.get("agents", {}).get(lv, []) for sc in scenes]) for lv in LEVELS}
+        by_level = {lv: merge_histograms([sc.get("agents", {}).get(lv, []) for sc in scenes]) for lv in LEVELS}
         out[name] = {lv: agents_distribution(h) for lv, h in by_level.items()}
-        out[name]["all"] = agents_distribution(_merge(list(by_level.values())))
+        out[name]["all"] = agents_distribution(merge_histograms(list(by_level.values())))
     return out
 
 
