@@ -152,10 +152,19 @@ def parse_scenarios(spec: str | None) -> list[Scenario]:
     return [get_scenario(n) for n in names]
 
 
+def _drivers(traffic: TrafficSettings) -> str:
+    """'IDM' or e.g. 'IDM, 40% Aggressive, 20% Defensive' (behaviour class names without 'Vehicle')."""
+    def short(path: str) -> str:
+        return path.rsplit(".", 1)[-1].removesuffix("Vehicle")
+
+    return ", ".join([short(traffic.behaviour_class)]
+                     + [f"{100 * share:.0f}% {short(path)}" for path, share in traffic.behaviour_mix])
+
+
 def format_table(scenarios: list[Scenario] | None = None) -> str:
     """The catalogue as a plain-text table (for `pioformer scenarios`)."""
     scenarios = scenarios if scenarios is not None else list(SCENARIOS.values())
-    header = ("name", "env id", "level", "vehicles", "density", "spawn/step", "lanes", "duration", "route")
+    header = ("name", "env id", "level", "vehicles", "density", "spawn/step", "lanes", "drivers", "duration", "route")
     rows = []
     for s in scenarios:
         t = s.traffic
@@ -167,6 +176,7 @@ def format_table(scenarios: list[Scenario] | None = None) -> str:
             "-" if t.vehicles_density is None else f"{t.vehicles_density:g}",
             "-" if t.spawn_probability is None else f"{t.spawn_probability:g}",
             "-" if t.lanes_count is None else str(t.lanes_count),
+            _drivers(t),
             f"{s.duration_s:g} s",
             s.route.description,
         ))

@@ -57,3 +57,14 @@ def test_cli_lists_scenarios_and_every_command(capsys):
     for command in ("generate", "train", "evaluate", "run", "compare", "report", "bench"):
         assert command in out
     assert cli_main(["no-such-command"]) == 2
+
+
+def test_behaviour_mix_is_validated_and_listed():
+    from scenarios.types import AGGRESSIVE_VEHICLE, DEFENSIVE_VEHICLE
+
+    with pytest.raises(ValueError, match="behaviour_mix"):
+        TrafficSettings(behaviour_mix=((AGGRESSIVE_VEHICLE, 0.7), (DEFENSIVE_VEHICLE, 0.5))).validate("x")
+    with pytest.raises(ValueError, match="dotted class paths"):
+        TrafficSettings(behaviour_mix=(("Aggressive", 0.5),)).validate("x")
+    s = get_scenario("highway-cutin")
+    assert s.summary()["traffic"]["behaviour_mix"] == [[p, share] for p, share in s.traffic.behaviour_mix]
