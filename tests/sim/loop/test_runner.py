@@ -53,6 +53,20 @@ def test_finished_grid_is_not_rerun(tmp_path):
     assert done_keys(tmp_path) == {"merge__idm__seed5"}
 
 
+
+def test_summary_reports_speed_clamps(tmp_path):
+    """Issue 11: the closed-loop summary counts vehicles that would have reversed."""
+    from sim.loop.runner import write_summary
+    from sim.evaluation.report import read_episodes
+
+    run_grid([EpisodeTask("intersection", "idm", 0, 60)], tmp_path, progress=False)
+    (row,) = read_episodes(tmp_path)
+    assert row["speed_clamps"] >= row["speed_clamped_vehicles"] >= 0
+    summary = json.loads(write_summary(tmp_path).read_text())
+    assert summary["speed_clamps"] == row["speed_clamps"]
+    assert "speed clamps/episode" in summary["by_scenario"][0]
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["run", "--policy", "cv-planner,teleport"], "known policies: pioformer-planner"),
     (["run", "--scenario", "moon"], "known scenarios: highway"),
