@@ -9,7 +9,6 @@ concatenates scenes and offsets the indices; nothing is ever an N x N x T mask.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -18,16 +17,18 @@ import numpy as np
 import torch
 
 from predictor.geometry import agent_headings, rotate, rotation_matrices
+from predictor.manifest import MANIFEST, read_manifest
+from scenarios import InteractionLevel
 from predictor.sample import (
-    FUTURE_STEPS, HISTORY_STEPS, LANE_ATTR_CARDINALITY, LANE_ATTRS, validate_sample,
+    FUTURE_STEPS, HISTORY_STEPS, LANE_ATTR_CARDINALITY, LANE_ATTRS, check_finite_at_valid, validate_sample,
 )
 
 #: Categorical lane attributes embedded by the agent-lane encoder, in this order.
 LANE_CATEGORICAL = ("is_intersection", "turn_direction", "forbidden", "priority")
 #: [m/s] speed limits are divided by this before embedding.
 SPEED_LIMIT_SCALE = 30.0
-#: Level names by label (DESIGN.md section 7).
-LEVEL_NAMES = ("slight", "moderate", "strong")
+#: Level names by label (DESIGN.md section 7), in label order.
+LEVEL_NAMES = tuple(level.label for level in InteractionLevel)
 
 
 @dataclass
@@ -93,6 +94,9 @@ def scene_tensors(sample: Mapping[str, Any], local_radius: float, validate: bool
     """One sample -> the per-scene tensors of a SceneBatch (indices local to the scene)."""
     if validate:
         validate_sample(sample)
+    else:  # a NaN / inf at a valid step is an error naming the sample, never a silent 0
+        check_finite_at_valid(sample, f"sample (scene {sample.get('scene', '?')}, seed {sample.get('seed', '?')}, "
+                                      f"t0 {sample.get('t0', '?')})")
     pos64 = np.asarray(sample["agent_pos"], dtype=np.float64)
     valid_np = np.asarray(sample["agent_valid"], dtype=bool)
     n, total, _ = pos64.shape
@@ -104,7 +108,6 @@ def scene_tensors(sample: Mapping[str, Any], local_radius: float, validate: bool
     centre = focal if valid_np[focal, h - 1] else (int(observed_last[0]) if observed_last.size else -1)
     origin = pos64[centre, h - 1].copy() if centre >= 0 else np.zeros(2)
     centred = np.where(valid_np[..., None], pos64 - origin, 0.0)
-    centred = np.nan_to_num(centred, nan=0.0, posinf=0.0, neginf=0.0)  # invalid steps may hold anything
     pos = torch.from_numpy(centred.astype(np.float32))
     valid = torch.from_numpy(valid_np)
     heading = torch.from_numpy(np.nan_to_num(np.asarray(sample["agent_heading"], dtype=np.float32)))
@@ -224,14 +227,6 @@ class SampleDataset(torch.utils.data.Dataset):
         return scene_tensors(self.samples[i], self.local_radius, validate=False)
 
 
-def read_manifest(data_dir: str | Path) -> dict[str, Any]:
-    path = Path(data_dir) / "manifest.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} not found; --data must be a dataset folder made by `pioformer generate`")
-    with open(path) as f:
-        return json.load(f)
-
-
 class SplitSamples(Sequence):
     """The samples of several shards as one read-only sequence; samples are sliced on access."""
 
@@ -261,7 +256,7 @@ def load_split(data_dir: str | Path, split: str) -> SplitSamples:
     manifest = read_manifest(data_dir)
     entries = manifest.get("shards")
     if not isinstance(entries, list):
-        raise ValueError(f"{Path(data_dir) / 'manifest.json'} has no 'shards' list; re-generate the dataset")
+        raise ValueError(f"{Path(data_dir) / MANIFEST} has no 'shards' list; re-generate the dataset")
     splits = sorted({str(e.get("split")) for e in entries})
     if split not in splits:
         raise ValueError(f"dataset {data_dir} has no split {split!r}; it has {', '.join(splits)}")

@@ -1,6 +1,8 @@
 """The named scenarios. Adding a scenario is adding one definition to `_DEFINITIONS`."""
 from __future__ import annotations
 
+from typing import Sequence
+
 from .types import AGGRESSIVE_VEHICLE, DEFENSIVE_VEHICLE, InteractionLevel, Route, Scenario, TrafficSettings
 
 #: Mixed drivers of the dense scenes: shares of highway-env's Aggressive / Defensive vehicles
@@ -128,8 +130,11 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in _DEFINITIONS}
 if len(SCENARIOS) != len(_DEFINITIONS):
     raise RuntimeError("scenario names in scenarios/catalog.py must be unique")
 
-#: The scenarios `pioformer generate` and `pioformer run` use by default.
+#: The scenarios `pioformer generate` uses by default (the default dataset): every scene.
 DEFAULT_SCENARIOS: tuple[str, ...] = tuple(SCENARIOS)
+#: The scenarios the closed loop uses by default (`pioformer run`'s main job, `pioformer
+#: compare`): the five original scenes, so the published closed-loop results keep their grid.
+DEFAULT_RUN_SCENARIOS: tuple[str, ...] = ("highway", "highway-dense", "merge", "roundabout", "intersection")
 
 
 def get_scenario(name: str) -> Scenario:
@@ -142,10 +147,12 @@ def get_scenario(name: str) -> Scenario:
         ) from None
 
 
-def parse_scenarios(spec: str | None) -> list[Scenario]:
-    """Parse a comma-separated list of names (or `all` / None for the defaults)."""
-    if spec is None or spec.strip() in ("", "all"):
-        return [SCENARIOS[n] for n in DEFAULT_SCENARIOS]
+def parse_scenarios(spec: str | None, default: Sequence[str] = DEFAULT_SCENARIOS) -> list[Scenario]:
+    """Parse a comma-separated list of names; None or blank gives `default`, `all` every scenario."""
+    if spec is None or not spec.strip():
+        return [get_scenario(n) for n in default]
+    if spec.strip() == "all":
+        return list(SCENARIOS.values())
     names = [n.strip() for n in spec.split(",") if n.strip()]
     if not names:
         raise ValueError(f"--scenarios: no scenario names in {spec!r}; known: {', '.join(SCENARIOS)}")

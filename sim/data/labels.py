@@ -35,12 +35,12 @@ import numpy as np
 from highway_env.road.lane import CircularLane
 
 from predictor.sample import LANE_ATTRS, STEP_S, TURN_NONE
+from scenarios import InteractionLevel
 
 from sim.scene.env import HistoryBuffer
 from sim.scene.lanes import LaneMap
 
-SLIGHT, MODERATE, STRONG = 0, 1, 2
-LEVEL_NAMES = ("slight", "moderate", "strong")
+SLIGHT, MODERATE, STRONG = InteractionLevel.SLIGHT, InteractionLevel.MODERATE, InteractionLevel.STRONG
 _INTERSECTION = LANE_ATTRS.index("is_intersection")
 _TURN = LANE_ATTRS.index("turn_direction")
 
@@ -86,7 +86,7 @@ DEFAULT_LABELS = LabelConfig()
 
 @dataclass(frozen=True)
 class LabelResult:
-    level: int
+    level: InteractionLevel
     max_neighbours: int
     turning: bool  #: the vehicle turns in a junction
     turning_around: bool  #: a vehicle around it turns in a junction
@@ -98,7 +98,7 @@ class LabelResult:
 
     @property
     def name(self) -> str:
-        return LEVEL_NAMES[self.level]
+        return InteractionLevel(self.level).label
 
 
 def ring_lanes(lanes: LaneMap) -> np.ndarray:

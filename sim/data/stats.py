@@ -1,25 +1,19 @@
-"""`pioformer dataset-stats DIR`: sample counts per scene, split and interaction level, the speed
-clamp events (vehicles that would have reversed) and the agents per sample per scene and level."""
+"""A dataset manifest's sample counts per scene, split and interaction level, its speed clamp
+events (vehicles that would have reversed) and its agents per sample per scene and level, as tables."""
 from __future__ import annotations
 
-import argparse
-import json
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-LEVELS = ("slight", "moderate", "strong")
-SPLITS = ("train", "val", "test")
+from scenarios import InteractionLevel
+from sim.data.dataset import SPLITS, merge_histograms
+
+LEVELS = tuple(level.label for level in InteractionLevel)
 #: Agents per sample at or above which a scene is "dense" (two hyperedges of S = 4 neighbours).
 DENSE_AGENTS = 8
 #: Agents per sample above which the Hyper-Interactor's hyperedge search leaves exhaustive search.
 EXHAUSTIVE_AGENTS = 12
-
-
-def merge_histograms(hists: Sequence[Sequence[int]]) -> list[int]:
-    """Element-wise sum of count lists of any lengths (`hist[k]` = samples with k agents)."""
-    n = max((len(h) for h in hists), default=0)
-    return [sum(h[i] for h in hists if i < len(h)) for i in range(n)]
 
 
 def agents_distribution(hist: Sequence[int]) -> dict[str, float | int | None]:
@@ -95,20 +89,3 @@ def format_stats(manifest: Mapping[str, Any]) -> str:
                     [(name, *(cell(d[k]) for k in LEVELS + ("all",))) for name, d in dist.items()])
     lines.append(f"strong samples from {len(strong_scenes(manifest))} scenes: {', '.join(strong_scenes(manifest)) or '-'}")
     return "\n".join(lines)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dir", help="dataset folder (holds manifest.json)")
-    parser.add_argument("--json", action="store_true",
-                        help="print the counts and the agents-per-sample distribution as JSON")
-
-
-def main(args: argparse.Namespace) -> int:
-    from sim.data.dataset import load_manifest
-
-    manifest = load_manifest(args.dir)
-    if args.json:
-        print(json.dumps({**manifest["counts"], "agents_per_sample": agents_table(manifest)}, indent=2))
-    else:
-        print(format_stats(manifest))
-    return 0

@@ -1,6 +1,6 @@
 import pytest
 
-from scenarios import SCENARIOS, InteractionLevel, Route, Scenario, TrafficSettings, get_scenario, parse_scenarios
+from scenarios import DEFAULT_RUN_SCENARIOS, SCENARIOS, InteractionLevel, Route, Scenario, TrafficSettings, get_scenario, parse_scenarios
 from sim.cli import main as cli_main
 
 
@@ -31,6 +31,14 @@ def test_unknown_scenario_lists_known_names():
         parse_scenarios("highway,nope")
     assert [s.name for s in parse_scenarios("merge, highway")] == ["merge", "highway"]
     assert len(parse_scenarios(None)) == len(SCENARIOS)
+
+
+def test_closed_loop_default_is_the_five_original_scenes():
+    """`pioformer run` / `compare` default: the original five; `all` is every scene, dense ones included."""
+    assert DEFAULT_RUN_SCENARIOS == ("highway", "highway-dense", "merge", "roundabout", "intersection")
+    assert [s.name for s in parse_scenarios(None, default=DEFAULT_RUN_SCENARIOS)] == list(DEFAULT_RUN_SCENARIOS)
+    assert [s.name for s in parse_scenarios("all", default=DEFAULT_RUN_SCENARIOS)] == list(SCENARIOS)
+    assert len(SCENARIOS) > len(DEFAULT_RUN_SCENARIOS)
 
 
 def test_bad_definitions_are_rejected_with_the_field_named():

@@ -1,4 +1,4 @@
-"""`pioformer run`: resume after a kill, bad input, the no-checkpoint fallback."""
+"""`pioformer run` (sim/cli/run.py over sim/loop/runner.py): resume after a kill, bad input, the no-checkpoint fallback."""
 import json
 import os
 import signal
@@ -10,8 +10,10 @@ import pytest
 
 import predictor
 from sim import cli
-from sim.evaluation.report import EPISODES_FILE
-from sim.loop.runner import EpisodeTask, done_keys, make_tasks, resolve_policies, run_grid
+from sim.evaluation.experiment import run_grid
+from sim.loop.policies import resolve_policies
+from sim.loop.run_dir import EPISODES_FILE, done_keys
+from sim.loop.runner import EpisodeTask, make_tasks
 
 MAX_STEPS = 24  # takeover at 19: a handful of policy steps
 
@@ -53,11 +55,10 @@ def test_finished_grid_is_not_rerun(tmp_path):
     assert done_keys(tmp_path) == {"merge__idm__seed5"}
 
 
-
 def test_summary_reports_speed_clamps(tmp_path):
     """Issue 11: the closed-loop summary counts vehicles that would have reversed."""
-    from sim.loop.runner import write_summary
-    from sim.evaluation.report import read_episodes
+    from sim.evaluation.experiment import write_summary
+    from sim.loop.run_dir import read_episodes
 
     run_grid([EpisodeTask("intersection", "idm", 0, 60)], tmp_path, progress=False)
     (row,) = read_episodes(tmp_path)
@@ -65,6 +66,21 @@ def test_summary_reports_speed_clamps(tmp_path):
     summary = json.loads(write_summary(tmp_path).read_text())
     assert summary["speed_clamps"] == row["speed_clamps"]
     assert "speed clamps/episode" in summary["by_scenario"][0]
+
+
+@pytest.mark.parametrize("command", ["run", "compare"])
+def test_closed_loop_without_scenarios_runs_the_five_original_scenes(command, monkeypatch, tmp_path):
+    """No --scenario(s): the main job's five scenes, not the dense ones added for the dataset."""
+    from scenarios import DEFAULT_RUN_SCENARIOS
+    from sim.evaluation import experiment
+
+    grids = []
+    monkeypatch.setattr(experiment, "run_grid", lambda tasks, out_dir, **kw: (grids.append(tasks), (0, 0))[1])
+    monkeypatch.setattr(experiment, "finish_run", lambda *a, **kw: None)
+    argv = [command, "--policy" if command == "run" else "--policies", "idm", "--episodes", "1", "--out", str(tmp_path)]
+    assert cli.main(argv) == 0
+    (tasks,) = grids
+    assert [t.scenario for t in tasks] == list(DEFAULT_RUN_SCENARIOS)
 
 
 @pytest.mark.parametrize("argv,needle", [
