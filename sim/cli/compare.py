@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from scenarios import parse_scenarios
+from scenarios import DEFAULT_RUN_SCENARIOS, parse_scenarios
 from sim.cli.grid import add_grid_arguments, grid_tasks
 
 #: The policies `pioformer compare` compares with no --policies.
@@ -19,7 +19,8 @@ DEFAULT_EPISODES = 20
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     default = ",".join(COMPARISON_POLICIES)
-    parser.add_argument("--scenarios", default=None, help="comma list of scenarios or 'all' (default all)")
+    parser.add_argument("--scenarios", default=None,
+                        help=f"comma list of scenarios or 'all' (default: {', '.join(DEFAULT_RUN_SCENARIOS)})")
     parser.add_argument("--policies", default=default, help=f"comma list of policies (default {default})")
     add_grid_arguments(parser, episodes=DEFAULT_EPISODES, out=None)
 
@@ -31,7 +32,7 @@ def main(args: argparse.Namespace) -> int:
     from sim.loop.policies import check_policies, parse_policies
     from sim.loop.run_dir import COMPARISON_FILE, json_safe, read_episodes
 
-    scenarios = [s.name for s in parse_scenarios(args.scenarios)]
+    scenarios = [s.name for s in parse_scenarios(args.scenarios, default=DEFAULT_RUN_SCENARIOS)]
     policies = parse_policies(args.policies)
     check_policies(policies)
     names = [p.name for p in policies]

@@ -24,10 +24,12 @@ def run_grid(tasks: list[EpisodeTask], out_dir: Path, workers: int = 1, backend:
 
 
 def write_summary(out_dir: Path) -> Path:
-    """summary.json: per (scenario, policy) and (level, policy), every SUMMARY_COLUMNS estimate."""
+    """summary.json: per (scenario, policy) and (level, policy), every SUMMARY_COLUMNS estimate;
+    speed_clamps is the run's total of vehicles' would-be reversals (sim/scene/env.py)."""
     lines = read_episodes(out_dir)
     rows = [r for r in lines if not r.get("error")]
     summary: dict[str, Any] = {"episodes": len(rows), "failed": len(lines) - len(rows),
+                               "speed_clamps": sum(int(r.get("speed_clamps") or 0) for r in rows),
                                "by_scenario": [], "by_level": []}
     for key, target in (("scenario", "by_scenario"), ("level", "by_level")):
         for (k, policy), group in sorted(group_by(rows, key, "policy").items(), key=lambda kv: str(kv[0])):

@@ -311,5 +311,6 @@ def run_episode(
         if reason is not None:
             termination = reason
             break
+    recorder.meta.update(speed_clamps=env.speed_clamp_events, speed_clamped_vehicles=env.speed_clamped_vehicles)
     env.close()
     return recorder.finish(termination)

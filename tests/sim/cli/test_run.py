@@ -55,6 +55,34 @@ def test_finished_grid_is_not_rerun(tmp_path):
     assert done_keys(tmp_path) == {"merge__idm__seed5"}
 
 
+def test_summary_reports_speed_clamps(tmp_path):
+    """Issue 11: the closed-loop summary counts vehicles that would have reversed."""
+    from sim.evaluation.experiment import write_summary
+    from sim.loop.run_dir import read_episodes
+
+    run_grid([EpisodeTask("intersection", "idm", 0, 60)], tmp_path, progress=False)
+    (row,) = read_episodes(tmp_path)
+    assert row["speed_clamps"] >= row["speed_clamped_vehicles"] >= 0
+    summary = json.loads(write_summary(tmp_path).read_text())
+    assert summary["speed_clamps"] == row["speed_clamps"]
+    assert "speed clamps/episode" in summary["by_scenario"][0]
+
+
+@pytest.mark.parametrize("command", ["run", "compare"])
+def test_closed_loop_without_scenarios_runs_the_five_original_scenes(command, monkeypatch, tmp_path):
+    """No --scenario(s): the main job's five scenes, not the dense ones added for the dataset."""
+    from scenarios import DEFAULT_RUN_SCENARIOS
+    from sim.evaluation import experiment
+
+    grids = []
+    monkeypatch.setattr(experiment, "run_grid", lambda tasks, out_dir, **kw: (grids.append(tasks), (0, 0))[1])
+    monkeypatch.setattr(experiment, "finish_run", lambda *a, **kw: None)
+    argv = [command, "--policy" if command == "run" else "--policies", "idm", "--episodes", "1", "--out", str(tmp_path)]
+    assert cli.main(argv) == 0
+    (tasks,) = grids
+    assert [t.scenario for t in tasks] == list(DEFAULT_RUN_SCENARIOS)
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["run", "--policy", "cv-planner,teleport"], "known policies: pioformer-planner"),
     (["run", "--scenario", "moon"], "known scenarios: highway"),
