@@ -11,9 +11,10 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 from scipy import stats
 
-#: Two-sided confidence level of every interval.
-CONFIDENCE = 0.95
-_Z = float(stats.norm.ppf(0.5 + CONFIDENCE / 2.0))
+from sim.evaluation.collisions import COLLISION_TYPES
+from sim.evaluation.metrics import COMFORT_CHECKS
+from sim.evaluation.statistics import CONFIDENCE, paired_bootstrap, wilson_interval
+
 
 
 @dataclass(frozen=True)
@@ -46,11 +47,7 @@ def rate(values: Iterable[Any]) -> Estimate:
     if n == 0:
         return Estimate(None, None, None, 0, missing)
     p = sum(known) / n
-    denom = 1.0 + _Z**2 / n
-    centre = (p + _Z**2 / (2 * n)) / denom
-    half = _Z * np.sqrt(p * (1 - p) / n + _Z**2 / (4 * n * n)) / denom
-    # The Wilson bounds bracket p exactly; clamp away rounding (0 and 1 are reachable).
-    low, high = float(min(p, max(0.0, centre - half))), float(max(p, min(1.0, centre + half)))
+    low, high = wilson_interval(sum(known), n, CONFIDENCE)
     return Estimate(p, low, high, n, missing)
 
 
@@ -67,6 +64,19 @@ def mean(values: Iterable[Any]) -> Estimate:
         return Estimate(m, None, None, 1, missing)
     half = float(stats.t.ppf(0.5 + CONFIDENCE / 2.0, n - 1) * known.std(ddof=1) / np.sqrt(n))
     return Estimate(m, m - half, m + half, n, missing)
+
+
+def bootstrap_mean(values: Iterable[Any]) -> Estimate:
+    """Mean with a seeded percentile bootstrap interval (for bounded, lumpy scores such as CLS)."""
+    vals = list(values)
+    known = [float(v) for v in vals if v is not None and np.isfinite(float(v))]
+    missing = len(vals) - len(known)
+    if not known:
+        return Estimate(None, None, None, 0, missing)
+    if len(known) == 1:
+        return Estimate(known[0], None, None, 1, missing)
+    iv = paired_bootstrap(known, [0.0] * len(known))
+    return Estimate(iv.value, iv.low, iv.high, len(known), missing)
 
 
 def group_by(rows: Iterable[Mapping[str, Any]], *keys: str) -> dict[tuple, list[Mapping[str, Any]]]:
@@ -98,10 +108,13 @@ def _field_mean(key: str) -> Callable[[Sequence[Mapping[str, Any]]], Estimate]:
     return lambda rows: mean(r.get(key) for r in rows)
 
 
-#: The columns of every per-scenario / per-level table (issue #5, report).
+#: The columns of every per-scenario / per-level table (summary.json, comparison.json, report).
 SUMMARY_COLUMNS: tuple[Column, ...] = (
     Column("collision rate", _field_rate("ego_collision"), "{:.0f}", 100.0, " %"),
     Column("at-fault collisions", _field_rate("at_fault_collision"), "{:.0f}", 100.0, " %"),
+    Column("CLS", lambda rows: bootstrap_mean(r.get("cls") for r in rows), "{:.0f}", 100.0),
+    Column("collision delta-v [m/s]", _field_mean("collision_delta_v_mps"), "{:.1f}"),
+    Column("drivable area", _field_rate("drivable_area_ok"), "{:.0f}", 100.0, " %"),
     Column("off-road", _field_rate("offroad"), "{:.0f}", 100.0, " %"),
     Column("comfort pass", _field_rate("comfortable"), "{:.0f}", 100.0, " %"),
     Column("TTC > 0.95 s", _field_rate("ttc_ok"), "{:.0f}", 100.0, " %"),
@@ -116,6 +129,33 @@ SUMMARY_COLUMNS: tuple[Column, ...] = (
     Column("fallbacks/episode", _field_mean("planner_fallbacks"), "{:.1f}"),
     Column("background crashes/episode", _field_mean("background_crash_events"), "{:.1f}"),
 )
+
+
+def collision_type_counts(rows: Sequence[Mapping[str, Any]], key: str = "collision_types") -> dict[str, int]:
+    """Collisions of every type over the rows (an episode can have several); `key` names the rows' list of types."""
+    counts = {t: 0 for t in COLLISION_TYPES}
+    for r in rows:
+        for t in r.get(key) or []:
+            counts[t] = counts.get(t, 0) + 1
+    return counts
+
+
+def comfort_failure_counts(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
+    """Episodes failing each of the six comfort checks (sim/evaluation/metrics.py COMFORT_CHECKS)."""
+    return {c: sum(1 for r in rows if r.get(f"comfort_{c}_ok") is False) for c in COMFORT_CHECKS}
+
+
+def cell_entry(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """One cell (a group of episodes) as JSON: every column's estimate, counts by collision type and comfort check."""
+    entry: dict[str, Any] = {"episodes": len(rows)}
+    for col in SUMMARY_COLUMNS:
+        e = col.estimate(rows)
+        entry[col.title] = {"value": e.value, "low": e.low, "high": e.high, "n": e.n, "missing": e.missing}
+    entry["collisions by type"] = collision_type_counts(rows)
+    entry["at-fault collisions by type"] = collision_type_counts(rows, "at_fault_collision_types")
+    entry["comfort failures by check"] = comfort_failure_counts(rows)
+    entry["CLS progress reference"] = sorted({str(r["cls_reference"]) for r in rows if r.get("cls_reference")})
+    return entry
 
 
 @dataclass(frozen=True)

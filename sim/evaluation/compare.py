@@ -1,5 +1,7 @@
 """`pioformer compare`: the scenario x policy x seed grid, grouped by scenario and interaction level,
-with every policy's difference to `idm` paired by seed (95 % intervals).
+with every policy's difference to `idm` paired by seed (95 % intervals), the primary comparisons
+(Holm-corrected per scenario), every pair of policies and the targets' verdicts (sim/evaluation/verdicts.py).
+Seeds start at 100000 by default; seeds of the default dataset are refused unless --allow-dataset-seeds.
 
 The grid runs exactly as `pioformer run` (same episodes.jsonl / summary.json / logs layout,
 resumable), then writes `comparison.json` and the report, and prints the comparison.
@@ -30,27 +32,42 @@ def _order(key: str, value: Any) -> tuple:
 
 
 def comparison(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Per scenario and per level: each policy's estimates and its paired difference to idm."""
-    from sim.evaluation.aggregate import SUMMARY_COLUMNS, group_by, paired_differences
+    """Per scenario and per level: each policy's cell (sim.evaluation.aggregate.cell_entry), its paired
+    difference to idm and its headroom captured; the primary comparisons (Holm per scenario), every
+    pair of policies, and the targets' verdicts (sim/evaluation/verdicts.py)."""
+    from sim.evaluation.aggregate import cell_entry, group_by, paired_differences
+    from sim.evaluation.score import add_scores
+    from sim.evaluation import verdicts
 
-    out: dict[str, Any] = {"baseline": BASELINE, "by_scenario": [], "by_level": []}
+    rows = add_scores(rows)
+    out: dict[str, Any] = {
+        "baseline": BASELINE, "by_scenario": [], "by_level": [],
+        "primary": {"policy": verdicts.PRIMARY_POLICY, "opponents": list(verdicts.PRIMARY_OPPONENTS),
+                    "metrics": [m for m, _ in verdicts.PRIMARY_METRICS],
+                    "correction": "Holm, one family per scenario", "by_scenario": {}},
+        "pairs": {"by_scenario": {}, "by_level": {}},
+    }
     for key, target in (("scenario", "by_scenario"), ("level", "by_level")):
         groups = group_by(rows, key)
-        for (k,), group in sorted(groups.items(), key=lambda kv: _order(key, kv[0][0])):
-            if key == "level":  # pair within a scenario: one seed is one episode per scenario
-                group = [dict(r, seed=f"{r.get('scenario')}#{r.get('seed')}") for r in group]
+        for (k, ), group in sorted(groups.items(), key=lambda kv: _order(key, kv[0][0])):
+            pooled = key == "level"  # pair within a scenario: one seed is one episode per scenario
+            policies = sorted({str(r.get("policy")) for r in group})
+            out["pairs"][target][str(k)] = verdicts.every_pair(group, policies, pooled)
+            if key == "scenario":
+                out["primary"]["by_scenario"][str(k)] = verdicts.primary_comparisons(group)
+            paired_group = [dict(r, seed=f"{r.get('scenario')}#{r.get('seed')}") for r in group] if pooled else group
             for (policy,), prow in sorted(group_by(group, "policy").items()):
-                entry: dict[str, Any] = {key: k, "policy": policy, "episodes": len(prow)}
-                for col in SUMMARY_COLUMNS:
-                    e = col.estimate(prow)
-                    entry[col.title] = {"value": e.value, "low": e.low, "high": e.high, "n": e.n, "missing": e.missing}
+                entry: dict[str, Any] = {key: k, "policy": policy, **cell_entry(prow)}
+                entry["headroom captured"] = verdicts.headroom(group, policy, pooled)
                 if policy != BASELINE and any(r.get("policy") == BASELINE for r in group):
                     entry[f"minus_{BASELINE}"] = {
                         d.metric: {"value": d.estimate.value, "low": d.estimate.low, "high": d.estimate.high,
                                    "paired_seeds": d.estimate.n, "missing": d.estimate.missing}
-                        for d in paired_differences(group, policy, BASELINE)
+                        for d in paired_differences(paired_group, policy, BASELINE)
                     }
                 out[target].append(entry)
+    scenarios = [e["scenario"] for e in out["by_scenario"]]
+    out["targets"] = verdicts.target_verdicts(rows, list(dict.fromkeys(scenarios)))
     return out
 
 
@@ -73,6 +90,14 @@ def format_comparison(comp: dict[str, Any]) -> str:
             lines.append(f"{str(e[key]):<14} {e['policy']:<18} {e['episodes']:>3}  " + "  ".join(cells))
         lines.append("")
     lines.append(f"d = difference to {BASELINE} paired by seed (rates in points), 95 % interval")
+    primary = comp.get("primary", {})
+    for scenario, comps in primary.get("by_scenario", {}).items():
+        for c in comps:
+            lines.append(f"primary {scenario:<14} {c['policy']} - {c['versus']:<12} {c['metric']:<19} "
+                         f"{c['difference']:+.3f} [{c['low']:+.3f}, {c['high']:+.3f}]  {c['test']} p={c['p']:.3g} "
+                         f"Holm p={c['p_holm']:.3g} ({c['paired_seeds']} seeds)")
+    for t in comp.get("targets", []):
+        lines.append(f"target  {t['scenario']:<14} {t['target']:<45} {t['value']:>8} {t['interval']:<20} {t['verdict']}")
     return "\n".join(lines)
 
 
@@ -82,7 +107,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenarios", default=None, help="comma list of scenarios or 'all' (default all)")
     parser.add_argument("--policies", default=DEFAULT_POLICIES, help=f"comma list of policies (default {DEFAULT_POLICIES})")
     parser.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="seeds per scenario and policy")
-    parser.add_argument("--seed", type=int, default=0, help="first seed; the same seeds for every policy")
+    from sim.loop.runner import CLOSED_LOOP_FIRST_SEED
+
+    parser.add_argument("--seed", type=int, default=CLOSED_LOOP_FIRST_SEED,
+                        help=f"first seed; the same seeds for every policy (default {CLOSED_LOOP_FIRST_SEED}: no dataset uses it)")
+    parser.add_argument("--allow-dataset-seeds", action="store_true",
+                        help="allow seeds the default dataset also uses (its predictors trained on those episodes)")
     parser.add_argument("--out", required=True, help="run directory (resumed if it exists)")
     parser.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help="worker processes")
     parser.add_argument("--backend", choices=BACKENDS, default="local")
@@ -95,9 +125,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from sim.loop.policies import parse_policies
     from sim.evaluation.report import read_episodes
-    from sim.loop.runner import check_policies, finish_run, make_tasks, read_planner_overrides, run_grid
+    from sim.loop.runner import check_policies, check_seeds, finish_run, make_tasks, read_planner_overrides, run_grid
 
     scenarios = [s.name for s in parse_scenarios(args.scenarios)]
+    check_seeds(scenarios, args.seed, args.episodes, args.allow_dataset_seeds)
     policies = parse_policies(args.policies)
     check_policies(policies)
     names = [p.name for p in policies]

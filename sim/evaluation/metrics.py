@@ -5,11 +5,16 @@
 shows it as "n/a" with a count of missing episodes.
 
 Definitions (nuPlan's where nuPlan has one):
-- Ego collision: the first step, after the policy took over, at which the ego's
-  `crashed` flag is set. The other party is the crashed vehicle closest to the ego's
-  box then. At fault where judgeable: the ego hit the other from behind (same
-  direction, other ahead) or head-on; not at fault when hit from behind; other
-  geometries (side swipes, crossing) are "not judgeable" (at_fault None).
+- Ego collisions, their type, fault and energy: nuPlan's rules (sim/evaluation/collisions.py),
+  with the ego's lane situation (straddling, off the drivable area) from
+  sim/evaluation/road_compliance.py. `collision_*` describe the first; `collision_types`
+  lists every collision's type; `at_fault_collision` is any at-fault one.
+- Road compliance over the policy phase, as nuPlan scores it: `drivable_area_ok` (no corner
+  beyond DRIVABLE_TOLERANCE_M off the lanes), `driving_direction_score` (1 / 0.5 / 0 for at
+  most DIRECTION_OK_M / DIRECTION_HALF_M driven against the lane direction in any
+  DIRECTION_WINDOW_S window), `speed_limit_compliance` (1 - time integral of the excess
+  speed over the limit / (SPEED_EXCESS_SCALE_MPS x duration), floored at 0; None for logs
+  without speed limits).
 - Background crashes: vehicles other than the ego and its collision partner whose
   `crashed` flag gets set; reported, never charged to the policy.
 - Min TTC the nuPlan way: at each policy step, the ego and every other vehicle are
@@ -38,6 +43,8 @@ from typing import Any
 import numpy as np
 from scipy.signal import savgol_filter
 
+from sim.evaluation.collisions import after_takeover as _after_takeover, ego_collisions
+from sim.evaluation.road_compliance import road_occupancy
 from sim.scene.boxes import box_corners, box_distance, boxes_overlap
 from sim.loop.episode_log import NO_PLAN, SOLVER_PLAN, EpisodeLog
 
@@ -65,11 +72,15 @@ ACCEL_FILTER = (8, 2)  # smoothing of accelerations
 JERK_FILTER = (15, 2)  # derivative of the smoothed accelerations
 COMFORT_CHECKS = ("lon_accel", "lat_accel", "yaw_rate", "yaw_accel", "lon_jerk", "jerk")
 
-#: Collision geometry: heading difference above this is head-on, below the next is "same direction" [rad].
-HEAD_ON_MIN_ANGLE = 3.0 * np.pi / 4.0
-SAME_DIRECTION_MAX_ANGLE = np.pi / 4.0
 #: Fraction of the route length counted as "reached the end".
 ROUTE_COMPLETE_FRACTION = 0.98
+#: nuPlan's driving-direction compliance: distance against the lane direction in any window
+#: of DIRECTION_WINDOW_S: up to DIRECTION_OK_M scores 1, up to DIRECTION_HALF_M 0.5, more 0.
+DIRECTION_WINDOW_S = 1.0
+DIRECTION_OK_M = 2.0
+DIRECTION_HALF_M = 6.0
+#: nuPlan's speed-limit compliance: excess speed that, held the whole episode, scores 0 [m/s].
+SPEED_EXCESS_SCALE_MPS = 2.23
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -86,75 +97,10 @@ def _finite_or_none(x: float | None) -> float | None:
 # --- collisions --------------------------------------------------------------------------
 
 
-@dataclass
-class CollisionInfo:
-    step: int
-    other_index: int
-    other_id: int
-    kind: str  # ego_rear_ends, rear_ended, head_on, side, crossing
-    at_fault: bool | None
-    ego_speed: float
-    other_speed: float
-
-
-def classify_collision(ego_state: np.ndarray, other_state: np.ndarray) -> tuple[str, bool | None]:
-    """(kind, at_fault) of a collision from the two states [x, y, psi, v] just before impact."""
-    dpsi = abs(float(wrap_angle(other_state[2] - ego_state[2])))
-    rel = other_state[:2] - ego_state[:2]
-    c, s = np.cos(ego_state[2]), np.sin(ego_state[2])
-    lon, lat = c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]
-    if dpsi > HEAD_ON_MIN_ANGLE:
-        return "head_on", True
-    if dpsi < SAME_DIRECTION_MAX_ANGLE and abs(lon) > abs(lat):
-        return ("ego_rear_ends", True) if lon > 0 else ("rear_ended", False)
-    if dpsi < SAME_DIRECTION_MAX_ANGLE:
-        return "side", None
-    return "crossing", None
-
-
 def _boxes_at(log: EpisodeLog, step: int, index: np.ndarray | int) -> np.ndarray:
     st = log["state"][step, index]
     size = log["vehicle_size"][index]
     return box_corners(st[..., :2], st[..., 2], size[..., 0], size[..., 1])
-
-
-def ego_collision(log: EpisodeLog) -> CollisionInfo | None:
-    """The ego's first collision after takeover, or None."""
-    ego = log.ego
-    active = log["policy_active"]
-    crashed = log["crashed"]
-    steps = np.flatnonzero(crashed[:, ego] & _after_takeover(active))
-    if steps.size == 0:
-        return None
-    step = int(steps[0])
-    others = np.flatnonzero(crashed[step] & log["present"][step])
-    others = others[others != ego]
-    if others.size == 0:
-        others = np.flatnonzero(log["present"][step])
-        others = others[others != ego]
-    if others.size == 0:
-        return None
-    dist = box_distance(_boxes_at(log, step, np.array([ego] * len(others))), _boxes_at(log, step, others))
-    other = int(others[int(np.argmin(dist))])
-    before = max(step - 1, 0)
-    ego_state, other_state = log["state"][before, ego], log["state"][before, other]
-    if not np.isfinite(other_state).all():
-        other_state = log["state"][step, other]
-    kind, at_fault = classify_collision(ego_state.astype(np.float64), other_state.astype(np.float64))
-    return CollisionInfo(
-        step=step, other_index=other, other_id=int(log["vehicle_id"][other]), kind=kind, at_fault=at_fault,
-        ego_speed=float(ego_state[3]), other_speed=float(other_state[3]),
-    )
-
-
-def _after_takeover(active: np.ndarray) -> np.ndarray:
-    """[S] bool: steps from the first policy step on (the whole episode if the policy never acted)."""
-    if not active.any():
-        return np.ones_like(active, dtype=bool)
-    first = int(np.argmax(active))
-    out = np.zeros_like(active, dtype=bool)
-    out[first:] = True
-    return out
 
 
 def background_crashes(log: EpisodeLog, exclude: set[int]) -> tuple[int, int]:
@@ -169,6 +115,28 @@ def background_crashes(log: EpisodeLog, exclude: set[int]) -> tuple[int, int]:
     onset = crashed & ~np.vstack([np.zeros((1, crashed.shape[1]), bool), crashed[:-1]])
     per_step = onset.sum(axis=1)
     return int(crashed.any(axis=0).sum()), int(np.ceil(per_step / 2.0).sum())
+
+
+# --- road compliance ---------------------------------------------------------------------
+
+
+def driving_direction_score(against_m: np.ndarray, dt: float) -> tuple[float, float]:
+    """(score 1 / 0.5 / 0, largest distance [m] against the lane direction in one window)."""
+    window = max(1, int(round(DIRECTION_WINDOW_S / dt)))
+    a = np.asarray(against_m, np.float64)
+    sums = np.convolve(a, np.ones(window), mode="valid") if len(a) >= window else np.array([a.sum()])
+    worst = float(sums.max()) if sums.size else 0.0
+    return (1.0 if worst <= DIRECTION_OK_M else 0.5 if worst <= DIRECTION_HALF_M else 0.0), worst
+
+
+def speed_limit_compliance(speed: np.ndarray, limit: np.ndarray, dt: float) -> float | None:
+    """1 - integral of max(0, v - limit) dt / (SPEED_EXCESS_SCALE_MPS x duration), in [0, 1]; None if no limit is known."""
+    known = np.isfinite(limit)
+    if not known.any():
+        return None
+    excess = np.clip(np.abs(speed[known]) - limit[known], 0.0, None)
+    duration = max(len(speed) * dt, dt)
+    return float(max(0.0, 1.0 - excess.sum() * dt / (SPEED_EXCESS_SCALE_MPS * duration)))
 
 
 # --- TTC and distance ---------------------------------------------------------------------
@@ -421,17 +389,35 @@ def episode_metrics(log: EpisodeLog) -> dict[str, Any]:
         "duration_s": float((log.num_steps - 1) * dt),
         "termination": log.meta.get("termination"),
     }
-    col = ego_collision(log)
+    has_lanes = len(log["lane_width"]) > 0
+    occupancy = road_occupancy(log.lanes, log["lane_width"], log["lane_speed_limit"],
+                               np.where(log["present"][:, ego, None], log["state"][:, ego], np.nan),
+                               float(log["vehicle_size"][ego, 0]), float(log["vehicle_size"][ego, 1]))
+    collisions = ego_collisions(log, occupancy.straddling, occupancy.off_drivable)
+    col = collisions[0] if collisions else None
     out["ego_collision"] = col is not None
+    out["ego_collisions"] = len(collisions)
     out["collision_step"] = None if col is None else col.step
     out["collision_with"] = None if col is None else col.other_id
-    out["collision_kind"] = None if col is None else col.kind
+    out["collision_type"] = None if col is None else col.type
     out["collision_at_fault"] = None if col is None else col.at_fault
-    out["at_fault_collision"] = bool(col is not None and col.at_fault is True)
+    out["collision_types"] = [c.type for c in collisions]
+    out["at_fault_collision_types"] = [c.type for c in collisions if c.at_fault]
+    out["at_fault_collision"] = any(c.at_fault for c in collisions)
     out["collision_speed_mps"] = None if col is None else col.ego_speed
+    out["collision_delta_v_mps"] = None if col is None else col.ego_delta_v
+    if has_lanes and phase.any():
+        out["drivable_area_ok"] = bool(not occupancy.off_drivable[phase].any())
+        out["straddling_s"] = float(occupancy.straddling[phase].sum() * dt)
+        against = np.where(phase, occupancy.against_direction_m, 0.0)
+        out["driving_direction_score"], out["against_direction_max_m"] = driving_direction_score(against, dt)
+        out["speed_limit_compliance"] = speed_limit_compliance(ego_state[:, 3], occupancy.speed_limit[phase], dt)
+    else:
+        out.update(drivable_area_ok=None, straddling_s=None, driving_direction_score=None,
+                   against_direction_max_m=None, speed_limit_compliance=None)
     warmup = ~_after_takeover(active)
     out["ego_collision_in_warmup"] = bool((log["crashed"][:, ego] & warmup).any())
-    exclude = {ego} | ({col.other_index} if col is not None else set())
+    exclude = {ego} | {c.other_index for c in collisions}
     # A vehicle the ego hit during warm-up is not background either.
     n_bg, n_events = background_crashes(log, exclude)
     out["background_crashed_vehicles"] = n_bg

@@ -19,7 +19,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from scenarios import SCENARIOS
-from sim.evaluation.aggregate import SUMMARY_COLUMNS, Estimate, group_by, mean, paired_differences, rate
+from sim.evaluation.aggregate import (SUMMARY_COLUMNS, Estimate, bootstrap_mean, group_by, mean,
+                                      paired_differences, rate)
 from predictor.atomic_io import write_text_atomic
 
 EPISODES_FILE = "episodes.jsonl"
@@ -28,13 +29,9 @@ LOG_DIR = "logs"
 FILES_DIR = "report_files"
 #: The policy every other is compared to, paired by seed.
 BASELINE_POLICY = "idm"
-#: The policy the issue's targets are about, and its other reference.
+#: The policy the targets are about, and its other reference.
 MAIN_POLICY = "pioformer-planner"
 CV_POLICY = "cv-planner"
-#: Issue #5 targets.
-ZERO_COLLISION_SCENARIOS = ("highway", "merge")
-COMFORT_TARGET = 0.95
-PROGRESS_TARGET = 0.90
 LEVEL_ORDER = ("slight", "moderate", "strong")
 #: Scenarios in catalogue order.
 SCENARIO_ORDER = tuple(SCENARIOS)
@@ -100,7 +97,8 @@ class Figure:
 
 
 def _bar_chart(rows: Sequence[Mapping[str, Any]], key: str, title: str, as_rate: bool, policies: list[str],
-               scenarios: list[str]) -> bytes:
+               scenarios: list[str], by: str = "scenario", scale: float = 1.0) -> bytes:
+    """Bars of `key` per `by` group (scenarios or levels, in `scenarios`) and policy, with 95 % intervals."""
     import io
 
     from matplotlib.figure import Figure as MplFigure
@@ -108,17 +106,17 @@ def _bar_chart(rows: Sequence[Mapping[str, Any]], key: str, title: str, as_rate:
     fig = MplFigure(figsize=(max(5.0, 1.3 * len(scenarios)), 3.2))
     ax = fig.add_subplot(1, 1, 1)
     width = 0.8 / max(1, len(policies))
-    groups = group_by(rows, "scenario", "policy")
+    groups = group_by(rows, by, "policy")
     for i, policy in enumerate(policies):
         vals, lo, hi = [], [], []
         for s in scenarios:
             g = groups.get((s, policy), [])
-            est: Estimate = rate(r.get(key) for r in g) if as_rate else mean(r.get(key) for r in g)
-            v = est.value if est.value is not None else np.nan
+            est: Estimate = (rate if as_rate else bootstrap_mean if key == "cls" else mean)(r.get(key) for r in g)
+            v = est.value * scale if est.value is not None else np.nan
             vals.append(v)
             # Wilson bounds can sit a rounding error inside the rate: error bars are never negative.
-            lo.append(max(0.0, v - est.low) if est.low is not None and np.isfinite(v) else 0.0)
-            hi.append(max(0.0, est.high - v) if est.high is not None and np.isfinite(v) else 0.0)
+            lo.append(max(0.0, v - est.low * scale) if est.low is not None and np.isfinite(v) else 0.0)
+            hi.append(max(0.0, est.high * scale - v) if est.high is not None and np.isfinite(v) else 0.0)
         x = np.arange(len(scenarios)) + (i - (len(policies) - 1) / 2) * width
         ax.bar(x, vals, width, yerr=[lo, hi], capsize=2, label=policy)
     ax.set_xticks(np.arange(len(scenarios)))
@@ -169,66 +167,38 @@ def _policy_order(policies: Iterable[str]) -> list[str]:
 
 
 def choose_gif_episodes(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, Mapping[str, Any]]]:
-    """(why, row) for the first collision, the worst comfort and one typical episode."""
+    """(why, row) per scenario: the first at-fault collision, the worst comfort and one typical episode.
+
+    "First" is the lowest seed (then policy order), so the choice does not depend on the order
+    episodes finished in; the typical one is the main policy's (else any planner's) collision-free
+    episode closest to the median progress.
+    """
     ok = [r for r in rows if r.get("log") and not r.get("error")]
-    chosen: list[tuple[str, Mapping[str, Any]]] = []
-    collided = [r for r in ok if r.get("ego_collision")]
-    if collided:
-        chosen.append(("first ego collision", collided[0]))
-    comfort = [r for r in ok if r.get("comfort_worst_excess") is not None and r.get("comfortable") is False]
-    if comfort:
-        chosen.append(("worst comfort", max(comfort, key=lambda r: r["comfort_worst_excess"])))
-    main = [r for r in ok if r.get("policy") == MAIN_POLICY] or [r for r in ok if r.get("policy") != BASELINE_POLICY] or ok
-    taken = {r["log"] for _, r in chosen}
-    with_progress = [r for r in main if r.get("progress_m") is not None and not r.get("ego_collision")
-                     and r["log"] not in taken]
-    if with_progress:
-        med = float(np.median([r["progress_m"] for r in with_progress]))
-        chosen.append(("typical (median progress)", min(with_progress, key=lambda r: abs(r["progress_m"] - med))))
-    seen, out = set(), []
-    for why, r in chosen:
-        if r["log"] not in seen:
-            seen.add(r["log"])
-            out.append((why, r))
-    return out
-
-
-def target_checks(rows: Sequence[Mapping[str, Any]], policy: str = MAIN_POLICY) -> list[dict[str, Any]]:
-    """Issue #5's targets for `policy` per scenario: met or missed, and by how much."""
-    out: list[dict[str, Any]] = []
-    groups = group_by(rows, "scenario", "policy")
-    for scenario in _ordered((r.get("scenario") for r in rows), SCENARIO_ORDER):
-        main = groups.get((scenario, policy))
-        if not main:
-            continue
-        col = rate(r.get("ego_collision") for r in main)
-        for ref in (BASELINE_POLICY, CV_POLICY):
-            other = groups.get((scenario, ref)) if ref != policy else None
-            if other:
-                col_ref = rate(r.get("ego_collision") for r in other)
-                if col.value is not None and col_ref.value is not None:
-                    met = col.value <= col_ref.value
-                    out.append({"scenario": scenario, "target": f"collisions <= {ref}",
-                                "value": f"{col.value:.0%} vs {col_ref.value:.0%}", "met": met,
-                                "miss": None if met else f"{col.value - col_ref.value:+.0%} points"})
-        if scenario in ZERO_COLLISION_SCENARIOS and col.value is not None:
-            met = col.value == 0
-            out.append({"scenario": scenario, "target": "0 collisions", "value": f"{col.value:.0%} of {col.n}",
-                        "met": met, "miss": None if met else f"{round(col.value * col.n)} episodes"})
-        comf = rate(r.get("comfortable") for r in main)
-        if comf.value is not None:
-            met = comf.value >= COMFORT_TARGET
-            out.append({"scenario": scenario, "target": f"comfort >= {COMFORT_TARGET:.0%}", "value": f"{comf.value:.0%}",
-                        "met": met, "miss": None if met else f"{comf.value - COMFORT_TARGET:+.0%} points"})
-        base = groups.get((scenario, BASELINE_POLICY))
-        if base:
-            pm, pb = mean(r.get("progress_m") for r in main), mean(r.get("progress_m") for r in base)
-            if pm.value is not None and pb.value:
-                ratio = pm.value / pb.value
-                met = ratio >= PROGRESS_TARGET
-                out.append({"scenario": scenario, "target": f"progress >= {PROGRESS_TARGET:.0%} of idm",
-                            "value": f"{ratio:.0%}", "met": met,
-                            "miss": None if met else f"{ratio - PROGRESS_TARGET:+.0%} points"})
+    order = {p: i for i, p in enumerate(_policy_order(r.get("policy") for r in ok))}
+    out: list[tuple[str, Mapping[str, Any]]] = []
+    for scenario in _ordered((r.get("scenario") for r in ok), SCENARIO_ORDER) or [None]:
+        group = sorted((r for r in ok if r.get("scenario") == scenario),
+                       key=lambda r: (r.get("seed") if isinstance(r.get("seed"), int) else 0, order.get(r.get("policy"), 0)))
+        chosen: list[tuple[str, Mapping[str, Any]]] = []
+        at_fault = [r for r in group if r.get("at_fault_collision")]
+        if at_fault:
+            chosen.append(("first at-fault collision", at_fault[0]))
+        comfort = [r for r in group if r.get("comfort_worst_excess") is not None and r.get("comfortable") is False]
+        if comfort:
+            chosen.append(("worst comfort", max(comfort, key=lambda r: r["comfort_worst_excess"])))
+        main = ([r for r in group if r.get("policy") == MAIN_POLICY]
+                or [r for r in group if r.get("policy") != BASELINE_POLICY] or group)
+        taken = {r["log"] for _, r in chosen}
+        with_progress = [r for r in main if r.get("progress_m") is not None and not r.get("ego_collision")
+                         and r["log"] not in taken]
+        if with_progress:
+            med = float(np.median([r["progress_m"] for r in with_progress]))
+            chosen.append(("typical (median progress)", min(with_progress, key=lambda r: abs(r["progress_m"] - med))))
+        seen: set[str] = set()
+        for why, r in chosen:
+            if r["log"] not in seen:
+                seen.add(r["log"])
+                out.append((why, r))
     return out
 
 
@@ -243,15 +213,72 @@ def _table(header: Sequence[str], body: Sequence[Sequence[str]]) -> tuple[str, s
 
 
 def _summary_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str]) -> tuple[str, str]:
+    """Every SUMMARY_COLUMNS cell, and the headroom captured where the run has cv-planner and oracle-planner."""
+    from sim.evaluation import verdicts
+
+    policies = _policy_order(r.get("policy") for r in rows)
+    with_headroom = {verdicts.CV_POLICY, verdicts.ORACLE_POLICY} <= set(policies)
     header = [key, "policy", "episodes"] + [c.title for c in SUMMARY_COLUMNS]
+    if with_headroom:
+        header += [f"headroom captured: {m}" for m, _ in verdicts.HEADROOM_METRICS]
     body = []
     groups = group_by(rows, key, "policy")
     for k in _ordered((r.get(key) for r in rows), order):
+        sub = [r for r in rows if r.get(key) == k]
+        for p in policies:
+            g = groups.get((k, p))
+            if g:
+                line = [str(k), p, str(len(g))] + [c.cell(g) for c in SUMMARY_COLUMNS]
+                if with_headroom:
+                    h = verdicts.headroom(sub, p, pooled=key == "level") or {}
+                    line += [verdicts.format_headroom(h.get(m)) if h else "" for m, _ in verdicts.HEADROOM_METRICS]
+                body.append(line)
+    return _table(header, body)
+
+
+def _counts_table(rows: Sequence[Mapping[str, Any]]) -> tuple[str, str]:
+    """Per scenario and policy: collisions by nuPlan type (at fault in brackets) and comfort failures by check."""
+    from sim.evaluation.aggregate import collision_type_counts, comfort_failure_counts
+    from sim.evaluation.collisions import COLLISION_TYPES
+    from sim.evaluation.metrics import COMFORT_CHECKS
+
+    header = (["scenario", "policy", "episodes"] + [f"{t} (at fault)" for t in COLLISION_TYPES]
+              + [f"comfort fails: {c}" for c in COMFORT_CHECKS])
+    body = []
+    groups = group_by(rows, "scenario", "policy")
+    for k in _ordered((r.get("scenario") for r in rows), SCENARIO_ORDER):
         for p in _policy_order(r.get("policy") for r in rows):
             g = groups.get((k, p))
             if g:
-                body.append([str(k), p, str(len(g))] + [c.cell(g) for c in SUMMARY_COLUMNS])
+                every, fault = collision_type_counts(g), collision_type_counts(g, "at_fault_collision_types")
+                body.append([str(k), p, str(len(g))] + [f"{every[t]} ({fault[t]})" for t in COLLISION_TYPES]
+                            + [str(v) for v in comfort_failure_counts(g).values()])
     return _table(header, body)
+
+
+def _primary_section(rows: Sequence[Mapping[str, Any]]) -> tuple[str, str] | None:
+    from sim.evaluation import verdicts
+
+    body = []
+    for scenario in _ordered((r.get("scenario") for r in rows), SCENARIO_ORDER):
+        for c in verdicts.primary_comparisons([r for r in rows if r.get("scenario") == scenario]):
+            scale, unit = (100.0, " pts") if c["metric"] != "cls" else (100.0, "")
+            extra = f" (discordant {c['discordant'][0]} / {c['discordant'][1]})" if "discordant" in c else ""
+            body.append([scenario, f"{c['policy']} - {c['versus']}", c["metric"], str(c["paired_seeds"]),
+                         f"{c['difference'] * scale:+.1f}{unit} [{c['low'] * scale:+.1f}, {c['high'] * scale:+.1f}]",
+                         c["test"] + extra, f"{c['p']:.3g}", f"{c['p_holm']:.3g}"])
+    if not body:
+        return None
+    opponents = ", ".join(verdicts.PRIMARY_OPPONENTS)
+    intro = (f"Declared before the run: {verdicts.PRIMARY_POLICY} against each of {opponents} present in the run, "
+             f"on the at-fault collision rate (exact McNemar test on the seeds where only one of the two collided) "
+             f"and on CLS (Wilcoxon signed-rank test). Every pair shares the scenario and seed. The p-values of "
+             f"one scenario form one family, corrected with Holm's method; differences are the first policy minus "
+             f"the second (rates and CLS in points) with 95 % paired-bootstrap intervals. Every other pair of "
+             f"policies is in comparison.json, uncorrected.")
+    h, md = _table(["scenario", "comparison", "metric", "paired seeds", "difference [95 %]", "test", "p", "p (Holm)"],
+                   body)
+    return f"<p>{html.escape(intro)}</p>" + h, intro + "\n\n" + md
 
 
 def _paired_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str]) -> tuple[str, str] | None:
@@ -299,7 +326,7 @@ def _html_figure(fig) -> str:
     return f"<figure><img alt='{title}' src='data:{fig.mime};base64,{b64}'><figcaption>{title}</figcaption></figure>"
 
 
-def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> Path:
+def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int | None = None) -> Path:
     """Write run_dir/report.html (self-contained) and report.md; returns the HTML path."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -309,16 +336,26 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> P
         raise FileNotFoundError(
             f"{run_dir} has no {EPISODES_FILE} and no {LOG_DIR}/*.npz; run `pioformer run --out {run_dir}` first"
         )
+    from sim.evaluation.score import add_scores
+
     files_dir = run_dir / FILES_DIR
     files_dir.mkdir(exist_ok=True)
-    ok_rows = [r for r in rows if not r.get("error")]
+    ok_rows = add_scores(r for r in rows if not r.get("error"))
     failed = [r for r in rows if r.get("error")]
     policies = _policy_order(r.get("policy") for r in ok_rows)
     scenarios = _ordered((r.get("scenario") for r in ok_rows), SCENARIO_ORDER)
 
     figures: list[Figure] = []
+    levels = _ordered((r.get("level") for r in ok_rows), LEVEL_ORDER)
+    figures.append(Figure("ego collision rate per interaction level", f"{FILES_DIR}/bar_ego_collision_by_level.png",
+                          _bar_chart(ok_rows, "ego_collision", "ego collision rate per interaction level", True,
+                                     policies, levels, by="level"), "image/png"))
+    figures.append(Figure("CLS x100", f"{FILES_DIR}/bar_cls.png",
+                          _bar_chart(ok_rows, "cls", "closed-loop score x100", False, policies, scenarios, scale=100.0),
+                          "image/png"))
     for key, title, as_rate in (
         ("ego_collision", "ego collision rate", True),
+        ("at_fault_collision", "at-fault collision rate", True),
         ("comfortable", "comfort pass rate", True),
         ("progress_m", "progress along the route [m]", False),
         ("mean_speed_mps", "mean speed [m/s]", False),
@@ -336,7 +373,7 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> P
         from sim.loop.episode_log import load_episode_log
         from sim.evaluation.render import write_gif
 
-        for why, r in choose_gif_episodes(ok_rows)[:max_gifs]:
+        for why, r in choose_gif_episodes(ok_rows)[:max_gifs]:  # 3 per scenario unless limited
             log_path = run_dir / r["log"]
             if not log_path.is_file():
                 continue
@@ -351,27 +388,50 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> P
 
     provenance = next((r.get("provenance") for r in ok_rows if r.get("provenance")), None)
     sections: list[tuple[str, str, str]] = []  # (title, html, markdown)
+    from sim.evaluation.score import BEST_ON_SEED, REFERENCE_POLICY
+
+    references = sorted({str(r.get("cls_reference")) for r in ok_rows if r.get("cls_reference")})
+    reference_note = (f"progress is measured against {REFERENCE_POLICY} (highway-env's IDM/MOBIL ego) on the same "
+                      f"scenario and seed" if references == [REFERENCE_POLICY] else
+                      f"progress is measured against {REFERENCE_POLICY} on the same scenario and seed where the run "
+                      f"has it, else against the policy with the most progress on that seed ({BEST_ON_SEED})")
+    seeds = sorted({r["seed"] for r in ok_rows if isinstance(r.get("seed"), int)})
+    seed_note = f" Seeds {seeds[0]}-{seeds[-1]}." if seeds else ""
     intro = (f"{len(ok_rows)} episodes ({len(failed)} failed) of {len(scenarios)} scenarios x "
-             f"{len(policies)} policies: {', '.join(policies)}. Intervals are 95 % (Wilson for rates, "
-             f"Student t for means); n/a = not computable, with the count of such episodes.")
+             f"{len(policies)} policies: {', '.join(policies)}.{seed_note} Intervals are 95 % (Wilson for rates, "
+             f"Student t for means, percentile bootstrap over episodes for CLS); n/a = not computable, with the "
+             f"count of such episodes. Collisions and fault follow nuPlan's rules (the type from the states at "
+             f"first contact; lateral touches are the ego's fault only while it straddles lanes or leaves the "
+             f"drivable area). CLS is nuPlan's closed-loop score x100; there is no human expert here, so "
+             f"{reference_note}.")
     sections.append(("Run", f"<p>{html.escape(intro)}</p>", intro + "\n"))
     target_policy = MAIN_POLICY if MAIN_POLICY in policies else (CV_POLICY if CV_POLICY in policies else None)
-    checks = target_checks(ok_rows, target_policy) if target_policy else []
+    from sim.evaluation.verdicts import target_verdicts
+
+    checks = target_verdicts(ok_rows, scenarios, target_policy) if target_policy else []
     if checks:
-        body = [[c["scenario"], c["target"], c["value"], "met" if c["met"] else "MISSED", c["miss"] or ""] for c in checks]
-        h, md = _table(["scenario", f"target ({target_policy})", "value", "status", "missed by"], body)
-        h = h.replace("<td>MISSED</td>", '<td class="missed">MISSED</td>').replace("<td>met</td>", '<td class="met">met</td>')
+        body = [[c["scenario"], c["target"], c["value"], c["interval"], c["verdict"], c["miss"] or ""] for c in checks]
+        h, md = _table(["scenario", f"target ({target_policy})", "value", "95 % interval", "verdict", "missed by"], body)
+        for word, css in (("missed", "missed"), ("met", "met"), ("confirmed", "met")):
+            h = h.replace(f"<td>{word}</td>", f'<td class="{css}">{word}</td>')
+        note = ("Verdicts: confirmed = the 95 % interval's far end meets the target too; met = only the point "
+                "estimate does; missed = the point estimate does not. A zero target can be met, never confirmed.")
         if target_policy != MAIN_POLICY:
-            note = (f"The targets of issue #5 are for {MAIN_POLICY}, which this run does not include; "
-                    f"they are applied to {target_policy} for reference.")
-            h, md = f"<p>{html.escape(note)}</p>" + h, note + "\n\n" + md
+            note += (f" The targets are set for {MAIN_POLICY}, which this run does not include; "
+                     f"they are applied to {target_policy} for reference.")
+        h, md = f"<p>{html.escape(note)}</p>" + h, note + "\n\n" + md
         sections.append(("Targets", h, md))
+    primary = _primary_section(ok_rows)
+    if primary:
+        sections.append(("Primary comparisons", *primary))
     for key, title, order in (("scenario", "Per scenario", SCENARIO_ORDER), ("level", "Per interaction level", LEVEL_ORDER)):
         h, md = _summary_table(ok_rows, key, order)
         sections.append((title, h, md))
         paired = _paired_table(ok_rows, key, order)
         if paired:
             sections.append((f"{title}: difference to {BASELINE_POLICY}, paired by seed", *paired))
+        if key == "scenario":
+            sections.append(("Collisions by type and comfort failures by check", *_counts_table(ok_rows)))
     fb_rows = [r for r in ok_rows if r.get("planner_fallbacks") or r.get("solver_errors")]
     if fb_rows:
         body = [[r.get("scenario"), r.get("policy"), r.get("seed"), r.get("planner_fallbacks"),

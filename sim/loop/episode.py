@@ -95,16 +95,17 @@ def _vehicle_states(env) -> list[VehicleState]:
     return out
 
 
-def _log_geometry(env, route: EgoRoute, s0: float, duration_s: float) -> tuple[list[np.ndarray], list[float], np.ndarray]:
-    """(lane polylines, widths, route line) cropped to what the ego can reach in the episode."""
-    from sim.scene.route import sample_lane_points
+def _log_geometry(env, route: EgoRoute, s0: float,
+                  duration_s: float) -> tuple[list[np.ndarray], list[float], list[float], np.ndarray]:
+    """(lane polylines, widths, speed limits, route line) cropped to what the ego can reach in the episode."""
+    from sim.scene.route import DEFAULT_SPEED_LIMIT_MPS, sample_lane_points
 
     reach = MAX_SPEED_MPS * duration_s + LOG_MARGIN_M
     r = route.route
     keep = (r.arclength >= s0 - LOG_MARGIN_M) & (r.arclength <= s0 + reach)
     route_pts = r.points[keep] if keep.sum() >= 2 else r.points
     lo, hi = route_pts.min(0) - LOG_MARGIN_M, route_pts.max(0) + LOG_MARGIN_M
-    lanes, widths = [], []
+    lanes, widths, limits = [], [], []
     for lane in env.road.network.lanes_list():
         pts = sample_lane_points(lane, LOG_LANE_SPACING_M)
         inside = np.all((pts >= lo) & (pts <= hi), axis=1)
@@ -116,7 +117,8 @@ def _log_geometry(env, route: EgoRoute, s0: float, duration_s: float) -> tuple[l
             if len(run) >= 2:
                 lanes.append(pts[run].astype(np.float32))
                 widths.append(float(lane.width_at(0.0)))
-    return lanes, widths, route_pts
+                limits.append(float(lane.speed_limit if lane.speed_limit is not None else DEFAULT_SPEED_LIMIT_MPS))
+    return lanes, widths, limits, route_pts
 
 
 def _planning_input(scene: dict, prediction, line_pts: np.ndarray, speed: np.ndarray, ego_state: np.ndarray,
@@ -199,7 +201,7 @@ def run_episode(
     start_lane = env.ego.lane_index
     route = EgoRoute(env.road.network, start_lane, scenario.route.destination)
     s_start = route.progress(env.ego.position)
-    lanes, widths, route_pts = _log_geometry(env, route, s_start, scenario.duration_s)
+    lanes, widths, limits, route_pts = _log_geometry(env, route, s_start, scenario.duration_s)
     episode_meta = {
         "scenario": scenario.name, "policy": spec.name, "seed": int(seed), "level": scenario.level.label,
         "policy_description": spec.description, "predictor": getattr(runtime.predictor, "name", None),
@@ -211,7 +213,8 @@ def run_episode(
     }
     episode_meta.update(meta or {})
     recorder = EpisodeRecorder(episode_meta, ego_id=env.ego_id, lanes=lanes, lane_widths=widths,
-                               route_line=route_pts, plan_steps=FUTURE_STEPS, step_s=env.dt)
+                               route_line=route_pts, plan_steps=FUTURE_STEPS, step_s=env.dt,
+                               lane_speed_limits=limits)
     last_step = scenario.steps if config.max_steps is None else min(scenario.steps, config.max_steps)
     termination = "duration"
     recorder.record_state(0, _vehicle_states(env), policy_active=False)

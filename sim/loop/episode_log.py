@@ -37,6 +37,7 @@ K modes, T predicted steps, P plan steps):
 | `lane_points`    | [Q, 2] f32     | all lane centre lines, concatenated |
 | `lane_offsets`   | [L + 1] int32  | lane i is `lane_points[lane_offsets[i]:lane_offsets[i + 1]]` |
 | `lane_width`     | [L] f32        | lane widths [m] |
+| `lane_speed_limit` | [L] f32      | lane speed limits [m/s]; NaN where unknown (format 2; a format-1 log loads with all NaN) |
 | `route_line`     | [Q_r, 2] f32   | the ego route's centre line (progress is measured along it) |
 
 Predicted positions are stored as centimetre increments (exact to 0.5 cm after
@@ -55,7 +56,9 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 #: Format version written into every log; bump when a key changes meaning.
-LOG_FORMAT_VERSION = 1
+LOG_FORMAT_VERSION = 2
+#: Older versions this code still reads, with the keys they lack (filled as documented above).
+READABLE_FORMAT_VERSIONS = {1: ("lane_speed_limit",), 2: ()}
 #: Quantum of the stored prediction increments [m].
 PRED_QUANTUM_M = 0.01
 #: Largest increment an int16 holds at that quantum [m].
@@ -70,7 +73,7 @@ _REQUIRED_KEYS = (
     "vehicle_id", "vehicle_size", "state", "present", "crashed", "on_road", "policy_active",
     "ego_control", "pred_step", "pred_vehicle", "pred_origin", "pred_delta_cm", "pred_probs",
     "plan_states", "plan_fallback", "plan_iterations", "plan_reference",
-    "lane_points", "lane_offsets", "lane_width", "route_line",
+    "lane_points", "lane_offsets", "lane_width", "lane_speed_limit", "route_line",
 ) + _STEP_FLOAT_KEYS
 
 
@@ -151,11 +154,14 @@ def load_episode_log(path: str | Path) -> EpisodeLog:
     if "meta_json" not in arrays:
         raise ValueError(f"{path} is not an episode log (no meta_json); was it written by sim/loop/episode_log.py?")
     meta = json.loads(arrays.pop("meta_json").tobytes().decode())
-    if meta.get("format_version") != LOG_FORMAT_VERSION:
+    version = meta.get("format_version")
+    if version not in READABLE_FORMAT_VERSIONS:
         raise ValueError(
-            f"episode log {path} has format version {meta.get('format_version')}, this code reads "
-            f"{LOG_FORMAT_VERSION}; re-run the episodes"
+            f"episode log {path} has format version {version}, this code reads "
+            f"{', '.join(map(str, READABLE_FORMAT_VERSIONS))}; re-run the episodes"
         )
+    if "lane_speed_limit" in READABLE_FORMAT_VERSIONS[version] and "lane_width" in arrays:
+        arrays["lane_speed_limit"] = np.full(arrays["lane_width"].shape, np.nan, np.float32)
     missing = [k for k in _REQUIRED_KEYS if k not in arrays]
     if missing:
         raise ValueError(f"episode log {path} lacks {', '.join(missing)}; re-run the episodes")
@@ -207,7 +213,9 @@ class EpisodeRecorder:
         route_line: np.ndarray,
         plan_steps: int = 30,
         step_s: float = 0.1,
+        lane_speed_limits: Iterable[float] | None = None,
     ) -> None:
+        """`lane_speed_limits`: one per lane [m/s]; None = unknown (NaN in the log)."""
         self.meta = dict(meta)
         self.ego_id = int(ego_id)
         self.plan_steps = int(plan_steps)
@@ -216,6 +224,10 @@ class EpisodeRecorder:
         self.lane_widths = np.asarray(list(lane_widths), dtype=np.float32)
         if len(self.lane_widths) != len(lanes):
             raise ValueError(f"lane_widths has {len(self.lane_widths)} entries for {len(lanes)} lanes")
+        self.lane_speed_limits = (np.full(len(lanes), np.nan, np.float32) if lane_speed_limits is None
+                                  else np.asarray(list(lane_speed_limits), dtype=np.float32))
+        if len(self.lane_speed_limits) != len(lanes):
+            raise ValueError(f"lane_speed_limits has {len(self.lane_speed_limits)} entries for {len(lanes)} lanes")
         self.lane_points = np.concatenate(lanes) if lanes else np.zeros((0, 2), np.float32)
         self.lane_offsets = np.concatenate([[0], np.cumsum([len(lane) for lane in lanes])]).astype(np.int32)
         self.route_line = np.asarray(route_line, dtype=np.float32).reshape(-1, 2)
@@ -328,7 +340,8 @@ class EpisodeRecorder:
             "plan_iterations": np.full(s, -1, np.int16),
             "plan_reference": np.full(s, -1, np.int8),
             "lane_points": self.lane_points, "lane_offsets": self.lane_offsets,
-            "lane_width": self.lane_widths, "route_line": self.route_line,
+            "lane_width": self.lane_widths, "lane_speed_limit": self.lane_speed_limits,
+            "route_line": self.route_line,
         }
         for key in _STEP_FLOAT_KEYS:
             arrays[key] = np.full(s, np.nan, np.float32)

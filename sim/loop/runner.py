@@ -33,6 +33,8 @@ DEFAULT_EPISODES = 3
 DEFAULT_WORKERS = 2
 DEFAULT_OUT = "runs/main"
 BACKENDS = ("local", "ray")
+#: Closed-loop seeds start here: no dataset uses them (the default dataset's run from 0).
+CLOSED_LOOP_FIRST_SEED = 100_000
 #: Packages whose versions go into every episode's provenance.
 PROVENANCE_PACKAGES = ("numpy", "scipy", "torch", "highway-env", "gymnasium", "casadi", "matplotlib")
 
@@ -192,20 +194,18 @@ def append_line(out_dir: Path, line: dict[str, Any]) -> None:
 
 
 def write_summary(out_dir: Path) -> Path:
-    """summary.json: per (scenario, policy) and (level, policy), every SUMMARY_COLUMNS estimate."""
-    from sim.evaluation.aggregate import SUMMARY_COLUMNS, group_by
+    """summary.json: per (scenario, policy) and (level, policy), every SUMMARY_COLUMNS estimate, collisions
+    by type and comfort failures by check (sim.evaluation.aggregate.cell_entry), CLS included."""
+    from sim.evaluation.aggregate import cell_entry, group_by
     from sim.evaluation.report import SUMMARY_FILE, read_episodes
+    from sim.evaluation.score import add_scores
 
-    rows = [r for r in read_episodes(out_dir) if not r.get("error")]
+    rows = add_scores(r for r in read_episodes(out_dir) if not r.get("error"))
     summary: dict[str, Any] = {"episodes": len(rows), "failed": len(read_episodes(out_dir)) - len(rows),
                                "by_scenario": [], "by_level": []}
     for key, target in (("scenario", "by_scenario"), ("level", "by_level")):
         for (k, policy), group in sorted(group_by(rows, key, "policy").items(), key=lambda kv: str(kv[0])):
-            entry: dict[str, Any] = {key: k, "policy": policy, "episodes": len(group)}
-            for col in SUMMARY_COLUMNS:
-                e = col.estimate(group)
-                entry[col.title] = {"value": e.value, "low": e.low, "high": e.high, "n": e.n, "missing": e.missing}
-            summary[target].append(entry)
+            summary[target].append({key: k, "policy": policy, **cell_entry(group)})
     path = out_dir / SUMMARY_FILE
     write_text_atomic(path, json.dumps(summary, indent=1, allow_nan=False))
     return path
@@ -268,6 +268,39 @@ def run_grid(tasks: list[EpisodeTask], out_dir: Path, workers: int = 1, backend:
     return len(todo), len(tasks) - len(todo)
 
 
+def dataset_seed_overlap(scenarios: Iterable[str], first: int, count: int) -> dict[str, tuple[int, int]]:
+    """{scenario: (first, last) of the default dataset's episode seeds} for the scenarios whose
+    dataset seeds intersect first .. first + count - 1 (sim/data/dataset.py DEFAULT_DATASET)."""
+    from sim.data.dataset import DEFAULT_DATASET
+
+    last = first + count - 1
+    out = {}
+    for name in scenarios:
+        n = DEFAULT_DATASET.episodes.get(name)
+        if n:
+            lo, hi = DEFAULT_DATASET.seed, DEFAULT_DATASET.seed + n - 1
+            if first <= hi and lo <= last:
+                out[name] = (lo, hi)
+    return out
+
+
+def check_seeds(scenarios: Iterable[str], first: int, count: int, allow_dataset_seeds: bool) -> None:
+    """Refuse closed-loop seeds the default dataset trains or validates on, unless allowed."""
+    overlap = dataset_seed_overlap(scenarios, first, count)
+    if not overlap:
+        return
+    ranges = ", ".join(f"{k} {lo}-{hi}" for k, (lo, hi) in overlap.items())
+    if allow_dataset_seeds:
+        print(f"note: seeds {first}-{first + count - 1} are also default-dataset episode seeds ({ranges}); "
+              "the predictors may have trained on these episodes", file=sys.stderr)
+        return
+    raise ValueError(
+        f"--seed {first} with --episodes {count} uses seeds {first}-{first + count - 1}, which overlap the default "
+        f"dataset's episode seeds ({ranges}): the predictors trained on those episodes. Use --seed "
+        f"{CLOSED_LOOP_FIRST_SEED} (the default) or pass --allow-dataset-seeds"
+    )
+
+
 def make_tasks(scenarios: Iterable[str], policies: Iterable[str], episodes: int, seed: int,
                max_steps: int | None = None, planner_overrides: str = "") -> list[EpisodeTask]:
     if episodes < 1:
@@ -314,7 +347,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma list of policies (default: pioformer-planner,idm; "
                              "falls back to cv-planner,idm while no checkpoint ships)")
     parser.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes (seeds) per scenario and policy")
-    parser.add_argument("--seed", type=int, default=0, help="first seed; episode i uses seed + i")
+    parser.add_argument("--seed", type=int, default=CLOSED_LOOP_FIRST_SEED,
+                        help=f"first seed; episode i uses seed + i (default {CLOSED_LOOP_FIRST_SEED}: no dataset uses it)")
+    parser.add_argument("--allow-dataset-seeds", action="store_true",
+                        help="allow seeds the default dataset also uses (its predictors trained on those episodes)")
     parser.add_argument("--out", default=DEFAULT_OUT, help="run directory (resumed if it exists)")
     parser.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help="worker processes")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or a Ray cluster")
@@ -354,6 +390,7 @@ def finish_run(out_dir: Path, gifs: bool, report: bool = True) -> None:
 
 def main(args: argparse.Namespace) -> int:
     scenarios = [s.name for s in parse_scenarios(args.scenario)]
+    check_seeds(scenarios, args.seed, args.episodes, args.allow_dataset_seeds)
     policies = resolve_policies(args.policy)
     tasks = make_tasks(scenarios, [p.name for p in policies], args.episodes, args.seed, args.max_steps,
                        read_planner_overrides(args.planner_config))

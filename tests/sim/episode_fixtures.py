@@ -23,6 +23,7 @@ def build_log(
     termination: str = "duration",
     policy: str = "cv-planner",
     size: tuple[float, float] = (5.0, 2.0),
+    speed_limit: float = 30.0,
 ) -> EpisodeLog:
     """A log from `tracks` {vehicle id: [S, 4] x, y, psi, v (NaN rows = absent)}.
 
@@ -35,6 +36,7 @@ def build_log(
     rec = EpisodeRecorder(
         meta={"scenario": "test", "policy": policy, "seed": 0, "level": "slight"},
         ego_id=ego_id, lanes=lanes, lane_widths=[4.0] * len(lanes), route_line=lanes[0], step_s=STEP_S,
+        lane_speed_limits=[speed_limit] * len(lanes),
     )
     ids = sorted(tracks)
     for s in range(steps):

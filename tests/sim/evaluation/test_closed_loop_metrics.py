@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from sim.evaluation import collisions as metrics_collisions
 from sim.evaluation import metrics
 from sim.scene.boxes import box_corners, box_distance, boxes_overlap
 from tests.sim.episode_fixtures import build_log, constant_speed_track
@@ -17,29 +18,89 @@ def _stop_after(track: np.ndarray, step: int) -> np.ndarray:
     return out
 
 
-def test_rear_end_collision_is_the_egos_fault():
+def _collide(tracks, crashed_step=None, **kwargs):
+    crashed = {vid: crashed_step for vid in tracks} if crashed_step is not None else None
+    return metrics.episode_metrics(build_log(tracks, crashed=crashed, **kwargs))
+
+
+def test_ego_into_a_moving_lead_is_an_active_front_collision_at_fault():
     # Ego 20 m/s from x=0, lead 10 m/s from x=30: bumpers meet after (30 - 5) / 10 = 2.5 s.
-    ego = _stop_after(constant_speed_track(0.0, 0.0, 20.0, STEPS), 25)
-    lead = _stop_after(constant_speed_track(30.0, 0.0, 10.0, STEPS), 25)
-    m = metrics.episode_metrics(build_log({0: ego, 1: lead}, crashed={0: 25, 1: 25}, termination="ego_collision"))
-    assert m["ego_collision"] is True
+    # highway-env logs the speeds of the contact step, then stops crashed vehicles.
+    ego = _stop_after(constant_speed_track(0.0, 0.0, 20.0, STEPS), 26)
+    lead = _stop_after(constant_speed_track(30.0, 0.0, 10.0, STEPS), 26)
+    m = _collide({0: ego, 1: lead}, 25, termination="ego_collision")
+    assert m["ego_collision"] is True and m["ego_collisions"] == 1
     assert m["collision_step"] == 25 and m["collision_with"] == 1
-    assert m["collision_kind"] == "ego_rear_ends" and m["collision_at_fault"] is True and m["at_fault_collision"]
+    assert m["collision_type"] == "ACTIVE_FRONT" and m["collision_at_fault"] is True and m["at_fault_collision"]
+    assert m["collision_delta_v_mps"] == pytest.approx(5.0)  # 2000 / 4000 * |20 - 10|
     assert m["background_crashed_vehicles"] == 0
 
 
-def test_being_rear_ended_is_not_the_egos_fault():
-    follower = _stop_after(constant_speed_track(0.0, 0.0, 20.0, STEPS), 25)
-    ego = _stop_after(constant_speed_track(30.0, 0.0, 10.0, STEPS), 25)
-    m = metrics.episode_metrics(build_log({0: ego, 1: follower}, crashed={0: 25, 1: 25}))
-    assert m["ego_collision"] is True and m["collision_kind"] == "rear_ended"
+def test_ego_rear_ended_by_a_moving_car_is_not_at_fault():
+    follower = constant_speed_track(0.0, 0.0, 20.0, STEPS)
+    ego = constant_speed_track(30.0, 0.0, 10.0, STEPS)
+    m = _collide({0: ego, 1: follower}, 25)
+    assert m["ego_collision"] is True and m["collision_type"] == "ACTIVE_REAR"
     assert m["collision_at_fault"] is False and m["at_fault_collision"] is False
+    # delta-v = 2000 / 4000 * |10 - 20| = 5 m/s.
+    assert m["collision_delta_v_mps"] == pytest.approx(5.0)
 
 
-def test_head_on_and_crossing_geometry():
-    ego = np.array([0.0, 0.0, 0.0, 10.0])
-    assert metrics.classify_collision(ego, np.array([4.5, 0.2, np.pi, 10.0])) == ("head_on", True)
-    assert metrics.classify_collision(ego, np.array([2.0, 3.0, np.pi / 2, 10.0])) == ("crossing", None)
+def test_a_stopped_ego_is_never_at_fault():
+    ego = constant_speed_track(30.0, 0.0, 0.0, STEPS)
+    follower = constant_speed_track(0.0, 0.0, 20.0, STEPS)
+    m = _collide({0: ego, 1: follower})
+    assert m["collision_type"] == "STOPPED_EGO" and m["at_fault_collision"] is False
+    # Front into the stopped one is the ego's fault: a stopped track.
+    m = _collide({0: follower, 1: ego})
+    assert m["collision_type"] == "STOPPED_TRACK" and m["at_fault_collision"] is True
+
+
+def test_ego_front_into_a_crossing_cars_side_while_moving_is_at_fault():
+    # Ego 6.5 m/s east from x=0 (front at x = 2.5 + 6.5 t); the other drives north at 10 m/s
+    # along x = 10 (its side at x = 9), centred on the ego's path at t = 1 s: first contact at step 10.
+    ego = constant_speed_track(0.0, 0.0, 6.5, STEPS)
+    crossing = constant_speed_track(10.0, -10.0, 10.0, STEPS, heading=np.pi / 2)
+    m = _collide({0: ego, 1: crossing})
+    assert m["collision_step"] == 10 and m["collision_type"] == "ACTIVE_FRONT" and m["at_fault_collision"] is True
+    # delta-v = 1/2 sqrt(6.5^2 + 10^2) (perpendicular).
+    assert m["collision_delta_v_mps"] == pytest.approx(0.5 * np.hypot(6.5, 10.0))
+
+
+def _drifting(y0: float, vy: float, x0: float, v: float) -> np.ndarray:
+    """Heading east at v, drifting sideways at vy (a lane change seen as boxes)."""
+    track = constant_speed_track(x0, y0, v, STEPS)
+    track[:, 1] = y0 + vy * np.arange(STEPS) * 0.1
+    return track
+
+
+def test_lateral_touch_is_at_fault_only_while_the_ego_changes_lanes():
+    # Lanes at y = 0 and y = 4 (4 m wide). The other car's centre 2 m behind the ego's (not
+    # behind its rear axle, its box short of the ego's front edge): a side-to-side touch.
+    # (x from 10 m: the ego's box lies inside the lanes, which start at x = 0.)
+    alongside = constant_speed_track(8.0, 4.0, 10.0, STEPS)
+    changing = _drifting(0.0, 1.0, 10.0, 10.0)  # the ego drifts left into the other's lane
+    m = _collide({0: changing, 1: alongside})
+    assert m["collision_type"] == "ACTIVE_LATERAL" and m["at_fault_collision"] is True
+    assert m["straddling_s"] > 0.0
+    # The same touch with the ego in its lane and the other drifting into it: not at fault.
+    keeping = constant_speed_track(10.0, 0.0, 10.0, STEPS)
+    intruder = _drifting(4.0, -1.0, 8.0, 10.0)
+    m = _collide({0: keeping, 1: intruder})
+    assert m["collision_type"] == "ACTIVE_LATERAL" and m["at_fault_collision"] is False
+    assert m["straddling_s"] == 0.0 and m["drivable_area_ok"] is True
+
+
+def test_collision_type_order_and_fault_table():
+    size = np.array([5.0, 2.0])
+    moving = np.array([0.0, 0.0, 0.0, 10.0])
+    assert metrics_collisions.collision_type(np.array([0.0, 0.0, 0.0, 0.04]), moving, size, size) == "STOPPED_EGO"
+    # Ego stopped beats other stopped; a reversing other (negative speed) is not stopped.
+    assert metrics_collisions.collision_type(moving, np.array([4.0, 0.0, 0.0, -3.0]), size, size) == "ACTIVE_FRONT"
+    assert metrics_collisions.at_fault("ACTIVE_LATERAL", straddling=False, off_drivable=True) is True
+    assert metrics_collisions.at_fault("STOPPED_EGO", straddling=True, off_drivable=True) is False
+    with pytest.raises(ValueError, match="collision type 'side' is unknown"):
+        metrics_collisions.at_fault("side", False, False)
 
 
 def test_background_crash_is_reported_not_charged():

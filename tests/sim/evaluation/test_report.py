@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sim.evaluation.aggregate import mean, paired_differences, rate
-from sim.evaluation.report import build_report, choose_gif_episodes, target_checks
+from sim.evaluation.report import build_report, choose_gif_episodes
+from sim.evaluation.verdicts import target_verdicts
 from tests.sim.episode_fixtures import build_log, constant_speed_track
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -34,7 +35,8 @@ def test_report_builds_from_saved_logs_alone(tmp_path):
     md = (run / "report.md").read_text()
     assert "<table>" in html and "Per scenario" in html and "Per interaction level" in html
     assert html.count("data:image/png;base64,") >= 6 and "data:image/gif;base64," in html
-    assert "first ego collision" in html and "first ego collision" in md
+    assert "first at-fault collision" in html and "first at-fault collision" in md
+    assert "issue #" not in md and "Collisions by type" in md and "ACTIVE_FRONT (at fault)" in md
     assert "| test | cv-planner | 1 | 100 %" in md  # the one cv-planner episode collided
     assert "n/a (1 missing)" in md  # idm made no predictions: shown, not averaged as NaN
     assert "nan" not in md.lower().replace("nan ", "")
@@ -62,22 +64,28 @@ def test_intervals_and_paired_differences():
     assert diffs["ego_collision"].value == pytest.approx(1 / 3) and diffs["ego_collision"].high <= 1.0
 
 
-def test_targets_say_by_how_much_they_are_missed():
+def test_targets_get_confirmed_met_or_missed():
     rows = []
-    for s in range(4):
-        rows.append({"scenario": "highway", "policy": "idm", "seed": s, "ego_collision": False,
-                     "comfortable": True, "progress_m": 100.0})
-        rows.append({"scenario": "highway", "policy": "pioformer-planner", "seed": s, "ego_collision": s == 0,
-                     "comfortable": s != 1, "progress_m": 80.0})
-    checks = {c["target"]: c for c in target_checks(rows)}
-    assert checks["collisions <= idm"]["met"] is False and checks["collisions <= idm"]["miss"] == "+25% points"
-    assert checks["0 collisions"]["miss"] == "1 episodes"
-    assert checks["comfort >= 95%"]["miss"] == "-20% points"
-    assert checks["progress >= 90% of idm"]["value"] == "80%" and checks["progress >= 90% of idm"]["met"] is False
+    for s in range(100):
+        rows.append({"scenario": "highway", "policy": "pioformer-planner", "seed": s, "level": "slight",
+                     "at_fault_collision": False, "comfortable": s != 0})
+        rows.append({"scenario": "intersection", "policy": "pioformer-planner", "seed": s, "level": "strong",
+                     "at_fault_collision": s < 3, "comfortable": s >= 10})
+    checks = {(c["scenario"], c["target"]): c for c in target_verdicts(rows, ["highway", "intersection"])}
+    # 0 of 100: the point meets a zero target, the interval [0, 3.7 %] cannot confirm it.
+    assert checks[("highway", "0 at-fault collisions")]["verdict"] == "met"
+    # 99 of 100 comfortable: Wilson [94.6 %, 99.8 %]: met, not confirmed.
+    assert checks[("highway", "comfort >= 95%")]["verdict"] == "met"
+    assert checks[("intersection", "at-fault collisions <= 2%")]["verdict"] == "missed"
+    assert checks[("intersection", "at-fault collisions <= 2%")]["miss"] == "+1.0 points"
+    assert checks[("intersection", "comfort >= 95%")]["verdict"] == "missed"
+    rows = [{"scenario": "merge", "policy": "pioformer-planner", "seed": s, "comfortable": True} for s in range(100)]
+    assert target_verdicts(rows, ["merge"])[0]["verdict"] == "confirmed"  # Wilson low 96.3 % >= 95 %
 
 
 def test_gif_choice():
-    rows = [{"log": "a", "policy": "pioformer-planner", "ego_collision": True, "progress_m": 5.0},
+    rows = [{"log": "a", "policy": "pioformer-planner", "ego_collision": True, "at_fault_collision": True,
+             "progress_m": 5.0},
             {"log": "b", "policy": "pioformer-planner", "ego_collision": False, "progress_m": 50.0,
              "comfortable": False, "comfort_worst_excess": 0.5},
             {"log": "c", "policy": "pioformer-planner", "ego_collision": False, "progress_m": 60.0,

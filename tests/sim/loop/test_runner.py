@@ -11,7 +11,8 @@ import pytest
 import predictor
 from sim import cli
 from sim.evaluation.report import EPISODES_FILE
-from sim.loop.runner import EpisodeTask, done_keys, make_tasks, resolve_policies, run_grid
+from sim.loop.runner import (CLOSED_LOOP_FIRST_SEED, EpisodeTask, check_seeds, done_keys, make_tasks,
+                             resolve_policies, run_grid)
 
 MAX_STEPS = 24  # takeover at 19: a handful of policy steps
 
@@ -38,7 +39,7 @@ def test_resume_after_a_kill_neither_loses_nor_repeats(tmp_path):
     done = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     keys = _keys(out)
-    expected = {t.key for t in make_tasks(["highway", "merge"], ["idm"], 4, 0)}
+    expected = {t.key for t in make_tasks(["highway", "merge"], ["idm"], 4, CLOSED_LOOP_FIRST_SEED)}
     assert sorted(keys) == sorted(expected) and len(keys) == len(set(keys))
     assert keys[:len(first)] == first  # the finished ones were kept, not re-run
     assert f"{8 - len(first)} episodes run, {len(first)} already done" in done.stdout
@@ -105,3 +106,25 @@ def test_results_do_not_depend_on_workers(tmp_path):
         b = load_episode_log(tmp_path / "two" / t.log_rel)
         np.testing.assert_array_equal(a["state"], b["state"])
         np.testing.assert_array_equal(a["ego_control"], b["ego_control"])
+
+
+@pytest.mark.parametrize("command", ["run", "compare"])
+def test_dataset_seeds_are_refused_unless_allowed(command, tmp_path, capsys):
+    from sim.data.dataset import DEFAULT_DATASET
+
+    scenario_flag = "--scenario" if command == "run" else "--scenarios"
+    policy_flag = "--policy" if command == "run" else "--policies"
+    argv = [command, scenario_flag, "highway", policy_flag, "idm", "--seed", "0", "--episodes", "3",
+            "--out", str(tmp_path)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "overlap the default dataset's episode seeds (highway 0-249)" in err and "--allow-dataset-seeds" in err
+    assert "Traceback" not in err and not (tmp_path / "episodes.jsonl").exists()
+    # The ranges come from the dataset's own definition: the first seed past it is accepted.
+    last = DEFAULT_DATASET.seed + DEFAULT_DATASET.episodes["highway"] - 1
+    with pytest.raises(ValueError, match="overlap"):
+        check_seeds(["highway"], last, 1, allow_dataset_seeds=False)
+    check_seeds(["highway"], last + 1, 100, allow_dataset_seeds=False)
+    check_seeds(["highway"], 0, 3, allow_dataset_seeds=True)
+    assert "may have trained on these episodes" in capsys.readouterr().err
+    assert CLOSED_LOOP_FIRST_SEED > max(DEFAULT_DATASET.seed + n for n in DEFAULT_DATASET.episodes.values())

@@ -1,0 +1,149 @@
+"""Where the ego is on the road, step by step, from the lane geometry in its log alone.
+
+The log holds every lane the ego can reach (centre line sampled every 2 m, width, speed
+limit; sim/loop/episode_log.py). From it, per step of the ego's box:
+- its lane: among the lanes whose strip holds the ego's centre, the one best aligned with the
+  ego's heading (within ALIGNED_MAX_ANGLE), nearest to its centre line on a tie;
+- straddling (nuPlan's "in several lanes at once", e.g. changing lanes): the box reaches out
+  of its lane's strip sideways by more than STRADDLE_TOLERANCE_M, or no lane holding the
+  centre is aligned with the ego (it crosses lanes). The lateral extent of a box of length l
+  and width w at heading difference d to the lane is l/2 |sin d| + w/2 |cos d|. Measured
+  sideways only, so passing from one lane into its successor is not straddling;
+- off the drivable area (nuPlan's drivable-area compliance): a corner farther than
+  DRIVABLE_TOLERANCE_M outside every lane strip;
+- driven against the lane direction: the centre's step displacement along the best-aligned
+  lane holding it, counted when negative (nuPlan sums it over 1 s windows);
+- its lane's speed limit (NaN when the log predates speed limits or no lane holds it).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.scene.boxes import box_corners
+
+#: A lane counts as the ego's only if its direction is within this of the ego's heading [rad].
+ALIGNED_MAX_ANGLE = np.pi / 4.0
+#: Sideways reach beyond the lane strip tolerated before the ego counts as straddling [m].
+STRADDLE_TOLERANCE_M = 0.1
+#: nuPlan's drivable-area compliance: a corner this far outside the drivable area is a violation [m].
+DRIVABLE_TOLERANCE_M = 0.3
+#: Points per chunk of the point-to-segment distance computation (bounds memory).
+_CHUNK = 256
+
+
+@dataclass(frozen=True)
+class RoadOccupancy:
+    """Per step of the ego (S steps; NaN / False where the ego is absent)."""
+
+    lane: np.ndarray  #: [S] int, index of the ego's lane (-1: none holds its centre)
+    straddling: np.ndarray  #: [S] bool
+    off_drivable: np.ndarray  #: [S] bool
+    against_direction_m: np.ndarray  #: [S] distance driven against the lane direction from s to s + 1 [m]
+    speed_limit: np.ndarray  #: [S] the ego's lane's speed limit [m/s]; NaN if unknown
+
+
+@dataclass(frozen=True)
+class _Segments:
+    start: np.ndarray  # [M, 2]
+    vec: np.ndarray  # [M, 2]
+    lane: np.ndarray  # [M] lane index
+    first: np.ndarray  # [L] index of each lane's first segment (lanes with >= 1 segment)
+    lanes: np.ndarray  # [L'] lane index of each group in `first`
+
+
+def _segments(lanes: list[np.ndarray]) -> _Segments:
+    starts, vecs, ids = [], [], []
+    for i, line in enumerate(lanes):
+        line = np.asarray(line, np.float64)
+        if len(line) < 2:
+            continue
+        starts.append(line[:-1])
+        vecs.append(np.diff(line, axis=0))
+        ids.append(np.full(len(line) - 1, i))
+    if not starts:
+        z = np.zeros((0, 2))
+        return _Segments(z, z, np.zeros(0, int), np.zeros(0, int), np.zeros(0, int))
+    lane = np.concatenate(ids)
+    first = np.concatenate([[0], np.flatnonzero(np.diff(lane)) + 1])
+    return _Segments(np.concatenate(starts), np.concatenate(vecs), lane, first, lane[first])
+
+
+def _lane_distances(points: np.ndarray, seg: _Segments, num_lanes: int) -> tuple[np.ndarray, np.ndarray]:
+    """(distance [n, L] of each point to each lane's centre line, unit tangent [n, L, 2] there).
+
+    Lanes without geometry get distance inf.
+    """
+    n = len(points)
+    dist = np.full((n, num_lanes), np.inf)
+    tangent = np.zeros((n, num_lanes, 2))
+    if len(seg.start) == 0:
+        return dist, tangent
+    seg_len2 = np.maximum(np.sum(seg.vec**2, axis=1), 1e-12)  # [M]
+    unit = seg.vec / np.sqrt(seg_len2)[:, None]
+    for lo in range(0, n, _CHUNK):
+        p = points[lo:lo + _CHUNK]  # [c, 2]
+        rel = p[:, None, :] - seg.start[None]  # [c, M, 2]
+        t = np.clip(np.sum(rel * seg.vec[None], -1) / seg_len2[None], 0.0, 1.0)
+        d = np.linalg.norm(rel - t[..., None] * seg.vec[None], axis=-1)  # [c, M]
+        best = np.minimum.reduceat(d, seg.first, axis=1)  # [c, L']
+        dist[lo:lo + len(p), seg.lanes] = best
+        # Tangent of each lane's nearest segment.
+        for g, lane in enumerate(seg.lanes):
+            end = seg.first[g + 1] if g + 1 < len(seg.first) else len(seg.start)
+            k = seg.first[g] + np.argmin(d[:, seg.first[g]:end], axis=1)
+            tangent[lo:lo + len(p), lane] = unit[k]
+    return dist, tangent
+
+
+def road_occupancy(lanes: list[np.ndarray], widths: np.ndarray, speed_limits: np.ndarray, state: np.ndarray,
+                   length: float, width: float) -> RoadOccupancy:
+    """RoadOccupancy of a box of `length` x `width` along `state` [S, 4] (x, y, psi, v; NaN rows absent)."""
+    state = np.asarray(state, np.float64)
+    widths = np.asarray(widths, np.float64)
+    limits = np.asarray(speed_limits, np.float64)
+    s, num_lanes = len(state), len(lanes)
+    present = np.isfinite(state).all(axis=1)
+    out_lane = np.full(s, -1)
+    straddling = np.zeros(s, bool)
+    off = np.zeros(s, bool)
+    against = np.zeros(s)
+    speed_limit = np.full(s, np.nan)
+    idx = np.flatnonzero(present)
+    if idx.size == 0 or num_lanes == 0:
+        return RoadOccupancy(out_lane, straddling, off, against, speed_limit)  # no geometry: nothing known
+    seg = _segments(lanes)
+    st = state[idx]
+    corners = box_corners(st[:, :2], st[:, 2], length, width)  # [n, 4, 2]
+    points = np.concatenate([st[:, None, :2], corners], axis=1).reshape(-1, 2)  # [n * 5, 2]
+    dist, tangent = _lane_distances(points, seg, num_lanes)
+    dist = dist.reshape(len(idx), 5, num_lanes)
+    tangent = tangent.reshape(len(idx), 5, num_lanes, 2)
+    half = widths[None, :] / 2.0  # [1, L]
+    # Off the drivable area: a corner beyond every lane strip by more than the tolerance.
+    outside = np.min(dist[:, 1:] - half[:, None, :], axis=2)  # [n, 4]
+    off[idx] = (outside > DRIVABLE_TOLERANCE_M).any(axis=1)
+    # The ego's lane: holds the centre, aligned with the heading; nearest centre line on a tie.
+    centre_d, centre_t = dist[:, 0], tangent[:, 0]  # [n, L], [n, L, 2]
+    holds = centre_d <= half
+    lane_psi = np.arctan2(centre_t[..., 1], centre_t[..., 0])
+    dpsi = np.abs((st[:, 2:3] - lane_psi + np.pi) % (2.0 * np.pi) - np.pi)  # [n, L]
+    aligned = holds & (dpsi <= ALIGNED_MAX_ANGLE)
+    rank = np.where(aligned, centre_d, np.inf)
+    best = np.argmin(rank, axis=1)
+    has_lane = np.isfinite(rank[np.arange(len(idx)), best])
+    rows = np.arange(len(idx))
+    d_best, psi_best = centre_d[rows, best], dpsi[rows, best]
+    reach = d_best + length / 2.0 * np.abs(np.sin(psi_best)) + width / 2.0 * np.abs(np.cos(psi_best))
+    straddling[idx] = ~has_lane | (reach > half[0, best] + STRADDLE_TOLERANCE_M)
+    out_lane[idx] = np.where(has_lane, best, -1)
+    speed_limit[idx] = np.where(has_lane, limits[best] if len(limits) == num_lanes else np.nan, np.nan)
+    # Against the lane direction: step displacement along the best-aligned lane holding the centre.
+    step_xy = np.diff(state[:, :2], axis=0)  # [S - 1, 2]
+    for r, i in enumerate(idx):
+        if i + 1 >= s or not present[i + 1] or not holds[r].any():
+            continue
+        along = centre_t[r][holds[r]] @ step_xy[i]  # [lanes holding the centre]
+        against[i] = max(0.0, -float(along.max()))
+    return RoadOccupancy(out_lane, straddling, off, against, speed_limit)
