@@ -10,7 +10,7 @@ Definitions (nuPlan's where nuPlan has one):
   sim/evaluation/road_compliance.py. `collision_*` describe the first; `collision_types`
   lists every collision's type; `at_fault_collision` is any at-fault one.
 - Road compliance over the policy phase, as nuPlan scores it: `drivable_area_ok` (no corner
-  beyond DRIVABLE_TOLERANCE_M off the lanes), `driving_direction_score` (1 / 0.5 / 0 for at
+  beyond DRIVABLE_TOLERANCE_M off the lanes, highway-env's `on_road` never down), `driving_direction_score` (1 / 0.5 / 0 for at
   most DIRECTION_OK_M / DIRECTION_HALF_M driven against the lane direction in any
   DIRECTION_WINDOW_S window), `speed_limit_compliance` (1 - time integral of the excess
   speed over the limit / (SPEED_EXCESS_SCALE_MPS x duration), floored at 0; None for logs
@@ -393,7 +393,8 @@ def episode_metrics(log: EpisodeLog) -> dict[str, Any]:
     occupancy = road_occupancy(log.lanes, log["lane_width"], log["lane_speed_limit"],
                                np.where(log["present"][:, ego, None], log["state"][:, ego], np.nan),
                                float(log["vehicle_size"][ego, 0]), float(log["vehicle_size"][ego, 1]))
-    collisions = ego_collisions(log, occupancy.straddling, occupancy.off_drivable)
+    off_drivable = occupancy.off_drivable | (log["present"][:, ego] & ~log["on_road"][:, ego])
+    collisions = ego_collisions(log, occupancy.straddling, off_drivable)
     col = collisions[0] if collisions else None
     out["ego_collision"] = col is not None
     out["ego_collisions"] = len(collisions)
@@ -407,7 +408,7 @@ def episode_metrics(log: EpisodeLog) -> dict[str, Any]:
     out["collision_speed_mps"] = None if col is None else col.ego_speed
     out["collision_delta_v_mps"] = None if col is None else col.ego_delta_v
     if has_lanes and phase.any():
-        out["drivable_area_ok"] = bool(not occupancy.off_drivable[phase].any())
+        out["drivable_area_ok"] = bool(not off_drivable[phase].any())
         out["straddling_s"] = float(occupancy.straddling[phase].sum() * dt)
         against = np.where(phase, occupancy.against_direction_m, 0.0)
         out["driving_direction_score"], out["against_direction_max_m"] = driving_direction_score(against, dt)

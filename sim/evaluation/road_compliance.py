@@ -10,7 +10,8 @@ limit; sim/loop/episode_log.py). From it, per step of the ego's box:
   and width w at heading difference d to the lane is l/2 |sin d| + w/2 |cos d|. Measured
   sideways only, so passing from one lane into its successor is not straddling;
 - off the drivable area (nuPlan's drivable-area compliance): a corner farther than
-  DRIVABLE_TOLERANCE_M outside every lane strip;
+  DRIVABLE_TOLERANCE_M outside every lane strip, or highway-env's own `on_road` flag down
+  (logged per step; the caller combines them);
 - driven against the lane direction: the centre's step displacement along the best-aligned
   lane holding it, counted when negative (nuPlan sums it over 1 s windows);
 - its lane's speed limit (NaN when the log predates speed limits or no lane holds it).
@@ -27,8 +28,12 @@ from sim.scene.boxes import box_corners
 ALIGNED_MAX_ANGLE = np.pi / 4.0
 #: Sideways reach beyond the lane strip tolerated before the ego counts as straddling [m].
 STRADDLE_TOLERANCE_M = 0.1
-#: nuPlan's drivable-area compliance: a corner this far outside the drivable area is a violation [m].
-DRIVABLE_TOLERANCE_M = 0.3
+#: A corner this far outside every lane strip leaves the drivable area [m]. nuPlan allows 0.3 m
+#: outside map polygons that include the pavement between lanes at junctions; the union of our
+#: lane strips leaves that pavement out (a corner cut at a roundabout entry reaches 0.4 m, a turn
+#: across the intersection square 0.7 m), so we allow half a car's width: a real departure from
+#: the road (a wheel off the outer lane) still counts.
+DRIVABLE_TOLERANCE_M = 1.0
 #: Points per chunk of the point-to-segment distance computation (bounds memory).
 _CHUNK = 256
 
