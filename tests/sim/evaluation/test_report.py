@@ -140,3 +140,27 @@ def test_wilson_interval_brackets_every_rate_and_charts_accept_it(tmp_path):
     for seed in range(3):
         build_log({0: constant_speed_track(0.0, 0.0, 10.0, 25)}, policy="idm").save(tmp_path / "logs" / f"{seed}.npz")
     assert build_report(tmp_path, gifs=False).is_file()
+
+
+def test_report_declares_primary_comparisons_and_shows_headroom_and_cls(tmp_path):
+    rows = []
+    for s in range(12):
+        base = {"scenario": "intersection", "level": "strong", "seed": 100000 + s, "drivable_area_ok": True,
+                "driving_direction_score": 1.0, "ttc_ok": True, "speed_limit_compliance": 1.0,
+                "comfortable": True, "progress_m": 80.0}
+        rows.append(dict(base, policy="pioformer-planner", ego_collision=s == 0, at_fault_collision=s == 0,
+                         collision_types=["ACTIVE_FRONT"] if s == 0 else [],
+                         at_fault_collision_types=["ACTIVE_FRONT"] if s == 0 else []))
+        rows.append(dict(base, policy="cv-planner", ego_collision=s < 8, at_fault_collision=s < 8, progress_m=60.0))
+        rows.append(dict(base, policy="oracle-planner", ego_collision=False, at_fault_collision=False))
+        rows.append(dict(base, policy="idm", ego_collision=False, at_fault_collision=False))
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    md = build_report(tmp_path, gifs=False).with_suffix(".md").read_text()
+    assert "## Primary comparisons" in md and "Declared before the run" in md and "p (Holm)" in md
+    assert "| intersection | pioformer-planner - cv-planner | at_fault_collision | 12 |" in md
+    assert "headroom captured: ego_collision" in md
+    # (cv 67 % - pioformer 8 %) / (cv 67 % - oracle 0 %) = 7 / 8.
+    assert "| intersection | pioformer-planner | 12 |" in md and "88% [" in md
+    assert "progress is measured against idm" in md
+    assert "| intersection | pioformer-planner | 12 | 0 (0) | 0 (0) | 0 (0) | 1 (1) | 0 (0) |" in md
+    assert "ego collision rate per interaction level" in md

@@ -49,3 +49,34 @@ def test_bad_input_is_named(tmp_path):
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="not a readable"):
         load_episode_log(tmp_path / "junk.npz")
+
+
+def _rewrite_as(path, version, drop=()):
+    import json
+
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files if k not in drop}
+    meta = json.loads(arrays["meta_json"].tobytes().decode())
+    meta["format_version"] = version
+    arrays["meta_json"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    np.savez_compressed(path, **arrays)
+
+
+def test_format_1_logs_load_without_speed_limits_and_others_fail_clearly(tmp_path):
+    from sim.evaluation.metrics import episode_metrics
+    from sim.evaluation.score import add_scores
+
+    log = build_log({0: constant_speed_track(10.0, 0.0, 10.0, 30)}, speed_limit=8.0)
+    path = log.save(tmp_path / "new.npz")
+    m = episode_metrics(load_episode_log(path))
+    # 10 m/s on an 8 m/s road the whole time: 1 - 2 / 2.23.
+    assert m["speed_limit_compliance"] == pytest.approx(1.0 - 2.0 / 2.23, abs=1e-3)
+    _rewrite_as(path, 1, drop=("lane_speed_limit",))
+    old = load_episode_log(path)
+    assert np.isnan(old["lane_speed_limit"]).all() and len(old["lane_speed_limit"]) == len(old["lane_width"])
+    m = episode_metrics(old)
+    assert m["speed_limit_compliance"] is None and m["drivable_area_ok"] is True
+    assert add_scores([dict(m, scenario="s", seed=0, policy="p")])[0]["cls"] is None  # not scored, not guessed
+    _rewrite_as(path, 99)
+    with pytest.raises(ValueError, match="format version 99, this code reads 1, 2; re-run"):
+        load_episode_log(path)
