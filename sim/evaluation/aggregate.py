@@ -16,7 +16,6 @@ from sim.evaluation.metrics import COMFORT_CHECKS
 from sim.evaluation.statistics import CONFIDENCE, paired_bootstrap, wilson_interval
 
 
-
 @dataclass(frozen=True)
 class Estimate:
     """A mean (or rate) with its 95 % interval over `n` episodes; `missing` had no value."""

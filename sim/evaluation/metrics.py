@@ -10,9 +10,9 @@ Definitions (nuPlan's where nuPlan has one):
   sim/evaluation/road_compliance.py. `collision_*` describe the first; `collision_types`
   lists every collision's type; `at_fault_collision` is any at-fault one.
 - Road compliance over the policy phase, as nuPlan scores it: `drivable_area_ok` (no corner
-  beyond DRIVABLE_TOLERANCE_M off the lanes, highway-env's `on_road` never down), `driving_direction_score` (1 / 0.5 / 0 for at
-  most DIRECTION_OK_M / DIRECTION_HALF_M driven against the lane direction in any
-  DIRECTION_WINDOW_S window), `speed_limit_compliance` (1 - time integral of the excess
+  beyond DRIVABLE_TOLERANCE_M off the lanes, highway-env's `on_road` never down),
+  `driving_direction_score` (1 / 0.5 / 0 for at most DIRECTION_OK_M / DIRECTION_HALF_M driven
+  against the lane direction in any DIRECTION_WINDOW_S window), `speed_limit_compliance` (1 - time integral of the excess
   speed over the limit / (SPEED_EXCESS_SCALE_MPS x duration), floored at 0; None for logs
   without speed limits).
 - Background crashes: vehicles other than the ego and its collision partner whose
@@ -37,7 +37,6 @@ Definitions (nuPlan's where nuPlan has one):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -130,7 +129,8 @@ def driving_direction_score(against_m: np.ndarray, dt: float) -> tuple[float, fl
 
 
 def speed_limit_compliance(speed: np.ndarray, limit: np.ndarray, dt: float) -> float | None:
-    """1 - integral of max(0, v - limit) dt / (SPEED_EXCESS_SCALE_MPS x duration), in [0, 1]; None if no limit is known."""
+    """1 - integral of max(0, v - limit) dt / (SPEED_EXCESS_SCALE_MPS x duration), floored at 0;
+    None if no limit is known."""
     known = np.isfinite(limit)
     if not known.any():
         return None

@@ -123,8 +123,8 @@ def render_frames(log: EpisodeLog, config: RenderConfig = RenderConfig()) -> lis
     probs_all = log["pred_probs"]
     metrics = episode_metrics(log)
     hit_step, hit_with = metrics.get("collision_step"), metrics.get("collision_with")
-    hit_label = (f"COLLISION: {metrics.get('collision_type')}, "
-                 f"{'ego at fault' if metrics.get('collision_at_fault') else 'not at fault'}") if hit_step is not None else ""
+    fault = "ego at fault" if metrics.get("collision_at_fault") else "not at fault"
+    hit_label = f"COLLISION: {metrics.get('collision_type')}, {fault}" if hit_step is not None else ""
     road_lo, road_hi = _road_box(log, config.road_margin_m)
     lo0, hi0 = view_window(road_lo, road_hi, np.zeros(2), config)
     aspect = (hi0[0] - lo0[0]) / (hi0[1] - lo0[1])

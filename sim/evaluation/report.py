@@ -178,7 +178,8 @@ def choose_gif_episodes(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, Ma
     out: list[tuple[str, Mapping[str, Any]]] = []
     for scenario in _ordered((r.get("scenario") for r in ok), SCENARIO_ORDER) or [None]:
         group = sorted((r for r in ok if r.get("scenario") == scenario),
-                       key=lambda r: (r.get("seed") if isinstance(r.get("seed"), int) else 0, order.get(r.get("policy"), 0)))
+                       key=lambda r: (r.get("seed") if isinstance(r.get("seed"), int) else 0,
+                                      order.get(r.get("policy"), 0)))
         chosen: list[tuple[str, Mapping[str, Any]]] = []
         at_fault = [r for r in group if r.get("at_fault_collision")]
         if at_fault:
@@ -411,7 +412,8 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int | None = 
     checks = target_verdicts(ok_rows, scenarios, target_policy) if target_policy else []
     if checks:
         body = [[c["scenario"], c["target"], c["value"], c["interval"], c["verdict"], c["miss"] or ""] for c in checks]
-        h, md = _table(["scenario", f"target ({target_policy})", "value", "95 % interval", "verdict", "missed by"], body)
+        header = ["scenario", f"target ({target_policy})", "value", "95 % interval", "verdict", "missed by"]
+        h, md = _table(header, body)
         for word, css in (("missed", "missed"), ("met", "met"), ("confirmed", "met")):
             h = h.replace(f"<td>{word}</td>", f'<td class="{css}">{word}</td>')
         note = ("Verdicts: confirmed = the 95 % interval's far end meets the target too; met = only the point "

@@ -55,7 +55,8 @@ def closed_loop_score(row: Mapping[str, Any], reference_progress: float) -> dict
 
 
 def add_scores(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """Copies of the rows with `cls`, `cls_progress_ratio` and `cls_reference` (which progress they were measured against)."""
+    """Copies of the rows with `cls`, `cls_progress_ratio` and `cls_reference` (what progress was
+    measured against)."""
     rows = [dict(r) for r in rows]
     by_seed: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:

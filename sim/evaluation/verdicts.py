@@ -57,8 +57,8 @@ def paired_values(rows: Sequence[Mapping[str, Any]], policies: Sequence[str], me
     by_policy = {p: {_pair_key(r, pooled): r.get(metric) for r in rows if r.get("policy") == p} for p in policies}
     keys = sorted(set.intersection(*(set(k for k, v in d.items() if v is not None) for d in by_policy.values())),
                   key=str) if policies else []
-    values = np.array([[float(by_policy[p][k]) for p in policies] for k in keys], np.float64).reshape(len(keys), len(policies))
-    return keys, values
+    values = np.array([[float(by_policy[p][k]) for p in policies] for k in keys], np.float64)
+    return keys, values.reshape(len(keys), len(policies))
 
 
 def compare_pair(rows: Sequence[Mapping[str, Any]], a: str, b: str, metric: str, kind: str,
@@ -78,7 +78,8 @@ def compare_pair(rows: Sequence[Mapping[str, Any]], a: str, b: str, metric: str,
     return out
 
 
-def every_pair(rows: Sequence[Mapping[str, Any]], policies: Sequence[str], pooled: bool = False) -> list[dict[str, Any]]:
+def every_pair(rows: Sequence[Mapping[str, Any]], policies: Sequence[str],
+               pooled: bool = False) -> list[dict[str, Any]]:
     """Every pair of policies on every rate and continuous metric (uncorrected p)."""
     out = []
     for a, b in combinations(policies, 2):
