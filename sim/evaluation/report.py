@@ -263,10 +263,10 @@ def _primary_section(rows: Sequence[Mapping[str, Any]]) -> tuple[str, str] | Non
     body = []
     for scenario in _ordered((r.get("scenario") for r in rows), SCENARIO_ORDER):
         for c in verdicts.primary_comparisons([r for r in rows if r.get("scenario") == scenario]):
-            scale, unit = (100.0, " pts") if c["metric"] != "cls" else (100.0, "")
+            unit = " pts" if "discordant" in c else ""  # rates and CLS both x100
             extra = f" (discordant {c['discordant'][0]} / {c['discordant'][1]})" if "discordant" in c else ""
             body.append([scenario, f"{c['policy']} - {c['versus']}", c["metric"], str(c["paired_seeds"]),
-                         f"{c['difference'] * scale:+.1f}{unit} [{c['low'] * scale:+.1f}, {c['high'] * scale:+.1f}]",
+                         f"{c['difference'] * 100:+.1f}{unit} [{c['low'] * 100:+.1f}, {c['high'] * 100:+.1f}]",
                          c["test"] + extra, f"{c['p']:.3g}", f"{c['p_holm']:.3g}"])
     if not body:
         return None

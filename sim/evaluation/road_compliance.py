@@ -58,15 +58,20 @@ class _Segments:
     lanes: np.ndarray  # [L'] lane index of each group in `first`
 
 
-def _segments(lanes: list[np.ndarray]) -> _Segments:
+def _segments(lanes: list[np.ndarray], lo: np.ndarray, hi: np.ndarray) -> _Segments:
+    """The lanes' segments with an end inside the box lo..hi [2] (the rest cannot be nearest)."""
     starts, vecs, ids = [], [], []
     for i, line in enumerate(lanes):
         line = np.asarray(line, np.float64)
         if len(line) < 2:
             continue
-        starts.append(line[:-1])
-        vecs.append(np.diff(line, axis=0))
-        ids.append(np.full(len(line) - 1, i))
+        inside = np.all((line >= lo) & (line <= hi), axis=1)
+        keep = inside[:-1] | inside[1:]
+        if not keep.any():
+            continue
+        starts.append(line[:-1][keep])
+        vecs.append(np.diff(line, axis=0)[keep])
+        ids.append(np.full(int(keep.sum()), i))
     if not starts:
         z = np.zeros((0, 2))
         return _Segments(z, z, np.zeros(0, int), np.zeros(0, int), np.zeros(0, int))
@@ -75,11 +80,10 @@ def _segments(lanes: list[np.ndarray]) -> _Segments:
     return _Segments(np.concatenate(starts), np.concatenate(vecs), lane, first, lane[first])
 
 
-def _lane_distances(points: np.ndarray, seg: _Segments, num_lanes: int) -> tuple[np.ndarray, np.ndarray]:
-    """(distance [n, L] of each point to each lane's centre line, unit tangent [n, L, 2] there).
-
-    Lanes without geometry get distance inf.
-    """
+def _lane_distances(points: np.ndarray, seg: _Segments, num_lanes: int,
+                    with_tangent: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(distance [n, L] of each point to each lane's centre line, unit tangent [n, L, 2] there
+    if `with_tangent`, else zeros). Lanes without (nearby) geometry get distance inf."""
     n = len(points)
     dist = np.full((n, num_lanes), np.inf)
     tangent = np.zeros((n, num_lanes, 2))
@@ -94,6 +98,8 @@ def _lane_distances(points: np.ndarray, seg: _Segments, num_lanes: int) -> tuple
         d = np.linalg.norm(rel - t[..., None] * seg.vec[None], axis=-1)  # [c, M]
         best = np.minimum.reduceat(d, seg.first, axis=1)  # [c, L']
         dist[lo:lo + len(p), seg.lanes] = best
+        if not with_tangent:
+            continue
         # Tangent of each lane's nearest segment.
         for g, lane in enumerate(seg.lanes):
             end = seg.first[g + 1] if g + 1 < len(seg.first) else len(seg.start)
@@ -118,19 +124,19 @@ def road_occupancy(lanes: list[np.ndarray], widths: np.ndarray, speed_limits: np
     idx = np.flatnonzero(present)
     if idx.size == 0 or num_lanes == 0:
         return RoadOccupancy(out_lane, straddling, off, against, speed_limit)  # no geometry: nothing known
-    seg = _segments(lanes)
     st = state[idx]
+    # Only segments near the ego's path can be nearest to its box (margin: the widest lane + a box).
+    margin = float(widths.max(initial=0.0)) + length + width
+    seg = _segments(lanes, st[:, :2].min(axis=0) - margin, st[:, :2].max(axis=0) + margin)
     corners = box_corners(st[:, :2], st[:, 2], length, width)  # [n, 4, 2]
-    points = np.concatenate([st[:, None, :2], corners], axis=1).reshape(-1, 2)  # [n * 5, 2]
-    dist, tangent = _lane_distances(points, seg, num_lanes)
-    dist = dist.reshape(len(idx), 5, num_lanes)
-    tangent = tangent.reshape(len(idx), 5, num_lanes, 2)
+    corner_d, _ = _lane_distances(corners.reshape(-1, 2), seg, num_lanes)
+    corner_d = corner_d.reshape(len(idx), 4, num_lanes)
+    centre_d, centre_t = _lane_distances(st[:, :2], seg, num_lanes, with_tangent=True)  # [n, L], [n, L, 2]
     half = widths[None, :] / 2.0  # [1, L]
     # Off the drivable area: a corner beyond every lane strip by more than the tolerance.
-    outside = np.min(dist[:, 1:] - half[:, None, :], axis=2)  # [n, 4]
+    outside = np.min(corner_d - half[:, None, :], axis=2)  # [n, 4]
     off[idx] = (outside > DRIVABLE_TOLERANCE_M).any(axis=1)
     # The ego's lane: holds the centre, aligned with the heading; nearest centre line on a tie.
-    centre_d, centre_t = dist[:, 0], tangent[:, 0]  # [n, L], [n, L, 2]
     holds = centre_d <= half
     lane_psi = np.arctan2(centre_t[..., 1], centre_t[..., 0])
     dpsi = np.abs((st[:, 2:3] - lane_psi + np.pi) % (2.0 * np.pi) - np.pi)  # [n, L]

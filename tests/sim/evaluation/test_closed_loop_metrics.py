@@ -191,3 +191,19 @@ def test_no_predictions_gives_none_not_nan():
     m = metrics.episode_metrics(build_log({0: constant_speed_track(0.0, 0.0, 10.0, 20)}))
     assert m["pred_min_ade_m"] is None and m["pred_count"] == 0
     assert all(not (isinstance(v, float) and np.isnan(v)) for v in m.values())
+
+
+def test_road_compliance_off_the_road_and_against_the_lane_direction():
+    # Lanes at y = 0 and 4 (strips up to y = 6): an ego at y = 9 has corners 2 m beyond them.
+    m = metrics.episode_metrics(build_log({0: constant_speed_track(10.0, 9.0, 10.0, 30)}))
+    assert m["drivable_area_ok"] is False
+    # Driving west along an eastbound lane at 10 m/s: 9 m against the lane in a 1 s window -> 0.
+    wrong_way = constant_speed_track(300.0, 0.0, 10.0, 30, heading=np.pi)
+    m = metrics.episode_metrics(build_log({0: wrong_way}))
+    assert m["against_direction_max_m"] == pytest.approx(10.0, abs=1e-3) and m["driving_direction_score"] == 0.0
+    # Reversing slowly (4 m in a second, heading east): half.
+    backwards = constant_speed_track(300.0, 0.0, -4.0, 30)
+    assert metrics.episode_metrics(build_log({0: backwards}))["driving_direction_score"] == 0.5
+    # Keeping to the lane: no violation, no straddling.
+    m = metrics.episode_metrics(build_log({0: constant_speed_track(10.0, 4.0, 10.0, 30)}))
+    assert m["drivable_area_ok"] is True and m["straddling_s"] == 0.0 and m["driving_direction_score"] == 1.0
