@@ -102,3 +102,32 @@ def test_paired_comparisons_holm_and_headroom():
     assert h["ego_collision"]["low"] <= 6 / 7 <= h["ego_collision"]["high"]
     # Progress is the same for all three: the oracle is not measurably better, so n/a.
     assert h["progress_m"]["value"] is None
+
+
+def test_comparison_json_holds_every_pair_the_primary_family_and_the_cells():
+    import json
+
+    from sim.evaluation.compare import comparison
+    from sim.loop.runner import json_safe
+
+    rows = []
+    for s in range(6):
+        rows.append(_row("pioformer-planner", s, comfort_lon_accel_ok=s != 0, collision_types=[]))
+        rows.append(_row("ctn-planner", s, ego_collision=s < 2, at_fault_collision=s < 2,
+                         collision_types=["ACTIVE_FRONT"] if s < 2 else [],
+                         at_fault_collision_types=["ACTIVE_FRONT"] if s < 2 else []))
+        rows.append(_row("idm", s))
+    comp = json.loads(json.dumps(json_safe(comparison(rows)), allow_nan=False))
+    pairs = comp["pairs"]["by_scenario"]["intersection"]
+    # 3 policies -> 3 pairs, each on 2 rates + 3 continuous metrics, less min TTC (not in these rows).
+    assert len(pairs) == 3 * 4 and {(p["policy"], p["versus"]) for p in pairs} == {
+        ("ctn-planner", "idm"), ("ctn-planner", "pioformer-planner"), ("idm", "pioformer-planner")}
+    primary = comp["primary"]["by_scenario"]["intersection"]
+    assert [p["versus"] for p in primary] == ["ctn-planner", "ctn-planner"] and all("p_holm" in p for p in primary)
+    cell = next(e for e in comp["by_scenario"] if e["policy"] == "ctn-planner")
+    assert cell["collisions by type"]["ACTIVE_FRONT"] == 2 and cell["at-fault collisions by type"]["ACTIVE_FRONT"] == 2
+    assert cell["CLS"]["value"] == pytest.approx(4 / 6) and cell["CLS progress reference"] == ["idm"]
+    main = next(e for e in comp["by_scenario"] if e["policy"] == "pioformer-planner")
+    assert main["comfort failures by check"]["lon_accel"] == 1 and main["headroom captured"] is None
+    assert any(t["target"] == "at-fault collisions <= 2%" for t in comp["targets"])
+    assert comp["by_level"][0]["level"] == "strong"
