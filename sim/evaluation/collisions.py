@@ -135,7 +135,7 @@ def _crash_partner(log: EpisodeLog) -> tuple[int, int] | None:
     if steps.size == 0:
         return None
     step = int(steps[0])
-    if log["crashed"][step - 1, ego] if step > 0 else False:
+    if step > 0 and log["crashed"][step - 1, ego]:
         return None  # crashed since before takeover
     others = np.flatnonzero(log["present"][step])
     others = others[others != ego]
