@@ -2,16 +2,23 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any, Mapping
+from typing import Any, Literal, Mapping, get_args
 
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, NUM_MODES
 
 #: Model variants: the full model, the CTN alone (stage 1 / HiVT baseline), and the
 #: ablations of paper Table 5 (without TPN, without PRN) and Table 6 (pairwise GNN).
-VARIANTS = ("pioformer", "ctn", "no-tpn", "no-prn", "gnn")
+Variant = Literal["pioformer", "ctn", "no-tpn", "no-prn", "gnn"]
+VARIANTS: tuple[str, ...] = get_args(Variant)
 #: Hyperedge search methods for eq. 10; "auto" = exhaustive up to `exhaustive_max_agents`, greedy above.
-HYPEREDGE_SEARCHES = ("auto", "exhaustive", "greedy", "topk")
-TRAJECTORY_PARAMS = ("position", "displacement", "velocity-residual")
+HyperedgeSearch = Literal["auto", "exhaustive", "greedy", "topk"]
+HYPEREDGE_SEARCHES: tuple[str, ...] = get_args(HyperedgeSearch)
+#: How the decoders' location output becomes positions (ModelConfig.trajectory_param).
+TrajectoryParam = Literal["position", "displacement", "velocity-residual"]
+TRAJECTORY_PARAMS: tuple[str, ...] = get_args(TrajectoryParam)
+#: The TPN's interactor: hypergraph (eq. 11-12) or pairwise graph (paper Table 6).
+Interactor = Literal["hgnn", "gnn"]
+INTERACTORS: tuple[str, ...] = get_args(Interactor)
 #: ModelConfig fields the CTN does not depend on (the variant and the TPN / PRN settings):
 #: a stage-1 checkpoint serves every config that agrees on the other fields.
 NON_CTN_FIELDS = ("variant", "hyperedge_size", "hyperedge_search", "exhaustive_max_agents",
@@ -22,7 +29,7 @@ NON_CTN_FIELDS = ("variant", "hyperedge_size", "hyperedge_search", "exhaustive_m
 class ModelConfig:
     """Architecture. Defaults: Pioformer-64 (HiVT-64 hyperparameters for the CTN)."""
 
-    variant: str = "pioformer"
+    variant: Variant = "pioformer"
     embed_dim: int = 64  #: 64 for Pioformer, 128 for Pioformer-L
     num_heads: int = 8
     dropout: float = 0.1
@@ -38,10 +45,10 @@ class ModelConfig:
     #: "velocity-residual": per-step displacements added to the agent's last observed
     #: displacement, summed (the MLP learns the departure from constant velocity). Both
     #: non-HiVT options are recorded deviations for a training budget of a few thousand steps.
-    trajectory_param: str = "velocity-residual"
+    trajectory_param: TrajectoryParam = "velocity-residual"
     # TPN, Hyper-Interactor (eq. 9-15)
     hyperedge_size: int = 4  #: S, agents per hyperedge
-    hyperedge_search: str = "auto"
+    hyperedge_search: HyperedgeSearch = "auto"
     exhaustive_max_agents: int = 12  #: "auto" searches exhaustively up to this many agents per scene
     # PRN (eq. 17-23)
     refine_neighbours: int = 8  #: the reused GI runs per mode over each agent's nearest neighbours only
@@ -57,11 +64,12 @@ class ModelConfig:
         return self.variant in ("pioformer", "no-tpn", "gnn")
 
     @property
-    def interactor(self) -> str:
+    def interactor(self) -> Interactor:
         """"hgnn" (hypergraph, eq. 11-12) or "gnn" (pairwise graph, paper Table 6)."""
         return "gnn" if self.variant == "gnn" else "hgnn"
 
     def __post_init__(self) -> None:
+        check_model_config_ranges(self)
         if self.variant not in VARIANTS:
             raise ValueError(f"variant {self.variant!r} unknown; choose from {', '.join(VARIANTS)}")
         if self.hyperedge_search not in HYPEREDGE_SEARCHES:
@@ -116,3 +124,51 @@ class TrainConfig:
     max_steps: int = 0  #: 0 = no cap; otherwise stop each stage after this many steps
     epoch_samples: int = 0  #: 0 = an epoch is the whole training set; else M samples per epoch
     loss: LossConfig = field(default_factory=LossConfig)
+
+
+# --------------------------------------------------------------------------- numeric ranges
+# (kept in one block at the end of the module, imports included, so it merges cleanly)
+import math  # noqa: E402
+import numbers  # noqa: E402
+
+from predictor.errors import ConfigError  # noqa: E402
+
+#: Smallest allowed value of each integer ModelConfig field.
+MODEL_INT_MINIMUMS = {
+    "embed_dim": 2, "num_heads": 1, "num_temporal_layers": 1, "num_global_layers": 1, "num_modes": 1,
+    "hyperedge_size": 2, "exhaustive_max_agents": 0, "refine_neighbours": 1, "refine_global_layers": 0,
+}
+#: ModelConfig fields fixed by the sample format (predictor/sample.py).
+MODEL_FIXED_STEPS = {"history_steps": HISTORY_STEPS, "future_steps": FUTURE_STEPS}
+#: Float ModelConfig fields: (lowest, highest, whether the lowest value itself is allowed); the highest is excluded.
+MODEL_FLOAT_RANGES = {
+    "dropout": (0.0, 1.0, True), "local_radius": (0.0, math.inf, False), "min_scale": (0.0, math.inf, False),
+    "position_scale": (0.0, math.inf, False),
+}
+
+
+def check_model_config_ranges(cfg: "ModelConfig") -> None:
+    """Types and ranges of ModelConfig's numeric fields; ConfigError naming the field, the value found
+    and the range expected (before any arithmetic on them, so a 0 never becomes a ZeroDivisionError)."""
+    def fail(name: str, expected: str) -> None:
+        value = getattr(cfg, name)
+        raise ConfigError(f"ModelConfig.{name} is {value!r} ({type(value).__name__}); expected {expected}")
+
+    for name in (*MODEL_INT_MINIMUMS, *MODEL_FIXED_STEPS):
+        value = getattr(cfg, name)
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            fail(name, "an integer")
+    for name, lowest in MODEL_INT_MINIMUMS.items():
+        if getattr(cfg, name) < lowest:
+            fail(name, f"an integer >= {lowest}")
+    for name, steps in MODEL_FIXED_STEPS.items():
+        if getattr(cfg, name) != steps:
+            fail(name, f"{steps} (fixed by the sample format, predictor/sample.py)")
+    if cfg.embed_dim % 2 or cfg.embed_dim % cfg.num_heads:
+        fail("embed_dim", f"an even multiple of num_heads {cfg.num_heads} (the PRN's bi-GRU halves it)")
+    for name, (lowest, highest, closed) in MODEL_FLOAT_RANGES.items():
+        value = getattr(cfg, name)
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            fail(name, "a number")
+        if not (lowest <= value < highest if closed else lowest < value < highest):
+            fail(name, f"a number in {'[' if closed else '('}{lowest}, {highest})")

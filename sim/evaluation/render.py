@@ -10,12 +10,12 @@ on screen; we flip it so the GIF looks like highway-env's own rendering.
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from predictor.atomic_io import write_atomic
 from sim.scene.boxes import box_corners
 from sim.loop.episode_log import EpisodeLog
 
@@ -210,14 +210,14 @@ def write_gif(log: EpisodeLog, path: str | Path, config: RenderConfig = RenderCo
     """
     from PIL import Image
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     frames = render_frames(log, config)
     sample = np.concatenate(frames[:: max(1, len(frames) // 8)], axis=0)
     palette = Image.fromarray(sample).quantize(colors=config.gif_colours, method=Image.Quantize.MEDIANCUT,
                                                dither=Image.Dither.NONE)
     images = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.gif")
-    images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=config.frame_ms, loop=0)
-    os.replace(tmp, path)
-    return path
+
+    def save(tmp: str) -> None:
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=config.frame_ms,
+                       loop=0)
+
+    return write_atomic(path, save)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.scene.boxes import box_corners
+from sim.scene.geometry import MIN_SEGMENT_LENGTH2_M2, project_on_segments, wrap_angle
 
 #: A lane counts as the ego's only if its direction is within this of the ego's heading [rad].
 ALIGNED_MAX_ANGLE = np.pi / 4.0
@@ -89,13 +90,10 @@ def _lane_distances(points: np.ndarray, seg: _Segments, num_lanes: int,
     tangent = np.zeros((n, num_lanes, 2))
     if len(seg.start) == 0:
         return dist, tangent
-    seg_len2 = np.maximum(np.sum(seg.vec**2, axis=1), 1e-12)  # [M]
-    unit = seg.vec / np.sqrt(seg_len2)[:, None]
+    unit = seg.vec / np.sqrt(np.maximum(np.sum(seg.vec**2, axis=1), MIN_SEGMENT_LENGTH2_M2))[:, None]  # [M, 2]
     for lo in range(0, n, _CHUNK):
         p = points[lo:lo + _CHUNK]  # [c, 2]
-        rel = p[:, None, :] - seg.start[None]  # [c, M, 2]
-        t = np.clip(np.sum(rel * seg.vec[None], -1) / seg_len2[None], 0.0, 1.0)
-        d = np.linalg.norm(rel - t[..., None] * seg.vec[None], axis=-1)  # [c, M]
+        _, d = project_on_segments(p[:, None, :], seg.start[None], seg.vec[None])  # [c, M]
         best = np.minimum.reduceat(d, seg.first, axis=1)  # [c, L']
         dist[lo:lo + len(p), seg.lanes] = best
         if not with_tangent:
@@ -139,7 +137,7 @@ def road_occupancy(lanes: list[np.ndarray], widths: np.ndarray, speed_limits: np
     # The ego's lane: holds the centre, aligned with the heading; nearest centre line on a tie.
     holds = centre_d <= half
     lane_psi = np.arctan2(centre_t[..., 1], centre_t[..., 0])
-    dpsi = np.abs((st[:, 2:3] - lane_psi + np.pi) % (2.0 * np.pi) - np.pi)  # [n, L]
+    dpsi = np.abs(wrap_angle(st[:, 2:3] - lane_psi))  # [n, L]
     aligned = holds & (dpsi <= ALIGNED_MAX_ANGLE)
     rank = np.where(aligned, centre_d, np.inf)
     best = np.argmin(rank, axis=1)

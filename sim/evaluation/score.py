@@ -20,6 +20,8 @@ from __future__ import annotations
 
 from typing import Any, Iterable, Mapping
 
+from sim.evaluation.aggregate import pairing_key
+
 #: The reference policy of the progress terms.
 REFERENCE_POLICY = "idm"
 #: Said when the reference is not idm.
@@ -58,10 +60,10 @@ def add_scores(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """Copies of the rows with `cls`, `cls_progress_ratio` and `cls_reference` (what progress was
     measured against)."""
     rows = [dict(r) for r in rows]
-    by_seed: dict[tuple, list[dict[str, Any]]] = {}
-    for r in rows:
-        by_seed.setdefault((r.get("scenario"), r.get("seed")), []).append(r)
-    for group in by_seed.values():
+    by_episode: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:  # the same episode (scenario and seed) under each policy
+        by_episode.setdefault(pairing_key(r), []).append(r)
+    for group in by_episode.values():
         ref = [r for r in group if r.get("policy") == REFERENCE_POLICY and r.get("progress_m") is not None]
         if ref:
             reference, name = float(ref[0]["progress_m"]), REFERENCE_POLICY

@@ -2,8 +2,8 @@
 
 Rows are episode summaries (`scenario`, `policy`, `seed`, `level` and the metrics of
 sim/evaluation/metrics.py, with `cls` from sim/evaluation/score.py). Every comparison pairs
-episodes by seed within a scenario (a level pools its scenarios' pairs, keyed by scenario and
-seed), so each pair shares the traffic's initial state and random stream.
+episodes by sim.evaluation.aggregate.pairing_key (scenario and seed: within a scenario, by seed;
+a level pools its scenarios' pairs), so each pair shares the traffic's initial state and random stream.
 
 - Rates (`RATE_METRICS`): exact McNemar test on the discordant pairs; the difference of rates
   (a - b, in [-1, 1]) with a paired bootstrap interval.
@@ -26,6 +26,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from sim.evaluation import statistics as st
+from sim.evaluation.aggregate import group_by, pairing_key, rate
 
 PRIMARY_POLICY = "pioformer-planner"
 PRIMARY_OPPONENTS = ("ctn-planner", "cv-planner", "pdm-closed")
@@ -47,24 +48,20 @@ HEADROOM_TARGET_LEVEL = "strong"
 CLS_REFERENCE = "pdm-closed"
 
 
-def _pair_key(row: Mapping[str, Any], pooled: bool) -> Any:
-    return (row.get("scenario"), row.get("seed")) if pooled else row.get("seed")
-
-
-def paired_values(rows: Sequence[Mapping[str, Any]], policies: Sequence[str], metric: str,
-                  pooled: bool = False) -> tuple[list[Any], np.ndarray]:
+def paired_values(rows: Sequence[Mapping[str, Any]], policies: Sequence[str],
+                  metric: str) -> tuple[list[Any], np.ndarray]:
     """(pair keys, values [n pairs, len(policies)]) over the pairs where every policy has a value."""
-    by_policy = {p: {_pair_key(r, pooled): r.get(metric) for r in rows if r.get("policy") == p} for p in policies}
+    by_policy = {p: {pairing_key(r): r.get(metric) for r in rows if r.get("policy") == p} for p in policies}
     keys = sorted(set.intersection(*(set(k for k, v in d.items() if v is not None) for d in by_policy.values())),
                   key=str) if policies else []
     values = np.array([[float(by_policy[p][k]) for p in policies] for k in keys], np.float64)
     return keys, values.reshape(len(keys), len(policies))
 
 
-def compare_pair(rows: Sequence[Mapping[str, Any]], a: str, b: str, metric: str, kind: str,
-                 pooled: bool = False) -> dict[str, Any] | None:
+def compare_pair(rows: Sequence[Mapping[str, Any]], a: str, b: str, metric: str,
+                 kind: str) -> dict[str, Any] | None:
     """a - b on one metric, paired by seed; None without a pair."""
-    keys, v = paired_values(rows, (a, b), metric, pooled)
+    keys, v = paired_values(rows, (a, b), metric)
     if not keys:
         return None
     iv = st.paired_bootstrap(v[:, 0], v[:, 1])
@@ -78,13 +75,12 @@ def compare_pair(rows: Sequence[Mapping[str, Any]], a: str, b: str, metric: str,
     return out
 
 
-def every_pair(rows: Sequence[Mapping[str, Any]], policies: Sequence[str],
-               pooled: bool = False) -> list[dict[str, Any]]:
+def every_pair(rows: Sequence[Mapping[str, Any]], policies: Sequence[str]) -> list[dict[str, Any]]:
     """Every pair of policies on every rate and continuous metric (uncorrected p)."""
     out = []
     for a, b in combinations(policies, 2):
         for metric, kind in [(m, "rate") for m in RATE_METRICS] + [(m, "continuous") for m in CONTINUOUS_METRICS]:
-            c = compare_pair(rows, a, b, metric, kind, pooled)
+            c = compare_pair(rows, a, b, metric, kind)
             if c:
                 out.append(c)
     return out
@@ -102,14 +98,14 @@ def primary_comparisons(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any
     return out
 
 
-def headroom(rows: Sequence[Mapping[str, Any]], policy: str, pooled: bool = False) -> dict[str, Any] | None:
+def headroom(rows: Sequence[Mapping[str, Any]], policy: str) -> dict[str, Any] | None:
     """{metric: {value, low, high, cv_minus_oracle: {...}, paired_seeds}} of `policy`; None without cv and oracle."""
     present = {r.get("policy") for r in rows}
     if not {CV_POLICY, ORACLE_POLICY, policy} <= present or policy in (CV_POLICY, ORACLE_POLICY):
         return None
     out: dict[str, Any] = {}
     for metric, is_rate in HEADROOM_METRICS:
-        keys, v = paired_values(rows, (CV_POLICY, policy, ORACLE_POLICY), metric, pooled)
+        keys, v = paired_values(rows, (CV_POLICY, policy, ORACLE_POLICY), metric)
         if not keys:
             out[metric] = None
             continue
@@ -136,8 +132,6 @@ def format_headroom(h: Mapping[str, Any] | None) -> str:
 def target_verdicts(rows: Sequence[Mapping[str, Any]], scenarios: Sequence[str], policy: str = PRIMARY_POLICY
                     ) -> list[dict[str, Any]]:
     """Each target of `policy`: scenario, target, value, interval, verdict (confirmed / met / missed), missed by."""
-    from sim.evaluation.aggregate import group_by, rate
-
     out: list[dict[str, Any]] = []
     groups = group_by(rows, "scenario", "policy")
 
@@ -175,7 +169,7 @@ def target_verdicts(rows: Sequence[Mapping[str, Any]], scenarios: Sequence[str],
             add(scenario, f"CLS >= {CLS_REFERENCE}'s (paired difference)", c["difference"], c["low"], c["high"],
                 0.0, True, cls_points)
     level_rows = [r for r in rows if r.get("level") == HEADROOM_TARGET_LEVEL]
-    h = headroom(level_rows, policy, pooled=True)
+    h = headroom(level_rows, policy)
     for metric, _ in HEADROOM_METRICS:
         e = (h or {}).get(metric)
         if e and e.get("value") is not None:

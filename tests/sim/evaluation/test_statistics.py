@@ -108,7 +108,7 @@ def test_comparison_json_holds_every_pair_the_primary_family_and_the_cells():
     import json
 
     from sim.evaluation.compare import comparison
-    from sim.loop.runner import json_safe
+    from sim.loop.run_dir import json_safe
 
     rows = []
     for s in range(6):
@@ -131,3 +131,14 @@ def test_comparison_json_holds_every_pair_the_primary_family_and_the_cells():
     assert main["comfort failures by check"]["lon_accel"] == 1 and main["headroom captured"] is None
     assert any(t["target"] == "at-fault collisions <= 2%" for t in comp["targets"])
     assert comp["by_level"][0]["level"] == "strong"
+
+
+def test_a_level_pairs_within_each_scenario():
+    # Seeds 0-3 in two scenarios of one level: 8 pairs (scenario, seed), not 4 seeds.
+    rows = [_row(p, s, scenario=scenario, at_fault_collision=p == "cv-planner" and scenario == "roundabout",
+                 cls=0.5 if scenario == "roundabout" else 0.9)
+            for scenario in ("intersection", "roundabout") for s in range(4) for p in ("pioformer-planner", "cv-planner")]
+    c = compare_pair(rows, "pioformer-planner", "cv-planner", "at_fault_collision", "rate")
+    assert c["paired_seeds"] == 8 and c["discordant"] == [0, 4] and c["difference"] == pytest.approx(-0.5)
+    # The CLS of one scenario is never paired with the other's: every paired difference is 0.
+    assert compare_pair(rows, "pioformer-planner", "cv-planner", "cls", "continuous")["difference"] == 0.0
