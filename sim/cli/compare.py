@@ -1,7 +1,10 @@
 """`pioformer compare`: run the scenario x policy x seed grid and compare policies by interaction level.
 
 The grid runs exactly as `pioformer run` (same run directory, resumable), then writes
-comparison.json (sim/evaluation/compare.py) and the report, and prints the comparison.
+comparison.json (sim/evaluation/compare.py: cells with collision types and CLS, paired differences,
+primary comparisons, every pair, headroom, target verdicts) and the report, and prints the comparison.
+Seeds start at 100000 by default; seeds of the default dataset are refused unless --allow-dataset-seeds
+(sim/cli/grid.py).
 """
 from __future__ import annotations
 

@@ -2,19 +2,27 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from typing import Iterable
 
 from sim.loop.runner import BACKENDS, EpisodeTask, make_tasks, read_planner_overrides
 
 #: Worker processes by default.
 DEFAULT_WORKERS = 2
+#: Closed-loop seeds start here: no dataset uses them (the default dataset's run from 0).
+CLOSED_LOOP_FIRST_SEED = 100_000
 
 
 def add_grid_arguments(parser: argparse.ArgumentParser, episodes: int, out: str | None) -> None:
-    """--episodes (default `episodes`), --seed, --out (default `out`; required if None), --workers,
-    --backend, --gif, --max-steps, --planner-config. Scenario and policy options are the command's."""
+    """--episodes (default `episodes`), --seed, --allow-dataset-seeds, --out (default `out`; required if
+    None), --workers, --backend, --gif, --max-steps, --planner-config. Scenario and policy options are the
+    command's."""
     parser.add_argument("--episodes", type=int, default=episodes, help="episodes (seeds) per scenario and policy")
-    parser.add_argument("--seed", type=int, default=0,
-                        help="first seed; episode i uses seed + i, the same seeds for every policy")
+    parser.add_argument("--seed", type=int, default=CLOSED_LOOP_FIRST_SEED,
+                        help="first seed; episode i uses seed + i, the same seeds for every policy "
+                             f"(default {CLOSED_LOOP_FIRST_SEED}: no dataset uses it)")
+    parser.add_argument("--allow-dataset-seeds", action="store_true",
+                        help="allow seeds the default dataset also uses (its predictors trained on those episodes)")
     if out is None:
         parser.add_argument("--out", required=True, help="run directory (resumed if it exists)")
     else:
@@ -27,7 +35,42 @@ def add_grid_arguments(parser: argparse.ArgumentParser, episodes: int, out: str 
                         help="JSON file of planner overrides (PlannerConfig fields; nested weights/margins/solver)")
 
 
+def dataset_seed_overlap(scenarios: Iterable[str], first: int, count: int) -> dict[str, tuple[int, int]]:
+    """{scenario: (first, last) of the default dataset's episode seeds} for the scenarios whose
+    dataset seeds intersect first .. first + count - 1 (sim/data/dataset.py DEFAULT_DATASET)."""
+    from sim.data.dataset import DEFAULT_DATASET
+
+    last = first + count - 1
+    out = {}
+    for name in scenarios:
+        n = DEFAULT_DATASET.episodes.get(name)
+        if n:
+            lo, hi = DEFAULT_DATASET.seed, DEFAULT_DATASET.seed + n - 1
+            if first <= hi and lo <= last:
+                out[name] = (lo, hi)
+    return out
+
+
+def check_seeds(scenarios: Iterable[str], first: int, count: int, allow_dataset_seeds: bool) -> None:
+    """Refuse closed-loop seeds the default dataset trains or validates on, unless allowed."""
+    overlap = dataset_seed_overlap(scenarios, first, count)
+    if not overlap:
+        return
+    ranges = ", ".join(f"{k} {lo}-{hi}" for k, (lo, hi) in overlap.items())
+    if allow_dataset_seeds:
+        print(f"note: seeds {first}-{first + count - 1} are also default-dataset episode seeds ({ranges}); "
+              "the predictors may have trained on these episodes", file=sys.stderr)
+        return
+    raise ValueError(
+        f"--seed {first} with --episodes {count} uses seeds {first}-{first + count - 1}, which overlap the default "
+        f"dataset's episode seeds ({ranges}): the predictors trained on those episodes. Use --seed "
+        f"{CLOSED_LOOP_FIRST_SEED} (the default) or pass --allow-dataset-seeds"
+    )
+
+
 def grid_tasks(args: argparse.Namespace, scenarios: list[str], policies: list[str]) -> list[EpisodeTask]:
-    """The scenario x policy x seed tasks of parsed grid options."""
+    """The scenario x policy x seed tasks of parsed grid options; seeds the default dataset uses are
+    refused unless --allow-dataset-seeds (check_seeds)."""
+    check_seeds(scenarios, args.seed, args.episodes, args.allow_dataset_seeds)
     return make_tasks(scenarios, policies, args.episodes, args.seed, args.max_steps,
                       read_planner_overrides(args.planner_config))

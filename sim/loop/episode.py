@@ -84,15 +84,16 @@ class PolicyRuntime:
         return cls(spec=spec, predictor=predictor, planner=planner, planner_config=planner_config)
 
 
-def _log_geometry(env, route: EgoRoute, s0: float, duration_s: float) -> tuple[list[np.ndarray], list[float], np.ndarray]:
-    """(lane polylines, widths, route line) cropped to what the ego can reach in the episode."""
+def _log_geometry(env, route: EgoRoute, s0: float,
+                  duration_s: float) -> tuple[list[np.ndarray], list[float], list[float], np.ndarray]:
+    """(lane polylines, widths, speed limits, route line) cropped to what the ego can reach in the episode."""
     reach = MAX_SPEED_MPS * duration_s + LOG_MARGIN_M
     r = route.route
     keep = (r.arclength >= s0 - LOG_MARGIN_M) & (r.arclength <= s0 + reach)
     route_pts = r.points[keep] if keep.sum() >= 2 else r.points
     lo, hi = route_pts.min(0) - LOG_MARGIN_M, route_pts.max(0) + LOG_MARGIN_M
-    lanes, widths = [], []
-    for pts, width in env.lane_polylines(LOG_LANE_SPACING_M):
+    lanes, widths, limits = [], [], []
+    for pts, width, limit in env.lane_polylines(LOG_LANE_SPACING_M):
         inside = np.all((pts >= lo) & (pts <= hi), axis=1)
         if inside.sum() < 2:
             continue
@@ -102,7 +103,8 @@ def _log_geometry(env, route: EgoRoute, s0: float, duration_s: float) -> tuple[l
             if len(run) >= 2:
                 lanes.append(pts[run].astype(np.float32))
                 widths.append(width)
-    return lanes, widths, route_pts
+                limits.append(limit)
+    return lanes, widths, limits, route_pts
 
 
 def _planning_input(scene: dict, prediction, line_pts: np.ndarray, speed: np.ndarray, ego_state: np.ndarray,
@@ -283,10 +285,10 @@ def run_episode(
     route = env.ego_route()
     ego = env.ego_state()
     s_start = route.progress(np.array([ego.x, ego.y]))
-    lanes, widths, route_pts = _log_geometry(env, route, s_start, scenario.duration_s)
+    lanes, widths, limits, route_pts = _log_geometry(env, route, s_start, scenario.duration_s)
     recorder = EpisodeRecorder(_episode_meta(scenario, runtime, seed, config, route, meta), ego_id=env.ego_id,
                                lanes=lanes, lane_widths=widths, route_line=route_pts, plan_steps=FUTURE_STEPS,
-                               step_s=env.dt)
+                               step_s=env.dt, lane_speed_limits=limits)
     last_step = scenario.steps if config.max_steps is None else min(scenario.steps, config.max_steps)
     termination = "duration"
     recorder.record_state(0, env.vehicle_states(), policy_active=False)

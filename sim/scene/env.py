@@ -54,7 +54,7 @@ from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 from scenarios.types import FREQUENCY_HZ, Scenario  # noqa: E402
 
 from sim.scene.lanes import LaneMap, LaneIndex, sample_lane  # noqa: E402
-from sim.scene.route import EgoRoute  # noqa: E402
+from sim.scene.route import EgoRoute, lane_speed_limit  # noqa: E402
 from sim.scene.state import VehicleState  # noqa: E402
 
 #: Attribute set on every highway-env vehicle object: our stable integer id.
@@ -390,9 +390,11 @@ class SceneEnv:
         """The ego's route from its lane now to the scenario's destination (sim/scene/route.py)."""
         return EgoRoute(self.road.network, self.ego.lane_index, self.scenario.route.destination, adjacent_lanes)
 
-    def lane_polylines(self, spacing: float) -> list[tuple[np.ndarray, float]]:
-        """(centre line [n, 2] sampled every <= spacing m, width [m]) of every lane of the road network."""
-        return [(sample_lane(lane, spacing), float(lane.width_at(0.0))) for lane in self.road.network.lanes_list()]
+    def lane_polylines(self, spacing: float) -> list[tuple[np.ndarray, float, float]]:
+        """(centre line [n, 2] sampled every <= spacing m, width [m], speed limit [m/s]) of every lane of
+        the road network."""
+        return [(sample_lane(lane, spacing), float(lane.width_at(0.0)), lane_speed_limit(lane))
+                for lane in self.road.network.lanes_list()]
 
     def control_bounds(self) -> ControlBounds:
         """The continuous ego's acceleration and steering ranges, to convert physical controls."""

@@ -40,6 +40,11 @@ CONTINUITY_TOLERANCE_M = 0.05
 #: Speed limit used where a lane has none [m/s].
 DEFAULT_SPEED_LIMIT_MPS = 20.0
 
+
+def lane_speed_limit(lane) -> float:
+    """A highway-env lane's speed limit [m/s], DEFAULT_SPEED_LIMIT_MPS where it has none."""
+    return float(lane.speed_limit if lane.speed_limit is not None else DEFAULT_SPEED_LIMIT_MPS)
+
 @dataclass
 class RouteLine:
     """A centre line through consecutive lanes: points [P, 2], arc length [P], speed limit [P]."""
@@ -131,9 +136,8 @@ def route_line(network, lanes: list[LaneIndex], spacing: float = POINT_SPACING_M
         p = sample_lane(lane, spacing)
         if pts:
             p = p[1:] if np.linalg.norm(p[0] - pts[-1][-1]) < 1e-6 else p
-        limit = lane.speed_limit if lane.speed_limit is not None else DEFAULT_SPEED_LIMIT_MPS
         pts.append(p)
-        limits.append(np.full(len(p), float(limit)))
+        limits.append(np.full(len(p), lane_speed_limit(lane)))
     points = np.concatenate(pts)
     seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
     keep = np.concatenate([[True], seg > 1e-6])  # drop duplicates where lanes meet
