@@ -1,7 +1,6 @@
 """The planner's bicycle (planner/dynamics.py) equals the simulator on a braking-to-stop case
 (issue 11): our scenes clamp every speed at 0, so the planner's model must too."""
 import numpy as np
-import pytest
 
 from planner.dynamics import rollout
 from scenarios import get_scenario
@@ -12,7 +11,6 @@ START_SPEED = 6.0  # [m/s]: full braking (-5 m/s^2) stops after 1.2 s, the rest 
 STEERING = 0.05  # [rad]: a slight curve, so heading and both coordinates are compared
 
 
-@pytest.mark.xfail(strict=True, reason="planner/dynamics clamp lands with the planner branch")
 def test_planner_bicycle_equals_simulator_braking_to_stop():
     env = SceneEnv(get_scenario("highway"), seed=0)
     env.reset()
