@@ -148,7 +148,8 @@ def test_dataset_seeds_are_refused_unless_allowed(command, tmp_path, capsys):
             "--out", str(tmp_path)]
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
-    assert "overlap the default dataset's episode seeds (highway 0-249)" in err and "--allow-dataset-seeds" in err
+    highway = f"highway {DEFAULT_DATASET.seed}-{DEFAULT_DATASET.seed + DEFAULT_DATASET.episodes['highway'] - 1}"
+    assert f"overlap the default dataset's episode seeds ({highway})" in err and "--allow-dataset-seeds" in err
     assert "Traceback" not in err and not (tmp_path / "episodes.jsonl").exists()
     # The ranges come from the dataset's own definition: the first seed past it is accepted.
     last = DEFAULT_DATASET.seed + DEFAULT_DATASET.episodes["highway"] - 1
