@@ -1,7 +1,10 @@
 """`pioformer compare`: run the scenario x policy x seed grid and compare policies by interaction level.
 
 The grid runs exactly as `pioformer run` (same run directory, resumable), then writes
-comparison.json (sim/evaluation/compare.py) and the report, and prints the comparison.
+comparison.json (sim/evaluation/compare.py: cells with collision types and CLS, paired differences,
+primary comparisons, every pair, headroom, target verdicts) and the report, and prints the comparison.
+Seeds start at 100000 by default; seeds of the default dataset are refused unless --allow-dataset-seeds
+(sim/cli/grid.py).
 """
 from __future__ import annotations
 
@@ -9,7 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
-from scenarios import parse_scenarios
+from scenarios import DEFAULT_RUN_SCENARIOS, parse_scenarios
 from sim.cli.grid import add_grid_arguments, grid_tasks
 
 #: The policies `pioformer compare` compares with no --policies.
@@ -19,7 +22,8 @@ DEFAULT_EPISODES = 20
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     default = ",".join(COMPARISON_POLICIES)
-    parser.add_argument("--scenarios", default=None, help="comma list of scenarios or 'all' (default all)")
+    parser.add_argument("--scenarios", default=None,
+                        help=f"comma list of scenarios or 'all' (default: {', '.join(DEFAULT_RUN_SCENARIOS)})")
     parser.add_argument("--policies", default=default, help=f"comma list of policies (default {default})")
     add_grid_arguments(parser, episodes=DEFAULT_EPISODES, out=None)
 
@@ -31,7 +35,7 @@ def main(args: argparse.Namespace) -> int:
     from sim.loop.registry import check_policies, parse_policies
     from sim.loop.run_dir import COMPARISON_FILE, json_safe, read_episodes
 
-    scenarios = [s.name for s in parse_scenarios(args.scenarios)]
+    scenarios = [s.name for s in parse_scenarios(args.scenarios, default=DEFAULT_RUN_SCENARIOS)]
     policies = parse_policies(args.policies)
     check_policies(policies)
     names = [p.name for p in policies]

@@ -1,4 +1,5 @@
-"""`pioformer dataset-stats DIR`: sample counts per scene, split and interaction level (sim/data/stats.py)."""
+"""`pioformer dataset-stats DIR`: sample counts per scene, split and interaction level, speed clamps,
+agents per sample per scene and level (sim/data/stats.py)."""
 from __future__ import annotations
 
 import argparse
@@ -7,16 +8,17 @@ import json
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dir", help="dataset folder (holds manifest.json)")
-    parser.add_argument("--json", action="store_true", help="print the counts as JSON")
+    parser.add_argument("--json", action="store_true",
+                        help="print the counts and the agents-per-sample distribution as JSON")
 
 
 def main(args: argparse.Namespace) -> int:
     from predictor.manifest import read_manifest
-    from sim.data.stats import format_stats
+    from sim.data.stats import agents_table, format_stats
 
     manifest = read_manifest(args.dir)
     if args.json:
-        print(json.dumps(manifest["counts"], indent=2))
+        print(json.dumps({**manifest["counts"], "agents_per_sample": agents_table(manifest)}, indent=2))
     else:
         print(format_stats(manifest))
     return 0

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from scenarios import DEFAULT_SCENARIOS, parse_scenarios
+from scenarios import DEFAULT_RUN_SCENARIOS, parse_scenarios
 from sim.cli.grid import add_grid_arguments, grid_tasks
 
 #: Defaults of the main job (`pioformer run` with no arguments): a few minutes on 2 cores.
@@ -17,7 +17,7 @@ DEFAULT_OUT = "runs/main"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default=None,
-                        help=f"scenario name, comma list or 'all' (default: {', '.join(DEFAULT_SCENARIOS)})")
+                        help=f"scenario name, comma list or 'all' (default: {', '.join(DEFAULT_RUN_SCENARIOS)})")
     parser.add_argument("--policy", default=None,
                         help="comma list of policies (default: pioformer-planner,idm; "
                              "falls back to cv-planner,idm while no checkpoint ships)")
@@ -29,7 +29,7 @@ def main(args: argparse.Namespace) -> int:
     from sim.evaluation.experiment import finish_run, run_grid
     from sim.loop.registry import resolve_policies
 
-    scenarios = [s.name for s in parse_scenarios(args.scenario)]
+    scenarios = [s.name for s in parse_scenarios(args.scenario, default=DEFAULT_RUN_SCENARIOS)]
     policies = resolve_policies(args.policy)
     tasks = grid_tasks(args, scenarios, [p.name for p in policies])
     out_dir = Path(args.out)

@@ -1,13 +1,17 @@
 """Policies compared on a scenario x policy x seed grid (`pioformer compare`, sim/cli/compare.py):
 grouped by scenario and interaction level, with every policy's difference to `idm` paired by
-seed (95 % intervals), as comparison.json's content and as printed text.
+seed (95 % intervals), the primary comparisons (Holm-corrected per scenario), every pair of
+policies and the targets' verdicts (sim/evaluation/verdicts.py), as comparison.json's content and
+as printed text.
 """
 from __future__ import annotations
 
 from typing import Any, Sequence
 
-from sim.evaluation.aggregate import SUMMARY_COLUMNS, group_by, paired_differences
+from sim.evaluation import verdicts
+from sim.evaluation.aggregate import cell_entry, group_by, paired_differences
 from sim.evaluation.report import LEVEL_ORDER
+from sim.evaluation.score import add_scores
 
 BASELINE = "idm"
 #: Printed per group: (metric key, title, is a rate).
@@ -21,15 +25,27 @@ def _order(key: str, value: Any) -> tuple:
 
 
 def comparison(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Per scenario and per level: each policy's estimates and its paired difference to idm."""
-    out: dict[str, Any] = {"baseline": BASELINE, "by_scenario": [], "by_level": []}
+    """Per scenario and per level: each policy's cell (sim.evaluation.aggregate.cell_entry), its paired
+    difference to idm and its headroom captured; the primary comparisons (Holm per scenario), every
+    pair of policies, and the targets' verdicts (sim/evaluation/verdicts.py)."""
+    rows = add_scores(rows)
+    out: dict[str, Any] = {
+        "baseline": BASELINE, "by_scenario": [], "by_level": [],
+        "primary": {"policy": verdicts.PRIMARY_POLICY, "opponents": list(verdicts.PRIMARY_OPPONENTS),
+                    "metrics": [m for m, _ in verdicts.PRIMARY_METRICS],
+                    "correction": "Holm, one family per scenario", "by_scenario": {}},
+        "pairs": {"by_scenario": {}, "by_level": {}},
+    }
     for key, target in (("scenario", "by_scenario"), ("level", "by_level")):
         groups = group_by(rows, key)
         for (k,), group in sorted(groups.items(), key=lambda kv: _order(key, kv[0][0])):
+            policies = sorted({str(r.get("policy")) for r in group})
+            out["pairs"][target][str(k)] = verdicts.every_pair(group, policies)
+            if key == "scenario":
+                out["primary"]["by_scenario"][str(k)] = verdicts.primary_comparisons(group)
             for (policy,), prow in sorted(group_by(group, "policy").items()):
-                entry: dict[str, Any] = {key: k, "policy": policy, "episodes": len(prow)}
-                for col in SUMMARY_COLUMNS:
-                    entry[col.title] = col.estimate(prow).as_dict()
+                entry: dict[str, Any] = {key: k, "policy": policy, **cell_entry(prow)}
+                entry["headroom captured"] = verdicts.headroom(group, policy)
                 if policy != BASELINE and any(r.get("policy") == BASELINE for r in group):
                     entry[f"minus_{BASELINE}"] = {
                         d.metric: {"value": d.estimate.value, "low": d.estimate.low, "high": d.estimate.high,
@@ -37,6 +53,8 @@ def comparison(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
                         for d in paired_differences(group, policy, BASELINE)
                     }
                 out[target].append(entry)
+    scenarios = [e["scenario"] for e in out["by_scenario"]]
+    out["targets"] = verdicts.target_verdicts(rows, list(dict.fromkeys(scenarios)))
     return out
 
 
@@ -59,4 +77,12 @@ def format_comparison(comp: dict[str, Any]) -> str:
             lines.append(f"{str(e[key]):<14} {e['policy']:<18} {e['episodes']:>3}  " + "  ".join(cells))
         lines.append("")
     lines.append(f"d = difference to {BASELINE} paired by seed (rates in points), 95 % interval")
+    primary = comp.get("primary", {})
+    for scenario, comps in primary.get("by_scenario", {}).items():
+        for c in comps:
+            lines.append(f"primary {scenario:<14} {c['policy']} - {c['versus']:<12} {c['metric']:<19} "
+                         f"{c['difference']:+.3f} [{c['low']:+.3f}, {c['high']:+.3f}]  {c['test']} p={c['p']:.3g} "
+                         f"Holm p={c['p_holm']:.3g} ({c['paired_seeds']} seeds)")
+    for t in comp.get("targets", []):
+        lines.append(f"target  {t['scenario']:<14} {t['target']:<45} {t['value']:>8} {t['interval']:<20} {t['verdict']}")
     return "\n".join(lines)

@@ -15,21 +15,23 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from scenarios import SCENARIOS, InteractionLevel
-from sim.evaluation.aggregate import SUMMARY_COLUMNS, Estimate, group_by, mean, paired_differences, rate
+from sim.evaluation import verdicts
+from sim.evaluation.aggregate import (SUMMARY_COLUMNS, Estimate, bootstrap_mean, collision_type_counts,
+                                      comfort_failure_counts, group_by, mean, paired_differences, rate)
 from predictor.atomic_io import write_bytes_atomic, write_text_atomic
+from sim.evaluation.collisions import COLLISION_TYPES
 from sim.evaluation.document import (Cell, Figure, Gallery, Paragraph, Preformatted, Section, Table, render_html,
                                      render_markdown)
+from sim.loop.comfort import COMFORT_CHECKS
+from sim.evaluation.statistics import CONFIRMED, MET, MISSED
+from sim.evaluation.score import BEST_ON_SEED, REFERENCE_POLICY, add_scores
 from sim.loop.run_dir import EPISODES_FILE, FILES_DIR, LOG_DIR, REPORT_HTML, REPORT_MD, read_episodes
 
 #: The policy every other is compared to, paired by seed.
 BASELINE_POLICY = "idm"
-#: The policy the issue's targets are about, and its other reference.
+#: The policy the targets are about, and its other reference.
 MAIN_POLICY = "pioformer-planner"
 CV_POLICY = "cv-planner"
-#: Issue #5 targets.
-ZERO_COLLISION_SCENARIOS = ("highway", "merge")
-COMFORT_TARGET = 0.95
-PROGRESS_TARGET = 0.90
 LEVEL_ORDER = tuple(level.label for level in InteractionLevel)
 #: Scenarios in catalogue order.
 SCENARIO_ORDER = tuple(SCENARIOS)
@@ -68,23 +70,24 @@ def _png_bytes(fig) -> bytes:
 
 
 def _bar_chart(rows: Sequence[Mapping[str, Any]], key: str, title: str, as_rate: bool, policies: list[str],
-               scenarios: list[str]) -> bytes:
+               scenarios: list[str], by: str = "scenario", scale: float = 1.0) -> bytes:
+    """Bars of `key` per `by` group (scenarios or levels, in `scenarios`) and policy, with 95 % intervals."""
     from matplotlib.figure import Figure as MplFigure
 
     fig = MplFigure(figsize=(max(5.0, 1.3 * len(scenarios)), 3.2))
     ax = fig.add_subplot(1, 1, 1)
     width = 0.8 / max(1, len(policies))
-    groups = group_by(rows, "scenario", "policy")
+    groups = group_by(rows, by, "policy")
     for i, policy in enumerate(policies):
         vals, lo, hi = [], [], []
         for s in scenarios:
             g = groups.get((s, policy), [])
-            est: Estimate = rate(r.get(key) for r in g) if as_rate else mean(r.get(key) for r in g)
-            v = est.value if est.value is not None else np.nan
+            est: Estimate = (rate if as_rate else bootstrap_mean if key == "cls" else mean)(r.get(key) for r in g)
+            v = est.value * scale if est.value is not None else np.nan
             vals.append(v)
             # Wilson bounds can sit a rounding error inside the rate: error bars are never negative.
-            lo.append(max(0.0, v - est.low) if est.low is not None and np.isfinite(v) else 0.0)
-            hi.append(max(0.0, est.high - v) if est.high is not None and np.isfinite(v) else 0.0)
+            lo.append(max(0.0, v - est.low * scale) if est.low is not None and np.isfinite(v) else 0.0)
+            hi.append(max(0.0, est.high * scale - v) if est.high is not None and np.isfinite(v) else 0.0)
         x = np.arange(len(scenarios)) + (i - (len(policies) - 1) / 2) * width
         ax.bar(x, vals, width, yerr=[lo, hi], capsize=2, label=policy)
     ax.set_xticks(np.arange(len(scenarios)))
@@ -129,79 +132,101 @@ def _policy_order(policies: Iterable[str]) -> list[str]:
 
 
 def choose_gif_episodes(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, Mapping[str, Any]]]:
-    """(why, row) for the first collision, the worst comfort and one typical episode."""
+    """(why, row) per scenario: the first at-fault collision, the worst comfort and one typical episode.
+
+    "First" is the lowest seed (then policy order), so the choice does not depend on the order
+    episodes finished in; the typical one is the main policy's (else any planner's) collision-free
+    episode closest to the median progress.
+    """
     ok = [r for r in rows if r.get("log") and not r.get("error")]
-    chosen: list[tuple[str, Mapping[str, Any]]] = []
-    collided = [r for r in ok if r.get("ego_collision")]
-    if collided:
-        chosen.append(("first ego collision", collided[0]))
-    comfort = [r for r in ok if r.get("comfort_worst_excess") is not None and r.get("comfortable") is False]
-    if comfort:
-        chosen.append(("worst comfort", max(comfort, key=lambda r: r["comfort_worst_excess"])))
-    main = [r for r in ok if r.get("policy") == MAIN_POLICY] or [r for r in ok if r.get("policy") != BASELINE_POLICY] or ok
-    taken = {r["log"] for _, r in chosen}
-    with_progress = [r for r in main if r.get("progress_m") is not None and not r.get("ego_collision")
-                     and r["log"] not in taken]
-    if with_progress:
-        med = float(np.median([r["progress_m"] for r in with_progress]))
-        chosen.append(("typical (median progress)", min(with_progress, key=lambda r: abs(r["progress_m"] - med))))
-    seen, out = set(), []
-    for why, r in chosen:
-        if r["log"] not in seen:
-            seen.add(r["log"])
-            out.append((why, r))
-    return out
-
-
-def target_checks(rows: Sequence[Mapping[str, Any]], policy: str = MAIN_POLICY) -> list[dict[str, Any]]:
-    """Issue #5's targets for `policy` per scenario: met or missed, and by how much."""
-    out: list[dict[str, Any]] = []
-    groups = group_by(rows, "scenario", "policy")
-    for scenario in _ordered((r.get("scenario") for r in rows), SCENARIO_ORDER):
-        main = groups.get((scenario, policy))
-        if not main:
-            continue
-        col = rate(r.get("ego_collision") for r in main)
-        for ref in (BASELINE_POLICY, CV_POLICY):
-            other = groups.get((scenario, ref)) if ref != policy else None
-            if other:
-                col_ref = rate(r.get("ego_collision") for r in other)
-                if col.value is not None and col_ref.value is not None:
-                    met = col.value <= col_ref.value
-                    out.append({"scenario": scenario, "target": f"collisions <= {ref}",
-                                "value": f"{col.value:.0%} vs {col_ref.value:.0%}", "met": met,
-                                "miss": None if met else f"{col.value - col_ref.value:+.0%} points"})
-        if scenario in ZERO_COLLISION_SCENARIOS and col.value is not None:
-            met = col.value == 0
-            out.append({"scenario": scenario, "target": "0 collisions", "value": f"{col.value:.0%} of {col.n}",
-                        "met": met, "miss": None if met else f"{round(col.value * col.n)} episodes"})
-        comf = rate(r.get("comfortable") for r in main)
-        if comf.value is not None:
-            met = comf.value >= COMFORT_TARGET
-            out.append({"scenario": scenario, "target": f"comfort >= {COMFORT_TARGET:.0%}", "value": f"{comf.value:.0%}",
-                        "met": met, "miss": None if met else f"{comf.value - COMFORT_TARGET:+.0%} points"})
-        base = groups.get((scenario, BASELINE_POLICY))
-        if base:
-            pm, pb = mean(r.get("progress_m") for r in main), mean(r.get("progress_m") for r in base)
-            if pm.value is not None and pb.value:
-                ratio = pm.value / pb.value
-                met = ratio >= PROGRESS_TARGET
-                out.append({"scenario": scenario, "target": f"progress >= {PROGRESS_TARGET:.0%} of idm",
-                            "value": f"{ratio:.0%}", "met": met,
-                            "miss": None if met else f"{ratio - PROGRESS_TARGET:+.0%} points"})
+    order = {p: i for i, p in enumerate(_policy_order(r.get("policy") for r in ok))}
+    out: list[tuple[str, Mapping[str, Any]]] = []
+    for scenario in _ordered((r.get("scenario") for r in ok), SCENARIO_ORDER) or [None]:
+        group = sorted((r for r in ok if r.get("scenario") == scenario),
+                       key=lambda r: (r.get("seed") if isinstance(r.get("seed"), int) else 0,
+                                      order.get(r.get("policy"), 0)))
+        chosen: list[tuple[str, Mapping[str, Any]]] = []
+        at_fault = [r for r in group if r.get("at_fault_collision")]
+        if at_fault:
+            chosen.append(("first at-fault collision", at_fault[0]))
+        comfort = [r for r in group if r.get("comfort_worst_excess") is not None and r.get("comfortable") is False]
+        if comfort:
+            chosen.append(("worst comfort", max(comfort, key=lambda r: r["comfort_worst_excess"])))
+        main = ([r for r in group if r.get("policy") == MAIN_POLICY]
+                or [r for r in group if r.get("policy") != BASELINE_POLICY] or group)
+        taken = {r["log"] for _, r in chosen}
+        with_progress = [r for r in main if r.get("progress_m") is not None and not r.get("ego_collision")
+                         and r["log"] not in taken]
+        if with_progress:
+            med = float(np.median([r["progress_m"] for r in with_progress]))
+            chosen.append(("typical (median progress)", min(with_progress, key=lambda r: abs(r["progress_m"] - med))))
+        seen: set[str] = set()
+        for why, r in chosen:
+            if r["log"] not in seen:
+                seen.add(r["log"])
+                out.append((why, r))
     return out
 
 
 def _summary_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str]) -> Table:
+    """Every SUMMARY_COLUMNS cell, and the headroom captured where the run has cv-planner and oracle-planner."""
+    policies = _policy_order(r.get("policy") for r in rows)
+    with_headroom = {verdicts.CV_POLICY, verdicts.ORACLE_POLICY} <= set(policies)
     header = [key, "policy", "episodes"] + [c.title for c in SUMMARY_COLUMNS]
+    if with_headroom:
+        header += [f"headroom captured: {m}" for m, _ in verdicts.HEADROOM_METRICS]
     body = []
     groups = group_by(rows, key, "policy")
     for k in _ordered((r.get(key) for r in rows), order):
+        sub = [r for r in rows if r.get(key) == k]
+        for p in policies:
+            g = groups.get((k, p))
+            if g:
+                line = [str(k), p, str(len(g))] + [c.cell(g) for c in SUMMARY_COLUMNS]
+                if with_headroom:
+                    h = verdicts.headroom(sub, p) or {}
+                    line += [verdicts.format_headroom(h.get(m)) if h else "" for m, _ in verdicts.HEADROOM_METRICS]
+                body.append(line)
+    return Table.of(header, body)
+
+
+def _counts_table(rows: Sequence[Mapping[str, Any]]) -> Table:
+    """Per scenario and policy: collisions by nuPlan type (at fault in brackets) and comfort failures by check."""
+    header = (["scenario", "policy", "episodes"] + [f"{t} (at fault)" for t in COLLISION_TYPES]
+              + [f"comfort fails: {c}" for c in COMFORT_CHECKS])
+    body = []
+    groups = group_by(rows, "scenario", "policy")
+    for k in _ordered((r.get("scenario") for r in rows), SCENARIO_ORDER):
         for p in _policy_order(r.get("policy") for r in rows):
             g = groups.get((k, p))
             if g:
-                body.append([str(k), p, str(len(g))] + [c.cell(g) for c in SUMMARY_COLUMNS])
+                every, fault = collision_type_counts(g), collision_type_counts(g, "at_fault_collision_types")
+                body.append([str(k), p, str(len(g))] + [f"{every[t]} ({fault[t]})" for t in COLLISION_TYPES]
+                            + [str(v) for v in comfort_failure_counts(g).values()])
     return Table.of(header, body)
+
+
+def _primary_section(rows: Sequence[Mapping[str, Any]]) -> Section | None:
+    """The primary comparisons of every scenario (sim/evaluation/verdicts.py), declared in an intro."""
+    body = []
+    for scenario in _ordered((r.get("scenario") for r in rows), SCENARIO_ORDER):
+        for c in verdicts.primary_comparisons([r for r in rows if r.get("scenario") == scenario]):
+            unit = " pts" if "discordant" in c else ""  # rates and CLS both x100
+            extra = f" (discordant {c['discordant'][0]} / {c['discordant'][1]})" if "discordant" in c else ""
+            body.append([scenario, f"{c['policy']} - {c['versus']}", c["metric"], str(c["paired_seeds"]),
+                         f"{c['difference'] * 100:+.1f}{unit} [{c['low'] * 100:+.1f}, {c['high'] * 100:+.1f}]",
+                         c["test"] + extra, f"{c['p']:.3g}", f"{c['p_holm']:.3g}"])
+    if not body:
+        return None
+    opponents = ", ".join(verdicts.PRIMARY_OPPONENTS)
+    intro = (f"Declared before the run: {verdicts.PRIMARY_POLICY} against each of {opponents} present in the run, "
+             f"on the at-fault collision rate (exact McNemar test on the seeds where only one of the two collided) "
+             f"and on CLS (Wilcoxon signed-rank test). Every pair shares the scenario and seed. The p-values of "
+             f"one scenario form one family, corrected with Holm's method; differences are the first policy minus "
+             f"the second (rates and CLS in points) with 95 % paired-bootstrap intervals. Every other pair of "
+             f"policies is in comparison.json, uncorrected.")
+    header = ["scenario", "comparison", "metric", "paired seeds", "difference [95 %]", "test", "p", "p (Holm)"]
+    return Section("Primary comparisons", (Paragraph(intro), Table.of(header, body)))
 
 
 def _paired_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str]) -> Table | None:
@@ -232,6 +257,7 @@ def _paired_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[s
 #: Bar charts per scenario: (metric key, title, is a rate).
 BAR_CHARTS = (
     ("ego_collision", "ego collision rate", True),
+    ("at_fault_collision", "at-fault collision rate", True),
     ("comfortable", "comfort pass rate", True),
     ("progress_m", "progress along the route [m]", False),
     ("mean_speed_mps", "mean speed [m/s]", False),
@@ -244,21 +270,31 @@ DISTRIBUTIONS = (("min_ttc_s", "min TTC [s]"), ("progress_m", "progress [m]"),
 REPORT_HEADING = "Pioformer-Sim closed-loop report"
 GIF_LEGEND = ("Red: ego; blue: traffic; grey: crashed; purple: predicted modes "
               "(opacity = probability); green: the ego's plan; orange: the route.")
-#: Status cell of a target check, marked for the HTML page.
-MET, MISSED = Cell("met", css="met"), Cell("MISSED", css="missed")
+#: Verdict cells of a target check (sim/evaluation/statistics.py verdict), marked for the HTML page.
+VERDICT_CELLS = {v: Cell(v, css="missed" if v == MISSED else "met") for v in (CONFIRMED, MET, MISSED)}
 
 
 def _charts(rows: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str]) -> list[Figure]:
-    """The bar charts and distributions (PNG) of the report."""
-    figures = [Figure(title, f"{FILES_DIR}/bar_{key}.png", _bar_chart(rows, key, title, as_rate, policies, scenarios),
+    """The bar charts and distributions (PNG) of the report: collisions per interaction level, CLS and
+    BAR_CHARTS per scenario, DISTRIBUTIONS over all scenarios."""
+    levels = _ordered((r.get("level") for r in rows), LEVEL_ORDER)
+    figures = [
+        Figure("ego collision rate per interaction level", f"{FILES_DIR}/bar_ego_collision_by_level.png",
+               _bar_chart(rows, "ego_collision", "ego collision rate per interaction level", True, policies, levels,
+                          by="level"), "image/png"),
+        Figure("CLS x100", f"{FILES_DIR}/bar_cls.png",
+               _bar_chart(rows, "cls", "closed-loop score x100", False, policies, scenarios, scale=100.0), "image/png"),
+    ]
+    figures += [Figure(title, f"{FILES_DIR}/bar_{key}.png", _bar_chart(rows, key, title, as_rate, policies, scenarios),
                       "image/png") for key, title, as_rate in BAR_CHARTS]
     figures += [Figure(title + " distribution", f"{FILES_DIR}/dist_{key}.png",
                        _distribution(rows, key, title, policies), "image/png") for key, title in DISTRIBUTIONS]
     return figures
 
 
-def _gifs(run_dir: Path, rows: Sequence[Mapping[str, Any]], max_gifs: int) -> list[Figure]:
-    """GIFs of the episodes `choose_gif_episodes` picks, written into FILES_DIR."""
+def _gifs(run_dir: Path, rows: Sequence[Mapping[str, Any]], max_gifs: int | None) -> list[Figure]:
+    """GIFs of the episodes `choose_gif_episodes` picks (3 per scenario unless `max_gifs` limits them),
+    written into FILES_DIR."""
     from sim.evaluation.render import write_gif
     from sim.loop.episode_log import load_episode_log
 
@@ -273,35 +309,56 @@ def _gifs(run_dir: Path, rows: Sequence[Mapping[str, Any]], max_gifs: int) -> li
     return out
 
 
-def _targets_section(rows: Sequence[Mapping[str, Any]], policies: list[str]) -> Section | None:
+def _targets_section(rows: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str]) -> Section | None:
     target_policy = MAIN_POLICY if MAIN_POLICY in policies else (CV_POLICY if CV_POLICY in policies else None)
-    checks = target_checks(rows, target_policy) if target_policy else []
+    checks = verdicts.target_verdicts(rows, scenarios, target_policy) if target_policy else []
     if not checks:
         return None
-    body = [[c["scenario"], c["target"], c["value"], MET if c["met"] else MISSED, c["miss"] or ""] for c in checks]
-    blocks: list = [Table.of(["scenario", f"target ({target_policy})", "value", "status", "missed by"], body)]
+    body = [[c["scenario"], c["target"], c["value"], c["interval"], VERDICT_CELLS[c["verdict"]], c["miss"] or ""]
+            for c in checks]
+    note = ("Verdicts: confirmed = the 95 % interval's far end meets the target too; met = only the point "
+            "estimate does; missed = the point estimate does not. A zero target can be met, never confirmed.")
     if target_policy != MAIN_POLICY:
-        blocks.insert(0, Paragraph(f"The targets of issue #5 are for {MAIN_POLICY}, which this run does not include; "
-                                   f"they are applied to {target_policy} for reference."))
-    return Section("Targets", tuple(blocks))
+        note += (f" The targets are set for {MAIN_POLICY}, which this run does not include; "
+                 f"they are applied to {target_policy} for reference.")
+    header = ["scenario", f"target ({target_policy})", "value", "95 % interval", "verdict", "missed by"]
+    return Section("Targets", (Paragraph(note), Table.of(header, body)))
+
+
+def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, Any]], policies: list[str],
+               scenarios: list[str]) -> str:
+    """What the run holds, its seeds, how intervals, collisions and CLS are computed."""
+    references = sorted({str(r.get("cls_reference")) for r in ok_rows if r.get("cls_reference")})
+    reference_note = (f"progress is measured against {REFERENCE_POLICY} (highway-env's IDM/MOBIL ego) on the same "
+                      f"scenario and seed" if references == [REFERENCE_POLICY] else
+                      f"progress is measured against {REFERENCE_POLICY} on the same scenario and seed where the run "
+                      f"has it, else against the policy with the most progress on that seed ({BEST_ON_SEED})")
+    seeds = sorted({r["seed"] for r in ok_rows if isinstance(r.get("seed"), int)})
+    seed_note = f" Seeds {seeds[0]}-{seeds[-1]}." if seeds else ""
+    return (f"{len(ok_rows)} episodes ({len(failed)} failed) of {len(scenarios)} scenarios x "
+            f"{len(policies)} policies: {', '.join(policies)}.{seed_note} Intervals are 95 % (Wilson for rates, "
+            f"Student t for means, percentile bootstrap over episodes for CLS); n/a = not computable, with the "
+            f"count of such episodes. Collisions and fault follow nuPlan's rules (the type from the states at "
+            f"first contact; lateral touches are the ego's fault only while it straddles lanes or leaves the "
+            f"drivable area). CLS is nuPlan's closed-loop score x100; there is no human expert here, so "
+            f"{reference_note}.")
 
 
 def _sections(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, Any]], policies: list[str],
               scenarios: list[str]) -> list[Section]:
-    """The report's text and tables: run, targets, per scenario / level (and paired), fallbacks,
-    failures, background traffic."""
-    intro = (f"{len(ok_rows)} episodes ({len(failed)} failed) of {len(scenarios)} scenarios x "
-             f"{len(policies)} policies: {', '.join(policies)}. Intervals are 95 % (Wilson for rates, "
-             f"Student t for means); n/a = not computable, with the count of such episodes.")
-    sections = [Section("Run", (Paragraph(intro),))]
-    targets = _targets_section(ok_rows, policies)
-    if targets:
-        sections.append(targets)
+    """The report's text and tables: run, targets, primary comparisons, per scenario / level (and
+    paired), collisions by type and comfort failures by check, fallbacks, failures, background traffic."""
+    sections = [Section("Run", (Paragraph(_run_intro(ok_rows, failed, policies, scenarios)),))]
+    for section in (_targets_section(ok_rows, policies, scenarios), _primary_section(ok_rows)):
+        if section:
+            sections.append(section)
     for key, title, order in (("scenario", "Per scenario", SCENARIO_ORDER), ("level", "Per interaction level", LEVEL_ORDER)):
         sections.append(Section(title, (_summary_table(ok_rows, key, order),)))
         paired = _paired_table(ok_rows, key, order)
         if paired:
             sections.append(Section(f"{title}: difference to {BASELINE_POLICY}, paired by seed", (paired,)))
+        if key == "scenario":
+            sections.append(Section("Collisions by type and comfort failures by check", (_counts_table(ok_rows),)))
     fb_rows = [r for r in ok_rows if r.get("planner_fallbacks") or r.get("solver_errors")]
     if fb_rows:
         body = [[r.get("scenario"), r.get("policy"), r.get("seed"), r.get("planner_fallbacks"),
@@ -318,7 +375,7 @@ def _sections(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str
     return sections
 
 
-def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> Path:
+def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int | None = None) -> Path:
     """Write run_dir/report.html (self-contained) and report.md; returns the HTML path."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -329,7 +386,7 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int = 3) -> P
             f"{run_dir} has no {EPISODES_FILE} and no {LOG_DIR}/*.npz; run `pioformer run --out {run_dir}` first"
         )
     (run_dir / FILES_DIR).mkdir(exist_ok=True)
-    ok_rows = [r for r in rows if not r.get("error")]
+    ok_rows = add_scores(r for r in rows if not r.get("error"))
     failed = [r for r in rows if r.get("error")]
     policies = _policy_order(r.get("policy") for r in ok_rows)
     scenarios = _ordered((r.get("scenario") for r in ok_rows), SCENARIO_ORDER)

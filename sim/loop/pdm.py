@@ -121,14 +121,15 @@ class PdmConfig:
 
 # --------------------------------------------------------------------------- geometry
 def bicycle_step(state: np.ndarray, accel: np.ndarray, steer: np.ndarray, dt: float, wheelbase: float) -> np.ndarray:
-    """One explicit-Euler step of highway-env's kinematic bicycle (planner/dynamics.py), vectorised.
+    """One explicit-Euler step of highway-env's kinematic bicycle (planner/dynamics.py), vectorised;
+    the speed held at 0 (no reversing, like the scenes and the planner's rollout).
 
     state [P, 4] (x, y, psi, v); accel, steer [P] -> [P, 4].
     """
     x, y, psi, v = state.T
     beta = np.arctan(0.5 * np.tan(steer))
     return np.stack([x + v * np.cos(psi + beta) * dt, y + v * np.sin(psi + beta) * dt,
-                     psi + v * np.sin(beta) / (0.5 * wheelbase) * dt, v + accel * dt], axis=1)
+                     psi + v * np.sin(beta) / (0.5 * wheelbase) * dt, np.maximum(0.0, v + accel * dt)], axis=1)
 
 
 @dataclass

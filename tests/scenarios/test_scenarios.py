@@ -1,6 +1,6 @@
 import pytest
 
-from scenarios import SCENARIOS, InteractionLevel, Route, Scenario, TrafficSettings, get_scenario, parse_scenarios
+from scenarios import DEFAULT_RUN_SCENARIOS, SCENARIOS, InteractionLevel, Route, Scenario, TrafficSettings, get_scenario, parse_scenarios
 from sim.cli import main as cli_main
 
 
@@ -33,6 +33,14 @@ def test_unknown_scenario_lists_known_names():
     assert len(parse_scenarios(None)) == len(SCENARIOS)
 
 
+def test_closed_loop_default_is_the_five_original_scenes():
+    """`pioformer run` / `compare` default: the original five; `all` is every scene, dense ones included."""
+    assert DEFAULT_RUN_SCENARIOS == ("highway", "highway-dense", "merge", "roundabout", "intersection")
+    assert [s.name for s in parse_scenarios(None, default=DEFAULT_RUN_SCENARIOS)] == list(DEFAULT_RUN_SCENARIOS)
+    assert [s.name for s in parse_scenarios("all", default=DEFAULT_RUN_SCENARIOS)] == list(SCENARIOS)
+    assert len(SCENARIOS) > len(DEFAULT_RUN_SCENARIOS)
+
+
 def test_bad_definitions_are_rejected_with_the_field_named():
     with pytest.raises(ValueError, match="duration_s"):
         Scenario("x", "highway-v0", "d", InteractionLevel.SLIGHT, duration_s=0)
@@ -57,3 +65,14 @@ def test_cli_lists_scenarios_and_every_command(capsys):
     for command in ("generate", "train", "evaluate", "run", "compare", "report", "bench"):
         assert command in out
     assert cli_main(["no-such-command"]) == 2
+
+
+def test_behaviour_mix_is_validated_and_listed():
+    from scenarios.types import AGGRESSIVE_VEHICLE, DEFENSIVE_VEHICLE
+
+    with pytest.raises(ValueError, match="behaviour_mix"):
+        TrafficSettings(behaviour_mix=((AGGRESSIVE_VEHICLE, 0.7), (DEFENSIVE_VEHICLE, 0.5))).validate("x")
+    with pytest.raises(ValueError, match="dotted class paths"):
+        TrafficSettings(behaviour_mix=(("Aggressive", 0.5),)).validate("x")
+    s = get_scenario("highway-cutin")
+    assert s.summary()["traffic"]["behaviour_mix"] == [[p, share] for p, share in s.traffic.behaviour_mix]

@@ -10,6 +10,7 @@ import pytest
 
 import predictor
 from sim import cli
+from sim.cli.grid import CLOSED_LOOP_FIRST_SEED, check_seeds
 from sim.evaluation.experiment import run_grid
 from sim.loop.registry import resolve_policies
 from sim.loop.run_dir import EPISODES_FILE, done_keys
@@ -40,7 +41,7 @@ def test_resume_after_a_kill_neither_loses_nor_repeats(tmp_path):
     done = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     keys = _keys(out)
-    expected = {t.key for t in make_tasks(["highway", "merge"], ["idm"], 4, 0)}
+    expected = {t.key for t in make_tasks(["highway", "merge"], ["idm"], 4, CLOSED_LOOP_FIRST_SEED)}
     assert sorted(keys) == sorted(expected) and len(keys) == len(set(keys))
     assert keys[:len(first)] == first  # the finished ones were kept, not re-run
     assert f"{8 - len(first)} episodes run, {len(first)} already done" in done.stdout
@@ -53,6 +54,34 @@ def test_finished_grid_is_not_rerun(tmp_path):
     assert run_grid(tasks, tmp_path, progress=False) == (1, 0)
     assert run_grid(tasks, tmp_path, progress=False) == (0, 1)
     assert done_keys(tmp_path) == {"merge__idm__seed5"}
+
+
+def test_summary_reports_speed_clamps(tmp_path):
+    """Issue 11: the closed-loop summary counts vehicles that would have reversed."""
+    from sim.evaluation.experiment import write_summary
+    from sim.loop.run_dir import read_episodes
+
+    run_grid([EpisodeTask("intersection", "idm", 0, 60)], tmp_path, progress=False)
+    (row,) = read_episodes(tmp_path)
+    assert row["speed_clamps"] >= row["speed_clamped_vehicles"] >= 0
+    summary = json.loads(write_summary(tmp_path).read_text())
+    assert summary["speed_clamps"] == row["speed_clamps"]
+    assert "speed clamps/episode" in summary["by_scenario"][0]
+
+
+@pytest.mark.parametrize("command", ["run", "compare"])
+def test_closed_loop_without_scenarios_runs_the_five_original_scenes(command, monkeypatch, tmp_path):
+    """No --scenario(s): the main job's five scenes, not the dense ones added for the dataset."""
+    from scenarios import DEFAULT_RUN_SCENARIOS
+    from sim.evaluation import experiment
+
+    grids = []
+    monkeypatch.setattr(experiment, "run_grid", lambda tasks, out_dir, **kw: (grids.append(tasks), (0, 0))[1])
+    monkeypatch.setattr(experiment, "finish_run", lambda *a, **kw: None)
+    argv = [command, "--policy" if command == "run" else "--policies", "idm", "--episodes", "1", "--out", str(tmp_path)]
+    assert cli.main(argv) == 0
+    (tasks,) = grids
+    assert [t.scenario for t in tasks] == list(DEFAULT_RUN_SCENARIOS)
 
 
 @pytest.mark.parametrize("argv,needle", [
@@ -107,3 +136,26 @@ def test_results_do_not_depend_on_workers(tmp_path):
         b = load_episode_log(tmp_path / "two" / t.log_rel)
         np.testing.assert_array_equal(a["state"], b["state"])
         np.testing.assert_array_equal(a["ego_control"], b["ego_control"])
+
+
+@pytest.mark.parametrize("command", ["run", "compare"])
+def test_dataset_seeds_are_refused_unless_allowed(command, tmp_path, capsys):
+    from sim.data.dataset import DEFAULT_DATASET
+
+    scenario_flag = "--scenario" if command == "run" else "--scenarios"
+    policy_flag = "--policy" if command == "run" else "--policies"
+    argv = [command, scenario_flag, "highway", policy_flag, "idm", "--seed", "0", "--episodes", "3",
+            "--out", str(tmp_path)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    highway = f"highway {DEFAULT_DATASET.seed}-{DEFAULT_DATASET.seed + DEFAULT_DATASET.episodes['highway'] - 1}"
+    assert f"overlap the default dataset's episode seeds ({highway})" in err and "--allow-dataset-seeds" in err
+    assert "Traceback" not in err and not (tmp_path / "episodes.jsonl").exists()
+    # The ranges come from the dataset's own definition: the first seed past it is accepted.
+    last = DEFAULT_DATASET.seed + DEFAULT_DATASET.episodes["highway"] - 1
+    with pytest.raises(ValueError, match="overlap"):
+        check_seeds(["highway"], last, 1, allow_dataset_seeds=False)
+    check_seeds(["highway"], last + 1, 100, allow_dataset_seeds=False)
+    check_seeds(["highway"], 0, 3, allow_dataset_seeds=True)
+    assert "may have trained on these episodes" in capsys.readouterr().err
+    assert CLOSED_LOOP_FIRST_SEED > max(DEFAULT_DATASET.seed + n for n in DEFAULT_DATASET.episodes.values())

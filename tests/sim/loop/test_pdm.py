@@ -83,8 +83,10 @@ def test_brakes_behind_a_stopped_car_in_its_lane():
 
 def test_picks_a_lateral_offset_past_a_car_that_pokes_into_the_lane():
     # A stopped car 1.5 m off the lane centre, towards +y: on the centre line and shifted towards it
-    # the ego's corridor holds the car, so IDM stops behind it; shifted 1 m away (-y) it passes.
-    proposals, scores, best = _plan(_forecast([40.0, 5.5], [0.0, 0.0]))
+    # the ego's corridor holds the car, so IDM stops behind it; shifted 1 m away (-y) it passes. 50 m
+    # ahead at 15 m/s: braking at the closed loop's -4 m/s^2 bound to pass a car 40 m ahead fails the
+    # longitudinal-jerk check.
+    proposals, scores, best = _plan(_forecast([50.0, 5.5], [0.0, 0.0]))
     fastest = proposals.target_speeds == 20.0
     final_speed = {o: proposals.states[(proposals.offsets == o) & fastest][0, -1, 3] for o in (-1.0, 0.0, 1.0)}
     assert final_speed[0.0] < 5.0 and final_speed[1.0] < 5.0 and final_speed[-1.0] > 2.0 * final_speed[0.0]
