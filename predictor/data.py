@@ -16,6 +16,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import torch
 
+from predictor.errors import ManifestError
 from predictor.geometry import agent_headings, rotate, rotation_matrices
 from predictor.manifest import MANIFEST, read_manifest
 from scenarios import InteractionLevel
@@ -253,14 +254,21 @@ def load_split(data_dir: str | Path, split: str) -> SplitSamples:
     split, read with predictor/shards.py, in manifest order."""
     from predictor.shards import read_shard
 
-    manifest = read_manifest(data_dir)
-    entries = manifest.get("shards")
-    if not isinstance(entries, list):
-        raise ValueError(f"{Path(data_dir) / MANIFEST} has no 'shards' list; re-generate the dataset")
-    splits = sorted({str(e.get("split")) for e in entries})
+    entries = read_manifest(data_dir)["shards"]  # schema-checked: every entry has a "path" and a "split"
+    splits = sorted({e["split"] for e in entries})
     if split not in splits:
-        raise ValueError(f"dataset {data_dir} has no split {split!r}; it has {', '.join(splits)}")
-    return SplitSamples([read_shard(Path(data_dir) / e["path"]) for e in entries if e.get("split") == split])
+        raise ManifestError(f"{Path(data_dir) / MANIFEST}: no shard of split {split!r}; it has "
+                            f"{', '.join(splits) or 'no shards'}; choose one of those or re-generate the dataset")
+    shards = []
+    for i, entry in enumerate(entries):
+        if entry["split"] != split:
+            continue
+        path = Path(data_dir) / entry["path"]
+        if not path.is_file():
+            raise ManifestError(f"{Path(data_dir) / MANIFEST}: shards[{i}].path {entry['path']!r} names no file "
+                                f"({path} does not exist); restore the shard or re-generate the dataset")
+        shards.append(read_shard(path))
+    return SplitSamples(shards)
 
 
 def spread_subset(samples: Sequence[Any], count: int) -> list[Any]:

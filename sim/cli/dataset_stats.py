@@ -14,7 +14,7 @@ def main(args: argparse.Namespace) -> int:
     from predictor.manifest import read_manifest
     from sim.data.stats import format_stats
 
-    manifest = read_manifest(args.dir)
+    manifest = read_manifest(args.dir, with_counts=True)
     if args.json:
         print(json.dumps(manifest["counts"], indent=2))
     else:
