@@ -10,6 +10,9 @@ import time
 
 import numpy as np
 
+from predictor.cli_values import int_at_least
+from predictor.errors import PredictorInputError
+
 #: Agents per scene of the training-step batch (notes/predictor.md times HiVT on about 20).
 TRAIN_SCENE_AGENTS = 20
 WARMUP = 3
@@ -102,11 +105,11 @@ def bench(agents: list[int], repeats: int, threads: int, train_batch: int, train
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--agents", default="16,64,128", help="comma-separated scene sizes")
-    parser.add_argument("--repeats", type=int, default=20)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--train-batch", type=int, default=32)
-    parser.add_argument("--train-repeats", type=int, default=5)
-    parser.add_argument("--dim", type=int, default=64)
+    parser.add_argument("--repeats", type=int_at_least(1), default=20)
+    parser.add_argument("--threads", type=int_at_least(1), default=2)
+    parser.add_argument("--train-batch", type=int_at_least(1), default=32)
+    parser.add_argument("--train-repeats", type=int_at_least(1), default=5)
+    parser.add_argument("--dim", type=int_at_least(1), default=64)
     parser.add_argument("--compile", action="store_true",
                         help="also time the model compiled with torch.compile (predictor.inference.compile_for_inference; "
                              "the first call of each size compiles, tens of seconds)")
@@ -117,9 +120,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         agents = [int(a) for a in args.agents.split(",") if a]
     except ValueError:
-        raise ValueError(f"--agents must be comma-separated integers, got {args.agents!r}") from None
+        raise PredictorInputError(f"--agents must be comma-separated integers, got {args.agents!r}") from None
     if not agents or min(agents) < 1:
-        raise ValueError("--agents needs at least one positive scene size")
+        raise PredictorInputError("--agents needs at least one positive scene size")
     result = bench(agents, args.repeats, args.threads, args.train_batch, args.train_repeats, args.dim,
                    compiled=args.compile)
     text = json.dumps(result, indent=2)

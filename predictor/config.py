@@ -74,19 +74,19 @@ class ModelConfig:
     def __post_init__(self) -> None:
         check_model_config_ranges(self)
         if self.variant not in VARIANTS:
-            raise ValueError(f"variant {self.variant!r} unknown; choose from {', '.join(VARIANTS)}")
+            raise ConfigError(f"variant {self.variant!r} unknown; choose from {', '.join(VARIANTS)}")
         if self.hyperedge_search not in HYPEREDGE_SEARCHES:
-            raise ValueError(
+            raise ConfigError(
                 f"hyperedge_search {self.hyperedge_search!r} unknown; choose from {', '.join(HYPEREDGE_SEARCHES)}"
             )
         if self.trajectory_param not in TRAJECTORY_PARAMS:
-            raise ValueError(f"trajectory_param must be one of {', '.join(TRAJECTORY_PARAMS)}, got {self.trajectory_param!r}")
+            raise ConfigError(f"trajectory_param must be one of {', '.join(TRAJECTORY_PARAMS)}, got {self.trajectory_param!r}")
         if self.embed_dim % self.num_heads:
-            raise ValueError(f"embed_dim {self.embed_dim} must be divisible by num_heads {self.num_heads}")
+            raise ConfigError(f"embed_dim {self.embed_dim} must be divisible by num_heads {self.num_heads}")
         if self.hyperedge_size < 2:
-            raise ValueError(f"hyperedge_size must be >= 2, got {self.hyperedge_size}")
+            raise ConfigError(f"hyperedge_size must be >= 2, got {self.hyperedge_size}")
         if not 0 <= self.refine_global_layers <= self.num_global_layers:
-            raise ValueError(
+            raise ConfigError(
                 f"refine_global_layers must be in [0, {self.num_global_layers}], got {self.refine_global_layers}"
             )
 
@@ -98,7 +98,7 @@ class ModelConfig:
         known = {f.name for f in fields(cls)}
         unknown = set(data) - known
         if unknown:
-            raise ValueError(f"model config has unknown fields {sorted(unknown)}; is it from another version?")
+            raise ConfigError(f"model config has unknown fields {sorted(unknown)}; is it from another version?")
         return cls(**dict(data))
 
     def with_(self, **changes: Any) -> "ModelConfig":

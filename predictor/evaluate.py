@@ -15,6 +15,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from predictor.atomic_io import write_text_atomic
+from predictor.cli_values import int_at_least
 from predictor.data import LEVEL_NAMES, focal_complete, load_split
 from predictor.errors import PredictorInputError
 from predictor.metrics import grouped_metrics, per_agent_metrics, summarise
@@ -122,8 +123,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", default=None,
                         help="checkpoint .pt (default: the shipped weights of --predictor)")
     parser.add_argument("--json", default=None, help="write the result JSON here")
-    parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    parser.add_argument("--batch-size", type=int_at_least(1), default=32)
+    parser.add_argument("--threads", type=int_at_least(1), default=2, help="torch CPU threads (default 2)")
 
 
 def main(args: argparse.Namespace) -> int:

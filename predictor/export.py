@@ -12,6 +12,7 @@ from pathlib import Path
 
 from predictor.atomic_io import write_text_atomic
 from predictor.checkpoint import read_checkpoint, save_checkpoint, sha256_of
+from predictor.errors import PredictorInputError
 from predictor.inference import SHIPPED, WEIGHTS_DIR, shipped_paths
 from predictor.pioformer import Pioformer
 from predictor.config import ModelConfig
@@ -24,7 +25,7 @@ def export(run: Path, kind: str, commands: list[str], weights_dir: Path = WEIGHT
     data = read_checkpoint(source)
     cfg = ModelConfig.from_dict(data["model_config"])
     if cfg.variant != SHIPPED[kind][1]:
-        raise ValueError(f"{source} is variant {cfg.variant!r}; --kind {kind} needs {SHIPPED[kind][1]!r}")
+        raise PredictorInputError(f"{source} is variant {cfg.variant!r}; --kind {kind} needs {SHIPPED[kind][1]!r}")
     model = Pioformer(cfg)
     load_weights(model, data["state_dict"], source)
     pt, meta_path = shipped_paths(kind) if weights_dir == WEIGHTS_DIR else (

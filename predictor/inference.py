@@ -11,7 +11,7 @@ import torch
 
 from predictor.checkpoint import load_model, read_sidecar, sha256_of
 from predictor.config import ModelConfig
-from predictor.errors import CheckpointError
+from predictor.errors import CheckpointError, PredictorInputError
 from predictor.data import collate, scene_tensors
 from predictor.geometry import unrotate
 from predictor.pioformer import Pioformer
@@ -81,7 +81,7 @@ class PioformerPredictor:
 
 def shipped_paths(kind: str) -> tuple[Path, Path]:
     if kind not in SHIPPED:
-        raise ValueError(f"unknown predictor kind {kind!r}; choose from {', '.join(SHIPPED)}")
+        raise PredictorInputError(f"unknown predictor kind {kind!r}; choose from {', '.join(SHIPPED)}")
     stem = SHIPPED[kind][0]
     return WEIGHTS_DIR / f"{stem}.pt", WEIGHTS_DIR / f"{stem}.json"
 

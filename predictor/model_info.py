@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from predictor.cli_values import int_at_least
 from predictor.config import VARIANTS, ModelConfig
 from predictor.pioformer import Pioformer, part_counts, stage_totals
 
@@ -28,7 +29,7 @@ def model_info(dim: int, variant: str) -> dict:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--dim", type=int, default=64, help="embedding dim (64 Pioformer, 128 Pioformer-L)")
+    parser.add_argument("--dim", type=int_at_least(1), default=64, help="embedding dim (64 Pioformer, 128 Pioformer-L)")
     parser.add_argument("--variant", default="pioformer", choices=VARIANTS)
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
 

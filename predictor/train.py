@@ -36,9 +36,11 @@ from torch import nn
 
 from predictor.atomic_io import write_text_atomic
 from predictor.checkpoint import CheckpointError, check_config, load_weights, read_checkpoint, save_checkpoint, sha256_of
+from predictor.cli_values import float_in, int_at_least, positive_float
 from predictor.config import (NON_CTN_FIELDS, NON_TPN_FIELDS, TRAJECTORY_PARAMS, VARIANTS, LossConfig, ModelConfig,
                               TrainConfig)
 from predictor.data import SampleDataset, collate, focal_complete, load_split, spread_subset
+from predictor.errors import PredictorInputError
 from predictor.losses import pioformer_loss
 from predictor.metrics import per_agent_metrics, summarise
 from predictor.pioformer import CTN_PARTS, TPN_PARTS, Pioformer
@@ -75,7 +77,7 @@ class Distributed:
             device_arg = "cuda" if torch.cuda.is_available() else "cpu"
         if device_arg == "cuda":
             if not torch.cuda.is_available():
-                raise ValueError("--device cuda but no CUDA device is available; use --device cpu")
+                raise PredictorInputError("--device cuda but no CUDA device is available; use --device cpu")
             torch.cuda.set_device(local)
             self.device = torch.device("cuda", local)
         else:
@@ -164,7 +166,7 @@ def _stage_list(model: Pioformer, stage_arg: str, end_to_end: bool) -> list[int 
     if s == 3 and model.cfg.use_tpn and not model.cfg.use_prn:
         return [3]  # the no-PRN control: stage 3's schedule on the stage-2 losses, from stage 2's best
     if s not in available:
-        raise ValueError(f"--stage {s} does not exist for --variant {model.cfg.variant} (stages {available})")
+        raise PredictorInputError(f"--stage {s} does not exist for --variant {model.cfg.variant} (stages {available})")
     return [s]
 
 
@@ -398,10 +400,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t, m = TrainConfig(), ModelConfig()
     parser.add_argument("--data", required=True, help="dataset folder (manifest.json + shards)")
     parser.add_argument("--stage", default="all", choices=("1", "2", "3", "all"), help="stage to train (default all: 1, 2, 3 in sequence)")
-    parser.add_argument("--epochs", type=int, default=t.epochs, help=f"epochs per stage (default {t.epochs})")
+    parser.add_argument("--epochs", type=int_at_least(1), default=t.epochs, help=f"epochs per stage (default {t.epochs})")
     parser.add_argument("--out", required=True, help="run folder")
     parser.add_argument("--resume", action="store_true", help="continue a killed run from its checkpoints")
-    parser.add_argument("--dim", type=int, default=64, help="embedding dim: 64 (Pioformer) or 128 (Pioformer-L)")
+    parser.add_argument("--dim", type=int_at_least(1), default=64, help="embedding dim: 64 (Pioformer) or 128 (Pioformer-L)")
     parser.add_argument("--variant", default="pioformer", choices=VARIANTS, help="model variant / ablation")
     parser.add_argument("--end-to-end", action="store_true", help="train every part at once from scratch (paper Table 4)")
     parser.add_argument("--stage1-from", default=None, metavar="CKPT",
@@ -410,30 +412,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stage2-from", default=None, metavar="CKPT",
                         help="take stages 1-2 (CTN + TPN) from this checkpoint and train stage 3 only; with "
                              "--variant no-prn --stage 3 this is the no-PRN control of stage 3")
-    parser.add_argument("--dropout", type=float, default=m.dropout, help=f"dropout rate (default {m.dropout})")
+    parser.add_argument("--dropout", type=float_in(0.0, 1.0), default=m.dropout, help=f"dropout rate (default {m.dropout})")
     parser.add_argument("--trajectory-param", default=m.trajectory_param, choices=TRAJECTORY_PARAMS,
                         help="how the decoders' output becomes positions (default %(default)s; 'position' is HiVT's)")
-    parser.add_argument("--seed", type=int, default=t.seed)
-    parser.add_argument("--max-steps", type=int, default=0, help="stop each stage after this many optimisation steps")
-    parser.add_argument("--batch-size", type=int, default=t.batch_size,
+    parser.add_argument("--seed", type=int_at_least(0), default=t.seed)
+    parser.add_argument("--max-steps", type=int_at_least(0, "0 = no limit"), default=0,
+                        help="stop each stage after this many optimisation steps (0: no limit)")
+    parser.add_argument("--batch-size", type=int_at_least(1), default=t.batch_size,
                         help="samples per optimisation step, in total over every process (torchrun)")
-    parser.add_argument("--lr", type=float, default=t.lr)
-    parser.add_argument("--weight-decay", type=float, default=t.weight_decay)
-    parser.add_argument("--checkpoint-every", type=int, default=0, help="also save the resume state every M steps")
-    parser.add_argument("--val-samples", type=int, default=0, help="validate on M val samples spread over the split (default all)")
-    parser.add_argument("--train-samples", type=int, default=0, help="train on M samples spread over the split (default all)")
-    parser.add_argument("--epoch-samples", type=int, default=0,
+    parser.add_argument("--lr", type=positive_float, default=t.lr)
+    parser.add_argument("--weight-decay", type=float_in(0.0, math.inf), default=t.weight_decay)
+    parser.add_argument("--checkpoint-every", type=int_at_least(0, "0 = only at epoch ends"), default=0, help="also save the resume state every M steps")
+    parser.add_argument("--val-samples", type=int_at_least(0, "0 = all"), default=0, help="validate on M val samples spread over the split (default all)")
+    parser.add_argument("--train-samples", type=int_at_least(0, "0 = all"), default=0, help="train on M samples spread over the split (default all)")
+    parser.add_argument("--epoch-samples", type=int_at_least(0, "0 = all"), default=0,
                         help="samples per epoch (default 0: the whole training set); consecutive epochs walk through it")
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
-    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (default: torch's choice)")
+    parser.add_argument("--threads", type=int_at_least(0, "0 = torch's choice"), default=0, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--no-progress", action="store_true")
 
 
 def main(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.epochs < 1:
-        raise ValueError(f"--epochs must be >= 1, got {args.epochs}")
     cfg = ModelConfig(variant=args.variant, embed_dim=args.dim, dropout=args.dropout,
                       trajectory_param=args.trajectory_param)
     tcfg = TrainConfig(lr=args.lr, weight_decay=args.weight_decay, batch_size=args.batch_size, epochs=args.epochs,
@@ -445,11 +446,17 @@ def main(args: argparse.Namespace) -> int:
     settings = {"model": cfg.to_dict(), "train": asdict(tcfg), "data": str(args.data), "stage": args.stage,
                 "end_to_end": args.end_to_end, "train_samples": args.train_samples, "val_samples": args.val_samples}
     if run_file.exists():
-        old = json.loads(run_file.read_text())
+        try:
+            old = json.loads(run_file.read_text())
+            if not isinstance(old, dict):
+                raise ValueError(f"a JSON {type(old).__name__}")
+        except (ValueError, UnicodeDecodeError):
+            raise PredictorInputError(f"{run_file} is not valid JSON (a damaged run folder); "
+                                      "choose another --out or delete it to start again") from None
         if not args.resume:
             raise FileExistsError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
         if old.get("model") != settings["model"]:
-            raise ValueError(f"{run} was trained with another model config ({old.get('model')}); use a new --out")
+            raise PredictorInputError(f"{run} was trained with another model config ({old.get('model')}); use a new --out")
     dist = Distributed(args.device)
     if dist.main:
         run.mkdir(parents=True, exist_ok=True)
@@ -460,26 +467,26 @@ def main(args: argparse.Namespace) -> int:
         train_samples = spread_subset(train_samples, args.train_samples)
     val_samples = spread_subset([val_samples[i] for i in focal_complete(val_samples)], args.val_samples)
     if not train_samples:
-        raise ValueError(f"dataset {args.data} has no training samples")
+        raise PredictorInputError(f"dataset {args.data} has no training samples")
     if dist.main:
         print(f"train {len(train_samples)} samples, val {len(val_samples)} focal agents; device {dist.device}; "
               f"variant {cfg.variant}, dim {cfg.embed_dim}", file=sys.stderr)
     stages = _stage_list(Pioformer(cfg), args.stage, args.end_to_end)
     adopted = [(stage, src) for stage, src in ((1, args.stage1_from), (2, args.stage2_from)) if src]
     if len(adopted) > 1:
-        raise ValueError("--stage1-from and --stage2-from exclude each other (--stage2-from brings the CTN too)")
+        raise PredictorInputError("--stage1-from and --stage2-from exclude each other (--stage2-from brings the CTN too)")
     for adopted_stage, source in adopted:
         if args.end_to_end:
-            raise ValueError(f"--stage{adopted_stage}-from and --end-to-end exclude each other "
+            raise PredictorInputError(f"--stage{adopted_stage}-from and --end-to-end exclude each other "
                              "(end-to-end trains everything from scratch)")
         if adopted_stage == 2 and not cfg.use_tpn:
-            raise ValueError(f"--stage2-from needs a variant with a TPN; --variant {cfg.variant} has none")
+            raise PredictorInputError(f"--stage2-from needs a variant with a TPN; --variant {cfg.variant} has none")
         if dist.main and not (args.resume and (run / f"stage{adopted_stage}" / DONE_FILE).exists()):
             adopt_stage(run, cfg, source, adopted_stage)
         dist.barrier()
         stages = [s for s in stages if s != END_TO_END and s > adopted_stage]
         if not stages:
-            raise ValueError(f"--stage{adopted_stage}-from leaves nothing to train with --stage {args.stage} "
+            raise PredictorInputError(f"--stage{adopted_stage}-from leaves nothing to train with --stage {args.stage} "
                              f"--variant {cfg.variant}")
     t0 = time.perf_counter()
     best = None

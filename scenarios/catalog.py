@@ -1,7 +1,7 @@
 """The named scenarios. Adding a scenario is adding one definition to `_DEFINITIONS`."""
 from __future__ import annotations
 
-from .types import InteractionLevel, Route, Scenario, TrafficSettings
+from .types import InteractionLevel, Route, Scenario, ScenarioError, TrafficSettings
 
 _DEFINITIONS: tuple[Scenario, ...] = (
     Scenario(
@@ -74,7 +74,7 @@ def get_scenario(name: str) -> Scenario:
     try:
         return SCENARIOS[name]
     except KeyError:
-        raise ValueError(
+        raise ScenarioError(
             f"unknown scenario {name!r}; known scenarios: {', '.join(SCENARIOS)}"
         ) from None
 
@@ -85,7 +85,7 @@ def parse_scenarios(spec: str | None) -> list[Scenario]:
         return [SCENARIOS[n] for n in DEFAULT_SCENARIOS]
     names = [n.strip() for n in spec.split(",") if n.strip()]
     if not names:
-        raise ValueError(f"--scenarios: no scenario names in {spec!r}; known: {', '.join(SCENARIOS)}")
+        raise ScenarioError(f"--scenarios: no scenario names in {spec!r}; known: {', '.join(SCENARIOS)}")
     return [get_scenario(n) for n in names]
 
 

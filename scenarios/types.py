@@ -10,6 +10,11 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any, Mapping
 
+
+class ScenarioError(ValueError):
+    """A scenario name or definition that breaks the catalogue's contract."""
+
+
 #: Simulation and policy frequency [Hz]; one env step is one 0.1 s sample step.
 FREQUENCY_HZ = 10
 #: Default IDM/MOBIL behaviour of background traffic.
@@ -35,7 +40,7 @@ class InteractionLevel(IntEnum):
             try:
                 return cls[value.upper()]
             except KeyError:
-                raise ValueError(
+                raise ScenarioError(
                     f"unknown interaction level {value!r}: use one of "
                     + ", ".join(level.label for level in cls)
                 ) from None
@@ -60,18 +65,18 @@ class TrafficSettings:
         for name in ("vehicles_count", "lanes_count"):
             value = getattr(self, name)
             if value is not None and value < 0:
-                raise ValueError(f"scenario {scenario!r}: traffic.{name} must be >= 0, got {value}")
+                raise ScenarioError(f"scenario {scenario!r}: traffic.{name} must be >= 0, got {value}")
         if self.vehicles_density is not None and self.vehicles_density <= 0:
-            raise ValueError(
+            raise ScenarioError(
                 f"scenario {scenario!r}: traffic.vehicles_density must be > 0, got {self.vehicles_density}"
             )
         if self.spawn_probability is not None and not 0.0 <= self.spawn_probability <= 1.0:
-            raise ValueError(
+            raise ScenarioError(
                 f"scenario {scenario!r}: traffic.spawn_probability must be in [0, 1], "
                 f"got {self.spawn_probability}"
             )
         if "." not in self.behaviour_class:
-            raise ValueError(
+            raise ScenarioError(
                 f"scenario {scenario!r}: traffic.behaviour_class must be a dotted class path "
                 f"such as {IDM_VEHICLE!r}, got {self.behaviour_class!r}"
             )
@@ -108,9 +113,9 @@ class Scenario:
 
     def __post_init__(self) -> None:
         if not self.name or any(ch.isspace() for ch in self.name):
-            raise ValueError(f"scenario name must be a non-empty word, got {self.name!r}")
+            raise ScenarioError(f"scenario name must be a non-empty word, got {self.name!r}")
         if self.duration_s <= 0:
-            raise ValueError(f"scenario {self.name!r}: duration_s must be > 0, got {self.duration_s}")
+            raise ScenarioError(f"scenario {self.name!r}: duration_s must be > 0, got {self.duration_s}")
         self.traffic.validate(self.name)
 
     @property

@@ -10,14 +10,16 @@ import time
 from pathlib import Path
 
 from predictor.atomic_io import write_text_atomic
+from predictor.cli_values import int_at_least
 from scenarios import parse_scenarios
+from sim.errors import ArgumentError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenarios", default=None, help="comma-separated scenario names (default: all)")
-    parser.add_argument("--episodes", type=int, default=4, help="episodes per scenario per run (default 4)")
+    parser.add_argument("--episodes", type=int_at_least(1), default=4, help="episodes per scenario per run (default 4)")
     parser.add_argument("--workers", default="1,2", help="worker counts to time, comma-separated (default 1,2)")
-    parser.add_argument("--seed", type=int, default=1_000_000, help="first episode seed (default 1000000)")
+    parser.add_argument("--seed", type=int_at_least(0), default=1_000_000, help="first episode seed (default 1000000)")
     parser.add_argument("--json", dest="json_out", default=None, help="also write the JSON to this file")
 
 
@@ -25,10 +27,10 @@ def main(args: argparse.Namespace) -> int:
     from sim.data.dataset import DEFAULT_DATASET, generate, plan_tasks
 
     if args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+        raise ArgumentError(f"--episodes must be >= 1, got {args.episodes}")
     workers = [int(w) for w in str(args.workers).split(",") if w.strip()]
     if not workers or min(workers) < 1:
-        raise ValueError(f"--workers must list counts >= 1, got {args.workers!r}")
+        raise ArgumentError(f"--workers must list counts >= 1, got {args.workers!r}")
     scenarios = parse_scenarios(args.scenarios)
     focal = {s.name: DEFAULT_DATASET.focal_per_window.get(s.name, 0) for s in scenarios}
     tasks = plan_tasks(scenarios, {s.name: args.episodes for s in scenarios}, args.seed, DEFAULT_DATASET.stride, focal)

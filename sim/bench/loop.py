@@ -17,8 +17,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from scenarios import get_scenario
 from predictor.atomic_io import write_text_atomic
+from predictor.cli_values import int_at_least
+from scenarios import get_scenario
+from sim.errors import ArgumentError
 
 #: Vehicles on the benchmark motorway (issue #5: "highway with about 30 vehicles").
 HIGHWAY_VEHICLES = 30
@@ -72,8 +74,8 @@ def bench_scene(scenario, runtime, steps: int, seed: int) -> dict:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", default="pioformer-planner", help="planner policy to time (default pioformer-planner)")
-    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="policy steps timed per scene")
-    parser.add_argument("--seed", type=int, default=1000, help="first episode seed (away from the reported seeds)")
+    parser.add_argument("--steps", type=int_at_least(1), default=DEFAULT_STEPS, help="policy steps timed per scene")
+    parser.add_argument("--seed", type=int_at_least(0), default=1000, help="first episode seed (away from the reported seeds)")
     parser.add_argument("--json", default=None, help="also write the JSON to this file")
 
 
@@ -84,10 +86,10 @@ def main(args: argparse.Namespace) -> int:
     from sim.scene.process import fix_threads
 
     if args.steps < 1:
-        raise ValueError(f"--steps must be >= 1, got {args.steps}")
+        raise ArgumentError(f"--steps must be >= 1, got {args.steps}")
     spec = get_policy(args.policy)
     if not spec.uses_planner:
-        raise ValueError(f"--policy {args.policy} has no predictor or planner to time; pick a planner policy")
+        raise ArgumentError(f"--policy {args.policy} has no predictor or planner to time; pick a planner policy")
     fix_threads()
     t0 = time.perf_counter()
     runtime = PolicyRuntime.build(spec)

@@ -51,7 +51,33 @@ def _top_parser() -> argparse.ArgumentParser:
     )
 
 
+#: The packages whose own ValueError subclasses are bad-input errors (predictor.errors, sim.errors,
+#: scenarios.ScenarioError, the planner's): the CLI prints them as one line, without a traceback.
+PROJECT_PACKAGES: tuple[str, ...] = ("predictor", "planner", "scenarios", "sim")
+#: Errors about a path the user gave (a missing dataset, an existing run folder): one line too.
+PATH_ERRORS: tuple[type[OSError], ...] = (FileNotFoundError, FileExistsError, PermissionError)
+#: Exit status of a usage error (argparse's) and of bad input.
+EXIT_BAD_INPUT = 2
+#: Exit status of `run` / `compare` when every episode failed (each is retried on resume).
+EXIT_ALL_FAILED = 1
+EXIT_INTERRUPTED = 130
+
+
+def is_bad_input(exc: BaseException) -> bool:
+    """True for the project's own error types (a ValueError subclass defined in PROJECT_PACKAGES) and
+    PATH_ERRORS; False for anything else, e.g. a plain ValueError raised inside numpy: a bug, shown in full."""
+    if isinstance(exc, PATH_ERRORS):
+        return True
+    return any(isinstance(exc, ValueError) and cls.__module__.split(".")[0] in PROJECT_PACKAGES
+               for cls in type(exc).__mro__)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns its exit status (argparse usage errors: 2, bad input: 2, success: 0).
+
+    Bad input (is_bad_input) is printed as one line on stderr without a traceback; any other
+    exception propagates with its traceback.
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
     top = _top_parser()
     if not argv or argv[0] in ("-h", "--help"):
@@ -65,18 +91,22 @@ def main(argv: list[str] | None = None) -> int:
             f"pioformer: unknown command {argv[0]!r}; choose from: {', '.join(by_name)}",
             file=sys.stderr,
         )
-        return 2
+        return EXIT_BAD_INPUT
     module = importlib.import_module(command.module)
     parser = argparse.ArgumentParser(prog=f"pioformer {command.name}", description=command.help)
     module.add_arguments(parser)
-    args = parser.parse_args(argv[1:])
+    try:
+        args = parser.parse_args(argv[1:])
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2), already printed
+        return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
     try:
         return int(module.main(args) or 0)
-    except (ValueError, FileNotFoundError, FileExistsError, PermissionError) as exc:
-        # Bad input: one clear line, no traceback.
-        print(f"pioformer {command.name}: error: {exc}", file=sys.stderr)
-        return 2
+    except Exception as exc:
+        if not is_bad_input(exc):
+            raise
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"pioformer {command.name}: error: {message}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"pioformer {command.name}: interrupted", file=sys.stderr)
-        return 130
-
+        return EXIT_INTERRUPTED

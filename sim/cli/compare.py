@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from scenarios import parse_scenarios
@@ -26,8 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from predictor.atomic_io import write_text_atomic
+    from sim.cli import EXIT_ALL_FAILED
     from sim.evaluation.compare import BASELINE, comparison, format_comparison
-    from sim.evaluation.experiment import finish_run, run_grid
+    from sim.evaluation.experiment import all_failed, finish_run, run_grid
     from sim.loop.policies import check_policies, parse_policies
     from sim.loop.run_dir import COMPARISON_FILE, json_safe, read_episodes
 
@@ -41,6 +43,10 @@ def main(args: argparse.Namespace) -> int:
     tasks = grid_tasks(args, scenarios, names)
     ran, skipped = run_grid(tasks, out_dir, workers=args.workers, backend=args.backend)
     print(f"{ran} episodes run, {skipped} already done in {out_dir}")
+    failure = all_failed(out_dir, tasks)
+    if failure:
+        print(f"pioformer compare: error: {failure}", file=sys.stderr)
+        return EXIT_ALL_FAILED
     wanted = {t.key for t in tasks}
     rows = [r for r in read_episodes(out_dir) if r.get("key") in wanted and not r.get("error")]
     comp = comparison(rows)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from predictor.cli_values import int_at_least
 from sim.evaluation.open_loop_planning import DEFAULT_SAMPLES
 
 
@@ -11,7 +12,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="dataset folder made by `pioformer generate`")
     parser.add_argument("--predictor", default="cv", help="comma list of predictors: cv, pioformer, ctn")
     parser.add_argument("--split", default="val", help="dataset split (default val)")
-    parser.add_argument("--samples", type=int, default=DEFAULT_SAMPLES,
+    parser.add_argument("--samples", type=int_at_least(1), default=DEFAULT_SAMPLES,
                         help="N samples with a full focal future, evenly spread over the split")
     parser.add_argument("--json", default=None, help="also write the JSON result here")
 

@@ -6,8 +6,10 @@ import os
 import sys
 from pathlib import Path
 
+from predictor.cli_values import int_at_least
 from predictor.manifest import MANIFEST
 from scenarios import SCENARIOS, parse_scenarios
+from sim.errors import ArgumentError
 
 #: Parallel worker processes by default.
 DEFAULT_WORKERS = min(2, os.cpu_count() or 1)
@@ -18,14 +20,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--scenarios", default=None,
                         help=f"comma-separated scenario names or 'all' (default: all, known: {', '.join(SCENARIOS)})")
-    parser.add_argument("--episodes", type=int, default=None,
+    parser.add_argument("--episodes", type=int_at_least(1), default=None,
                         help="episodes per scenario (default: the default dataset's per-scenario counts "
                              + ", ".join(f"{k} {v}" for k, v in d.episodes.items()) + ")")
-    parser.add_argument("--seed", type=int, default=d.seed, help=f"first episode seed (default {d.seed}); seeds seed..seed+N-1")
+    parser.add_argument("--seed", type=int_at_least(0), default=d.seed, help=f"first episode seed (default {d.seed}); seeds seed..seed+N-1")
     parser.add_argument("--out", default=None, help=f"output folder (default {d.out} for the default dataset; required otherwise)")
-    parser.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help="parallel worker processes (default 2)")
-    parser.add_argument("--stride", type=int, default=d.stride, help=f"steps between window starts (default {d.stride} = 1 s)")
-    parser.add_argument("--focal-per-window", type=int, default=None,
+    parser.add_argument("--workers", type=int_at_least(1), default=DEFAULT_WORKERS, help="parallel worker processes (default 2)")
+    parser.add_argument("--stride", type=int_at_least(1), default=d.stride, help=f"steps between window starts (default {d.stride} = 1 s)")
+    parser.add_argument("--focal-per-window", type=int_at_least(0, "0 = all"), default=None,
                         help="focal vehicles per window, seeded subsample, 0 = all (default per scenario: "
                              + ", ".join(f"{k} {v}" for k, v in d.focal_per_window.items()) + ")")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -38,15 +40,13 @@ def main(args: argparse.Namespace) -> int:
 
     is_default = args.scenarios is None and args.episodes is None
     if args.out is None and not is_default:
-        raise ValueError("--out DIR is required when --scenarios or --episodes is given "
+        raise ArgumentError("--out DIR is required when --scenarios or --episodes is given "
                          f"(the default dataset goes to {d.out})")
     out = Path(args.out or d.out)
     scenarios = parse_scenarios(args.scenarios)
     for sc in scenarios:
         if args.episodes is None and sc.name not in d.episodes:
-            raise ValueError(f"scenario {sc.name!r} has no default episode count: pass --episodes")
-    if args.episodes is not None and args.episodes <= 0:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+            raise ArgumentError(f"scenario {sc.name!r} has no default episode count: pass --episodes")
     episodes = {sc.name: (args.episodes if args.episodes is not None else d.episodes[sc.name]) for sc in scenarios}
     focal = {sc.name: (args.focal_per_window if args.focal_per_window is not None else d.focal_per_window.get(sc.name, 0))
              for sc in scenarios}

@@ -5,6 +5,7 @@ The run directory's layout and resume rule: sim/loop/run_dir.py.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from scenarios import DEFAULT_SCENARIOS, parse_scenarios
@@ -26,7 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from sim.evaluation.experiment import finish_run, run_grid
+    from sim.cli import EXIT_ALL_FAILED
+    from sim.evaluation.experiment import all_failed, finish_run, run_grid
     from sim.loop.policies import resolve_policies
 
     scenarios = [s.name for s in parse_scenarios(args.scenario)]
@@ -35,5 +37,9 @@ def main(args: argparse.Namespace) -> int:
     out_dir = Path(args.out)
     ran, skipped = run_grid(tasks, out_dir, workers=args.workers, backend=args.backend)
     print(f"{ran} episodes run, {skipped} already done in {out_dir}")
+    failure = all_failed(out_dir, tasks)
+    if failure:
+        print(f"pioformer run: error: {failure}", file=sys.stderr)
+        return EXIT_ALL_FAILED
     finish_run(out_dir, gifs=args.gif, report=not args.no_report)
     return 0

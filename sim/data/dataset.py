@@ -35,6 +35,7 @@ import numpy as np
 
 from predictor.atomic_io import write_text_atomic
 from predictor.manifest import MANIFEST, read_manifest
+from sim.errors import ArgumentError
 from predictor.sample import TOTAL_STEPS
 from predictor.shards import FORMAT_VERSION, ShardError, read_meta, read_shard, write_shard
 from scenarios import SCENARIOS, InteractionLevel, Scenario, get_scenario
@@ -73,9 +74,9 @@ class GenerationSettings:
 
     def validate(self) -> None:
         if self.stride < 1:
-            raise ValueError(f"--stride must be >= 1 step, got {self.stride}")
+            raise ArgumentError(f"--stride must be >= 1 step, got {self.stride}")
         if self.focal_per_window < 0:
-            raise ValueError(f"--focal-per-window must be >= 0 (0 = all), got {self.focal_per_window}")
+            raise ArgumentError(f"--focal-per-window must be >= 0 (0 = all), got {self.focal_per_window}")
 
 
 @dataclass(frozen=True)
@@ -203,7 +204,7 @@ def plan_tasks(
     for sc in scenarios:
         n = int(episodes[sc.name])
         if n <= 0:
-            raise ValueError(f"--episodes must be >= 1, got {n} for scenario {sc.name!r}")
+            raise ArgumentError(f"--episodes must be >= 1, got {n} for scenario {sc.name!r}")
         settings = GenerationSettings(stride=stride, focal_per_window=int(focal_per_window.get(sc.name, 0)))
         settings.validate()
         tasks += [Task(sc.name, seed + i, settings) for i in range(n)]
@@ -306,9 +307,9 @@ def generate(
     """Generate (or resume) the shards of `tasks` into `out` and write the manifest; returns it."""
     out = Path(out)
     if not tasks:
-        raise ValueError("nothing to generate: no episodes")
+        raise ArgumentError("nothing to generate: no episodes")
     if workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {workers}")
+        raise ArgumentError(f"--workers must be >= 1, got {workers}")
     _check_writable(out)
     (out / SHARD_DIR).mkdir(parents=True, exist_ok=True)
     for stale in (out / SHARD_DIR).glob(".*.tmp"):  # left by a killed worker; shards are replaced atomically
@@ -370,12 +371,12 @@ def shard_paths(folder: str | os.PathLike, split: str | None = None, scenes: Seq
     """The shard files of a dataset folder (optionally one split / some scenes), manifest order."""
     folder = Path(folder)
     if split is not None and split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; use one of {', '.join(SPLITS)}")
+        raise ArgumentError(f"unknown split {split!r}; use one of {', '.join(SPLITS)}")
     out = []
     for entry in read_manifest(folder)["shards"]:
         if split is not None and entry["split"] != split:
             continue
-        if scenes is not None and entry["scene"] not in scenes:
+        if scenes is not None and entry.get("scene") not in scenes:
             continue
         out.append(folder / entry["path"])
     return out

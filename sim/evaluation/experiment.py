@@ -13,7 +13,7 @@ from typing import Any
 from predictor.atomic_io import write_text_atomic
 from sim.evaluation.aggregate import SUMMARY_COLUMNS, group_by
 from sim.evaluation.metrics import episode_metrics
-from sim.loop.run_dir import SUMMARY_FILE, read_episodes
+from sim.loop.run_dir import MAX_ATTEMPTS, SUMMARY_FILE, read_episodes
 from sim.loop.runner import Backend, EpisodeTask, run_tasks
 
 
@@ -21,6 +21,20 @@ def run_grid(tasks: list[EpisodeTask], out_dir: Path, workers: int = 1, backend:
              progress: bool = True) -> tuple[int, int]:
     """Run the tasks not yet done in out_dir, each line with its episode_metrics; (ran, skipped)."""
     return run_tasks(tasks, out_dir, episode_metrics, workers=workers, backend=backend, progress=progress)
+
+
+def all_failed(out_dir: Path, tasks: list[EpisodeTask]) -> str | None:
+    """One line saying so if every episode of `tasks` failed (none finished without an error), else None."""
+    wanted = {t.key for t in tasks}
+    lines = [r for r in read_episodes(out_dir) if r["key"] in wanted]
+    failed = [r for r in lines if r.get("error")]
+    if not failed or len(failed) < len(lines):
+        return None
+    retried = sum(r["attempts"] < MAX_ATTEMPTS for r in failed)
+    first = failed[0]
+    return (f"all {len(failed)} episodes failed (first: {first['key']}: {first['error']}); "
+            f"{retried} of them run again when the same command resumes {out_dir} "
+            f"(at most {MAX_ATTEMPTS} attempts each)")
 
 
 def write_summary(out_dir: Path) -> Path:

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, LANE_ATTRS, STEP_S, history_only
+from sim.errors import ArgumentError
 from sim.scene.geometry import project_on_segments
 from sim.scene.process import fix_threads
 
@@ -174,7 +175,7 @@ def _predictor(kind: str):
     from sim.loop.policies import PREDICTOR_KINDS, PolicySpec, build_predictor
 
     if kind not in PREDICTOR_KINDS:
-        raise ValueError(f"--predictor {kind!r} is unknown; choose from {', '.join(PREDICTOR_KINDS)}")
+        raise ArgumentError(f"--predictor {kind!r} is unknown; choose from {', '.join(PREDICTOR_KINDS)}")
     return build_predictor(PolicySpec(name=f"{kind}-planner", description="", predictor=kind))
 
 
@@ -188,7 +189,7 @@ def evaluate_planning(data: str, split: str, samples: int, kinds: list[str]) -> 
 
     fix_threads()
     if samples < 1:
-        raise ValueError(f"--samples must be >= 1, got {samples}")
+        raise ArgumentError(f"--samples must be >= 1, got {samples}")
     predictors = {k: _predictor(k) for k in kinds}  # fail early on a missing checkpoint
     split_samples = load_split(data, split)
     complete = focal_complete(split_samples)
@@ -196,7 +197,7 @@ def evaluate_planning(data: str, split: str, samples: int, kinds: list[str]) -> 
     picks = np.unique(np.linspace(0, len(complete) - 1, min(samples, len(complete))).round().astype(int))
     chosen = [split_samples[complete[i]] for i in picks] if complete else []
     if not chosen:
-        raise ValueError(f"{data} split {split!r} has no sample with a complete focal future")
+        raise ArgumentError(f"{data} split {split!r} has no sample with a complete focal future")
     planner = Planner(planner_config())  # the closed loop's planner configuration
     result: dict[str, Any] = {"data": str(data), "split": split, "predictors": {}}
     for kind, predictor in predictors.items():

@@ -54,6 +54,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from predictor.atomic_io import write_atomic
+from sim.errors import RunDirectoryError
 from sim.scene.state import VehicleState
 
 #: Format version written into every log; bump when a key changes meaning.
@@ -149,18 +150,24 @@ def load_episode_log(path: str | Path) -> EpisodeLog:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
     except (zipfile.BadZipFile, ValueError, OSError) as exc:
-        raise ValueError(f"episode log {path} is not a readable .npz file ({exc}); delete it and re-run") from None
+        raise RunDirectoryError(f"episode log {path} is not a readable .npz file ({exc}); delete it and re-run") from None
     if "meta_json" not in arrays:
-        raise ValueError(f"{path} is not an episode log (no meta_json); was it written by sim/loop/episode_log.py?")
-    meta = json.loads(arrays.pop("meta_json").tobytes().decode())
+        raise RunDirectoryError(f"{path} is not an episode log (no meta_json); was it written by sim/loop/episode_log.py?")
+    try:
+        meta = json.loads(arrays.pop("meta_json").tobytes().decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunDirectoryError(f"episode log {path}: meta_json is not valid JSON ({exc}); delete it and re-run") from None
+    if not isinstance(meta, dict):
+        raise RunDirectoryError(f"episode log {path}: meta_json is a JSON {type(meta).__name__}; expected an object; "
+                                "delete it and re-run")
     if meta.get("format_version") != LOG_FORMAT_VERSION:
-        raise ValueError(
+        raise RunDirectoryError(
             f"episode log {path} has format version {meta.get('format_version')}, this code reads "
             f"{LOG_FORMAT_VERSION}; re-run the episodes"
         )
     missing = [k for k in _REQUIRED_KEYS if k not in arrays]
     if missing:
-        raise ValueError(f"episode log {path} lacks {', '.join(missing)}; re-run the episodes")
+        raise RunDirectoryError(f"episode log {path} lacks {', '.join(missing)}; re-run the episodes")
     return EpisodeLog(meta=meta, arrays=arrays)
 
 

@@ -15,6 +15,8 @@ from typing import Any, Callable, Literal, Mapping, Sequence, get_args
 
 import numpy as np
 
+from sim.errors import ArgumentError, PlannerOverrideError
+
 #: The commands that train the checkpoints the learned policies need (predictor/train.py).
 TRAIN_COMMAND = "pioformer generate --out data/sim && pioformer train --data data/sim --out runs/train --stage all"
 CTN_TRAIN_COMMAND = "pioformer train --data data/sim --out runs/train-ctn --variant ctn"
@@ -41,8 +43,8 @@ class PolicySpec:
 
     def __post_init__(self) -> None:
         if self.predictor is not None and self.predictor not in PREDICTOR_KINDS:
-            raise ValueError(f"policy {self.name!r}: predictor {self.predictor!r} is unknown; "
-                             f"choose from {', '.join(PREDICTOR_KINDS)} (or None for the IDM ego)")
+            raise ArgumentError(f"policy {self.name!r}: predictor {self.predictor!r} is unknown; "
+                                f"choose from {', '.join(PREDICTOR_KINDS)} (or None for the IDM ego)")
 
     @property
     def uses_planner(self) -> bool:
@@ -81,10 +83,56 @@ CLOSED_LOOP_PLANNER_OVERRIDES: dict[str, Any] = {
 }
 
 
+def _override_type_error(current: Any, value: Any) -> str | None:
+    """What is wrong with JSON `value` as an override of a field now holding `current`; None if its type fits.
+
+    The expected type is the field's current value's: a nested config takes an object, a
+    (min, max) pair a list of as many numbers, a bool a bool, an int an int, a float a number.
+    """
+    from dataclasses import is_dataclass
+
+    def number(v: Any) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    if is_dataclass(current):
+        return None if isinstance(value, Mapping) else "an object of its fields"
+    if isinstance(current, tuple):
+        ok = isinstance(value, (list, tuple)) and len(value) == len(current) and all(number(v) for v in value)
+        return None if ok else f"a list of {len(current)} numbers"
+    if isinstance(current, bool):
+        return None if isinstance(value, bool) else "true or false"
+    if isinstance(current, int):
+        return None if isinstance(value, int) and not isinstance(value, bool) else "an integer"
+    if isinstance(current, float):
+        return None if number(value) else "a number"
+    if isinstance(current, str):
+        return None if isinstance(value, str) else "a string"
+    return None if value is None or isinstance(value, (str, int, float)) else "a string, a number or null"
+
+
+def check_closed_loop(config: Any) -> None:
+    """PlannerOverrideError unless the planner can be fed by the closed loop: it plans over the
+    predictor's future (FUTURE_STEPS steps of STEP_S), the steps highway-env takes."""
+    import math
+
+    from predictor.sample import FUTURE_STEPS, STEP_S
+
+    if config.horizon_steps != FUTURE_STEPS:
+        raise PlannerOverrideError(
+            f"horizon_steps is {config.horizon_steps}; expected {FUTURE_STEPS}: the closed loop plans over the "
+            f"predictor's {FUTURE_STEPS}-step future, which cannot feed another horizon")
+    if not math.isclose(config.step_s, STEP_S):
+        raise PlannerOverrideError(
+            f"step_s is {config.step_s}; expected {STEP_S}: the closed loop steps highway-env and the "
+            f"predictor's forecasts every {STEP_S} s")
+
+
 def planner_config(overrides: Mapping[str, Any] | None = None):
     """The planner configuration of the closed loop: defaults, CLOSED_LOOP_PLANNER_OVERRIDES, then `overrides`.
 
-    Unknown fields raise ValueError naming the field and the valid ones.
+    PlannerOverrideError (one line: the field, what was found, what is expected) for an unknown
+    field, a value of the wrong type, a value PlannerConfig rejects, or a configuration the closed
+    loop cannot feed (check_closed_loop).
     """
     from dataclasses import fields, is_dataclass, replace
 
@@ -95,23 +143,32 @@ def planner_config(overrides: Mapping[str, Any] | None = None):
         updates = {}
         for key, value in changes.items():
             if key not in names:
-                raise ValueError(f"planner override {where}{key} is not a field; valid: {', '.join(sorted(names))}")
+                raise PlannerOverrideError(f"{where}{key} is not a field of the planner configuration; "
+                                           f"expected one of {', '.join(sorted(names))}")
             current = getattr(obj, key)
-            if is_dataclass(current) and isinstance(value, Mapping):
+            expected = _override_type_error(current, value)
+            if expected is not None:
+                raise PlannerOverrideError(f"{where}{key} is {value!r}; expected {expected}")
+            if is_dataclass(current):
                 updates[key] = apply(current, value, f"{where}{key}.")
             else:
                 updates[key] = tuple(value) if isinstance(current, tuple) else value
-        return replace(obj, **updates)
+        try:
+            return replace(obj, **updates)
+        except (TypeError, ValueError) as exc:  # PlannerConfig.__post_init__ names the field
+            raise PlannerOverrideError(" ".join(str(exc).split())) from None
 
     config = apply(PlannerConfig(), CLOSED_LOOP_PLANNER_OVERRIDES, "")
-    return apply(config, overrides or {}, "")
+    config = apply(config, overrides or {}, "")
+    check_closed_loop(config)
+    return config
 
 
 def get_policy(name: str) -> PolicySpec:
     try:
         return POLICIES[name]
     except KeyError:
-        raise ValueError(f"unknown policy {name!r}; known policies: {', '.join(POLICY_NAMES)}") from None
+        raise ArgumentError(f"unknown policy {name!r}; known policies: {', '.join(POLICY_NAMES)}") from None
 
 
 def parse_policies(spec: str | None, default: tuple[str, ...] = RUN_POLICIES) -> list[PolicySpec]:
@@ -123,7 +180,7 @@ def parse_policies(spec: str | None, default: tuple[str, ...] = RUN_POLICIES) ->
     names = [n.strip() for n in spec.split(",") if n.strip()]
     out = [get_policy(n) for n in names]
     if len({p.name for p in out}) != len(out):
-        raise ValueError(f"--policy lists a policy twice: {spec!r}")
+        raise ArgumentError(f"--policy lists a policy twice: {spec!r}")
     return out
 
 

@@ -7,9 +7,13 @@
   comparison.json    `pioformer compare` only: per group estimates and paired differences
   report.html/.md    sim/evaluation/report.py, with its figures in report_files/
 
-An episode's key is "<scenario>__<policy>__seed<seed>". Resume: an episode is done when its
-line is in episodes.jsonl. A killed run leaves at most a torn last line (dropped on restart)
-and logs without lines (re-run and overwritten), so a re-run neither loses nor repeats one.
+An episode's key is "<scenario>__<policy>__seed<seed>". Resume: an episode is done when
+episodes.jsonl holds a line of it without "error"; an episode that raised gets a line with its
+"error" and "attempt" and is run again on resume, up to MAX_ATTEMPTS attempts in all, after
+which it is failed for good (reported, never re-run). A killed run leaves at most a torn last
+line and logs without lines (re-run and overwritten), so a re-run neither loses nor repeats one.
+A line that is not a JSON object with LINE_FIELDS of their types (a torn line, `[1, 2]`, `null`)
+is malformed: a resumed run removes such lines, every reader skips them with one warning.
 Appending a line is the one write here that is not a whole-file replace (predictor.atomic_io):
 a single O_APPEND write of a whole line, then fsync, is what makes the torn-line rule hold.
 """
@@ -18,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +39,10 @@ REPORT_HTML = "report.html"
 REPORT_MD = "report.md"
 #: The report's figures and GIFs, relative to the run directory.
 FILES_DIR = "report_files"
+#: Attempts of an episode that raises (the first run and two resumes), then it is failed for good.
+MAX_ATTEMPTS = 3
+#: Fields every line of episodes.jsonl has, with their JSON types.
+LINE_FIELDS: dict[str, type] = {"key": str, "scenario": str, "policy": str, "seed": int, "level": str}
 
 
 def episode_key(scenario: str, policy: str, seed: int) -> str:
@@ -61,41 +70,80 @@ def json_safe(value: Any) -> Any:
     return value
 
 
-def read_episodes(run_dir: Path) -> list[dict[str, Any]]:
-    """The lines of `run_dir/episodes.jsonl` (a torn last line from a kill is skipped)."""
-    path = Path(run_dir) / EPISODES_FILE
-    rows = []
-    if not path.is_file():
-        return rows
-    with open(path) as fh:
-        for line in fh:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return rows
+def is_episode_line(line: Any) -> bool:
+    """True if a parsed line of episodes.jsonl is a JSON object with every LINE_FIELDS field of its type."""
+    return isinstance(line, dict) and all(
+        isinstance(line.get(k), t) and not isinstance(line.get(k), bool) for k, t in LINE_FIELDS.items())
 
 
-def done_keys(run_dir: Path) -> set[str]:
-    """Keys of the episodes in episodes.jsonl; a torn last line (killed mid-write) is removed."""
-    path = Path(run_dir) / EPISODES_FILE
-    if not path.is_file():
-        return set()
-    keys, good, torn = set(), [], False
-    for raw in path.read_text().splitlines():
+def _parse_lines(path: Path) -> tuple[list[str], list[dict[str, Any]], int]:
+    """(raw text, parsed line) of every well-formed line of episodes.jsonl, and the malformed count."""
+    raws, lines, malformed = [], [], 0
+    for raw in path.read_text(encoding="utf-8", errors="replace").splitlines():
         if not raw.strip():
             continue
         try:
-            keys.add(json.loads(raw)["key"])
-            good.append(raw)
-        except (json.JSONDecodeError, KeyError, TypeError):
-            torn = True
-    if torn:
-        write_text_atomic(path, "".join(g + "\n" for g in good))
-    return keys
+            line = json.loads(raw)
+        except json.JSONDecodeError:
+            line = None
+        if is_episode_line(line):
+            raws.append(raw)
+            lines.append(line)
+        else:
+            malformed += 1
+    return raws, lines, malformed
+
+
+def _warn_malformed(path: Path, count: int, fix: str) -> None:
+    print(f"warning: {path}: {count} malformed line{'s' if count != 1 else ''} skipped (expected JSON objects with "
+          f"{', '.join(LINE_FIELDS)}); {fix}", file=sys.stderr)
+
+
+def read_episodes(run_dir: Path) -> list[dict[str, Any]]:
+    """One line per episode of `run_dir/episodes.jsonl`, in file order: its line without "error" if
+    it has one, else its latest failed line with "attempts" (how many times it failed).
+
+    Malformed lines (is_episode_line) are skipped with one warning on stderr that counts them.
+    """
+    path = Path(run_dir) / EPISODES_FILE
+    if not path.is_file():
+        return []
+    _, lines, malformed = _parse_lines(path)
+    if malformed:
+        _warn_malformed(path, malformed, "`pioformer run` with the same --out re-runs their episodes")
+    by_key: dict[str, dict[str, Any]] = {}
+    failures: dict[str, int] = {}
+    for line in lines:
+        key = line["key"]
+        if line.get("error"):
+            failures[key] = failures.get(key, 0) + 1
+            if key in by_key and not by_key[key].get("error"):
+                continue  # a success is never replaced by a failure
+            line = dict(line, attempts=failures[key])
+        by_key[key] = line
+    return list(by_key.values())
+
+
+def failed_attempts(run_dir: Path) -> dict[str, int]:
+    """{key: failed attempts} of the episodes of episodes.jsonl that never finished without an error."""
+    return {r["key"]: r["attempts"] for r in read_episodes(run_dir) if r.get("error")}
+
+
+def done_keys(run_dir: Path) -> set[str]:
+    """Keys of the episodes that need no more runs: finished, or failed MAX_ATTEMPTS times.
+
+    Malformed lines (a torn last line from a kill, or a damaged file) are removed from episodes.jsonl,
+    with one warning counting them.
+    """
+    path = Path(run_dir) / EPISODES_FILE
+    if not path.is_file():
+        return set()
+    raws, _, malformed = _parse_lines(path)
+    if malformed:
+        _warn_malformed(path, malformed, "removed; their episodes are run again")
+        write_text_atomic(path, "".join(r + "\n" for r in raws))
+    return {r["key"] for r in read_episodes(run_dir)
+            if not r.get("error") or r["attempts"] >= MAX_ATTEMPTS}
 
 
 def append_episode(run_dir: Path, line: dict[str, Any]) -> None:

@@ -17,9 +17,10 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Literal, Mapping, get_args
 
 from scenarios import SCENARIOS, Scenario
+from sim.errors import ArgumentError, PlannerOverrideError
 from sim.loop.episode_log import EpisodeLog
 from sim.loop.provenance import code_version, package_versions
-from sim.loop.run_dir import append_episode, done_keys, episode_key, log_rel
+from sim.loop.run_dir import MAX_ATTEMPTS, append_episode, done_keys, episode_key, failed_attempts, log_rel
 from sim.scene.process import fix_threads
 
 #: Where the tasks run: worker processes on this machine, or a Ray cluster.
@@ -52,27 +53,51 @@ def make_tasks(scenarios: Iterable[str], policies: Iterable[str], episodes: int,
                max_steps: int | None = None, planner_overrides: str = "") -> list[EpisodeTask]:
     """Every scenario x policy x seed (seed .. seed + episodes - 1): the same seeds for every policy."""
     if episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {episodes}")
+        raise ArgumentError(f"--episodes must be >= 1, got {episodes}")
+    if seed < 0:
+        raise ArgumentError(f"--seed must be >= 0 (highway-env seeds are non-negative), got {seed}")
+    if max_steps is not None and max_steps < 1:
+        raise ArgumentError(f"--max-steps must be >= 1 (or None for the scenario's duration), got {max_steps}")
     return [EpisodeTask(s, p, seed + i, max_steps, planner_overrides)
             for s in scenarios for p in policies for i in range(episodes)]
 
 
-def read_planner_overrides(path: str | None) -> str:
-    """The canonical JSON of a --planner-config file (checked by building the config), "" if none."""
-    if not path:
+def read_planner_overrides(spec: str | None) -> str:
+    """The canonical JSON of --planner-config (a JSON object, inline or in a file), "" if none.
+
+    Every override is checked here, in the main process and before the first episode, by building
+    the closed loop's PlannerConfig (sim.loop.policies.planner_config): PlannerOverrideError
+    naming the option, the field, what was found and what is expected.
+    """
+    if not spec:
         return ""
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"--planner-config {path} does not exist; give a JSON file of PlannerConfig fields")
+    inline = spec.lstrip().startswith(("{", "["))
+    source = "--planner-config" if inline else f"--planner-config {spec}"
+    if inline:
+        text = spec
+    else:
+        p = Path(spec)
+        if not p.is_file():
+            raise FileNotFoundError(f"--planner-config {spec} does not exist; give a JSON file (or an inline "
+                                    "JSON object) of PlannerConfig fields")
+        try:
+            text = p.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise PlannerOverrideError(f"{source}: not UTF-8 text; expected a JSON object of PlannerConfig fields") from None
     try:
-        overrides = json.loads(p.read_text())
+        overrides = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ValueError(f"--planner-config {path} is not valid JSON ({exc})") from None
+        raise PlannerOverrideError(f"{source}: invalid JSON at line {exc.lineno} column {exc.colno} ({exc.msg}); "
+                                   "expected a JSON object of PlannerConfig fields") from None
     if not isinstance(overrides, dict):
-        raise ValueError(f"--planner-config {path} must hold a JSON object of PlannerConfig fields")
+        raise PlannerOverrideError(f"{source}: found {type(overrides).__name__} {text.strip()[:40]!r}; "
+                                   "expected a JSON object of PlannerConfig fields, e.g. '{\"num_modes\": 3}'")
     from sim.loop.policies import planner_config
 
-    planner_config(overrides)  # bad fields fail here, in the main process
+    try:
+        planner_config(overrides)
+    except PlannerOverrideError as exc:
+        raise PlannerOverrideError(f"{source}: {exc}") from None
     return json.dumps(overrides, sort_keys=True)
 
 
@@ -158,7 +183,7 @@ def _ray(tasks: list[EpisodeTask], out_dir: Path, provenance: dict, score: Episo
     try:
         import ray
     except ImportError:
-        raise ValueError("--backend ray needs Ray: pip install 'pioformer-sim[ray]' (or use --backend local)") from None
+        raise ArgumentError("--backend ray needs Ray: pip install 'pioformer-sim[ray]' (or use --backend local)") from None
     if not ray.is_initialized():
         ray.init(num_cpus=workers if workers > 0 else None, ignore_reinit_error=True)
     remote = ray.remote(num_cpus=1)(run_episode_task)
@@ -174,27 +199,34 @@ _BACKEND_RUNNERS = {"local": _local, "ray": _ray}
 def check_backend(backend: str) -> Backend:
     """`backend` if it is one of BACKENDS; otherwise a ValueError naming the choices."""
     if backend not in BACKENDS:
-        raise ValueError(f"--backend {backend!r} is unknown; choose from {', '.join(BACKENDS)}")
+        raise ArgumentError(f"--backend {backend!r} is unknown; choose from {', '.join(BACKENDS)}")
     return backend  # type: ignore[return-value]
 
 
 def run_tasks(tasks: list[EpisodeTask], out_dir: Path, score: EpisodeScorer, workers: int = 1,
               backend: Backend = "local", progress: bool = True) -> tuple[int, int]:
-    """Run the tasks not yet in out_dir/episodes.jsonl; returns (ran, skipped as already done)."""
+    """Run the tasks not yet done in out_dir/episodes.jsonl (finished, or failed MAX_ATTEMPTS times:
+    sim/loop/run_dir.py); returns (ran, skipped as already done)."""
     run = _BACKEND_RUNNERS[check_backend(backend)]
     if workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {workers}")
+        raise ArgumentError(f"--workers must be >= 1, got {workers}")
     out_dir.mkdir(parents=True, exist_ok=True)
     done = done_keys(out_dir)
+    failures = failed_attempts(out_dir)
     todo = [t for t in tasks if t.key not in done]
     provenance = {"code_version": code_version(), "packages": package_versions(), "backend": backend}
     from tqdm import tqdm
 
     bar = tqdm(total=len(todo), desc=f"episodes -> {out_dir}", unit="ep", disable=not progress or not todo)
     for line in run(todo, out_dir, provenance, score, workers):
+        if line.get("error"):
+            line["attempt"] = failures.get(line["key"], 0) + 1
         append_episode(out_dir, line)
         bar.update(1)
         if line.get("error"):
-            bar.write(f"episode {line['key']} failed: {line['error']}")
+            then = ("failed for good" if line["attempt"] >= MAX_ATTEMPTS
+                    else "run again on resume (the same command)")
+            bar.write(f"episode {line['key']} failed (attempt {line['attempt']} of {MAX_ATTEMPTS}, {then}): "
+                      f"{line['error']}")
     bar.close()
     return len(todo), len(tasks) - len(todo)

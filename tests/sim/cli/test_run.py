@@ -58,7 +58,7 @@ def test_finished_grid_is_not_rerun(tmp_path):
 @pytest.mark.parametrize("argv,needle", [
     (["run", "--policy", "cv-planner,teleport"], "known policies: pioformer-planner"),
     (["run", "--scenario", "moon"], "known scenarios: highway"),
-    (["run", "--episodes", "0", "--policy", "idm"], "--episodes must be >= 1"),
+    (["run", "--episodes", "0", "--policy", "idm"], "--episodes: must be an integer >= 1, got 0"),
 ])
 def test_bad_input_is_one_clear_line(argv, needle, tmp_path, capsys):
     assert cli.main(argv + ["--out", str(tmp_path)]) == 2

@@ -98,7 +98,7 @@ def test_unknown_scenario(tmp_path, capsys):
 
 def test_zero_episodes(tmp_path, capsys):
     code, out = _cli(["generate", "--scenarios", "highway", "--episodes", "0", "--out", str(tmp_path / "x")], capsys)
-    assert code == 2 and "--episodes must be >= 1" in out.err
+    assert code == 2 and "--episodes: must be an integer >= 1, got 0" in out.err
     assert not (tmp_path / "x").exists()
 
 
