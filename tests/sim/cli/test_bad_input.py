@@ -122,8 +122,8 @@ def _set(path: tuple, value: Any) -> Callable[[dict], dict]:
         obj = m
         for k in path[:-1]:
             obj = obj[k]
-        if path[-1] not in obj if isinstance(obj, dict) else False:
-            raise KeyError(path[-1])
+        if isinstance(obj, dict) and path[-1] not in obj:
+            raise KeyError(path[-1])  # an earlier damage removed it: nothing to retype
         obj[path[-1]] = value
         return m
     return apply
