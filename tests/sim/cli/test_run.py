@@ -87,7 +87,7 @@ def test_closed_loop_without_scenarios_runs_the_five_original_scenes(command, mo
 @pytest.mark.parametrize("argv,needle", [
     (["run", "--policy", "cv-planner,teleport"], "known policies: pioformer-planner"),
     (["run", "--scenario", "moon"], "known scenarios: highway"),
-    (["run", "--episodes", "0", "--policy", "idm"], "--episodes must be >= 1"),
+    (["run", "--episodes", "0", "--policy", "idm"], "--episodes: must be an integer >= 1, got 0"),
 ])
 def test_bad_input_is_one_clear_line(argv, needle, tmp_path, capsys):
     assert cli.main(argv + ["--out", str(tmp_path)]) == 2
