@@ -10,6 +10,7 @@ import pytest
 from sim.evaluation.aggregate import mean, paired_differences, rate
 from sim.evaluation.report import build_report, choose_gif_episodes
 from sim.evaluation.verdicts import target_verdicts
+from sim.loop.run_dir import episode_key
 from tests.sim.episode_fixtures import build_log, constant_speed_track
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -154,6 +155,8 @@ def test_report_declares_primary_comparisons_and_shows_headroom_and_cls(tmp_path
         rows.append(dict(base, policy="cv-planner", ego_collision=s < 8, at_fault_collision=s < 8, progress_m=60.0))
         rows.append(dict(base, policy="oracle-planner", ego_collision=False, at_fault_collision=False))
         rows.append(dict(base, policy="idm", ego_collision=False, at_fault_collision=False))
+    for r in rows:  # a well-formed line names its episode
+        r["key"] = episode_key(r["scenario"], r["policy"], r["seed"])
     (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     md = build_report(tmp_path, gifs=False).with_suffix(".md").read_text()
     assert "## Primary comparisons" in md and "Declared before the run" in md and "p (Holm)" in md
