@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from .types import AGGRESSIVE_VEHICLE, DEFENSIVE_VEHICLE, InteractionLevel, Route, Scenario, TrafficSettings
+from .types import AGGRESSIVE_VEHICLE, DEFENSIVE_VEHICLE, InteractionLevel, Route, Scenario, ScenarioError, TrafficSettings
 
 #: Mixed drivers of the dense scenes: shares of highway-env's Aggressive / Defensive vehicles
 #: among the background traffic (the rest keeps IDM/MOBIL).
@@ -142,7 +142,7 @@ def get_scenario(name: str) -> Scenario:
     try:
         return SCENARIOS[name]
     except KeyError:
-        raise ValueError(
+        raise ScenarioError(
             f"unknown scenario {name!r}; known scenarios: {', '.join(SCENARIOS)}"
         ) from None
 
@@ -155,7 +155,7 @@ def parse_scenarios(spec: str | None, default: Sequence[str] = DEFAULT_SCENARIOS
         return list(SCENARIOS.values())
     names = [n.strip() for n in spec.split(",") if n.strip()]
     if not names:
-        raise ValueError(f"--scenarios: no scenario names in {spec!r}; known: {', '.join(SCENARIOS)}")
+        raise ScenarioError(f"--scenarios: no scenario names in {spec!r}; known: {', '.join(SCENARIOS)}")
     return [get_scenario(n) for n in names]
 
 

@@ -16,7 +16,7 @@ def main(args: argparse.Namespace) -> int:
     from predictor.manifest import read_manifest
     from sim.data.stats import agents_table, format_stats
 
-    manifest = read_manifest(args.dir)
+    manifest = read_manifest(args.dir, with_counts=True)
     if args.json:
         print(json.dumps({**manifest["counts"], "agents_per_sample": agents_table(manifest)}, indent=2))
     else:

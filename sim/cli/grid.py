@@ -5,6 +5,8 @@ import argparse
 import sys
 from typing import Iterable
 
+from predictor.cli_values import int_at_least
+from sim.errors import ArgumentError
 from sim.loop.runner import BACKENDS, EpisodeTask, make_tasks, read_planner_overrides
 
 #: Worker processes by default.
@@ -17,8 +19,8 @@ def add_grid_arguments(parser: argparse.ArgumentParser, episodes: int, out: str 
     """--episodes (default `episodes`), --seed, --allow-dataset-seeds, --out (default `out`; required if
     None), --workers, --backend, --gif, --max-steps, --planner-config. Scenario and policy options are the
     command's."""
-    parser.add_argument("--episodes", type=int, default=episodes, help="episodes (seeds) per scenario and policy")
-    parser.add_argument("--seed", type=int, default=CLOSED_LOOP_FIRST_SEED,
+    parser.add_argument("--episodes", type=int_at_least(1), default=episodes, help="episodes (seeds) per scenario and policy")
+    parser.add_argument("--seed", type=int_at_least(0), default=CLOSED_LOOP_FIRST_SEED,
                         help="first seed; episode i uses seed + i, the same seeds for every policy "
                              f"(default {CLOSED_LOOP_FIRST_SEED}: no dataset uses it)")
     parser.add_argument("--allow-dataset-seeds", action="store_true",
@@ -27,12 +29,13 @@ def add_grid_arguments(parser: argparse.ArgumentParser, episodes: int, out: str 
         parser.add_argument("--out", required=True, help="run directory (resumed if it exists)")
     else:
         parser.add_argument("--out", default=out, help="run directory (resumed if it exists)")
-    parser.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help="worker processes")
+    parser.add_argument("--workers", type=int_at_least(1), default=DEFAULT_WORKERS, help="worker processes")
     parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or a Ray cluster")
     parser.add_argument("--gif", action="store_true", help="render GIFs of chosen episodes into the report")
-    parser.add_argument("--max-steps", type=int, default=None, help="cut every episode after this many steps (smoke tests)")
+    parser.add_argument("--max-steps", type=int_at_least(1), default=None, help="cut every episode after this many steps (smoke tests)")
     parser.add_argument("--planner-config", default=None,
-                        help="JSON file of planner overrides (PlannerConfig fields; nested weights/margins/solver)")
+                        help="planner overrides: a JSON object of PlannerConfig fields (nested weights/margins/solver), "
+                             "inline or in a file; checked before the first episode")
 
 
 def dataset_seed_overlap(scenarios: Iterable[str], first: int, count: int) -> dict[str, tuple[int, int]]:
@@ -61,7 +64,7 @@ def check_seeds(scenarios: Iterable[str], first: int, count: int, allow_dataset_
         print(f"note: seeds {first}-{first + count - 1} are also default-dataset episode seeds ({ranges}); "
               "the predictors may have trained on these episodes", file=sys.stderr)
         return
-    raise ValueError(
+    raise ArgumentError(
         f"--seed {first} with --episodes {count} uses seeds {first}-{first + count - 1}, which overlap the default "
         f"dataset's episode seeds ({ranges}): the predictors trained on those episodes. Use --seed "
         f"{CLOSED_LOOP_FIRST_SEED} (the default) or pass --allow-dataset-seeds"

@@ -13,6 +13,7 @@ import sys
 from dataclasses import dataclass, replace
 from typing import Any, Callable, Sequence
 
+from sim.errors import ArgumentError
 from sim.loop.policy import Policy
 
 
@@ -103,7 +104,7 @@ def policy_entry(name: str) -> PolicyEntry:
     """The registry line of `name` (unknown names: ValueError listing the known ones)."""
     entry = REGISTRY.get(name)
     if entry is None:
-        raise ValueError(f"unknown policy {name!r}; known policies: {', '.join(POLICY_NAMES)}")
+        raise ArgumentError(f"unknown policy {name!r}; known policies: {', '.join(POLICY_NAMES)}")
     return entry
 
 
@@ -129,7 +130,7 @@ def parse_policies(spec: str | None, default: tuple[str, ...] = RUN_POLICIES) ->
     names = [n.strip() for n in spec.split(",") if n.strip()]
     out = [policy_entry(n) for n in names]
     if len({p.name for p in out}) != len(out):
-        raise ValueError(f"--policy lists a policy twice: {spec!r}")
+        raise ArgumentError(f"--policy lists a policy twice: {spec!r}")
     return out
 
 
