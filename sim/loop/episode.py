@@ -153,8 +153,10 @@ def run_episode(
         t_sim = time.perf_counter()
         env.step(action)
         recorder.record_sim_time(step, time.perf_counter() - t_sim)
+        # What the ego applied this step, the policy's control or highway-env's IDM one during the
+        # warm-up: at takeover the policy's first jerk and steering-rate terms start from the latter.
+        applied = np.array(bounds.to_physical(action)) if action is not None else env.ego_applied_control()
         if decision is not None:
-            applied = np.array(bounds.to_physical(action)) if action is not None else env.ego_applied_control()
             _record_decision(recorder, step, decision, applied)
         recorder.record_state(step + 1, env.vehicle_states(), policy_active=step + 1 >= TAKEOVER_STEP)
         if not active:

@@ -144,7 +144,14 @@ class PlannerPolicy(Policy):
         prediction = self.forecast(observation)
         t2 = time.perf_counter()
         ego_state = observation.ego_state
-        prev_u = None if self.previous_plan is None else self.previous_plan[0]
+        # The control the ego last applied (highway-env's IDM one at takeover, then ours after
+        # the simulator's clipping), so the first step's jerk and steering rate are taken against
+        # it; the previous plan's first control where the loop knows none.
+        applied = observation.previous_control
+        if applied is not None and np.all(np.isfinite(applied)):
+            prev_u = np.asarray(applied, np.float64)
+        else:
+            prev_u = None if self.previous_plan is None else self.previous_plan[0]
         size = self.context.ego_size
 
         def make_input(pts, speed):

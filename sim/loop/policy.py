@@ -55,7 +55,7 @@ class Observation:
 
     env: Any  #: sim.scene.env.SceneEnv, at the state the decision is made in
     step: int  #: the loop's step index (states recorded so far minus one)
-    previous_control: np.ndarray | None = None  #: [2] (a, delta) applied last step, None at takeover
+    previous_control: np.ndarray | None = None  #: [2] (a, delta) the ego applied last step (highway-env's IDM one at takeover)
     extract_s: float = 0.0
     _scenes: dict = field(default_factory=dict, repr=False)  # radius (None: the default) -> scene
 

@@ -25,6 +25,7 @@ def start(scenario, seed: int, policy: Policy) -> SceneEnv:
     route = EgoRoute(env.road.network, env.ego.lane_index, scenario.route.destination)
     for _ in range(TAKEOVER_STEP):
         env.step(None)
+    env.warm_up_control = env.ego_applied_control()  # what highway-env's IDM ego applied last
     if policy.drives_ego:
         env.make_ego_controlled()
     policy.reset(context_from_env(env, route))
@@ -46,7 +47,7 @@ def drive(scenario, seed: int, policy: Policy, steps: int) -> Drive:
     env = start(scenario, seed, policy)
     out = Drive(env)
     bounds = env.control_bounds()
-    previous = None
+    previous = env.warm_up_control
     for _ in range(steps):
         obs = Observation(env=env, step=env.step_index, previous_control=previous)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -56,6 +57,7 @@ def drive(scenario, seed: int, policy: Policy, steps: int) -> Drive:
         out.decisions.append(decision)
         if decision.control is None:
             env.step(None)
+            previous = env.ego_applied_control()
         else:
             action = bounds.to_normalised(*map(float, decision.control))
             previous = np.array(bounds.to_physical(action))
