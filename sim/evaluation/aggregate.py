@@ -12,7 +12,7 @@ import numpy as np
 from scipy import stats
 
 from sim.evaluation.collisions import COLLISION_TYPES
-from sim.evaluation.metrics import COMFORT_CHECKS
+from sim.loop.comfort import COMFORT_CHECKS
 from sim.evaluation.statistics import CONFIDENCE, paired_bootstrap, wilson_interval
 
 

@@ -22,7 +22,7 @@ from predictor.atomic_io import write_bytes_atomic, write_text_atomic
 from sim.evaluation.collisions import COLLISION_TYPES
 from sim.evaluation.document import (Cell, Figure, Gallery, Paragraph, Preformatted, Section, Table, render_html,
                                      render_markdown)
-from sim.evaluation.metrics import COMFORT_CHECKS
+from sim.loop.comfort import COMFORT_CHECKS
 from sim.evaluation.statistics import CONFIRMED, MET, MISSED
 from sim.evaluation.score import BEST_ON_SEED, REFERENCE_POLICY, add_scores
 from sim.loop.run_dir import EPISODES_FILE, FILES_DIR, LOG_DIR, REPORT_HTML, REPORT_MD, read_episodes
@@ -126,7 +126,7 @@ def _ordered(values: Iterable[Any], order: Sequence[str] = ()) -> list:
 
 
 def _policy_order(policies: Iterable[str]) -> list[str]:
-    from sim.loop.policies import POLICY_NAMES
+    from sim.loop.registry import POLICY_NAMES
 
     return _ordered(policies, POLICY_NAMES)
 
