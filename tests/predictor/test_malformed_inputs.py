@@ -31,6 +31,7 @@ from predictor.pioformer import Pioformer
 from predictor.sample import HISTORY_STEPS, history_only, validate_sample
 from predictor.shards import FORMAT_VERSION, check_shard, pack, read_shard, shard_bytes
 from predictor.synthetic import synthetic_scene, write_synthetic_dataset
+from tests.malformed import judge_outcome
 
 TINY = dict(embed_dim=16, num_heads=2, num_temporal_layers=1, num_global_layers=1)
 SEED = 14
@@ -60,19 +61,8 @@ def outcome(call: Callable[[], Any]) -> tuple[Any, PredictorInputError | None]:
 
 def judge(what: str, result: Any, error: PredictorInputError | None, names: tuple[str, ...], harmless: bool,
           same: Callable[[Any], bool]) -> str | None:
-    """None when the outcome is right for the damage, else a line saying what went wrong."""
-    if error is not None:
-        message = str(error)
-        if harmless:
-            return f"{what}: harmless damage raised {type(error).__name__}: {message}"
-        if "\n" in message:
-            return f"{what}: message is not one line: {message!r}"
-        if names and not any(n in message for n in names):
-            return f"{what}: message does not name any of {names}: {message}"
-        return None
-    if not same(result):
-        return f"{what}: accepted, with a different result than the undamaged input"
-    return None
+    """tests/malformed.py's rule, comparing `result` only when the input was accepted."""
+    return judge_outcome(what, error, names, harmless, error is not None or same(result))
 
 
 def combinations(damages: list[Damage], rng: np.random.Generator, count: int, most: int = 3) -> list[list[Damage]]:

@@ -33,6 +33,7 @@ from sim.loop import runner
 from sim.loop.policies import planner_config
 from sim.loop.run_dir import EPISODES_FILE, MAX_ATTEMPTS, done_keys, read_episodes
 from sim.loop.runner import EpisodeTask, make_tasks, read_planner_overrides
+from tests.malformed import judge_outcome
 
 SEED = 14
 MAX_STEPS = 24  # takeover at 19: a handful of policy steps
@@ -47,20 +48,6 @@ class Case:
     apply: Callable[[Any], Any]
     names: tuple[str, ...] = ()
     harmless: bool = False
-
-
-def judge(what: str, error: Exception | None, names: tuple[str, ...], harmless: bool, same: bool) -> str | None:
-    """None when the outcome is right for the damage, else a line saying what went wrong."""
-    if error is None:
-        return None if same else f"{what}: accepted, with a different result than the undamaged input"
-    message = str(error)
-    if harmless:
-        return f"{what}: harmless damage raised {type(error).__name__}: {message}"
-    if "\n" in message:
-        return f"{what}: message is not one line: {message!r}"
-    if names and not any(n in message for n in names):
-        return f"{what}: message does not name any of {names}: {message}"
-    return None
 
 
 def combine(cases: list[Case], rng: np.random.Generator, count: int) -> list[list[Case]]:
@@ -228,12 +215,12 @@ def test_damaged_manifests_are_named_manifest_errors(dataset, tmp_path):
         result, error = _manifest_outcome(work)
         if error is not None and MANIFEST not in str(error):
             problems.append(f"{what}: the message does not name the file: {error}")
-        problems.append(judge(what, error, names, harmless, result == undamaged))
+        problems.append(judge_outcome(what, error, names, harmless, result == undamaged))
         count += 1
     for what, data, names, harmless in text_cases((folder / MANIFEST).read_text(), rng):
         (work / MANIFEST).write_bytes(data)
         result, error = _manifest_outcome(work)
-        problems.append(judge(what, error, names, harmless, result == undamaged))
+        problems.append(judge_outcome(what, error, names, harmless, result == undamaged))
         count += 1
     problems = [p for p in problems if p]
     assert not problems, f"{len(problems)} of {count} manifest cases wrong:\n" + "\n".join(problems[:20])
@@ -424,7 +411,7 @@ def test_planner_overrides_are_checked_up_front(tmp_path):
                 problems.append(f"{what}: the message does not name --planner-config: {error}")
             if harmless is None:  # a negative value: some fields take it, then the config must hold it
                 harmless = error is None
-            problems.append(judge(what, error, names, harmless, error is not None or _same_config(overrides, canonical)))
+            problems.append(judge_outcome(what, error, names, harmless, error is not None or _same_config(overrides, canonical)))
     for text in ("[1, 2]", "null", '"x"', '{"horizon_steps": 30', "{'a': 1}"):
         path = tmp_path / "bad.json"
         path.write_text(text)
