@@ -10,11 +10,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from scenarios import DEFAULT_RUN_SCENARIOS, parse_scenarios
-from sim.cli.grid import add_grid_arguments, grid_tasks
+from sim.cli.grid import add_grid_arguments, grid_tasks, run_grid_tasks
 
 #: The policies `pioformer compare` compares with no --policies.
 COMPARISON_POLICIES: tuple[str, ...] = ("pioformer-planner", "ctn-planner", "cv-planner", "static-planner", "idm")
@@ -33,7 +32,7 @@ def main(args: argparse.Namespace) -> int:
     from predictor.atomic_io import write_text_atomic
     from sim.cli import EXIT_ALL_FAILED
     from sim.evaluation.compare import BASELINE, comparison, format_comparison
-    from sim.evaluation.experiment import all_failed, finish_run, run_grid
+    from sim.evaluation.experiment import finish_run
     from sim.loop.registry import check_policies, parse_policies
     from sim.loop.run_dir import COMPARISON_FILE, json_safe, read_episodes
 
@@ -45,11 +44,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"note: {BASELINE} is not in --policies; no paired differences will be computed")
     out_dir = Path(args.out)
     tasks = grid_tasks(args, scenarios, names)
-    ran, skipped = run_grid(tasks, out_dir, workers=args.workers, backend=args.backend)
-    print(f"{ran} episodes run, {skipped} already done in {out_dir}")
-    failure = all_failed(out_dir, tasks)
-    if failure:
-        print(f"pioformer compare: error: {failure}", file=sys.stderr)
+    if not run_grid_tasks(args, tasks, out_dir, "compare"):
         return EXIT_ALL_FAILED
     wanted = {t.key for t in tasks}
     rows = [r for r in read_episodes(out_dir) if r.get("key") in wanted and not r.get("error")]

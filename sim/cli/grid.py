@@ -77,3 +77,17 @@ def grid_tasks(args: argparse.Namespace, scenarios: list[str], policies: list[st
     check_seeds(scenarios, args.seed, args.episodes, args.allow_dataset_seeds)
     return make_tasks(scenarios, policies, args.episodes, args.seed, args.max_steps,
                       read_planner_overrides(args.planner_config))
+
+
+def run_grid_tasks(args: argparse.Namespace, tasks: list[EpisodeTask], out_dir, command: str) -> bool:
+    """Run (or resume) the grid's episodes into `out_dir` and say how many ran; False, with the first
+    error on stderr, when every episode failed (the caller then exits EXIT_ALL_FAILED)."""
+    from sim.evaluation.experiment import all_failed, run_grid
+
+    ran, skipped = run_grid(tasks, out_dir, workers=args.workers, backend=args.backend)
+    print(f"{ran} episodes run, {skipped} already done in {out_dir}")
+    failure = all_failed(out_dir, tasks)
+    if failure:
+        print(f"pioformer {command}: error: {failure}", file=sys.stderr)
+        return False
+    return True

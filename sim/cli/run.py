@@ -5,11 +5,10 @@ The run directory's layout and resume rule: sim/loop/run_dir.py.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from scenarios import DEFAULT_RUN_SCENARIOS, parse_scenarios
-from sim.cli.grid import add_grid_arguments, grid_tasks
+from sim.cli.grid import add_grid_arguments, grid_tasks, run_grid_tasks
 
 #: Defaults of the main job (`pioformer run` with no arguments): a few minutes on 2 cores.
 DEFAULT_EPISODES = 3
@@ -28,18 +27,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from sim.cli import EXIT_ALL_FAILED
-    from sim.evaluation.experiment import all_failed, finish_run, run_grid
+    from sim.evaluation.experiment import finish_run
     from sim.loop.registry import resolve_policies
 
     scenarios = [s.name for s in parse_scenarios(args.scenario, default=DEFAULT_RUN_SCENARIOS)]
     policies = resolve_policies(args.policy)
     tasks = grid_tasks(args, scenarios, [p.name for p in policies])
     out_dir = Path(args.out)
-    ran, skipped = run_grid(tasks, out_dir, workers=args.workers, backend=args.backend)
-    print(f"{ran} episodes run, {skipped} already done in {out_dir}")
-    failure = all_failed(out_dir, tasks)
-    if failure:
-        print(f"pioformer run: error: {failure}", file=sys.stderr)
+    if not run_grid_tasks(args, tasks, out_dir, "run"):
         return EXIT_ALL_FAILED
     finish_run(out_dir, gifs=args.gif, report=not args.no_report)
     return 0
