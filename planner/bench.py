@@ -107,29 +107,22 @@ def run_benchmark(instances: int, seed: int, reference: bool = True, backend: st
 
     from .config import PlannerConfig
     from .planner import Planner
-    from .residuals import build_problem
-    from .solver import ProjectedLevenbergMarquardt, SqpReference
-
     config = PlannerConfig(solver=SolverSettings(backend=backend))
     load_before = os.getloadavg()  # other processes share these cores: timings scale with load
     t0 = time.perf_counter()
     planner = Planner(config)
+    for slots in config.problem_sizes:  # built now, so no timed call includes a build
+        planner.sized_problem(slots)
     build_s = time.perf_counter() - t0
-    # sqpmethod differentiates the symbolic Functions; with compiled ones, the interpreted
-    # solver on the same problems also shows what compiling buys.
-    interpreted = None
-    symbolic = planner.problem
-    if planner.backend == BACKEND_COMPILED:
-        symbolic = build_problem(config)
-        interpreted = ProjectedLevenbergMarquardt(symbolic, planner.lower, planner.upper, config.solver)
+    references = _SizedReferences(planner, config)
     t0 = time.perf_counter()
-    sqp = SqpReference(symbolic, planner.lower, planner.upper)
+    references.sqp(config.max_neighbours)
     sqp_build_s = time.perf_counter() - t0
     by_mix = {}
     for mix in mixes:
         rng = np.random.default_rng(seed)
         cases = _random_cases(rng, instances) if mix == "random" else _conflict_cases(rng, instances)
-        by_mix[mix] = _measure(planner, sqp, interpreted, cases, reference, repeats)
+        by_mix[mix] = _measure(planner, references, cases, reference, repeats)
     first = by_mix[mixes[0]]
     summary: dict = {
         "benchmark": "planner",
@@ -138,6 +131,7 @@ def run_benchmark(instances: int, seed: int, reference: bool = True, backend: st
         "straight": first["straight"],
         "curved": first["curved"],
         "neighbours": config.max_neighbours,
+        "problem_sizes": list(config.problem_sizes),
         "modes": config.num_modes,
         "steps": config.horizon_steps,
         "seed": seed,
@@ -167,6 +161,41 @@ def run_benchmark(instances: int, seed: int, reference: bool = True, backend: st
             first["results"]["ours_interpreted_warm"]["time_ms"]["median"]
             / first["results"]["ours_warm"]["time_ms"]["median"], 3)
     return summary
+
+
+class _SizedReferences:
+    """Per problem size (the planner solves each step on the smallest that holds its neighbours):
+    sqpmethod on the symbolic Functions, and with compiled ones the interpreted solver beside
+    (what compiling buys), each built on first use."""
+
+    def __init__(self, planner, config) -> None:
+        self.planner, self.config = planner, config
+        self._sqp: dict = {}
+        self._interpreted: dict = {}
+
+    def _symbolic(self, slots: int):
+        from .residuals import build_problem
+
+        problem, _ = self.planner.sized_problem(slots)
+        return problem if self.planner.backend != BACKEND_COMPILED else build_problem(self.config, slots)
+
+    def sqp(self, slots: int):
+        from .solver import SqpReference
+
+        if slots not in self._sqp:
+            self._sqp[slots] = SqpReference(self._symbolic(slots), self.planner.lower, self.planner.upper)
+        return self._sqp[slots]
+
+    def interpreted(self, slots: int):
+        """The interpreted solver of this size, or None when the planner's is interpreted already."""
+        from .solver import ProjectedLevenbergMarquardt
+
+        if self.planner.backend != BACKEND_COMPILED:
+            return None
+        if slots not in self._interpreted:
+            self._interpreted[slots] = ProjectedLevenbergMarquardt(
+                self._symbolic(slots), self.planner.lower, self.planner.upper, self.config.solver)
+        return self._interpreted[slots]
 
 
 def _random_cases(rng: np.random.Generator, instances: int) -> list:
@@ -202,7 +231,7 @@ def _conflict_cases(rng: np.random.Generator, instances: int) -> list:
     return cases
 
 
-def _measure(planner, sqp, interpreted, cases: list, reference: bool, repeats: int) -> dict:
+def _measure(planner, references: _SizedReferences, cases: list, reference: bool, repeats: int) -> dict:
     from scipy.optimize import least_squares
 
     from .planner import Plan, residual_jacobian, residual_vector, total_cost
@@ -232,10 +261,12 @@ def _measure(planner, sqp, interpreted, cases: list, reference: bool, repeats: i
         for phase, inst, plan, plan_times in (("cold", cold_inst, cold, cold_times), ("warm", warm_inst, warm, warm_times)):
             start = inst.starts[plan.start]
             u0, params = start.controls.reshape(-1), start.params
+            slots = inst.problem.layout.neighbours
+            sqp, interpreted = references.sqp(slots), references.interpreted(slots)
             rows[f"plan_{phase}"].append({**plan_times, "solver_time_s": plan.solver_time_s,
                                           "iterations": plan.iterations, "success": plan.success,
                                           "fallback": plan.fallback, "starts_solved": len(plan.starts_solved)})
-            ours, times = _timed(lambda: planner.solver.solve(u0, params), repeats, lambda r: r.solve_time_s)
+            ours, times = _timed(lambda: inst.solver.solve(u0, params), repeats, lambda r: r.solve_time_s)
             rows[f"ours_{phase}"].append({**times, "iterations": ours.iterations,
                                           "cost": ours.cost, "converged": ours.converged})
             if interpreted is not None:

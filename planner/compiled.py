@@ -158,8 +158,11 @@ def main(args: argparse.Namespace) -> int:
     from .residuals import build_problem
 
     cfg = PlannerConfig() if args.max_neighbours is None else PlannerConfig(max_neighbours=args.max_neighbours)
-    print(f"building the problem ({cfg.max_neighbours} neighbours x {cfg.num_modes} modes, "
-          f"{cfg.horizon_steps} steps) and compiling; this takes minutes once", flush=True)
-    library, seconds = compile_functions(build_problem(cfg), None if args.cache_dir is None else Path(args.cache_dir))
-    print(json.dumps({"library": str(library), "compile_s": round(seconds, 1), "cached": seconds == 0.0}))
+    cache = None if args.cache_dir is None else Path(args.cache_dir)
+    for slots in cfg.problem_sizes:  # the planner solves each step on the smallest size holding its neighbours
+        print(f"building the problem ({slots} neighbours x {cfg.num_modes} modes, {cfg.horizon_steps} steps) "
+              "and compiling; this takes minutes once", flush=True)
+        library, seconds = compile_functions(build_problem(cfg, slots), cache)
+        print(json.dumps({"neighbours": slots, "library": str(library), "compile_s": round(seconds, 1),
+                          "cached": seconds == 0.0}), flush=True)
     return 0

@@ -150,8 +150,13 @@ class PlannerConfig:
     steering_range: tuple[float, float] = (-HIGHWAY_ENV_STEERING_BOUND, HIGHWAY_ENV_STEERING_BOUND)
     #: Lateral acceleration allowed when choosing the reference speed on a curve [m/s^2].
     max_lateral_acceleration: float = 3.0
-    #: Neighbour slots of the compiled problem; beyond this the closest to the initial plan are kept.
+    #: Neighbour slots of the largest problem; beyond this the closest to the initial plan are kept.
     max_neighbours: int = 10
+    #: Smaller problems the planner also builds, each on first use: a step is solved on the
+    #: smallest problem whose slots hold its neighbours (an evaluation's cost grows with the slots,
+    #: 0.55 / 1.09 / 1.53 / 2.27 ms for 2 / 4 / 6 / 10 of them, interpreted, measured here), and
+    #: empty slots weigh nothing, so every size gives the same plan. () builds max_neighbours only.
+    neighbour_capacities: tuple[int, ...] = (2, 4, 6)
     num_modes: int = 6  #: K prediction modes per neighbour
     safety_selection: str = SAFETY_ALL_MODES
     #: Half-width of the corridor [m] in which DIPP's selection counts a neighbour as interactive.
@@ -178,6 +183,11 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         _positive_int(self, "horizon_steps", "e.g. 30 (the predictor's 3 s at 10 Hz)")
         _positive_int(self, "max_neighbours", "e.g. 10")
+        if not (isinstance(self.neighbour_capacities, tuple)
+                and all(isinstance(c, int) and not isinstance(c, bool) and c >= 1 for c in self.neighbour_capacities)):
+            raise PlannerConfigError(
+                f"PlannerConfig.neighbour_capacities={self.neighbour_capacities!r}; expected a tuple of ints >= 1 "
+                "(e.g. (2, 4, 6)), or () for max_neighbours only")
         _positive_int(self, "num_modes", "e.g. 6 (the predictor's K)")
         for name in ("step_s", "wheelbase", "max_lateral_acceleration", "dipp_corridor_half_width"):
             _positive_float(self, name)
@@ -247,6 +257,15 @@ class PlannerConfig:
     def control_upper(self) -> tuple[float, float]:
         """Upper bounds of one control (a, delta)."""
         return (float(self.acceleration_range[1]), float(self.steering_range[1]))
+
+    @property
+    def problem_sizes(self) -> tuple[int, ...]:
+        """The neighbour slots of every problem the planner may build, ascending; the last is max_neighbours."""
+        return tuple(sorted({c for c in self.neighbour_capacities if c < self.max_neighbours} | {self.max_neighbours}))
+
+    def problem_size_for(self, neighbours: int) -> int:
+        """The slots of the smallest problem that holds `neighbours` selected neighbours."""
+        return next(c for c in self.problem_sizes if c >= min(neighbours, self.max_neighbours))
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -12,8 +12,10 @@ kinematics clipped, car following, braking in lane that passes the check; else t
 emergency stop in lane at `emergency_deceleration`. Every returned plan is rolled out with
 the bicycle of dynamics.py from controls inside its mode's bounds.
 
-One Planner builds its CasADi Functions once (12-30 s for 10 neighbours x 6 modes x 3
-ego discs on these shared 2 cores, by load) and is then called every step. Warm starts are kept per `warm_start_key`, so one planner can
+One Planner builds its CasADi Functions once per problem size (12-30 s for 10 neighbours x 6
+modes x 3 ego discs on these shared 2 cores, by load; the smaller sizes of
+PlannerConfig.neighbour_capacities on first use, 3-10 s each) and is then called every step;
+a step is solved on the smallest size that holds its neighbours. Warm starts are kept per `warm_start_key`, so one planner can
 plan against several reference lines in one step (the ego's lane and its neighbours)
 without one line's solution warm-starting another's: call
 `plan(inp, warm_start_key="left")` etc. and `reset()` at a new episode.
@@ -130,7 +132,8 @@ class ProblemInstance:
     very problem the planner solves.
     """
 
-    problem: ProblemFunctions
+    problem: ProblemFunctions  #: of the smallest size holding the selected neighbours (PlannerConfig.problem_sizes)
+    solver: ProjectedLevenbergMarquardt  #: on `problem`
     params: np.ndarray  #: [P] (residuals.ProblemLayout)
     lower: np.ndarray  #: [2T]
     upper: np.ndarray  #: [2T]
@@ -176,14 +179,30 @@ class Planner:
         if not isinstance(self.config, PlannerConfig):
             raise PlannerConfigError(f"Planner expects a PlannerConfig, got {type(self.config).__name__}")
         cfg = self.config
-        #: The Functions the solver calls: interpreted, or compiled (compiled.py, SolverSettings.backend).
-        self.problem: ProblemFunctions
-        self.problem, self.backend, self.library = resolve_backend(build_problem(cfg), cfg.solver)
         T = cfg.horizon_steps
         self.lower = np.tile(np.array(cfg.control_lower), T)
         self.upper = np.tile(np.array(cfg.control_upper), T)
-        self.solver = ProjectedLevenbergMarquardt(self.problem, self.lower, self.upper, cfg.solver)
+        #: neighbour slots -> (Functions, solver, backend, library), built on first use (sized_problem)
+        self._sized: dict[int, tuple[ProblemFunctions, ProjectedLevenbergMarquardt, str, object]] = {}
+        #: The largest problem (max_neighbours slots), built now: its Functions, interpreted or
+        #: compiled (compiled.py, SolverSettings.backend), and their solver.
+        self.problem, self.solver, self.backend, self.library = self._sized_entry(cfg.max_neighbours)
         self._warm: dict[str, np.ndarray] = {}  # key -> [T, 2] last returned controls
+
+    def _sized_entry(self, slots: int) -> tuple[ProblemFunctions, ProjectedLevenbergMarquardt, str, object]:
+        if slots not in self._sized:
+            problem, backend, library = resolve_backend(build_problem(self.config, slots), self.config.solver)
+            solver = ProjectedLevenbergMarquardt(problem, self.lower, self.upper, self.config.solver)
+            self._sized[slots] = (problem, solver, backend, library)
+        return self._sized[slots]
+
+    def sized_problem(self, slots: int) -> tuple[ProblemFunctions, ProjectedLevenbergMarquardt]:
+        """(Functions, solver) of the problem with `slots` neighbour slots (one of
+        PlannerConfig.problem_sizes), built on first use (seconds)."""
+        if slots not in self.config.problem_sizes:
+            raise PlannerConfigError(f"no problem of {slots} neighbour slots; sizes: {self.config.problem_sizes}")
+        problem, solver, _, _ = self._sized_entry(slots)
+        return problem, solver
 
     # ------------------------------------------------------------------ warm starts
     def reset(self, warm_start_key: str | None = None) -> None:
@@ -244,13 +263,14 @@ class Planner:
         query_controls = warm if warm is not None else initial
         query = rollout(state0, query_controls, cfg.step_s, cfg.wheelbase)[:, :2]
         slots = self._select_neighbours(neighbours, query, line, state0)
+        problem, solver = self.sized_problem(cfg.problem_size_for(len(slots)))
         headings = np.full(len(neighbours.valid), np.nan) if neighbours.heading is None else neighbours.heading
         directions = _motion_directions(neighbours.traj, headings, line, cfg.margins.min_motion)
         ego_s0 = float(lane_reference(line, state0[None, :2]).arclength[0])
         occupancy = corridor_occupancy(line, neighbours.traj, directions, neighbours.probs, neighbours.valid,
                                        neighbours.size, ego_s0, ego_size, cfg.conflicts)
         instance = ProblemInstance(
-            problem=self.problem, params=np.zeros(0), lower=self.lower, upper=self.upper,
+            problem=problem, solver=solver, params=np.zeros(0), lower=self.lower, upper=self.upper,
             state0=state0, initial=initial, warm=warm, reference=None, line=line,
             raw_line=_float_array(inp.reference_line, "reference_line", "[P, 2]"),
             speed_limit=inp.speed_limit, previous_control=previous, ego_size=ego_size,
@@ -278,7 +298,7 @@ class Planner:
                 follow = self._car_following(instance, limit, speeds_only=True)
                 cap = np.maximum(state0[3] + cfg.step_s * np.cumsum(follow), 0.0)
             params = self._pack(instance, ref, limit, cap)
-            cost = self.solver.cost(controls.reshape(-1), params)
+            cost = solver.cost(controls.reshape(-1), params)
             starts.append((name, Start(controls, params, ref, tuple(decisions), cost, cap)))
         # cheapest first (stable: config order on ties)
         starts.sort(key=lambda item: item[1].cost if np.isfinite(item[1].cost) else np.inf)
@@ -306,7 +326,7 @@ class Planner:
             solved.append(name)
             iterations += its
             solver_time += secs
-            start_cost_final = self.solver.cost(u0.reshape(-1), params)
+            start_cost_final = inst.solver.cost(u0.reshape(-1), params)
             accepted, reason = self._accept(result, start_cost_final, state0)
             if not accepted:
                 reasons.append(f"{name}: {reason}")
@@ -335,7 +355,7 @@ class Planner:
             success = False
         status = result.status if result is not None else "no_start"
         states = rollout(state0, controls, cfg.step_s, cfg.wheelbase)
-        term_values = self.solver.term_costs(controls.reshape(-1), params)
+        term_values = inst.solver.term_costs(controls.reshape(-1), params)
         costs = {name: float(v) for name, v in zip(TERMS, term_values)}
         self._warm[warm_start_key] = controls.copy()
         return Plan(
@@ -354,7 +374,7 @@ class Planner:
         """Solve from u0; re-project on the centre line where the solution left the reference
         points (curve transitions) and re-solve warm. (result, params, ref, iterations, seconds)."""
         cfg = self.config
-        result = self.solver.solve(u0, params)
+        result = inst.solver.solve(u0, params)
         iterations, seconds = result.iterations, result.solve_time_s
         if (cfg.reproject and np.all(np.isfinite(result.controls))
                 and result.status in CONVERGED_STATUSES):
@@ -362,8 +382,8 @@ class Planner:
             new_ref = lane_reference(inst.line, path)
             if np.max(np.abs(new_ref.curvature - ref.curvature)) > cfg.reprojection_curvature_tolerance:
                 ref = new_ref
-                params = self.problem.layout.replace(params, **self._reference_blocks(inst, ref, speed_cap))
-                result = self.solver.solve(result.controls, params)
+                params = inst.problem.layout.replace(params, **self._reference_blocks(inst, ref, speed_cap))
+                result = inst.solver.solve(result.controls, params)
                 iterations += result.iterations
                 seconds += result.solve_time_s
         return result, params, ref, iterations, seconds
@@ -562,7 +582,7 @@ class Planner:
               ) -> np.ndarray:
         cfg = self.config
         previous, nb, slots, ego_size = inst.previous_control, inst.neighbours, inst.slots, inst.ego_size
-        layout = self.problem.layout
+        layout = inst.problem.layout
         T, M, K, D = layout.steps, layout.neighbours, layout.modes, layout.discs
         pos = np.zeros((M, K, T, 2))
         direction = np.zeros((M, K, T, 2))

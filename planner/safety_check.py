@@ -62,13 +62,30 @@ class CheckResult:
 def check_plan(states: np.ndarray, ego_size: tuple[float, float], centres: np.ndarray, headings: np.ndarray,
                sizes: np.ndarray, neighbour: np.ndarray, mode: np.ndarray) -> CheckResult:
     """Clearance of plan states [T, 4] to C neighbour modes: centres [C, T, 2], headings [C, T],
-    sizes [C, 2] (length, width); neighbour, mode [C] name them in the result."""
+    sizes [C, 2] (length, width); neighbour, mode [C] name them in the result. Exact for every
+    overlap and for the smallest clearance; far pairs are bounded, not measured."""
     if len(centres) == 0:
         return CheckResult(True, float("inf"), -1, ())
     T = states.shape[0]
-    ego = box_corners(states[:, :2], states[:, 2], np.full(T, ego_size[0]), np.full(T, ego_size[1]))  # [T, 4, 2]
-    other = box_corners(centres, headings, np.repeat(sizes[:, :1], T, axis=1), np.repeat(sizes[:, 1:], T, axis=1))
-    clearance = box_clearance(np.broadcast_to(ego, other.shape), other)  # [C, T]
+    C = len(centres)
+    # Only pairs that can overlap or hold the smallest clearance get the exact test. Between
+    # boxes that do not overlap, the distance is at least the centre distance less both
+    # circumradii (lower) and at most it less both half widths (the inscribed discs; upper).
+    # The smallest clearance is at most max(0, the smallest upper bound), so a pair whose lower
+    # bound exceeds that neither overlaps nor is the closest.
+    centre_distance = np.linalg.norm(centres - states[None, :, :2], axis=2)  # [C, T]
+    ego_length, ego_width = ego_size
+    radii = 0.5 * np.hypot(ego_length, ego_width) + 0.5 * np.hypot(sizes[:, 0], sizes[:, 1])  # [C]
+    half_widths = 0.5 * ego_width + 0.5 * sizes[:, 1]  # [C]
+    lower = centre_distance - radii[:, None]
+    bound = max(float(np.min(centre_distance - half_widths[:, None])), 0.0)
+    near_c, near_t = np.nonzero(lower <= bound)  # [N] pairs tested exactly
+    ego = box_corners(states[near_t, :2], states[near_t, 2], np.full(len(near_t), ego_length),
+                      np.full(len(near_t), ego_width))  # [N, 4, 2]
+    other = box_corners(centres[near_c, near_t], headings[near_c, near_t], sizes[near_c, 0], sizes[near_c, 1])
+    clearance = np.full((C, T), np.inf)
+    clearance[near_c, near_t] = box_clearance(ego, other)
+    clearance = np.where(np.isinf(clearance), lower, clearance)  # [C, T] exact where it can matter
     hit = clearance <= 0
     if not hit.any():
         return CheckResult(True, float(clearance.min()), -1, ())

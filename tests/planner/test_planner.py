@@ -76,8 +76,8 @@ def test_solver_matches_scipy_least_squares_on_the_same_residuals(planner):
             continue
         valid += 1
         start = np.clip(ref.x + rng.normal(0, 0.02, ref.x.shape), inst.lower, inst.upper)
-        ours = planner.solver.solve(start, inst.params)
-        cost, g, H = planner.solver.evaluate(ours.controls, inst.params)
+        ours = inst.solver.solve(start, inst.params)
+        cost, g, H = inst.solver.evaluate(ours.controls, inst.params)
         pg = projected_gradient(ours.controls, g, inst.lower, inst.upper)
         assert np.max(np.abs(pg)) == pytest.approx(ours.projected_gradient)
         same = ours.cost <= ref_cost * (1 + 1e-3)
@@ -91,7 +91,7 @@ def test_condensed_gauss_newton_equals_jacobian_products(planner):
     inst = planner.build_instance(random_input(np.random.default_rng(0), curved=True, neighbours=TEST_NEIGHBOURS))
     u = inst.initial.reshape(-1) + np.random.default_rng(1).normal(0, 0.05, 2 * T)
     J, r = residual_jacobian(u, inst), residual_vector(u, inst)
-    cost, g, H = planner.solver.evaluate(u, inst.params)
+    cost, g, H = inst.solver.evaluate(u, inst.params)
     np.testing.assert_allclose(H, J.T @ J, rtol=1e-9, atol=1e-9 * np.abs(H).max())
     np.testing.assert_allclose(g, J.T @ r, rtol=1e-9, atol=1e-9 * np.abs(g).max())
     assert cost == pytest.approx(0.5 * r @ r)
@@ -112,7 +112,7 @@ def test_safety_cost_moves_the_plan_away_from_a_neighbour_predicted_on_it(planne
     gap_without = np.linalg.norm(without.states[:, :2] - nbr, axis=1).min()
     assert gap_without < 2.0 and gap_with > gap_without + 3.0
     inst = planner.build_instance(inp, warm_start_key="never_used")
-    initial_safety = float(planner.problem.term_costs(inst.initial.reshape(-1), inst.params)[TERMS.index("safety")])
+    initial_safety = float(inst.problem.term_costs(inst.initial.reshape(-1), inst.params)[TERMS.index("safety")])
     assert with_nbr.costs["safety"] < 0.05 * initial_safety
 
 
@@ -307,6 +307,31 @@ def test_more_neighbours_than_slots_keeps_the_closest(planner):
     assert len(kept) == TEST_NEIGHBOURS and TEST_NEIGHBOURS in kept
 
 
+def test_a_step_is_solved_on_the_smallest_problem_and_empty_slots_change_nothing(planner):
+    """Two neighbours: solved on the 2-slot problem, with the same plan (to round-off) as on a
+    planner that only has the 4-slot one (its two empty slots weigh nothing)."""
+    only_largest = Planner(replace(planner.config, neighbour_capacities=()))
+    assert only_largest.config.problem_sizes == (TEST_NEIGHBOURS,) and planner.config.problem_sizes == (2, TEST_NEIGHBOURS)
+    inp = _input([0, 0.3, 0, 12.0], neighbours=[(22.0, 0.0, 4.0), (35.0, -3.5, 12.0)], speed_limit=14.0)
+    small, large = planner.build_instance(inp, "sized"), only_largest.build_instance(inp)
+    assert small.problem.layout.neighbours == 2 and large.problem.layout.neighbours == TEST_NEIGHBOURS
+    planner.reset("sized")
+    a, b = planner.plan(inp, "sized"), only_largest.plan(inp)
+    assert a.success and b.success and a.start == b.start and a.status == b.status
+    np.testing.assert_allclose(a.controls, b.controls, atol=1e-7)
+    assert a.total_cost == pytest.approx(b.total_cost, rel=1e-9, abs=1e-12)
+    for name in TERMS:
+        assert a.costs[name] == pytest.approx(b.costs[name], rel=1e-9, abs=1e-12), name
+
+
+def test_problem_sizes_from_the_configuration():
+    cfg = PlannerConfig(max_neighbours=5, neighbour_capacities=(4, 2, 8))
+    assert cfg.problem_sizes == (2, 4, 5)
+    assert [cfg.problem_size_for(n) for n in (0, 1, 2, 3, 4, 5, 9)] == [2, 2, 2, 4, 4, 5, 5]
+    with pytest.raises(ValueError, match="neighbour_capacities"):
+        PlannerConfig(neighbour_capacities=(0, 2))
+
+
 @pytest.mark.parametrize("change, field", [
     ({"ego_state": np.array([0.0, 0.0, np.nan, 1.0])}, "ego_state"),
     ({"ego_state": np.zeros(3)}, "ego_state"),
@@ -356,8 +381,9 @@ def test_warm_solves_near_the_steering_bound_do_not_crawl(default_planner):
         default_planner.reset()
         cold = default_planner.plan(inp)
         # one solve from the warm start on its own problem (plan() may solve several starts)
-        warm_start = default_planner.build_instance(next_cycle(inp, cold, rng)).starts["warm"]
-        warm = default_planner.solver.solve(warm_start.controls.reshape(-1), warm_start.params)
+        inst = default_planner.build_instance(next_cycle(inp, cold, rng))
+        warm_start = inst.starts["warm"]
+        warm = inst.solver.solve(warm_start.controls.reshape(-1), warm_start.params)
         assert warm.status in CONVERGED_STATUSES, (n, warm.status)
         iterations.append(warm.iterations)
     assert max(iterations) <= 45 and np.percentile(iterations, 95) <= 35
