@@ -77,15 +77,18 @@ def metric_table(samples: Sequence[Mapping[str, Any]], traj: np.ndarray, probs: 
 
 
 def evaluate_samples(samples: Sequence[Mapping[str, Any]], predictor: str, checkpoint: str | None = None,
-                     batch_size: int = 32, output_stage: int | None = None) -> dict[str, Any]:
+                     batch_size: int = 32, output_stage: int | None = None, sample_stride: int = 1) -> dict[str, Any]:
     """Metrics of the predictor's focal-agent predictions; `output_stage` scores an earlier stage's
-    output of a later-stage model (2 on a stage-3 Pioformer: the main decoder, PRN offsets off)."""
+    output of a later-stage model (2 on a stage-3 Pioformer: the main decoder, PRN offsets off).
+    `sample_stride` N scores every N-th scoreable sample in the split's order (the same ones for
+    every predictor)."""
     keep = focal_complete(samples)
     if not keep:
         raise PredictorInputError(f"no sample of this split ({len(samples)} samples) has a focal agent with all "
                                   f"{FUTURE_STEPS} future steps observed; expected at least one to score")
+    keep = keep[::sample_stride]
     chosen = [samples[i] for i in keep]
-    info: dict[str, Any] = {"predictor": predictor}
+    info: dict[str, Any] = {"predictor": predictor, "sample_stride": sample_stride}
     if predictor == "cv":
         traj, probs, gt = cv_focal_outputs(chosen)
     else:
@@ -135,6 +138,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="score this stage's output of the model (default: its last stage; 2 on a stage-3 "
                              "Pioformer = the main decoder's proposals, PRN offsets switched off)")
     parser.add_argument("--threads", type=int_at_least(1), default=2, help="torch CPU threads (default 2)")
+    parser.add_argument("--sample-stride", type=int_at_least(1), default=1, metavar="N",
+                        help="score every N-th scoreable sample of the split, in order (default 1: all). A split "
+                             "holds about 12 focal agents per scene window, so a stride keeps every scene")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -148,7 +154,8 @@ def main(args: argparse.Namespace) -> int:
     samples = load_split(args.data, args.split)
     if args.output_stage is not None and args.predictor == "cv":
         raise PredictorInputError("--output-stage does not apply to --predictor cv; drop it")
-    result = evaluate_samples(samples, args.predictor, args.checkpoint, args.batch_size, args.output_stage)
+    result = evaluate_samples(samples, args.predictor, args.checkpoint, args.batch_size, args.output_stage,
+                              args.sample_stride)
     result.update({"data": str(args.data), "split": args.split, "samples_in_split": len(samples),
                    "seconds": round(time.perf_counter() - t0, 2)})
     for group in [result["overall"], *result["by_level"].values(), *result["by_scene"].values()]:

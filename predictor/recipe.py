@@ -35,6 +35,10 @@ from predictor.atomic_io import write_text_atomic
 COMMON_TRAIN_ARGS = ("--epoch-samples", "6400", "--val-samples", "800", "--checkpoint-every", "50",
                      "--threads", "1", "--no-progress")
 EPOCHS_PER_STAGE = 3  #: 600 steps
+#: Every evaluation scores every 4th scoreable test sample (`evaluate --sample-stride`): a test
+#: window holds about 12 focal agents of one scene, so all 2,600 test windows stay in, at a
+#: quarter of the forward passes (one Pioformer evaluation of all 32,434 took ~15 CPU-minutes).
+EVAL_SAMPLE_STRIDE = 4
 CTN_EPOCHS = 3 * EPOCHS_PER_STAGE  #: 1,800 steps, the three stages' budget
 STAGE_FILES = ("best.pt", "done.json", "history.jsonl")
 #: Two-sided 95 % Student t quantiles by degrees of freedom (mean over seeds).
@@ -143,10 +147,11 @@ class Study:
         checkpoint = self.results / spec.name / f"stage{spec.stages[-1]}" / "best.pt"
         for ev in spec.evaluations:
             out = self.results / spec.name / f"eval-{ev.name}.json"
-            if out.is_file():
+            if _evaluated(out):
                 continue
             argv = ["--data", str(self.data), "--split", self.split, "--predictor", ev.predictor,
-                    "--checkpoint", str(checkpoint), "--json", str(out), "--threads", str(self.eval_threads)]
+                    "--checkpoint", str(checkpoint), "--json", str(out), "--threads", str(self.eval_threads),
+                    "--sample-stride", str(EVAL_SAMPLE_STRIDE)]
             if ev.output_stage is not None:
                 argv += ["--output-stage", str(ev.output_stage)]
             self._run_evaluate(eval_mod, argv)
@@ -155,15 +160,22 @@ class Study:
         from predictor import evaluate as eval_mod
 
         out = self.results / "eval-cv.json"
-        if not out.is_file():
+        if not _evaluated(out):
             self._run_evaluate(eval_mod, ["--data", str(self.data), "--split", self.split, "--predictor", "cv",
-                                          "--json", str(out)])
+                                          "--json", str(out), "--sample-stride", str(EVAL_SAMPLE_STRIDE)])
 
     def _run_evaluate(self, eval_mod, argv: list[str]) -> None:
         print(f"reproduce: pioformer evaluate {' '.join(argv)}", file=self.log)
         parser = argparse.ArgumentParser()
         eval_mod.add_arguments(parser)
         eval_mod.main(parser.parse_args(argv))
+
+
+def _evaluated(path: Path) -> bool:
+    """An evaluation JSON of the recipe's samples is there (one of another stride is redone)."""
+    if not path.is_file():
+        return False
+    return json.loads(path.read_text()).get("sample_stride", 1) == EVAL_SAMPLE_STRIDE
 
 
 def mean_interval(values: Sequence[float]) -> dict[str, Any]:
@@ -188,7 +200,7 @@ def summarise_study(results: Path, seeds: Sequence[int]) -> dict[str, Any]:
     pairs = []
     for k in seeds:
         ours, base = results / f"pioformer-64-s{k}" / "eval-full.json", results / f"ctn-64-s{k}" / "eval-full.json"
-        if ours.is_file() and base.is_file():
+        if _evaluated(ours) and _evaluated(base):
             pairs.append((k, json.loads(ours.read_text()), json.loads(base.read_text())))
     groups = ["overall"] + (list(pairs[0][1]["by_level"]) if pairs else [])
     table: dict[str, Any] = {}
@@ -231,7 +243,7 @@ def main(args: argparse.Namespace) -> int:
     if args.list:
         for spec in runs:
             done = [s for s in spec.stages if study.stage_done(spec.name, s)]
-            evals = [e.name for e in spec.evaluations if (study.results / spec.name / f"eval-{e.name}.json").is_file()]
+            evals = [e.name for e in spec.evaluations if _evaluated(study.results / spec.name / f"eval-{e.name}.json")]
             print(f"{spec.name:<24} stages {list(spec.stages)} done {done}  evaluations done {evals}")
         return 0
     chosen = runs if not args.only else [r for r in runs if r.name in set(args.only.split(","))]
