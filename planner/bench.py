@@ -111,8 +111,7 @@ def run_benchmark(instances: int, seed: int, reference: bool = True, backend: st
     load_before = os.getloadavg()  # other processes share these cores: timings scale with load
     t0 = time.perf_counter()
     planner = Planner(config)
-    for slots in config.problem_sizes:  # built now, so no timed call includes a build
-        planner.sized_problem(slots)
+    planner.build_all_sizes()  # so no timed call includes a build
     build_s = time.perf_counter() - t0
     references = _SizedReferences(planner, config)
     t0 = time.perf_counter()

@@ -144,6 +144,12 @@ class PlannerConfig:
     acceleration_range: tuple[float, float] = (COMFORT_BRAKING, NUPLAN_MAX_LONGITUDINAL_ACCELERATION)
     #: The emergency stop's acceleration [m/s^2] (the last fallback only): below acceleration_range[0].
     emergency_deceleration: float = EMERGENCY_DECELERATION
+    #: When every plan overlaps, the emergency stop is used only if it lowers the predicted impact
+    #: speed (the ego's speed at its first overlapping step) by at least this [m/s] below every
+    #: plan inside the normal bounds; otherwise (a car predicted to run into an ego that has
+    #: stopped, or nearly) harder braking changes nothing but the comfort, and the normal plan
+    #: with the lowest impact speed is driven, flagged as overlapping.
+    emergency_min_impact_speed_gain: float = 0.25
     #: |longitudinal jerk| bound [m/s^3] of normal plans (the jerk_limit residual), nuPlan's.
     max_jerk: float = NUPLAN_MAX_LONGITUDINAL_JERK
     #: (min, max) front-wheel steering [rad], highway-env ContinuousAction's steering_range.
@@ -234,6 +240,7 @@ class PlannerConfig:
                 f"PlannerConfig.emergency_deceleration={self.emergency_deceleration!r}; expected a finite number "
                 f"<= acceleration_range[0]={self.acceleration_range[0]} (e.g. {EMERGENCY_DECELERATION})")
         _number(self, "max_jerk", 0.0, True)
+        _number(self, "emergency_min_impact_speed_gain", 0.0, False)
         if (not isinstance(self.starts, tuple) or not self.starts or len(set(self.starts)) != len(self.starts)
                 or any(name not in START_NAMES for name in self.starts)):
             raise PlannerConfigError(

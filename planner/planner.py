@@ -9,7 +9,9 @@ kept if finite, no worse than its start, not reversing and clear of every probab
 neighbour mode (safety_check.py); the cheapest kept one is returned (with
 stop_at_first_safe, the first). Without one: the first of previous plan shifted, inverse
 kinematics clipped, car following, braking in lane that passes the check; else the
-emergency stop in lane at `emergency_deceleration`. Every returned plan is rolled out with
+emergency stop in lane at `emergency_deceleration` where it lowers the predicted impact speed
+by `emergency_min_impact_speed_gain`, and otherwise (a car predicted to run into an ego that
+has stopped) the normal-bounds plan with the lowest impact speed ("lowest_impact"). Every returned plan is rolled out with
 the bicycle of dynamics.py from controls inside its mode's bounds.
 
 One Planner builds its CasADi Functions once per problem size (12-30 s for 10 neighbours x 6
@@ -46,6 +48,10 @@ FALLBACK_CAR_FOLLOWING = "car_following"
 FALLBACK_BRAKE = "brake_in_lane"
 #: The last resort, beyond the normal acceleration range: braking at PlannerConfig.emergency_deceleration.
 FALLBACK_EMERGENCY = "emergency_stop"
+#: Every plan overlaps and the emergency stop would not lower the predicted impact speed by
+#: PlannerConfig.emergency_min_impact_speed_gain: the normal-bounds plan (an overlapping solution
+#: or a fallback above) with the lowest impact speed.
+FALLBACK_LOWEST_IMPACT = "lowest_impact"
 START_INITIAL, START_WARM, START_CAR_FOLLOWING = "initial", "warm", "car_following"
 #: Default warm-start slot.
 DEFAULT_WARM_START_KEY = "default"
@@ -204,6 +210,11 @@ class Planner:
         problem, solver, _, _ = self._sized_entry(slots)
         return problem, solver
 
+    def build_all_sizes(self) -> None:
+        """Build every problem size now (benchmarks: no timed call should include a build)."""
+        for slots in self.config.problem_sizes:
+            self._sized_entry(slots)
+
     # ------------------------------------------------------------------ warm starts
     def reset(self, warm_start_key: str | None = None) -> None:
         """Forget the warm start of one key, or of all keys (a new episode)."""
@@ -315,7 +326,8 @@ class Planner:
         inst = self.build_instance(inp, warm_start_key)
         state0 = inst.state0
         solved: list[str] = []
-        kept = []  # (cost, name, result, params, ref, check, iterations, solver time)
+        kept = []  # (cost, name, result, params, ref, check)
+        overlapping = []  # (name, result, params, ref, check): accepted solutions the check rejected
         reasons: list[str] = []
         result = None
         iterations, solver_time = 0, 0.0
@@ -335,6 +347,7 @@ class Planner:
             if not check.passed:
                 reasons.append(f"{name}: plan overlaps neighbour {check.overlapping[0][0]} mode "
                                f"{check.overlapping[0][1]} at step {check.first_overlap_step + 1}")
+                overlapping.append((name, result, params, ref, check))
                 continue
             kept.append((result.cost, name, result, params, ref, check))
             if cfg.stop_at_first_safe:
@@ -348,9 +361,9 @@ class Planner:
                           "its improved plan is used")
             success = result.status in CONVERGED_STATUSES
         else:
-            start_name = next(iter(inst.starts))
-            params, ref = inst.params, inst.reference
-            controls, fallback, check, fb_reason = self._fallback(inst)
+            controls, fallback, check, fb_reason, solution = self._fallback(inst, overlapping)
+            start_name, params, ref = (next(iter(inst.starts)), inst.params, inst.reference) if solution is None \
+                else (solution[0], solution[2], solution[3])
             reason = "; ".join(reasons + [fb_reason])
             success = False
         status = result.status if result is not None else "no_start"
@@ -438,10 +451,12 @@ class Planner:
                              cfg.conflicts.standstill_gap, cfg.conflicts.time_gap, cfg.step_s, cfg.wheelbase,
                              cfg.control_lower, cfg.control_upper)
 
-    def _fallback(self, inst: ProblemInstance) -> tuple[np.ndarray, str, CheckResult, str]:
+    def _fallback(self, inst: ProblemInstance, overlapping: list) -> tuple[np.ndarray, str, CheckResult, str, tuple | None]:
         """No solution passed: the first of previous plan shifted, inverse kinematics, car following,
         braking in lane (normal bounds) that is finite, not reversing and passes the check; else the
-        emergency stop. (controls, name, its check, reason)."""
+        emergency stop, where it lowers the predicted impact speed enough; else the normal-bounds
+        plan with the lowest impact speed (`overlapping`: the solutions the check rejected, as
+        plan() collected them). (controls, name, its check, reason, the solution driven or None)."""
         cfg = self.config
         T = cfg.horizon_steps
         state0 = inst.state0
@@ -454,6 +469,10 @@ class Planner:
                                                            cfg.step_s, cfg.wheelbase, cfg.control_lower,
                                                            cfg.control_upper)))
         unusable = []
+        #: (impact speed, controls, what it is, check, solution or None), solutions cheapest first
+        normal = [(self._impact_speed(inst, sol[1].controls.reshape(T, CONTROL_DIM), sol[4]),
+                   sol[1].controls.reshape(T, CONTROL_DIM), f"{sol[0]} solution", sol[4], sol)
+                  for sol in sorted(overlapping, key=lambda item: item[1].cost)]
         for name, candidate in candidates:
             if candidate is None:
                 continue
@@ -465,14 +484,32 @@ class Planner:
                 continue
             check = self._check(inst, candidate)
             if check.passed:
-                return candidate, name, check, "; ".join(unusable) or f"no solution passed; {name} does"
+                return candidate, name, check, "; ".join(unusable) or f"no solution passed; {name} does", None
             unusable.append(f"{name} overlaps")
+            normal.append((self._impact_speed(inst, candidate, check), candidate, name, check, None))
         controls = braking_in_lane(state0, inst.line, s_line, inst.ego_arclength, T, cfg.step_s, cfg.wheelbase,
                                    cfg.control_lower, cfg.control_upper, deceleration=cfg.emergency_deceleration)
         check = self._check(inst, controls)
-        return controls, FALLBACK_EMERGENCY, check, (
-            f"{'; '.join(unusable)}: emergency stop at {cfg.emergency_deceleration:g} m/s^2 "
-            f"(predicted min clearance {check.min_clearance:.2f} m)")
+        emergency_impact = self._impact_speed(inst, controls, check)
+        best = min(normal, key=lambda item: item[0]) if normal else None  # first of equals: cheapest solution
+        if best is None or check.passed or emergency_impact < best[0] - cfg.emergency_min_impact_speed_gain:
+            impact = "" if best is None else (f"; predicted impact speed {emergency_impact:.2f} m/s, "
+                                              f"{best[0]:.2f} within the normal bounds")
+            return controls, FALLBACK_EMERGENCY, check, (
+                f"{'; '.join(unusable)}: emergency stop at {cfg.emergency_deceleration:g} m/s^2 "
+                f"(predicted min clearance {check.min_clearance:.2f} m{impact})"), None
+        impact_speed, controls, what, check, solution = best
+        return controls, FALLBACK_LOWEST_IMPACT, check, (
+            f"{'; '.join(unusable)}: every plan overlaps and the emergency stop would lower the predicted impact "
+            f"speed only to {emergency_impact:.2f} m/s from {impact_speed:.2f}: driving the {what} "
+            f"(predicted min clearance {check.min_clearance:.2f} m)"), solution
+
+    def _impact_speed(self, inst: ProblemInstance, controls: np.ndarray, check: CheckResult) -> float:
+        """The ego's speed [m/s] at the first step where controls [T, 2] overlap a checked mode (0 if none)."""
+        if check.passed:
+            return 0.0
+        cfg = self.config
+        return float(rollout(inst.state0, controls, cfg.step_s, cfg.wheelbase)[check.first_overlap_step, 3])
 
     def _previous_control(self, inp: PlanningInput, key: str) -> np.ndarray | None:
         if inp.previous_control is not None:

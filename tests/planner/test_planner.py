@@ -10,7 +10,7 @@ from scipy.optimize import least_squares
 from planner import Planner, PlannerConfig, PlanningInput, SolverSettings
 from planner.config import SAFETY_DIPP_CLOSEST_AHEAD
 from planner.planner import (FALLBACK_BRAKE, FALLBACK_CAR_FOLLOWING, FALLBACK_EMERGENCY, FALLBACK_INITIAL,
-                             FALLBACK_PREVIOUS, residual_jacobian, residual_vector, total_cost)
+                             FALLBACK_LOWEST_IMPACT, FALLBACK_PREVIOUS, residual_jacobian, residual_vector, total_cost)
 from planner.random_inputs import Lane, next_cycle, random_input
 from planner.residuals import TERMS
 from planner.solver import CONVERGED_STATUSES, NON_FINITE, SolveResult, projected_gradient, stationarity
@@ -286,6 +286,23 @@ def test_emergency_stop_when_every_plan_overlaps():
     assert plan.min_clearance <= 0 and "emergency stop" in plan.fallback_reason
     assert plan.controls[0, 0] == cfg.emergency_deceleration and plan.states[-1, 3] == pytest.approx(0.0)
     assert FALLBACK_BRAKE not in plan.fallback_reason or "brake_in_lane overlaps" in plan.fallback_reason
+
+
+def test_a_car_predicted_to_run_into_a_stopped_ego_gets_no_emergency_stop():
+    """A car crossing from the right reaches the standing ego's centre at 0.8 s: no plan avoids
+    it and braking harder cannot lower the impact speed (0 m/s), so the lowest-impact plan within
+    the normal bounds is driven, flagged as overlapping, instead of an emergency stop."""
+    cfg = PlannerConfig(max_neighbours=2)
+    t = 0.1 * np.arange(1, T + 1)
+    crossing = np.stack([np.zeros(T), -6.4 + 8.0 * t], axis=1)  # [T, 2]
+    inp = _input([0, 0, 0, 0.0], neighbour_traj=np.repeat(crossing[None, None], K, axis=1),
+                 neighbour_probs=np.full((1, K), 1.0 / K), neighbour_size=np.array([[5.0, 2.0]]),
+                 neighbour_heading=np.array([np.pi / 2]))
+    plan = Planner(cfg).plan(inp)
+    _check_plan(plan)
+    assert plan.fallback == FALLBACK_LOWEST_IMPACT and not plan.success and not plan.safety_check_passed
+    assert "emergency stop would lower the predicted impact speed only to 0.00" in plan.fallback_reason
+    assert plan.controls[:, 0].min() >= cfg.acceleration_range[0] - 1e-12
 
 
 def test_dipp_selection_keeps_only_the_closest_neighbour_ahead_on_its_top_mode():
