@@ -194,25 +194,136 @@ def relative_change(ours: dict, base: dict, metric: str) -> float | None:
     return None if a is None or b is None or b == 0 else 100.0 * (a / b - 1.0)
 
 
-def summarise_study(results: Path, seeds: Sequence[int]) -> dict[str, Any]:
-    """Pioformer vs the CTN per seed and over seeds (overall and per level), from the eval JSONs."""
-    metrics = ("minADE6", "minFDE6", "MR6", "brier_minFDE6")
+@dataclass(frozen=True)
+class Comparison:
+    """A variant's test metrics against a reference's, per seed and as a mean over seeds."""
+
+    name: str
+    claim: str  #: what the difference isolates
+    variant: tuple[str, str]  #: (run name with {k} for the seed, evaluation name); run "" = the results folder
+    reference: tuple[str, str]
+    control: bool = False  #: over the control seeds (else the study's seeds)
+
+
+#: change_pct = 100 (variant / reference - 1): negative where the variant's error is lower.
+COMPARISONS = (
+    Comparison("pioformer_vs_ctn", "Pioformer (3 stages x 600 steps) against the CTN alone trained as long "
+               "(1,800 steps)", ("pioformer-64-s{k}", "full"), ("ctn-64-s{k}", "full")),
+    Comparison("pioformer_vs_cv", "Pioformer against constant velocity", ("pioformer-64-s{k}", "full"), ("", "cv")),
+    Comparison("prn_offsets_off", "the PRN's offsets switched off at inference (the stage-3 model's main decoder) "
+               "against its full output", ("pioformer-64-s{k}", "prn-off"), ("pioformer-64-s{k}", "full")),
+    Comparison("stage3_without_prn", "stage 3 without the PRN (600 more steps of the stage-2 losses on stage 3's "
+               "schedule, from the same stage-2 checkpoint) against the full stage 3",
+               ("no-prn-stage3-64-s{k}", "full"), ("pioformer-64-s{k}", "full"), control=True),
+    Comparison("pairwise_gnn", "the pairwise GNN in place of the HGNN (stages 2-3 from the same stage 1) against "
+               "Pioformer", ("gnn-64-s{k}", "full"), ("pioformer-64-s{k}", "full"), control=True),
+    Comparison("position_output", "the CTN with HiVT's direct position output against the CTN with the "
+               "constant-velocity prior plus a learned residual", ("ctn-position-64-s{k}", "full"),
+               ("ctn-64-s{k}", "full"), control=True),
+)
+SUMMARY_METRICS = ("minADE6", "minFDE6", "MR6", "brier_minFDE6")
+#: Issue targets on pioformer_vs_ctn's mean change [%] (README "Predictor"): (group, metric, at most).
+CTN_TARGETS = (("overall", "minFDE6", -10.0), ("overall", "MR6", -15.0), ("overall", "brier_minFDE6", -6.0),
+               ("strong", "minFDE6", -15.0))
+CV_TARGET = ("overall", "minFDE6", -50.0)
+#: HGNN against the GNN in the strong level: Pioformer / GNN - 1 at most this [%].
+HGNN_TARGET = ("strong", "minFDE6", -5.0)
+
+
+def _eval_path(results: Path, run: str, evaluation: str, seed: int) -> Path:
+    return (results / run.format(k=seed) if run else results) / f"eval-{evaluation}.json"
+
+
+def _group(result: dict, group: str) -> dict:
+    return result["overall"] if group == "overall" else result["by_level"].get(group, {})
+
+
+def compare(results: Path, comparison: Comparison, seeds: Sequence[int]) -> dict[str, Any]:
+    """comparison's metrics per group (overall and per level): variant, reference and change [%],
+    each a mean over the seeds whose two evaluations exist, with its 95 % t interval and per-seed values."""
     pairs = []
     for k in seeds:
-        ours, base = results / f"pioformer-64-s{k}" / "eval-full.json", results / f"ctn-64-s{k}" / "eval-full.json"
-        if _evaluated(ours) and _evaluated(base):
-            pairs.append((k, json.loads(ours.read_text()), json.loads(base.read_text())))
+        a, b = _eval_path(results, *comparison.variant, k), _eval_path(results, *comparison.reference, k)
+        if _evaluated(a) and _evaluated(b):
+            pairs.append((k, json.loads(a.read_text()), json.loads(b.read_text())))
     groups = ["overall"] + (list(pairs[0][1]["by_level"]) if pairs else [])
-    table: dict[str, Any] = {}
-    for g in groups:
-        def pick(r):
-            return r["overall"] if g == "overall" else r["by_level"].get(g, {})
-        table[g] = {m: {"pioformer": mean_interval([pick(o)[m] for _, o, _ in pairs]),
-                        "ctn": mean_interval([pick(c)[m] for _, _, c in pairs]),
-                        "change_pct": mean_interval([x for x in (relative_change(pick(o), pick(c), m) for _, o, c in pairs)
-                                                     if x is not None])}
-                    for m in metrics} if pairs else {}
-    return {"seeds": [k for k, _, _ in pairs], "by_group": table}
+    table = {g: {m: {"variant": mean_interval([_group(v, g)[m] for _, v, _ in pairs]),
+                     "reference": mean_interval([_group(r, g)[m] for _, _, r in pairs]),
+                     "change_pct": mean_interval([x for x in (relative_change(_group(v, g), _group(r, g), m)
+                                                              for _, v, r in pairs) if x is not None])}
+                 for m in SUMMARY_METRICS}
+             for g in groups} if pairs else {}
+    return {"claim": comparison.claim, "variant": "/".join(comparison.variant),
+            "reference": "/".join(comparison.reference), "seeds": [k for k, _, _ in pairs], "by_group": table}
+
+
+def _target(comparison: dict, group: str, metric: str, at_most: float, change_of=lambda x: x) -> dict[str, Any]:
+    """A target on a comparison's mean change: met (mean at most `at_most`, every seed's change of
+    the same sign), and confirmed (the interval's far end meets it too)."""
+    cell = comparison["by_group"].get(group, {}).get(metric)
+    if not cell:
+        return {"group": group, "metric": metric, "at_most_pct": at_most, "verdict": "not measured"}
+    change = cell["change_pct"]
+    mean = change_of(change["mean"])
+    values = [change_of(v) for v in change["values"]]
+    far = None if change["ci95"] is None else max(change_of(x) for x in change["ci95"])
+    same_sign = all(v < 0 for v in values) or all(v > 0 for v in values)
+    met = mean <= at_most and same_sign
+    return {"group": group, "metric": metric, "at_most_pct": at_most, "mean_pct": mean, "per_seed_pct": values,
+            "same_sign": same_sign, "interval_far_end_pct": far,
+            "verdict": ("confirmed" if far is not None and far <= at_most else "met") if met else "missed"}
+
+
+def summarise_study(results: Path, seeds: Sequence[int], control_seeds: Sequence[int] = (0,)) -> dict[str, Any]:
+    """Every comparison of COMPARISONS from the eval JSONs, and the issue's targets on them."""
+    out = {c.name: compare(results, c, control_seeds if c.control else seeds) for c in COMPARISONS}
+    targets = [_target(out["pioformer_vs_ctn"], *t) for t in CTN_TARGETS]
+    targets.append(_target(out["pioformer_vs_cv"], *CV_TARGET))
+    # HGNN vs GNN from the pairwise_gnn comparison (GNN / Pioformer - 1): Pioformer / GNN - 1 = 1 / (1 + c) - 1
+    targets.append({**_target(out["pairwise_gnn"], *HGNN_TARGET, change_of=lambda c: 100.0 * (1.0 / (1.0 + c / 100.0) - 1.0)),
+                    "note": "HGNN (Pioformer) against the GNN"})
+    worse = []
+    main = out["pioformer_vs_ctn"]["by_group"]
+    for level, cell in main.items():
+        change = cell["minFDE6"]["change_pct"]
+        if level != "overall" and change["ci95"] is not None and change["ci95"][0] > 0:
+            worse.append(level)
+    return {"seeds": list(seeds), "control_seeds": list(control_seeds), "eval_sample_stride": EVAL_SAMPLE_STRIDE,
+            "comparisons": out, "targets": targets, "levels_where_pioformer_is_worse_beyond_the_seeds": worse}
+
+
+def _fmt_change(cell: dict) -> str:
+    ch = cell["change_pct"]
+    seeds = ", ".join(f"{v:+.1f}" for v in ch["values"])
+    ci = "" if ch["ci95"] is None else f" [{ch['ci95'][0]:+.1f}, {ch['ci95'][1]:+.1f}]"
+    return f"{ch['mean']:+.1f} %{ci} ({seeds})"
+
+
+def summary_markdown(summary: dict[str, Any]) -> str:
+    """The README's predictor tables from summarise_study's output."""
+    lines = ["| comparison | seeds | minFDE6 variant / reference | minFDE6 change | MR6 change | brier-minFDE6 change "
+             "| strong-level minFDE6 change |", "|---|---|---|---|---|---|---|"]
+    for name, comp in summary["comparisons"].items():
+        if not comp["seeds"]:
+            lines.append(f"| {name}: {comp['claim']} | not yet run | | | | | |")
+            continue
+        g = comp["by_group"]
+        fde = g["overall"]["minFDE6"]
+        strong = _fmt_change(g["strong"]["minFDE6"]) if "strong" in g else "-"
+        lines.append(f"| {name}: {comp['claim']} | {','.join(map(str, comp['seeds']))} | "
+                     f"{fde['variant']['mean']:.3f} / {fde['reference']['mean']:.3f} | {_fmt_change(fde)} | "
+                     f"{_fmt_change(g['overall']['MR6'])} | {_fmt_change(g['overall']['brier_minFDE6'])} | {strong} |")
+    lines += ["", "| target | mean | per seed | interval's far end | verdict |", "|---|---|---|---|---|"]
+    for t in summary["targets"]:
+        label = f"{t.get('note', 'Pioformer vs ' + ('CV' if t['at_most_pct'] == CV_TARGET[2] else 'CTN'))}: " \
+                f"{t['group']} {t['metric']} <= {t['at_most_pct']:+.0f} %"
+        if t["verdict"] == "not measured":
+            lines.append(f"| {label} | | | | not measured |")
+            continue
+        far = "-" if t["interval_far_end_pct"] is None else f"{t['interval_far_end_pct']:+.1f} %"
+        lines.append(f"| {label} | {t['mean_pct']:+.1f} % | {', '.join(f'{v:+.1f}' for v in t['per_seed_pct'])} | "
+                     f"{far} | **{t['verdict']}** |")
+    return "\n".join(lines) + "\n"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -224,6 +335,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--control-seeds", default="0", help="seeds of the controls (default 0)")
     parser.add_argument("--only", default=None, help="comma list of run names to do now (default: all, in order)")
     parser.add_argument("--list", action="store_true", help="list the runs and what is finished, then stop")
+    parser.add_argument("--summary", action="store_true",
+                        help="only write summary.json and summary.md from the evaluations there, then stop")
 
 
 def _seeds(text: str, flag: str) -> list[int]:
@@ -246,6 +359,8 @@ def main(args: argparse.Namespace) -> int:
             evals = [e.name for e in spec.evaluations if _evaluated(study.results / spec.name / f"eval-{e.name}.json")]
             print(f"{spec.name:<24} stages {list(spec.stages)} done {done}  evaluations done {evals}")
         return 0
+    if args.summary:
+        return _write_summary(study, seeds, control_seeds)
     chosen = runs if not args.only else [r for r in runs if r.name in set(args.only.split(","))]
     unknown = set(args.only.split(",")) - {r.name for r in runs} if args.only else set()
     if unknown:
@@ -255,7 +370,13 @@ def main(args: argparse.Namespace) -> int:
     for spec in chosen:
         study.train(spec)
         study.evaluate(spec)
-    summary = summarise_study(study.results, seeds)
+    return _write_summary(study, seeds, control_seeds)
+
+
+def _write_summary(study: Study, seeds: Sequence[int], control_seeds: Sequence[int]) -> int:
+    summary = summarise_study(study.results, seeds, control_seeds)
     write_text_atomic(study.results / "summary.json", json.dumps(summary, indent=2) + "\n")
-    print(f"reproduce: {len(summary['seeds'])} seed pair(s) evaluated; {study.results / 'summary.json'}")
+    write_text_atomic(study.results / "summary.md", summary_markdown(summary))
+    pairs = summary["comparisons"]["pioformer_vs_ctn"]["seeds"]
+    print(f"reproduce: {len(pairs)} Pioformer/CTN seed pair(s) evaluated; {study.results / 'summary.md'}")
     return 0

@@ -50,3 +50,39 @@ def test_recipe_orders_dependencies_and_interval():
             assert names.index(other) < names.index(r.name)
     est = mean_interval([1.0, 2.0, 3.0])
     assert est["mean"] == 2.0 and est["ci95"] == pytest.approx([2.0 - 4.303 / 3 ** 0.5, 2.0 + 4.303 / 3 ** 0.5])
+
+
+def _eval_json(path, minfde, strong, mr=0.2, brier=2.0, stride=None):
+    from predictor.recipe import EVAL_SAMPLE_STRIDE
+
+    group = lambda fde: {"count": 10, "minADE6": fde / 2, "minFDE6": fde, "MR6": mr, "brier_minFDE6": brier}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"sample_stride": EVAL_SAMPLE_STRIDE if stride is None else stride,
+                                "overall": group(minfde), "by_level": {"slight": group(minfde), "strong": group(strong)}}))
+
+
+def test_summary_changes_and_target_verdicts_by_hand(tmp_path):
+    """Pioformer 11 / 13 / 9 % below the CTN in minFDE6 on three seeds; verdicts follow from hand values."""
+    from predictor.recipe import summarise_study, summary_markdown
+
+    for k, (ours, ctn) in enumerate([(0.89, 1.0), (0.87, 1.0), (0.91, 1.0)]):
+        _eval_json(tmp_path / f"pioformer-64-s{k}" / "eval-full.json", ours, 1.2 * ours, mr=0.1)
+        _eval_json(tmp_path / f"ctn-64-s{k}" / "eval-full.json", ctn, 1.2 * ctn, mr=0.2)
+    _eval_json(tmp_path / "eval-cv.json", 4.0, 5.0)
+    _eval_json(tmp_path / "gnn-64-s0" / "eval-full.json", 0.89, 1.2 * 0.89 / 0.9)  # strong: Pioformer -10 % vs the GNN
+    _eval_json(tmp_path / "ctn-position-64-s0" / "eval-full.json", 1.1, 1.3, stride=1)  # another stride: ignored
+    s = summarise_study(tmp_path, [0, 1, 2], [0])
+    main = s["comparisons"]["pioformer_vs_ctn"]["by_group"]["overall"]["minFDE6"]["change_pct"]
+    assert main["values"] == pytest.approx([-11.0, -13.0, -9.0]) and main["mean"] == pytest.approx(-11.0)
+    assert main["ci95"] == pytest.approx([-11.0 - 4.303 * 2 / 3 ** 0.5, -11.0 + 4.303 * 2 / 3 ** 0.5])
+    verdicts = {(t["group"], t["metric"], t["at_most_pct"]): t["verdict"] for t in s["targets"]}
+    assert verdicts[("overall", "minFDE6", -10.0)] == "met"  # mean -11 meets <= -10, the interval's -6.0 does not
+    assert verdicts[("overall", "MR6", -15.0)] == "confirmed"  # -50 % on every seed
+    assert verdicts[("overall", "brier_minFDE6", -6.0)] == "missed"  # no change
+    assert verdicts[("overall", "minFDE6", -50.0)] == "confirmed"  # vs CV: -78 %, every seed
+    hgnn = next(t for t in s["targets"] if t.get("note"))
+    assert hgnn["mean_pct"] == pytest.approx(-10.0) and hgnn["verdict"] == "met"  # one control seed: no interval
+    assert s["comparisons"]["position_output"]["seeds"] == []
+    assert s["levels_where_pioformer_is_worse_beyond_the_seeds"] == []
+    md = summary_markdown(s)
+    assert "position_output" in md and "not yet run" in md and "**confirmed**" in md
