@@ -118,12 +118,18 @@ def along_line(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.n
     return controls
 
 
-def stopping_accelerations(speed: float, steps: int, step_s: float, deceleration: float, upper: float) -> np.ndarray:
-    """[T] braking at `deceleration` (< 0) to rest, then 0; from a negative speed, towards rest at most `upper`."""
+def stopping_accelerations(speed: float, steps: int, step_s: float, deceleration: float, upper: float,
+                           start: float | None = None, max_jerk: float | None = None) -> np.ndarray:
+    """[T] braking at `deceleration` (< 0) to rest, then 0; from a negative speed, towards rest at most `upper`.
+    With `start` (the acceleration applied last step) and `max_jerk` [m/s^3], the braking builds up
+    from `start` no faster than max_jerk allows (the hardest braking a jerk-bounded plan can do)."""
     out = np.zeros(steps)
     v = float(speed)
+    a = None if start is None or max_jerk is None else float(start)
     for t in range(steps):
-        out[t] = no_reverse_acceleration(deceleration if v > 0 else 0.0, v, step_s, upper)
+        target = deceleration if a is None else max(deceleration, a - max_jerk * step_s)
+        out[t] = no_reverse_acceleration(target if v > 0 else 0.0, v, step_s, upper)
+        a = None if a is None else out[t]
         v += out[t] * step_s
     return out
 

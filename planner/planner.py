@@ -292,7 +292,10 @@ class Planner:
         following_limit = nearest_conflict_limit(occupancy, ego_s0, ego_size[0])
         if START_CAR_FOLLOWING in cfg.starts:
             start_controls[START_CAR_FOLLOWING] = self._car_following(instance, following_limit)
-        braking = stopping_accelerations(state0[3], T, cfg.step_s, cfg.acceleration_range[0], cfg.acceleration_range[1])
+        # The hardest braking a plan can do, from the applied control at nuPlan's jerk bound: no yield
+        # asks for more (conflicts.decide), so yielding never fights the jerk_limit term.
+        braking = stopping_accelerations(state0[3], T, cfg.step_s, cfg.acceleration_range[0], cfg.acceleration_range[1],
+                                         start=None if previous is None else float(previous[0]), max_jerk=cfg.max_jerk)
         braking_speed = state0[3] + cfg.step_s * np.cumsum(braking)
         braking_s = ego_s0 + cfg.step_s * np.cumsum(np.maximum(np.concatenate([[state0[3]], braking_speed[:-1]]), 0.0))
         starts = []
@@ -512,13 +515,17 @@ class Planner:
         return float(rollout(inst.state0, controls, cfg.step_s, cfg.wheelbase)[check.first_overlap_step, 3])
 
     def _previous_control(self, inp: PlanningInput, key: str) -> np.ndarray | None:
+        """The control the first step's jerk and steering-rate terms start from, inside the normal
+        bounds: from a control beyond them (highway-env's IDM accelerates at up to 6 m/s^2 before a
+        takeover) the first step's jump is unavoidable, and pricing it only bends the plan (a swerve
+        that loses arc length instead of braking)."""
         if inp.previous_control is not None:
             prev = _float_array(inp.previous_control, "previous_control", "[2] (acceleration, steering)")
             if prev.shape != (CONTROL_DIM,) or not np.all(np.isfinite(prev)):
                 raise PlannerInputError(
                     f"PlanningInput.previous_control={inp.previous_control!r} must be 2 finite numbers "
                     "(acceleration, steering) or None")
-            return prev
+            return np.clip(prev, self.config.control_lower, self.config.control_upper)
         last = self._warm.get(key)
         return None if last is None else last[0].copy()
 

@@ -155,3 +155,17 @@ def test_default_bounds_are_comfortable_inside_highway_env_continuous_action():
     assert -5.0 <= cfg.control_lower[0] and cfg.control_upper[0] <= 5.0
     assert cfg.emergency_deceleration == -8.0 and cfg.max_jerk == 4.13
     assert cfg.step_s == 0.1 and cfg.wheelbase == 5.0 and cfg.weights.nonnegative_speed >= 1e3
+
+
+def test_stopping_profile_builds_up_braking_at_the_jerk_bound():
+    """From +2 m/s^2 at 4.13 m/s^3: 1.587, 1.174, ... down to -4, then held until rest (hand values)."""
+    from planner.initial_plan import stopping_accelerations
+
+    a = stopping_accelerations(10.0, 30, 0.1, -4.0, 2.0, start=2.0, max_jerk=4.13)
+    ramp = 2.0 - 0.413 * np.arange(1, 15)
+    np.testing.assert_allclose(a[:14], ramp, atol=1e-12)
+    assert a[14] == -4.0 and np.all(a[14:] >= -4.0 - 1e-12)
+    v = 10.0 + 0.1 * np.cumsum(a)
+    assert v.min() >= -1e-12
+    plain = stopping_accelerations(10.0, 30, 0.1, -4.0, 2.0)
+    assert plain[0] == -4.0  # without a start: the bound at once
