@@ -11,14 +11,14 @@ stop_at_first_safe, the first). Without one: the first of previous plan shifted,
 kinematics clipped, car following, braking in lane that passes the check; else the
 emergency stop in lane at `emergency_deceleration` where it lowers the predicted impact speed
 by `emergency_min_impact_speed_gain`, and otherwise (a car predicted to run into an ego that
-has stopped) the normal-bounds plan with the lowest impact speed ("lowest_impact"). Every returned plan is rolled out with
-the bicycle of dynamics.py from controls inside its mode's bounds.
+has stopped) the normal-bounds plan with the lowest impact speed ("lowest_impact"). Every
+returned plan is rolled out with the bicycle of dynamics.py from controls inside its mode's bounds.
 
 One Planner builds its CasADi Functions once per problem size (12-30 s for 10 neighbours x 6
 modes x 3 ego discs on these shared 2 cores, by load; the smaller sizes of
 PlannerConfig.neighbour_capacities on first use, 3-10 s each) and is then called every step;
-a step is solved on the smallest size that holds its neighbours. Warm starts are kept per `warm_start_key`, so one planner can
-plan against several reference lines in one step (the ego's lane and its neighbours)
+a step is solved on the smallest size that holds its neighbours. Warm starts are kept per
+`warm_start_key`, so one planner can plan against several reference lines in one step (the ego's lane and its neighbours)
 without one line's solution warm-starting another's: call
 `plan(inp, warm_start_key="left")` etc. and `reset()` at a new episode.
 """
@@ -365,8 +365,10 @@ class Planner:
             success = result.status in CONVERGED_STATUSES
         else:
             controls, fallback, check, fb_reason, solution = self._fallback(inst, overlapping)
-            start_name, params, ref = (next(iter(inst.starts)), inst.params, inst.reference) if solution is None \
-                else (solution[0], solution[2], solution[3])
+            if solution is None:
+                start_name, params, ref = next(iter(inst.starts)), inst.params, inst.reference
+            else:  # an overlapping solution driven as the lowest-impact plan: its status, problem, reference
+                start_name, result, params, ref = solution[:4]
             reason = "; ".join(reasons + [fb_reason])
             success = False
         status = result.status if result is not None else "no_start"
