@@ -13,7 +13,7 @@ from pathlib import Path
 from predictor.atomic_io import write_text_atomic
 from predictor.checkpoint import read_checkpoint, save_checkpoint, sha256_of
 from predictor.errors import PredictorInputError
-from predictor.inference import SHIPPED, WEIGHTS_DIR, shipped_paths
+from predictor.inference import SHIPPED, WEIGHTS_DIR
 from predictor.pioformer import Pioformer
 from predictor.config import ModelConfig
 from predictor.checkpoint import load_weights
@@ -28,8 +28,7 @@ def export(run: Path, kind: str, commands: list[str], weights_dir: Path = WEIGHT
         raise PredictorInputError(f"{source} is variant {cfg.variant!r}; --kind {kind} needs {SHIPPED[kind][1]!r}")
     model = Pioformer(cfg)
     load_weights(model, data["state_dict"], source)
-    pt, meta_path = shipped_paths(kind) if weights_dir == WEIGHTS_DIR else (
-        weights_dir / f"{SHIPPED[kind][0]}.pt", weights_dir / f"{SHIPPED[kind][0]}.json")
+    pt, meta_path = weights_dir / f"{SHIPPED[kind][0]}.pt", weights_dir / f"{SHIPPED[kind][0]}.json"
     save_checkpoint(pt, model, int(data["stage"]), metrics=data.get("metrics", {}))
     history = {}
     for stage_dir in sorted(run.glob("stage*")):

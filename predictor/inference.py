@@ -3,6 +3,7 @@ interface, and the shipped weights (`load_pretrained`)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+import os
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -19,6 +20,9 @@ from predictor.prediction import Prediction
 from predictor.sample import HISTORY_STEPS
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+#: Environment variable naming another folder of weights in the shipped format (a .pt and its
+#: .json per kind), e.g. a previous release's, to re-run a closed loop on the weights it used.
+WEIGHTS_ENV = "PIOFORMER_SIM_WEIGHTS"
 #: Shipped checkpoints: kind -> (weights file stem, variant, evaluation stage).
 SHIPPED = {"pioformer": ("pioformer-64", "pioformer", 3), "ctn": ("ctn-64", "ctn", 1)}
 
@@ -83,14 +87,21 @@ def shipped_paths(kind: str) -> tuple[Path, Path]:
     if kind not in SHIPPED:
         raise PredictorInputError(f"unknown predictor kind {kind!r}; choose from {', '.join(SHIPPED)}")
     stem = SHIPPED[kind][0]
-    return WEIGHTS_DIR / f"{stem}.pt", WEIGHTS_DIR / f"{stem}.json"
+    folder = weights_dir()
+    return folder / f"{stem}.pt", folder / f"{stem}.json"
+
+
+def weights_dir() -> Path:
+    """Where the shipped weights are read from: $PIOFORMER_SIM_WEIGHTS if set, else predictor/weights/."""
+    value = os.environ.get(WEIGHTS_ENV)
+    return Path(value) if value else WEIGHTS_DIR
 
 
 def load_shipped_model(kind: str) -> tuple[Pioformer, dict[str, Any]]:
     """The shipped model of `kind`: its JSON's config and sha256 are checked against the file."""
     pt, meta_path = shipped_paths(kind)
     if not meta_path.is_file() or not pt.is_file():
-        raise FileNotFoundError(f"shipped weights {pt.name} / {meta_path.name} not found in {WEIGHTS_DIR}; "
+        raise FileNotFoundError(f"shipped weights {pt.name} / {meta_path.name} not found in {pt.parent}; "
                                 "train them (see README) or pass --checkpoint")
     meta = read_sidecar(meta_path)
     if meta["file"] != pt.name:

@@ -65,3 +65,20 @@ def test_compiled_inference_matches_eager_and_keeps_the_state_dict():
         b = PioformerPredictor(model=fast, stage=info["stage"]).predict(scene)
         np.testing.assert_allclose(a.traj, b.traj, atol=1e-4)
         np.testing.assert_allclose(a.probs, b.probs, atol=1e-5)
+
+
+def test_weights_folder_from_the_environment(tmp_path, monkeypatch):
+    """$PIOFORMER_SIM_WEIGHTS: the same files elsewhere load (a previous release's weights)."""
+    from predictor.inference import WEIGHTS_ENV
+
+    pt, meta = shipped_paths("ctn")
+    if not pt.exists():
+        pytest.skip("ctn weights not shipped in this checkout")
+    (tmp_path / pt.name).write_bytes(pt.read_bytes())
+    (tmp_path / meta.name).write_text(meta.read_text())
+    monkeypatch.setenv(WEIGHTS_ENV, str(tmp_path))
+    assert shipped_paths("ctn")[0] == tmp_path / pt.name
+    assert load_pretrained("ctn").model.cfg.variant == "ctn"
+    monkeypatch.setenv(WEIGHTS_ENV, str(tmp_path / "missing"))
+    with pytest.raises(FileNotFoundError, match="missing"):
+        load_pretrained("ctn")
