@@ -3,7 +3,9 @@
 Intersection seed 90003: at takeover highway-env's IDM is accelerating at 3.2 m/s^2 (beyond the
 planner's 2.0) towards a crossing car the planner yields to from its first step. Pricing the jump
 from that control, and a yield asking for braking the jerk bound does not allow, made the plan
-steer at full lock and swerve 1.7 m off its lane to lose arc length instead of braking.
+steer at full lock and swerve 1.7 m off its lane to lose arc length instead of braking
+(pioformer-planner; cv-planner here, 1.9 m before the fix, so the case does not depend on
+the shipped weights).
 """
 import numpy as np
 import pytest
@@ -30,7 +32,7 @@ def test_takeover_towards_a_crossing_car_brakes_in_lane(monkeypatch):
         return out
 
     monkeypatch.setattr(Planner, "plan", keep)
-    policy = build_policy("pioformer-planner")
+    policy = build_policy("cv-planner")
     env = SceneEnv(SCENARIOS["intersection"], SEED)
     env.reset()
     env.make_ego_idm()
