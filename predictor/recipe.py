@@ -313,6 +313,17 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines.append(f"| {name}: {comp['claim']} | {','.join(map(str, comp['seeds']))} | "
                      f"{fde['variant']['mean']:.3f} / {fde['reference']['mean']:.3f} | {_fmt_change(fde)} | "
                      f"{_fmt_change(g['overall']['MR6'])} | {_fmt_change(g['overall']['brier_minFDE6'])} | {strong} |")
+    main = summary["comparisons"]["pioformer_vs_ctn"]
+    if main["seeds"]:
+        lines += ["", f"Pioformer against the CTN by level, seeds {','.join(map(str, main['seeds']))} (means; "
+                      "change: mean [95 % interval] (per seed)):", "",
+                  "| level | minFDE6 Pioformer / CTN | minFDE6 change | MR6 Pioformer / CTN | MR6 change |",
+                  "|---|---|---|---|---|"]
+        for level, g in main["by_group"].items():
+            fde, mr = g["minFDE6"], g["MR6"]
+            lines.append(f"| {level} | {fde['variant']['mean']:.3f} / {fde['reference']['mean']:.3f} | "
+                         f"{_fmt_change(fde)} | {mr['variant']['mean']:.3f} / {mr['reference']['mean']:.3f} | "
+                         f"{_fmt_change(mr)} |")
     lines += ["", "| target | mean | per seed | interval's far end | verdict |", "|---|---|---|---|---|"]
     for t in summary["targets"]:
         label = f"{t.get('note', 'Pioformer vs ' + ('CV' if t['at_most_pct'] == CV_TARGET[2] else 'CTN'))}: " \
