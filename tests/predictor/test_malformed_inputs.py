@@ -571,7 +571,7 @@ def test_evaluate_rejects_a_nan_at_a_valid_step(tiny_model, checkpoint, tmp_path
     shard = folder / manifest["shards"][0]["path"]
     arrays = read_shard(shard).arrays
     samples = list(read_shard(shard))
-    args = dict(data=str(folder), split="test", json=None, batch_size=4, threads=1, output_stage=None)
+    args = dict(data=str(folder), split="test", json=None, batch_size=4, threads=1, output_stage=None, sample_stride=1)
     for predictor, ckpt in (("cv", None), ("pioformer", str(checkpoint[0]))):
         assert evaluate.main(argparse.Namespace(predictor=predictor, checkpoint=ckpt, **args)) == 0
     focal = int(arrays["focal"][2]) + int(arrays["agent_offsets"][2])

@@ -149,9 +149,14 @@ def test_evaluate_cv_writes_tables(dataset, tmp_path):
 
     out = tmp_path / "cv.json"
     args = argparse.Namespace(data=str(dataset), split="test", predictor="cv", checkpoint=None, json=str(out),
-                              batch_size=32, threads=1, output_stage=None)
+                              batch_size=32, threads=1, output_stage=None, sample_stride=1)
     assert evaluate.main(args) == 0
     result = json.loads(out.read_text())
     assert result["overall"]["count"] == 4
     assert set(result["by_level"]) == {"slight", "moderate", "strong"}
     assert sum(v["count"] for v in result["by_level"].values()) == 4
+    # every 2nd scoreable sample: half of them, the stride recorded
+    args.sample_stride, args.json = 2, str(tmp_path / "cv-stride2.json")
+    assert evaluate.main(args) == 0
+    strided = json.loads((tmp_path / "cv-stride2.json").read_text())
+    assert strided["overall"]["count"] == 2 and strided["sample_stride"] == 2
