@@ -334,6 +334,10 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         far = "-" if t["interval_far_end_pct"] is None else f"{t['interval_far_end_pct']:+.1f} %"
         lines.append(f"| {label} | {t['mean_pct']:+.1f} % | {', '.join(f'{v:+.1f}' for v in t['per_seed_pct'])} | "
                      f"{far} | **{t['verdict']}** |")
+    worse = summary["levels_where_pioformer_is_worse_beyond_the_seeds"]
+    if summary["comparisons"]["pioformer_vs_ctn"]["seeds"]:
+        lines.append(f"| no level where Pioformer's minFDE6 is worse than the CTN's beyond the seeds' spread (the "
+                     f"interval's near end above 0) | | | | **{'missed: ' + ', '.join(worse) if worse else 'met'}** |")
     return "\n".join(lines) + "\n"
 
 
