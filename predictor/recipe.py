@@ -37,7 +37,8 @@ COMMON_TRAIN_ARGS = ("--epoch-samples", "6400", "--val-samples", "800", "--check
 EPOCHS_PER_STAGE = 3  #: 600 steps
 #: Every evaluation scores every 4th scoreable test sample (`evaluate --sample-stride`): a test
 #: window holds about 12 focal agents of one scene, so all 2,600 test windows stay in, at a
-#: quarter of the forward passes (one Pioformer evaluation of all 32,434 took ~15 CPU-minutes).
+#: quarter of the forward passes (one Pioformer evaluation of all 32,434 ran 21 CPU-minutes beside two
+#: trainings and had not finished).
 EVAL_SAMPLE_STRIDE = 4
 CTN_EPOCHS = 3 * EPOCHS_PER_STAGE  #: 1,800 steps, the three stages' budget
 STAGE_FILES = ("best.pt", "done.json", "history.jsonl")
