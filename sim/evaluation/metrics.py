@@ -25,7 +25,8 @@ Definitions (nuPlan's where nuPlan has one):
   stopped are skipped. `min_ttc_s` is capped at TTC_HORIZON_S (= no collision course);
   `ttc_ok` is min TTC > TTC_BOUND_S.
 - Comfort: nuPlan's six checks on the ego's logged states over the policy phase
-  (signals, filters and bounds in sim/loop/comfort.py).
+  (signals, filters and bounds in sim/loop/comfort.py), the filters run from FILTER_REACH
+  warm-up states before the takeover so that the judged signals carry no edge effect there.
 - Online prediction error: every logged prediction of a non-ego vehicle whose next
   T steps are all in the log; minFDE over modes, minADE of that same mode (DESIGN.md
   section 4; the rule is predictor.metrics.per_agent_metrics), and the top-probability
@@ -42,7 +43,7 @@ from sim.evaluation.collisions import after_takeover as _after_takeover, ego_col
 from sim.evaluation.road_compliance import road_occupancy
 from sim.scene.boxes import box_corners, box_distance, boxes_overlap
 from sim.scene.geometry import polyline_arclength, polyline_length, project_on_polyline
-from sim.loop.comfort import (ABS_BOUNDS, COMFORT_CHECKS, MAX_LON_ACCEL, MIN_LON_ACCEL, MIN_STATES,
+from sim.loop.comfort import (ABS_BOUNDS, COMFORT_CHECKS, FILTER_REACH, MAX_LON_ACCEL, MIN_LON_ACCEL, MIN_STATES,
                               comfort_extremes, comfort_passes, comfort_signals)
 from sim.loop.episode_log import NO_PLAN, SOLVER_PLAN, EpisodeLog
 
@@ -202,12 +203,13 @@ def _project_along_route(xy: np.ndarray, line: np.ndarray) -> np.ndarray:
 # --- comfort ------------------------------------------------------------------------------
 
 
-def comfort_checks(speed: np.ndarray, heading: np.ndarray, dt: float) -> dict[str, Any]:
-    """Each check's pass flag and extreme value (sim/loop/comfort.py); None values when the trajectory is too short."""
-    if len(speed) < MIN_STATES:
+def comfort_checks(speed: np.ndarray, heading: np.ndarray, dt: float, judged_from: int = 0) -> dict[str, Any]:
+    """Each check's pass flag and extreme value (sim/loop/comfort.py) over the states from `judged_from`
+    on, the earlier ones being the filters' context; None values when the trajectory is too short."""
+    if len(speed) - judged_from < MIN_STATES:
         return {f"comfort_{c}_ok": None for c in COMFORT_CHECKS} | {"comfortable": None}
     sig = comfort_signals(np.asarray(speed, np.float64), np.asarray(heading, np.float64), dt)
-    extremes = comfort_extremes(sig)
+    extremes = comfort_extremes(sig, judged_from)
     passes = comfort_passes(extremes)
     out: dict[str, Any] = {}
     out["comfort_lon_accel_min"] = float(extremes["lon_accel_min"])
@@ -375,7 +377,13 @@ def episode_metrics(log: EpisodeLog) -> dict[str, Any]:
     out["offroad"] = bool((~log["on_road"][phase, ego]).any()) if len(ego_state) else None
 
     if len(ego_state):
-        out.update(comfort_checks(ego_state[:, 3], ego_state[:, 2], dt))
+        # The filters see up to FILTER_REACH warm-up states before the takeover; only the policy's are judged.
+        first = int(np.flatnonzero(phase)[0])
+        start = first
+        while start > 0 and first - start < FILTER_REACH and log["present"][start - 1, ego]:
+            start -= 1
+        trace = log["state"][np.concatenate([np.arange(start, first), np.flatnonzero(phase)]), ego].astype(np.float64)
+        out.update(comfort_checks(trace[:, 3], trace[:, 2], dt, judged_from=first - start))
     else:
         out.update({f"comfort_{c}_ok": None for c in COMFORT_CHECKS} | {"comfortable": None})
     out.update(online_prediction_error(log))

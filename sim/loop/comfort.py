@@ -9,6 +9,12 @@ differentiates with `approximate_derivatives` (Savitzky-Golay, window 5, order 2
 order 3 and second derivative for yaw acceleration; window 15, order 2 for jerk). We log no
 accelerations, so the raw longitudinal acceleration is the derivative of speed and the lateral
 one speed x yaw rate (both with the window-5 order-2 derivative), then the same filters as nuPlan.
+
+A Savitzky-Golay filter fits a polynomial to the first and last windows, so near a trajectory's
+ends it extrapolates: a smooth ramp at the jerk bound reads 50 % above it there, and a jump in
+acceleration just before the first state is not seen at all. The episode metrics therefore filter
+the ego's trajectory from FILTER_REACH steps before the policy took over and judge the signals
+only from the takeover on (`comfort_extremes(..., judged_from=)`).
 """
 from __future__ import annotations
 
@@ -34,6 +40,9 @@ ABS_BOUNDS: tuple[tuple[str, float], ...] = (
     ("lat_accel", MAX_ABS_LAT_ACCEL), ("yaw_rate", MAX_ABS_YAW_RATE), ("yaw_accel", MAX_ABS_YAW_ACCEL),
     ("lon_jerk", MAX_ABS_LON_JERK), ("jerk", MAX_ABS_JERK),
 )
+#: How many samples either side of a step reach its filtered jerk: the cascade of the raw derivative,
+#: the acceleration smoothing and the jerk derivative (half a window each).
+FILTER_REACH = DERIVATIVE_FILTER[0] // 2 + ACCEL_FILTER[0] // 2 + JERK_FILTER[0] // 2
 #: The fewest states the checks need (the highest filter order must stay below the clipped window).
 MIN_STATES = YAW_ACCEL_FILTER[1] + 1
 
@@ -66,12 +75,16 @@ def comfort_signals(speed: np.ndarray, heading: np.ndarray, dt: float) -> dict[s
     }
 
 
-def comfort_extremes(signals: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Each check's extreme value, [...]: lon_accel_min / lon_accel_max and <check>_max_abs."""
-    lon = signals["lon_accel"]
+def comfort_extremes(signals: dict[str, np.ndarray], judged_from: int = 0) -> dict[str, np.ndarray]:
+    """Each check's extreme value over the states from `judged_from` on, [...]: lon_accel_min /
+    lon_accel_max and <check>_max_abs (the earlier states are the filters' context only)."""
+    n = signals["lon_accel"].shape[-1]
+    if not 0 <= judged_from < n:
+        raise ValueError(f"judged_from must lie in [0, {n}) for {n} states, got {judged_from}")
+    lon = signals["lon_accel"][..., judged_from:]
     out = {"lon_accel_min": lon.min(-1), "lon_accel_max": lon.max(-1)}
     for name, _ in ABS_BOUNDS:
-        out[f"{name}_max_abs"] = np.abs(signals[name]).max(-1)
+        out[f"{name}_max_abs"] = np.abs(signals[name][..., judged_from:]).max(-1)
     return out
 
 

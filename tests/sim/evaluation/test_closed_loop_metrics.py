@@ -207,3 +207,37 @@ def test_road_compliance_off_the_road_and_against_the_lane_direction():
     # Keeping to the lane: no violation, no straddling.
     m = metrics.episode_metrics(build_log({0: constant_speed_track(10.0, 4.0, 10.0, 30)}))
     assert m["drivable_area_ok"] is True and m["straddling_s"] == 0.0 and m["driving_direction_score"] == 1.0
+
+
+def _accelerating_track(accel: np.ndarray, v0: float = 15.0) -> np.ndarray:
+    """[len(accel), 4] x, y, psi, v of a straight track driven at the given accelerations [m/s^2]."""
+    v = v0 + np.concatenate([[0.0], np.cumsum(accel[:-1] * 0.1)])
+    x = np.concatenate([[0.0], np.cumsum(v[:-1] * 0.1)])
+    return np.stack([x, np.zeros_like(x), np.zeros_like(x), v], axis=1)
+
+
+WARMUP = 20
+
+
+def test_a_smooth_ramp_from_the_takeover_is_judged_without_the_filters_edge_effect():
+    # Braking at -1 m/s^2 in the warm-up; the policy ramps to +2 m/s^2 at 3.5 m/s^3, inside nuPlan's
+    # 4.13, from its first step (as the planner does after a takeover).
+    accel = np.concatenate([np.full(WARMUP, -1.0),
+                            np.minimum(-1.0 + 3.5 * 0.1 * np.arange(1, STEPS - WARMUP + 1), 2.0)])
+    track = _accelerating_track(accel)
+    m = metrics.episode_metrics(build_log({0: track}, warmup_steps=WARMUP))
+    assert m["comfort_lon_jerk_ok"] is True and m["comfort_lon_jerk_max_abs"] <= 3.5
+    # Filtered from the takeover on alone, the Savitzky-Golay fit extrapolates at the trace's start.
+    alone = metrics.comfort_checks(track[WARMUP:, 3], track[WARMUP:, 2], 0.1)
+    assert alone["comfort_lon_jerk_ok"] is False and alone["comfort_lon_jerk_max_abs"] > 4.13
+
+
+def test_a_jump_in_acceleration_at_the_takeover_is_seen():
+    # Braking at -3 m/s^2 in the warm-up, then +2 m/s^2 from the policy's first step: a 5 m/s^2 step.
+    accel = np.concatenate([np.full(WARMUP, -3.0), np.full(STEPS - WARMUP, 2.0)])
+    track = _accelerating_track(accel, v0=20.0)
+    m = metrics.episode_metrics(build_log({0: track}, warmup_steps=WARMUP))
+    assert m["comfort_lon_jerk_ok"] is False
+    # The warm-up alone is not judged: constant braking there, then constant speed, passes.
+    calm = _accelerating_track(np.concatenate([np.full(WARMUP - 14, -3.0), np.zeros(STEPS - WARMUP + 14)]), v0=20.0)
+    assert metrics.episode_metrics(build_log({0: calm}, warmup_steps=WARMUP))["comfortable"] is True
