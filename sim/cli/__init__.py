@@ -31,6 +31,7 @@ COMMANDS: tuple[Command, ...] = (
     Command("evaluate", "predictor.evaluate", "open-loop Argoverse metrics (minADE/minFDE/MR/brier) of a predictor on a split"),
     Command("run", "sim.cli.run", "closed-loop episodes: predictor + planner drive the ego; writes a report"),
     Command("compare", "sim.cli.compare", "run the scenario x policy x seed grid and compare policies by interaction level"),
+    Command("before-after", "sim.cli.before_after", "one policy in two runs of the same grid (before / after a change), paired by seed"),
     Command("report", "sim.cli.report", "rebuild a run's HTML/Markdown report (tables, plots, GIFs) from its logs"),
     Command("evaluate-planning", "sim.cli.evaluate_planning", "open-loop planning check on dataset samples (paper Sec. 5.4.3)"),
     Command("planner-compile", "planner.compiled", "compile the planner's CasADi Functions to C once (minutes); planners then use them"),
