@@ -1,6 +1,7 @@
 """One closed-loop episode: scenario + policy + seed -> an EpisodeLog (DESIGN.md section 6).
 
-reset -> 2 s of history with the ego on highway-env's IDM along its route -> at takeover the
+reset -> at least 2 s of history with the ego on highway-env's IDM along its route -> at takeover
+(the first step from TAKEOVER_STEP on at which the warm-up ego is settled in its lane, TakeoverRule) the
 policy (sim/loop/policy.py, built by sim.loop.registry.build_policy) is reset on the episode's
 context -> then every 0.1 s: `policy.act(observation)` -> its `Decision.control` applied through
 highway-env's continuous action (or `env.step(None)` when the control is None: highway-env's
@@ -35,9 +36,39 @@ LOG_LANE_SPACING_M = 2.0
 
 
 @dataclass(frozen=True)
+class TakeoverRule:
+    """When the policy takes over from highway-env's IDM ego.
+
+    At the first step from TAKEOVER_STEP on at which the ego is settled in its lane: within
+    max_lateral_offset_m of the lane's centre line and moving towards or away from it at no more
+    than max_lateral_speed_mps (speed x sin of the heading error to the lane; the lane-following
+    controller's lag on a curve stays below it). At the latest max_delay_steps later. Without it,
+    most highway episodes (10 of 16 seeds measured from 100000) were taken over in the middle of a
+    MOBIL lane change, whose lateral acceleration (up to 11.6 m/s^2) was then charged to the
+    policy's comfort.
+    """
+
+    max_lateral_offset_m: float = 0.5
+    max_lateral_speed_mps: float = 0.5
+    #: At most this many steps after TAKEOVER_STEP (4 s); 0 takes over at TAKEOVER_STEP always.
+    max_delay_steps: int = 40
+
+    def settled(self, env) -> bool:
+        changing, offset, heading_error = env.ego_lane_deviation()
+        lateral_speed = float(env.ego_state().speed) * np.sin(heading_error)
+        return (not changing and abs(offset) <= self.max_lateral_offset_m
+                and abs(lateral_speed) <= self.max_lateral_speed_mps)
+
+    def takes_over(self, env, step: int) -> bool:
+        """Whether the policy takes over at `step` (called once per warm-up step from TAKEOVER_STEP on)."""
+        return step >= TAKEOVER_STEP and (step - TAKEOVER_STEP >= self.max_delay_steps or self.settled(env))
+
+
+@dataclass(frozen=True)
 class EpisodeConfig:
     #: Stop at the scenario's duration; a shorter max_steps cuts episodes (tests, benchmarks).
     max_steps: int | None = None
+    takeover: TakeoverRule = TakeoverRule()
 
 
 def _log_geometry(env, route: EgoRoute, s0: float,
@@ -69,7 +100,7 @@ def _episode_meta(scenario: Scenario, policy: Policy, seed: int, config: Episode
     meta = {"scenario": scenario.name, "policy": policy.name, "seed": int(seed), "level": scenario.level.label}
     meta.update(policy.metadata())
     meta.update({
-        "env_config": scenario.env_config(), "takeover_step": TAKEOVER_STEP, "episode_config": asdict(config),
+        "env_config": scenario.env_config(), "episode_config": asdict(config),
         "route_lanes": [list(map(str, lane)) for lane in route.route.lanes],
     })
     meta.update(extra or {})
@@ -141,9 +172,10 @@ def run_episode(
     recorder.record_state(0, env.vehicle_states(), policy_active=False)
     bounds = env.control_bounds()
     applied: np.ndarray | None = None  # [2] physical control the ego applied last step
+    takeover_step: int | None = None
     for step in range(last_step):
-        active = step >= TAKEOVER_STEP
-        if step == TAKEOVER_STEP:
+        active = takeover_step is not None
+        if step == takeover_step:
             _take_over(env, policy, route)
         t_step = time.perf_counter()
         decision = policy.act(Observation(env=env, step=step, previous_control=applied)) if active else None
@@ -158,7 +190,10 @@ def run_episode(
         applied = np.array(bounds.to_physical(action)) if action is not None else env.ego_applied_control()
         if decision is not None:
             _record_decision(recorder, step, decision, applied)
-        recorder.record_state(step + 1, env.vehicle_states(), policy_active=step + 1 >= TAKEOVER_STEP)
+        # The state after the last warm-up step is the policy's first (its takeover state).
+        if takeover_step is None and config.takeover.takes_over(env, step + 1):
+            takeover_step = step + 1
+        recorder.record_state(step + 1, env.vehicle_states(), policy_active=takeover_step is not None)
         if not active:
             continue
         recorder.record_step_time(step, time.perf_counter() - t_step)
@@ -166,6 +201,7 @@ def run_episode(
         if reason is not None:
             termination = reason
             break
-    recorder.meta.update(speed_clamps=env.speed_clamp_events, speed_clamped_vehicles=env.speed_clamped_vehicles)
+    recorder.meta.update(speed_clamps=env.speed_clamp_events, speed_clamped_vehicles=env.speed_clamped_vehicles,
+                         takeover_step=takeover_step)
     env.close()
     return recorder.finish(termination)

@@ -53,6 +53,7 @@ from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 
 from scenarios.types import FREQUENCY_HZ, Scenario  # noqa: E402
 
+from sim.scene.geometry import wrap_angle  # noqa: E402
 from sim.scene.lanes import LaneMap, LaneIndex, sample_lane  # noqa: E402
 from sim.scene.route import EgoRoute, lane_speed_limit  # noqa: E402
 from sim.scene.state import VehicleState  # noqa: E402
@@ -380,6 +381,16 @@ class SceneEnv:
     def ego_lane_index(self) -> LaneIndex | None:
         """The lane highway-env places the ego on now."""
         return self.ego.lane_index
+
+    def ego_lane_deviation(self) -> tuple[bool, float, float]:
+        """(changing lanes, lateral offset from its lane's centre line [m], heading error to the lane [rad])
+        of the ego now; changing lanes while highway-env's lane-change controller aims at another lane."""
+        ego = self.ego
+        lane = self.road.network.get_lane(ego.lane_index)
+        s, r = lane.local_coordinates(ego.position)
+        target = getattr(ego, "target_lane_index", ego.lane_index)
+        return (tuple(target) != tuple(ego.lane_index), float(r),
+                float(wrap_angle(ego.heading - lane.heading_at(s))))
 
     def ego_applied_control(self) -> np.ndarray:
         """[2] (acceleration, steering) highway-env's own ego model applied last step (NaN where none)."""

@@ -49,3 +49,33 @@ def test_takeover_towards_a_crossing_car_brakes_in_lane(monkeypatch):
     assert np.abs(lateral).max() <= MAX_LATERAL, np.abs(lateral).max()
     assert abs(decision.control[1]) < 0.05  # no steering at full lock (pi / 4)
     assert first.controls[0, 0] == pytest.approx(min(applied[0], 2.0), abs=0.5)  # braking builds up from it
+
+
+#: A highway seed whose warm-up ego is still in a MOBIL lane change at TAKEOVER_STEP (measured).
+MID_LANE_CHANGE_SEED = 100004
+
+
+def test_the_policy_takes_over_once_the_warm_up_ego_has_settled_in_its_lane():
+    rule = episode.TakeoverRule()
+    env = SceneEnv(SCENARIOS["highway"], MID_LANE_CHANGE_SEED)
+    env.reset()
+    env.make_ego_idm()
+    settled = []
+    for _ in range(episode.TAKEOVER_STEP + rule.max_delay_steps):
+        env.step(None)
+        settled.append(rule.settled(env))
+    env.close()
+    expected = episode.TAKEOVER_STEP + settled[episode.TAKEOVER_STEP - 1:].index(True)
+    assert expected > episode.TAKEOVER_STEP  # the rule does delay this seed
+
+    policy = build_policy("idm")
+    log = episode.run_episode(SCENARIOS["highway"], policy, MID_LANE_CHANGE_SEED,
+                              episode.EpisodeConfig(max_steps=expected + 3))
+    assert log.meta["takeover_step"] == expected
+    active = log["policy_active"]
+    assert not active[:expected].any() and active[expected:].all()
+    # Without the rule, the takeover is at TAKEOVER_STEP whatever the ego does.
+    at_once = episode.EpisodeConfig(max_steps=episode.TAKEOVER_STEP + 3,
+                                    takeover=episode.TakeoverRule(max_delay_steps=0))
+    log = episode.run_episode(SCENARIOS["highway"], policy, MID_LANE_CHANGE_SEED, at_once)
+    assert log.meta["takeover_step"] == episode.TAKEOVER_STEP
