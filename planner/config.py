@@ -145,10 +145,11 @@ class PlannerConfig:
     #: The emergency stop's acceleration [m/s^2] (the last fallback only): below acceleration_range[0].
     emergency_deceleration: float = EMERGENCY_DECELERATION
     #: When every plan overlaps, the emergency stop is used only if it lowers the predicted impact
-    #: speed (the ego's speed at its first overlapping step) by at least this [m/s] below every
-    #: plan inside the normal bounds; otherwise (a car predicted to run into an ego that has
-    #: stopped, or nearly) harder braking changes nothing but the comfort, and the normal plan
-    #: with the lowest impact speed is driven, flagged as overlapping.
+    #: speed (the closing speed |v_ego - v_other| at the first overlapping step) by at least this
+    #: [m/s] below every plan inside the normal bounds; otherwise (a car predicted to run into an
+    #: ego that has stopped, or into its side from behind) harder braking changes nothing or makes
+    #: the impact worse, and the normal plan with the lowest impact speed is driven, flagged as
+    #: overlapping.
     emergency_min_impact_speed_gain: float = 0.25
     #: |longitudinal jerk| bound [m/s^3] of normal plans (the jerk_limit residual), nuPlan's.
     max_jerk: float = NUPLAN_MAX_LONGITUDINAL_JERK

@@ -10,8 +10,9 @@ neighbour mode (safety_check.py); the cheapest kept one is returned (with
 stop_at_first_safe, the first). Without one: the first of previous plan shifted, inverse
 kinematics clipped, car following, braking in lane that passes the check; else the
 emergency stop in lane at `emergency_deceleration` where it lowers the predicted impact speed
-by `emergency_min_impact_speed_gain`, and otherwise (a car predicted to run into an ego that
-has stopped) the normal-bounds plan with the lowest impact speed ("lowest_impact"). Every
+(the closing speed at the first overlap) by `emergency_min_impact_speed_gain`, and otherwise (a
+car predicted to run into an ego that has stopped, or into its side from behind) the
+normal-bounds plan with the lowest impact speed ("lowest_impact"). Every
 returned plan is rolled out with the bicycle of dynamics.py from controls inside its mode's bounds.
 
 One Planner builds its CasADi Functions once per problem size (12-30 s for 10 neighbours x 6
@@ -48,8 +49,8 @@ FALLBACK_CAR_FOLLOWING = "car_following"
 FALLBACK_BRAKE = "brake_in_lane"
 #: The last resort, beyond the normal acceleration range: braking at PlannerConfig.emergency_deceleration.
 FALLBACK_EMERGENCY = "emergency_stop"
-#: Every plan overlaps and the emergency stop would not lower the predicted impact speed by
-#: PlannerConfig.emergency_min_impact_speed_gain: the normal-bounds plan (an overlapping solution
+#: Every plan overlaps and the emergency stop would not lower the predicted impact speed (the
+#: closing speed at the first overlap) by PlannerConfig.emergency_min_impact_speed_gain: the normal-bounds plan (an overlapping solution
 #: or a fallback above) with the lowest impact speed.
 FALLBACK_LOWEST_IMPACT = "lowest_impact"
 START_INITIAL, START_WARM, START_CAR_FOLLOWING = "initial", "warm", "car_following"
@@ -510,11 +511,25 @@ class Planner:
             f"(predicted min clearance {check.min_clearance:.2f} m)"), solution
 
     def _impact_speed(self, inst: ProblemInstance, controls: np.ndarray, check: CheckResult) -> float:
-        """The ego's speed [m/s] at the first step where controls [T, 2] overlap a checked mode (0 if none)."""
+        """The predicted impact speed [m/s] of controls [T, 2]: the largest closing speed |v_ego - v_other|
+        (velocity vectors) over the modes overlapping at the first overlapping step (0 if none).
+
+        The relative, not the ego's own, speed: braking lowers the ego's speed but raises the impact
+        of a car running into it from behind or from the side behind its front (nuPlan's collision
+        energy is the same delta-v)."""
         if check.passed:
             return 0.0
         cfg = self.config
-        return float(rollout(inst.state0, controls, cfg.step_s, cfg.wheelbase)[check.first_overlap_step, 3])
+        t = check.first_overlap_step
+        state = rollout(inst.state0, controls, cfg.step_s, cfg.wheelbase)[t]
+        ego_velocity = state[3] * np.array([np.cos(state[2]), np.sin(state[2])])
+        traj = inst.neighbours.traj  # [M, K, T, 2]
+        closing = 0.0
+        for j, k in check.first_overlapping:
+            a, b = (t - 1, t) if t > 0 else (0, 1)  # the other's velocity over the step into t
+            other_velocity = (traj[j, k, b] - traj[j, k, a]) / cfg.step_s
+            closing = max(closing, float(np.linalg.norm(ego_velocity - other_velocity)))
+        return closing
 
     def _previous_control(self, inp: PlanningInput, key: str) -> np.ndarray | None:
         """The control the first step's jerk and steering-rate terms start from, inside the normal

@@ -57,6 +57,8 @@ class CheckResult:
     min_clearance: float  #: [m] smallest clearance over the considered modes and steps (inf: none)
     first_overlap_step: int  #: -1 when passed
     overlapping: tuple[tuple[int, int], ...]  #: (neighbour, mode) pairs that overlap
+    #: (neighbour, mode) pairs that overlap at first_overlap_step
+    first_overlapping: tuple[tuple[int, int], ...] = ()
 
 
 def check_plan(states: np.ndarray, ego_size: tuple[float, float], centres: np.ndarray, headings: np.ndarray,
@@ -91,4 +93,6 @@ def check_plan(states: np.ndarray, ego_size: tuple[float, float], centres: np.nd
         return CheckResult(True, float(clearance.min()), -1, ())
     rows = np.flatnonzero(hit.any(axis=1))
     pairs = tuple((int(neighbour[c]), int(mode[c])) for c in rows)
-    return CheckResult(False, float(clearance.min()), int(np.flatnonzero(hit.any(axis=0))[0]), pairs)
+    first = int(np.flatnonzero(hit.any(axis=0))[0])
+    first_pairs = tuple((int(neighbour[c]), int(mode[c])) for c in np.flatnonzero(hit[:, first]))
+    return CheckResult(False, float(clearance.min()), first, pairs, first_pairs)

@@ -301,8 +301,31 @@ def test_a_car_predicted_to_run_into_a_stopped_ego_gets_no_emergency_stop():
     plan = Planner(cfg).plan(inp)
     _check_plan(plan)
     assert plan.fallback == FALLBACK_LOWEST_IMPACT and not plan.success and not plan.safety_check_passed
-    assert "emergency stop would lower the predicted impact speed only to 0.00" in plan.fallback_reason
+    assert "emergency stop would lower the predicted impact speed only to 8.00" in plan.fallback_reason
     assert plan.controls[:, 0].min() >= cfg.acceleration_range[0] - 1e-12
+
+
+def test_the_impact_speed_is_the_closing_speed_so_braking_for_a_car_cutting_in_from_behind_is_worse():
+    """A car beside the ego's rear half (3 m behind its centre, 22 m/s against the ego's 20) cuts
+    into its lane at 1 m/s. Braking at the emergency deceleration lowers the ego's own speed at
+    contact, but raises the closing speed, which is what the emergency decision compares (the
+    merge's after-run seed 100002 had braked at -5 m/s^2 for 6 steps in such a situation)."""
+    planner = Planner(PlannerConfig(max_neighbours=2))
+    t = 0.1 * np.arange(1, T + 1)
+    cut_in = np.stack([-3.0 + 22.0 * t, 2.5 - 1.0 * t], axis=1)  # [T, 2]
+    inp = _input([0, 0, 0, 20.0], neighbour_traj=np.repeat(cut_in[None, None], K, axis=1),
+                 neighbour_probs=np.full((1, K), 1.0 / K), neighbour_size=np.array([[5.0, 2.0]]),
+                 neighbour_heading=np.array([np.arctan2(-1.0, 22.0)]), speed_limit=25.0)
+    inst = planner.build_instance(inp)
+    impact = {}
+    for name, accel in (("accelerate", 2.0), ("brake", -8.0)):
+        controls = np.stack([np.full(T, accel), np.zeros(T)], axis=1)
+        check = planner._check(inst, controls)
+        assert not check.passed and check.first_overlapping
+        v = 20.0 + accel * 0.1 * (check.first_overlap_step + 1)  # the ego's speed there (states[t]: after t + 1 steps)
+        impact[name] = planner._impact_speed(inst, controls, check)
+        assert impact[name] == pytest.approx(np.hypot(22.0 - v, 1.0), abs=0.05)
+    assert impact["brake"] > impact["accelerate"] + 3.0
 
 
 def test_dipp_selection_keeps_only_the_closest_neighbour_ahead_on_its_top_mode():
