@@ -39,7 +39,7 @@ from .initial_plan import (braking_in_lane, car_following, constant_velocity, id
                            no_reverse_acceleration, stopping_accelerations)
 from .reference import LaneReference, clean_polyline, lane_reference, reference_speed, speed_limit_at, vertex_arclength
 from .residuals import NO_YIELD_LIMIT, TERMS, ProblemFunctions, build_problem, weight_vector
-from .safety_check import CheckResult, check_plan
+from .safety_check import CheckResult, check_plan, closes_from_behind
 from .solver import CONVERGED_STATUSES, ProjectedLevenbergMarquardt, SolveResult
 
 #: Fallbacks in the order they are tried (notes/planner.md, "Degenerate inputs").
@@ -430,15 +430,32 @@ class Planner:
 
     def _check(self, inst: ProblemInstance, controls: np.ndarray) -> CheckResult:
         """The box-overlap check of controls [T, 2] against every probable mode (ConflictSettings),
-        ignoring a car closing from behind in the ego's corridor."""
+        ignoring a car closing from behind: in the ego's corridor from the start
+        (CorridorOccupancy.closing_from_behind), or, off the route's line (a car following the ego
+        round a ring, or cutting into its side from behind), one whose first predicted contact is
+        from behind the ego's rear and faster (safety_check.closes_from_behind). Braking for such
+        a car only makes the contact worse; the safety residual still pushes the plan away from it."""
         cfg = self.config
         occ = inst.occupancy
         states = rollout(inst.state0, controls, cfg.step_s, cfg.wheelbase)
         use = ~occ.closing_from_behind
         j, k = occ.neighbour[use], occ.mode[use]
         d = inst.directions[j, k]  # [C, T, 2]
-        return check_plan(states, inst.ego_size, inst.neighbours.traj[j, k], np.arctan2(d[..., 1], d[..., 0]),
-                          inst.neighbours.size[j], j, k)
+        headings = np.arctan2(d[..., 1], d[..., 0])
+        traj, sizes = inst.neighbours.traj[j, k], inst.neighbours.size[j]
+        result = check_plan(states, inst.ego_size, traj, headings, sizes, j, k)
+        if result.passed:
+            return result
+        rear = set()
+        for (jj, kk), t in zip(result.overlapping, result.pair_first_steps):
+            path = inst.neighbours.traj[jj, kk]  # [T, 2]
+            velocity = (path[t] - path[t - 1] if t > 0 else path[1] - path[0]) / cfg.step_s
+            if closes_from_behind(states[t], inst.ego_size[0], path[t], velocity):
+                rear.add((jj, kk))
+        if not rear:
+            return result
+        keep = np.array([(a, b) not in rear for a, b in zip(j, k)], bool)
+        return check_plan(states, inst.ego_size, traj[keep], headings[keep], sizes[keep], j[keep], k[keep])
 
     def _car_following(self, inst: ProblemInstance, limit: np.ndarray, speeds_only: bool = False) -> np.ndarray:
         """IDM behind `limit` [T] (conflicts.py) along the centre line, controls [T, 2] (or its

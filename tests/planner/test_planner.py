@@ -328,6 +328,24 @@ def test_the_impact_speed_is_the_closing_speed_so_braking_for_a_car_cutting_in_f
     assert impact["brake"] > impact["accelerate"] + 3.0
 
 
+def test_a_faster_car_converging_from_behind_is_left_to_the_safety_cost_not_the_check():
+    """A car 8 m behind and 4 m to the right of a slow ego (3 m/s), at 8 m/s on a path converging
+    at 0.5 rad, off the ego's line at the start (as a car following it round a roundabout's ring):
+    its predicted contact is from behind the ego's rear, where braking only makes it worse. It is
+    ignored by the check (before: every plan overlapped and the lowest-impact fallback was driven),
+    and the plan accelerates away from it."""
+    t = 0.1 * np.arange(1, T + 1)
+    heading, speed = 0.5, 8.0
+    path = np.stack([-8.0 + speed * np.cos(heading) * t, -4.0 + speed * np.sin(heading) * t], axis=1)  # [T, 2]
+    inp = _input([0, 0, 0, 3.0], neighbour_traj=np.repeat(path[None, None], K, axis=1),
+                 neighbour_probs=np.full((1, K), 1.0 / K), neighbour_size=np.array([[5.0, 2.0]]),
+                 neighbour_heading=np.array([heading]), speed_limit=10.0)
+    plan = Planner(PlannerConfig(max_neighbours=2)).plan(inp)
+    _check_plan(plan)
+    assert plan.success and plan.fallback is None and plan.safety_check_passed
+    assert plan.controls[:10, 0].min() > 0.0
+
+
 def test_dipp_selection_keeps_only_the_closest_neighbour_ahead_on_its_top_mode():
     dipp = Planner(PlannerConfig(max_neighbours=3, safety_selection=SAFETY_DIPP_CLOSEST_AHEAD))
     inp = _input([0, 0, 0, 10.0], neighbours=[(-12.0, 0.0, 10.0), (40.0, 0.0, 5.0), (20.0, 0.3, 5.0), (10.0, 4.0, 9.0)])
