@@ -39,7 +39,7 @@ from .initial_plan import (braking_in_lane, car_following, constant_velocity, id
                            no_reverse_acceleration, stopping_accelerations)
 from .reference import LaneReference, clean_polyline, lane_reference, reference_speed, speed_limit_at, vertex_arclength
 from .residuals import NO_YIELD_LIMIT, TERMS, ProblemFunctions, build_problem, weight_vector
-from .safety_check import CheckResult, check_plan, closes_from_behind
+from .safety_check import CheckResult, box_clearance, box_corners, check_plan, closes_from_behind
 from .solver import CONVERGED_STATUSES, ProjectedLevenbergMarquardt, SolveResult
 
 #: Fallbacks in the order they are tried (notes/planner.md, "Degenerate inputs").
@@ -432,8 +432,8 @@ class Planner:
         """The box-overlap check of controls [T, 2] against every probable mode (ConflictSettings),
         ignoring a car closing from behind: in the ego's corridor from the start
         (CorridorOccupancy.closing_from_behind), or, off the route's line (a car following the ego
-        round a ring, or cutting into its side from behind), one whose first predicted contact is
-        from behind the ego's rear and faster (safety_check.closes_from_behind). Braking for such
+        round a ring, or cutting into its side from behind), one in contact only from behind the
+        ego's rear and faster, at every overlapping step (safety_check.closes_from_behind). Braking for such
         a car only makes the contact worse; the safety residual still pushes the plan away from it."""
         cfg = self.config
         occ = inst.occupancy
@@ -447,10 +447,18 @@ class Planner:
         if result.passed:
             return result
         rear = set()
-        for (jj, kk), t in zip(result.overlapping, result.pair_first_steps):
+        ego_boxes = box_corners(states[:, :2], states[:, 2], np.full(len(states), inst.ego_size[0]),
+                                np.full(len(states), inst.ego_size[1]))  # [T, 4, 2]
+        for jj, kk in result.overlapping:
             path = inst.neighbours.traj[jj, kk]  # [T, 2]
-            velocity = (path[t] - path[t - 1] if t > 0 else path[1] - path[0]) / cfg.step_s
-            if closes_from_behind(states[t], inst.ego_size[0], path[t], velocity):
+            row = int(np.flatnonzero((j == jj) & (k == kk))[0])
+            other_boxes = box_corners(path, headings[row], np.full(len(path), sizes[row, 0]),
+                                      np.full(len(path), sizes[row, 1]))
+            steps = np.flatnonzero(box_clearance(ego_boxes, other_boxes) <= 0)
+            velocity = np.diff(path, axis=0, prepend=(2 * path[0] - path[1])[None]) / cfg.step_s  # [T, 2]
+            # From behind at every overlapping step: a car that would go on alongside to the ego's
+            # front (into a creeping ego's nose) stays in the check.
+            if all(closes_from_behind(states[t], inst.ego_size[0], path[t], velocity[t]) for t in steps):
                 rear.add((jj, kk))
         if not rear:
             return result

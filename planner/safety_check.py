@@ -59,8 +59,6 @@ class CheckResult:
     overlapping: tuple[tuple[int, int], ...]  #: (neighbour, mode) pairs that overlap
     #: (neighbour, mode) pairs that overlap at first_overlap_step
     first_overlapping: tuple[tuple[int, int], ...] = ()
-    #: each pair of `overlapping`'s first overlapping step
-    pair_first_steps: tuple[int, ...] = ()
 
 
 def check_plan(states: np.ndarray, ego_size: tuple[float, float], centres: np.ndarray, headings: np.ndarray,
@@ -97,15 +95,14 @@ def check_plan(states: np.ndarray, ego_size: tuple[float, float], centres: np.nd
     pairs = tuple((int(neighbour[c]), int(mode[c])) for c in rows)
     first = int(np.flatnonzero(hit.any(axis=0))[0])
     first_pairs = tuple((int(neighbour[c]), int(mode[c])) for c in np.flatnonzero(hit[:, first]))
-    pair_steps = tuple(int(np.argmax(hit[c])) for c in rows)
-    return CheckResult(False, float(clearance.min()), first, pairs, first_pairs, pair_steps)
+    return CheckResult(False, float(clearance.min()), first, pairs, first_pairs)
 
 
 def closes_from_behind(ego_state: np.ndarray, ego_length: float, other_centre: np.ndarray,
                        other_velocity: np.ndarray) -> bool:
-    """Whether a vehicle at first contact with the ego (state [4] x, y, psi, v) runs into it from
-    behind: its centre behind the ego's rear edge (highway-env's rear axle; nuPlan's ACTIVE_REAR,
-    never the ego's fault) and faster than the ego along the ego's heading."""
+    """Whether a vehicle in contact with the ego (state [4] x, y, psi, v) runs into it from behind:
+    its centre behind the ego's rear edge (highway-env's rear axle; nuPlan's ACTIVE_REAR, never
+    the ego's fault) and faster than the ego along the ego's heading."""
     axis = np.array([np.cos(ego_state[2]), np.sin(ego_state[2])])
     behind = float((other_centre - ego_state[:2]) @ axis) < -0.5 * ego_length
     return behind and float(other_velocity @ axis) > float(ego_state[3])
