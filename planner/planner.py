@@ -95,7 +95,7 @@ class Plan:
     start: str = "initial"  #: the start of the returned solution: "initial", "warm" or "car_following"
     #: The returned plan's box-overlap check against every probable neighbour mode (safety_check.py).
     safety_check_passed: bool = True
-    min_clearance: float = float("inf")  #: [m] smallest predicted box clearance (<= 0: overlap)
+    min_clearance: float = float("inf")  #: [m] smallest predicted box clearance to the modes the check considers (<= 0: overlap)
     conflicts: tuple[ConflictDecision, ...] = ()  #: yield/pass decisions of the returned start
     starts_solved: tuple[str, ...] = ()  #: the starts solved, in order
     projected_gradient: float = float("nan")  #: infinity norm of the projected gradient
