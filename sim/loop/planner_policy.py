@@ -3,7 +3,8 @@
 One step: forecast every agent of the scene -> plan on the route's reference line(s)
 (`LinePlanner`: the ego's lane and, when useful, its neighbours) -> the plan's first control.
 A planner exception keeps driving on the previous plan shifted by one step (braking in lane if
-there is none), with a "solver_error" event and the fallback FALLBACK_EXCEPTION.
+there is none), with a "solver_error" event and the fallback FALLBACK_EXCEPTION. Every fallback
+the planner returns is logged as a "planner_fallback" event with its reason.
 
 The forecaster is any TrajectoryPredictor (`predict(scene) -> Prediction`, rows = the scene's
 agents); privileged forecasters (the oracle) override `PlannerPolicy.forecast`, which gets the
@@ -25,6 +26,8 @@ from sim.scene.route import EgoRoute, RouteLine
 EMERGENCY_DECELERATION = -4.0
 #: Name of the fallback an exception in Planner.plan triggers.
 FALLBACK_EXCEPTION = "exception_previous_shifted"
+#: A fallback's reason is logged as a "planner_fallback" event, cut to this many characters.
+FALLBACK_REASON_CHARS = 400
 
 
 @dataclass(frozen=True)
@@ -162,6 +165,9 @@ class PlannerPolicy(Policy):
             plan, ref_index = self._lines.plan(make_input, ego_state[:2], observation.ego_lane_index)
             controls, states, fallback = plan.controls, plan.states, (plan.fallback or "")
             cost, iters = plan.total_cost, plan.iterations
+            if plan.fallback:  # why, in the log (the per-step arrays hold only the fallback's name)
+                events.append(("planner_fallback", {"fallback": plan.fallback,
+                                                    "reason": (plan.fallback_reason or "")[:FALLBACK_REASON_CHARS]}))
         except Exception as exc:  # noqa: BLE001 - any planner failure: keep driving on the fallback
             events.append(("solver_error", {"error": f"{type(exc).__name__}: {exc}"}))
             if self.previous_plan is not None:

@@ -84,3 +84,28 @@ def test_solver_failure_continues_on_the_fallback_and_is_counted(cv_runtime):
     assert m["solver_errors"] == 2
     assert m["planner_fallback_reasons"].get(FALLBACK_EXCEPTION) == 2 and m["planner_fallbacks"] >= 2
     assert np.isfinite(log["ego_control"][TAKEOVER_STEP:-1]).all()
+
+
+class _FallbackPlanner(_FailingPlanner):
+    """The real planner, its plan on the given calls relabelled as a fallback."""
+
+    def plan(self, inp, warm_start_key="default"):
+        from dataclasses import replace
+
+        self.calls += 1
+        plan = self.planner.plan(inp, warm_start_key=warm_start_key)
+        if self.calls in self.fail_calls:
+            plan = replace(plan, fallback="brake_in_lane", fallback_reason="injected: every start overlaps")
+        return plan
+
+
+def test_a_planner_fallback_is_logged_with_its_reason(cv_runtime):
+    from sim.loop.planner_policy import PlannerPolicy
+
+    policy = PlannerPolicy("cv-planner", "", cv_runtime.forecaster, cv_runtime.planner_config,
+                           lane_choice=LaneChoice(enabled=False))
+    policy.planner = _FallbackPlanner(cv_runtime.planner, {2})
+    log = run_episode(SCENARIOS["highway"], policy, seed=1, config=EpisodeConfig(max_steps=TAKEOVER_STEP + 4))
+    events = [e for e in log.meta["events"] if e["kind"] == "planner_fallback"]
+    assert [(e["fallback"], e["reason"]) for e in events] == [("brake_in_lane", "injected: every start overlaps")]
+    assert events[0]["step"] == log.meta["takeover_step"] + 1
