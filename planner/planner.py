@@ -39,7 +39,7 @@ from .initial_plan import (braking_in_lane, car_following, constant_velocity, id
                            no_reverse_acceleration, stopping_accelerations)
 from .reference import LaneReference, clean_polyline, lane_reference, reference_speed, speed_limit_at, vertex_arclength
 from .residuals import NO_YIELD_LIMIT, TERMS, ProblemFunctions, build_problem, weight_vector
-from .safety_check import CheckResult, box_clearance, box_corners, check_plan, closes_from_behind
+from .safety_check import CheckResult, check_plan, closes_from_behind, path_velocities
 from .solver import CONVERGED_STATUSES, ProjectedLevenbergMarquardt, SolveResult
 
 #: Fallbacks in the order they are tried (notes/planner.md, "Degenerate inputs").
@@ -50,8 +50,8 @@ FALLBACK_BRAKE = "brake_in_lane"
 #: The last resort, beyond the normal acceleration range: braking at PlannerConfig.emergency_deceleration.
 FALLBACK_EMERGENCY = "emergency_stop"
 #: Every plan overlaps and the emergency stop would not lower the predicted impact speed (the
-#: closing speed at the first overlap) by PlannerConfig.emergency_min_impact_speed_gain: the normal-bounds plan (an overlapping solution
-#: or a fallback above) with the lowest impact speed.
+#: closing speed at the first overlap) by PlannerConfig.emergency_min_impact_speed_gain: the
+#: normal-bounds plan (an overlapping solution or a fallback above) with the lowest impact speed.
 FALLBACK_LOWEST_IMPACT = "lowest_impact"
 START_INITIAL, START_WARM, START_CAR_FOLLOWING = "initial", "warm", "car_following"
 #: Default warm-start slot.
@@ -95,7 +95,8 @@ class Plan:
     start: str = "initial"  #: the start of the returned solution: "initial", "warm" or "car_following"
     #: The returned plan's box-overlap check against every probable neighbour mode (safety_check.py).
     safety_check_passed: bool = True
-    min_clearance: float = float("inf")  #: [m] smallest predicted box clearance to the modes the check considers (<= 0: overlap)
+    #: [m] smallest predicted box clearance to the modes the check considers (<= 0: overlap)
+    min_clearance: float = float("inf")
     conflicts: tuple[ConflictDecision, ...] = ()  #: yield/pass decisions of the returned start
     starts_solved: tuple[str, ...] = ()  #: the starts solved, in order
     projected_gradient: float = float("nan")  #: infinity norm of the projected gradient
@@ -433,8 +434,9 @@ class Planner:
         ignoring a car closing from behind: in the ego's corridor from the start
         (CorridorOccupancy.closing_from_behind), or, off the route's line (a car following the ego
         round a ring, or cutting into its side from behind), one in contact only from behind the
-        ego's rear and faster, at every overlapping step (safety_check.closes_from_behind). Braking for such
-        a car only makes the contact worse; the safety residual still pushes the plan away from it."""
+        ego's rear and faster, at every overlapping step (safety_check.closes_from_behind). Braking
+        for such a car only makes the contact worse; the safety residual still pushes the plan away
+        from it."""
         cfg = self.config
         occ = inst.occupancy
         states = rollout(inst.state0, controls, cfg.step_s, cfg.wheelbase)
@@ -447,15 +449,9 @@ class Planner:
         if result.passed:
             return result
         rear = set()
-        ego_boxes = box_corners(states[:, :2], states[:, 2], np.full(len(states), inst.ego_size[0]),
-                                np.full(len(states), inst.ego_size[1]))  # [T, 4, 2]
-        for jj, kk in result.overlapping:
+        for (jj, kk), steps in zip(result.overlapping, result.overlap_steps):
             path = inst.neighbours.traj[jj, kk]  # [T, 2]
-            row = int(np.flatnonzero((j == jj) & (k == kk))[0])
-            other_boxes = box_corners(path, headings[row], np.full(len(path), sizes[row, 0]),
-                                      np.full(len(path), sizes[row, 1]))
-            steps = np.flatnonzero(box_clearance(ego_boxes, other_boxes) <= 0)
-            velocity = np.diff(path, axis=0, prepend=(2 * path[0] - path[1])[None]) / cfg.step_s  # [T, 2]
+            velocity = path_velocities(path, cfg.step_s)
             # From behind at every overlapping step: a car that would go on alongside to the ego's
             # front (into a creeping ego's nose) stays in the check.
             if all(closes_from_behind(states[t], inst.ego_size[0], path[t], velocity[t]) for t in steps):
@@ -548,11 +544,9 @@ class Planner:
         t = check.first_overlap_step
         state = rollout(inst.state0, controls, cfg.step_s, cfg.wheelbase)[t]
         ego_velocity = state[3] * np.array([np.cos(state[2]), np.sin(state[2])])
-        traj = inst.neighbours.traj  # [M, K, T, 2]
         closing = 0.0
         for j, k in check.first_overlapping:
-            a, b = (t - 1, t) if t > 0 else (0, 1)  # the other's velocity over the step into t
-            other_velocity = (traj[j, k, b] - traj[j, k, a]) / cfg.step_s
+            other_velocity = path_velocities(inst.neighbours.traj[j, k], cfg.step_s)[t]
             closing = max(closing, float(np.linalg.norm(ego_velocity - other_velocity)))
         return closing
 

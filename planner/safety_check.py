@@ -57,8 +57,13 @@ class CheckResult:
     min_clearance: float  #: [m] smallest clearance over the considered modes and steps (inf: none)
     first_overlap_step: int  #: -1 when passed
     overlapping: tuple[tuple[int, int], ...]  #: (neighbour, mode) pairs that overlap
-    #: (neighbour, mode) pairs that overlap at first_overlap_step
-    first_overlapping: tuple[tuple[int, int], ...] = ()
+    #: the steps at which each pair of `overlapping` overlaps
+    overlap_steps: tuple[tuple[int, ...], ...] = ()
+
+    @property
+    def first_overlapping(self) -> tuple[tuple[int, int], ...]:
+        """(neighbour, mode) pairs that overlap at first_overlap_step."""
+        return tuple(p for p, steps in zip(self.overlapping, self.overlap_steps) if self.first_overlap_step in steps)
 
 
 def check_plan(states: np.ndarray, ego_size: tuple[float, float], centres: np.ndarray, headings: np.ndarray,
@@ -93,9 +98,8 @@ def check_plan(states: np.ndarray, ego_size: tuple[float, float], centres: np.nd
         return CheckResult(True, float(clearance.min()), -1, ())
     rows = np.flatnonzero(hit.any(axis=1))
     pairs = tuple((int(neighbour[c]), int(mode[c])) for c in rows)
-    first = int(np.flatnonzero(hit.any(axis=0))[0])
-    first_pairs = tuple((int(neighbour[c]), int(mode[c])) for c in np.flatnonzero(hit[:, first]))
-    return CheckResult(False, float(clearance.min()), first, pairs, first_pairs)
+    steps = tuple(tuple(int(t) for t in np.flatnonzero(hit[c])) for c in rows)
+    return CheckResult(False, float(clearance.min()), int(np.flatnonzero(hit.any(axis=0))[0]), pairs, steps)
 
 
 def closes_from_behind(ego_state: np.ndarray, ego_length: float, other_centre: np.ndarray,
@@ -106,3 +110,9 @@ def closes_from_behind(ego_state: np.ndarray, ego_length: float, other_centre: n
     axis = np.array([np.cos(ego_state[2]), np.sin(ego_state[2])])
     behind = float((other_centre - ego_state[:2]) @ axis) < -0.5 * ego_length
     return behind and float(other_velocity @ axis) > float(ego_state[3])
+
+
+def path_velocities(path: np.ndarray, step_s: float) -> np.ndarray:
+    """[T, 2] velocity of a predicted path [T, 2] over each step into it (the first step's: over
+    the next, the current position not being part of the path)."""
+    return np.diff(path, axis=0, prepend=(2 * path[0] - path[1])[None]) / step_s
