@@ -24,11 +24,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import numpy as np
-
 from sim.evaluation import statistics as st
-from sim.evaluation.aggregate import collision_type_counts, comfort_failure_counts, group_by, pairing_key, rate
+from sim.evaluation.aggregate import collision_type_counts, comfort_failure_counts, group_by, rate
 from sim.evaluation.collisions import ACTIVE_FRONT, STOPPED_TRACK
+from sim.evaluation.verdicts import compare_pair, paired_values
 from sim.errors import ArgumentError
 
 #: Collision types in which the moving ego runs into the other car.
@@ -78,35 +77,21 @@ def load_rows(run_dir: str | Path) -> list[dict[str, Any]]:
     return [with_moving_into(r) for r in rows]
 
 
-def _by_seed(rows: Sequence[Mapping[str, Any]], policy: str) -> dict[tuple, Mapping[str, Any]]:
-    return {pairing_key(r): r for r in rows if r.get("policy") == policy}
-
-
-def paired_rate_change(before: Mapping[tuple, Mapping], after: Mapping[tuple, Mapping], key: str) -> dict[str, Any] | None:
-    """after - before of a rate over the seeds both halves scored; None without a pair."""
-    seeds = sorted(k for k in set(before) & set(after)
-                   if before[k].get(key) is not None and after[k].get(key) is not None)
-    if not seeds:
-        return None
-    b = np.array([float(bool(before[k][key])) for k in seeds])
-    a = np.array([float(bool(after[k][key])) for k in seeds])
-    iv = st.paired_bootstrap(a, b)
-    only_after, only_before = st.discordant_pairs(a > 0.5, b > 0.5)
-    return {"paired_seeds": len(seeds), "difference": iv.value, "low": iv.low, "high": iv.high,
-            "discordant": [only_after, only_before], "p": st.mcnemar_exact(only_after, only_before)}
+def paired_rate_change(before: Sequence[Mapping[str, Any]], after: Sequence[Mapping[str, Any]],
+                       key: str) -> dict[str, Any] | None:
+    """after - before of a rate over the seeds both halves scored (one policy's rows of each half;
+    sim.evaluation.verdicts.compare_pair: paired bootstrap, exact McNemar); None without a pair."""
+    rows = [dict(r, policy=name) for name, half in (("before", before), ("after", after)) for r in half]
+    return compare_pair(rows, "after", "before", key, "rate")
 
 
 def progress_of_baseline(rows: Sequence[Mapping[str, Any]], policy: str,
                          baseline: str = BASELINE_POLICY) -> dict[str, Any] | None:
     """mean progress of `policy` / mean progress of `baseline` over the seeds both have, bootstrap interval."""
-    mine, base = _by_seed(rows, policy), _by_seed(rows, baseline)
-    seeds = sorted(k for k in set(mine) & set(base)
-                   if mine[k].get("progress_m") is not None and base[k].get("progress_m") is not None)
+    seeds, v = paired_values(rows, (policy, baseline), "progress_m")
     if not seeds:
         return None
-    p = np.array([float(mine[k]["progress_m"]) for k in seeds])
-    q = np.array([float(base[k]["progress_m"]) for k in seeds])
-    ratio, _ = st.bootstrap_ratio(lambda i: p[i].mean(axis=1), lambda i: q[i].mean(axis=1), len(seeds))
+    ratio, _ = st.bootstrap_ratio(lambda i: v[i, 0].mean(axis=1), lambda i: v[i, 1].mean(axis=1), len(seeds))
     return {"value": ratio.value, "low": ratio.low, "high": ratio.high, "paired_seeds": len(seeds)}
 
 
@@ -145,9 +130,10 @@ def before_after(before: Sequence[Mapping[str, Any]], after: Sequence[Mapping[st
     out: dict[str, Any] = {"policy": policy, "baseline": BASELINE_POLICY, "scenarios": {}}
     for scenario in scenarios:
         entry: dict[str, Any] = {}
+        mine_of: dict[str, list] = {}
         for name in HALVES:
             rows = halves[name][(scenario,)]
-            mine = [r for r in rows if r.get("policy") == policy]
+            mine = mine_of[name] = [r for r in rows if r.get("policy") == policy]
             if not mine:
                 raise ArgumentError(f"the {name} run has no {policy!r} episode in {scenario!r}: choose --policy among "
                                     f"{sorted({str(r.get('policy')) for r in rows})}")
@@ -159,9 +145,7 @@ def before_after(before: Sequence[Mapping[str, Any]], after: Sequence[Mapping[st
             half["progress of idm"] = progress_of_baseline(rows, policy)
             half["targets"] = target_verdicts(scenario, half, targets)
             entry[name] = half
-        b = _by_seed(halves["before"][(scenario,)], policy)
-        a = _by_seed(halves["after"][(scenario,)], policy)
-        entry["change"] = {title: paired_rate_change(b, a, key) for key, title in RATES}
+        entry["change"] = {title: paired_rate_change(mine_of["before"], mine_of["after"], key) for key, title in RATES}
         out["scenarios"][scenario] = entry
     return out
 
