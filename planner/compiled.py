@@ -5,7 +5,8 @@ The solver calls two Functions every iteration, `gauss_newton_pieces` and `cost`
 with the system C compiler and stores it under the cache folder, named by a hash of the C
 source and the compiler command, so a library is reused exactly when it was built from the
 same problem graph (horizon, step, wheelbase, neighbour slots, modes, ego discs, safety
-smoothing, the yield gap's standstill_gap and time_gap, max_jerk; the cost weights are
+smoothing, the yield gap's standstill_gap and time_gap, max_jerk,
+max_yaw_acceleration; the cost weights are
 parameters, so every weighting shares one library) with the same compiler.
 Building takes minutes; it is never done implicitly: `SolverSettings.backend` "auto" uses a
 cached library when there is one and the interpreted Functions otherwise, and `pioformer

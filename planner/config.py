@@ -21,6 +21,8 @@ HIGHWAY_ENV_WHEELBASE = 5.0  # [m]
 NUPLAN_MAX_LONGITUDINAL_ACCELERATION = 2.40  # [m/s^2]
 COMFORT_BRAKING = -4.0  # [m/s^2], inside nuPlan's -4.05
 NUPLAN_MAX_LONGITUDINAL_JERK = 4.13  # [m/s^3]
+#: nuPlan's |yaw acceleration| bound (DESIGN.md section 6).
+NUPLAN_MAX_YAW_ACCELERATION = 1.93  # [rad/s^2]
 #: The emergency stop's deceleration: a tyre limit on dry asphalt (about 0.8 g).
 EMERGENCY_DECELERATION = -8.0  # [m/s^2]
 
@@ -52,6 +54,8 @@ class CostWeights:
     lateral_acceleration: float = 0.1  #: per m/s^2
     #: Longitudinal jerk beyond PlannerConfig.max_jerk (a smooth hinge: softplus of |jerk| - bound).
     jerk_limit: float = 3.0  #: per m/s^3 beyond the bound
+    #: Yaw acceleration beyond PlannerConfig.max_yaw_acceleration (softplus, like jerk_limit).
+    yaw_acceleration_limit: float = 3.0  #: per rad/s^2 beyond the bound
     # Lane adherence (distance and heading to the route's centre line, exact on arcs).
     lane_lateral: float = 1.0  #: per m
     lane_heading: float = 3.0  #: per sin(rad)
@@ -153,6 +157,9 @@ class PlannerConfig:
     emergency_min_impact_speed_gain: float = 0.25
     #: |longitudinal jerk| bound [m/s^3] of normal plans (the jerk_limit residual), nuPlan's.
     max_jerk: float = NUPLAN_MAX_LONGITUDINAL_JERK
+    #: |yaw acceleration| bound [rad/s^2] of normal plans (the yaw_acceleration_limit residual) and
+    #: of the steering of every start and fallback (initial_plan.track_points), nuPlan's.
+    max_yaw_acceleration: float = NUPLAN_MAX_YAW_ACCELERATION
     #: (min, max) front-wheel steering [rad], highway-env ContinuousAction's steering_range.
     steering_range: tuple[float, float] = (-HIGHWAY_ENV_STEERING_BOUND, HIGHWAY_ENV_STEERING_BOUND)
     #: Lateral acceleration allowed when choosing the reference speed on a curve [m/s^2].
@@ -241,6 +248,7 @@ class PlannerConfig:
                 f"PlannerConfig.emergency_deceleration={self.emergency_deceleration!r}; expected a finite number "
                 f"<= acceleration_range[0]={self.acceleration_range[0]} (e.g. {EMERGENCY_DECELERATION})")
         _number(self, "max_jerk", 0.0, True)
+        _number(self, "max_yaw_acceleration", 0.0, True)
         _number(self, "emergency_min_impact_speed_gain", 0.0, False)
         if (not isinstance(self.starts, tuple) or not self.starts or len(set(self.starts)) != len(self.starts)
                 or any(name not in START_NAMES for name in self.starts)):

@@ -1,6 +1,10 @@
 """Initial plans: inverse kinematics of a predicted ego trajectory, constant velocity, car following,
 braking in lane (also the emergency stop, at its own deceleration).
 
+Plans along the centre line (car following, braking) steer with a lane-keeping law in yaw rate
+(`along_line`): the curvature's yaw rate plus a correction of the velocity direction towards
+the line's, the lateral offset closed over 1 / LATERAL_GAIN, the yaw acceleration bounded.
+
 Inverse kinematics (paper Sec. 4.6: the ego's top-mode prediction "converted into control
 sequences"): smooth the predicted points with a Whittaker smoother (notes/planner.md: plain
 differencing of 5 cm noise saturates the controls), then track them step by step through
@@ -29,6 +33,18 @@ IDM_NO_LEADER_GAP = 1.0e3
 IDM_MIN_GAP = 0.1
 #: Desired speed floor [m/s] (a speed limit of 0 would divide by zero).
 IDM_MIN_DESIRED_SPEED = 0.1
+#: Lane keeping (`along_line`): the velocity direction is steered towards the line's direction
+#: minus atan(LATERAL_GAIN * offset / max(v, MIN_TRACKING_SPEED)) (Stanley's law: the offset decays
+#: at about LATERAL_GAIN [1/s]), with the yaw rate that closes the direction error in
+#: DIRECTION_TIME [s], no faster than a stop at the yaw-acceleration bound allows.
+LATERAL_GAIN = 1.0
+MIN_TRACKING_SPEED = 3.0
+DIRECTION_TIME = 0.3
+#: ... and over at least DIRECTION_DISTANCE [m] travelled (at low speed a heading error closed within
+#: DIRECTION_TIME needs full steering).
+DIRECTION_DISTANCE = 3.0
+#: Half the arc length [m] over which the line's direction (and its curvature) is taken.
+DIRECTION_STEP = 1.0
 
 
 def whittaker_smooth(points: np.ndarray, lam: float = WHITTAKER_LAMBDA,
@@ -104,17 +120,59 @@ def no_reverse_acceleration(a: float, v: float, step_s: float, upper: float) -> 
 
 def along_line(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.ndarray, start_arclength: float,
                accelerations: np.ndarray, step_s: float, wheelbase: float,
-               lower: tuple[float, float], upper: tuple[float, float]) -> np.ndarray:
+               lower: tuple[float, float], upper: tuple[float, float],
+               max_yaw_acceleration: float | None = None, previous_steering: float | None = None) -> np.ndarray:
     """Controls [T, 2]: the given accelerations [T] (inside the bounds, never reversing), steering along
-    the centre line (line_points [P, 2], line_arclength [P]; start_arclength the ego's projection)."""
-    v, s = float(state0[3]), start_arclength
-    targets = np.zeros((len(accelerations), 2))
+    the centre line (line_points [P, 2], line_arclength [P]; start_arclength the ego's projection).
+
+    Per step, with theta(s) the line's direction and k its curvature: the yaw rate
+    r* = v k - sign(e) min(|e| / max(DIRECTION_TIME, DIRECTION_DISTANCE / v), sqrt(2 r'_max |e|)) with the heading error
+    e = wrap(psi + beta_k - theta + atan(LATERAL_GAIN l / max(v, MIN_TRACKING_SPEED))), l the lateral
+    offset and beta_k = asin(v k (L/2) / v) the slip that points the velocity along the curve; with max_yaw_acceleration r'_max [rad/s^2] r* moves by at most r'_max dt
+    per step, from the yaw rate of previous_steering (the steering applied last step) where given.
+    """
+    x, y, psi, v = (float(c) for c in state0)
+    s = float(start_arclength)
+    half = 0.5 * wheelbase
+    max_sin_beta = math.sin(math.atan(0.5 * math.tan(max(abs(lower[1]), abs(upper[1])))))
+    beta = 0.0 if previous_steering is None else math.atan(0.5 * math.tan(previous_steering))
+    yaw_rate = None if previous_steering is None else v * math.sin(beta) / half
+    xs, ys = line_points[:, 0], line_points[:, 1]
+
+    def point(at: float) -> tuple[float, float]:
+        return float(np.interp(at, line_arclength, xs)), float(np.interp(at, line_arclength, ys))
+
+    def direction(at: float) -> float:  # of the chord over +- DIRECTION_STEP: smooth across a polyline's vertices
+        (x0, y0), (x1, y1) = point(at - DIRECTION_STEP), point(at + DIRECTION_STEP)
+        return math.atan2(y1 - y0, x1 - x0)
+
+    controls = np.zeros((len(accelerations), CONTROL_DIM))
     for t, a in enumerate(accelerations):
-        s += max(v, 0.0) * step_s
-        v = v + a * step_s
-        targets[t] = [np.interp(s, line_arclength, line_points[:, 0]), np.interp(s, line_arclength, line_points[:, 1])]
-    controls = track_points(state0, targets, step_s, wheelbase, lower, upper)
-    controls[:, 0] = accelerations
+        theta = direction(s)
+        px, py = point(s)
+        offset = -math.sin(theta) * (x - px) + math.cos(theta) * (y - py)  # left of the line > 0
+        curvature = _wrap(direction(s + DIRECTION_STEP) - direction(s - DIRECTION_STEP)) / (2.0 * DIRECTION_STEP)
+        curve_rate = max(v, 0.0) * curvature  # the yaw rate that follows the curve
+        # The heading that points the velocity along the line on this curve: theta - beta_curve.
+        curve_beta = math.asin(min(max(curve_rate * half / max(v, MIN_TRACKING_SPEED), -max_sin_beta), max_sin_beta))
+        error = _wrap(psi + curve_beta - theta + math.atan(LATERAL_GAIN * offset / max(v, MIN_TRACKING_SPEED)))
+        correction = abs(error) / max(DIRECTION_TIME, DIRECTION_DISTANCE / max(v, 1e-3))
+        if max_yaw_acceleration is not None:
+            correction = min(correction, math.sqrt(2.0 * max_yaw_acceleration * abs(error)))
+        wanted = curve_rate - math.copysign(correction, error)
+        if max_yaw_acceleration is not None and yaw_rate is not None:
+            wanted = min(max(wanted, yaw_rate - max_yaw_acceleration * step_s), yaw_rate + max_yaw_acceleration * step_s)
+        if v * step_s < STANDSTILL_DISPLACEMENT:
+            beta = 0.0
+        else:
+            beta = math.asin(min(max(wanted * half / v, -max_sin_beta), max_sin_beta))
+        delta = min(max(math.atan(2.0 * math.tan(beta)), lower[1]), upper[1])
+        beta = math.atan(0.5 * math.tan(delta))
+        controls[t] = (a, delta)
+        yaw_rate = v * math.sin(beta) / half
+        s += v * math.cos(psi + beta - theta) * step_s
+        x, y, psi, v = (x + v * math.cos(psi + beta) * step_s, y + v * math.sin(psi + beta) * step_s,
+                        psi + yaw_rate * step_s, v + a * step_s)
     return controls
 
 
@@ -137,14 +195,15 @@ def stopping_accelerations(speed: float, steps: int, step_s: float, deceleration
 def braking_in_lane(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.ndarray,
                     start_arclength: float, steps: int, step_s: float, wheelbase: float,
                     lower: tuple[float, float], upper: tuple[float, float],
-                    deceleration: float | None = None) -> np.ndarray:
+                    deceleration: float | None = None, max_yaw_acceleration: float | None = None,
+                    previous_steering: float | None = None) -> np.ndarray:
     """Controls [T, 2]: braking to a stop (never reversing) at `deceleration` (default lower[0]) while
-    steering along the centre line. line_points [P, 2] and line_arclength [P] describe the centre
-    line; start_arclength is the ego's projection on it."""
+    steering along the centre line (`along_line`). line_points [P, 2] and line_arclength [P] describe
+    the centre line; start_arclength is the ego's projection on it."""
     decel = lower[0] if deceleration is None else deceleration
     acc = stopping_accelerations(float(state0[3]), steps, step_s, decel, upper[0])
     return along_line(state0, line_points, line_arclength, start_arclength, acc, step_s, wheelbase,
-                      (min(lower[0], decel), lower[1]), upper)
+                      (min(lower[0], decel), lower[1]), upper, max_yaw_acceleration, previous_steering)
 
 
 def idm_accelerations(speed0: float, start_arclength: float, limit: np.ndarray, speed: np.ndarray,
@@ -179,11 +238,13 @@ def idm_accelerations(speed0: float, start_arclength: float, limit: np.ndarray, 
 
 def car_following(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.ndarray, start_arclength: float,
                   limit: np.ndarray, speed: np.ndarray, standstill_gap: float, time_gap: float, step_s: float,
-                  wheelbase: float, lower: tuple[float, float], upper: tuple[float, float]) -> np.ndarray:
-    """Controls [T, 2]: `idm_accelerations` behind `limit`, steering along the centre line."""
+                  wheelbase: float, lower: tuple[float, float], upper: tuple[float, float],
+                  max_yaw_acceleration: float | None = None, previous_steering: float | None = None) -> np.ndarray:
+    """Controls [T, 2]: `idm_accelerations` behind `limit`, steering along the centre line (`along_line`)."""
     acc = idm_accelerations(float(state0[3]), start_arclength, limit, speed, standstill_gap, time_gap, step_s,
                             lower, upper)
-    return along_line(state0, line_points, line_arclength, start_arclength, acc, step_s, wheelbase, lower, upper)
+    return along_line(state0, line_points, line_arclength, start_arclength, acc, step_s, wheelbase, lower, upper,
+                      max_yaw_acceleration, previous_steering)
 
 
 def _wrap(angle: float) -> float:

@@ -476,7 +476,8 @@ class Planner:
                                      cfg.conflicts.time_gap, cfg.step_s, cfg.control_lower, cfg.control_upper)
         return car_following(inst.state0, inst.line, s_line, inst.ego_arclength, limit, speed,
                              cfg.conflicts.standstill_gap, cfg.conflicts.time_gap, cfg.step_s, cfg.wheelbase,
-                             cfg.control_lower, cfg.control_upper)
+                             cfg.control_lower, cfg.control_upper, cfg.max_yaw_acceleration,
+                             _steering_of(inst.previous_control))
 
     def _fallback(self, inst: ProblemInstance, overlapping: list) -> tuple[np.ndarray, str, CheckResult, str, tuple | None]:
         """No solution passed: the first of previous plan shifted, inverse kinematics, car following,
@@ -492,9 +493,10 @@ class Planner:
         following = inst.starts.get(START_CAR_FOLLOWING)
         candidates.append((FALLBACK_CAR_FOLLOWING, following.controls if following else self._car_following(
             inst, nearest_conflict_limit(inst.occupancy, inst.ego_arclength, inst.ego_size[0]))))
-        candidates.append((FALLBACK_BRAKE, braking_in_lane(state0, inst.line, s_line, inst.ego_arclength, T,
-                                                           cfg.step_s, cfg.wheelbase, cfg.control_lower,
-                                                           cfg.control_upper)))
+        candidates.append((FALLBACK_BRAKE, braking_in_lane(
+            state0, inst.line, s_line, inst.ego_arclength, T, cfg.step_s, cfg.wheelbase, cfg.control_lower,
+            cfg.control_upper, max_yaw_acceleration=cfg.max_yaw_acceleration,
+            previous_steering=_steering_of(inst.previous_control))))
         unusable = []
         #: (impact speed, controls, what it is, check, solution or None), solutions cheapest first
         normal = [(self._impact_speed(inst, sol[1].controls.reshape(T, CONTROL_DIM), sol[4]),
@@ -515,7 +517,9 @@ class Planner:
             unusable.append(f"{name} overlaps")
             normal.append((self._impact_speed(inst, candidate, check), candidate, name, check, None))
         controls = braking_in_lane(state0, inst.line, s_line, inst.ego_arclength, T, cfg.step_s, cfg.wheelbase,
-                                   cfg.control_lower, cfg.control_upper, deceleration=cfg.emergency_deceleration)
+                                   cfg.control_lower, cfg.control_upper, deceleration=cfg.emergency_deceleration,
+                                   max_yaw_acceleration=cfg.max_yaw_acceleration,
+                                   previous_steering=_steering_of(inst.previous_control))
         check = self._check(inst, controls)
         emergency_impact = self._impact_speed(inst, controls, check)
         best = min(normal, key=lambda item: item[0]) if normal else None  # first of equals: cheapest solution
@@ -723,6 +727,11 @@ def _motion_directions(traj: np.ndarray, headings: np.ndarray, line: np.ndarray,
             psi = float(lane_reference(line, traj[s, k, :1]).heading[0])
         out[s, k] = (np.cos(psi), np.sin(psi))
     return out
+
+
+def _steering_of(control: np.ndarray | None) -> float | None:
+    """The steering [rad] of a control (acceleration, steering), None where there is none."""
+    return None if control is None else float(control[1])
 
 
 def _no_reverse(controls: np.ndarray, state0: np.ndarray, step_s: float, upper: float) -> np.ndarray:

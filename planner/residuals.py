@@ -11,6 +11,8 @@ Residual blocks, in order (TERMS):
     steering              w_d delta_t                               [T]
     steering_rate         w_dr (delta_t - delta_{t-1}) / dt        [T]
     lateral_acceleration  w_lat v_{t-1}^2 sin(beta_t) / (L/2)      [T] (v times yaw rate)
+    yaw_acceleration_limit w_ya softplus(|v_{t-1} (sin beta_t - sin beta_{t-1})| / (L/2) / dt - r'_max) [T]
+                          (nuPlan's yaw-acceleration bound, smooth; t = 0 against the applied control)
     lane_lateral          w_l (2 l - k (s^2 + l^2)) / (1 + sqrt(q)) [T] distance to the osculating circle
     lane_heading          w_h sin(psi - psi_r - atan2(k s, 1 - k l)) [T]
     speed                 w_v (v_t - v_ref,t)                       [T]
@@ -48,10 +50,12 @@ from .dynamics import CONTROL_DIM, STATE_DIM, rollout_symbolic
 
 TERMS = (
     "acceleration", "jerk", "jerk_limit", "steering", "steering_rate", "lateral_acceleration",
-    "lane_lateral", "lane_heading", "speed", "nonnegative_speed", "safety", "yield_gap",
+    "yaw_acceleration_limit", "lane_lateral", "lane_heading", "speed", "nonnegative_speed", "safety", "yield_gap",
 )
 #: Softplus temperature [m/s^3] of the jerk_limit residual, and of |jerk| (its smooth absolute value).
 JERK_LIMIT_SOFTNESS = 0.2
+#: Softplus temperature [rad/s^2] of the yaw_acceleration_limit residual, and of |yaw acceleration|.
+YAW_ACCELERATION_LIMIT_SOFTNESS = 0.1
 #: yield_limit value meaning "no yield at this step" (far beyond any horizon) [m].
 NO_YIELD_LIMIT = 1.0e4
 
@@ -191,6 +195,11 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
     first_mask = ca.vertcat(prev_ok, ca.DM.ones(T - 1))
     v_start = ca.vertcat(state0[3], v[:-1])  # speed at the start of each step
     beta = ca.atan(0.5 * ca.tan(delta))
+    # Yaw acceleration [T] of the steering: v_{t-1} (sin beta_t - sin beta_{t-1}) / (L/2) / dt, at one
+    # step's speed so that the row touches one state (A^T A block-diagonal); the speed change's own
+    # part, sin(beta) a / (L/2), is below 0.2 rad/s^2 within the normal bounds.
+    sin_beta_prev = ca.vertcat(ca.sin(ca.atan(0.5 * ca.tan(prev_u[1]))), ca.sin(beta[:-1]))
+    yaw_acceleration = v_start * (ca.sin(beta) - sin_beta_prev) / half_l / dt
 
     blocks = {
         "acceleration": w.acceleration * a,
@@ -200,6 +209,9 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
         "steering": w.steering * delta,
         "steering_rate": w.steering_rate * first_mask * (delta - d_prev) / dt,
         "lateral_acceleration": w.lateral_acceleration * v_start ** 2 * ca.sin(beta) / half_l,
+        "yaw_acceleration_limit": w.yaw_acceleration_limit * first_mask * _softplus(
+            ca.sqrt(yaw_acceleration ** 2 + YAW_ACCELERATION_LIMIT_SOFTNESS ** 2) - config.max_yaw_acceleration,
+            YAW_ACCELERATION_LIMIT_SOFTNESS),
     }
     # Lane adherence, exact on the osculating circle (notes/planner.md).
     c_r, s_r = ca.cos(ref_psi), ca.sin(ref_psi)

@@ -461,3 +461,22 @@ def test_bench_command_writes_json(tmp_path):
         assert result["results"][key]["time_ms"]["median"] > 0
     with pytest.raises(ValueError, match="instances"):
         bench.main(parser.parse_args(["--instances", "1"]))
+
+
+def test_the_yaw_acceleration_limit_prices_only_steering_changes_beyond_nuplans_bound(planner):
+    """The yaw_acceleration_limit term against a hand computation: steady steering costs nothing, a
+    0.05 -> 0.3 rad step at 10 m/s (5.1 rad/s^2) costs w softplus(|yaw acceleration| - 1.93)."""
+    from planner.dynamics import slip_angle
+    from planner.residuals import YAW_ACCELERATION_LIMIT_SOFTNESS as soft
+
+    inp = _input([0, 0, 0, 10.0], previous_control=np.array([0.0, 0.05]))
+    inst = planner.build_instance(inp, warm_start_key="yaw_limit")
+    steering = np.where(np.arange(T) < 10, 0.05, 0.3)
+    U = np.stack([np.zeros(T), steering], axis=1)
+    yaw_accel = 10.0 * np.diff(np.sin(slip_angle(np.concatenate([[0.05], steering])))) / 2.5 / 0.1
+    z = np.sqrt(yaw_accel ** 2 + soft ** 2) - planner.config.max_yaw_acceleration
+    residual = planner.config.weights.yaw_acceleration_limit * (np.maximum(z, 0) + soft * np.log1p(np.exp(-np.abs(z) / soft)))
+    cost = float(inst.problem.term_costs(U.reshape(-1), inst.params)[TERMS.index("yaw_acceleration_limit")])
+    assert yaw_accel[10] == pytest.approx(5.1, abs=0.05) and cost == pytest.approx(0.5 * np.sum(residual ** 2), rel=1e-9)
+    steady = np.stack([np.zeros(T), np.full(T, 0.05)], axis=1)
+    assert float(inst.problem.term_costs(steady.reshape(-1), inst.params)[TERMS.index("yaw_acceleration_limit")]) < 1e-12

@@ -169,3 +169,47 @@ def test_stopping_profile_builds_up_braking_at_the_jerk_bound():
     assert v.min() >= -1e-12
     plain = stopping_accelerations(10.0, 30, 0.1, -4.0, 2.0)
     assert plain[0] == -4.0  # without a start: the bound at once
+
+
+def _yaw_accelerations(state0, controls, previous_steering=0.0):
+    """[T] yaw acceleration [rad/s^2] of controls [T, 2] from state0, the first against previous_steering."""
+    from planner.dynamics import slip_angle
+
+    speeds = np.concatenate([[state0[3]], rollout(state0, controls, DT, L)[:-1, 3]])  # at each step's start
+    yaw_rate = speeds * np.sin(slip_angle(controls[:, 1])) / (0.5 * L)
+    previous = state0[3] * np.sin(slip_angle(previous_steering)) / (0.5 * L)
+    return np.diff(np.concatenate([[previous], yaw_rate])) / DT
+
+
+@pytest.mark.parametrize("radius", [None, 30.0])
+@pytest.mark.parametrize("speed", [3.0, 8.0])
+@pytest.mark.parametrize("offset, heading", [(0.6, 0.0), (0.3, 0.3), (-0.5, -0.2)])
+def test_lane_keeping_closes_an_offset_within_nuplans_yaw_acceleration(radius, speed, offset, heading):
+    """Plans along the centre line (car following, braking, the emergency stop) steer back onto the
+    line smoothly: the yaw acceleration within nuPlan's 1.93 rad/s^2 from the steering applied last
+    step (the old one-step aim reversed the steering by 0.6 rad in a step at the roundabout), the
+    offset below 0.15 m after 3 s, the overshoot of a 0.3 rad heading error (which the bound lets turn
+    only so fast) below 1 m, the steering never at its bound."""
+    from planner.initial_plan import along_line
+
+    lane = Lane(radius)
+    line = lane.centre_line()
+    start = lane.point(np.array([0.0]), offset)[0]
+    state0 = np.array([start[0], start[1], float(lane.heading(np.array([0.0]))[0]) + heading, speed])
+    controls = along_line(state0, line, vertex_arclength(line), 20.0, np.zeros(30), DT, L, LOWER, UPPER,
+                          max_yaw_acceleration=1.93, previous_steering=0.0)
+    lateral = lane_reference(line, rollout(state0, controls, DT, L)[:, :2]).lateral
+    assert np.max(np.abs(_yaw_accelerations(state0, controls))) <= 1.93 + 1e-9
+    assert abs(lateral[-1]) < 0.15 and np.max(np.abs(lateral)) < 1.0
+    assert np.max(np.abs(controls[:, 1])) < 0.7  # the bound is pi / 4
+
+
+def test_the_emergency_stop_keeps_the_yaw_acceleration_bound_from_the_applied_steering():
+    """Braking at -8 m/s^2 from a turned wheel: the wheel is brought back no faster than the bound allows."""
+    lane = Lane(None)
+    line = lane.centre_line()
+    state0 = np.array([0.0, 0.2, 0.0, 10.0])
+    controls = braking_in_lane(state0, line, vertex_arclength(line), 20.0, 30, DT, L, LOWER, UPPER,
+                               deceleration=-8.0, max_yaw_acceleration=1.93, previous_steering=0.3)
+    assert np.max(np.abs(_yaw_accelerations(state0, controls, previous_steering=0.3))) <= 1.93 + 1e-9
+    assert controls[0, 1] > 0.2  # not snapped straight in one step
