@@ -37,14 +37,18 @@ LEARNED_PREDICTORS: tuple[str, ...] = ("pioformer", "ctn")
 CLOSED_LOOP_PLANNER_OVERRIDES: dict[str, Any] = {
     "acceleration_range": (-4.0, 2.0),  # within nuPlan's comfort bounds (-4.05, 2.40 m/s^2); emergency stops brake harder
     "weights": {"lane_lateral": 3.5, "lane_heading": 4.0, "lateral_acceleration": 1.0, "jerk": 0.5},
+    # Yields and the safety check for modes of p >= 0.15 rather than 0.1 (near uniform over K = 6
+    # modes, 0.1 took in almost every mode): on tuning seeds 90000-90009 of the roundabout, emergency
+    # stops 21 -> 10, lowest-impact steps 245 -> 115, collisions 1 -> 0 (README "Planner").
+    "conflicts": {"mode_probability_threshold": 0.15},
 }
 
 
 def _override_type_error(current: Any, value: Any) -> str | None:
     """What is wrong with JSON `value` as an override of a field now holding `current`; None if its type fits.
 
-    The expected type is the field's current value's: a nested config takes an object, a
-    (min, max) pair a list of as many numbers, a bool a bool, an int an int, a float a number.
+    The expected type is the field's current value's: a nested config takes an object, a tuple of
+    names (starts) a list of names, a (min, max) pair a list of as many numbers, a bool a bool, an int an int, a float a number.
     """
     from dataclasses import is_dataclass
 
@@ -53,6 +57,9 @@ def _override_type_error(current: Any, value: Any) -> str | None:
 
     if is_dataclass(current):
         return None if isinstance(value, Mapping) else "an object of its fields"
+    if isinstance(current, tuple) and current and all(isinstance(c, str) for c in current):
+        ok = isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value)
+        return None if ok else "a list of names"
     if isinstance(current, tuple):
         ok = isinstance(value, (list, tuple)) and len(value) == len(current) and all(number(v) for v in value)
         return None if ok else f"a list of {len(current)} numbers"

@@ -91,3 +91,15 @@ def test_policy_driver_drives_as_run_episode():
     np.testing.assert_allclose(log["ego_control"][TAKEOVER_STEP:TAKEOVER_STEP + steps], applied, atol=1e-5)
     ego_xy = result.env.history.positions(result.env.ego_id)
     np.testing.assert_allclose(log["state"][:, log.ego, :2], ego_xy[:log.num_steps], atol=1e-3)
+
+
+def test_the_starts_can_be_overridden_by_name_and_bad_names_are_refused():
+    """--planner-config '{"starts": [...]}': a list of names (any length), checked by PlannerConfig."""
+    from sim.loop.policies import PlannerOverrideError
+
+    assert planner_config({"starts": ["warm", "initial"]}).starts == ("warm", "initial")
+    with pytest.raises(PlannerOverrideError, match="starts is \\[1\\]; expected a list of names"):
+        planner_config({"starts": [1]})
+    with pytest.raises(PlannerOverrideError, match="starts"):
+        planner_config({"starts": ["warm", "magic"]})
+    assert planner_config().conflicts.mode_probability_threshold == 0.15  # the closed loop's, tuned
