@@ -1,7 +1,7 @@
 """`pioformer compare`: run the scenario x policy x seed grid and compare policies by interaction level.
 
 The grid runs exactly as `pioformer run` (same run directory, resumable), then writes
-comparison.json (sim/evaluation/compare.py: cells with collision types and CLS, paired differences,
+comparison.json over every finished episode of the run directory (sim/evaluation/compare.py: cells with collision types and CLS, paired differences,
 primary comparisons, every pair, headroom, target verdicts) and the report, and prints the comparison.
 Seeds start at 100000 by default; seeds of the default dataset are refused unless --allow-dataset-seeds
 (sim/cli/grid.py).
@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections import Counter
+from collections.abc import Iterable
 from pathlib import Path
 
 from scenarios import DEFAULT_RUN_SCENARIOS, parse_scenarios
@@ -46,13 +48,29 @@ def main(args: argparse.Namespace) -> int:
     tasks = grid_tasks(args, scenarios, names)
     if not run_grid_tasks(args, tasks, out_dir, "compare"):
         return EXIT_ALL_FAILED
-    wanted = {t.key for t in tasks}
-    rows = [r for r in read_episodes(out_dir) if r.get("key") in wanted and not r.get("error")]
+    # Every finished episode of the run directory, not only this invocation's: a grid run in passes
+    # (the main policies at 100 seeds, others at 50 on some scenes) is compared as one.
+    rows = [r for r in read_episodes(out_dir) if not r.get("error")]
+    earlier = {r["key"] for r in rows} - {t.key for t in tasks}
+    if earlier:
+        print(f"note: the comparison also covers {len(earlier)} finished episodes of earlier invocations in {out_dir}")
     comp = comparison(rows)
-    comp.update(scenarios=scenarios, policies=names, episodes=args.episodes, seed=args.seed)
+    comp.update(scenarios=_in_order(scenarios, (r["scenario"] for r in rows)),
+                policies=_in_order(names, (r["policy"] for r in rows)), seed=args.seed,
+                episodes_per_cell={f"{s}/{p}": n for (s, p), n in sorted(Counter((r["scenario"], r["policy"]) for r in rows).items())})
     path = out_dir / COMPARISON_FILE
     write_text_atomic(path, json.dumps(json_safe(comp), indent=1, allow_nan=False))
     print(format_comparison(comp))
     print(f"comparison: {path}")
     finish_run(out_dir, gifs=args.gif)
     return 0
+
+
+def _in_order(first: list[str], seen: Iterable[str]) -> list[str]:
+    """first, then the other names of seen in order of appearance (each once)."""
+    out = list(first)
+    for name in seen:
+        if name not in out:
+            out.append(name)
+    return out
+

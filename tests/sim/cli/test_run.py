@@ -159,3 +159,18 @@ def test_dataset_seeds_are_refused_unless_allowed(command, tmp_path, capsys):
     check_seeds(["highway"], 0, 3, allow_dataset_seeds=True)
     assert "may have trained on these episodes" in capsys.readouterr().err
     assert CLOSED_LOOP_FIRST_SEED > max(DEFAULT_DATASET.seed + n for n in DEFAULT_DATASET.episodes.values())
+
+
+def test_compare_in_passes_compares_every_finished_episode_of_the_run(tmp_path, capsys, monkeypatch):
+    """A grid run in passes (issue 13: 100 seeds for some policies, 50 for others) is compared as one:
+    comparison.json covers the earlier invocation's episodes too, with each cell's count."""
+    from sim.evaluation import experiment
+
+    monkeypatch.setattr(experiment, "finish_run", lambda *a, **kw: None)  # the report: tested elsewhere
+    base = ["compare", "--scenarios", "merge", "--max-steps", "3", "--out", str(tmp_path)]
+    assert cli.main(base + ["--policies", "idm", "--episodes", "2"]) == 0
+    assert cli.main(base + ["--policies", "cv-planner", "--episodes", "1"]) == 0
+    assert "also covers 2 finished episodes of earlier invocations" in capsys.readouterr().out
+    comp = json.loads((tmp_path / "comparison.json").read_text())
+    assert comp["episodes_per_cell"] == {"merge/cv-planner": 1, "merge/idm": 2}
+    assert comp["policies"] == ["cv-planner", "idm"] and comp["scenarios"] == ["merge"]
