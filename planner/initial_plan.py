@@ -125,11 +125,12 @@ def along_line(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.n
     """Controls [T, 2]: the given accelerations [T] (inside the bounds, never reversing), steering along
     the centre line (line_points [P, 2], line_arclength [P]; start_arclength the ego's projection).
 
-    Per step, with theta(s) the line's direction and k its curvature: the yaw rate
-    r* = v k - sign(e) min(|e| / max(DIRECTION_TIME, DIRECTION_DISTANCE / v), sqrt(2 r'_max |e|)) with the heading error
-    e = wrap(psi + beta_k - theta + atan(LATERAL_GAIN l / max(v, MIN_TRACKING_SPEED))), l the lateral
-    offset and beta_k = asin(v k (L/2) / v) the slip that points the velocity along the curve; with max_yaw_acceleration r'_max [rad/s^2] r* moves by at most r'_max dt
-    per step, from the yaw rate of previous_steering (the steering applied last step) where given.
+    Per step, with theta(s) the line's direction and k its curvature, the yaw rate
+        r* = v k - sign(e) min(|e| / max(DIRECTION_TIME, DIRECTION_DISTANCE / v), sqrt(2 r'_max |e|)),
+        e = wrap(psi + beta_k - theta + atan(LATERAL_GAIN l / max(v, MIN_TRACKING_SPEED))),
+    with l the lateral offset (left > 0) and beta_k = asin(k L / 2) the slip that points the velocity
+    along the curve. With max_yaw_acceleration r'_max [rad/s^2], r* moves by at most r'_max dt per
+    step, from the yaw rate of previous_steering (the steering applied last step) where given.
     """
     x, y, psi, v = (float(c) for c in state0)
     s = float(start_arclength)
@@ -153,8 +154,8 @@ def along_line(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.n
         offset = -math.sin(theta) * (x - px) + math.cos(theta) * (y - py)  # left of the line > 0
         curvature = _wrap(direction(s + DIRECTION_STEP) - direction(s - DIRECTION_STEP)) / (2.0 * DIRECTION_STEP)
         curve_rate = max(v, 0.0) * curvature  # the yaw rate that follows the curve
-        # The heading that points the velocity along the line on this curve: theta - beta_curve.
-        curve_beta = math.asin(min(max(curve_rate * half / max(v, MIN_TRACKING_SPEED), -max_sin_beta), max_sin_beta))
+        # The heading that points the velocity along the line on this curve: theta - beta_k.
+        curve_beta = math.asin(min(max(curvature * half, -max_sin_beta), max_sin_beta))
         error = _wrap(psi + curve_beta - theta + math.atan(LATERAL_GAIN * offset / max(v, MIN_TRACKING_SPEED)))
         correction = abs(error) / max(DIRECTION_TIME, DIRECTION_DISTANCE / max(v, 1e-3))
         if max_yaw_acceleration is not None:
