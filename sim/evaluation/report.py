@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import json
+import sys
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -301,10 +302,18 @@ def _gifs(run_dir: Path, rows: Sequence[Mapping[str, Any]], max_gifs: int | None
     out = []
     for why, r in choose_gif_episodes(rows)[:max_gifs]:
         log_path = run_dir / r["log"]
-        if not log_path.is_file():
-            continue
+        note = ""
+        if not log_path.is_file():  # a run kept as episodes.jsonl alone: re-run the episode from its seed
+            from sim.loop.runner import NotReproduced, resimulate_episode
+
+            try:
+                resimulate_episode(r).save(log_path)
+            except NotReproduced as exc:
+                print(f"warning: no GIF for {r['log']}: {exc}", file=sys.stderr)
+                continue
+            note = " (re-simulated from its seed)"
         gif = write_gif(load_episode_log(log_path), run_dir / FILES_DIR / f"{Path(r['log']).stem}.gif")
-        out.append(Figure(f"{why}: {r.get('scenario')} / {r.get('policy')} / seed {r.get('seed')}",
+        out.append(Figure(f"{why}: {r.get('scenario')} / {r.get('policy')} / seed {r.get('seed')}{note}",
                           f"{FILES_DIR}/{gif.name}", gif.read_bytes(), "image/gif"))
     return out
 

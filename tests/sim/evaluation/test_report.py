@@ -167,3 +167,28 @@ def test_report_declares_primary_comparisons_and_shows_headroom_and_cls(tmp_path
     assert "progress is measured against idm" in md
     assert "| intersection | pioformer-planner | 12 | 0 (0) | 0 (0) | 0 (0) | 1 (1) | 0 (0) |" in md
     assert "ego collision rate per interaction level" in md
+
+
+def test_gif_episodes_without_logs_are_re_simulated_from_their_seeds(tmp_path, capsys):
+    """A run kept as episodes.jsonl alone (the committed grid): the report re-runs the chosen episodes
+    from their seeds; the re-simulated log equals the lost one; a line it cannot reproduce is named."""
+    from sim.loop.episode_log import load_episode_log
+    from sim.loop.run_dir import EPISODES_FILE
+    from sim.evaluation.experiment import run_grid
+    from sim.loop.runner import EpisodeTask
+
+    run_grid([EpisodeTask("merge", "cv-planner", 100003, 24)], tmp_path, progress=False)  # 5 policy steps
+    log_path = next((tmp_path / "logs").glob("*.npz"))
+    original = load_episode_log(log_path)
+    log_path.unlink()
+    html = build_report(tmp_path, gifs=True).read_text()
+    assert "re-simulated from its seed" in html and "data:image/gif;base64," in html
+    np.testing.assert_array_equal(load_episode_log(log_path)["state"], original["state"])
+
+    log_path.unlink()
+    line = json.loads((tmp_path / EPISODES_FILE).read_text())
+    line["progress_m"] += 1.0
+    (tmp_path / EPISODES_FILE).write_text(json.dumps(line) + "\n")
+    html = build_report(tmp_path, gifs=True).read_text()
+    assert "data:image/gif;base64," not in html
+    assert "differs from its line: progress_m" in capsys.readouterr().err
