@@ -16,9 +16,11 @@ from pathlib import Path
 
 from scenarios import DEFAULT_RUN_SCENARIOS, parse_scenarios
 from sim.cli.grid import add_grid_arguments, grid_tasks, run_grid_tasks
+from sim.evaluation.verdicts import PRIMARY_OPPONENTS, PRIMARY_POLICY
 
-#: The policies `pioformer compare` compares with no --policies.
-COMPARISON_POLICIES: tuple[str, ...] = ("pioformer-planner", "ctn-planner", "cv-planner", "static-planner", "idm")
+#: The policies `pioformer compare` compares with no --policies: the primary policy, its primary
+#: opponents (sim/evaluation/verdicts.py) and idm, the progress baseline.
+COMPARISON_POLICIES: tuple[str, ...] = (PRIMARY_POLICY, *PRIMARY_OPPONENTS, "idm")
 DEFAULT_EPISODES = 20
 
 
