@@ -304,7 +304,7 @@ def _gifs(run_dir: Path, rows: Sequence[Mapping[str, Any]], max_gifs: int | None
         log_path = run_dir / r["log"]
         note = ""
         if not log_path.is_file():  # a run kept as episodes.jsonl alone: re-run the episode from its seed
-            from sim.loop.runner import NotReproduced, resimulate_episode
+            from sim.evaluation.resimulate import NotReproduced, resimulate_episode
 
             try:
                 resimulate_episode(r).save(log_path)

@@ -114,7 +114,8 @@ def _policy(policy: str, planner_overrides: str = ""):
     return build_policy(policy, planner_config(json.loads(planner_overrides)) if planner_overrides else None)
 
 
-def _simulate(task: EpisodeTask, scenario: Scenario) -> EpisodeLog:
+def simulate_task(task: EpisodeTask, scenario: Scenario) -> EpisodeLog:
+    """The episode of a task (deterministic for its seed), with this process's policy."""
     from sim.loop.episode import EpisodeConfig, run_episode
 
     return run_episode(scenario, _policy(task.policy, task.planner_overrides), task.seed,
@@ -143,7 +144,7 @@ def run_episode_task(task: EpisodeTask, out_dir: str, provenance: Mapping[str, A
                             "seed": task.seed, "level": scenario.level.label}
     t0 = time.perf_counter()
     try:
-        log = _simulate(task, scenario)
+        log = simulate_task(task, scenario)
         log.save(Path(out_dir) / task.log_rel)
         line["log"] = task.log_rel
         line.update(score(log))
@@ -155,46 +156,6 @@ def run_episode_task(task: EpisodeTask, out_dir: str, provenance: Mapping[str, A
         line["provenance"] = dict(provenance, seed=task.seed)
     line["wall_s"] = time.perf_counter() - t0
     return line
-
-
-#: Line fields a re-simulated episode must reproduce (resimulate_episode), with their tolerance.
-REPRODUCED_FIELDS: dict[str, float] = {"steps": 0.0, "progress_m": 1e-6, "ego_collision": 0.0}
-
-
-class NotReproduced(RuntimeError):
-    """A re-simulated episode differs from its line: other code, checkpoint or planner overrides."""
-
-
-def resimulate_episode(line: Mapping[str, Any]) -> EpisodeLog:
-    """The log of a finished episode of episodes.jsonl, re-run from its seed (a run whose logs were
-    not kept, e.g. a grid committed as episodes.jsonl alone, still gets its report's GIFs).
-
-    Episodes are deterministic for a seed, so this is the lost log wherever the code, the checkpoint
-    and the planner configuration are the episode's; NotReproduced names what differs otherwise
-    (REPRODUCED_FIELDS, the checkpoint, the planner configuration: re-simulation uses no overrides).
-    """
-    provenance = line.get("provenance") or {}
-    max_steps = (provenance.get("episode_config") or {}).get("max_steps")
-    task = EpisodeTask(line["scenario"], line["policy"], int(line["seed"]), max_steps)
-    log = _simulate(task, SCENARIOS[task.scenario])
-    from sim.evaluation.metrics import episode_metrics
-
-    metrics = episode_metrics(log)
-    differ = [f"{name} {line.get(name)!r} -> {metrics.get(name)!r}" for name, tol in REPRODUCED_FIELDS.items()
-              if name in line and not _close(line[name], metrics.get(name), tol)]
-    for name in ("checkpoint_sha256", "planner_config"):
-        if provenance.get(name) is not None and json.dumps(provenance[name], sort_keys=True) != json.dumps(
-                json.loads(json.dumps(log.meta.get(name))), sort_keys=True):
-            differ.append(f"{name} differs")
-    if differ:
-        raise NotReproduced(f"{task.key} re-simulated from its seed differs from its line: {'; '.join(differ)}")
-    return log
-
-
-def _close(a: Any, b: Any, tol: float) -> bool:
-    if isinstance(a, bool) or isinstance(b, bool) or not isinstance(a, (int, float)) or not isinstance(b, (int, float)):
-        return a == b
-    return abs(a - b) <= tol
 
 
 # --------------------------------------------------------------------------------- backends

@@ -486,9 +486,9 @@ def test_report_skips_malformed_lines_with_one_warning(finished_run, tmp_path, c
 
 
 def _failing(fail_first: int):
-    """A stand-in for runner._simulate that raises on the first `fail_first` calls per task, then runs it."""
+    """A stand-in for runner.simulate_task that raises on the first `fail_first` calls per task, then runs it."""
     calls: dict[str, int] = {}
-    real = runner._simulate
+    real = runner.simulate_task
 
     def simulate(task, scenario):
         calls[task.key] = calls.get(task.key, 0) + 1
@@ -501,7 +501,7 @@ def _failing(fail_first: int):
 
 def test_a_failing_episode_is_retried_at_most_twice(monkeypatch, tmp_path, capsys):
     simulate, calls = _failing(fail_first=10)
-    monkeypatch.setattr(runner, "_simulate", simulate)
+    monkeypatch.setattr(runner, "simulate_task", simulate)
     task = EpisodeTask("merge", "idm", 3, MAX_STEPS)
     for attempt in range(1, MAX_ATTEMPTS + 1):
         assert run_grid([task], tmp_path, progress=False) == (1, 0)
@@ -516,7 +516,7 @@ def test_a_failing_episode_is_retried_at_most_twice(monkeypatch, tmp_path, capsy
 
 def test_a_flaky_episode_counts_once_when_it_finishes(monkeypatch, finished_run, tmp_path):
     simulate, calls = _failing(fail_first=1)
-    monkeypatch.setattr(runner, "_simulate", simulate)
+    monkeypatch.setattr(runner, "simulate_task", simulate)
     task = EpisodeTask("merge", "idm", 3, MAX_STEPS)
     assert run_grid([task], tmp_path, progress=False) == (1, 0)
     assert all_failed(tmp_path, [task]) is not None
@@ -533,7 +533,7 @@ def test_a_flaky_episode_counts_once_when_it_finishes(monkeypatch, finished_run,
 
 def test_a_run_whose_episodes_all_failed_exits_non_zero(monkeypatch, tmp_path, capsys):
     simulate, _ = _failing(fail_first=10)
-    monkeypatch.setattr(runner, "_simulate", simulate)
+    monkeypatch.setattr(runner, "simulate_task", simulate)
     argv = ["run", "--scenario", "merge", "--policy", "idm", "--episodes", "2", "--max-steps", str(MAX_STEPS),
             "--workers", "1", "--out", str(tmp_path), "--no-report"]
     code, _, err = run_cli(argv, capsys)
