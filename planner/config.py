@@ -157,8 +157,9 @@ class PlannerConfig:
     emergency_min_impact_speed_gain: float = 0.25
     #: |longitudinal jerk| bound [m/s^3] of normal plans (the jerk_limit residual), nuPlan's.
     max_jerk: float = NUPLAN_MAX_LONGITUDINAL_JERK
-    #: |yaw acceleration| bound [rad/s^2] of normal plans (the yaw_acceleration_limit residual) and
-    #: of the steering of every start and fallback (initial_plan.track_points), nuPlan's.
+    #: |yaw acceleration| bound [rad/s^2], nuPlan's: of normal plans (the yaw_acceleration_limit
+    #: residual) and of the plans along the centre line (initial_plan.along_line: the car-following
+    #: start, the braking fallbacks, the emergency stop).
     max_yaw_acceleration: float = NUPLAN_MAX_YAW_ACCELERATION
     #: (min, max) front-wheel steering [rad], highway-env ContinuousAction's steering_range.
     steering_range: tuple[float, float] = (-HIGHWAY_ENV_STEERING_BOUND, HIGHWAY_ENV_STEERING_BOUND)

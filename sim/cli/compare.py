@@ -1,8 +1,9 @@
 """`pioformer compare`: run the scenario x policy x seed grid and compare policies by interaction level.
 
 The grid runs exactly as `pioformer run` (same run directory, resumable), then writes
-comparison.json over every finished episode of the run directory (sim/evaluation/compare.py: cells with collision types and CLS, paired differences,
-primary comparisons, every pair, headroom, target verdicts) and the report, and prints the comparison.
+comparison.json over every finished episode of the run directory, whichever invocation ran it
+(sim/evaluation/compare.py: cells with collision types and CLS, paired differences, primary
+comparisons, every pair, headroom, target verdicts) and the report, and prints the comparison.
 Seeds start at 100000 by default; seeds of the default dataset are refused unless --allow-dataset-seeds
 (sim/cli/grid.py).
 """
@@ -57,9 +58,10 @@ def main(args: argparse.Namespace) -> int:
     if earlier:
         print(f"note: the comparison also covers {len(earlier)} finished episodes of earlier invocations in {out_dir}")
     comp = comparison(rows)
+    cells = Counter((r["scenario"], r["policy"]) for r in rows)
     comp.update(scenarios=_in_order(scenarios, (r["scenario"] for r in rows)),
                 policies=_in_order(names, (r["policy"] for r in rows)), seed=args.seed,
-                episodes_per_cell={f"{s}/{p}": n for (s, p), n in sorted(Counter((r["scenario"], r["policy"]) for r in rows).items())})
+                episodes_per_cell={f"{s}/{p}": n for (s, p), n in sorted(cells.items())})
     path = out_dir / COMPARISON_FILE
     write_text_atomic(path, json.dumps(json_safe(comp), indent=1, allow_nan=False))
     print(format_comparison(comp))
@@ -75,4 +77,3 @@ def _in_order(first: list[str], seen: Iterable[str]) -> list[str]:
         if name not in out:
             out.append(name)
     return out
-
