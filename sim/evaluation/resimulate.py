@@ -34,8 +34,8 @@ def resimulate_episode(line: Mapping[str, Any]) -> EpisodeLog:
     differ = [f"{name} {line.get(name)!r} -> {metrics.get(name)!r}" for name, tol in REPRODUCED_FIELDS.items()
               if name in line and not _close(line[name], metrics.get(name), tol)]
     for name in ("checkpoint_sha256", "planner_config"):
-        if provenance.get(name) is not None and json.dumps(provenance[name], sort_keys=True) != json.dumps(
-                json.loads(json.dumps(log.meta.get(name))), sort_keys=True):
+        if provenance.get(name) is not None and (json.dumps(provenance[name], sort_keys=True)
+                                                 != json.dumps(log.meta.get(name), sort_keys=True)):
             differ.append(f"{name} differs")
     if differ:
         raise NotReproduced(f"{task.key} re-simulated from its seed differs from its line: {'; '.join(differ)}")
