@@ -1,7 +1,10 @@
 """Shared test set-up: headless rendering, a fixed small thread count, deterministic torch, and
 an empty planner library cache, so no test silently runs a compiled library a developer built."""
+import functools
 import os
 import tempfile
+
+import pytest
 
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -14,3 +17,18 @@ try:  # torch is optional for the scenario/planner tests
     torch.set_num_threads(1)
 except ImportError:  # pragma: no cover
     pass
+
+
+@pytest.fixture(autouse=True, scope="session")
+def one_planner_problem_build_per_config():
+    """Every Planner builds its CasADi problems (seconds each); the tests build dozens of planners
+    with the same few configurations. Within one test process each (config, neighbour slots)
+    problem is built once and its Functions shared: they are pure, and every Planner still gets
+    its own solver and warm starts. Tests of build_problem itself import it from
+    planner.residuals and are unaffected."""
+    import planner.planner as planner_module
+    from planner.residuals import build_problem
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(planner_module, "build_problem", functools.lru_cache(maxsize=None)(build_problem))
+        yield
