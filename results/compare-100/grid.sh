@@ -1,6 +1,7 @@
 #!/bin/bash
 # The compare-100 grid of issue 13, in resumable passes; after each pass episodes.jsonl is copied
-# to results/compare-100/ (committed by hand). Run from /work/main.
+# to results/compare-100/ (committed by hand). Run from /work/main. `grid.sh PASS` starts at that
+# pass (finished passes would only be skipped, but each still rebuilds the comparison: minutes).
 set -u
 export OMP_NUM_THREADS=1 SDL_VIDEODRIVER=offscreen MPLBACKEND=Agg
 . /work/main/.venv/bin/activate
@@ -8,7 +9,11 @@ RUN=/work/runs/compare-100
 MAIN=pioformer-planner,ctn-planner,cv-planner,pdm-closed,idm
 EXTRA=oracle-planner,pdm-closed-pioformer,pioformer-planner-dipp
 STRONG=roundabout,intersection,intersection-dense,roundabout-dense,highway-cutin
+FROM=${1:-main-10}
+STARTED=0
 pass() {  # label, scenarios, policies, episodes
+  [ "$1" = "$FROM" ] && STARTED=1
+  [ $STARTED = 1 ] || return 0
   echo "=== pass $1 start $(date -u +%FT%TZ)"
   /usr/bin/time -f "wall %e s" pioformer compare --scenarios "$2" --policies "$3" --episodes "$4" --seed 100000 --out $RUN --workers 2
   mkdir -p /work/main/results/compare-100
