@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import json
 import sys
+from collections import Counter
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -334,6 +335,26 @@ def _targets_section(rows: Sequence[Mapping[str, Any]], policies: list[str], sce
     return Section("Targets", (Paragraph(note), Table.of(header, body)))
 
 
+def _seed_note(ok_rows: Sequence[Mapping[str, Any]], policies: list[str]) -> str:
+    """The seeds and episodes a scenario of each policy; one sentence when every policy has the same."""
+    def cells(policy: str) -> str:
+        rows = [r for r in ok_rows if r.get("policy") == policy and isinstance(r.get("seed"), int)]
+        if not rows:
+            return ""
+        seeds = sorted({r["seed"] for r in rows})
+        per_scenario = sorted(Counter(r.get("scenario") for r in rows).values())
+        count = (f"{per_scenario[0]}" if per_scenario[0] == per_scenario[-1]
+                 else f"{per_scenario[0]}-{per_scenario[-1]}")
+        return f"seeds {seeds[0]}-{seeds[-1]}, {count} episodes a scenario"
+
+    described = {p: cells(p) for p in policies if cells(p)}
+    if not described:
+        return ""
+    if len(set(described.values())) == 1:
+        return f" {next(iter(described.values())).capitalize()}."
+    return " " + "; ".join(f"{p}: {d}" for p, d in described.items()) + "."
+
+
 def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, Any]], policies: list[str],
                scenarios: list[str]) -> str:
     """What the run holds, its seeds, how intervals, collisions and CLS are computed."""
@@ -342,8 +363,7 @@ def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[st
                       f"scenario and seed" if references == [REFERENCE_POLICY] else
                       f"progress is measured against {REFERENCE_POLICY} on the same scenario and seed where the run "
                       f"has it, else against the policy with the most progress on that seed ({BEST_ON_SEED})")
-    seeds = sorted({r["seed"] for r in ok_rows if isinstance(r.get("seed"), int)})
-    seed_note = f" Seeds {seeds[0]}-{seeds[-1]}." if seeds else ""
+    seed_note = _seed_note(ok_rows, policies)
     return (f"{len(ok_rows)} episodes ({len(failed)} failed) of {len(scenarios)} scenarios x "
             f"{len(policies)} policies: {', '.join(policies)}.{seed_note} Intervals are 95 % (Wilson for rates, "
             f"Student t for means, percentile bootstrap over episodes for CLS); n/a = not computable, with the "

@@ -192,3 +192,19 @@ def test_gif_episodes_without_logs_are_re_simulated_from_their_seeds(tmp_path, c
     html = build_report(tmp_path, gifs=True).read_text()
     assert "data:image/gif;base64," not in html
     assert "differs from its line: progress_m" in capsys.readouterr().err
+
+
+def test_run_paragraph_gives_each_policys_seeds_when_a_pass_is_unfinished():
+    """A grid resumed in passes: the Run paragraph says which seeds and how many episodes a
+    scenario each policy has, in one sentence when they all agree."""
+    from sim.evaluation.report import _seed_note
+
+    def rows(policy, seeds, scenarios=("highway", "merge")):
+        return [{"policy": policy, "scenario": s, "seed": seed} for s in scenarios for seed in seeds]
+
+    even = rows("cv-planner", range(100000, 100020)) + rows("idm", range(100000, 100020))
+    assert _seed_note(even, ["cv-planner", "idm"]) == " Seeds 100000-100019, 20 episodes a scenario."
+    uneven = even + [{"policy": "cv-planner", "scenario": "highway", "seed": 100020}]
+    assert _seed_note(uneven, ["cv-planner", "idm", "oracle-planner"]) == (
+        " cv-planner: seeds 100000-100020, 20-21 episodes a scenario;"
+        " idm: seeds 100000-100019, 20 episodes a scenario.")
