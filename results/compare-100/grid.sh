@@ -1,7 +1,8 @@
 #!/bin/bash
-# The compare-100 grid of issue 13, in resumable passes; after each pass episodes.jsonl is copied
-# to results/compare-100/ (committed by hand). Run from /work/main. `grid.sh PASS` starts at that
-# pass (finished passes would only be skipped, but each still rebuilds the comparison: minutes).
+# The compare-100 grid of issue 13, in resumable passes. After each pass episodes.jsonl, the
+# comparison and the report are copied to results/compare-100/ (committed by hand). Run from
+# /work/main. `grid.sh PASS` starts at that pass (finished passes would only be skipped, but each
+# still rebuilds the comparison: minutes). The final report, with GIFs, is built last.
 set -u
 export OMP_NUM_THREADS=1 SDL_VIDEODRIVER=offscreen MPLBACKEND=Agg
 . /work/main/.venv/bin/activate
@@ -16,9 +17,14 @@ pass() {  # label, scenarios, policies, episodes
   [ $STARTED = 1 ] || return 0
   echo "=== pass $1 start $(date -u +%FT%TZ)"
   /usr/bin/time -f "wall %e s" pioformer compare --scenarios "$2" --policies "$3" --episodes "$4" --seed 100000 --out $RUN --workers 2
-  mkdir -p /work/main/results/compare-100
-  cp $RUN/episodes.jsonl /work/main/results/compare-100/episodes.jsonl
+  keep
   echo "=== pass $1 end $(date -u +%FT%TZ) episodes $(wc -l < $RUN/episodes.jsonl)"
+}
+keep() {  # what is committed: the episode lines, the comparison and the report with its files
+  OUT=/work/main/results/compare-100
+  mkdir -p $OUT/report_files
+  cp $RUN/episodes.jsonl $RUN/summary.json $RUN/comparison.json $RUN/report.md $OUT/
+  cp $RUN/report_files/* $OUT/report_files/
 }
 pass main-10 all $MAIN 10
 pass extra-10 $STRONG $EXTRA 10
@@ -27,3 +33,10 @@ pass extra-20 $STRONG $EXTRA 20
 pass main-50 all $MAIN 50
 pass extra-50 $STRONG $EXTRA 50
 pass main-100 all $MAIN 100
+# The final report, with the GIFs of the chosen episodes (from the logs here; on a machine
+# without them, re-simulated from their seeds).
+if [ $STARTED = 1 ]; then
+  echo "=== report start $(date -u +%FT%TZ)"
+  pioformer report $RUN && keep
+  echo "=== report end $(date -u +%FT%TZ)"
+fi
