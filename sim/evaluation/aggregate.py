@@ -5,6 +5,7 @@ An episode summary is the flat dict of `sim.evaluation.metrics.episode_metrics` 
 """
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -80,6 +81,27 @@ def bootstrap_mean(values: Iterable[Any]) -> Estimate:
         return Estimate(known[0], None, None, 1, missing)
     iv = paired_bootstrap(known, [0.0] * len(known))
     return Estimate(iv.value, iv.low, iv.high, len(known), missing)
+
+
+#: Row flag of an episode whose ego crashed before the takeover, while highway-env's IDM still drove it.
+WARMUP_CRASH = "ego_collision_in_warmup"
+
+
+def judged_episodes(rows: Iterable[Mapping[str, Any]]) -> tuple[list[Mapping[str, Any]], list[Mapping[str, Any]]]:
+    """(episodes the policy is judged on, void episodes). An episode whose ego crashed during the
+    warm-up never reached the policy: counting it as collision-free would dilute every rate, so it
+    is left out of every metric and comparison and counted instead. The warm-up is the same for
+    every policy on a seed, so a void seed is void for all of them."""
+    judged: list[Mapping[str, Any]] = []
+    void: list[Mapping[str, Any]] = []
+    for r in rows:
+        (void if r.get(WARMUP_CRASH) else judged).append(r)
+    return judged, void
+
+
+def void_counts(void: Iterable[Mapping[str, Any]]) -> dict[str, int]:
+    """Void episodes per scenario."""
+    return dict(Counter(str(r.get("scenario")) for r in void))
 
 
 def group_by(rows: Iterable[Mapping[str, Any]], *keys: str) -> dict[tuple, list[Mapping[str, Any]]]:

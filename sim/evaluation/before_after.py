@@ -25,7 +25,8 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from sim.evaluation import statistics as st
-from sim.evaluation.aggregate import collision_type_counts, comfort_failure_counts, group_by, rate
+from sim.evaluation.aggregate import (collision_type_counts, comfort_failure_counts, group_by, judged_episodes,
+                                      rate)
 from sim.evaluation.collisions import ACTIVE_FRONT, STOPPED_TRACK
 from sim.evaluation.verdicts import compare_pair, paired_values
 from sim.errors import ArgumentError
@@ -67,7 +68,7 @@ def load_rows(run_dir: str | Path) -> list[dict[str, Any]]:
     path = Path(run_dir)
     if not path.is_dir():
         raise ArgumentError(f"{path}: not a run directory (give the --out folder of `pioformer run` or `compare`)")
-    rows = [r for r in episode_rows(path) if not r.get("error")]
+    rows, _ = judged_episodes(r for r in episode_rows(path) if not r.get("error"))
     if not rows:
         raise ArgumentError(f"{path}: no finished episode in episodes.jsonl or logs/")
     stale = [r.get("key", "?") for r in rows if "collision_types" not in r]

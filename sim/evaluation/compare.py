@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 from sim.evaluation import verdicts
-from sim.evaluation.aggregate import cell_entry, group_by, paired_differences
+from sim.evaluation.aggregate import cell_entry, group_by, judged_episodes, paired_differences, void_counts
 from sim.evaluation.report import LEVEL_ORDER
 from sim.evaluation.score import add_scores
 
@@ -28,9 +28,10 @@ def comparison(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Per scenario and per level: each policy's cell (sim.evaluation.aggregate.cell_entry), its paired
     difference to idm and its headroom captured; the primary comparisons (Holm per scenario), every
     pair of policies, and the targets' verdicts (sim/evaluation/verdicts.py)."""
-    rows = add_scores(rows)
+    judged, void = judged_episodes(rows)
+    rows = add_scores(judged)
     out: dict[str, Any] = {
-        "baseline": BASELINE, "by_scenario": [], "by_level": [],
+        "baseline": BASELINE, "void_episodes": void_counts(void), "by_scenario": [], "by_level": [],
         "primary": {"policy": verdicts.PRIMARY_POLICY, "opponents": list(verdicts.PRIMARY_OPPONENTS),
                     "metrics": [m for m, _ in verdicts.PRIMARY_METRICS],
                     "correction": "Holm, one family per scenario", "by_scenario": {}},

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from predictor.atomic_io import write_text_atomic
-from sim.evaluation.aggregate import cell_entry, group_by
+from sim.evaluation.aggregate import cell_entry, group_by, judged_episodes, void_counts
 from sim.evaluation.metrics import episode_metrics
 from sim.evaluation.score import add_scores
 from sim.loop.run_dir import MAX_ATTEMPTS, SUMMARY_FILE, read_episodes
@@ -42,10 +42,13 @@ def all_failed(out_dir: Path, tasks: list[EpisodeTask]) -> str | None:
 def write_summary(out_dir: Path) -> Path:
     """summary.json: per (scenario, policy) and (level, policy), every SUMMARY_COLUMNS estimate, collisions
     by type and comfort failures by check (sim.evaluation.aggregate.cell_entry), CLS included;
-    speed_clamps is the run's total of vehicles' would-be reversals (sim/scene/env.py)."""
+    speed_clamps is the run's total of vehicles' would-be reversals (sim/scene/env.py); void counts per
+    scenario the episodes left out because the ego crashed during the warm-up (aggregate.judged_episodes)."""
     lines = read_episodes(out_dir)
-    rows = add_scores(r for r in lines if not r.get("error"))
-    summary: dict[str, Any] = {"episodes": len(rows), "failed": len(lines) - len(rows),
+    judged, void = judged_episodes(r for r in lines if not r.get("error"))
+    rows = add_scores(judged)
+    summary: dict[str, Any] = {"episodes": len(rows), "failed": sum(1 for r in lines if r.get("error")),
+                               "void": void_counts(void),
                                "speed_clamps": sum(int(r.get("speed_clamps") or 0) for r in rows),
                                "by_scenario": [], "by_level": []}
     for key, target in (("scenario", "by_scenario"), ("level", "by_level")):

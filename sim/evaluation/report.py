@@ -19,7 +19,8 @@ import numpy as np
 from scenarios import SCENARIOS, InteractionLevel
 from sim.evaluation import verdicts
 from sim.evaluation.aggregate import (SUMMARY_COLUMNS, Estimate, bootstrap_mean, collision_type_counts,
-                                      comfort_failure_counts, group_by, mean, paired_differences, rate)
+                                      comfort_failure_counts, group_by, judged_episodes, mean, paired_differences,
+                                      rate, void_counts)
 from predictor.atomic_io import write_bytes_atomic, write_text_atomic
 from sim.evaluation.collisions import COLLISION_TYPES
 from sim.evaluation.document import (Cell, Figure, Gallery, Paragraph, Preformatted, Section, Table, render_html,
@@ -355,8 +356,8 @@ def _seed_note(ok_rows: Sequence[Mapping[str, Any]], policies: list[str]) -> str
     return " " + "; ".join(f"{p}: {d}" for p, d in described.items()) + "."
 
 
-def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, Any]], policies: list[str],
-               scenarios: list[str]) -> str:
+def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, Any]],
+               void: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str]) -> str:
     """What the run holds, its seeds, how intervals, collisions and CLS are computed."""
     references = sorted({str(r.get("cls_reference")) for r in ok_rows if r.get("cls_reference")})
     reference_note = (f"progress is measured against {REFERENCE_POLICY} (highway-env's IDM/MOBIL ego) on the same "
@@ -364,6 +365,10 @@ def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[st
                       f"progress is measured against {REFERENCE_POLICY} on the same scenario and seed where the run "
                       f"has it, else against the policy with the most progress on that seed ({BEST_ON_SEED})")
     seed_note = _seed_note(ok_rows, policies)
+    if void:
+        where = ", ".join(f"{s} {n}" for s, n in sorted(void_counts(void).items()))
+        seed_note += (f" {len(void)} further episodes are void and left out of every table: the ego crashed during "
+                      f"the warm-up, while highway-env's IDM drove it, so no policy was judged ({where}).")
     return (f"{len(ok_rows)} episodes ({len(failed)} failed) of {len(scenarios)} scenarios x "
             f"{len(policies)} policies: {', '.join(policies)}.{seed_note} Intervals are 95 % (Wilson for rates, "
             f"Student t for means, percentile bootstrap over episodes for CLS); n/a = not computable, with the "
@@ -373,11 +378,11 @@ def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[st
             f"{reference_note}.")
 
 
-def _sections(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, Any]], policies: list[str],
-              scenarios: list[str]) -> list[Section]:
+def _sections(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, Any]],
+              void: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str]) -> list[Section]:
     """The report's text and tables: run, targets, primary comparisons, per scenario / level (and
     paired), collisions by type and comfort failures by check, fallbacks, failures, background traffic."""
-    sections = [Section("Run", (Paragraph(_run_intro(ok_rows, failed, policies, scenarios)),))]
+    sections = [Section("Run", (Paragraph(_run_intro(ok_rows, failed, void, policies, scenarios)),))]
     for section in (_targets_section(ok_rows, policies, scenarios), _primary_section(ok_rows)):
         if section:
             sections.append(section)
@@ -415,7 +420,8 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int | None = 
             f"{run_dir} has no {EPISODES_FILE} and no {LOG_DIR}/*.npz; run `pioformer run --out {run_dir}` first"
         )
     (run_dir / FILES_DIR).mkdir(exist_ok=True)
-    ok_rows = add_scores(r for r in rows if not r.get("error"))
+    judged, void = judged_episodes(r for r in rows if not r.get("error"))
+    ok_rows = add_scores(judged)
     failed = [r for r in rows if r.get("error")]
     policies = _policy_order(r.get("policy") for r in ok_rows)
     scenarios = _ordered((r.get("scenario") for r in ok_rows), SCENARIO_ORDER)
@@ -425,7 +431,7 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int | None = 
     for fig in charts:
         write_bytes_atomic(run_dir / fig.file, fig.data)
 
-    sections = _sections(ok_rows, failed, policies, scenarios)
+    sections = _sections(ok_rows, failed, void, policies, scenarios)
     sections.append(Section("Charts", (Gallery(tuple(charts)),)))
     if gif_figures:
         sections.append(Section("Episodes", (Gallery(tuple(gif_figures), legend=GIF_LEGEND, captions=True),)))

@@ -142,3 +142,24 @@ def test_a_level_pairs_within_each_scenario():
     assert c["paired_seeds"] == 8 and c["discordant"] == [0, 4] and c["difference"] == pytest.approx(-0.5)
     # The CLS of one scenario is never paired with the other's: every paired difference is 0.
     assert compare_pair(rows, "pioformer-planner", "cv-planner", "cls", "continuous")["difference"] == 0.0
+
+
+def test_an_episode_crashed_in_the_warm_up_is_void_for_every_policy():
+    """The ego crashed while highway-env drove it (before the takeover): no policy was judged, so the
+    episode is left out of every rate, pair and cell, and counted per scenario."""
+    from sim.evaluation.compare import comparison
+
+    rows = []
+    for s in range(4):
+        warmup_crash = s == 0
+        for p in ("pioformer-planner", "cv-planner"):
+            rows.append(_row(p, s, ego_collision=False, at_fault_collision=False, cls=0.9,
+                             ego_collision_in_warmup=warmup_crash))
+    rows.append(_row("cv-planner", 4, ego_collision=True, at_fault_collision=True, cls=0.0))
+    rows.append(_row("pioformer-planner", 4, ego_collision=False, at_fault_collision=False, cls=0.9))
+    comp = comparison(rows)
+    assert comp["void_episodes"] == {"intersection": 2}
+    cv = next(e for e in comp["by_scenario"] if e["policy"] == "cv-planner")
+    assert cv["episodes"] == 4 and cv["collision rate"]["value"] == pytest.approx(1 / 4)  # not 1 / 5
+    pair = next(c for c in comp["primary"]["by_scenario"]["intersection"] if c["metric"] == "at_fault_collision")
+    assert pair["paired_seeds"] == 4
