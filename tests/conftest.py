@@ -1,5 +1,6 @@
-"""Shared test set-up: headless rendering, a fixed small thread count, deterministic torch, and
-an empty planner library cache, so no test silently runs a compiled library a developer built."""
+"""Shared test set-up: headless rendering, a fixed small thread count, deterministic torch, an
+empty planner library cache (so no test silently runs a compiled library a developer built), and
+each planner problem built once per test process."""
 import functools
 import os
 import tempfile

@@ -348,7 +348,7 @@ def _seed_note(ok_rows: Sequence[Mapping[str, Any]], policies: list[str]) -> str
                  else f"{per_scenario[0]}-{per_scenario[-1]}")
         return f"seeds {seeds[0]}-{seeds[-1]}, {count} episodes a scenario"
 
-    described = {p: cells(p) for p in policies if cells(p)}
+    described = {p: d for p in policies if (d := cells(p))}
     if not described:
         return ""
     if len(set(described.values())) == 1:
