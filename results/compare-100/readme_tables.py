@@ -1,0 +1,78 @@
+"""The main README's compact tables of this grid, printed from its comparison.json (Markdown).
+
+    python results/compare-100/readme_tables.py results/compare-100/comparison.json   (in the venv)
+
+1. CLS / at-fault rate / all collisions per scenario for the policies of PIVOT;
+2. every cell (scenario x policy) with intervals;
+3. each level's cells with the headroom captured;
+4. the primary comparisons with their Holm-corrected p-values.
+"""
+import json
+import sys
+
+from scenarios import get_scenario
+
+PIVOT = ["pioformer-planner", "ctn-planner", "cv-planner", "pdm-closed", "idm", "oracle-planner"]
+POLICIES = PIVOT + ["pdm-closed-pioformer", "pioformer-planner-dipp"]
+
+
+def pct(c):
+    return "-" if c["value"] is None else f"{100 * c['value']:.0f} % [{100 * c['low']:.0f}, {100 * c['high']:.0f}]"
+
+
+def num(c, digits=1, scale=1):
+    if c["value"] is None:
+        return "-"
+    return f"{scale * c['value']:.{digits}f} [{scale * c['low']:.{digits}f}, {scale * c['high']:.{digits}f}]"
+
+
+def headroom(h):
+    if not h:
+        return "-"
+    if h.get("value") is None:
+        return "n/a"
+    return f"{100 * h['value']:.0f} % [{100 * h['low']:.0f}, {100 * h['high']:.0f}]"
+
+
+def main(path):
+    d = json.load(open(path))
+    cells = {(e["scenario"], e["policy"]): e for e in d["by_scenario"]}
+    levels = {s: get_scenario(s).level.name.lower() for s in d["scenarios"]}
+    print(f"void episodes: {d.get('void_episodes')}\n")
+    print("| scenario | " + " | ".join(PIVOT) + " |")
+    print("|---|" + "---|" * len(PIVOT))
+    for s in d["scenarios"]:
+        row = []
+        for p in PIVOT:
+            e = cells.get((s, p))
+            row.append("-" if not e else f"{100 * e['CLS']['value']:.0f} / {100 * e['at-fault collisions']['value']:.0f} % / "
+                                         f"{100 * e['collision rate']['value']:.0f} %")
+        print(f"| {s} ({levels.get(s)}) | " + " | ".join(row) + " |")
+    print("\n| scenario | policy | n | at-fault collisions | all collisions | CLS | comfortable | progress [m] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for s in d["scenarios"]:
+        for p in POLICIES:
+            e = cells.get((s, p))
+            if e:
+                print(f"| {s} | {p} | {e['episodes']} | {pct(e['at-fault collisions'])} | {pct(e['collision rate'])} | "
+                      f"{num(e['CLS'], 0, 100)} | {pct(e['comfort pass'])} | {num(e['progress [m]'])} |")
+    print("\n| level | policy | n | at-fault collisions | all collisions | CLS | comfortable | progress [m] | "
+          "headroom (collisions) | headroom (progress) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for e in d["by_level"]:
+        h = e.get("headroom captured") or {}
+        print(f"| {e['level']} | {e['policy']} | {e['episodes']} | {pct(e['at-fault collisions'])} | "
+              f"{pct(e['collision rate'])} | {num(e['CLS'], 0, 100)} | {pct(e['comfort pass'])} | "
+              f"{num(e['progress [m]'])} | {headroom(h.get('ego_collision'))} | {headroom(h.get('progress_m'))} |")
+    print("\n| scenario | versus | metric (discordant) | seeds | difference [95 %] | p | p Holm |")
+    print("|---|---|---|---|---|---|---|")
+    for s, comparisons in d["primary"]["by_scenario"].items():
+        for c in comparisons:
+            discordant = f" ({c['discordant'][0]}/{c['discordant'][1]})" if "discordant" in c else ""
+            print(f"| {s} | {c['versus']} | {c['metric']}{discordant} | {c['paired_seeds']} | "
+                  f"{100 * c['difference']:+.1f} [{100 * c['low']:+.1f}, {100 * c['high']:+.1f}] | "
+                  f"{c['p']:.3g} | {c['p_holm']:.3g} |")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
