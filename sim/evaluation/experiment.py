@@ -45,11 +45,12 @@ def write_summary(out_dir: Path) -> Path:
     speed_clamps is the run's total of vehicles' would-be reversals (sim/scene/env.py); void counts per
     scenario the episodes left out because the ego crashed during the warm-up (aggregate.judged_episodes)."""
     lines = read_episodes(out_dir)
-    judged, void = judged_episodes(r for r in lines if not r.get("error"))
+    finished = [r for r in lines if not r.get("error")]
+    judged, void = judged_episodes(finished)
     rows = add_scores(judged)
-    summary: dict[str, Any] = {"episodes": len(rows), "failed": sum(1 for r in lines if r.get("error")),
+    summary: dict[str, Any] = {"episodes": len(rows), "failed": len(lines) - len(finished),
                                "void": void_counts(void),
-                               "speed_clamps": sum(int(r.get("speed_clamps") or 0) for r in rows),
+                               "speed_clamps": sum(int(r.get("speed_clamps") or 0) for r in finished),
                                "by_scenario": [], "by_level": []}
     for key, target in (("scenario", "by_scenario"), ("level", "by_level")):
         for (k, policy), group in sorted(group_by(rows, key, "policy").items(), key=lambda kv: str(kv[0])):
