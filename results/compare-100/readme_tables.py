@@ -5,7 +5,8 @@
 1. CLS / at-fault rate / all collisions per scenario for the policies of PIVOT;
 2. every cell (scenario x policy) with intervals;
 3. each level's cells with the headroom captured;
-4. the primary comparisons with their Holm-corrected p-values.
+4. the primary comparisons with their Holm-corrected p-values;
+5. the strong level's pooled pairs of pioformer-planner (secondary comparisons, uncorrected).
 """
 import json
 import sys
@@ -72,6 +73,22 @@ def main(path):
             print(f"| {s} | {c['versus']} | {c['metric']}{discordant} | {c['paired_seeds']} | "
                   f"{100 * c['difference']:+.1f} [{100 * c['low']:+.1f}, {100 * c['high']:+.1f}] | "
                   f"{c['p']:.3g} | {c['p_holm']:.3g} |")
+
+    print("\n| strong level: pioformer-planner versus | metric (discordant) | seeds | difference [95 %] | test | p |")
+    print("|---|---|---|---|---|---|")
+    scale = {"ego_collision": 100, "at_fault_collision": 100, "cls": 100, "progress_m": 1, "min_ttc_s": 1}
+    for c in d["pairs"]["by_level"].get("strong", []):
+        if "pioformer-planner" not in (c["policy"], c["versus"]):
+            continue
+        sign = 1 if c["policy"] == "pioformer-planner" else -1  # always pioformer-planner minus the other
+        other = c["versus"] if sign == 1 else c["policy"]
+        discordant = c.get("discordant")
+        if discordant and sign == -1:
+            discordant = discordant[::-1]
+        k = scale[c["metric"]]
+        lo, hi = sorted((sign * k * c["low"], sign * k * c["high"]))
+        print(f"| {other} | {c['metric']}{f' ({discordant[0]}/{discordant[1]})' if discordant else ''} | "
+              f"{c['paired_seeds']} | {sign * k * c['difference']:+.1f} [{lo:+.1f}, {hi:+.1f}] | {c['test']} | {c['p']:.2g} |")
 
 
 if __name__ == "__main__":
