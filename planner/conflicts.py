@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import ConflictSettings
-from .reference import lane_reference
+from .reference import CentreLine, lane_reference
 from .residuals import NO_YIELD_LIMIT
 
 
@@ -66,12 +66,12 @@ class CorridorOccupancy:
         return self.behind & self.same_direction & self.occupied[:, 0]
 
 
-def corridor_occupancy(line: np.ndarray, traj: np.ndarray, directions: np.ndarray, probs: np.ndarray,
+def corridor_occupancy(line: np.ndarray | CentreLine, traj: np.ndarray, directions: np.ndarray, probs: np.ndarray,
                        valid: np.ndarray, size: np.ndarray, ego_s0: float, ego_size: tuple[float, float],
                        settings: ConflictSettings) -> CorridorOccupancy:
     """Occupancy of the ego's corridor by every neighbour mode with probability >= the threshold.
 
-    line [P, 2]; traj [M, K, T, 2] predicted centres; directions [M, K, T, 2] unit headings;
+    line [P, 2] (or a CentreLine); traj [M, K, T, 2] predicted centres; directions [M, K, T, 2] unit headings;
     probs [M, K]; valid [M]; size [M, 2] (length, width); ego_s0 the ego centre's arc length.
     """
     M, K, T, _ = traj.shape

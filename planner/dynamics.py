@@ -38,15 +38,17 @@ def rollout(state0: np.ndarray, controls: np.ndarray, step_s: float, wheelbase: 
     """
     state0 = np.asarray(state0, dtype=float)
     controls = np.asarray(controls, dtype=float)
-    x, y, psi, v = state0
+    x, y, psi, v = state0.tolist()
     out = np.empty((controls.shape[0], STATE_DIM))
     half = 0.5 * wheelbase
-    for t, (a, delta) in enumerate(controls):
-        beta = np.arctan(0.5 * np.tan(delta))
+    # The slip angles [T] and their sines at once: a ufunc gives each element what it gives the scalar.
+    beta = np.arctan(0.5 * np.tan(controls[:, 1]))
+    sin_beta = np.sin(beta)
+    for t, (a, b, sin_b) in enumerate(zip(controls[:, 0].tolist(), beta.tolist(), sin_beta.tolist())):
         x, y, psi, v = (
-            x + v * np.cos(psi + beta) * step_s,
-            y + v * np.sin(psi + beta) * step_s,
-            psi + v * np.sin(beta) / half * step_s,
+            x + v * float(np.cos(psi + b)) * step_s,
+            y + v * float(np.sin(psi + b)) * step_s,
+            psi + v * sin_b / half * step_s,
             max(0.0, v + a * step_s),
         )
         out[t] = (x, y, psi, v)

@@ -140,19 +140,20 @@ def along_line(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.n
     yaw_rate = None if previous_steering is None else v * math.sin(beta) / half
     xs, ys = line_points[:, 0], line_points[:, 1]
 
-    def point(at: float) -> tuple[float, float]:
-        return float(np.interp(at, line_arclength, xs)), float(np.interp(at, line_arclength, ys))
-
-    def direction(at: float) -> float:  # of the chord over +- DIRECTION_STEP: smooth across a polyline's vertices
-        (x0, y0), (x1, y1) = point(at - DIRECTION_STEP), point(at + DIRECTION_STEP)
-        return math.atan2(y1 - y0, x1 - x0)
-
     controls = np.zeros((len(accelerations), CONTROL_DIM))
     for t, a in enumerate(accelerations):
-        theta = direction(s)
-        px, py = point(s)
+        # The line's points at s and at the ends of the three chords (of s, s + step, s - step) that
+        # give its direction and curvature, in one interpolation (the chords smooth across vertices).
+        ahead, behind = s + DIRECTION_STEP, s - DIRECTION_STEP
+        at = [s, behind, ahead, ahead - DIRECTION_STEP, ahead + DIRECTION_STEP,
+              behind - DIRECTION_STEP, behind + DIRECTION_STEP]
+        qx, qy = np.interp(at, line_arclength, xs).tolist(), np.interp(at, line_arclength, ys).tolist()
+        px, py = qx[0], qy[0]
+        theta = math.atan2(qy[2] - qy[1], qx[2] - qx[1])
         offset = -math.sin(theta) * (x - px) + math.cos(theta) * (y - py)  # left of the line > 0
-        curvature = _wrap(direction(s + DIRECTION_STEP) - direction(s - DIRECTION_STEP)) / (2.0 * DIRECTION_STEP)
+        theta_ahead = math.atan2(qy[4] - qy[3], qx[4] - qx[3])
+        theta_behind = math.atan2(qy[6] - qy[5], qx[6] - qx[5])
+        curvature = _wrap(theta_ahead - theta_behind) / (2.0 * DIRECTION_STEP)
         curve_rate = max(v, 0.0) * curvature  # the yaw rate that follows the curve
         # The heading that points the velocity along the line on this curve: theta - beta_k.
         curve_beta = math.asin(min(max(curvature * half, -max_sin_beta), max_sin_beta))

@@ -37,7 +37,8 @@ from .dynamics import CONTROL_DIM, STATE_DIM, rollout
 from .errors import PlannerConfigError, PlannerInputError
 from .initial_plan import (braking_in_lane, car_following, constant_velocity, idm_accelerations, inverse_kinematics,
                            no_reverse_acceleration, stopping_accelerations)
-from .reference import LaneReference, clean_polyline, lane_reference, reference_speed, speed_limit_at, vertex_arclength
+from .reference import (CentreLine, LaneReference, clean_polyline, lane_reference, reference_speed, speed_limit_at,
+                        vertex_arclength)
 from .residuals import NO_YIELD_LIMIT, TERMS, ProblemFunctions, build_problem, weight_vector
 from .safety_check import CheckResult, check_plan, closes_from_behind, path_velocities
 from .solver import CONVERGED_STATUSES, ProjectedLevenbergMarquardt, SolveResult
@@ -150,6 +151,7 @@ class ProblemInstance:
     warm: np.ndarray | None  #: [T, 2] previous plan shifted, or None
     reference: LaneReference  #: of the first start solved (the cheapest)
     line: np.ndarray  #: [P', 2] the reference line without repeated points
+    centre: CentreLine  #: `line` prepared for the projections
     raw_line: np.ndarray  #: [P, 2] as given (speed_limit may have one value per point)
     speed_limit: float | np.ndarray
     previous_control: np.ndarray | None
@@ -160,6 +162,9 @@ class ProblemInstance:
     directions: np.ndarray = None  #: [M, K, T, 2] unit heading of every sanitised neighbour mode
     occupancy: CorridorOccupancy | None = None
     ego_arclength: float = 0.0  #: the ego centre's arc length on `line`
+    #: [T] the desired speed of the car-following start: the speed limit where the ego would be at
+    #: constant speed (Planner._car_following)
+    following_speed: np.ndarray | None = None
     #: Per start, cheapest first: name -> Start (its controls, problem, reference, decisions, cost).
     starts: dict = field(default_factory=dict)
 
@@ -249,6 +254,7 @@ class Planner:
         state0 = _ego_state(inp.ego_state)
         ego_size = _ego_size(inp.ego_size)
         line = clean_polyline(inp.reference_line)
+        centre = CentreLine.of(line)
         neighbours, notes = self._sanitise_neighbours(inp)
 
         # Initial plan: inverse kinematics of the ego's top-mode prediction.
@@ -275,21 +281,24 @@ class Planner:
         # Neighbour selection from the start whose path we trust most: the warm plan if any.
         query_controls = warm if warm is not None else initial
         query = rollout(state0, query_controls, cfg.step_s, cfg.wheelbase)[:, :2]
-        slots = self._select_neighbours(neighbours, query, line, state0)
+        slots = self._select_neighbours(neighbours, query, centre, state0)
         problem, solver = self.sized_problem(cfg.problem_size_for(len(slots)))
         headings = np.full(len(neighbours.valid), np.nan) if neighbours.heading is None else neighbours.heading
-        directions = _motion_directions(neighbours.traj, headings, line, cfg.margins.min_motion)
-        ego_s0 = float(lane_reference(line, state0[None, :2]).arclength[0])
-        occupancy = corridor_occupancy(line, neighbours.traj, directions, neighbours.probs, neighbours.valid,
+        directions = _motion_directions(neighbours.traj, headings, centre, cfg.margins.min_motion)
+        ego_s0 = float(lane_reference(centre, state0[None, :2]).arclength[0])
+        occupancy = corridor_occupancy(centre, neighbours.traj, directions, neighbours.probs, neighbours.valid,
                                        neighbours.size, ego_s0, ego_size, cfg.conflicts)
         instance = ProblemInstance(
             problem=problem, solver=solver, params=np.zeros(0), lower=self.lower, upper=self.upper,
-            state0=state0, initial=initial, warm=warm, reference=None, line=line,
+            state0=state0, initial=initial, warm=warm, reference=None, line=line, centre=centre,
             raw_line=_float_array(inp.reference_line, "reference_line", "[P, 2]"),
             speed_limit=inp.speed_limit, previous_control=previous, ego_size=ego_size,
             neighbours=neighbours, slots=slots, notes=tuple(notes), directions=directions,
             occupancy=occupancy, ego_arclength=ego_s0)
         speed_limit_at(instance.raw_line, inp.speed_limit, np.zeros(1))  # validates speed_limit
+        s_ahead = ego_s0 + np.maximum(state0[3], 0.0) * cfg.step_s * np.arange(1, T + 1)
+        instance.following_speed = reference_speed(speed_limit_at(instance.raw_line, inp.speed_limit, s_ahead),
+                                                   np.zeros(T), cfg.max_lateral_acceleration)
         start_controls = {START_INITIAL: initial, START_WARM: warm}
         following_limit = nearest_conflict_limit(occupancy, ego_s0, ego_size[0])
         if START_CAR_FOLLOWING in cfg.starts:
@@ -306,7 +315,7 @@ class Planner:
             if controls is None:
                 continue
             path = rollout(state0, controls, cfg.step_s, cfg.wheelbase)
-            ref = lane_reference(line, path[:, :2])
+            ref = lane_reference(centre, path[:, :2])
             limit, decisions = decide(occupancy, ref.arclength, ego_s0, ego_size[0], cfg.step_s, cfg.conflicts,
                                       braking_s, braking_speed)
             cap = np.full(T, np.inf)
@@ -343,7 +352,8 @@ class Planner:
             solved.append(name)
             iterations += its
             solver_time += secs
-            start_cost_final = inst.solver.cost(u0.reshape(-1), params)
+            # The start's cost on the problem solved last (re-projection may have changed it).
+            start_cost_final = start.cost if params is start.params else inst.solver.cost(u0.reshape(-1), params)
             accepted, reason = self._accept(result, start_cost_final, state0)
             if not accepted:
                 reasons.append(f"{name}: {reason}")
@@ -399,7 +409,7 @@ class Planner:
         if (cfg.reproject and np.all(np.isfinite(result.controls))
                 and result.status in CONVERGED_STATUSES):
             path = rollout(inst.state0, result.controls.reshape(-1, CONTROL_DIM), cfg.step_s, cfg.wheelbase)[:, :2]
-            new_ref = lane_reference(inst.line, path)
+            new_ref = lane_reference(inst.centre, path)
             if np.max(np.abs(new_ref.curvature - ref.curvature)) > cfg.reprojection_curvature_tolerance:
                 ref = new_ref
                 params = inst.problem.layout.replace(params, **self._reference_blocks(inst, ref, speed_cap))
@@ -466,15 +476,11 @@ class Planner:
         accelerations [T] with speeds_only): with every conflict ahead yielded to
         (conflicts.nearest_conflict_limit), the car-following start."""
         cfg = self.config
-        T = cfg.horizon_steps
-        s_line = vertex_arclength(inst.line)
-        s_ahead = inst.ego_arclength + np.maximum(inst.state0[3], 0.0) * cfg.step_s * np.arange(1, T + 1)
-        speed = reference_speed(speed_limit_at(inst.raw_line, inst.speed_limit, s_ahead),
-                                np.zeros(T), cfg.max_lateral_acceleration)
+        speed = inst.following_speed
         if speeds_only:
             return idm_accelerations(inst.state0[3], inst.ego_arclength, limit, speed, cfg.conflicts.standstill_gap,
                                      cfg.conflicts.time_gap, cfg.step_s, cfg.control_lower, cfg.control_upper)
-        return car_following(inst.state0, inst.line, s_line, inst.ego_arclength, limit, speed,
+        return car_following(inst.state0, inst.line, vertex_arclength(inst.line), inst.ego_arclength, limit, speed,
                              cfg.conflicts.standstill_gap, cfg.conflicts.time_gap, cfg.step_s, cfg.wheelbase,
                              cfg.control_lower, cfg.control_upper, cfg.max_yaw_acceleration,
                              _steering_of(inst.previous_control))
@@ -629,7 +635,7 @@ class Planner:
             heading = np.where(np.isfinite(heading), heading, np.nan)
         return _Neighbours(traj=traj, probs=p, size=size, heading=heading, valid=valid), notes
 
-    def _select_neighbours(self, nb: _Neighbours, ego_path: np.ndarray, line: np.ndarray,
+    def _select_neighbours(self, nb: _Neighbours, ego_path: np.ndarray, line: CentreLine,
                            state0: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """(neighbour index, per-mode weight [K]) for each occupied slot."""
         cfg = self.config
@@ -701,7 +707,7 @@ def ego_disc_radius(ego_size: tuple[float, float], discs: int) -> float:
     return float(np.hypot(0.5 * ego_size[0] / discs, 0.5 * ego_size[1]))
 
 
-def _motion_directions(traj: np.ndarray, headings: np.ndarray, line: np.ndarray, min_motion: float) -> np.ndarray:
+def _motion_directions(traj: np.ndarray, headings: np.ndarray, line: CentreLine, min_motion: float) -> np.ndarray:
     """[S, K, T, 2] unit directions of motion of the predicted modes traj [S, K, T, 2].
 
     From central differences where a mode moves more than min_motion per step; elsewhere

@@ -92,20 +92,37 @@ def project_on_polyline(line: np.ndarray, query: np.ndarray) -> tuple[np.ndarray
     return idx, frac[np.arange(len(query)), idx]
 
 
-def lane_reference(line: np.ndarray, query: np.ndarray) -> LaneReference:
-    """Reference point, heading and curvature on the centre line for each query point [Q, 2]."""
-    line = clean_polyline(line)
+@dataclass(frozen=True)
+class CentreLine:
+    """A centre line prepared once for many projections (a plan projects on its line about eight
+    times): the vertices [P, 2] without repeated points, their arc lengths [P] and the curvature
+    of the circle through each vertex and its neighbours [P] (vertex_curvature)."""
+
+    points: np.ndarray
+    arclength: np.ndarray
+    curvature: np.ndarray
+
+    @classmethod
+    def of(cls, line: np.ndarray) -> "CentreLine":
+        points = clean_polyline(line)
+        return cls(points, vertex_arclength(points), vertex_curvature(points))
+
+
+def lane_reference(line: np.ndarray | CentreLine, query: np.ndarray) -> LaneReference:
+    """Reference point, heading and curvature on the centre line (points [P, 2], or a CentreLine)
+    for each query point [Q, 2]."""
+    centre_line = line if isinstance(line, CentreLine) else CentreLine.of(line)
+    line = centre_line.points
     query = np.asarray(query, dtype=float)
     seg_idx, frac = project_on_polyline(line, query)
-    s_vertex = vertex_arclength(line)
+    s_vertex = centre_line.arclength
     seg_len = np.diff(s_vertex)
     arclength = s_vertex[seg_idx] + frac * seg_len[seg_idx]
     n = len(line)
     # Centre vertex of the local circle: the nearer end of the segment, kept interior.
     centre = np.where(frac < 0.5, seg_idx, seg_idx + 1)
     centre = np.clip(centre, 1, n - 2) if n >= 3 else np.zeros_like(centre)
-    k_vertex = vertex_curvature(line)
-    k = k_vertex[centre] if n >= 3 else np.zeros(len(query))
+    k = centre_line.curvature[centre] if n >= 3 else np.zeros(len(query))
     curved = np.abs(k) >= STRAIGHT_CURVATURE
     # Straight: the line through the segment containing the projection (exact for a polyline).
     s0 = line[seg_idx]

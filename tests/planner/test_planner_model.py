@@ -10,7 +10,7 @@ from planner.errors import PlannerConfigError
 from planner.dynamics import rollout, rollout_symbolic
 from planner.initial_plan import braking_in_lane, inverse_kinematics
 from planner.random_inputs import Lane
-from planner.reference import lane_reference, reference_speed, speed_limit_at, vertex_arclength
+from planner.reference import CentreLine, lane_reference, reference_speed, speed_limit_at, vertex_arclength
 
 DT, L = 0.1, 5.0
 LOWER, UPPER = (-5.0, -math.pi / 4), (5.0, math.pi / 4)
@@ -67,6 +67,10 @@ def test_lane_reference_is_exact_on_lines_and_arcs(radius):
     np.testing.assert_allclose(ref.points, lane.point(s), atol=1e-9)
     np.testing.assert_allclose(ref.heading, lane.heading(s), atol=1e-9)
     np.testing.assert_allclose(ref.curvature, 0.0 if radius is None else 1.0 / radius, atol=1e-9)
+    # A line prepared once (the planner projects on it about eight times a plan) gives the same bits.
+    prepared = lane_reference(CentreLine.of(line), lane.point(s, offsets))
+    for name in ("points", "heading", "curvature", "arclength", "lateral"):
+        assert np.array_equal(getattr(prepared, name), getattr(ref, name)), name
 
 
 def test_reference_speed_is_capped_by_curvature():
