@@ -27,9 +27,10 @@ DEFAULT_EPISODES = 20
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     default = ",".join(COMPARISON_POLICIES)
-    parser.add_argument("--scenarios", default=None,
+    # The plural and the singular are both accepted, as by `pioformer run`.
+    parser.add_argument("--scenarios", "--scenario", dest="scenarios", default=None,
                         help=f"comma list of scenarios or 'all' (default: {', '.join(DEFAULT_RUN_SCENARIOS)})")
-    parser.add_argument("--policies", default=default, help=f"comma list of policies (default {default})")
+    parser.add_argument("--policies", "--policy", dest="policies", default=default, help=f"comma list of policies (default {default})")
     add_grid_arguments(parser, episodes=DEFAULT_EPISODES, out=None)
 
 

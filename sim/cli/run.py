@@ -16,9 +16,10 @@ DEFAULT_OUT = "runs/main"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", default=None,
+    # The singular and the plural are both accepted, as by `pioformer compare`.
+    parser.add_argument("--scenario", "--scenarios", dest="scenario", default=None,
                         help=f"scenario name, comma list or 'all' (default: {', '.join(DEFAULT_RUN_SCENARIOS)})")
-    parser.add_argument("--policy", default=None,
+    parser.add_argument("--policy", "--policies", dest="policy", default=None,
                         help="comma list of policies (default: pioformer-planner,idm; "
                              "falls back to cv-planner,idm while no checkpoint ships)")
     add_grid_arguments(parser, episodes=DEFAULT_EPISODES, out=DEFAULT_OUT)

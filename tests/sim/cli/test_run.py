@@ -84,6 +84,23 @@ def test_closed_loop_without_scenarios_runs_the_five_original_scenes(command, mo
     assert [t.scenario for t in tasks] == list(DEFAULT_RUN_SCENARIOS)
 
 
+@pytest.mark.parametrize("command", ["run", "compare"])
+@pytest.mark.parametrize("plural", [False, True])
+def test_run_and_compare_take_the_singular_and_the_plural(command, plural, monkeypatch, tmp_path):
+    """--scenario/--scenarios and --policy/--policies mean the same to both commands."""
+    from sim.evaluation import experiment
+
+    grids = []
+    monkeypatch.setattr(experiment, "run_grid", lambda tasks, out_dir, **kw: (grids.append(tasks), (0, 0))[1])
+    monkeypatch.setattr(experiment, "finish_run", lambda *a, **kw: None)
+    s = "s" if plural else ""
+    argv = [command, f"--scenario{s}", "merge", "--polic" + ("ies" if plural else "y"), "idm,cv-planner",
+            "--episodes", "1", "--out", str(tmp_path)]
+    assert cli.main(argv) == 0
+    (tasks,) = grids
+    assert sorted((t.scenario, t.policy) for t in tasks) == [("merge", "cv-planner"), ("merge", "idm")]
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["run", "--policy", "cv-planner,teleport"], "known policies: pioformer-planner"),
     (["run", "--scenario", "moon"], "known scenarios: highway"),
