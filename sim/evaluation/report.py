@@ -134,40 +134,53 @@ def _policy_order(policies: Iterable[str]) -> list[str]:
     return _ordered(policies, POLICY_NAMES)
 
 
-def choose_gif_episodes(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, Mapping[str, Any]]]:
-    """(why, row) per scenario: the first at-fault collision, the worst comfort and one typical episode.
+#: Episodes tried per GIF where the chosen one has no log and does not re-simulate (a run from
+#: another machine: torch's CPU kernels round differently between CPUs, and a closed loop can
+#: carry a last-bit difference into the driving).
+GIF_CANDIDATES = 3
+
+
+def gif_candidates(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, list[Mapping[str, Any]]]]:
+    """(why, candidates best first) per scenario: the at-fault collisions, the worst comfort and one
+    typical episode; the report draws the first candidate it has the log of or can re-simulate.
 
     "First" is the lowest seed (then policy order), so the choice does not depend on the order
     episodes finished in; the typical one is the main policy's (else any planner's) collision-free
-    episode closest to the median progress.
+    episode closest to the median progress, other than the first at-fault and worst-comfort ones.
     """
     ok = [r for r in rows if r.get("log") and not r.get("error")]
     order = {p: i for i, p in enumerate(_policy_order(r.get("policy") for r in ok))}
-    out: list[tuple[str, Mapping[str, Any]]] = []
+    out: list[tuple[str, list[Mapping[str, Any]]]] = []
     for scenario in _ordered((r.get("scenario") for r in ok), SCENARIO_ORDER) or [None]:
         group = sorted((r for r in ok if r.get("scenario") == scenario),
                        key=lambda r: (r.get("seed") if isinstance(r.get("seed"), int) else 0,
                                       order.get(r.get("policy"), 0)))
-        chosen: list[tuple[str, Mapping[str, Any]]] = []
+        chosen: list[tuple[str, list[Mapping[str, Any]]]] = []
         at_fault = [r for r in group if r.get("at_fault_collision")]
         if at_fault:
-            chosen.append(("first at-fault collision", at_fault[0]))
+            chosen.append(("first at-fault collision", at_fault))
         comfort = [r for r in group if r.get("comfort_worst_excess") is not None and r.get("comfortable") is False]
         if comfort:
-            chosen.append(("worst comfort", max(comfort, key=lambda r: r["comfort_worst_excess"])))
+            chosen.append(("worst comfort", sorted(comfort, key=lambda r: -r["comfort_worst_excess"])))
         main = ([r for r in group if r.get("policy") == MAIN_POLICY]
                 or [r for r in group if r.get("policy") != BASELINE_POLICY] or group)
-        taken = {r["log"] for _, r in chosen}
+        taken = {candidates[0]["log"] for _, candidates in chosen}
         with_progress = [r for r in main if r.get("progress_m") is not None and not r.get("ego_collision")
                          and r["log"] not in taken]
         if with_progress:
             med = float(np.median([r["progress_m"] for r in with_progress]))
-            chosen.append(("typical (median progress)", min(with_progress, key=lambda r: abs(r["progress_m"] - med))))
-        seen: set[str] = set()
-        for why, r in chosen:
-            if r["log"] not in seen:
-                seen.add(r["log"])
-                out.append((why, r))
+            chosen.append(("typical (median progress)", sorted(with_progress, key=lambda r: abs(r["progress_m"] - med))))
+        out += chosen
+    return out
+
+
+def choose_gif_episodes(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, Mapping[str, Any]]]:
+    """(why, row): the first candidate of each of `gif_candidates`, each episode once."""
+    out, seen = [], set()
+    for why, candidates in gif_candidates(rows):
+        if candidates[0]["log"] not in seen:
+            seen.add(candidates[0]["log"])
+            out.append((why, candidates[0]))
     return out
 
 
@@ -296,27 +309,41 @@ def _charts(rows: Sequence[Mapping[str, Any]], policies: list[str], scenarios: l
 
 
 def _gifs(run_dir: Path, rows: Sequence[Mapping[str, Any]], max_gifs: int | None) -> list[Figure]:
-    """GIFs of the episodes `choose_gif_episodes` picks (3 per scenario unless `max_gifs` limits them),
-    written into FILES_DIR."""
+    """GIFs of the episodes `gif_candidates` picks (3 per scenario unless `max_gifs` limits them),
+    written into FILES_DIR. An episode without its log is re-simulated from its seed; one that does
+    not reproduce its line is named on stderr and the figure's next candidate is tried
+    (GIF_CANDIDATES in all), the caption saying which seeds did not reproduce."""
     from sim.evaluation.render import write_gif
     from sim.loop.episode_log import load_episode_log
 
-    out = []
-    for why, r in choose_gif_episodes(rows)[:max_gifs]:
-        log_path = run_dir / r["log"]
-        note = ""
-        if not log_path.is_file():  # a run kept as episodes.jsonl alone: re-run the episode from its seed
-            from sim.evaluation.resimulate import NotReproduced, resimulate_episode
+    out, drawn = [], set()
+    for why, candidates in gif_candidates(rows):
+        if max_gifs is not None and len(out) >= max_gifs:
+            break
+        if candidates[0]["log"] in drawn:  # the same episode as an earlier figure of the scenario
+            continue
+        skipped: list[str] = []
+        for r in [c for c in candidates if c["log"] not in drawn][:GIF_CANDIDATES]:
+            log_path = run_dir / r["log"]
+            notes = []
+            if not log_path.is_file():  # a run kept as episodes.jsonl alone: re-run the episode from its seed
+                from sim.evaluation.resimulate import NotReproduced, resimulate_episode
 
-            try:
-                resimulate_episode(r).save(log_path)
-            except NotReproduced as exc:
-                print(f"warning: no GIF for {r['log']}: {exc}", file=sys.stderr)
-                continue
-            note = " (re-simulated from its seed)"
-        gif = write_gif(load_episode_log(log_path), run_dir / FILES_DIR / f"{Path(r['log']).stem}.gif")
-        out.append(Figure(f"{why}: {r.get('scenario')} / {r.get('policy')} / seed {r.get('seed')}{note}",
-                          f"{FILES_DIR}/{gif.name}", gif.read_bytes(), "image/gif"))
+                try:
+                    resimulate_episode(r).save(log_path)
+                except NotReproduced as exc:
+                    print(f"warning: no GIF for {r['log']}: {exc}", file=sys.stderr)
+                    skipped.append(f"{r.get('policy')} / seed {r.get('seed')}")
+                    continue
+                notes.append("re-simulated from its seed")
+            if skipped:
+                notes.append(f"{', '.join(skipped)} did not reproduce on this machine")
+            note = f" ({'; '.join(notes)})" if notes else ""
+            gif = write_gif(load_episode_log(log_path), run_dir / FILES_DIR / f"{Path(r['log']).stem}.gif")
+            out.append(Figure(f"{why}: {r.get('scenario')} / {r.get('policy')} / seed {r.get('seed')}{note}",
+                              f"{FILES_DIR}/{gif.name}", gif.read_bytes(), "image/gif"))
+            drawn.add(r["log"])
+            break
     return out
 
 

@@ -171,27 +171,48 @@ def test_report_declares_primary_comparisons_and_shows_headroom_and_cls(tmp_path
 
 def test_gif_episodes_without_logs_are_re_simulated_from_their_seeds(tmp_path, capsys):
     """A run kept as episodes.jsonl alone (the committed grid): the report re-runs the chosen episodes
-    from their seeds; the re-simulated log equals the lost one; a line it cannot reproduce is named."""
+    from their seeds; the re-simulated log equals the lost one; a line it cannot reproduce (a run from
+    another machine) is named, and the figure's next candidate is drawn instead, the caption saying so."""
     from sim.loop.episode_log import load_episode_log
     from sim.loop.run_dir import EPISODES_FILE
     from sim.evaluation.experiment import run_grid
     from sim.loop.runner import EpisodeTask
 
-    run_grid([EpisodeTask("merge", "cv-planner", 100003, 24)], tmp_path, progress=False)  # 5 policy steps
-    log_path = next((tmp_path / "logs").glob("*.npz"))
-    original = load_episode_log(log_path)
-    log_path.unlink()
-    html = build_report(tmp_path, gifs=True).read_text()
-    assert "re-simulated from its seed" in html and "data:image/gif;base64," in html
-    np.testing.assert_array_equal(load_episode_log(log_path)["state"], original["state"])
+    run_grid([EpisodeTask("merge", "cv-planner", seed, 24) for seed in (100003, 100004)], tmp_path,
+             progress=False)  # 5 policy steps each
+    originals = {p: load_episode_log(p)["state"] for p in (tmp_path / "logs").glob("*.npz")}
+    lines = [json.loads(x) for x in (tmp_path / EPISODES_FILE).read_text().splitlines()]
 
-    log_path.unlink()
-    line = json.loads((tmp_path / EPISODES_FILE).read_text())
-    line["progress_m"] += 1.0
-    (tmp_path / EPISODES_FILE).write_text(json.dumps(line) + "\n")
-    html = build_report(tmp_path, gifs=True).read_text()
-    assert "data:image/gif;base64," not in html
+    def write_lines() -> None:
+        (tmp_path / EPISODES_FILE).write_text("".join(json.dumps(x) + "\n" for x in lines))
+
+    for line in lines:  # so the scene has one figure, the typical episode (re-simulation checks no comfort)
+        line["comfortable"] = True
+    write_lines()
+
+    def lost_logs_report() -> str:
+        for p in originals:
+            p.unlink(missing_ok=True)
+        return build_report(tmp_path, gifs=True).read_text()
+
+    html = lost_logs_report()
+    assert "re-simulated from its seed" in html and "data:image/gif;base64," in html
+    (drawn,) = [p for p in originals if p.is_file()]  # the typical episode
+    np.testing.assert_array_equal(load_episode_log(drawn)["state"], originals[drawn])
+
+    for line in lines:
+        line["progress_m"] += 1.0 if (tmp_path / line["log"]) == drawn else 0.0
+    write_lines()
+    html = lost_logs_report()
+    tampered = next(x for x in lines if (tmp_path / x["log"]) == drawn)
     assert "differs from its line: progress_m" in capsys.readouterr().err
+    assert f"cv-planner / seed {tampered['seed']} did not reproduce on this machine" in html
+    assert "data:image/gif;base64," in html and not drawn.is_file()
+
+    for line in lines:
+        line["progress_m"] += 1.0
+    write_lines()
+    assert "data:image/gif;base64," not in lost_logs_report()  # no candidate reproduces: no GIF
 
 
 def test_run_paragraph_gives_each_policys_seeds_when_a_pass_is_unfinished():
