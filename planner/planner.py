@@ -295,10 +295,9 @@ class Planner:
             speed_limit=inp.speed_limit, previous_control=previous, ego_size=ego_size,
             neighbours=neighbours, slots=slots, notes=tuple(notes), directions=directions,
             occupancy=occupancy, ego_arclength=ego_s0)
-        speed_limit_at(instance.raw_line, inp.speed_limit, np.zeros(1))  # validates speed_limit
         s_ahead = ego_s0 + np.maximum(state0[3], 0.0) * cfg.step_s * np.arange(1, T + 1)
-        instance.following_speed = reference_speed(speed_limit_at(instance.raw_line, inp.speed_limit, s_ahead),
-                                                   np.zeros(T), cfg.max_lateral_acceleration)
+        instance.following_speed = reference_speed(  # speed_limit_at validates speed_limit
+            speed_limit_at(instance.raw_line, inp.speed_limit, s_ahead), np.zeros(T), cfg.max_lateral_acceleration)
         start_controls = {START_INITIAL: initial, START_WARM: warm}
         following_limit = nearest_conflict_limit(occupancy, ego_s0, ego_size[0])
         if START_CAR_FOLLOWING in cfg.starts:
