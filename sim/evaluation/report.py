@@ -174,16 +174,6 @@ def gif_candidates(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, list[Ma
     return out
 
 
-def choose_gif_episodes(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, Mapping[str, Any]]]:
-    """(why, row): the first candidate of each of `gif_candidates`, each episode once."""
-    out, seen = [], set()
-    for why, candidates in gif_candidates(rows):
-        if candidates[0]["log"] not in seen:
-            seen.add(candidates[0]["log"])
-            out.append((why, candidates[0]))
-    return out
-
-
 def _summary_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str]) -> Table:
     """Every SUMMARY_COLUMNS cell, and the headroom captured where the run has cv-planner and oracle-planner."""
     policies = _policy_order(r.get("policy") for r in rows)

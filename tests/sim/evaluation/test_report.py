@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sim.evaluation.aggregate import mean, paired_differences, rate
-from sim.evaluation.report import build_report, choose_gif_episodes
+from sim.evaluation.report import build_report, gif_candidates
 from sim.evaluation.verdicts import target_verdicts
 from sim.loop.run_dir import episode_key
 from tests.sim.episode_fixtures import build_log, constant_speed_track
@@ -91,8 +91,9 @@ def test_gif_choice():
              "comfortable": False, "comfort_worst_excess": 0.5},
             {"log": "c", "policy": "pioformer-planner", "ego_collision": False, "progress_m": 60.0,
              "comfortable": True, "comfort_worst_excess": 0.0}]
-    chosen = [(why.split()[0], r["log"]) for why, r in choose_gif_episodes(rows)]
-    assert chosen[0] == ("first", "a") and chosen[1] == ("worst", "b") and chosen[2][0] == "typical"
+    chosen = [(why.split()[0], [r["log"] for r in candidates]) for why, candidates in gif_candidates(rows)]
+    # The typical episode is neither the first at-fault nor the worst-comfort one.
+    assert chosen == [("first", ["a"]), ("worst", ["b"]), ("typical", ["c"])]
 
 
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="needs /usr/bin/chromium (Debian's chromium package)")
