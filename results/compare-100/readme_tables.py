@@ -6,7 +6,8 @@
 2. every cell (scenario x policy) with intervals;
 3. each level's cells with the headroom captured;
 4. the primary comparisons with their Holm-corrected p-values;
-5. the strong level's pooled pairs of pioformer-planner (secondary comparisons, uncorrected).
+5. the strong level's pooled pairs of pioformer-planner (secondary comparisons, uncorrected);
+6. each target's verdicts, grouped (confirmed / met / missed, with the scenarios).
 """
 import json
 import sys
@@ -89,6 +90,15 @@ def main(path):
         lo, hi = sorted((sign * k * c["low"], sign * k * c["high"]))
         print(f"| {other} | {c['metric']}{f' ({discordant[0]}/{discordant[1]})' if discordant else ''} | "
               f"{c['paired_seeds']} | {sign * k * c['difference']:+.1f} [{lo:+.1f}, {hi:+.1f}] | {c['test']} | {c['p']:.2g} |")
+
+    print("\n| target | confirmed | met (not confirmed) | missed |")
+    print("|---|---|---|---|")
+    by_target: dict[str, dict[str, list[str]]] = {}
+    for t in d["targets"]:
+        cell = f"{t['scenario']} {t['value']} {t['interval']}"
+        by_target.setdefault(t["target"], {"confirmed": [], "met": [], "missed": []})[t["verdict"]].append(cell)
+    for target, verdicts in by_target.items():
+        print(f"| {target} | " + " | ".join("; ".join(verdicts[v]) or "-" for v in ("confirmed", "met", "missed")) + " |")
 
 
 if __name__ == "__main__":
