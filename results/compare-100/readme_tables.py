@@ -7,10 +7,17 @@
 3. each level's cells with the headroom captured;
 4. the primary comparisons with their Holm-corrected p-values;
 5. the strong level's pooled pairs of pioformer-planner (secondary comparisons, uncorrected);
-6. each target's verdicts, grouped (confirmed / met / missed, with the scenarios).
+6. each target's verdicts, grouped (confirmed / met / missed, with the scenarios);
+7. the strong level's other pairs the README cites (cv-planner - oracle-planner, pdm-closed -
+   pdm-closed-pioformer);
+8. from episodes.jsonl beside comparison.json: the strong level's judged episodes per policy,
+   collisions and at-fault collisions by type, planner fallback steps per episode by reason
+   (every finished line: mid-pass, episodes.jsonl holds more than comparison.json covers).
 """
+import collections
 import json
 import sys
+from pathlib import Path
 
 from scenarios import get_scenario
 
@@ -99,6 +106,35 @@ def main(path):
         by_target.setdefault(t["target"], {"confirmed": [], "met": [], "missed": []})[t["verdict"]].append(cell)
     for target, verdicts in by_target.items():
         print(f"| {target} | " + " | ".join("; ".join(verdicts[v]) or "-" for v in ("confirmed", "met", "missed")) + " |")
+
+    print("\n| strong level | metric (discordant) | seeds | difference [95 %] | p |")
+    print("|---|---|---|---|---|")
+    for c in d["pairs"]["by_level"].get("strong", []):
+        if (c["policy"], c["versus"]) in (("cv-planner", "oracle-planner"), ("pdm-closed", "pdm-closed-pioformer")):
+            k = 1 if c["metric"] in ("progress_m", "min_ttc_s") else 100
+            discordant = f" ({c['discordant'][0]}/{c['discordant'][1]})" if "discordant" in c else ""
+            print(f"| {c['policy']} - {c['versus']} | {c['metric']}{discordant} | {c['paired_seeds']} | "
+                  f"{k * c['difference']:+.1f} [{k * c['low']:+.1f}, {k * c['high']:+.1f}] | {c['p']:.2g} |")
+    episodes = Path(path).with_name("episodes.jsonl")
+    if episodes.is_file():
+        strong = {s for s, level in levels.items() if level == "strong"}
+        rows = [json.loads(x) for x in episodes.read_text().splitlines()]
+        rows = [r for r in rows if not r.get("error") and not r.get("ego_collision_in_warmup") and r["scenario"] in strong]
+        print("\n| strong level | judged | collisions by type | at fault by type | fallback steps / episode (by reason) |")
+        print("|---|---|---|---|---|")
+        for p in POLICIES:
+            sub = [r for r in rows if r["policy"] == p]
+            if not sub:
+                continue
+            types = collections.Counter(r["collision_type"] for r in sub if r.get("ego_collision"))
+            fault = collections.Counter(r["collision_type"] for r in sub if r.get("at_fault_collision"))
+            reasons = collections.Counter()
+            for r in sub:
+                reasons.update(r.get("planner_fallback_reasons") or {})
+            steps = sum(r.get("planner_fallbacks") or 0 for r in sub) / len(sub)
+            print(f"| {p} | {len(sub)} | {sum(types.values())} {dict(types.most_common())} | "
+                  f"{sum(fault.values())} {dict(fault.most_common())} | {steps:.1f} "
+                  f"{ {k: round(v / len(sub), 1) for k, v in reasons.most_common()} } |")
 
 
 if __name__ == "__main__":
