@@ -20,9 +20,21 @@ import sys
 from pathlib import Path
 
 from scenarios import get_scenario
+from sim.evaluation.aggregate import judged_episodes
+from sim.loop.run_dir import read_episodes
 
 PIVOT = ["pioformer-planner", "ctn-planner", "cv-planner", "pdm-closed", "idm", "oracle-planner"]
 POLICIES = PIVOT + ["pdm-closed-pioformer", "pioformer-planner-dipp"]
+# A pair's difference is printed in points for rates and CLS, in metres / seconds otherwise.
+SCALE = {"ego_collision": 100, "at_fault_collision": 100, "cls": 100, "progress_m": 1, "min_ttc_s": 1}
+
+
+def discordant_note(pair, reverse=False):
+    """' (a/b)': the McNemar pair's discordant seeds (swapped with `reverse`), '' for other tests."""
+    if "discordant" not in pair:
+        return ""
+    a, b = pair["discordant"][::-1] if reverse else pair["discordant"]
+    return f" ({a}/{b})"
 
 
 def pct(c):
@@ -77,25 +89,20 @@ def main(path):
     print("|---|---|---|---|---|---|---|")
     for s, comparisons in d["primary"]["by_scenario"].items():
         for c in comparisons:
-            discordant = f" ({c['discordant'][0]}/{c['discordant'][1]})" if "discordant" in c else ""
-            print(f"| {s} | {c['versus']} | {c['metric']}{discordant} | {c['paired_seeds']} | "
+            print(f"| {s} | {c['versus']} | {c['metric']}{discordant_note(c)} | {c['paired_seeds']} | "
                   f"{100 * c['difference']:+.1f} [{100 * c['low']:+.1f}, {100 * c['high']:+.1f}] | "
                   f"{c['p']:.3g} | {c['p_holm']:.3g} |")
 
     print("\n| strong level: pioformer-planner versus | metric (discordant) | seeds | difference [95 %] | test | p |")
     print("|---|---|---|---|---|---|")
-    scale = {"ego_collision": 100, "at_fault_collision": 100, "cls": 100, "progress_m": 1, "min_ttc_s": 1}
     for c in d["pairs"]["by_level"].get("strong", []):
         if "pioformer-planner" not in (c["policy"], c["versus"]):
             continue
         sign = 1 if c["policy"] == "pioformer-planner" else -1  # always pioformer-planner minus the other
         other = c["versus"] if sign == 1 else c["policy"]
-        discordant = c.get("discordant")
-        if discordant and sign == -1:
-            discordant = discordant[::-1]
-        k = scale[c["metric"]]
+        k = SCALE[c["metric"]]
         lo, hi = sorted((sign * k * c["low"], sign * k * c["high"]))
-        print(f"| {other} | {c['metric']}{f' ({discordant[0]}/{discordant[1]})' if discordant else ''} | "
+        print(f"| {other} | {c['metric']}{discordant_note(c, reverse=sign == -1)} | "
               f"{c['paired_seeds']} | {sign * k * c['difference']:+.1f} [{lo:+.1f}, {hi:+.1f}] | {c['test']} | {c['p']:.2g} |")
 
     print("\n| target | confirmed | met (not confirmed) | missed |")
@@ -111,15 +118,14 @@ def main(path):
     print("|---|---|---|---|---|")
     for c in d["pairs"]["by_level"].get("strong", []):
         if (c["policy"], c["versus"]) in (("cv-planner", "oracle-planner"), ("pdm-closed", "pdm-closed-pioformer")):
-            k = 1 if c["metric"] in ("progress_m", "min_ttc_s") else 100
-            discordant = f" ({c['discordant'][0]}/{c['discordant'][1]})" if "discordant" in c else ""
-            print(f"| {c['policy']} - {c['versus']} | {c['metric']}{discordant} | {c['paired_seeds']} | "
+            k = SCALE[c["metric"]]
+            print(f"| {c['policy']} - {c['versus']} | {c['metric']}{discordant_note(c)} | {c['paired_seeds']} | "
                   f"{k * c['difference']:+.1f} [{k * c['low']:+.1f}, {k * c['high']:+.1f}] | {c['p']:.2g} |")
-    episodes = Path(path).with_name("episodes.jsonl")
-    if episodes.is_file():
+    run_dir = Path(path).parent
+    if (run_dir / "episodes.jsonl").is_file():
         strong = {s for s, level in levels.items() if level == "strong"}
-        rows = [json.loads(x) for x in episodes.read_text().splitlines()]
-        rows = [r for r in rows if not r.get("error") and not r.get("ego_collision_in_warmup") and r["scenario"] in strong]
+        judged, _void = judged_episodes(r for r in read_episodes(run_dir) if not r.get("error"))
+        rows = [r for r in judged if r["scenario"] in strong]
         print("\n| strong level | judged | collisions by type | at fault by type | fallback steps / episode (by reason) |")
         print("|---|---|---|---|---|")
         for p in POLICIES:
