@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from predictor.cli_values import int_at_least
+from cli_values import int_at_least
 from predictor.errors import PredictorInputError
 
 #: Agents per scene of the training-step batch (notes/predictor.md times HiVT on about 20).

@@ -21,7 +21,7 @@ from typing import Any, Mapping
 
 import torch
 
-from predictor.atomic_io import write_atomic
+from atomic_io import write_atomic
 from predictor.config import ModelConfig
 from predictor.errors import CheckpointError
 from predictor.pioformer import Pioformer

@@ -14,8 +14,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from predictor.atomic_io import write_text_atomic
-from predictor.cli_values import int_at_least
+from atomic_io import write_text_atomic
+from cli_values import int_at_least
 from predictor.data import LEVEL_NAMES, focal_complete, load_split
 from predictor.errors import PredictorInputError
 from predictor.metrics import grouped_metrics, per_agent_metrics, summarise

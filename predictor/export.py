@@ -10,7 +10,7 @@ import argparse
 import json
 from pathlib import Path
 
-from predictor.atomic_io import write_text_atomic
+from atomic_io import write_text_atomic
 from predictor.checkpoint import read_checkpoint, save_checkpoint, sha256_of
 from predictor.errors import PredictorInputError
 from predictor.inference import SHIPPED, WEIGHTS_DIR

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from predictor.cli_values import int_at_least
+from cli_values import int_at_least
 from predictor.config import VARIANTS, ModelConfig
 from predictor.pioformer import Pioformer, part_counts, stage_totals
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from predictor.atomic_io import write_text_atomic
+from atomic_io import write_text_atomic
 
 #: The shipped recipe's optimisation settings (README "Predictor"): 200 steps of batch 32 an epoch.
 COMMON_TRAIN_ARGS = ("--epoch-samples", "6400", "--val-samples", "800", "--checkpoint-every", "50",

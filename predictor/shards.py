@@ -44,7 +44,8 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from .atomic_io import write_bytes_atomic
+from atomic_io import write_bytes_atomic
+
 from .errors import ShardError
 from .sample import (AGENT_KEYS, HISTORY_STEPS, LANE_ATTR_DIM, LANE_KEYS, SCALAR_KEYS, TOTAL_STEPS,
                      describe_value, first_bad_lane, first_bad_step)

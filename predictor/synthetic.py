@@ -72,7 +72,7 @@ def write_synthetic_dataset(folder, samples_per_split: dict[str, int], agents: t
     import json
     from pathlib import Path
 
-    from predictor.atomic_io import write_text_atomic
+    from atomic_io import write_text_atomic
     from predictor.manifest import MANIFEST
     from predictor.shards import write_shard
 

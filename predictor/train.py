@@ -34,9 +34,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from predictor.atomic_io import write_text_atomic
+from atomic_io import write_text_atomic
 from predictor.checkpoint import CheckpointError, check_config, load_weights, read_checkpoint, save_checkpoint, sha256_of
-from predictor.cli_values import float_in, int_at_least, positive_float
+from cli_values import float_in, int_at_least, positive_float
 from predictor.config import (NON_CTN_FIELDS, NON_TPN_FIELDS, TRAJECTORY_PARAMS, VARIANTS, LossConfig, ModelConfig,
                               TrainConfig)
 from predictor.data import SampleDataset, collate, focal_complete, load_split, spread_subset
@@ -363,7 +363,7 @@ class StageTrainer:
 
 
 def _append_line(path: Path, line: str) -> None:
-    """Append one line to a small log file, rewriting it atomically (predictor.atomic_io)."""
+    """Append one line to a small log file, rewriting it atomically (atomic_io)."""
     old = path.read_text() if path.exists() else ""
     write_text_atomic(path, old + line + "\n")
 

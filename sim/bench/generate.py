@@ -9,8 +9,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from predictor.atomic_io import write_text_atomic
-from predictor.cli_values import int_at_least
+from atomic_io import write_text_atomic
+from cli_values import int_at_least
 from scenarios import parse_scenarios
 from sim.errors import ArgumentError
 

@@ -17,8 +17,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from predictor.atomic_io import write_text_atomic
-from predictor.cli_values import int_at_least
+from atomic_io import write_text_atomic
+from cli_values import int_at_least
 from scenarios import get_scenario
 from sim.errors import ArgumentError
 

@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from predictor.atomic_io import write_text_atomic
+    from atomic_io import write_text_atomic
     from sim.evaluation.before_after import before_after, format_markdown, load_rows
     from sim.loop.run_dir import json_safe
 

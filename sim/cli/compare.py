@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from predictor.atomic_io import write_text_atomic
+    from atomic_io import write_text_atomic
     from sim.cli import EXIT_ALL_FAILED
     from sim.evaluation.compare import BASELINE, comparison, format_comparison
     from sim.evaluation.experiment import finish_run

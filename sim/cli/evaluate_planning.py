@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from predictor.cli_values import int_at_least
+from cli_values import int_at_least
 from sim.evaluation.open_loop_planning import DEFAULT_SAMPLES
 
 
@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from predictor.atomic_io import write_text_atomic
+    from atomic_io import write_text_atomic
     from sim.evaluation.open_loop_planning import evaluate_planning
     from sim.loop.run_dir import json_safe
 

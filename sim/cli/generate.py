@@ -6,7 +6,7 @@ import os
 import sys
 from pathlib import Path
 
-from predictor.cli_values import int_at_least
+from cli_values import int_at_least
 from predictor.manifest import MANIFEST
 from scenarios import SCENARIOS, parse_scenarios
 from sim.errors import ArgumentError

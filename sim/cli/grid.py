@@ -5,7 +5,7 @@ import argparse
 import sys
 from typing import Iterable
 
-from predictor.cli_values import int_at_least
+from cli_values import int_at_least
 from sim.errors import ArgumentError
 from sim.loop.runner import BACKENDS, EpisodeTask, make_tasks, read_planner_overrides
 

@@ -39,7 +39,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from predictor.atomic_io import write_text_atomic
+from atomic_io import write_text_atomic
 from predictor.manifest import MANIFEST, read_manifest
 from sim.errors import ArgumentError
 from predictor.sample import TOTAL_STEPS

@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from predictor.atomic_io import write_text_atomic
+from atomic_io import write_text_atomic
 from sim.evaluation.aggregate import cell_entry, group_by, judged_episodes, void_counts
 from sim.evaluation.metrics import episode_metrics
 from sim.evaluation.score import add_scores

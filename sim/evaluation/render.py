@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from predictor.atomic_io import write_atomic
+from atomic_io import write_atomic
 from sim.scene.boxes import box_corners
 from sim.loop.episode_log import EpisodeLog
 

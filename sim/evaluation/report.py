@@ -21,7 +21,7 @@ from sim.evaluation import verdicts
 from sim.evaluation.aggregate import (SUMMARY_COLUMNS, Estimate, bootstrap_mean, collision_type_counts,
                                       comfort_failure_counts, group_by, judged_episodes, mean, paired_differences,
                                       rate, void_counts)
-from predictor.atomic_io import write_bytes_atomic, write_text_atomic
+from atomic_io import write_bytes_atomic, write_text_atomic
 from sim.evaluation.collisions import COLLISION_TYPES
 from sim.evaluation.document import (Cell, Figure, Gallery, Paragraph, Preformatted, Section, Table, render_html,
                                      render_markdown)

@@ -54,7 +54,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from predictor.atomic_io import write_atomic
+from atomic_io import write_atomic
 from sim.errors import RunDirectoryError
 from sim.scene.state import VehicleState
 

@@ -14,7 +14,7 @@ which it is failed for good (reported, never re-run). A killed run leaves at mos
 line and logs without lines (re-run and overwritten), so a re-run neither loses nor repeats one.
 A line that is not a JSON object with LINE_FIELDS of their types (a torn line, `[1, 2]`, `null`)
 is malformed: a resumed run removes such lines, every reader skips them with one warning.
-Appending a line is the one write here that is not a whole-file replace (predictor.atomic_io):
+Appending a line is the one write here that is not a whole-file replace (atomic_io):
 a single O_APPEND write of a whole line, then fsync, is what makes the torn-line rule hold.
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from predictor.atomic_io import write_text_atomic
+from atomic_io import write_text_atomic
 from sim.loop.episode_log import LOG_SUFFIX
 
 EPISODES_FILE = "episodes.jsonl"

@@ -1,8 +1,8 @@
 """Atomic file writes: a temporary file in the same folder, then `os.replace`.
 
 A reader (or a resumed run) sees either the old file or the new one, never half of one.
-Used by `predictor` (checkpoints, shards, metrics) and by `sim` (logs, summaries, reports);
-it imports nothing heavy.
+A base package below `predictor` and `sim`: `predictor` writes its checkpoints, shards and
+metrics through it, `sim` its logs, summaries and reports. It imports only the standard library.
 """
 from __future__ import annotations
 

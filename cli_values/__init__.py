@@ -2,7 +2,8 @@
 
 `parser.add_argument("--epochs", type=int_at_least(1))` makes `--epochs 0` a usage error
 ("argument --epochs: must be an integer >= 1, got 0"; exit status 2) before any work starts.
-Used by predictor's commands and by sim's (sim imports predictor, never the reverse).
+A base package below `predictor` and `sim`, whose commands both parse their values with it;
+it imports only the standard library.
 """
 from __future__ import annotations
 
