@@ -13,7 +13,7 @@ import numpy as np
 from cli_values import int_at_least
 from predictor.errors import PredictorInputError
 
-#: Agents per scene of the training-step batch (notes/predictor.md times HiVT on about 20).
+#: Agents per scene of the training-step batch (about as many as HiVT's published training timings use).
 TRAIN_SCENE_AGENTS = 20
 WARMUP = 3
 

@@ -28,7 +28,7 @@ from predictor.sample import (
 LANE_CATEGORICAL = ("is_intersection", "turn_direction", "forbidden", "priority")
 #: [m/s] speed limits are divided by this before embedding.
 SPEED_LIMIT_SCALE = 30.0
-#: Level names by label (DESIGN.md section 7), in label order.
+#: Level names by label, in label order.
 LEVEL_NAMES = tuple(level.label for level in InteractionLevel)
 
 

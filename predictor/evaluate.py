@@ -1,7 +1,7 @@
 """`pioformer evaluate`: open-loop Argoverse metrics of a predictor on a dataset split.
 
 Metrics are computed for the focal agent of each sample whose 30 future steps are all
-observed (DESIGN.md section 2), overall, per interaction level and per scene.
+observed, overall, per interaction level and per scene.
 """
 from __future__ import annotations
 

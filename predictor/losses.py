@@ -1,4 +1,4 @@
-"""Training losses (paper Sec. 4.5, eq. 24-33 as DESIGN.md numbers them).
+"""Training losses (paper Sec. 4.5, eq. 24-33).
 
 Every agent with a target is supervised, masked to its valid future steps. For each
 decoder, the best mode k* is the one with the smallest sum of L2 errors over valid steps

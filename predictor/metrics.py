@@ -1,4 +1,4 @@
-"""Argoverse motion-forecasting metrics (DESIGN.md section 4), plain functions over arrays.
+"""Argoverse motion-forecasting metrics, plain functions over arrays.
 
 Per agent: probabilities renormalised over the K modes; best mode = smallest final
 displacement (at the last valid step); minFDE = its FDE; minADE = THAT SAME mode's ADE

@@ -8,7 +8,7 @@ from cli_values import int_at_least
 from predictor.config import VARIANTS, ModelConfig
 from predictor.pioformer import Pioformer, part_counts, stage_totals
 
-#: Paper Table 7 (stages 1/2/3 at dim 64) and HiVT-64 built from HiVT's own modules (notes/predictor.md).
+#: Paper Table 7 (stages 1/2/3 at dim 64) and HiVT-64 as built from HiVT's own modules (counted once).
 PAPER_STAGE_PARAMS = {1: 654_000, 2: 733_000, 3: 829_000}
 HIVT64_PARAMS = {"agent_agent": 86_016, "temporal": 202_752, "agent_lane": 76_288, "global_interactor": 250_816,
                  "aux_decoder": 37_497, "total": 653_369}

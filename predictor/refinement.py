@@ -13,7 +13,7 @@ Cost design of eq. 19: the GI layers (shared weights) run over the K modes at on
 each agent attends only to its `refine_neighbours` nearest agents of the GI graph, with
 the edge embeddings s_ij reused from the CTN's GI pass (same geometry at T_obs), and only
 `refine_global_layers` of its layers are re-run. So the cost is K x N x neighbours edges
-per layer, linear in N, instead of K x N^2 x 3 layers (notes/predictor.md).
+per layer, linear in N, instead of K x N^2 x 3 layers.
 
 Deviation from the paper, eq. 23: the confidence offsets are added to the base *logits*
 and then softmaxed, so the refined confidences stay a distribution.

@@ -1,7 +1,7 @@
 """The scene sample: the one contract between `sim` (which writes it) and `predictor`.
 
 A sample is a 5 s window (HISTORY_STEPS + FUTURE_STEPS at 10 Hz) around one focal
-vehicle, world frame, float32 unless said (DESIGN.md section 2):
+vehicle, world frame, float32 unless said:
 
 | key             | shape            | meaning                                              |
 |-----------------|------------------|------------------------------------------------------|

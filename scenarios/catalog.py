@@ -76,7 +76,7 @@ _DEFINITIONS: tuple[Scenario, ...] = (
         ),
         duration_s=15.0,
     ),
-    # Dense scenes (issue 11): many vehicles interacting near the focal one.
+    # Dense scenes: many vehicles interacting near the focal one.
     Scenario(
         name="intersection-dense",
         env_id="intersection-v2",

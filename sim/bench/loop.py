@@ -22,7 +22,7 @@ from cli_values import int_at_least
 from scenarios import get_scenario
 from sim.errors import ArgumentError
 
-#: Vehicles on the benchmark motorway (issue #5: "highway with about 30 vehicles").
+#: Vehicles on the benchmark motorway: a highway with about 30 vehicles.
 HIGHWAY_VEHICLES = 30
 #: Real-time budget at 10 Hz and our target [ms].
 REQUIRED_MEDIAN_MS = 100.0

@@ -95,7 +95,7 @@ class GenerationSettings:
 class DefaultDataset:
     """The default dataset every later figure refers to (`pioformer generate` without arguments).
 
-    Every scene, the dense ones weighted most (issue 11): the dense scenes carry the samples
+    Every scene, the dense ones weighted most: the dense scenes carry the samples
     with many agents and the strong interactions, the sparse ones keep slight samples and the
     original scenes in the data. Focal vehicles: all candidates, except the sparse highways and
     merge (many alike windows) and the dense merge (8 per window: it has many candidates).

@@ -1,4 +1,4 @@
-"""Interaction labels (slight / moderate / strong) from highway-env scene state (DESIGN.md section 7).
+"""Interaction labels (slight / moderate / strong) from highway-env scene state.
 
 The label of a vehicle over a window of steps [t_start, t_end) of a `HistoryBuffer` (the
 whole 5 s of a dataset sample, or any window of a closed-loop episode):

@@ -13,7 +13,7 @@
   (`make_ego_idm`, used by datasets, the first 2 s of closed loop and the `idm` policy) and a
   plain kinematic `Vehicle` driven by normalised continuous actions (`make_ego_controlled`);
   the ego keeps its id across the switch;
-* no reversing (issue 11): after every `road.step(dt)` of our scenes each vehicle's speed is
+* no reversing: after every `road.step(dt)` of our scenes each vehicle's speed is
   clamped at 0, so v <- max(0, v + a dt) while the position update of that step (which uses
   the old, non-negative speed) is highway-env's own (`SpeedClamp`); the clamp lives on our
   road objects only, highway-env's `Road` and `Vehicle` classes are untouched;
@@ -515,7 +515,7 @@ class SceneEnv:
         """Tow away the crashed background vehicles (the ego stays): they leave the road now, so
         from the next step on their tracks are invalid and nobody queues behind a wreck. Returns
         how many were removed. (highway-env's IDM traffic crashes in most roundabout and
-        intersection episodes, notes/highway-env.md.)"""
+        intersection episodes.)"""
         ego = self.ego
         kept = [v for v in self.road.vehicles if v is ego or not v.crashed]
         removed = len(self.road.vehicles) - len(kept)

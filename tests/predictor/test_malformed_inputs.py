@@ -1,4 +1,4 @@
-"""Malformed inputs at every predictor boundary (issue 14): checkpoints, weights sidecars, shards,
+"""Malformed inputs at every predictor boundary: checkpoints, weights sidecars, shards,
 samples, model configs, and scenes far from the origin.
 
 Each test generates many seeded damages (single ones and combinations) and asserts for each:

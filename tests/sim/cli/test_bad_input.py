@@ -1,4 +1,4 @@
-"""Malformed input at the remaining boundaries (issue 14): dataset manifests, CLI arguments,
+"""Malformed input at the remaining boundaries: dataset manifests, CLI arguments,
 --planner-config overrides, run directories (episodes.jsonl, failed episodes and their retries).
 
 Each case is generated from a seed, alone or in combination, and is judged the same way: an

@@ -57,7 +57,7 @@ def test_finished_grid_is_not_rerun(tmp_path):
 
 
 def test_summary_reports_speed_clamps(tmp_path):
-    """Issue 11: the closed-loop summary counts vehicles that would have reversed."""
+    """The closed-loop summary counts vehicles that would have reversed."""
     from sim.evaluation.experiment import write_summary
     from sim.loop.run_dir import read_episodes
 
@@ -179,7 +179,7 @@ def test_dataset_seeds_are_refused_unless_allowed(command, tmp_path, capsys):
 
 
 def test_compare_in_passes_compares_every_finished_episode_of_the_run(tmp_path, capsys, monkeypatch):
-    """A grid run in passes (issue 13: 100 seeds for some policies, 50 for others) is compared as one:
+    """A grid run in passes (100 seeds for some policies, 50 for others) is compared as one:
     comparison.json covers the earlier invocation's episodes too, with each cell's count."""
     from sim.evaluation import experiment
 

@@ -60,7 +60,7 @@ def test_manifest_counts_and_samples(one_worker):
             validate_sample(s, TOTAL_STEPS)
             assert s["agent_valid"][s["focal"]].all()
             assert s["scene"] == entry["scene"] and s["seed"] == entry["seed"]
-        # Issue 11: crashed vehicles are towed and only samples holding a crash are dropped.
+        # Crashed vehicles are towed and only samples holding a crash are dropped.
         assert shard.meta["settings"]["tow_crashed"]
         assert sum(sum(h) for h in shard.meta["agents"].values()) == len(shard)
         assert shard.meta["episode"]["speed_clamps"] >= shard.meta["episode"]["speed_clamped_vehicles"] >= 0

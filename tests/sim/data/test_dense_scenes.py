@@ -1,4 +1,4 @@
-"""The dense scenes of issue 11 build, extract and label; agents-per-sample statistics."""
+"""The dense scenes build, extract and label; agents-per-sample statistics."""
 import numpy as np
 import pytest
 

@@ -115,7 +115,7 @@ def test_dense_intersection_with_turning_car_is_strong(crossing):
 
 
 def test_turning_among_few_cars_is_moderate(crossing):
-    """Issue 11: strong needs more neighbours than moderate (it used to be >= 3 for both)."""
+    """Strong needs more neighbours than moderate (6 against 3)."""
     left = ("ir0", "il1", 0)
     tracks = {0: _along(crossing.lane(left), left, 0.0, 4.0), **_waiting_cars(crossing, 1)}
     r = label_vehicle(_buffer(crossing, tracks), crossing, 0, 0, STEPS)
@@ -217,7 +217,7 @@ def _ring_traffic(lanes, s_focal):
 
 
 def test_circulating_on_the_ring_is_not_a_turn(roundabout):
-    """Issue 11: the ring is not a junction turn for every vehicle on it."""
+    """The ring is not a junction turn for every vehicle on it."""
     tracks = {0: _along_route(roundabout, _ring(0), 110.0, 8.0), **_ring_traffic(roundabout, 110.0)}
     r = label_vehicle(_buffer(roundabout, tracks), roundabout, 0, 0, STEPS)
     assert r.in_junction and not r.turning and not r.turning_around

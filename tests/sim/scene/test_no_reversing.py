@@ -1,4 +1,4 @@
-"""No reversing (issue 11): every vehicle of our scenes has v <- max(0, v + a dt), counted, scoped
+"""No reversing: every vehicle of our scenes has v <- max(0, v + a dt), counted, scoped
 to our environments; highway-env itself keeps its own behaviour for other code."""
 import gymnasium as gym
 import numpy as np

@@ -1,5 +1,5 @@
-"""The planner's bicycle (planner/dynamics.py) equals the simulator on a braking-to-stop case
-(issue 11): our scenes clamp every speed at 0, so the planner's model must too."""
+"""The planner's bicycle (planner/dynamics.py) equals the simulator on a braking-to-stop case:
+our scenes clamp every speed at 0, so the planner's model must too."""
 import numpy as np
 
 from planner.dynamics import rollout
