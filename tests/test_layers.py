@@ -2,7 +2,7 @@
 
 Layers, lowest first (a module may import its own layer and the layers below it):
 
-  atomic_io, cli_values (base packages, side by side)
+  motion, atomic_io, cli_values (base packages, side by side)
              <  scenarios  <  predictor, planner (libraries: never import sim, nor each other)
              <  sim.scene < sim.data < sim.loop < sim.evaluation < sim.bench < sim.cli
 
@@ -16,10 +16,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("atomic_io", "cli_values", "scenarios", "predictor", "planner", "sim")
+PACKAGES = ("motion", "atomic_io", "cli_values", "scenarios", "predictor", "planner", "sim")
 #: Lowest first; packages in one tuple are side by side and must not import each other.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("atomic_io", "cli_values"),
+    ("motion", "atomic_io", "cli_values"),
     ("scenarios",),
     ("predictor", "planner"),
     ("sim",),  # the package itself: its __init__ only

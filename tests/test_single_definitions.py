@@ -73,10 +73,10 @@ class Piece:
 
 
 PIECES = (
-    Piece("polyline projection", "sim.scene.geometry", "project_on_polyline", ("sim", "scenarios"), projects_on_segments),
-    Piece("point-to-segment projection", "sim.scene.geometry", "project_on_segments", ("sim", "scenarios"),
+    Piece("polyline projection", "motion.polyline", "project_on_polyline", ("motion", "sim", "scenarios"), projects_on_segments),
+    Piece("point-to-segment projection", "motion.polyline", "project_on_segments", ("motion", "sim", "scenarios"),
           projects_on_segments),
-    Piece("angle wrapping", "sim.scene.geometry", "wrap_angle", ("sim", "scenarios"), wraps_an_angle),
+    Piece("angle wrapping", "motion.angles", "wrap_angle", ("motion", "sim", "scenarios"), wraps_an_angle),
     Piece("LaneIndex", "sim.scene.lanes", "LaneIndex", ("sim", "scenarios"), spells_lane_index),
     Piece("level names", "scenarios.types", "InteractionLevel", ("sim", "scenarios", "predictor"), spells_level_names),
     Piece("manifest reading", "predictor.manifest", "read_manifest", ("sim", "scenarios", "predictor"),

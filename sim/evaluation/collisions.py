@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.loop.episode_log import EpisodeLog
-from sim.scene.boxes import box_corners, box_distance, boxes_overlap
+from motion.boxes import box_corners, box_distance, boxes_overlap
 
 #: nuPlan: a vehicle slower than this is stopped [m/s].
 STOPPED_SPEED_MPS = 0.05

@@ -41,8 +41,8 @@ import numpy as np
 from predictor.metrics import per_agent_metrics
 from sim.evaluation.collisions import after_takeover as _after_takeover, ego_collisions
 from sim.evaluation.road_compliance import road_occupancy
-from sim.scene.boxes import box_corners, box_distance, boxes_overlap
-from sim.scene.geometry import polyline_arclength, polyline_length, project_on_polyline
+from motion.boxes import box_corners, box_distance, boxes_overlap
+from motion.polyline import polyline_arclength, polyline_length, project_on_polyline
 from sim.loop.comfort import (ABS_BOUNDS, COMFORT_CHECKS, FILTER_REACH, MAX_LON_ACCEL, MIN_LON_ACCEL, MIN_STATES,
                               comfort_extremes, comfort_passes, comfort_signals)
 from sim.loop.episode_log import NO_PLAN, SOLVER_PLAN, EpisodeLog

@@ -24,7 +24,7 @@ import numpy as np
 
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, LANE_ATTRS, STEP_S, history_only
 from sim.errors import ArgumentError
-from sim.scene.geometry import project_on_segments
+from motion.polyline import project_on_segments
 from sim.scene.process import fix_threads
 
 #: A lane segment can carry the focal vehicle if it passes this close [m] ...
@@ -95,7 +95,7 @@ def reference_from_segments(lane_start: np.ndarray, lane_vec: np.ndarray, lane_a
 def _box_distance_over_time(plan: np.ndarray, ego_size: np.ndarray, others: np.ndarray, others_heading: np.ndarray,
                             others_size: np.ndarray, valid: np.ndarray) -> float:
     """Min box distance between the plan states [T, 3+] and other agents' true boxes [M, T] where valid."""
-    from sim.scene.boxes import box_corners, box_distance
+    from motion.boxes import box_corners, box_distance
 
     if others.shape[0] == 0 or not valid.any():
         return float("inf")

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from atomic_io import write_atomic
-from sim.scene.boxes import box_corners
+from motion.boxes import box_corners
 from sim.loop.episode_log import EpisodeLog
 
 

@@ -22,8 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.scene.boxes import box_corners
-from sim.scene.geometry import MIN_SEGMENT_LENGTH2_M2, project_on_segments, wrap_angle
+from motion.angles import wrap_angle
+from motion.boxes import box_corners
+from motion.polyline import MIN_SEGMENT_LENGTH2_M2, project_on_segments
 
 #: A lane counts as the ego's only if its direction is within this of the ego's heading [rad].
 ALIGNED_MAX_ANGLE = np.pi / 4.0

@@ -53,7 +53,7 @@ from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 
 from scenarios.types import FREQUENCY_HZ, Scenario  # noqa: E402
 
-from sim.scene.geometry import wrap_angle  # noqa: E402
+from motion.angles import wrap_angle  # noqa: E402
 from sim.scene.lanes import LaneMap, LaneIndex, sample_lane  # noqa: E402
 from sim.scene.route import EgoRoute, lane_speed_limit  # noqa: E402
 from sim.scene.state import VehicleState  # noqa: E402

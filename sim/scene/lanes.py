@@ -29,7 +29,7 @@ from typing import Hashable
 import numpy as np
 
 from predictor.sample import LANE_ATTR_DIM, LANE_ATTRS, TURN_LEFT, TURN_NONE, TURN_RIGHT
-from sim.scene.geometry import wrap_angle
+from motion.angles import wrap_angle
 
 #: Target length of a lane segment [m]. Chord error on highway-env's tightest curve (the
 #: intersection's 9 m right turn) is s^2 / (8 r) = 0.056 m at 2 m; see README "Lane segments".

@@ -22,7 +22,7 @@ from typing import Hashable
 
 import numpy as np
 
-from sim.scene.geometry import polyline_arclength, project_on_polyline
+from motion.polyline import polyline_arclength, project_on_polyline
 from sim.scene.lanes import LaneIndex, sample_lane
 
 #: Spacing of route centre-line points [m].

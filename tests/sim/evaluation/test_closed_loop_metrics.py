@@ -4,7 +4,7 @@ import pytest
 
 from sim.evaluation import collisions as metrics_collisions
 from sim.evaluation import metrics
-from sim.scene.boxes import box_corners, box_distance, boxes_overlap
+from motion.boxes import box_corners, box_distance, boxes_overlap
 from tests.sim.episode_fixtures import build_log, constant_speed_track
 
 STEPS = 60

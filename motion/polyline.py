@@ -1,8 +1,7 @@
-"""Plane geometry on polylines and angles, in highway-env's world frame (x right, y down).
+"""Polylines in the plane: arc length, length, and projection of points onto segments and polylines.
 
-The one home of angle wrapping, polyline arc length and point-to-segment / polyline projection for
-`sim`: the route tracker (sim/scene/route.py), the lane map (sim/scene/lanes.py) and the
-closed-loop metrics (sim/evaluation/metrics.py) all use these.
+Coordinates are highway-env's world frame (x right, y down); a polyline is an array of
+vertices [m, 2].
 """
 from __future__ import annotations
 
@@ -10,11 +9,6 @@ import numpy as np
 
 #: Squared segment lengths are floored at this before dividing (repeated vertices) [m^2].
 MIN_SEGMENT_LENGTH2_M2 = 1e-12
-
-
-def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
-    """Angle(s) wrapped into [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def polyline_arclength(line: np.ndarray) -> np.ndarray:
