@@ -22,12 +22,20 @@ import numpy as np
 
 STATE_DIM = 4  #: x, y, psi, v
 CONTROL_DIM = 2  #: a, delta
+#: highway-env's kinematic Vehicle: LENGTH 5 m, the wheelbase its length, the reference point at the centre.
+HIGHWAY_ENV_WHEELBASE = 5.0  # [m]
 
 
 def slip_angle(steer, atan: Callable = np.arctan, tan: Callable = np.tan):
     """beta = atan(0.5 tan(delta)) of front-wheel angles `steer` (numpy by default; pass math or
     CasADi functions for floats or expressions)."""
     return atan(0.5 * tan(steer))
+
+
+def steering_angle(slip, atan: Callable = np.arctan, tan: Callable = np.tan):
+    """delta = atan(2 tan(beta)): the front-wheel angle that gives slip angle(s) `slip` (the inverse
+    of `slip_angle`)."""
+    return atan(2.0 * tan(slip))
 
 
 def euler_update(x, y, psi, v, accel, slip, dt: float, wheelbase: float,

@@ -29,6 +29,24 @@ def project_on_segments(points: np.ndarray, start: np.ndarray, vec: np.ndarray) 
     return t, np.linalg.norm(start + t[..., None] * vec - points, axis=-1)
 
 
+def nearest_segment(line: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(index [n], fraction t in [0, 1] [n]) of the segment of the polyline `line` [m, 2] nearest to
+    each of points [n, 2], for a line without repeated vertices.
+
+    The same foot as `project_on_segments`, with x and y held as separate [n, S] arrays: a third of
+    the time of [n, S, 2] arrays reduced over their last axis, for the planner, which projects
+    every step of every plan it considers.
+    """
+    dx, dy = np.diff(line[:, 0]), np.diff(line[:, 1])  # [S] segment vectors
+    seg_len2 = dx * dx + dy * dy
+    rx = points[:, :1] - line[None, :-1, 0]  # [n, S] points relative to each segment's start
+    ry = points[:, 1:2] - line[None, :-1, 1]
+    frac = np.clip((rx * dx + ry * dy) / seg_len2, 0.0, 1.0)  # [n, S]
+    ex, ey = rx - frac * dx, ry - frac * dy  # [n, S] from the nearest point of each segment
+    idx = np.argmin(ex * ex + ey * ey, axis=1)
+    return idx, frac[np.arange(len(points)), idx]
+
+
 def project_on_polyline(
     points: np.ndarray,
     line: np.ndarray,

@@ -9,20 +9,16 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field, fields
 
+from motion.bicycle import HIGHWAY_ENV_WHEELBASE
+from motion.comfort_bounds import MAX_ABS_LON_JERK, MAX_ABS_YAW_ACCEL, MAX_LON_ACCEL
+
 from .errors import PlannerConfigError
 
-#: highway-env ContinuousAction defaults (notes/highway-env.md, "Ego control").
+#: highway-env ContinuousAction defaults (highway_env.envs.common.action.ContinuousAction).
 HIGHWAY_ENV_ACCELERATION_BOUND = 5.0  # [m/s^2]
 HIGHWAY_ENV_STEERING_BOUND = math.pi / 4  # [rad] front-wheel angle
-#: highway-env's kinematic Vehicle: LENGTH 5 m, reference point at the centre.
-HIGHWAY_ENV_WHEELBASE = 5.0  # [m]
-#: nuPlan's comfort bounds (DESIGN.md section 6): longitudinal acceleration in [-4.05, 2.40] m/s^2,
-#: |longitudinal jerk| <= 4.13 m/s^3. Normal plans brake no harder than COMFORT_BRAKING.
-NUPLAN_MAX_LONGITUDINAL_ACCELERATION = 2.40  # [m/s^2]
+#: Normal plans brake no harder than this, inside nuPlan's comfort bound motion.comfort_bounds.MIN_LON_ACCEL.
 COMFORT_BRAKING = -4.0  # [m/s^2], inside nuPlan's -4.05
-NUPLAN_MAX_LONGITUDINAL_JERK = 4.13  # [m/s^3]
-#: nuPlan's |yaw acceleration| bound (DESIGN.md section 6).
-NUPLAN_MAX_YAW_ACCELERATION = 1.93  # [rad/s^2]
 #: The emergency stop's deceleration: a tyre limit on dry asphalt (about 0.8 g).
 EMERGENCY_DECELERATION = -8.0  # [m/s^2]
 
@@ -32,7 +28,7 @@ EMERGENCY_DECELERATION = -8.0  # [m/s^2]
 BACKEND_AUTO, BACKEND_INTERPRETED, BACKEND_COMPILED = "auto", "interpreted", "compiled"
 BACKENDS = (BACKEND_AUTO, BACKEND_INTERPRETED, BACKEND_COMPILED)
 
-#: Safety neighbour selection modes (DESIGN.md section 5).
+#: Safety neighbour selection modes.
 SAFETY_ALL_MODES = "all_modes"  #: every neighbour, every mode, weighted by probability
 SAFETY_DIPP_CLOSEST_AHEAD = "dipp_closest_ahead"  #: DIPP: closest interactive neighbour ahead, top mode
 SAFETY_SELECTIONS = (SAFETY_ALL_MODES, SAFETY_DIPP_CLOSEST_AHEAD)
@@ -65,11 +61,11 @@ class CostWeights:
     safety: float = 10.0  #: per m, times sqrt(mode probability)
     #: Yield: the ego's front this far [m] past its speed-dependent gap behind a conflict's entry (conflicts.py).
     yield_gap: float = 10.0  #: per m
-    # v >= 0 as a stiff residual (DESIGN.md section 5: weight >= 1e3).
+    # v >= 0 as a stiff residual (weight >= MIN_NONNEGATIVE_SPEED_WEIGHT).
     nonnegative_speed: float = 1.0e3  #: per m/s of negative speed
 
 
-#: The minimum stiffness of the v >= 0 residual (notes/planner.md: weight 10 reverses).
+#: The minimum stiffness of the v >= 0 residual (at weight 10 plans reverse).
 MIN_NONNEGATIVE_SPEED_WEIGHT = 1.0e3
 
 
@@ -145,7 +141,7 @@ class PlannerConfig:
     wheelbase: float = HIGHWAY_ENV_WHEELBASE  #: L of highway-env's kinematic bicycle [m]
     #: (min, max) acceleration [m/s^2] of normal plans (and of every fallback but the emergency stop):
     #: comfortable, inside highway-env ContinuousAction's (-5, 5) and nuPlan's [-4.05, 2.40].
-    acceleration_range: tuple[float, float] = (COMFORT_BRAKING, NUPLAN_MAX_LONGITUDINAL_ACCELERATION)
+    acceleration_range: tuple[float, float] = (COMFORT_BRAKING, MAX_LON_ACCEL)
     #: The emergency stop's acceleration [m/s^2] (the last fallback only): below acceleration_range[0].
     emergency_deceleration: float = EMERGENCY_DECELERATION
     #: When every plan overlaps, the emergency stop is used only if it lowers the predicted impact
@@ -156,11 +152,11 @@ class PlannerConfig:
     #: overlapping.
     emergency_min_impact_speed_gain: float = 0.25
     #: |longitudinal jerk| bound [m/s^3] of normal plans (the jerk_limit residual), nuPlan's.
-    max_jerk: float = NUPLAN_MAX_LONGITUDINAL_JERK
+    max_jerk: float = MAX_ABS_LON_JERK
     #: |yaw acceleration| bound [rad/s^2], nuPlan's: of normal plans (the yaw_acceleration_limit
     #: residual) and of the plans along the centre line (initial_plan.along_line: the car-following
     #: start, the braking fallbacks, the emergency stop).
-    max_yaw_acceleration: float = NUPLAN_MAX_YAW_ACCELERATION
+    max_yaw_acceleration: float = MAX_ABS_YAW_ACCEL
     #: (min, max) front-wheel steering [rad], highway-env ContinuousAction's steering_range.
     steering_range: tuple[float, float] = (-HIGHWAY_ENV_STEERING_BOUND, HIGHWAY_ENV_STEERING_BOUND)
     #: Lateral acceleration allowed when choosing the reference speed on a curve [m/s^2].
@@ -187,7 +183,7 @@ class PlannerConfig:
     #: Stop at the first start whose solution passes the safety check (the time budget); False:
     #: solve every start and keep the cheapest safe solution.
     stop_at_first_safe: bool = True
-    #: A returned plan whose speed dips below this [m/s] is rejected (DESIGN.md section 5).
+    #: A returned plan whose speed dips below this [m/s] is rejected (the v >= 0 residual is soft).
     min_plan_speed: float = -0.05
     #: Re-project the solution on the centre line and re-solve (warm) when the local circle's
     #: curvature at some step changed by more than this [1/m]: on lines and arcs the lane

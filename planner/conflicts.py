@@ -1,8 +1,8 @@
 """Conflicts in the ego's corridor, decided yield or pass before the solve (no pass-through minima).
 
 A hinge on the distance to a neighbour has a minimum beyond the neighbour: once past its
-centre, going further lowers the cost (notes/closed-loop.md, the lead car the plan drove
-through). So before the solve the planner decides, per conflict, whether the ego passes or
+centre, going further lowers the cost (a plan started past a lead car drives through it).
+So before the solve the planner decides, per conflict, whether the ego passes or
 yields, and a yield becomes a residual in the route's arc length (residuals.py, "yield")
 that only grows as the ego progresses: no acceleration can lower it.
 

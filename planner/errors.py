@@ -1,5 +1,5 @@
 """The planner's own error types: ValueErrors whose one-line message names the field, what was
-found and what is expected (issue 14: bad input never crashes elsewhere, never passes silently)."""
+found and what is expected: bad input never crashes elsewhere and never passes silently."""
 
 
 class PlannerConfigError(ValueError):

@@ -6,9 +6,9 @@ Plans along the centre line (car following, braking) steer with a lane-keeping l
 the line's, the lateral offset closed over 1 / LATERAL_GAIN, the yaw acceleration bounded.
 
 Inverse kinematics (paper Sec. 4.6: the ego's top-mode prediction "converted into control
-sequences"): smooth the predicted points with a Whittaker smoother (notes/planner.md: plain
-differencing of 5 cm noise saturates the controls), then track them step by step through
-the exact bicycle (dynamics.py): the steering makes the velocity direction psi + beta
+sequences"): smooth the predicted points with a Whittaker smoother (plain differencing of
+5 cm noise saturates the controls), then track them step by step through the exact bicycle
+(motion.bicycle): the steering makes the velocity direction psi + beta
 point at the next point, the acceleration makes the next speed the one the points need.
 Where the points barely move (standing still) the heading is held: delta = 0.
 """
@@ -18,17 +18,18 @@ import math
 
 import numpy as np
 
-from .dynamics import CONTROL_DIM
+from motion.angles import wrap_angle
+from motion.bicycle import CONTROL_DIM, euler_update, slip_angle, steering_angle
+from motion.idm import IDM_EXPONENT, desired_gap, idm_acceleration
 
-#: Whittaker smoother penalty on second differences (notes/planner.md: about 20).
+#: Whittaker smoother penalty on second differences (about 20 smooths 5 cm noise without lag).
 WHITTAKER_LAMBDA = 20.0
 #: Relative weight keeping the smoothed path through the ego's current position.
 ANCHOR_WEIGHT = 1e4
 #: Below this displacement per step [m] (0.1 m/s at 10 Hz) the heading is held.
 STANDSTILL_DISPLACEMENT = 0.01
-#: IDM's acceleration exponent delta (Treiber et al. 2000), and the gaps [m] beyond which no
-#: leader counts / below which the gap is floored (a finite interaction term).
-IDM_EXPONENT = 4.0
+#: IDM's gaps [m] beyond which no leader counts / below which the gap is floored (a finite
+#: interaction term).
 IDM_NO_LEADER_GAP = 1.0e3
 IDM_MIN_GAP = 0.1
 #: Desired speed floor [m/s] (a speed limit of 0 would divide by zero).
@@ -66,8 +67,7 @@ def track_points(state0: np.ndarray, targets: np.ndarray, step_s: float, wheelba
     tx, ty = (np.asarray(targets, dtype=float).T).tolist()  # plain floats: a scalar loop
     T = len(tx)
     controls = np.zeros((T, CONTROL_DIM))
-    half = 0.5 * wheelbase
-    max_beta = math.atan(0.5 * math.tan(max(abs(lower[1]), abs(upper[1]))))
+    max_beta = slip_angle(max(abs(lower[1]), abs(upper[1])), math.atan, math.tan)
     prev_x, prev_y = x, y
     for t in range(T):
         dx, dy = tx[t] - x, ty[t] - y
@@ -81,14 +81,13 @@ def track_points(state0: np.ndarray, targets: np.ndarray, step_s: float, wheelba
             beta = 0.0
         else:
             beta = min(max(_wrap(math.atan2(dy, dx) - psi), -max_beta), max_beta)
-        delta = min(max(math.atan(2.0 * math.tan(beta)), lower[1]), upper[1])
+        delta = min(max(steering_angle(beta, math.atan, math.tan), lower[1]), upper[1])
         a = min(max((next_speed - v) / step_s, lower[0]), upper[0])
         a = no_reverse_acceleration(a, v, step_s, upper[0])
         controls[t] = (a, delta)
-        beta = math.atan(0.5 * math.tan(delta))
+        beta = slip_angle(delta, math.atan, math.tan)
         prev_x, prev_y = tx[t], ty[t]
-        x, y, psi, v = (x + v * math.cos(psi + beta) * step_s, y + v * math.sin(psi + beta) * step_s,
-                        psi + v * math.sin(beta) / half * step_s, v + a * step_s)
+        x, y, psi, v = euler_update(x, y, psi, v, a, beta, step_s, wheelbase, math.cos, math.sin)
     return controls
 
 
@@ -135,8 +134,8 @@ def along_line(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.n
     x, y, psi, v = (float(c) for c in state0)
     s = float(start_arclength)
     half = 0.5 * wheelbase
-    max_sin_beta = math.sin(math.atan(0.5 * math.tan(max(abs(lower[1]), abs(upper[1])))))
-    beta = 0.0 if previous_steering is None else math.atan(0.5 * math.tan(previous_steering))
+    max_sin_beta = math.sin(slip_angle(max(abs(lower[1]), abs(upper[1])), math.atan, math.tan))
+    beta = 0.0 if previous_steering is None else slip_angle(previous_steering, math.atan, math.tan)
     yaw_rate = None if previous_steering is None else v * math.sin(beta) / half
     xs, ys = line_points[:, 0], line_points[:, 1]
 
@@ -168,13 +167,12 @@ def along_line(state0: np.ndarray, line_points: np.ndarray, line_arclength: np.n
             beta = 0.0
         else:
             beta = math.asin(min(max(wanted * half / v, -max_sin_beta), max_sin_beta))
-        delta = min(max(math.atan(2.0 * math.tan(beta)), lower[1]), upper[1])
-        beta = math.atan(0.5 * math.tan(delta))
+        delta = min(max(steering_angle(beta, math.atan, math.tan), lower[1]), upper[1])
+        beta = slip_angle(delta, math.atan, math.tan)
         controls[t] = (a, delta)
         yaw_rate = v * math.sin(beta) / half
         s += v * math.cos(psi + beta - theta) * step_s
-        x, y, psi, v = (x + v * math.cos(psi + beta) * step_s, y + v * math.sin(psi + beta) * step_s,
-                        psi + yaw_rate * step_s, v + a * step_s)
+        x, y, psi, v = euler_update(x, y, psi, v, a, beta, step_s, wheelbase, math.cos, math.sin)
     return controls
 
 
@@ -214,9 +212,10 @@ def idm_accelerations(speed0: float, start_arclength: float, limit: np.ndarray, 
     """[T] accelerations of the Intelligent Driver Model behind `limit` [T], from speed0 at start_arclength.
 
     limit[t] is the arc length the ego's centre must stay behind at step t (conflicts.py; its
-    rate of change is the "leader's" speed), speed [T] the desired speed. IDM (Treiber et al.
-    2000): a = a_max (1 - (v / v0)^4 - (s* / s)^2), s* = s0 + v tau + v dv / (2 sqrt(a_max b)),
-    with a_max = upper[0], b = -lower[0], clipped to the bounds, never reversing.
+    rate of change is the "leader's" speed), speed [T] the desired speed. IDM (motion.idm, the
+    2000 paper's desired gap, floored at 0): a = a_max (1 - (v / v0)^4 - (s* / s)^2),
+    s* = max(0, s0 + v tau + v dv / (2 sqrt(a_max b))), with a_max = upper[0], b = -lower[0],
+    clipped to the bounds, never reversing.
     """
     T = len(limit)
     a_max, b = upper[0], -lower[0]
@@ -225,13 +224,11 @@ def idm_accelerations(speed0: float, start_arclength: float, limit: np.ndarray, 
     v, s = float(speed0), start_arclength
     for t in range(T):
         v0 = max(float(speed[t]), IDM_MIN_DESIRED_SPEED)
-        free = 1.0 - (max(v, 0.0) / v0) ** IDM_EXPONENT
         gap = limit[t] - s
-        interaction = 0.0
-        if gap < IDM_NO_LEADER_GAP:
-            wanted = standstill_gap + max(v, 0.0) * time_gap + max(v, 0.0) * (v - lead_speed[t]) / (2 * math.sqrt(a_max * b))
-            interaction = (max(wanted, 0.0) / max(gap, IDM_MIN_GAP)) ** 2
-        a = min(max(a_max * (free - interaction), lower[0]), upper[0])
+        wanted = desired_gap(max(v, 0.0), v - lead_speed[t], standstill_gap, time_gap, a_max, b,
+                             floor_dynamic_part=False)
+        gap = max(gap, IDM_MIN_GAP) if gap < IDM_NO_LEADER_GAP else math.inf  # inf: no leader
+        a = min(max(float(idm_acceleration(max(v, 0.0), v0, gap, wanted, a_max, IDM_EXPONENT)), lower[0]), upper[0])
         acc[t] = no_reverse_acceleration(a, v, step_s, upper[0])
         s += max(v, 0.0) * step_s
         v += acc[t] * step_s
@@ -250,4 +247,5 @@ def car_following(state0: np.ndarray, line_points: np.ndarray, line_arclength: n
 
 
 def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi
+    """motion.angles.wrap_angle of one float, as a float."""
+    return float(wrap_angle(angle))

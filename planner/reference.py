@@ -3,7 +3,7 @@
 For each planned step the lane residuals (residuals.py) need a reference point
 (x_r, y_r, psi_r) and a signed curvature k_r; the lateral and heading residuals are then
 measured to the circle of curvature k_r tangent at that point, which is exact on arcs
-and lines (notes/planner.md, "Lane adherence on curved lanes"). We take that circle
+and lines (a chord's residual is off by up to the sagitta on a curve). We take that circle
 through three consecutive polyline vertices around the projection, so a centre line
 sampled from a highway-env CircularLane gives its exact radius, and project the query
 point onto that circle (not onto the chord, which sits up to the sagitta inside it).
@@ -14,7 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from motion.polyline import nearest_segment
+from motion.polyline import polyline_arclength as vertex_arclength
+
 from .errors import PlannerInputError
+
+__all__ = ["CentreLine", "LaneReference", "clean_polyline", "lane_reference", "reference_speed", "speed_limit_at",
+           "vertex_arclength", "vertex_curvature"]
 
 #: Below this |curvature| [1/m] (radius 1 km) the three vertices count as collinear.
 STRAIGHT_CURVATURE = 1e-4
@@ -60,11 +66,6 @@ def clean_polyline(line: np.ndarray) -> np.ndarray:
     return line
 
 
-def vertex_arclength(line: np.ndarray) -> np.ndarray:
-    """[P] cumulative arc length of the polyline vertices."""
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
-
-
 def vertex_curvature(line: np.ndarray) -> np.ndarray:
     """[P] signed curvature of the circle through each vertex and its neighbours (ends copied)."""
     p = len(line)
@@ -77,19 +78,6 @@ def vertex_curvature(line: np.ndarray) -> np.ndarray:
         k[1:-1] = 2.0 * cross / np.maximum(denom, 1e-12)  # Menger curvature
         k[0], k[-1] = k[1], k[-2]
     return k
-
-
-def project_on_polyline(line: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest segment of each query point: (segment index [Q], fraction along it [Q] in [0, 1])."""
-    # x and y as separate [Q, S] arrays: a third of the time of [Q, S, 2] ones reduced over their last axis
-    dx, dy = np.diff(line[:, 0]), np.diff(line[:, 1])  # [S] segment vectors
-    seg_len2 = dx * dx + dy * dy
-    rx = query[:, :1] - line[None, :-1, 0]  # [Q, S] query relative to each segment's start
-    ry = query[:, 1:2] - line[None, :-1, 1]
-    frac = np.clip((rx * dx + ry * dy) / seg_len2, 0.0, 1.0)  # [Q, S]
-    ex, ey = rx - frac * dx, ry - frac * dy  # [Q, S] from the nearest point of each segment
-    idx = np.argmin(ex * ex + ey * ey, axis=1)
-    return idx, frac[np.arange(len(query)), idx]
 
 
 @dataclass(frozen=True)
@@ -114,7 +102,7 @@ def lane_reference(line: np.ndarray | CentreLine, query: np.ndarray) -> LaneRefe
     centre_line = line if isinstance(line, CentreLine) else CentreLine.of(line)
     line = centre_line.points
     query = np.asarray(query, dtype=float)
-    seg_idx, frac = project_on_polyline(line, query)
+    seg_idx, frac = nearest_segment(line, query)
     s_vertex = centre_line.arclength
     seg_len = np.diff(s_vertex)
     arclength = s_vertex[seg_idx] + frac * seg_len[seg_idx]
@@ -185,7 +173,7 @@ def speed_limit_at(line: np.ndarray, speed_limit, arclength: np.ndarray) -> np.n
 
 
 def reference_speed(speed_limit: np.ndarray, curvature: np.ndarray, max_lateral_acceleration: float) -> np.ndarray:
-    """min(speed limit, sqrt(a_lat_max / |k|)) per step (DESIGN.md section 5, progress)."""
+    """min(speed limit, sqrt(a_lat_max / |k|)) per step: the progress residual's target speed."""
     with np.errstate(divide="ignore"):
         curve_speed = np.sqrt(max_lateral_acceleration / np.maximum(np.abs(curvature), 1e-12))
     return np.minimum(speed_limit, curve_speed)

@@ -177,7 +177,7 @@ def test_stopping_profile_builds_up_braking_at_the_jerk_bound():
 
 def _yaw_accelerations(state0, controls, previous_steering=0.0):
     """[T] yaw acceleration [rad/s^2] of controls [T, 2] from state0, the first against previous_steering."""
-    from planner.dynamics import slip_angle
+    from motion.bicycle import slip_angle
 
     speeds = np.concatenate([[state0[3]], rollout(state0, controls, DT, L)[:-1, 3]])  # at each step's start
     yaw_rate = speeds * np.sin(slip_angle(controls[:, 1])) / (0.5 * L)

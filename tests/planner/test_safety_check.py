@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from planner.safety_check import box_clearance, box_corners, check_plan
+from motion.boxes import box_clearance, box_corners
+from planner.safety_check import check_plan
 
 
 def _box(x, y, heading, length=5.0, width=2.0):
