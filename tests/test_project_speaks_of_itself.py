@@ -33,10 +33,10 @@ MAX_ISSUE_DIGITS = 4
 #: "#12", "(#3)", "#13's" -- not "&#123;" (an HTML entity), not "#1f77b4" (letters follow),
 #: not a colour after a quote, colon or equals sign ("#060" in `color:#060`, '"#999"').
 ISSUE_HASH = re.compile(rf"(?<![&\w\"':=/#])#\d{{1,{MAX_ISSUE_DIGITS}}}(?![\w-])")
-#: "issue 12", "Issue #3", "issues 10 and 11", "PR 4", "pull request 7".
-ISSUE_WORD = re.compile(r"\b(?:issues?|PRs?|pull requests?)\s+#?\d+\b", re.IGNORECASE)
+#: "issue 12", "Issue #3", "issue-11 labels", "issues 10 and 11", "PR 4", "pull request 7".
+ISSUE_WORD = re.compile(r"\b(?:issues?|PRs?|pull requests?)[\s-]+#?\d+\b", re.IGNORECASE)
 #: "session 9", "sessions 7 and 8", "round 2", "work round 4" -- a number must follow.
-SESSION_ROUND = re.compile(r"\b(?:sessions?|(?:work\s+)?rounds?)\s+\d+\b", re.IGNORECASE)
+SESSION_ROUND = re.compile(r"\b(?:sessions?|(?:work\s+)?rounds?)[\s-]+\d+\b", re.IGNORECASE)
 #: A commit hash: 7 to 40 hex digits with at least one letter and one digit, standing alone
 #: (so "1000000", "deadline" and a 64-digit sha256 of a checkpoint are not read as one).
 COMMIT_HASH = re.compile(r"(?<![\w#])(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,40}(?![\w])")
@@ -123,7 +123,7 @@ def resolves(path: str, kind: str, ref: str) -> bool:
 # --- the patterns themselves --------------------------------------------------------------
 
 @pytest.mark.parametrize("text", [
-    "fixed in #12", "(#3)", "#13's grid", "see issue 10", "Issue #14 item 3", "issues 10 and 11",
+    "fixed in #12", "(#3)", "#13's grid", "see issue 10", "issue-11 labels", "Issue #14 item 3", "issues 10 and 11",
     "in session 9", "Session 8's machine", "work round 4", "round 2 of the grid",
     "the planner of 6f5838a", "commit 036c385", "(8aaeb42's weights)", "code at 03082e25",
     "DESIGN.md section 6", "notes/planner.md", "see ../shared/notes",

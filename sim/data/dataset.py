@@ -50,7 +50,7 @@ from sim.scene.process import fix_threads
 SPLITS = ("train", "val", "test")
 SHARD_DIR = "shards"
 #: Bumped when the simulation or the labels change what a shard holds, so old shards are
-#: regenerated on resume (2: no reversing, towed crashes, issue-11 labels).
+#: regenerated on resume (2: no reversing, towed crashes, the labels that need 6 neighbours for strong).
 DATA_REVISION = 2
 
 
