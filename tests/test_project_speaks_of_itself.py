@@ -38,8 +38,10 @@ ISSUE_WORD = re.compile(r"\b(?:issues?|PRs?|pull requests?)[\s-]+#?\d+\b", re.IG
 #: "session 9", "sessions 7 and 8", "round 2", "work round 4" -- a number must follow.
 SESSION_ROUND = re.compile(r"\b(?:sessions?|(?:work\s+)?rounds?)[\s-]+\d+\b", re.IGNORECASE)
 #: A commit hash: 7 to 40 hex digits with at least one letter and one digit, standing alone
-#: (so "1000000", "deadline" and a 64-digit sha256 of a checkpoint are not read as one).
-COMMIT_HASH = re.compile(r"(?<![\w#])(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,40}(?![\w])")
+#: (so "1000000", "deadline" and a 64-digit sha256 of a checkpoint are not read as one). One after
+#: "-" or "/" is part of a file or folder name (a record's folder under results/ is named for
+#: the commit it measured), which the reference check below holds to the tree instead.
+COMMIT_HASH = re.compile(r"(?<![\w#/-])(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,40}(?![\w])")
 #: Documents outside the repository.
 OUTSIDE_DOCUMENT = re.compile(r"DESIGN\.md|\bnotes/[\w.-]+\.md|\.\./shared\b")
 
@@ -137,7 +139,7 @@ def test_the_history_patterns_catch_history(text):
     '@pytest.fixture(scope="session")', "a session-scoped fixture", "round(x, 3)", "rounded to 2 digits",
     "seed 1000000", "the deadline", "sha256 a00bbee19e178bae536a592f6932f47fd261907a30a1756e75d5b02944051bdc",
     "0123456789", "shard roundabout-0000011.npz", "&#123;", "minFDE6 0.4033796166837655", "# 1 comment",
-    "decade", "https://example.org/page#L12",
+    "decade", "https://example.org/page#L12", "[before](results/closed-loop-before-8aaeb42/README.md)",
 ])
 def test_the_history_patterns_leave_colours_scopes_and_numbers_alone(text):
     assert not history_hits(text), history_hits(text)
