@@ -182,3 +182,11 @@ def test_every_document_reference_resolves():
         refs = candidate_paths(text, markdown=path.endswith(".md"), backticks=not is_record(path))
         missing.extend(f"{path}:{n}: {ref}" for n, kind, ref in refs if not resolves(path, kind, ref))
     assert not missing, "references to documents or files that are not in the repository:\n" + "\n".join(missing)
+
+
+def test_every_record_has_its_readme():
+    """Each folder under results/ is one measurement's record: its README says what ran, the exact
+    command, the commit, the machine, the headline and the caveats."""
+    folders = sorted({path.split("/")[1] for path in tracked_files() if path.startswith("results/") and path.count("/") >= 2})
+    missing = [f"results/{name}/README.md" for name in folders if not (ROOT / "results" / name / "README.md").is_file()]
+    assert folders and not missing, f"records without their README: {missing}"
