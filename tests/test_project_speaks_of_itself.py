@@ -10,8 +10,9 @@ Two rules over the tracked files (`git ls-files`):
 2. Every document reference resolves: relative Markdown links (`[text](path)`, in every tracked
    Markdown file but the generated reports under `results/`, whose figures are committed only
    where the run's record keeps them), mentions of `docs/NAME.md` (in every tracked text file),
-   and paths in backticks that name a file or folder of the repository (outside the records,
-   which speak of the tree as it was when they were written).
+   and, outside the records (which speak of the tree as it was when they were written), file
+   paths of the repository's packages written out (`sim/loop/episode.py`, in backticks or not)
+   and paths in backticks that name a file or folder of the repository.
 """
 import re
 import subprocess
@@ -62,6 +63,10 @@ BACKTICKED = re.compile(r"`([^`\n]+)`")
 #: A backticked path names the repository when it starts with one of its top-level entries and
 #: holds nothing but path characters (no placeholders, globs or options).
 PATH_TEXT = re.compile(r"[\w./-]+")
+#: A file path of the repository written out anywhere (backticks or not): a top-level package or
+#: folder, then path characters, ending in a file suffix.
+PLAIN_PATH = re.compile(r"(?<![\w./-])(?:scenarios|predictor|planner|sim|tests|docs|motion|atomic_io|cli_values)/"
+                        r"[\w/.-]*\.(?:py|md|toml|json|sh)\b")
 #: Top-level folders a backticked path may start with.
 REPO_DIRS = ("scenarios/", "predictor/", "planner/", "sim/", "tests/", "docs/", "results/", "motion/",
              "atomic_io/", "cli_values/", ".ci/")
@@ -105,6 +110,7 @@ def candidate_paths(text: str, markdown: bool, backticks: bool) -> list[tuple[in
                 refs.append((number, "link", m.group(1)))
         refs.extend((number, "docs", m.group(0)) for m in DOCS_MENTION.finditer(line))
         if backticks:
+            refs.extend((number, "path", m.group(0)) for m in PLAIN_PATH.finditer(line))
             for m in BACKTICKED.finditer(line):
                 token = m.group(1).split("::")[0]
                 if PATH_TEXT.fullmatch(token) and (token.startswith(REPO_DIRS) or token in REPO_ROOT_FILES):
@@ -146,13 +152,14 @@ def test_the_history_patterns_leave_colours_scopes_and_numbers_alone(text):
 
 
 def test_the_reference_patterns_find_links_docs_and_repo_paths():
-    text = ("see [the planner](docs/planner.md#solver) and docs/dataset.md, `sim/loop/episode.py` "
+    text = ("see [the planner](docs/planner.md#solver) and docs/dataset.md, (planner/solver.py), `sim/loop/episode.py` "
             "`tests/x.py::test_y` `pioformer run --out DIR` `results/bench/loop-P.json` `report.md`")
     refs = candidate_paths(text, markdown=True, backticks=True)
     assert ("link", "docs/planner.md#solver") in [(k, r) for _, k, r in refs]
     assert ("docs", "docs/dataset.md") in [(k, r) for _, k, r in refs]
     assert ("path", "sim/loop/episode.py") in [(k, r) for _, k, r in refs]
     assert ("path", "tests/x.py") in [(k, r) for _, k, r in refs]
+    assert ("path", "planner/solver.py") in [(k, r) for _, k, r in refs]
     assert all(r != "report.md" and not r.startswith("pioformer") for _, _, r in refs)
     assert resolves("README.md", "link", "https://github.com/Farama-Foundation/HighwayEnv")
     assert resolves("README.md", "link", "#quick-start")
@@ -181,6 +188,7 @@ def test_every_document_reference_resolves():
         text = (ROOT / path).read_text(encoding="utf-8", errors="replace")
         refs = candidate_paths(text, markdown=path.endswith(".md"), backticks=not is_record(path))
         missing.extend(f"{path}:{n}: {ref}" for n, kind, ref in refs if not resolves(path, kind, ref))
+    missing = list(dict.fromkeys(missing))  # a link's target is often also a docs/ mention and a path
     assert not missing, "references to documents or files that are not in the repository:\n" + "\n".join(missing)
 
 
