@@ -4,7 +4,9 @@ The grid runs exactly as `pioformer run` (same run directory, resumable), then w
 comparison.json over every finished episode of the run directory, whichever invocation ran it
 (sim/evaluation/compare.py: cells with collision types and CLS, paired differences, primary
 comparisons, every pair, headroom, target verdicts) and the report, and prints the comparison.
-Seeds start at 100000 by default; seeds of the default dataset are refused unless --allow-dataset-seeds
+The experiment file (--experiment; default: the one shipped with the package,
+sim/evaluation/experiments/default.toml) names the primary policy, its opponents, the progress
+reference, the headroom's floor and ceiling and the targets. Seeds start at 100000 by default; seeds of the default dataset are refused unless --allow-dataset-seeds
 (sim/cli/grid.py).
 """
 from __future__ import annotations
@@ -17,37 +19,45 @@ from pathlib import Path
 
 from scenarios import DEFAULT_RUN_SCENARIOS, parse_scenarios
 from sim.cli.grid import add_grid_arguments, grid_tasks, run_grid_tasks
-from sim.evaluation.verdicts import PRIMARY_OPPONENTS, PRIMARY_POLICY
 
-#: The policies `pioformer compare` compares with no --policies: the primary policy, its primary
-#: opponents (sim/evaluation/verdicts.py) and idm, the progress baseline.
-COMPARISON_POLICIES: tuple[str, ...] = (PRIMARY_POLICY, *PRIMARY_OPPONENTS, "idm")
 DEFAULT_EPISODES = 20
 
 
+def add_experiment_argument(parser: argparse.ArgumentParser) -> None:
+    """--experiment FILE, shared by `pioformer compare` and `pioformer report`."""
+    parser.add_argument("--experiment", metavar="FILE", default=None,
+                        help="experiment file (TOML, docs/experiment-file.md): primary policy, opponents, progress "
+                             "reference, headroom floor and ceiling, targets (default: the one shipped with the "
+                             "package, sim/evaluation/experiments/default.toml)")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    default = ",".join(COMPARISON_POLICIES)
     # The plural and the singular are both accepted, as by `pioformer run`.
     parser.add_argument("--scenarios", "--scenario", dest="scenarios", default=None,
                         help=f"comma list of scenarios or 'all' (default: {', '.join(DEFAULT_RUN_SCENARIOS)})")
-    parser.add_argument("--policies", "--policy", dest="policies", default=default, help=f"comma list of policies (default {default})")
+    parser.add_argument("--policies", "--policy", dest="policies", default=None,
+                        help="comma list of policies (default: the experiment's primary policy, its opponents and "
+                             "its reference)")
+    add_experiment_argument(parser)
     add_grid_arguments(parser, episodes=DEFAULT_EPISODES, out=None)
 
 
 def main(args: argparse.Namespace) -> int:
     from atomic_io import write_text_atomic
     from sim.cli import EXIT_ALL_FAILED
-    from sim.evaluation.compare import BASELINE, comparison, format_comparison
+    from sim.evaluation.compare import comparison, format_comparison
     from sim.evaluation.experiment import finish_run
-    from sim.loop.registry import check_policies, parse_policies
+    from sim.evaluation.experiment_file import load_experiment
+    from sim.loop.policies.registry import check_policies, parse_policies
     from sim.loop.run_dir import COMPARISON_FILE, json_safe, read_episodes
 
+    experiment = load_experiment(args.experiment)
     scenarios = [s.name for s in parse_scenarios(args.scenarios, default=DEFAULT_RUN_SCENARIOS)]
-    policies = parse_policies(args.policies)
+    policies = parse_policies(args.policies or ",".join(experiment.policies))
     check_policies(policies)
     names = [p.name for p in policies]
-    if BASELINE not in names:
-        print(f"note: {BASELINE} is not in --policies; no paired differences will be computed")
+    if experiment.reference not in names:
+        print(f"note: {experiment.reference} is not in --policies; no paired differences will be computed")
     out_dir = Path(args.out)
     tasks = grid_tasks(args, scenarios, names)
     if not run_grid_tasks(args, tasks, out_dir, "compare"):
@@ -58,7 +68,7 @@ def main(args: argparse.Namespace) -> int:
     earlier = {r["key"] for r in rows} - {t.key for t in tasks}
     if earlier:
         print(f"note: the comparison also covers {len(earlier)} finished episodes of earlier invocations in {out_dir}")
-    comp = comparison(rows)
+    comp = comparison(rows, experiment)
     cells = Counter((r["scenario"], r["policy"]) for r in rows)
     comp.update(scenarios=_in_order(scenarios, (r["scenario"] for r in rows)),
                 policies=_in_order(names, (r["policy"] for r in rows)), seed=args.seed,
@@ -67,7 +77,7 @@ def main(args: argparse.Namespace) -> int:
     write_text_atomic(path, json.dumps(json_safe(comp), indent=1, allow_nan=False))
     print(format_comparison(comp))
     print(f"comparison: {path}")
-    finish_run(out_dir, gifs=args.gif)
+    finish_run(out_dir, gifs=args.gif, experiment=experiment)
     return 0
 
 

@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from sim.cli import EXIT_ALL_FAILED
     from sim.evaluation.experiment import finish_run
-    from sim.loop.registry import resolve_policies
+    from sim.loop.policies.registry import resolve_policies
 
     scenarios = [s.name for s in parse_scenarios(args.scenario, default=DEFAULT_RUN_SCENARIOS)]
     policies = resolve_policies(args.policy)

@@ -8,11 +8,11 @@ For the chosen policy, per scenario:
 - rates (ego collision, at fault, moving into another car, comfortable): each half's rate with
   its Wilson interval, and after - before paired by seed (paired bootstrap interval, exact
   McNemar test on the discordant seeds);
-- progress as a fraction of the baseline's (`idm`) in the same run and on the same seeds (ratio
-  of means, bootstrap over seeds);
+- progress as a fraction of the baseline's (the experiment's reference policy, `idm` by default)
+  in the same run and on the same seeds (ratio of means, bootstrap over seeds);
 - collisions by type and comfort failures by check;
-- each half's verdict on the planner's closed-loop targets (`PLANNER_TARGETS`): *confirmed*,
-  *met* or *missed* (sim.evaluation.statistics.verdict).
+- each half's verdict on the experiment file's before-after targets (`[[before_after.targets]]`,
+  sim/evaluation/experiment_file.py): *confirmed*, *met* or *missed* (sim.evaluation.statistics.verdict).
 
 "Moving into another car" is a collision of type ACTIVE_FRONT (the other touches the ego's
 front edge while the ego moves) or STOPPED_TRACK (the ego moving into a stopped car): the
@@ -20,14 +20,14 @@ collisions a planner is to blame for whatever the other car did.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from sim.evaluation import statistics as st
 from sim.evaluation.aggregate import (collision_type_counts, comfort_failure_counts, group_by, judged_episodes,
                                       rate)
-from sim.evaluation.collisions import ACTIVE_FRONT, STOPPED_TRACK
+from sim.rules.collisions import ACTIVE_FRONT, STOPPED_TRACK
+from sim.evaluation.experiment_file import BEFORE_AFTER_METRICS, Experiment, Target, load_experiment
 from sim.evaluation.verdicts import compare_pair, paired_values
 from sim.errors import ArgumentError
 
@@ -36,21 +36,7 @@ MOVING_INTO_TYPES = (ACTIVE_FRONT, STOPPED_TRACK)
 #: (row key, title) of the rates compared; `moving_into_collision` is derived here.
 RATES = (("ego_collision", "ego collision"), ("at_fault_collision", "at fault"),
          ("moving_into_collision", "moving into a car"), ("comfortable", "comfortable"))
-BASELINE_POLICY = "idm"
 HALVES = ("before", "after")
-
-
-@dataclass(frozen=True)
-class PlannerTargets:
-    """The closed-loop targets of the planner (issue 10), for the policy driven by it."""
-
-    #: Highest ego-collision rate per scenario; scenarios not named must have none.
-    collision_rate: Mapping[str, float]
-    comfort_rate: float = 0.95
-    progress_of_baseline: float = 0.90
-
-
-PLANNER_TARGETS = PlannerTargets(collision_rate={"intersection": 0.05, "roundabout": 0.05})
 
 
 def with_moving_into(row: Mapping[str, Any]) -> dict[str, Any]:
@@ -86,8 +72,7 @@ def paired_rate_change(before: Sequence[Mapping[str, Any]], after: Sequence[Mapp
     return compare_pair(rows, "after", "before", key, "rate")
 
 
-def progress_of_baseline(rows: Sequence[Mapping[str, Any]], policy: str,
-                         baseline: str = BASELINE_POLICY) -> dict[str, Any] | None:
+def progress_of_baseline(rows: Sequence[Mapping[str, Any]], policy: str, baseline: str) -> dict[str, Any] | None:
     """mean progress of `policy` / mean progress of `baseline` over the seeds both have, bootstrap interval."""
     seeds, v = paired_values(rows, (policy, baseline), "progress_m")
     if not seeds:
@@ -96,39 +81,44 @@ def progress_of_baseline(rows: Sequence[Mapping[str, Any]], policy: str,
     return {"value": ratio.value, "low": ratio.low, "high": ratio.high, "paired_seeds": len(seeds)}
 
 
-def target_verdicts(scenario: str, half: Mapping[str, Any], targets: PlannerTargets) -> list[dict[str, Any]]:
-    """The half's verdicts on the targets: target, value, interval, verdict."""
+def _progress_key(baseline: str) -> str:
+    return f"progress of {baseline}"
+
+
+def target_verdicts(scenario: str, half: Mapping[str, Any], targets: Sequence[Target],
+                    baseline: str) -> list[dict[str, Any]]:
+    """The half's verdicts on the targets that apply to the scenario: target, metric, value, interval, verdict."""
     out = []
-
-    def add(target: str, value, low, high, goal: float, at_least: bool, interval: bool = True) -> None:
-        v = st.verdict(value, low, high, goal, at_least)
+    titles = dict(RATES)
+    for target in targets:
+        if not target.applies_to(scenario):
+            continue
+        kind = BEFORE_AFTER_METRICS[target.metric].kind
+        if kind == "count":  # collisions moving into a car, no interval
+            value, low, high = float(sum(half["collisions by type"][t] for t in MOVING_INTO_TYPES)), None, None
+        else:
+            e = half[titles[target.metric]] if kind == "rate" else half[_progress_key(baseline)]
+            if e is None:
+                continue
+            value, low, high = e["value"], e["low"], e["high"]
+        v = st.verdict(value, low, high, target.threshold_for(scenario), target.at_least)
         if v is not None:
-            out.append({"target": target, "value": value, "low": low if interval else None,
-                        "high": high if interval else None, "verdict": v})
-
-    moving = half["collisions by type"]
-    add("no collision moving into a car", float(sum(moving[t] for t in MOVING_INTO_TYPES)), None, None, 0.0, False,
-        interval=False)
-    goal = targets.collision_rate.get(scenario, 0.0)
-    c = half["ego collision"]
-    add(f"ego collisions <= {goal:.0%}", c["value"], c["low"], c["high"], goal, False)
-    c = half["comfortable"]
-    add(f"comfort >= {targets.comfort_rate:.0%}", c["value"], c["low"], c["high"], targets.comfort_rate, True)
-    if half["progress of idm"] is not None:
-        c = half["progress of idm"]
-        add(f"progress >= {targets.progress_of_baseline:.0%} of idm's", c["value"], c["low"], c["high"],
-            targets.progress_of_baseline, True)
+            out.append({"target": target.describe(BEFORE_AFTER_METRICS, scenario, baseline), "metric": target.metric,
+                        "value": value, "low": low, "high": high, "verdict": v})
     return out
 
 
 def before_after(before: Sequence[Mapping[str, Any]], after: Sequence[Mapping[str, Any]], policy: str,
-                 targets: PlannerTargets = PLANNER_TARGETS) -> dict[str, Any]:
-    """{policy, scenarios: {scenario: {before, after, change}}} for every scenario both halves ran the policy in."""
+                 experiment: Experiment | None = None) -> dict[str, Any]:
+    """{policy, baseline, scenarios: {scenario: {before, after, change}}} for every scenario both halves
+    ran the policy in; the baseline and the targets are the experiment's (default: the shipped file's)."""
+    experiment = experiment or load_experiment()
+    baseline = experiment.reference
     halves = {"before": group_by(before, "scenario"), "after": group_by(after, "scenario")}
     scenarios = [s[0] for s in halves["after"] if s in halves["before"]]
     if not scenarios:
         raise ArgumentError("the two runs share no scenario: give two runs of the same grid")
-    out: dict[str, Any] = {"policy": policy, "baseline": BASELINE_POLICY, "scenarios": {}}
+    out: dict[str, Any] = {"policy": policy, "baseline": baseline, "scenarios": {}}
     for scenario in scenarios:
         entry: dict[str, Any] = {}
         mine_of: dict[str, list] = {}
@@ -143,8 +133,8 @@ def before_after(before: Sequence[Mapping[str, Any]], after: Sequence[Mapping[st
                 half[title] = rate(r.get(key) for r in mine).as_dict()
             half["collisions by type"] = collision_type_counts(mine)
             half["comfort failures by check"] = comfort_failure_counts(mine)
-            half["progress of idm"] = progress_of_baseline(rows, policy)
-            half["targets"] = target_verdicts(scenario, half, targets)
+            half[_progress_key(baseline)] = progress_of_baseline(rows, policy, baseline)
+            half["targets"] = target_verdicts(scenario, half, experiment.before_after_targets, baseline)
             entry[name] = half
         entry["change"] = {title: paired_rate_change(mine_of["before"], mine_of["after"], key) for key, title in RATES}
         out["scenarios"][scenario] = entry
@@ -165,21 +155,22 @@ def _change(c: Mapping[str, Any] | None) -> str:
 
 def format_markdown(result: Mapping[str, Any], before_name: str, after_name: str) -> str:
     """The comparison as Markdown: one table of rates and progress, one of the targets."""
-    policy = result["policy"]
+    policy, progress = result["policy"], _progress_key(result["baseline"])
     lines = [f"# {policy}: before ({before_name}) and after ({after_name})", "",
              "Rates with 95 % Wilson intervals; change = after - before in points, paired by seed, with a 95 % "
              "paired-bootstrap interval and the exact McNemar p on the discordant seeds. Progress is the policy's "
-             "mean over the idm episodes' mean on the same seeds of the same run (95 % bootstrap interval).", ""]
+             f"mean over the {result['baseline']} episodes' mean on the same seeds of the same run (95 % bootstrap "
+             "interval).", ""]
     header = ["scenario", "n"]
     for _, title in RATES:
         header += [f"{title} before", f"{title} after", f"{title} change"]
-    header += ["progress of idm before", "progress of idm after"]
+    header += [f"{progress} before", f"{progress} after"]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for scenario, e in result["scenarios"].items():
         cells = [scenario, f"{e['before']['episodes']} / {e['after']['episodes']}"]
         for _, title in RATES:
             cells += [_pct(e["before"][title]), _pct(e["after"][title]), _change(e["change"][title])]
-        cells += [_pct(e["before"]["progress of idm"]), _pct(e["after"]["progress of idm"])]
+        cells += [_pct(e["before"][progress]), _pct(e["after"][progress])]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Collisions by type and comfort failures by check (before -> after):", "",
               "| scenario | collisions by type | comfort failures by check |", "|---|---|---|"]
@@ -204,7 +195,7 @@ def format_markdown(result: Mapping[str, Any], before_name: str, after_name: str
 def _verdict_cell(t: Mapping[str, Any] | None) -> str:
     if t is None:
         return "n/a"
-    if t["target"].startswith("no collision"):
+    if BEFORE_AFTER_METRICS[t["metric"]].kind == "count":
         return f"{t['value']:.0f} collisions, **{t['verdict']}**"
     interval = "" if t.get("low") is None else f" [{t['low']:.0%}, {t['high']:.0%}]"
     return f"{t['value']:.0%}{interval}, **{t['verdict']}**"

@@ -13,6 +13,7 @@ from typing import Any
 
 from atomic_io import write_text_atomic
 from sim.evaluation.aggregate import cell_entry, group_by, judged_episodes, void_counts
+from sim.evaluation.experiment_file import Experiment, load_experiment
 from sim.evaluation.metrics import episode_metrics
 from sim.evaluation.score import add_scores
 from sim.loop.run_dir import MAX_ATTEMPTS, SUMMARY_FILE, read_episodes
@@ -39,15 +40,18 @@ def all_failed(out_dir: Path, tasks: list[EpisodeTask]) -> str | None:
             f"(at most {MAX_ATTEMPTS} attempts each)")
 
 
-def write_summary(out_dir: Path) -> Path:
+def write_summary(out_dir: Path, reference: str | None = None) -> Path:
     """summary.json: per (scenario, policy) and (level, policy), every SUMMARY_COLUMNS estimate, collisions
     by type and comfort failures by check (sim.evaluation.aggregate.cell_entry), CLS included;
     speed_clamps is the run's total of vehicles' would-be reversals (sim/scene/env.py); void counts per
-    scenario the episodes left out because the ego crashed during the warm-up (aggregate.judged_episodes)."""
+    scenario the episodes left out because the ego crashed during the warm-up (aggregate.judged_episodes).
+    CLS progress is measured against the `reference` policy (sim.evaluation.score.add_scores; None:
+    the reference of the experiment file shipped with the package)."""
+    reference = reference if reference is not None else load_experiment().reference
     lines = read_episodes(out_dir)
     finished = [r for r in lines if not r.get("error")]
     judged, void = judged_episodes(finished)
-    rows = add_scores(judged)
+    rows = add_scores(judged, reference)
     summary: dict[str, Any] = {"episodes": len(rows), "failed": len(lines) - len(finished),
                                "void": void_counts(void),
                                "speed_clamps": sum(int(r.get("speed_clamps") or 0) for r in finished),
@@ -60,12 +64,14 @@ def write_summary(out_dir: Path) -> Path:
     return path
 
 
-def finish_run(out_dir: Path, gifs: bool, report: bool = True) -> None:
-    """summary.json and (unless `report` is False) the report of a run directory, paths printed."""
-    summary = write_summary(out_dir)
+def finish_run(out_dir: Path, gifs: bool, report: bool = True, experiment: Experiment | None = None) -> None:
+    """summary.json and (unless `report` is False) the report of a run directory, paths printed;
+    judged by `experiment` (default: the experiment file shipped with the package)."""
+    experiment = experiment or load_experiment()
+    summary = write_summary(out_dir, experiment.reference)
     print(f"summary: {summary}")
     if report:
         from sim.evaluation.report import build_report
 
-        html = build_report(out_dir, gifs=gifs)
+        html = build_report(out_dir, gifs=gifs, experiment=experiment)
         print(f"report: {html} (Markdown: {html.with_suffix('.md')})")

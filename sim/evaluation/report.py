@@ -4,6 +4,12 @@ A run directory (sim/loop/run_dir.py) holds `episodes.jsonl` (one summary line p
 provenance), `logs/*.npz` (sim/loop/episode_log.py) and, once reported, `report.html`,
 `report.md` and `report_files/` (plots and GIFs). Metrics are recomputed from the
 logs, so a change in sim/evaluation/metrics.py shows in a rebuilt report without re-simulating.
+
+The report opens with what the run says (sim/evaluation/findings.py: per interaction level, which
+policy collides less, the headroom captured, the targets' verdicts), then the detail: the run, the
+targets table, the primary comparisons, the tables per scenario and level, charts and GIFs. Which
+policy is primary, its opponents, the progress reference, the headroom's floor and ceiling and the
+targets come from the experiment file (sim/evaluation/experiment_file.py).
 """
 from __future__ import annotations
 
@@ -11,30 +17,27 @@ import io
 import json
 import sys
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
 from scenarios import SCENARIOS, InteractionLevel
-from sim.evaluation import verdicts
+from sim.evaluation import findings, verdicts
 from sim.evaluation.aggregate import (SUMMARY_COLUMNS, Estimate, bootstrap_mean, collision_type_counts,
                                       comfort_failure_counts, group_by, judged_episodes, mean, paired_differences,
                                       rate, void_counts)
 from atomic_io import write_bytes_atomic, write_text_atomic
-from sim.evaluation.collisions import COLLISION_TYPES
+from sim.rules.collisions import COLLISION_TYPES
 from sim.evaluation.document import (Cell, Figure, Gallery, Paragraph, Preformatted, Section, Table, render_html,
                                      render_markdown)
-from sim.loop.comfort import COMFORT_CHECKS
+from sim.rules.comfort import COMFORT_CHECKS
 from sim.evaluation.statistics import CONFIRMED, MET, MISSED
-from sim.evaluation.score import BEST_ON_SEED, REFERENCE_POLICY, add_scores
+from sim.evaluation.experiment_file import Experiment, load_experiment
+from sim.evaluation.score import BEST_ON_SEED, add_scores
 from sim.loop.run_dir import EPISODES_FILE, FILES_DIR, LOG_DIR, REPORT_HTML, REPORT_MD, read_episodes
 
-#: The policy every other is compared to, paired by seed.
-BASELINE_POLICY = "idm"
-#: The policy the targets are about, and its other reference.
-MAIN_POLICY = "pioformer-planner"
-CV_POLICY = "cv-planner"
 LEVEL_ORDER = tuple(level.label for level in InteractionLevel)
 #: Scenarios in catalogue order.
 SCENARIO_ORDER = tuple(SCENARIOS)
@@ -65,47 +68,80 @@ def episode_rows(run_dir: Path, recompute: bool = True) -> list[dict[str, Any]]:
     return rows
 
 
+#: Charts: resolution and the smallest figure width (9 in x 100 dpi = 900 px, the legend included:
+#: the layout is matplotlib's constrained one and the image is the whole figure).
+CHART_DPI = 100
+CHART_MIN_WIDTH_IN = 9.0
+CHART_HEIGHT_IN = 3.6
+#: Width per group of bars [in].
+CHART_GROUP_WIDTH_IN = 1.5
+#: A rate axis ends at the highest interval bound plus this share, rounded up to RATE_AXIS_STEP.
+RATE_AXIS_MARGIN = 0.1
+RATE_AXIS_STEP = 0.05
+
+
+def rate_axis_top(highest: float) -> float:
+    """The top of a rate chart's y axis: the highest bar or interval end plus RATE_AXIS_MARGIN of
+    it, rounded up to RATE_AXIS_STEP, within [RATE_AXIS_STEP, 1] (rates under 0.25 get an axis
+    under 0.3, not 0-1)."""
+    steps = np.ceil(max(0.0, highest) * (1.0 + RATE_AXIS_MARGIN) / RATE_AXIS_STEP - 1e-9)
+    return float(min(1.0, max(RATE_AXIS_STEP, steps * RATE_AXIS_STEP)))
+
+
 def _png_bytes(fig) -> bytes:
     """A matplotlib figure as PNG bytes."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=CHART_DPI)
     return buf.getvalue()
+
+
+def _bar_values(groups: Mapping[tuple, list], policy: str, names: Sequence[str], key: str, as_rate: bool,
+                scale: float) -> tuple[list[float], list[float], list[float]]:
+    """(values, lower error, upper error) of one policy's bars, one per group name."""
+    vals, lo, hi = [], [], []
+    for s in names:
+        g = groups.get((s, policy), [])
+        est: Estimate = (rate if as_rate else bootstrap_mean if key == "cls" else mean)(r.get(key) for r in g)
+        v = est.value * scale if est.value is not None else np.nan
+        vals.append(v)
+        # Wilson bounds can sit a rounding error inside the rate: error bars are never negative.
+        lo.append(max(0.0, v - est.low * scale) if est.low is not None and np.isfinite(v) else 0.0)
+        hi.append(max(0.0, est.high * scale - v) if est.high is not None and np.isfinite(v) else 0.0)
+    return vals, lo, hi
 
 
 def _bar_chart(rows: Sequence[Mapping[str, Any]], key: str, title: str, as_rate: bool, policies: list[str],
                scenarios: list[str], by: str = "scenario", scale: float = 1.0) -> bytes:
-    """Bars of `key` per `by` group (scenarios or levels, in `scenarios`) and policy, with 95 % intervals."""
+    """Bars of `key` per `by` group (scenarios or levels, in `scenarios`) and policy, with 95 % intervals;
+    a rate's axis scaled to the data (rate_axis_top), the legend outside the axes, on the right."""
     from matplotlib.figure import Figure as MplFigure
 
-    fig = MplFigure(figsize=(max(5.0, 1.3 * len(scenarios)), 3.2))
+    fig = MplFigure(figsize=(max(CHART_MIN_WIDTH_IN, CHART_GROUP_WIDTH_IN * len(scenarios)), CHART_HEIGHT_IN),
+                    layout="constrained")
     ax = fig.add_subplot(1, 1, 1)
     width = 0.8 / max(1, len(policies))
     groups = group_by(rows, by, "policy")
+    highest = 0.0
     for i, policy in enumerate(policies):
-        vals, lo, hi = [], [], []
-        for s in scenarios:
-            g = groups.get((s, policy), [])
-            est: Estimate = (rate if as_rate else bootstrap_mean if key == "cls" else mean)(r.get(key) for r in g)
-            v = est.value * scale if est.value is not None else np.nan
-            vals.append(v)
-            # Wilson bounds can sit a rounding error inside the rate: error bars are never negative.
-            lo.append(max(0.0, v - est.low * scale) if est.low is not None and np.isfinite(v) else 0.0)
-            hi.append(max(0.0, est.high * scale - v) if est.high is not None and np.isfinite(v) else 0.0)
+        vals, lo, hi = _bar_values(groups, policy, scenarios, key, as_rate, scale)
+        tops = [v + h for v, h in zip(vals, hi) if np.isfinite(v)]
+        highest = max([highest, *tops])
         x = np.arange(len(scenarios)) + (i - (len(policies) - 1) / 2) * width
         ax.bar(x, vals, width, yerr=[lo, hi], capsize=2, label=policy)
     ax.set_xticks(np.arange(len(scenarios)))
     ax.set_xticklabels(scenarios, fontsize=8)
-    ax.set_title(title + " (95 % intervals)", fontsize=9)
+    ax.set_title(title + " (95 % intervals)", fontsize=10)
     if as_rate:
-        ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=7)
+        ax.set_ylim(0, rate_axis_top(highest))
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     return _png_bytes(fig)
 
 
 def _distribution(rows: Sequence[Mapping[str, Any]], key: str, title: str, policies: list[str]) -> bytes:
     from matplotlib.figure import Figure as MplFigure
 
-    fig = MplFigure(figsize=(5.0, 3.0))
+    fig = MplFigure(figsize=(CHART_MIN_WIDTH_IN, CHART_HEIGHT_IN), layout="constrained")
     ax = fig.add_subplot(1, 1, 1)
     data, labels = [], []
     for p in policies:
@@ -119,7 +155,7 @@ def _distribution(rows: Sequence[Mapping[str, Any]], key: str, title: str, polic
         ax.set_xticklabels(labels, fontsize=7)
     else:
         ax.text(0.5, 0.5, "no values", ha="center", va="center")
-    ax.set_title(title + " (all scenarios)", fontsize=9)
+    ax.set_title(title + " (all scenarios)", fontsize=10)
     return _png_bytes(fig)
 
 
@@ -129,7 +165,7 @@ def _ordered(values: Iterable[Any], order: Sequence[str] = ()) -> list:
 
 
 def _policy_order(policies: Iterable[str]) -> list[str]:
-    from sim.loop.registry import POLICY_NAMES
+    from sim.loop.policies.registry import POLICY_NAMES
 
     return _ordered(policies, POLICY_NAMES)
 
@@ -140,14 +176,17 @@ def _policy_order(policies: Iterable[str]) -> list[str]:
 GIF_CANDIDATES = 3
 
 
-def gif_candidates(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, list[Mapping[str, Any]]]]:
+def gif_candidates(rows: Sequence[Mapping[str, Any]], experiment: Experiment | None = None
+                   ) -> list[tuple[str, list[Mapping[str, Any]]]]:
     """(why, candidates best first) per scenario: the at-fault collisions, the worst comfort and one
     typical episode; the report draws the first candidate it has the log of or can re-simulate.
 
     "First" is the lowest seed (then policy order), so the choice does not depend on the order
-    episodes finished in; the typical one is the main policy's (else any planner's) collision-free
-    episode closest to the median progress, other than the first at-fault and worst-comfort ones.
+    episodes finished in; the typical one is the experiment's primary policy's (else any but its
+    reference's) collision-free episode closest to the median progress, other than the first
+    at-fault and worst-comfort ones.
     """
+    experiment = experiment or load_experiment()
     ok = [r for r in rows if r.get("log") and not r.get("error")]
     order = {p: i for i, p in enumerate(_policy_order(r.get("policy") for r in ok))}
     out: list[tuple[str, list[Mapping[str, Any]]]] = []
@@ -162,8 +201,8 @@ def gif_candidates(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, list[Ma
         comfort = [r for r in group if r.get("comfort_worst_excess") is not None and r.get("comfortable") is False]
         if comfort:
             chosen.append(("worst comfort", sorted(comfort, key=lambda r: -r["comfort_worst_excess"])))
-        main = ([r for r in group if r.get("policy") == MAIN_POLICY]
-                or [r for r in group if r.get("policy") != BASELINE_POLICY] or group)
+        main = ([r for r in group if r.get("policy") == experiment.primary]
+                or [r for r in group if r.get("policy") != experiment.reference] or group)
         taken = {candidates[0]["log"] for _, candidates in chosen}
         with_progress = [r for r in main if r.get("progress_m") is not None and not r.get("ego_collision")
                          and r["log"] not in taken]
@@ -174,10 +213,10 @@ def gif_candidates(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, list[Ma
     return out
 
 
-def _summary_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str]) -> Table:
-    """Every SUMMARY_COLUMNS cell, and the headroom captured where the run has cv-planner and oracle-planner."""
+def _summary_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str], experiment: Experiment) -> Table:
+    """Every SUMMARY_COLUMNS cell, and the headroom captured where the run has the experiment's floor and ceiling."""
     policies = _policy_order(r.get("policy") for r in rows)
-    with_headroom = {verdicts.CV_POLICY, verdicts.ORACLE_POLICY} <= set(policies)
+    with_headroom = {experiment.floor, experiment.ceiling} <= set(policies)
     header = [key, "policy", "episodes"] + [c.title for c in SUMMARY_COLUMNS]
     if with_headroom:
         header += [f"headroom captured: {m}" for m, _ in verdicts.HEADROOM_METRICS]
@@ -190,7 +229,7 @@ def _summary_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[
             if g:
                 line = [str(k), p, str(len(g))] + [c.cell(g) for c in SUMMARY_COLUMNS]
                 if with_headroom:
-                    h = verdicts.headroom(sub, p) or {}
+                    h = verdicts.headroom(sub, p, experiment) or {}
                     line += [verdicts.format_headroom(h.get(m)) if h else "" for m, _ in verdicts.HEADROOM_METRICS]
                 body.append(line)
     return Table.of(header, body)
@@ -212,11 +251,11 @@ def _counts_table(rows: Sequence[Mapping[str, Any]]) -> Table:
     return Table.of(header, body)
 
 
-def _primary_section(rows: Sequence[Mapping[str, Any]]) -> Section | None:
+def _primary_section(rows: Sequence[Mapping[str, Any]], experiment: Experiment) -> Section | None:
     """The primary comparisons of every scenario (sim/evaluation/verdicts.py), declared in an intro."""
     body = []
     for scenario in _ordered((r.get("scenario") for r in rows), SCENARIO_ORDER):
-        for c in verdicts.primary_comparisons([r for r in rows if r.get("scenario") == scenario]):
+        for c in verdicts.primary_comparisons([r for r in rows if r.get("scenario") == scenario], experiment):
             unit = " pts" if "discordant" in c else ""  # rates and CLS both x100
             extra = f" (discordant {c['discordant'][0]} / {c['discordant'][1]})" if "discordant" in c else ""
             body.append([scenario, f"{c['policy']} - {c['versus']}", c["metric"], str(c["paired_seeds"]),
@@ -224,8 +263,8 @@ def _primary_section(rows: Sequence[Mapping[str, Any]]) -> Section | None:
                          c["test"] + extra, f"{c['p']:.3g}", f"{c['p_holm']:.3g}"])
     if not body:
         return None
-    opponents = ", ".join(verdicts.PRIMARY_OPPONENTS)
-    intro = (f"Declared before the run: {verdicts.PRIMARY_POLICY} against each of {opponents} present in the run, "
+    opponents = ", ".join(experiment.opponents)
+    intro = (f"Declared before the run (the experiment file): {experiment.primary} against each of {opponents} present in the run, "
              f"on the at-fault collision rate (exact McNemar test on the seeds where only one of the two collided) "
              f"and on CLS (Wilcoxon signed-rank test). Every pair shares the scenario and seed. The p-values of "
              f"one scenario form one family, corrected with Holm's method; differences are the first policy minus "
@@ -235,9 +274,10 @@ def _primary_section(rows: Sequence[Mapping[str, Any]]) -> Section | None:
     return Section("Primary comparisons", (Paragraph(intro), Table.of(header, body)))
 
 
-def _paired_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str]) -> Table | None:
-    policies = [p for p in _policy_order(r.get("policy") for r in rows) if p != BASELINE_POLICY]
-    if BASELINE_POLICY not in {r.get("policy") for r in rows} or not policies:
+def _paired_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[str], baseline: str) -> Table | None:
+    """Every policy's difference to `baseline`, paired by seed, per `key` group."""
+    policies = [p for p in _policy_order(r.get("policy") for r in rows) if p != baseline]
+    if baseline not in {r.get("policy") for r in rows} or not policies:
         return None
     body = []
     fmt = {"ego_collision": ("{:+.0f}", 100.0, " pts"), "comfortable": ("{:+.0f}", 100.0, " pts"),
@@ -246,9 +286,9 @@ def _paired_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[s
     for k in _ordered((r.get(key) for r in rows), order):
         sub = [r for r in rows if r.get(key) == k]
         for p in policies:
-            diffs = paired_differences(sub, p, BASELINE_POLICY)
+            diffs = paired_differences(sub, p, baseline)
             if header is None:
-                header = [key, f"policy - {BASELINE_POLICY}", "paired seeds"] + [f"d {d.metric}" for d in diffs]
+                header = [key, f"policy - {baseline}", "paired seeds"] + [f"d {d.metric}" for d in diffs]
             n = max(d.estimate.n + d.estimate.missing for d in diffs)
             if n == 0:
                 continue
@@ -298,38 +338,61 @@ def _charts(rows: Sequence[Mapping[str, Any]], policies: list[str], scenarios: l
     return figures
 
 
-def _gifs(run_dir: Path, rows: Sequence[Mapping[str, Any]], max_gifs: int | None) -> list[Figure]:
-    """GIFs of the episodes `gif_candidates` picks (3 per scenario unless `max_gifs` limits them),
-    written into FILES_DIR. An episode without its log is re-simulated from its seed; one that does
-    not reproduce its line is named on stderr and the figure's next candidate is tried
-    (GIF_CANDIDATES in all), the caption saying which seeds did not reproduce."""
+@dataclass(frozen=True)
+class GifOptions:
+    """Which episode GIFs the report draws: at most `max_gifs` (None: every one gif_candidates picks);
+    with `keep`, an episode whose log is missing but whose GIF is already in FILES_DIR keeps that GIF
+    instead of being re-simulated (a committed grid's report rebuilt for its text and charts)."""
+
+    max_gifs: int | None = None
+    keep: bool = False
+
+
+def _draw_gif(run_dir: Path, row: Mapping[str, Any], keep: bool) -> tuple[Path | None, list[str]]:
+    """(the GIF of one episode, notes for its caption); None where its log is missing and the episode
+    does not reproduce its line from its seed (named on stderr), or, with `keep`, has no kept GIF."""
     from sim.evaluation.render import write_gif
     from sim.loop.episode_log import load_episode_log
 
+    log_path = run_dir / row["log"]
+    gif_path = run_dir / FILES_DIR / f"{Path(row['log']).stem}.gif"
+    if not log_path.is_file() and keep:
+        return (gif_path, ["its log is not kept; the GIF already in report_files/"]) if gif_path.is_file() else (None, [])
+    notes = []
+    if not log_path.is_file():  # a run kept as episodes.jsonl alone: re-run the episode from its seed
+        from sim.evaluation.resimulate import NotReproduced, resimulate_episode
+
+        try:
+            resimulate_episode(row).save(log_path)
+        except NotReproduced as exc:
+            print(f"warning: no GIF for {row['log']}: {exc}", file=sys.stderr)
+            return None, []
+        notes.append("re-simulated from its seed")
+    return write_gif(load_episode_log(log_path), gif_path), notes
+
+
+def _gifs(run_dir: Path, rows: Sequence[Mapping[str, Any]], options: GifOptions, experiment: Experiment) -> list[Figure]:
+    """GIFs of the episodes `gif_candidates` picks (3 per scenario unless `options.max_gifs` limits
+    them), written into FILES_DIR. An episode without its log is re-simulated from its seed (or, with
+    `options.keep`, keeps its GIF); one that does not reproduce its line is named on stderr and the
+    figure's next candidate is tried (GIF_CANDIDATES in all), the caption saying which seeds did not
+    reproduce."""
     out, drawn = [], set()
-    for why, candidates in gif_candidates(rows):
-        if max_gifs is not None and len(out) >= max_gifs:
+    for why, candidates in gif_candidates(rows, experiment):
+        if options.max_gifs is not None and len(out) >= options.max_gifs:
             break
         if candidates[0]["log"] in drawn:  # the same episode as an earlier figure of the scenario
             continue
         skipped: list[str] = []
         for r in [c for c in candidates if c["log"] not in drawn][:GIF_CANDIDATES]:
-            log_path = run_dir / r["log"]
-            notes = []
-            if not log_path.is_file():  # a run kept as episodes.jsonl alone: re-run the episode from its seed
-                from sim.evaluation.resimulate import NotReproduced, resimulate_episode
-
-                try:
-                    resimulate_episode(r).save(log_path)
-                except NotReproduced as exc:
-                    print(f"warning: no GIF for {r['log']}: {exc}", file=sys.stderr)
-                    skipped.append(f"{r.get('policy')} / seed {r.get('seed')}")
-                    continue
-                notes.append("re-simulated from its seed")
+            gif, notes = _draw_gif(run_dir, r, options.keep)
+            if gif is None:
+                skipped.append(f"{r.get('policy')} / seed {r.get('seed')}")
+                continue
             if skipped:
-                notes.append(f"{', '.join(skipped)} did not reproduce on this machine")
+                missing = "has no log or kept GIF here" if options.keep else "did not reproduce on this machine"
+                notes.append(f"{', '.join(skipped)} {missing}")
             note = f" ({'; '.join(notes)})" if notes else ""
-            gif = write_gif(load_episode_log(log_path), run_dir / FILES_DIR / f"{Path(r['log']).stem}.gif")
             out.append(Figure(f"{why}: {r.get('scenario')} / {r.get('policy')} / seed {r.get('seed')}{note}",
                               f"{FILES_DIR}/{gif.name}", gif.read_bytes(), "image/gif"))
             drawn.add(r["log"])
@@ -337,20 +400,39 @@ def _gifs(run_dir: Path, rows: Sequence[Mapping[str, Any]], max_gifs: int | None
     return out
 
 
-def _targets_section(rows: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str]) -> Section | None:
-    target_policy = MAIN_POLICY if MAIN_POLICY in policies else (CV_POLICY if CV_POLICY in policies else None)
-    checks = verdicts.target_verdicts(rows, scenarios, target_policy) if target_policy else []
+def target_policy(policies: Sequence[str], experiment: Experiment) -> str | None:
+    """The policy the targets are judged on: the experiment's primary, else (for reference) its floor."""
+    return next((p for p in (experiment.primary, experiment.floor) if p in policies), None)
+
+
+def _targets_section(checks: Sequence[Mapping[str, Any]], policy: str | None, experiment: Experiment) -> Section | None:
+    """The targets' verdicts (sim.evaluation.verdicts.target_verdicts) as a table."""
     if not checks:
         return None
     body = [[c["scenario"], c["target"], c["value"], c["interval"], VERDICT_CELLS[c["verdict"]], c["miss"] or ""]
             for c in checks]
-    note = ("Verdicts: confirmed = the 95 % interval's far end meets the target too; met = only the point "
-            "estimate does; missed = the point estimate does not. A zero target can be met, never confirmed.")
-    if target_policy != MAIN_POLICY:
-        note += (f" The targets are set for {MAIN_POLICY}, which this run does not include; "
-                 f"they are applied to {target_policy} for reference.")
-    header = ["scenario", f"target ({target_policy})", "value", "95 % interval", "verdict", "missed by"]
+    note = ("The experiment file's targets. Verdicts: confirmed = the 95 % interval's far end meets the target "
+            "too; met = only the point estimate does; missed = the point estimate does not. A zero target can be "
+            "met, never confirmed.")
+    if policy != experiment.primary:
+        note += (f" The targets are set for {experiment.primary}, which this run does not include; "
+                 f"they are applied to {policy} for reference.")
+    header = ["scenario", f"target ({policy})", "value", "95 % interval", "verdict", "missed by"]
     return Section("Targets", (Paragraph(note), Table.of(header, body)))
+
+
+def _findings_section(ok_rows: Sequence[Mapping[str, Any]], policy: str | None, checks: Sequence[Mapping[str, Any]],
+                      experiment: Experiment) -> Section:
+    """What the run says: one paragraph per interaction level, then the count of verdicts (sim/evaluation/findings.py)."""
+    levels = _ordered((r.get("level") for r in ok_rows), LEVEL_ORDER)
+    paragraphs = [findings.level_findings([r for r in ok_rows if r.get("level") == level], str(level), policy,
+                                          experiment, checks) for level in levels]
+    if policy is None:
+        paragraphs.append(f"The run includes neither {experiment.primary} (the experiment's primary policy) nor "
+                          f"{experiment.floor}: no primary comparison, headroom or target is judged.")
+    elif checks:
+        paragraphs.append(findings.verdict_count(checks, policy))
+    return Section("Findings", tuple(Paragraph(p) for p in paragraphs if p))
 
 
 def _seed_note(ok_rows: Sequence[Mapping[str, Any]], policies: list[str]) -> str:
@@ -374,12 +456,12 @@ def _seed_note(ok_rows: Sequence[Mapping[str, Any]], policies: list[str]) -> str
 
 
 def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, Any]],
-               void: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str]) -> str:
+               void: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str], reference: str) -> str:
     """What the run holds, its seeds, how intervals, collisions and CLS are computed."""
     references = sorted({str(r.get("cls_reference")) for r in ok_rows if r.get("cls_reference")})
-    reference_note = (f"progress is measured against {REFERENCE_POLICY} (highway-env's IDM/MOBIL ego) on the same "
-                      f"scenario and seed" if references == [REFERENCE_POLICY] else
-                      f"progress is measured against {REFERENCE_POLICY} on the same scenario and seed where the run "
+    reference_note = (f"progress is measured against {reference} on the same scenario and seed"
+                      if references == [reference] else
+                      f"progress is measured against {reference} on the same scenario and seed where the run "
                       f"has it, else against the policy with the most progress on that seed ({BEST_ON_SEED})")
     seed_note = _seed_note(ok_rows, policies)
     if void:
@@ -396,18 +478,23 @@ def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[st
 
 
 def _sections(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, Any]],
-              void: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str]) -> list[Section]:
-    """The report's text and tables: run, targets, primary comparisons, per scenario / level (and
-    paired), collisions by type and comfort failures by check, fallbacks, failures, background traffic."""
-    sections = [Section("Run", (Paragraph(_run_intro(ok_rows, failed, void, policies, scenarios)),))]
-    for section in (_targets_section(ok_rows, policies, scenarios), _primary_section(ok_rows)):
+              void: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str],
+              experiment: Experiment) -> list[Section]:
+    """The report's text and tables: findings, run, targets, primary comparisons, per scenario / level
+    (and paired), collisions by type and comfort failures by check, fallbacks, failures, background traffic."""
+    policy = target_policy(policies, experiment)
+    checks = verdicts.target_verdicts(ok_rows, scenarios, experiment, policy) if policy else []
+    sections = [_findings_section(ok_rows, policy, checks, experiment),
+                Section("Run", (Paragraph(_run_intro(ok_rows, failed, void, policies, scenarios,
+                                                     experiment.reference)),))]
+    for section in (_targets_section(checks, policy, experiment), _primary_section(ok_rows, experiment)):
         if section:
             sections.append(section)
     for key, title, order in (("scenario", "Per scenario", SCENARIO_ORDER), ("level", "Per interaction level", LEVEL_ORDER)):
-        sections.append(Section(title, (_summary_table(ok_rows, key, order),)))
-        paired = _paired_table(ok_rows, key, order)
+        sections.append(Section(title, (_summary_table(ok_rows, key, order, experiment),)))
+        paired = _paired_table(ok_rows, key, order, experiment.reference)
         if paired:
-            sections.append(Section(f"{title}: difference to {BASELINE_POLICY}, paired by seed", (paired,)))
+            sections.append(Section(f"{title}: difference to {experiment.reference}, paired by seed", (paired,)))
         if key == "scenario":
             sections.append(Section("Collisions by type and comfort failures by check", (_counts_table(ok_rows),)))
     fb_rows = [r for r in ok_rows if r.get("planner_fallbacks") or r.get("solver_errors")]
@@ -426,8 +513,11 @@ def _sections(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str
     return sections
 
 
-def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int | None = None) -> Path:
-    """Write run_dir/report.html (self-contained) and report.md; returns the HTML path."""
+def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int | None = None,
+                 experiment: Experiment | None = None, keep_gifs: bool = False) -> Path:
+    """Write run_dir/report.html (self-contained) and report.md, judged by `experiment` (default: the
+    experiment file shipped with the package); returns the HTML path. `max_gifs` and `keep_gifs`: GifOptions."""
+    experiment = experiment or load_experiment()
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise FileNotFoundError(f"run directory {run_dir} does not exist; `pioformer run --out {run_dir}` makes one")
@@ -438,17 +528,17 @@ def build_report(run_dir: str | Path, gifs: bool = True, max_gifs: int | None = 
         )
     (run_dir / FILES_DIR).mkdir(exist_ok=True)
     judged, void = judged_episodes(r for r in rows if not r.get("error"))
-    ok_rows = add_scores(judged)
+    ok_rows = add_scores(judged, experiment.reference)
     failed = [r for r in rows if r.get("error")]
     policies = _policy_order(r.get("policy") for r in ok_rows)
     scenarios = _ordered((r.get("scenario") for r in ok_rows), SCENARIO_ORDER)
 
     charts = _charts(ok_rows, policies, scenarios)
-    gif_figures = _gifs(run_dir, ok_rows, max_gifs) if gifs else []
+    gif_figures = _gifs(run_dir, ok_rows, GifOptions(max_gifs, keep_gifs), experiment) if gifs else []
     for fig in charts:
         write_bytes_atomic(run_dir / fig.file, fig.data)
 
-    sections = _sections(ok_rows, failed, void, policies, scenarios)
+    sections = _sections(ok_rows, failed, void, policies, scenarios, experiment)
     sections.append(Section("Charts", (Gallery(tuple(charts)),)))
     if gif_figures:
         sections.append(Section("Episodes", (Gallery(tuple(gif_figures), legend=GIF_LEGEND, captions=True),)))

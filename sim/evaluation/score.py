@@ -1,9 +1,10 @@
-"""nuPlan-style closed-loop score (CLS) of each episode (notes/closed-loop.md), in [0, 1] (reports show x100).
+"""nuPlan-style closed-loop score (CLS) of each episode, in [0, 1] (reports show x100); nuPlan's
+nuplan.planning.metrics.aggregator.weighted_average_metric_aggregator combines the same terms.
 
     CLS = (no at-fault collision) x (drivable area) x (driving direction) x (making progress)
           x (5 TTC + 5 progress + 4 speed limit + 2 comfort) / 16
 
-- no at-fault collision: 0 with one, else 1 (sim/evaluation/collisions.py);
+- no at-fault collision: 0 with one, else 1 (sim/rules/collisions.py);
 - drivable area: 0 if a corner of the ego left it, else 1; driving direction: 1 / 0.5 / 0
   (sim/evaluation/metrics.py);
 - progress ratio: the ego's progress along its route over the reference's on the same
@@ -12,9 +13,10 @@
 - TTC: 1 if the min TTC stayed above 0.95 s; speed limit: nuPlan's compliance score;
   comfort: 1 if all six checks pass.
 
-There is no human expert here. The reference is `idm` (highway-env's IDM/MOBIL ego, the
-same traffic and seed) when the run has it for that seed, otherwise the policy with the
-most progress on that seed; each row says which (`cls_reference`).
+There is no human expert here. The reference is the experiment's progress reference (its
+`reference` policy, sim/evaluation/experiment_file.py; `idm`, highway-env's IDM/MOBIL ego on the
+same traffic and seed, by default) when the run has it for that seed, otherwise the policy with
+the most progress on that seed; each row says which (`cls_reference`).
 """
 from __future__ import annotations
 
@@ -22,9 +24,7 @@ from typing import Any, Iterable, Mapping
 
 from sim.evaluation.aggregate import pairing_key
 
-#: The reference policy of the progress terms.
-REFERENCE_POLICY = "idm"
-#: Said when the reference is not idm.
+#: Said when the reference policy did not run the seed.
 BEST_ON_SEED = "most progress on the seed"
 #: nuPlan's "ego is making progress" threshold on the progress ratio.
 MAKING_PROGRESS_RATIO = 0.2
@@ -56,20 +56,22 @@ def closed_loop_score(row: Mapping[str, Any], reference_progress: float) -> dict
     return {"cls": multiplier * weighted, "cls_progress_ratio": ratio}
 
 
-def add_scores(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
+def add_scores(rows: Iterable[Mapping[str, Any]], reference: str | None = None) -> list[dict[str, Any]]:
     """Copies of the rows with `cls`, `cls_progress_ratio` and `cls_reference` (what progress was
-    measured against)."""
+    measured against: the `reference` policy on the same scenario and seed, or without it the
+    policy with the most progress on that seed)."""
     rows = [dict(r) for r in rows]
     by_episode: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:  # the same episode (scenario and seed) under each policy
         by_episode.setdefault(pairing_key(r), []).append(r)
     for group in by_episode.values():
-        ref = [r for r in group if r.get("policy") == REFERENCE_POLICY and r.get("progress_m") is not None]
+        ref = [r for r in group if reference is not None and r.get("policy") == reference
+               and r.get("progress_m") is not None]
         if ref:
-            reference, name = float(ref[0]["progress_m"]), REFERENCE_POLICY
+            progress, name = float(ref[0]["progress_m"]), str(reference)
         else:
             known = [float(r["progress_m"]) for r in group if r.get("progress_m") is not None]
-            reference, name = (max(known), BEST_ON_SEED) if known else (0.0, BEST_ON_SEED)
+            progress, name = (max(known), BEST_ON_SEED) if known else (0.0, BEST_ON_SEED)
         for r in group:
-            r.update(closed_loop_score(r, reference), cls_reference=name)
+            r.update(closed_loop_score(r, progress), cls_reference=name)
     return rows

@@ -9,43 +9,33 @@ a level pools its scenarios' pairs), so each pair shares the traffic's initial s
   (a - b, in [-1, 1]) with a paired bootstrap interval.
 - Continuous metrics (`CONTINUOUS_METRICS`): the mean paired difference with a paired bootstrap
   interval; p from the Wilcoxon signed-rank test.
-- Primary comparisons (declared before the run, in the report): `PRIMARY_POLICY` against each of
-  `PRIMARY_OPPONENTS` present, on `PRIMARY_METRICS`; their p-values are Holm-corrected per
-  scenario (one family per scenario). Every other pair is reported uncorrected.
-- Headroom captured by a policy: (cv - policy) / (cv - oracle) for the collision rate and the
-  progress, paired over the seeds all three ran, with a bootstrap interval; "n/a" (None) when
-  the bootstrap interval of cv - oracle includes 0 (the oracle is not measurably better).
-- Targets of `PRIMARY_POLICY`: *confirmed* (the 95 % interval's far end meets the target), *met*
-  (the point estimate does), or *missed*.
+- Primary comparisons (declared before the run, in the report): the experiment's primary policy
+  against each of its opponents present, on `PRIMARY_METRICS`; their p-values are Holm-corrected
+  per scenario (one family per scenario). Every other pair is reported uncorrected.
+- Headroom captured by a policy: (floor - policy) / (floor - ceiling) for the collision rate and the
+  progress (the experiment's floor and ceiling, e.g. cv-planner and oracle-planner), paired over the
+  seeds all three ran, with a bootstrap interval; "n/a" (None) when the bootstrap interval of
+  floor - ceiling includes 0 (the ceiling is not measurably better).
+- Targets (the experiment file's, sim/evaluation/experiment_file.py): *confirmed* (the 95 %
+  interval's far end meets the target), *met* (the point estimate does), or *missed*.
 """
 from __future__ import annotations
 
 from itertools import combinations
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from sim.evaluation import statistics as st
-from sim.evaluation.aggregate import group_by, pairing_key, rate
+from sim.evaluation.aggregate import pairing_key, rate
+from sim.evaluation.experiment_file import LEVELS, TARGET_METRICS, Experiment, Target
 
-PRIMARY_POLICY = "pioformer-planner"
-PRIMARY_OPPONENTS = ("ctn-planner", "cv-planner", "pdm-closed")
 #: (metric, kind) of the primary comparisons.
 PRIMARY_METRICS = (("at_fault_collision", "rate"), ("cls", "continuous"))
 RATE_METRICS = ("ego_collision", "at_fault_collision")
 CONTINUOUS_METRICS = ("cls", "progress_m", "min_ttc_s")
-CV_POLICY = "cv-planner"
-ORACLE_POLICY = "oracle-planner"
 #: (metric, is a rate) of the headroom.
 HEADROOM_METRICS = (("ego_collision", True), ("progress_m", False))
-#: Targets of the primary policy.
-ZERO_AT_FAULT_SCENARIOS = ("highway", "merge")
-LOW_AT_FAULT_SCENARIOS = ("intersection", "roundabout")
-LOW_AT_FAULT_RATE = 0.02
-COMFORT_TARGET = 0.95
-HEADROOM_TARGET = 0.5
-HEADROOM_TARGET_LEVEL = "strong"
-CLS_REFERENCE = "pdm-closed"
 
 
 def paired_values(rows: Sequence[Mapping[str, Any]], policies: Sequence[str],
@@ -86,26 +76,28 @@ def every_pair(rows: Sequence[Mapping[str, Any]], policies: Sequence[str]) -> li
     return out
 
 
-def primary_comparisons(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+def primary_comparisons(rows: Sequence[Mapping[str, Any]], experiment: Experiment) -> list[dict[str, Any]]:
     """The primary comparisons of one scenario's rows, with Holm-adjusted p (`p_holm`) over the family."""
     present = {r.get("policy") for r in rows}
-    if PRIMARY_POLICY not in present:
+    if experiment.primary not in present:
         return []
-    out = [c for b in PRIMARY_OPPONENTS if b in present for metric, kind in PRIMARY_METRICS
-           if (c := compare_pair(rows, PRIMARY_POLICY, b, metric, kind)) is not None]
+    out = [c for b in experiment.opponents if b in present for metric, kind in PRIMARY_METRICS
+           if (c := compare_pair(rows, experiment.primary, b, metric, kind)) is not None]
     for c, p in zip(out, st.holm([c["p"] for c in out])):
         c["p_holm"] = p
     return out
 
 
-def headroom(rows: Sequence[Mapping[str, Any]], policy: str) -> dict[str, Any] | None:
-    """{metric: {value, low, high, cv_minus_oracle: {...}, paired_seeds}} of `policy`; None without cv and oracle."""
+def headroom(rows: Sequence[Mapping[str, Any]], policy: str, experiment: Experiment) -> dict[str, Any] | None:
+    """{metric: {value, low, high, cv_minus_oracle: {...}, paired_seeds}} of `policy` between the
+    experiment's floor and ceiling (`cv_minus_oracle` is floor - ceiling); None without both."""
+    floor, ceiling = experiment.floor, experiment.ceiling
     present = {r.get("policy") for r in rows}
-    if not {CV_POLICY, ORACLE_POLICY, policy} <= present or policy in (CV_POLICY, ORACLE_POLICY):
+    if not {floor, ceiling, policy} <= present or policy in (floor, ceiling):
         return None
     out: dict[str, Any] = {}
     for metric, is_rate in HEADROOM_METRICS:
-        keys, v = paired_values(rows, (CV_POLICY, policy, ORACLE_POLICY), metric)
+        keys, v = paired_values(rows, (floor, policy, ceiling), metric)
         if not keys:
             out[metric] = None
             continue
@@ -125,54 +117,58 @@ def format_headroom(h: Mapping[str, Any] | None) -> str:
     if not h:
         return "n/a"
     if h.get("value") is None:
-        return "n/a (oracle not better)"
+        return "n/a (ceiling not better)"
     return f"{h['value']:.0%} [{h['low']:.0%}, {h['high']:.0%}]"
 
 
-def target_verdicts(rows: Sequence[Mapping[str, Any]], scenarios: Sequence[str], policy: str = PRIMARY_POLICY
-                    ) -> list[dict[str, Any]]:
-    """Each target of `policy`: scenario, target, value, interval, verdict (confirmed / met / missed), missed by."""
+def _pct(x: float) -> str:
+    return f"{x:.1%}"
+
+
+def _points(x: float) -> str:
+    return f"{100 * x:+.1f}"
+
+
+def _estimate(target: Target, group: Sequence[Mapping[str, Any]], policy: str,
+              experiment: Experiment) -> tuple[Any, Any, Any, Callable[[float], str]] | None:
+    """(value, low, high, format) of `policy` on one target over one group's rows; None without one."""
+    metric = TARGET_METRICS[target.metric]
+    if metric.kind == "rate":
+        e = rate(r.get(metric.field) for r in group if r.get("policy") == policy)
+        return e.value, e.low, e.high, _pct
+    if metric.kind == "paired_difference":
+        kind = "continuous" if metric.field in CONTINUOUS_METRICS else "rate"
+        c = compare_pair(group, policy, str(target.versus), metric.field, kind)
+        return (c["difference"], c["low"], c["high"], _points) if c else None
+    e = (headroom(group, policy, experiment) or {}).get(metric.field)
+    return (e["value"], e["low"], e["high"], _pct) if e and e.get("value") is not None else None
+
+
+def target_verdicts(rows: Sequence[Mapping[str, Any]], scenarios: Sequence[str], experiment: Experiment,
+                    policy: str | None = None) -> list[dict[str, Any]]:
+    """Each of the experiment's targets of `policy` (default: its primary) in each scene of
+    `scenarios` the policy ran, then in each interaction level: scenario (or "<level> level"),
+    target, value, interval, verdict (confirmed / met / missed), missed by."""
+    policy = policy or experiment.primary
     out: list[dict[str, Any]] = []
-    groups = group_by(rows, "scenario", "policy")
-
-    def pct(x: float) -> str:
-        return f"{x:.1%}"
-
-    def cls_points(x: float) -> str:
-        return f"{100 * x:+.1f}"
-
-    def add(scenario, target, value, low, high, goal, at_least, fmt=pct):
-        v = st.verdict(value, low, high, goal, at_least)
-        if v is None:
-            return
-        interval = "" if low is None or high is None else f"[{fmt(low)}, {fmt(high)}]"
-        miss = f"{100 * (value - goal):+.1f} points" if v == st.MISSED else None
-        out.append({"scenario": scenario, "target": target, "value": fmt(value), "interval": interval,
-                    "verdict": v, "miss": miss})
-
-    for scenario in scenarios:
-        main = groups.get((scenario, policy))
-        if not main:
-            continue
-        at_fault = rate(r.get("at_fault_collision") for r in main)
-        if scenario in ZERO_AT_FAULT_SCENARIOS:
-            add(scenario, "0 at-fault collisions", at_fault.value, at_fault.low, at_fault.high, 0.0, False)
-        if scenario in LOW_AT_FAULT_SCENARIOS:
-            add(scenario, f"at-fault collisions <= {LOW_AT_FAULT_RATE:.0%}", at_fault.value, at_fault.low,
-                at_fault.high, LOW_AT_FAULT_RATE, False)
-        comfort = rate(r.get("comfortable") for r in main)
-        add(scenario, f"comfort >= {COMFORT_TARGET:.0%}", comfort.value, comfort.low, comfort.high,
-            COMFORT_TARGET, True)
-        scen_rows = [r for r in rows if r.get("scenario") == scenario]
-        c = compare_pair(scen_rows, policy, CLS_REFERENCE, "cls", "continuous")
-        if c:
-            add(scenario, f"CLS >= {CLS_REFERENCE}'s (paired difference)", c["difference"], c["low"], c["high"],
-                0.0, True, cls_points)
-    level_rows = [r for r in rows if r.get("level") == HEADROOM_TARGET_LEVEL]
-    h = headroom(level_rows, policy)
-    for metric, _ in HEADROOM_METRICS:
-        e = (h or {}).get(metric)
-        if e and e.get("value") is not None:
-            add(f"{HEADROOM_TARGET_LEVEL} level", f"headroom captured ({metric}) >= {HEADROOM_TARGET:.0%}",
-                e["value"], e["low"], e["high"], HEADROOM_TARGET, True)
+    groups = [(s, s, [r for r in rows if r.get("scenario") == s]) for s in scenarios
+              if any(r.get("scenario") == s and r.get("policy") == policy for r in rows)]
+    groups += [(level, f"{level} level", [r for r in rows if r.get("level") == level]) for level in LEVELS]
+    for group_name, title, group in groups:
+        scope = "scene" if title == group_name else "level"
+        for target in experiment.targets:
+            if target.scope != scope or not target.applies_to(group_name):
+                continue
+            estimate = _estimate(target, group, policy, experiment)
+            if estimate is None:
+                continue
+            value, low, high, fmt = estimate
+            goal = target.threshold_for(group_name)
+            v = st.verdict(value, low, high, goal, target.at_least)
+            if v is None:
+                continue
+            interval = "" if low is None or high is None else f"[{fmt(low)}, {fmt(high)}]"
+            miss = f"{100 * (value - goal):+.1f} points" if v == st.MISSED else None
+            out.append({"scenario": title, "target": target.describe(TARGET_METRICS, group_name),
+                        "value": fmt(value), "interval": interval, "verdict": v, "miss": miss})
     return out

@@ -9,6 +9,7 @@ import pytest
 
 from sim.evaluation.aggregate import mean, paired_differences, rate
 from sim.evaluation.report import build_report, gif_candidates
+from sim.evaluation.experiment_file import load_experiment
 from sim.evaluation.verdicts import target_verdicts
 from sim.loop.run_dir import episode_key
 from tests.sim.episode_fixtures import build_log, constant_speed_track
@@ -72,7 +73,7 @@ def test_targets_get_confirmed_met_or_missed():
                      "at_fault_collision": False, "comfortable": s != 0})
         rows.append({"scenario": "intersection", "policy": "pioformer-planner", "seed": s, "level": "strong",
                      "at_fault_collision": s < 3, "comfortable": s >= 10})
-    checks = {(c["scenario"], c["target"]): c for c in target_verdicts(rows, ["highway", "intersection"])}
+    checks = {(c["scenario"], c["target"]): c for c in target_verdicts(rows, ["highway", "intersection"], load_experiment())}
     # 0 of 100: the point meets a zero target, the interval [0, 3.7 %] cannot confirm it.
     assert checks[("highway", "0 at-fault collisions")]["verdict"] == "met"
     # 99 of 100 comfortable: Wilson [94.6 %, 99.8 %]: met, not confirmed.
@@ -81,7 +82,7 @@ def test_targets_get_confirmed_met_or_missed():
     assert checks[("intersection", "at-fault collisions <= 2%")]["miss"] == "+1.0 points"
     assert checks[("intersection", "comfort >= 95%")]["verdict"] == "missed"
     rows = [{"scenario": "merge", "policy": "pioformer-planner", "seed": s, "comfortable": True} for s in range(100)]
-    assert target_verdicts(rows, ["merge"])[0]["verdict"] == "confirmed"  # Wilson low 96.3 % >= 95 %
+    assert target_verdicts(rows, ["merge"], load_experiment())[0]["verdict"] == "confirmed"  # Wilson low 96.3 % >= 95 %
 
 
 def test_gif_choice():
@@ -160,7 +161,7 @@ def test_report_declares_primary_comparisons_and_shows_headroom_and_cls(tmp_path
         r["key"] = episode_key(r["scenario"], r["policy"], r["seed"])
     (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     md = build_report(tmp_path, gifs=False).with_suffix(".md").read_text()
-    assert "## Primary comparisons" in md and "Declared before the run" in md and "p (Holm)" in md
+    assert "## Primary comparisons" in md and "Declared before the run (the experiment file)" in md and "p (Holm)" in md
     assert "| intersection | pioformer-planner - cv-planner | at_fault_collision | 12 |" in md
     assert "headroom captured: ego_collision" in md
     # (cv 67 % - pioformer 8 %) / (cv 67 % - oracle 0 %) = 7 / 8.
