@@ -28,10 +28,6 @@ def unrotate(v: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
     return rotate(v, rot.transpose(-1, -2))
 
 
-def wrap_angle(a: torch.Tensor) -> torch.Tensor:
-    return torch.atan2(torch.sin(a), torch.cos(a))
-
-
 def agent_headings(pos: torch.Tensor, valid: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
     """theta_i [N] from the last two valid history steps (pos [N, H, 2], valid [N, H]).
 

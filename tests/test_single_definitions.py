@@ -26,22 +26,114 @@ def _is_two_pi(node: ast.AST) -> bool:
     return False
 
 
+def _call_name(node: ast.AST) -> str | None:
+    """The called function's last name: `np.cos(x)` -> "cos", `cos(x)` -> "cos"."""
+    if not isinstance(node, ast.Call):
+        return None
+    if isinstance(node.func, ast.Attribute):
+        return node.func.attr
+    return node.func.id if isinstance(node.func, ast.Name) else None
+
+
+def _is_constant(node: ast.AST, *values: float) -> bool:
+    return isinstance(node, ast.Constant) and not isinstance(node.value, bool) and node.value in values
+
+
 def wraps_an_angle(node: ast.AST) -> bool:
-    """`... % (2 pi)`: the wrap into [-pi, pi)."""
-    return isinstance(node, ast.BinOp) and isinstance(node.op, ast.Mod) and _is_two_pi(node.right)
+    """`... % (2 pi)` (the wrap into [-pi, pi)) or `arctan2(sin(a), cos(a))` (the wrap into (-pi, pi])."""
+    if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Mod) and _is_two_pi(node.right):
+        return True
+    return (_call_name(node) in ("arctan2", "atan2") and len(node.args) == 2
+            and [_call_name(a) for a in node.args] == ["sin", "cos"]
+            and ast.dump(node.args[0].args[0]) == ast.dump(node.args[1].args[0]))
 
 
 def _is_sum(node: ast.AST) -> bool:
-    return isinstance(node, ast.Call) and (
-        (isinstance(node.func, ast.Attribute) and node.func.attr == "sum"))
+    return _call_name(node) == "sum"
+
+
+def _is_sum_of_products(node: ast.AST) -> bool:
+    """`a * b + c * d`: a dot product of two plane vectors written out."""
+    return (isinstance(node, ast.BinOp) and isinstance(node.op, ast.Add)
+            and all(isinstance(s, ast.BinOp) and isinstance(s.op, ast.Mult) for s in (node.left, node.right)))
 
 
 def projects_on_segments(node: ast.AST) -> bool:
-    """`np.clip(dot / length^2, 0, 1)`: the foot of a point on a segment, as a fraction of it."""
-    return (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "clip"
-            and len(node.args) == 3 and isinstance(node.args[0], ast.BinOp) and isinstance(node.args[0].op, ast.Div)
-            and _is_sum(node.args[0].left)
-            and all(isinstance(a, ast.Constant) and a.value in (0, 1) for a in node.args[1:]))
+    """`clip(dot / length^2, 0, 1)`: the foot of a point on a segment, as a fraction of it (the dot
+    product a `.sum()` or written out as `rx * dx + ry * dy`)."""
+    return (_call_name(node) == "clip" and len(node.args) == 3
+            and isinstance(node.args[0], ast.BinOp) and isinstance(node.args[0].op, ast.Div)
+            and (_is_sum(node.args[0].left) or _is_sum_of_products(node.args[0].left))
+            and all(_is_constant(a, 0, 1) for a in node.args[1:]))
+
+
+def spells_box_corner_signs(node: ast.AST) -> bool:
+    """Four (+-1, +-1) pairs: the corners of a box in units of its half length and half width."""
+    if not isinstance(node, (ast.List, ast.Tuple)) or len(node.elts) != 4:
+        return False
+    pairs = set()
+    for e in node.elts:
+        if not (isinstance(e, (ast.List, ast.Tuple)) and len(e.elts) == 2):
+            return False
+        signs = []
+        for v in e.elts:
+            if isinstance(v, ast.UnaryOp) and isinstance(v.op, ast.USub) and _is_constant(v.operand, 1):
+                signs.append(-1)
+            elif _is_constant(v, 1):
+                signs.append(1)
+            else:
+                return False
+        pairs.add(tuple(signs))
+    return pairs == {(1, 1), (1, -1), (-1, -1), (-1, 1)}
+
+
+def compares_projection_extents(node: ast.AST) -> bool:
+    """`pa.max(-1) < pb.min(-1)` or `pa.max(-1) - pb.min(-1)`: the separating-axis test of two boxes'
+    projections on an axis."""
+    if isinstance(node, ast.Compare) and len(node.comparators) == 1:
+        left, right = node.left, node.comparators[0]
+    elif isinstance(node, ast.BinOp) and isinstance(node.op, ast.Sub):
+        left, right = node.left, node.right
+    else:
+        return False
+    return {_call_name(left), _call_name(right)} == {"max", "min"} and all(
+        isinstance(s, ast.Call) and isinstance(s.func, ast.Attribute) and s.args for s in (left, right))
+
+
+def steps_the_bicycle(node: ast.AST) -> bool:
+    """`v * cos(psi + beta)`: the position update of the kinematic bicycle (velocity along heading
+    plus slip angle)."""
+    return (isinstance(node, ast.BinOp) and isinstance(node.op, ast.Mult) and _call_name(node.right) in ("cos", "sin")
+            and len(node.right.args) == 1 and isinstance(node.right.args[0], ast.BinOp)
+            and isinstance(node.right.args[0].op, ast.Add))
+
+
+def computes_a_slip_angle(node: ast.AST) -> bool:
+    """`atan(0.5 * tan(delta))`: the bicycle's slip angle at its centre (reference point mid-wheelbase)."""
+    if _call_name(node) not in ("atan", "arctan") or len(node.args) != 1:
+        return False
+    arg = node.args[0]
+    return (isinstance(arg, ast.BinOp) and isinstance(arg.op, ast.Mult) and _is_constant(arg.left, 0.5)
+            and _call_name(arg.right) == "tan")
+
+
+def computes_idm_free_road_term(node: ast.AST) -> bool:
+    """`1 - (v / v0) ** delta`: the free-road term of the Intelligent Driver Model."""
+    return (isinstance(node, ast.BinOp) and isinstance(node.op, ast.Sub) and _is_constant(node.left, 1)
+            and isinstance(node.right, ast.BinOp) and isinstance(node.right.op, ast.Pow)
+            and isinstance(node.right.left, ast.BinOp) and isinstance(node.right.left.op, ast.Div))
+
+
+#: nuPlan's comfort bounds that no other number in the code coincides with (|lon accel| 4.05,
+#: |lat accel| 4.89, |yaw accel| 1.93, |lon jerk| 4.13, |jerk| 8.37).
+COMFORT_BOUND_VALUES = (4.05, -4.05, 4.89, 1.93, 4.13, 8.37)
+
+
+def spells_a_comfort_bound(node: ast.AST) -> bool:
+    """A literal one of nuPlan's comfort bounds."""
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+        return False  # its operand is checked on its own
+    return isinstance(node, ast.Constant) and isinstance(node.value, float) and node.value in COMFORT_BOUND_VALUES
 
 
 def spells_level_names(node: ast.AST) -> bool:
@@ -72,11 +164,20 @@ class Piece:
     copy: Callable[[ast.AST], bool]  #: recognises a copy under another name
 
 
+#: Where the geometry and motion rules may not be copied: every library and the simulator.
+MOTION_USERS = ("motion", "scenarios", "predictor", "planner", "sim")
+
 PIECES = (
-    Piece("polyline projection", "motion.polyline", "project_on_polyline", ("motion", "sim", "scenarios"), projects_on_segments),
-    Piece("point-to-segment projection", "motion.polyline", "project_on_segments", ("motion", "sim", "scenarios"),
+    Piece("polyline projection", "motion.polyline", "project_on_polyline", MOTION_USERS, projects_on_segments),
+    Piece("point-to-segment projection", "motion.polyline", "project_on_segments", MOTION_USERS,
           projects_on_segments),
-    Piece("angle wrapping", "motion.angles", "wrap_angle", ("motion", "sim", "scenarios"), wraps_an_angle),
+    Piece("angle wrapping", "motion.angles", "wrap_angle", MOTION_USERS, wraps_an_angle),
+    Piece("oriented box corners", "motion.boxes", "box_corners", MOTION_USERS, spells_box_corner_signs),
+    Piece("oriented box overlap", "motion.boxes", "boxes_overlap", MOTION_USERS, compares_projection_extents),
+    Piece("kinematic bicycle step", "motion.bicycle", "euler_update", MOTION_USERS, steps_the_bicycle),
+    Piece("bicycle slip angle", "motion.bicycle", "slip_angle", MOTION_USERS, computes_a_slip_angle),
+    Piece("IDM acceleration", "motion.idm", "idm_acceleration", MOTION_USERS, computes_idm_free_road_term),
+    Piece("comfort bounds", "motion.comfort_bounds", "MIN_LON_ACCEL", MOTION_USERS, spells_a_comfort_bound),
     Piece("LaneIndex", "sim.scene.lanes", "LaneIndex", ("sim", "scenarios"), spells_lane_index),
     Piece("level names", "scenarios.types", "InteractionLevel", ("sim", "scenarios", "predictor"), spells_level_names),
     Piece("manifest reading", "predictor.manifest", "read_manifest", ("sim", "scenarios", "predictor"),
