@@ -230,7 +230,7 @@ def _summary_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[
                 line = [str(k), p, str(len(g))] + [c.cell(g) for c in SUMMARY_COLUMNS]
                 if with_headroom:
                     h = verdicts.headroom(sub, p, experiment) or {}
-                    line += [verdicts.format_headroom(h.get(m)) if h else "" for m, _ in verdicts.HEADROOM_METRICS]
+                    line += [verdicts.format_headroom(h.get(m), experiment.ceiling) if h else "" for m, _ in verdicts.HEADROOM_METRICS]
                 body.append(line)
     return Table.of(header, body)
 

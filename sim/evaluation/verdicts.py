@@ -113,11 +113,12 @@ def headroom(rows: Sequence[Mapping[str, Any]], policy: str, experiment: Experim
     return out
 
 
-def format_headroom(h: Mapping[str, Any] | None) -> str:
+def format_headroom(h: Mapping[str, Any] | None, ceiling: str) -> str:
+    """One headroom entry as "value [low, high]"; n/a where the `ceiling` policy is not measurably better."""
     if not h:
         return "n/a"
     if h.get("value") is None:
-        return "n/a (ceiling not better)"
+        return f"n/a ({ceiling} not better)"
     return f"{h['value']:.0%} [{h['low']:.0%}, {h['high']:.0%}]"
 
 
