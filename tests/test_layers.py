@@ -25,6 +25,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("sim",),  # the package itself: its __init__ only
     ("sim.scene",),
     ("sim.data",),
+    ("sim.rules",),
     ("sim.loop",),
     ("sim.evaluation",),
     ("sim.bench",),

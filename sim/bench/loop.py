@@ -83,7 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from sim.loop.provenance import code_version, package_versions
-    from sim.loop.registry import build_policy
+    from sim.loop.policies.registry import build_policy
     from sim.scene.process import fix_threads
 
     if args.steps < 1:

@@ -12,8 +12,8 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 from scipy import stats
 
-from sim.evaluation.collisions import COLLISION_TYPES
-from sim.loop.comfort import COMFORT_CHECKS
+from sim.rules.collisions import COLLISION_TYPES
+from sim.rules.comfort import COMFORT_CHECKS
 from sim.evaluation.statistics import CONFIDENCE, paired_bootstrap, wilson_interval
 
 

@@ -1,24 +1,11 @@
-"""The ego's collisions the nuPlan way (nuplan-devkit's `no_ego_at_fault_collisions`), from the log alone.
+"""The ego's collisions in a logged episode, typed and judged by nuPlan's rules (sim/rules/collisions.py).
 
 A collision is the first step, after the policy took over, at which the ego's box and another
 vehicle's box intersect; the same pair counts once (a contact that began during the warm-up is
 not the policy's). If highway-env flags the ego crashed with no such overlap in the log, the
-vehicle closest to the ego's box at that step is the other party. The type comes from the two
-states at first contact, tested in this order:
-
-| type            | condition                                                      | at fault |
-|-----------------|----------------------------------------------------------------|----------|
-| STOPPED_EGO     | the ego's speed <= STOPPED_SPEED_MPS                           | never |
-| STOPPED_TRACK   | the other's speed <= STOPPED_SPEED_MPS                         | always |
-| ACTIVE_REAR     | the other's centre is behind the ego's rear axle               | never |
-| ACTIVE_FRONT    | the other's box touches the ego's front edge                   | always |
-| ACTIVE_LATERAL  | anything else                                                  | only while the ego straddles lanes or is off the drivable area |
-
-highway-env's kinematic bicycle puts the rear axle half a length behind the centre
-(`Vehicle.step`: slip angle arctan(tan(delta) / 2), l_r = LENGTH / 2), i.e. at the rear edge.
-
-Collision energy: the ego's delta-v, m_o / (m_e + m_o) * |v_e - v_o| (velocity vectors:
-sqrt(v_e^2 + v_o^2 - 2 v_e v_o cos(psi_e - psi_o))), both masses VEHICLE_MASS_KG.
+vehicle closest to the ego's box at that step is the other party. Its type, fault and energy
+come from the two states at first contact and the ego's lane situation then (straddling, off
+the drivable area: sim/evaluation/road_compliance.py).
 """
 from __future__ import annotations
 
@@ -26,23 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.loop.episode_log import EpisodeLog
 from motion.boxes import box_corners, box_distance, boxes_overlap
-
-#: nuPlan: a vehicle slower than this is stopped [m/s].
-STOPPED_SPEED_MPS = 0.05
-#: Mass of every vehicle in the collision energy [kg].
-VEHICLE_MASS_KG = 2000.0
-#: highway-env's rear axle behind the box centre, as a fraction of the length.
-REAR_AXLE_BEHIND_CENTRE = 0.5
-
-STOPPED_EGO = "STOPPED_EGO"
-STOPPED_TRACK = "STOPPED_TRACK"
-ACTIVE_REAR = "ACTIVE_REAR"
-ACTIVE_FRONT = "ACTIVE_FRONT"
-ACTIVE_LATERAL = "ACTIVE_LATERAL"
-#: Every type, in the order they are tested.
-COLLISION_TYPES = (STOPPED_EGO, STOPPED_TRACK, ACTIVE_REAR, ACTIVE_FRONT, ACTIVE_LATERAL)
+from sim.loop.episode_log import EpisodeLog
+from sim.rules.collisions import at_fault, collision_type, ego_delta_v
 
 
 @dataclass(frozen=True)
@@ -50,50 +23,11 @@ class Collision:
     step: int  #: first step the boxes intersect
     other_index: int
     other_id: int
-    type: str  #: one of COLLISION_TYPES
+    type: str  #: one of sim.rules.collisions.COLLISION_TYPES
     at_fault: bool
     ego_speed: float
     other_speed: float
     ego_delta_v: float  #: collision energy [m/s]
-
-
-def ego_delta_v(ego: np.ndarray, other: np.ndarray, ego_mass: float = VEHICLE_MASS_KG,
-                other_mass: float = VEHICLE_MASS_KG) -> float:
-    """The ego's delta-v [m/s] of a collision between states [x, y, psi, v]."""
-    ve, vo = float(ego[3]), float(other[3])
-    closing = ve * ve + vo * vo - 2.0 * ve * vo * np.cos(float(ego[2]) - float(other[2]))
-    return float(other_mass / (ego_mass + other_mass) * np.sqrt(max(0.0, closing)))
-
-
-def collision_type(ego: np.ndarray, other: np.ndarray, ego_size: np.ndarray, other_size: np.ndarray) -> str:
-    """nuPlan's type of a contact between states [x, y, psi, v] of boxes of size [length, width]."""
-    if abs(float(ego[3])) <= STOPPED_SPEED_MPS:
-        return STOPPED_EGO
-    if abs(float(other[3])) <= STOPPED_SPEED_MPS:
-        return STOPPED_TRACK
-    c, s = np.cos(ego[2]), np.sin(ego[2])
-    lon = c * (other[0] - ego[0]) + s * (other[1] - ego[1])
-    if lon < -REAR_AXLE_BEHIND_CENTRE * float(ego_size[0]):
-        return ACTIVE_REAR
-    ego_box = box_corners(ego[:2], ego[2], ego_size[0], ego_size[1])  # [4, 2], corners 0 and 1 are the front
-    # The front edge as a degenerate box (its corners 0, 1, 1, 0): the separating-axis test then
-    # checks the edge's normal and the other box's axes, which decides segment-box intersection.
-    front_edge = ego_box[[0, 1, 1, 0]]
-    other_box = box_corners(other[:2], other[2], other_size[0], other_size[1])
-    if bool(boxes_overlap(front_edge, other_box)):
-        return ACTIVE_FRONT
-    return ACTIVE_LATERAL
-
-
-def at_fault(kind: str, straddling: bool, off_drivable: bool) -> bool:
-    """nuPlan's fault of a collision type, given the ego's lane situation at first contact."""
-    if kind in (STOPPED_EGO, ACTIVE_REAR):
-        return False
-    if kind in (STOPPED_TRACK, ACTIVE_FRONT):
-        return True
-    if kind == ACTIVE_LATERAL:
-        return bool(straddling or off_drivable)
-    raise ValueError(f"collision type {kind!r} is unknown; expected one of {', '.join(COLLISION_TYPES)}")
 
 
 def after_takeover(active: np.ndarray) -> np.ndarray:

@@ -1,36 +1,32 @@
-"""Closed-loop metrics of one episode, computed from its log alone (DESIGN.md section 6).
+"""Closed-loop metrics of one episode, computed from its log alone.
 
 `episode_metrics(log)` returns a flat JSON-able dict. A value that cannot be computed
 (e.g. no prediction with a full observed future) is None, never NaN, and the report
 shows it as "n/a" with a count of missing episodes.
 
-Definitions (nuPlan's where nuPlan has one):
-- Ego collisions, their type, fault and energy: nuPlan's rules (sim/evaluation/collisions.py),
-  with the ego's lane situation (straddling, off the drivable area) from
-  sim/evaluation/road_compliance.py. `collision_*` describe the first; `collision_types`
-  lists every collision's type; `at_fault_collision` is any at-fault one.
+Definitions (nuPlan's where nuPlan has one; the rules themselves in sim/rules/):
+- Ego collisions, their type, fault and energy: nuPlan's rules (sim/rules/collisions.py, applied
+  to the log by sim/evaluation/collisions.py), with the ego's lane situation (straddling, off the
+  drivable area) from sim/evaluation/road_compliance.py. `collision_*` describe the first;
+  `collision_types` lists every collision's type; `at_fault_collision` is any at-fault one.
 - Road compliance over the policy phase, as nuPlan scores it: `drivable_area_ok` (no corner
-  beyond DRIVABLE_TOLERANCE_M off the lanes, highway-env's `on_road` never down),
-  `driving_direction_score` (1 / 0.5 / 0 for at most DIRECTION_OK_M / DIRECTION_HALF_M driven
-  against the lane direction in any DIRECTION_WINDOW_S window), `speed_limit_compliance` (1 - time integral of the excess
-  speed over the limit / (SPEED_EXCESS_SCALE_MPS x duration), floored at 0; None for logs
-  without speed limits).
+  beyond sim/rules/drivable_area.EVALUATION_TOLERANCE_M off the lanes, highway-env's `on_road`
+  never down), `driving_direction_score` (sim/rules/driving_direction.py: 1 / 0.5 / 0 by the
+  distance driven against the lane direction in any 1 s window), `speed_limit_compliance`
+  (sim/rules/speed_limit.py; None for logs without speed limits).
 - Background crashes: vehicles other than the ego and its collision partner whose
   `crashed` flag gets set; reported, never charged to the policy.
-- Min TTC the nuPlan way: at each policy step, the ego and every other vehicle are
-  projected at constant velocity (heading and speed held) over TTC_HORIZON_S in
-  TTC_STEP_S steps; the TTC with a vehicle is the first projected time at which the
-  oriented boxes intersect. As in nuPlan, vehicles already overlapping the ego, vehicles
-  behind the ego's rear (not the ego's responsibility) and steps where the ego is
-  stopped are skipped. `min_ttc_s` is capped at TTC_HORIZON_S (= no collision course);
-  `ttc_ok` is min TTC > TTC_BOUND_S.
+- Min TTC the nuPlan way (sim/rules/ttc.py): at each policy step, the ego and every other
+  vehicle projected at constant velocity (heading and speed held) over TTC_HORIZON_S in
+  TTC_STEP_S steps; the TTC with a vehicle is the first projected time at which the oriented
+  boxes intersect. `min_ttc_s` is capped at TTC_HORIZON_S (= no collision course); `ttc_ok` is
+  min TTC > TTC_BOUND_S.
 - Comfort: nuPlan's six checks on the ego's logged states over the policy phase
-  (signals, filters and bounds in sim/loop/comfort.py), the filters run from FILTER_REACH
+  (signals, filters and bounds in sim/rules/comfort.py), the filters run from FILTER_REACH
   warm-up states before the takeover so that the judged signals carry no edge effect there.
 - Online prediction error: every logged prediction of a non-ego vehicle whose next
-  T steps are all in the log; minFDE over modes, minADE of that same mode (DESIGN.md
-  section 4; the rule is predictor.metrics.per_agent_metrics), and the top-probability
-  mode's ADE/FDE.
+  T steps are all in the log; minFDE over modes, minADE of that same mode (the rule is
+  predictor.metrics.per_agent_metrics), and the top-probability mode's ADE/FDE.
 """
 from __future__ import annotations
 
@@ -38,33 +34,21 @@ from typing import Any
 
 import numpy as np
 
-from predictor.metrics import per_agent_metrics
-from sim.evaluation.collisions import after_takeover as _after_takeover, ego_collisions
-from sim.evaluation.road_compliance import road_occupancy
-from motion.boxes import box_corners, box_distance, boxes_overlap
+from motion.boxes import box_corners, box_distance
+from motion.comfort_bounds import MAX_LON_ACCEL, MIN_LON_ACCEL
 from motion.polyline import polyline_arclength, polyline_length, project_on_polyline
-from sim.loop.comfort import (ABS_BOUNDS, COMFORT_CHECKS, FILTER_REACH, MAX_LON_ACCEL, MIN_LON_ACCEL, MIN_STATES,
-                              comfort_extremes, comfort_passes, comfort_signals)
+from predictor.metrics import per_agent_metrics
+from sim.evaluation.collisions import Collision, after_takeover as _after_takeover, ego_collisions
+from sim.evaluation.road_compliance import RoadOccupancy, road_occupancy
 from sim.loop.episode_log import NO_PLAN, SOLVER_PLAN, EpisodeLog
-
-#: nuPlan TTC: constant-velocity projection horizon and step [s], pass bound [s].
-TTC_HORIZON_S = 3.0
-TTC_STEP_S = 0.1
-TTC_BOUND_S = 0.95
-#: nuPlan treats the ego as stopped (no TTC) below this speed [m/s].
-STOPPED_SPEED_MPS = 5e-3
-#: Only vehicles within this centre distance of the ego can collide within the TTC horizon [m].
-TTC_RELEVANCE_RADIUS_M = 150.0
+from sim.rules.comfort import (ABS_BOUNDS, COMFORT_CHECKS, FILTER_REACH, MIN_STATES, comfort_extremes,
+                               comfort_passes, comfort_signals)
+from sim.rules.driving_direction import driving_direction_score
+from sim.rules.speed_limit import speed_limit_compliance
+from sim.rules.ttc import TTC_HORIZON_S, projection_times, time_to_collision_at, ttc_within_bound
 
 #: Fraction of the route length counted as "reached the end".
 ROUTE_COMPLETE_FRACTION = 0.98
-#: nuPlan's driving-direction compliance: distance against the lane direction in any window
-#: of DIRECTION_WINDOW_S: up to DIRECTION_OK_M scores 1, up to DIRECTION_HALF_M 0.5, more 0.
-DIRECTION_WINDOW_S = 1.0
-DIRECTION_OK_M = 2.0
-DIRECTION_HALF_M = 6.0
-#: nuPlan's speed-limit compliance: excess speed that, held the whole episode, scores 0 [m/s].
-SPEED_EXCESS_SCALE_MPS = 2.23
 #: Progress along the route: each point is searched within this arc length of the previous one
 #: (a vehicle moves < 10 m per 0.1 s step) [m].
 ROUTE_TRACK_SEARCH_M = 20.0
@@ -100,29 +84,6 @@ def background_crashes(log: EpisodeLog, exclude: set[int]) -> tuple[int, int]:
     return int(crashed.any(axis=0).sum()), int(np.ceil(per_step / 2.0).sum())
 
 
-# --- road compliance ---------------------------------------------------------------------
-
-
-def driving_direction_score(against_m: np.ndarray, dt: float) -> tuple[float, float]:
-    """(score 1 / 0.5 / 0, largest distance [m] against the lane direction in one window)."""
-    window = max(1, int(round(DIRECTION_WINDOW_S / dt)))
-    a = np.asarray(against_m, np.float64)
-    sums = np.convolve(a, np.ones(window), mode="valid") if len(a) >= window else np.array([a.sum()])
-    worst = float(sums.max()) if sums.size else 0.0
-    return (1.0 if worst <= DIRECTION_OK_M else 0.5 if worst <= DIRECTION_HALF_M else 0.0), worst
-
-
-def speed_limit_compliance(speed: np.ndarray, limit: np.ndarray, dt: float) -> float | None:
-    """1 - integral of max(0, v - limit) dt / (SPEED_EXCESS_SCALE_MPS x duration), floored at 0;
-    None if no limit is known."""
-    known = np.isfinite(limit)
-    if not known.any():
-        return None
-    excess = np.clip(np.abs(speed[known]) - limit[known], 0.0, None)
-    duration = max(len(speed) * dt, dt)
-    return float(max(0.0, 1.0 - excess.sum() * dt / (SPEED_EXCESS_SCALE_MPS * duration)))
-
-
 # --- TTC and distance ---------------------------------------------------------------------
 
 
@@ -133,39 +94,12 @@ def time_to_collision(log: EpisodeLog) -> np.ndarray:
     present = log["present"]
     size = log["vehicle_size"].astype(np.float64)
     active = log["policy_active"] if log["policy_active"].any() else np.ones(log.num_steps, bool)
-    times = np.arange(0.0, TTC_HORIZON_S + 1e-9, TTC_STEP_S)  # [H]
+    times = projection_times()  # [H]
     ttc = np.full(log.num_steps, np.nan)
     for step in np.flatnonzero(active & present[:, ego]):
-        e = state[step, ego]
-        ttc[step] = np.inf
-        if e[3] < STOPPED_SPEED_MPS:
-            continue
         others = np.flatnonzero(present[step])
         others = others[others != ego]
-        rel = state[step, others, :2] - e[:2]
-        others = others[np.linalg.norm(rel, axis=1) < TTC_RELEVANCE_RADIUS_M]
-        if others.size == 0:
-            continue
-        o = state[step, others]  # [n, 4]
-        ego_box0 = box_corners(e[:2], e[2], size[ego, 0], size[ego, 1])
-        other_box0 = box_corners(o[:, :2], o[:, 2], size[others, 0], size[others, 1])
-        overlapping = boxes_overlap(ego_box0[None], other_box0)
-        # Behind the ego's rear axle (ego frame): not the ego's responsibility (nuPlan).
-        c, s = np.cos(e[2]), np.sin(e[2])
-        lon = c * (o[:, 0] - e[0]) + s * (o[:, 1] - e[1])
-        keep = ~overlapping & (lon > -size[ego, 0] / 2.0)
-        others, o = others[keep], o[keep]
-        if others.size == 0:
-            continue
-        ego_xy = e[:2] + times[:, None] * e[3] * np.array([c, s])  # [H, 2]
-        ego_boxes = box_corners(ego_xy, np.full(len(times), e[2]), size[ego, 0], size[ego, 1])  # [H, 4, 2]
-        vel = o[:, 3:4] * np.stack([np.cos(o[:, 2]), np.sin(o[:, 2])], axis=-1)  # [n, 2]
-        o_xy = o[None, :, :2] + times[:, None, None] * vel[None]  # [H, n, 2]
-        o_boxes = box_corners(o_xy, np.broadcast_to(o[:, 2], o_xy.shape[:2]), size[others, 0], size[others, 1])
-        hit = boxes_overlap(ego_boxes[:, None], o_boxes)  # [H, n]
-        hit_any = hit.any(axis=1)
-        if hit_any.any():
-            ttc[step] = float(times[int(np.argmax(hit_any))])
+        ttc[step] = time_to_collision_at(state[step, ego], size[ego], state[step, others], size[others], times)
     return ttc
 
 
@@ -204,7 +138,7 @@ def _project_along_route(xy: np.ndarray, line: np.ndarray) -> np.ndarray:
 
 
 def comfort_checks(speed: np.ndarray, heading: np.ndarray, dt: float, judged_from: int = 0) -> dict[str, Any]:
-    """Each check's pass flag and extreme value (sim/loop/comfort.py) over the states from `judged_from`
+    """Each check's pass flag and extreme value (sim/rules/comfort.py) over the states from `judged_from`
     on, the earlier ones being the filters' context; None values when the trajectory is too short."""
     if len(speed) - judged_from < MIN_STATES:
         return {f"comfort_{c}_ok": None for c in COMFORT_CHECKS} | {"comfortable": None}
@@ -299,68 +233,75 @@ def planner_statistics(log: EpisodeLog) -> dict[str, Any]:
 # --- everything ---------------------------------------------------------------------------
 
 
-def episode_metrics(log: EpisodeLog) -> dict[str, Any]:
-    """All per-episode metrics of the module docstring, JSON-able; None where not computable."""
-    ego = log.ego
-    dt = log.step_s
-    active = log["policy_active"]
-    phase = _after_takeover(active) & log["present"][:, ego]
-    ego_state = log["state"][phase, ego].astype(np.float64)  # [n, 4]
-    out: dict[str, Any] = {
-        "steps": int(log.num_steps),
-        "policy_steps": int(active.sum()),
-        "duration_s": float((log.num_steps - 1) * dt),
-        "termination": log.meta.get("termination"),
-    }
-    has_lanes = len(log["lane_width"]) > 0
-    occupancy = road_occupancy(log.lanes, log["lane_width"], log["lane_speed_limit"],
-                               np.where(log["present"][:, ego, None], log["state"][:, ego], np.nan),
-                               float(log["vehicle_size"][ego, 0]), float(log["vehicle_size"][ego, 1]))
-    off_drivable = occupancy.off_drivable | (log["present"][:, ego] & ~log["on_road"][:, ego])
-    collisions = ego_collisions(log, occupancy.straddling, off_drivable)
+def _collision_metrics(collisions: list[Collision]) -> dict[str, Any]:
+    """The ego's collisions after takeover: the first one's step, partner, type, fault, speed and
+    energy, and every one's type."""
     col = collisions[0] if collisions else None
-    out["ego_collision"] = col is not None
-    out["ego_collisions"] = len(collisions)
-    out["collision_step"] = None if col is None else col.step
-    out["collision_with"] = None if col is None else col.other_id
-    out["collision_type"] = None if col is None else col.type
-    out["collision_at_fault"] = None if col is None else col.at_fault
-    out["collision_types"] = [c.type for c in collisions]
-    out["at_fault_collision_types"] = [c.type for c in collisions if c.at_fault]
-    out["at_fault_collision"] = any(c.at_fault for c in collisions)
-    out["collision_speed_mps"] = None if col is None else col.ego_speed
-    out["collision_delta_v_mps"] = None if col is None else col.ego_delta_v
-    if has_lanes and phase.any():
-        out["drivable_area_ok"] = bool(not off_drivable[phase].any())
-        out["straddling_s"] = float(occupancy.straddling[phase].sum() * dt)
-        against = np.where(phase, occupancy.against_direction_m, 0.0)
-        out["driving_direction_score"], out["against_direction_max_m"] = driving_direction_score(against, dt)
-        out["speed_limit_compliance"] = speed_limit_compliance(ego_state[:, 3], occupancy.speed_limit[phase], dt)
-    else:
-        out.update(drivable_area_ok=None, straddling_s=None, driving_direction_score=None,
-                   against_direction_max_m=None, speed_limit_compliance=None)
-    warmup = ~_after_takeover(active)
-    out["ego_collision_in_warmup"] = bool((log["crashed"][:, ego] & warmup).any())
-    exclude = {ego} | {c.other_index for c in collisions}
-    # A vehicle the ego hit during warm-up is not background either.
-    n_bg, n_events = background_crashes(log, exclude)
-    out["background_crashed_vehicles"] = n_bg
-    out["background_crash_events"] = n_events
-    # Vehicles that would have reversed (speed clamped at 0, sim/scene/env.py SpeedClamp).
-    out["speed_clamps"] = log.meta.get("speed_clamps")
-    out["speed_clamped_vehicles"] = log.meta.get("speed_clamped_vehicles")
+    return {
+        "ego_collision": col is not None,
+        "ego_collisions": len(collisions),
+        "collision_step": None if col is None else col.step,
+        "collision_with": None if col is None else col.other_id,
+        "collision_type": None if col is None else col.type,
+        "collision_at_fault": None if col is None else col.at_fault,
+        "collision_types": [c.type for c in collisions],
+        "at_fault_collision_types": [c.type for c in collisions if c.at_fault],
+        "at_fault_collision": any(c.at_fault for c in collisions),
+        "collision_speed_mps": None if col is None else col.ego_speed,
+        "collision_delta_v_mps": None if col is None else col.ego_delta_v,
+    }
 
+
+def _road_metrics(log: EpisodeLog, occupancy: RoadOccupancy, off_drivable: np.ndarray, phase: np.ndarray,
+                  ego_speed: np.ndarray) -> dict[str, Any]:
+    """Drivable area, straddling, driving direction and speed limit over the policy phase [S] bool
+    (ego_speed [n]: the ego's speed at its steps); None without lane geometry in the log."""
+    dt = log.step_s
+    if not (len(log["lane_width"]) > 0 and phase.any()):
+        return dict(drivable_area_ok=None, straddling_s=None, driving_direction_score=None,
+                    against_direction_max_m=None, speed_limit_compliance=None)
+    out: dict[str, Any] = {"drivable_area_ok": bool(not off_drivable[phase].any()),
+                           "straddling_s": float(occupancy.straddling[phase].sum() * dt)}
+    against = np.where(phase, occupancy.against_direction_m, 0.0)
+    out["driving_direction_score"], out["against_direction_max_m"] = driving_direction_score(against, dt)
+    out["speed_limit_compliance"] = speed_limit_compliance(ego_speed, occupancy.speed_limit[phase], dt)
+    return out
+
+
+def _background_metrics(log: EpisodeLog, collisions: list[Collision]) -> dict[str, Any]:
+    """The ego's warm-up collisions, other vehicles' crashes and the scene's speed clamps (never the policy's)."""
+    ego = log.ego
+    warmup = ~_after_takeover(log["policy_active"])
+    # A vehicle the ego hit during warm-up is not background either.
+    n_bg, n_events = background_crashes(log, {ego} | {c.other_index for c in collisions})
+    return {
+        "ego_collision_in_warmup": bool((log["crashed"][:, ego] & warmup).any()),
+        "background_crashed_vehicles": n_bg,
+        "background_crash_events": n_events,
+        # Vehicles that would have reversed (speed clamped at 0, sim/scene/env.py SpeedClamp).
+        "speed_clamps": log.meta.get("speed_clamps"),
+        "speed_clamped_vehicles": log.meta.get("speed_clamped_vehicles"),
+    }
+
+
+def _ttc_metrics(log: EpisodeLog) -> dict[str, Any]:
+    """The smallest TTC over the policy phase (capped at the horizon), whether it passes, and the
+    smallest box distance."""
     ttc = time_to_collision(log)
     finite_ttc = ttc[~np.isnan(ttc)]
+    out: dict[str, Any] = {"min_ttc_s": None, "ttc_ok": None}
     if finite_ttc.size:
         m = float(np.min(finite_ttc))
-        out["min_ttc_s"] = min(m, TTC_HORIZON_S)
-        out["ttc_ok"] = bool(m > TTC_BOUND_S)
-    else:
-        out["min_ttc_s"], out["ttc_ok"] = None, None
+        out = {"min_ttc_s": min(m, TTC_HORIZON_S), "ttc_ok": ttc_within_bound(m)}
     out["min_distance_m"] = min_distance(log)
+    return out
 
+
+def _route_metrics(log: EpisodeLog, ego_state: np.ndarray, phase: np.ndarray) -> dict[str, Any]:
+    """Progress along the route, its completion, the mean speed and highway-env's off-road flag
+    of the ego's states ego_state [n, 4] over the policy phase [S] bool."""
     route = log["route_line"].astype(np.float64)
+    out: dict[str, Any] = {"progress_m": None, "route_completion": None, "route_completed": None}
     if len(ego_state) and len(route) >= 2:
         s = _project_along_route(ego_state[:, :2], route)
         total = polyline_length(route)
@@ -371,21 +312,48 @@ def episode_metrics(log: EpisodeLog) -> dict[str, Any]:
         out["route_completed"] = bool(
             log.meta.get("termination") == "route_end" or float(s[-1]) >= ROUTE_COMPLETE_FRACTION * total
         )
-    else:
-        out["progress_m"], out["route_completion"], out["route_completed"] = None, None, None
     out["mean_speed_mps"] = float(ego_state[:, 3].mean()) if len(ego_state) else None
-    out["offroad"] = bool((~log["on_road"][phase, ego]).any()) if len(ego_state) else None
+    out["offroad"] = bool((~log["on_road"][phase, log.ego]).any()) if len(ego_state) else None
+    return out
 
-    if len(ego_state):
-        # The filters see up to FILTER_REACH warm-up states before the takeover; only the policy's are judged.
-        first = int(np.flatnonzero(phase)[0])
-        start = first
-        while start > 0 and first - start < FILTER_REACH and log["present"][start - 1, ego]:
-            start -= 1
-        trace = log["state"][np.concatenate([np.arange(start, first), np.flatnonzero(phase)]), ego].astype(np.float64)
-        out.update(comfort_checks(trace[:, 3], trace[:, 2], dt, judged_from=first - start))
-    else:
-        out.update({f"comfort_{c}_ok": None for c in COMFORT_CHECKS} | {"comfortable": None})
+
+def _episode_comfort(log: EpisodeLog, phase: np.ndarray) -> dict[str, Any]:
+    """The comfort checks of the ego over the policy phase [S] bool; the filters see up to
+    FILTER_REACH warm-up states before the takeover, only the policy's are judged."""
+    ego = log.ego
+    if not phase.any():
+        return {f"comfort_{c}_ok": None for c in COMFORT_CHECKS} | {"comfortable": None}
+    first = int(np.flatnonzero(phase)[0])
+    start = first
+    while start > 0 and first - start < FILTER_REACH and log["present"][start - 1, ego]:
+        start -= 1
+    trace = log["state"][np.concatenate([np.arange(start, first), np.flatnonzero(phase)]), ego].astype(np.float64)
+    return comfort_checks(trace[:, 3], trace[:, 2], log.step_s, judged_from=first - start)
+
+
+def episode_metrics(log: EpisodeLog) -> dict[str, Any]:
+    """All per-episode metrics of the module docstring, JSON-able; None where not computable."""
+    ego = log.ego
+    active = log["policy_active"]
+    phase = _after_takeover(active) & log["present"][:, ego]
+    ego_state = log["state"][phase, ego].astype(np.float64)  # [n, 4]
+    out: dict[str, Any] = {
+        "steps": int(log.num_steps),
+        "policy_steps": int(active.sum()),
+        "duration_s": float((log.num_steps - 1) * log.step_s),
+        "termination": log.meta.get("termination"),
+    }
+    occupancy = road_occupancy(log.lanes, log["lane_width"], log["lane_speed_limit"],
+                               np.where(log["present"][:, ego, None], log["state"][:, ego], np.nan),
+                               float(log["vehicle_size"][ego, 0]), float(log["vehicle_size"][ego, 1]))
+    off_drivable = occupancy.off_drivable | (log["present"][:, ego] & ~log["on_road"][:, ego])
+    collisions = ego_collisions(log, occupancy.straddling, off_drivable)
+    out.update(_collision_metrics(collisions))
+    out.update(_road_metrics(log, occupancy, off_drivable, phase, ego_state[:, 3]))
+    out.update(_background_metrics(log, collisions))
+    out.update(_ttc_metrics(log))
+    out.update(_route_metrics(log, ego_state, phase))
+    out.update(_episode_comfort(log, phase))
     out.update(online_prediction_error(log))
     out.update(planner_statistics(log))
     for part in ("sim", "extract", "predict", "plan", "step"):

@@ -13,7 +13,7 @@ The reference line is chained from the sample's lane segments: the segment under
 focal vehicle (heading within LANE_MAX_HEADING_GAP_RAD), then successors whose start meets
 the current end; at a branch the successor nearest to the focal vehicle's own top-mode
 prediction is taken (no ground truth is used to pick it). The planner is configured as in
-closed loop (sim.loop.policies.planner_config).
+closed loop (sim.loop.policies.closed_loop_config.planner_config).
 """
 from __future__ import annotations
 
@@ -172,7 +172,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _predictor(kind: str):
-    from sim.loop.policies import PREDICTOR_KINDS, build_predictor
+    from sim.loop.policies.predictors import PREDICTOR_KINDS, build_predictor
 
     if kind not in PREDICTOR_KINDS:
         raise ArgumentError(f"--predictor {kind!r} is unknown; choose from {', '.join(PREDICTOR_KINDS)}")
@@ -185,7 +185,7 @@ def evaluate_planning(data: str, split: str, samples: int, kinds: list[str]) -> 
     from planner import Planner
     from predictor.data import focal_complete, load_split
 
-    from sim.loop.policies import planner_config
+    from sim.loop.policies.closed_loop_config import planner_config
 
     fix_threads()
     if samples < 1:

@@ -9,11 +9,11 @@ limit; sim/loop/episode_log.py). From it, per step of the ego's box:
   centre is aligned with the ego (it crosses lanes). The lateral extent of a box of length l
   and width w at heading difference d to the lane is l/2 |sin d| + w/2 |cos d|. Measured
   sideways only, so passing from one lane into its successor is not straddling;
-- off the drivable area (nuPlan's drivable-area compliance): a corner farther than
-  DRIVABLE_TOLERANCE_M outside every lane strip, or highway-env's own `on_road` flag down
-  (logged per step; the caller combines them);
-- driven against the lane direction: the centre's step displacement along the best-aligned
-  lane holding it, counted when negative (nuPlan sums it over 1 s windows);
+- off the drivable area (nuPlan's drivable-area compliance, sim/rules/drivable_area.py): a corner
+  farther than EVALUATION_TOLERANCE_M outside every lane strip, or highway-env's own `on_road`
+  flag down (logged per step; the caller combines them);
+- driven against the lane direction (sim/rules/driving_direction.py): the centre's step
+  displacement along the best-aligned lane holding it, counted when negative;
 - its lane's speed limit (NaN when the log predates speed limits or no lane holds it).
 """
 from __future__ import annotations
@@ -25,17 +25,13 @@ import numpy as np
 from motion.angles import wrap_angle
 from motion.boxes import box_corners
 from motion.polyline import MIN_SEGMENT_LENGTH2_M2, project_on_segments
+from sim.rules.drivable_area import EVALUATION_TOLERANCE_M, off_drivable_area, outside_lane_strip
+from sim.rules.driving_direction import against_direction_m
 
 #: A lane counts as the ego's only if its direction is within this of the ego's heading [rad].
 ALIGNED_MAX_ANGLE = np.pi / 4.0
 #: Sideways reach beyond the lane strip tolerated before the ego counts as straddling [m].
 STRADDLE_TOLERANCE_M = 0.1
-#: A corner this far outside every lane strip leaves the drivable area [m]. nuPlan allows 0.3 m
-#: outside map polygons that include the pavement between lanes at junctions; the union of our
-#: lane strips leaves that pavement out (a corner cut at a roundabout entry reaches 0.4 m, a turn
-#: across the intersection square 0.7 m), so we allow half a car's width: a real departure from
-#: the road (a wheel off the outer lane) still counts.
-DRIVABLE_TOLERANCE_M = 1.0
 #: Points per chunk of the point-to-segment distance computation (bounds memory).
 _CHUNK = 256
 
@@ -133,8 +129,8 @@ def road_occupancy(lanes: list[np.ndarray], widths: np.ndarray, speed_limits: np
     centre_d, centre_t = _lane_distances(st[:, :2], seg, num_lanes, with_tangent=True)  # [n, L], [n, L, 2]
     half = widths[None, :] / 2.0  # [1, L]
     # Off the drivable area: a corner beyond every lane strip by more than the tolerance.
-    outside = np.min(corner_d - half[:, None, :], axis=2)  # [n, 4]
-    off[idx] = (outside > DRIVABLE_TOLERANCE_M).any(axis=1)
+    outside = np.min(outside_lane_strip(corner_d, half[:, None, :]), axis=2)  # [n, 4]
+    off[idx] = off_drivable_area(outside, EVALUATION_TOLERANCE_M)
     # The ego's lane: holds the centre, aligned with the heading; nearest centre line on a tie.
     holds = centre_d <= half
     lane_psi = np.arctan2(centre_t[..., 1], centre_t[..., 0])
@@ -154,6 +150,5 @@ def road_occupancy(lanes: list[np.ndarray], widths: np.ndarray, speed_limits: np
     for r, i in enumerate(idx):
         if i + 1 >= s or not present[i + 1] or not holds[r].any():
             continue
-        along = centre_t[r][holds[r]] @ step_xy[i]  # [lanes holding the centre]
-        against[i] = max(0.0, -float(along.max()))
+        against[i] = against_direction_m(step_xy[i], centre_t[r][holds[r]])  # the lanes holding the centre
     return RoadOccupancy(out_lane, straddling, off, against, speed_limit)

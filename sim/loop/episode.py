@@ -2,13 +2,13 @@
 
 reset -> at least 2 s of history with the ego on highway-env's IDM along its route -> at takeover
 (the first step from TAKEOVER_STEP on at which the warm-up ego is settled in its lane, TakeoverRule) the
-policy (sim/loop/policy.py, built by sim.loop.registry.build_policy) is reset on the episode's
+policy (sim/loop/policy.py, built by sim.loop.policies.registry.build_policy) is reset on the episode's
 context -> then every 0.1 s: `policy.act(observation)` -> its `Decision.control` applied through
 highway-env's continuous action (or `env.step(None)` when the control is None: highway-env's
 IDM drives the ego) -> step, the decision's prediction, plan, timings and events logged.
 Stops at the scenario's duration, an ego collision, the ego off the road, or the route's end.
 The loop knows no policy kind; what a policy does on a failure (e.g. the planner policies'
-exception fallback, sim/loop/planner_policy.py) is the policy's.
+exception fallback, sim/loop/policies/planner_based.py) is the policy's.
 """
 from __future__ import annotations
 

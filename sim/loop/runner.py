@@ -37,7 +37,7 @@ class EpisodeTask:
     policy: str
     seed: int
     max_steps: int | None = None
-    #: JSON of planner overrides (sim.loop.policies.planner_config), "" for the closed-loop defaults.
+    #: JSON of planner overrides (sim.loop.policies.closed_loop_config.planner_config), "" for the closed-loop defaults.
     planner_overrides: str = ""
 
     @property
@@ -66,7 +66,7 @@ def read_planner_overrides(spec: str | None) -> str:
     """The canonical JSON of --planner-config (a JSON object, inline or in a file), "" if none.
 
     Every override is checked here, in the main process and before the first episode, by building
-    the closed loop's PlannerConfig (sim.loop.policies.planner_config): PlannerOverrideError
+    the closed loop's PlannerConfig (sim.loop.policies.closed_loop_config.planner_config): PlannerOverrideError
     naming the option, the field, what was found and what is expected.
     """
     if not spec:
@@ -92,7 +92,7 @@ def read_planner_overrides(spec: str | None) -> str:
     if not isinstance(overrides, dict):
         raise PlannerOverrideError(f"{source}: found {type(overrides).__name__} {text.strip()[:40]!r}; "
                                    "expected a JSON object of PlannerConfig fields, e.g. '{\"num_modes\": 3}'")
-    from sim.loop.policies import planner_config
+    from sim.loop.policies.closed_loop_config import planner_config
 
     try:
         planner_config(overrides)
@@ -106,10 +106,10 @@ def read_planner_overrides(spec: str | None) -> str:
 
 @functools.lru_cache(maxsize=None)
 def _policy(policy: str, planner_overrides: str = ""):
-    """This process's policy (sim.loop.registry), built once (a planner build takes seconds) and
+    """This process's policy (sim.loop.policies.registry), built once (a planner build takes seconds) and
     reset by each episode."""
-    from sim.loop.policies import planner_config
-    from sim.loop.registry import build_policy
+    from sim.loop.policies.closed_loop_config import planner_config
+    from sim.loop.policies.registry import build_policy
 
     return build_policy(policy, planner_config(json.loads(planner_overrides)) if planner_overrides else None)
 

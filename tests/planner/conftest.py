@@ -8,7 +8,7 @@ from planner import Planner, PlannerConfig, SolverSettings
 def _closed_loop_planner_config():
     """The closed loop's PlannerConfig (defaults + sim's CLOSED_LOOP_PLANNER_OVERRIDES): one import to change."""
     try:
-        from sim.loop.policies import planner_config
+        from sim.loop.policies.closed_loop_config import planner_config
     except ImportError:
         from sim.policies import planner_config
     return planner_config()

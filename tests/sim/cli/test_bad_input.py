@@ -30,7 +30,7 @@ from sim import cli
 from sim.errors import ArgumentError, PlannerOverrideError
 from sim.evaluation.experiment import all_failed, run_grid, write_summary
 from sim.loop import runner
-from sim.loop.policies import planner_config
+from sim.loop.policies.closed_loop_config import planner_config
 from sim.loop.run_dir import EPISODES_FILE, MAX_ATTEMPTS, done_keys, read_episodes
 from sim.loop.runner import EpisodeTask, make_tasks, read_planner_overrides
 from tests.malformed import judge_outcome

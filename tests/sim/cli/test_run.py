@@ -12,7 +12,7 @@ import predictor
 from sim import cli
 from sim.cli.grid import CLOSED_LOOP_FIRST_SEED, check_seeds
 from sim.evaluation.experiment import run_grid
-from sim.loop.registry import resolve_policies
+from sim.loop.policies.registry import resolve_policies
 from sim.loop.run_dir import EPISODES_FILE, done_keys
 from sim.loop.runner import EpisodeTask, make_tasks
 

@@ -5,7 +5,7 @@ import pytest
 
 from sim.errors import ArgumentError
 from sim.evaluation.before_after import before_after, format_markdown, load_rows, with_moving_into
-from sim.evaluation.collisions import ACTIVE_FRONT, ACTIVE_REAR, STOPPED_TRACK
+from sim.rules.collisions import ACTIVE_FRONT, ACTIVE_REAR, STOPPED_TRACK
 from sim.evaluation.statistics import mcnemar_exact
 
 SEEDS = range(100000, 100010)

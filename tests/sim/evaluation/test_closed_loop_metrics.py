@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from sim.evaluation import collisions as metrics_collisions
-from sim.evaluation import metrics
 from motion.boxes import box_corners, box_distance, boxes_overlap
+from sim.evaluation import metrics
+from sim.rules.ttc import TTC_HORIZON_S
 from tests.sim.episode_fixtures import build_log, constant_speed_track
 
 STEPS = 60
@@ -91,18 +91,6 @@ def test_lateral_touch_is_at_fault_only_while_the_ego_changes_lanes():
     assert m["straddling_s"] == 0.0 and m["drivable_area_ok"] is True
 
 
-def test_collision_type_order_and_fault_table():
-    size = np.array([5.0, 2.0])
-    moving = np.array([0.0, 0.0, 0.0, 10.0])
-    assert metrics_collisions.collision_type(np.array([0.0, 0.0, 0.0, 0.04]), moving, size, size) == "STOPPED_EGO"
-    # Ego stopped beats other stopped; a reversing other (negative speed) is not stopped.
-    assert metrics_collisions.collision_type(moving, np.array([4.0, 0.0, 0.0, -3.0]), size, size) == "ACTIVE_FRONT"
-    assert metrics_collisions.at_fault("ACTIVE_LATERAL", straddling=False, off_drivable=True) is True
-    assert metrics_collisions.at_fault("STOPPED_EGO", straddling=True, off_drivable=True) is False
-    with pytest.raises(ValueError, match="collision type 'side' is unknown"):
-        metrics_collisions.at_fault("side", False, False)
-
-
 def test_background_crash_is_reported_not_charged():
     ego = constant_speed_track(0.0, 0.0, 10.0, STEPS)
     a = _stop_after(constant_speed_track(50.0, 4.0, 20.0, STEPS), 10)
@@ -139,7 +127,7 @@ def test_ttc_ignores_vehicles_behind_and_in_other_lanes():
     faster_behind = constant_speed_track(-20.0, 0.0, 30.0, 10)
     next_lane = constant_speed_track(5.0, 4.0, 0.0, 10)
     m = metrics.episode_metrics(build_log({0: ego, 1: faster_behind, 2: next_lane}))
-    assert m["min_ttc_s"] == metrics.TTC_HORIZON_S and m["ttc_ok"] is True
+    assert m["min_ttc_s"] == TTC_HORIZON_S and m["ttc_ok"] is True
 
 
 def test_box_geometry():

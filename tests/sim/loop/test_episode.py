@@ -5,8 +5,8 @@ import pytest
 from scenarios import DEFAULT_SCENARIOS, SCENARIOS
 from sim.loop.episode import TAKEOVER_STEP, EpisodeConfig, run_episode
 from sim.evaluation.metrics import episode_metrics
-from sim.loop.planner_policy import FALLBACK_EXCEPTION, LaneChoice
-from sim.loop.registry import build_policy
+from sim.loop.policies.planner_based import FALLBACK_EXCEPTION, LaneChoice
+from sim.loop.policies.registry import build_policy
 
 #: Takeover after 20 states, then 8 planned steps: enough to exercise every part, fast.
 SHORT = EpisodeConfig(max_steps=TAKEOVER_STEP + 8)
@@ -71,7 +71,7 @@ class _FailingPlanner:
 
 
 def test_solver_failure_continues_on_the_fallback_and_is_counted(cv_runtime):
-    from sim.loop.planner_policy import PlannerPolicy
+    from sim.loop.policies.planner_based import PlannerPolicy
 
     failing = PlannerPolicy("cv-planner", "", cv_runtime.forecaster, cv_runtime.planner_config,
                             lane_choice=LaneChoice(enabled=False))
@@ -100,7 +100,7 @@ class _FallbackPlanner(_FailingPlanner):
 
 
 def test_a_planner_fallback_is_logged_with_its_reason(cv_runtime):
-    from sim.loop.planner_policy import PlannerPolicy
+    from sim.loop.policies.planner_based import PlannerPolicy
 
     policy = PlannerPolicy("cv-planner", "", cv_runtime.forecaster, cv_runtime.planner_config,
                            lane_choice=LaneChoice(enabled=False))

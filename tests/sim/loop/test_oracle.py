@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from scenarios import get_scenario
-from sim.loop.oracle import OracleConfig, OracleForecaster, continue_at_constant_velocity, rollout_scene
+from sim.loop.policies.oracle import OracleConfig, OracleForecaster, continue_at_constant_velocity, rollout_scene
 from sim.loop.policy import Observation
 from sim.scene.env import PRISTINE_CONSTANTS, ClassConstantGuard
 from tests.sim.loop.policy_driver import start

@@ -1,4 +1,4 @@
-"""PDM-Closed: the bicycle, the batched comfort checks, braking behind a stopped car, a lateral offset."""
+"""PDM-Closed: the bicycle, braking behind a stopped car, a lateral offset, mode probabilities, the policy."""
 from dataclasses import replace
 
 import numpy as np
@@ -6,13 +6,17 @@ import pytest
 from highway_env.road.road import RoadNetwork
 from highway_env.vehicle.kinematics import Vehicle
 
+from motion.bicycle import bicycle_step
 from planner.dynamics import rollout
 from predictor.prediction import Prediction
 from scenarios import get_scenario
-from sim.evaluation.metrics import comfort_checks
-from sim.loop.comfort import comfortable
-from sim.loop.pdm import (CentreLine, DrivableArea, Forecast, PdmClosedPolicy, PdmConfig, bicycle_step,
-                          choose_proposal, score_proposals, simulate_proposals)
+from sim.loop.policies.pdm_closed.centre_line import CentreLine
+from sim.loop.policies.pdm_closed.config import PdmConfig
+from sim.loop.policies.pdm_closed.forecast import Forecast
+from sim.loop.policies.pdm_closed.policy import PdmClosedPolicy
+from sim.loop.policies.pdm_closed.proposals import simulate_proposals
+from sim.loop.policies.pdm_closed.scorer import choose_proposal, score_proposals
+from sim.rules.drivable_area import DrivableArea
 from tests.sim.loop.policy_driver import drive
 
 DT = 0.1
@@ -29,16 +33,6 @@ def test_bicycle_step_is_the_planners_dynamics():
         x = bicycle_step(x, controls[:, t, 0], controls[:, t, 1], DT, 5.0)
     for p in range(2):
         np.testing.assert_allclose(x[p], rollout(state[p], controls[p], DT, 5.0)[-1], atol=1e-12)
-
-
-def test_batched_comfort_equals_the_metric_per_trajectory():
-    rng = np.random.default_rng(1)
-    t = np.arange(41) * DT
-    speed = 10 + np.cumsum(rng.normal(0, [[0.05], [0.3], [0.6], [0.0]], size=(4, 41)), axis=1)
-    heading = np.stack([0.0 * t, 0.2 * np.sin(t), 1.5 * np.sin(2 * t), 0.01 * t])
-    batched = comfortable(speed, heading, DT)
-    single = [comfort_checks(speed[i], heading[i], DT)["comfortable"] for i in range(4)]
-    assert batched.tolist() == single and any(single) and not all(single)
 
 
 def _road():

@@ -4,9 +4,9 @@ import pytest
 
 import predictor
 from predictor.baselines import ConstantVelocityPredictor
-from sim.loop import policies
-from sim.loop.policies import StationaryNeighbours, build_predictor
-from sim.loop.registry import POLICY_NAMES, build_policy, parse_policies
+from sim.loop.policies import predictors
+from sim.loop.policies.predictors import StationaryNeighbours, build_predictor
+from sim.loop.policies.registry import POLICY_NAMES, build_policy, parse_policies
 
 
 def test_catalogue_and_parsing():
@@ -48,7 +48,7 @@ def test_missing_checkpoint_names_the_training_command(monkeypatch):
         raise FileNotFoundError(f"shipped weights {kind}-64.pt not found")
 
     monkeypatch.setattr(predictor, "load_pretrained", missing)
-    for kind, command in (("pioformer", policies.TRAIN_COMMAND), ("ctn", policies.CTN_TRAIN_COMMAND)):
+    for kind, command in (("pioformer", predictors.TRAIN_COMMAND), ("ctn", predictors.CTN_TRAIN_COMMAND)):
         with pytest.raises(FileNotFoundError) as info:
             build_predictor(kind)
         assert command in str(info.value) and "not found" in str(info.value)

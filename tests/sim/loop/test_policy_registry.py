@@ -6,9 +6,10 @@ import pytest
 
 from planner.config import SAFETY_ALL_MODES, SAFETY_DIPP_CLOSEST_AHEAD
 from scenarios import get_scenario
-from sim.loop.policies import planner_config
+from sim.errors import PlannerOverrideError
+from sim.loop.policies.closed_loop_config import dipp_planner_config, planner_config
 from sim.loop.policy import Policy
-from sim.loop.registry import REGISTRY, build_policy, dipp_planner_config
+from sim.loop.policies.registry import REGISTRY, build_policy
 from tests.sim.loop.policy_driver import drive
 
 #: The policies before the seam, with their descriptions (what reports and logs already show).
@@ -95,8 +96,6 @@ def test_policy_driver_drives_as_run_episode():
 
 def test_the_starts_can_be_overridden_by_name_and_bad_names_are_refused():
     """--planner-config '{"starts": [...]}': a list of names (any length), checked by PlannerConfig."""
-    from sim.loop.policies import PlannerOverrideError
-
     assert planner_config({"starts": ["warm", "initial"]}).starts == ("warm", "initial")
     with pytest.raises(PlannerOverrideError, match="starts is \\[1\\]; expected a list of names"):
         planner_config({"starts": [1]})

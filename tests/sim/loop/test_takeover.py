@@ -15,7 +15,7 @@ from planner.reference import lane_reference
 from scenarios import SCENARIOS
 from sim.loop import episode
 from sim.loop.policy import Observation
-from sim.loop.registry import build_policy
+from sim.loop.policies.registry import build_policy
 from sim.scene.env import SceneEnv
 
 SEED = 90003

@@ -20,7 +20,7 @@ def main(argv: list[str] | None = None) -> None:
 
     from scenarios import get_scenario
     from sim.bench.loop import bench_scenes
-    from sim.loop.registry import build_policy
+    from sim.loop.policies.registry import build_policy
     from tests.sim.loop.policy_driver import drive
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -1,7 +1,9 @@
-"""nuPlan's six comfort checks on ego trajectories: the one implementation of the signals and bounds.
+"""nuPlan's six comfort checks on ego trajectories: the one implementation of the signals and
+filters, judged against nuPlan's bounds (motion/comfort_bounds.py, which the planner's
+constraints also use).
 
 Used by the episode metrics (sim/evaluation/metrics.py, one logged trajectory) and by PDM-Closed's
-proposal scoring (sim/loop/pdm.py, a batch of simulated trajectories). Every function takes
+proposal scoring (sim/loop/policies/pdm_closed/scorer.py, a batch of simulated trajectories). Every function takes
 speed and heading as [..., n] arrays (n states at `dt`) and works along the last axis.
 
 nuPlan filters its logged accelerations with a Savitzky-Golay filter (window 8, order 2) and
@@ -21,14 +23,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import savgol_filter
 
-#: nuPlan's comfort bounds (DESIGN.md section 6).
-MIN_LON_ACCEL = -4.05  # m/s^2
-MAX_LON_ACCEL = 2.40  # m/s^2
-MAX_ABS_LAT_ACCEL = 4.89  # m/s^2
-MAX_ABS_YAW_RATE = 0.95  # rad/s
-MAX_ABS_YAW_ACCEL = 1.93  # rad/s^2
-MAX_ABS_LON_JERK = 4.13  # m/s^3
-MAX_ABS_JERK = 8.37  # m/s^3
+from motion.comfort_bounds import (MAX_ABS_JERK, MAX_ABS_LAT_ACCEL, MAX_ABS_LON_JERK, MAX_ABS_YAW_ACCEL,
+                                   MAX_ABS_YAW_RATE, MAX_LON_ACCEL, MIN_LON_ACCEL)
+
 #: nuPlan's Savitzky-Golay set-up: (window, polynomial order).
 DERIVATIVE_FILTER = (5, 2)  # approximate_derivatives default (yaw rate, our raw accelerations)
 YAW_ACCEL_FILTER = (5, 3)  # second derivative of heading

@@ -1,4 +1,4 @@
-"""`idm`: highway-env's own IDM/MOBIL ego along its route, behind the policy seam.
+"""The rule-based policies: `idm`, highway-env's own IDM/MOBIL ego along its route, behind the policy seam.
 
 The ego stays the `IDMVehicle` the loop made it for the history (`SceneEnv.make_ego_idm`); the
 decision has no control, so the loop calls `env.step(None)` and the road drives the ego. The
@@ -10,8 +10,8 @@ from sim.loop.policy import Decision, Observation, Policy, PolicyContext
 
 
 class IdmPolicy(Policy):
-    name = "idm"
-    description = "highway-env's own IDM/MOBIL ego along its route"
+    """highway-env drives the ego (its IDM for the speed, MOBIL for lane changes); the policy only checks that it can."""
+
     drives_ego = False
 
     def reset(self, context: PolicyContext) -> None:

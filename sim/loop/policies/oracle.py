@@ -30,7 +30,7 @@ import numpy as np
 
 from predictor.prediction import Prediction
 from predictor.sample import FUTURE_STEPS
-from sim.loop.planner_policy import PlannerPolicy
+from sim.loop.policies.planner_based import PlannerPolicy
 from sim.loop.policy import Observation, PolicyContext
 
 #: The oracle forecasts as far as the predictors do: 3 s at 10 Hz.
@@ -179,11 +179,8 @@ class OracleForecaster:
 class OraclePlannerPolicy(PlannerPolicy):
     """The closed-loop planner on the oracle's forecasts (`oracle-planner`)."""
 
-    def __init__(self, name: str = "oracle-planner",
-                 description: str = "CasADi planner on privileged forecasts: highway-env's own models rolled "
-                                    "forward 3 s, the ego following its previous plan",
-                 planner_config: Any = None, config: OracleConfig = OracleConfig()) -> None:
-        super().__init__(name, description, OracleForecaster(config), planner_config)
+    def __init__(self, planner_config: Any = None, config: OracleConfig = OracleConfig()) -> None:
+        super().__init__("", "", OracleForecaster(config), planner_config)  # name, description: the registry's
 
     def reset(self, context: PolicyContext) -> None:
         super().reset(context)

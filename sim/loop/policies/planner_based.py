@@ -1,4 +1,6 @@
-"""`PlannerPolicy`: the CasADi planner (planner.Planner) on a forecaster's predictions, as a `Policy`.
+"""The planner-based policies: `PlannerPolicy`, the CasADi planner (planner.Planner) on a
+forecaster's predictions, as a `Policy` (pioformer-, ctn-, cv-, static-planner,
+pioformer-planner-dipp; the oracle's in oracle.py).
 
 One step: forecast every agent of the scene -> plan on the route's reference line(s)
 (`LinePlanner`: the ego's lane and, when useful, its neighbours) -> the plan's first control.
@@ -118,7 +120,7 @@ class PlannerPolicy(Policy):
                  lane_choice: LaneChoice = LaneChoice()) -> None:
         from planner import Planner
 
-        from sim.loop.policies import planner_config as closed_loop_config
+        from sim.loop.policies.closed_loop_config import planner_config as closed_loop_config
 
         self.name, self.description = name, description
         self.forecaster = forecaster
@@ -185,7 +187,7 @@ class PlannerPolicy(Policy):
         )
 
     def metadata(self) -> dict[str, Any]:
-        from sim.loop.policies import checkpoint_checksum
+        from sim.loop.policies.predictors import checkpoint_checksum
 
         return super().metadata() | {
             "predictor": getattr(self.forecaster, "name", None),

@@ -1,0 +1,17 @@
+"""nuPlan's closed-loop rules, defined once, as pure functions on arrays.
+
+Used by PDM-Closed's scorer (sim/loop/policies/pdm_closed/scorer.py), which applies them to
+forecasts over its proposals' horizon, and by the episode metrics (sim/evaluation/), which apply
+them to the logged episode:
+
+- collisions.py: collision types, which of them the ego is at fault for, the collision energy,
+  and the at-fault box overlaps of forecast trajectories;
+- ttc.py: time to collision under constant-velocity projection;
+- drivable_area.py: whether the ego's box stays on the road's lanes;
+- driving_direction.py: distance driven against the lane direction, and its score;
+- speed_limit.py: speed-limit compliance;
+- comfort.py: nuPlan's six filtered comfort checks.
+
+This layer sits between sim.data and sim.loop: it reads no episode log (sim/evaluation does) and
+no simulator state.
+"""

@@ -1,0 +1,132 @@
+"""nuPlan's collision rules (nuplan-devkit's `no_ego_at_fault_collisions`): the type of a contact
+between the ego and another vehicle, whether the ego is at fault for it, and its energy.
+
+The type comes from the two states at first contact, tested in this order:
+
+| type            | condition                                                      | at fault |
+|-----------------|----------------------------------------------------------------|----------|
+| STOPPED_EGO     | the ego's speed <= STOPPED_SPEED_MPS                           | never |
+| STOPPED_TRACK   | the other's speed <= STOPPED_SPEED_MPS                         | always |
+| ACTIVE_REAR     | the other's centre is behind the ego's rear axle               | never |
+| ACTIVE_FRONT    | the other's box touches the ego's front edge                   | always |
+| ACTIVE_LATERAL  | anything else                                                  | only while the ego straddles lanes or is off the drivable area |
+
+Where the rear axle lies depends on the vehicle model: highway-env's kinematic bicycle
+(highway_env.vehicle.kinematics.Vehicle.step: slip angle arctan(tan(delta) / 2), l_r = LENGTH / 2)
+puts it half a length behind the centre, at the rear edge (HIGHWAY_ENV_REAR_AXLE_FRACTION, what
+the episode metrics use); nuPlan's vehicle has it NUPLAN_REAR_AXLE_BEHIND_CENTRE_M behind the
+centre (what PDM-Closed's scorer uses, as published).
+
+Collision energy: the ego's delta-v, m_o / (m_e + m_o) * |v_e - v_o| (velocity vectors:
+sqrt(v_e^2 + v_o^2 - 2 v_e v_o cos(psi_e - psi_o))), both masses VEHICLE_MASS_KG.
+
+PDM-Closed scores forecasts, where the contact's type is not worked out: `at_fault_overlaps`
+counts an overlap unless it is of a never-at-fault type (the ego stopped, the other behind its
+rear axle), so lateral contacts count as at fault.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from motion.boxes import box_corners, boxes_overlap
+
+#: nuPlan: a vehicle this slow or slower is stopped [m/s].
+STOPPED_SPEED_MPS = 0.05
+#: Mass of every vehicle in the collision energy [kg].
+VEHICLE_MASS_KG = 2000.0
+#: highway-env's rear axle behind the box centre, as a fraction of the length.
+HIGHWAY_ENV_REAR_AXLE_FRACTION = 0.5
+#: nuPlan's vehicle: the rear axle lies this far behind its centre [m].
+NUPLAN_REAR_AXLE_BEHIND_CENTRE_M = 1.46
+
+STOPPED_EGO = "STOPPED_EGO"
+STOPPED_TRACK = "STOPPED_TRACK"
+ACTIVE_REAR = "ACTIVE_REAR"
+ACTIVE_FRONT = "ACTIVE_FRONT"
+ACTIVE_LATERAL = "ACTIVE_LATERAL"
+#: Every type, in the order they are tested.
+COLLISION_TYPES = (STOPPED_EGO, STOPPED_TRACK, ACTIVE_REAR, ACTIVE_FRONT, ACTIVE_LATERAL)
+
+
+def is_stopped(speed: np.ndarray | float) -> np.ndarray:
+    """Whether a vehicle of `speed` [...] [m/s] counts as stopped: |v| <= STOPPED_SPEED_MPS."""
+    return np.abs(speed) <= STOPPED_SPEED_MPS
+
+
+def longitudinal_offset(relative_xy: np.ndarray, heading: np.ndarray | float) -> np.ndarray:
+    """How far ahead of the ego [...] [m] a point lies, along the ego's heading [...], from its
+    position relative to the ego's centre, relative_xy [..., 2]."""
+    return relative_xy[..., 0] * np.cos(heading) + relative_xy[..., 1] * np.sin(heading)
+
+
+def behind_rear_axle(longitudinal_m: np.ndarray | float, rear_axle_behind_centre_m: np.ndarray | float) -> np.ndarray:
+    """Whether a point `longitudinal_m` [...] ahead of the ego's centre lies behind its rear axle."""
+    return np.asarray(longitudinal_m) < -np.asarray(rear_axle_behind_centre_m)
+
+
+def collision_type(ego: np.ndarray, other: np.ndarray, ego_size: np.ndarray, other_size: np.ndarray) -> str:
+    """nuPlan's type of a contact between states [x, y, psi, v] of boxes of size [length, width],
+    the ego's rear axle where highway-env's bicycle has it."""
+    if is_stopped(float(ego[3])):
+        return STOPPED_EGO
+    if is_stopped(float(other[3])):
+        return STOPPED_TRACK
+    lon = longitudinal_offset(np.asarray(other[:2]) - np.asarray(ego[:2]), ego[2])
+    if behind_rear_axle(lon, HIGHWAY_ENV_REAR_AXLE_FRACTION * float(ego_size[0])):
+        return ACTIVE_REAR
+    ego_box = box_corners(ego[:2], ego[2], ego_size[0], ego_size[1])  # [4, 2], corners 0 and 1 are the front
+    # The front edge as a degenerate box (its corners 0, 1, 1, 0): the separating-axis test then
+    # checks the edge's normal and the other box's axes, which decides segment-box intersection.
+    front_edge = ego_box[[0, 1, 1, 0]]
+    other_box = box_corners(other[:2], other[2], other_size[0], other_size[1])
+    if bool(boxes_overlap(front_edge, other_box)):
+        return ACTIVE_FRONT
+    return ACTIVE_LATERAL
+
+
+def at_fault(kind: str, straddling: bool, off_drivable: bool) -> bool:
+    """nuPlan's fault of a collision type, given the ego's lane situation at first contact."""
+    if kind in (STOPPED_EGO, ACTIVE_REAR):
+        return False
+    if kind in (STOPPED_TRACK, ACTIVE_FRONT):
+        return True
+    if kind == ACTIVE_LATERAL:
+        return bool(straddling or off_drivable)
+    raise ValueError(f"collision type {kind!r} is unknown; expected one of {', '.join(COLLISION_TYPES)}")
+
+
+def ego_delta_v(ego: np.ndarray, other: np.ndarray, ego_mass: float = VEHICLE_MASS_KG,
+                other_mass: float = VEHICLE_MASS_KG) -> float:
+    """The ego's delta-v [m/s] of a collision between states [x, y, psi, v]."""
+    ve, vo = float(ego[3]), float(other[3])
+    closing = ve * ve + vo * vo - 2.0 * ve * vo * np.cos(float(ego[2]) - float(other[2]))
+    return float(other_mass / (ego_mass + other_mass) * np.sqrt(max(0.0, closing)))
+
+
+def at_fault_overlaps(ego_xy: np.ndarray, ego_psi: np.ndarray, ego_v: np.ndarray, ego_size: tuple[float, float],
+                      agent_xy: np.ndarray, agent_psi: np.ndarray, agent_size: np.ndarray,
+                      rear_axle_behind_centre_m: float = NUPLAN_REAR_AXLE_BEHIND_CENTRE_M) -> np.ndarray:
+    """Whether the ego's box overlaps each agent's at each step, and the ego may be at fault (not
+    stopped, the agent's centre not behind its rear axle; lateral contacts count):
+    ego xy [P, S, 2], psi, v [P, S]; agents xy [M, K, S, 2], psi [M, K, S], size [M, 2] -> [P, M, K, S] bool.
+
+    Only pairs whose centres are closer than their half diagonals summed are tested box by box.
+    """
+    P, S = ego_xy.shape[:2]
+    M, K = agent_xy.shape[:2]
+    out = np.zeros((P, M, K, S), bool)
+    if M == 0:
+        return out
+    rel = agent_xy[None] - ego_xy[:, None, None]  # [P, M, K, S, 2]
+    reach = 0.5 * (np.hypot(*ego_size) + np.hypot(agent_size[:, 0], agent_size[:, 1]))  # [M]
+    near = (rel ** 2).sum(-1) < (reach ** 2)[None, :, None, None]
+    if not near.any():
+        return out
+    p, m, k, s = np.nonzero(near)
+    ego_box = box_corners(ego_xy[p, s], ego_psi[p, s], ego_size[0], ego_size[1])
+    agent_box = box_corners(agent_xy[m, k, s], agent_psi[m, k, s], agent_size[m, 0], agent_size[m, 1])
+    hit = boxes_overlap(ego_box, agent_box)
+    along = longitudinal_offset(rel[p, m, k, s], ego_psi[p, s])
+    blamed = ~is_stopped(ego_v[p, s]) & ~behind_rear_axle(along, rear_axle_behind_centre_m)
+    out[p, m, k, s] = hit & blamed
+    return out

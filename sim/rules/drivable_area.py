@@ -1,0 +1,66 @@
+"""nuPlan's drivable-area compliance: every corner of the ego's box stays on the drivable area.
+
+Our drivable area is the union of the lanes' strips (a lane's centre line widened by half its
+width on either side). A point lies `outside_lane_strip` by its distance to the lane's centre
+line minus the half width; a box leaves the drivable area when one of its corners lies
+farther than a tolerance outside every strip (`off_drivable_area`).
+
+nuPlan allows 0.3 m outside map polygons that include the pavement between lanes at junctions;
+the union of our lane strips leaves that pavement out (a corner cut at a roundabout entry reaches
+0.4 m, a turn across the intersection square 0.7 m), so the episode metrics allow half a car's
+width (EVALUATION_TOLERANCE_M): a real departure from the road (a wheel off the outer lane)
+still counts. They measure the distance to each lane's centre line segment by segment
+(sim/evaluation/road_compliance.py). PDM-Closed checks its proposals with `DrivableArea`: the
+lanes sampled every metre in a KD-tree, a point's strip that of its nearest lane sample, with its
+own tolerance (PdmConfig.drivable_tolerance_m).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+#: The episode metrics: a corner this far outside every lane strip leaves the drivable area [m].
+EVALUATION_TOLERANCE_M = 1.0
+
+
+def outside_lane_strip(distance_m: np.ndarray, half_width_m: np.ndarray) -> np.ndarray:
+    """How far [...] [m] points at `distance_m` [...] from a lane's centre line lie outside its strip
+    of half width `half_width_m` (broadcast together; negative inside)."""
+    return distance_m - half_width_m
+
+
+def off_drivable_area(corner_outside_m: np.ndarray, tolerance_m: float) -> np.ndarray:
+    """Whether boxes leave the drivable area, from how far outside the nearest lane strip each of
+    their corners lies, corner_outside_m [..., 4] -> [...] bool."""
+    return (corner_outside_m > tolerance_m).any(axis=-1)
+
+
+class DrivableArea:
+    """The road's lanes sampled every `spacing` m in a KD-tree: a point's lane strip is that of its
+    nearest lane sample."""
+
+    def __init__(self, network: Any, spacing: float, tolerance: float) -> None:
+        """`network`: highway-env's RoadNetwork; `tolerance` [m] as in `off_drivable_area`."""
+        from scipy.spatial import cKDTree
+
+        from sim.scene.lanes import sample_lane
+
+        pts, half = [], []
+        for lane in network.lanes_list():
+            p = sample_lane(lane, spacing)
+            pts.append(p)
+            half.append(np.full(len(p), 0.5 * float(lane.width_at(0.0))))
+        self._tree = cKDTree(np.concatenate(pts))
+        self._half_width = np.concatenate(half)
+        self.tolerance = tolerance
+
+    def outside(self, xy: np.ndarray) -> np.ndarray:
+        """How far [...] [m] points xy [..., 2] lie outside the strip of their nearest lane sample."""
+        xy = np.asarray(xy, np.float64)
+        d, i = self._tree.query(xy.reshape(-1, 2))
+        return outside_lane_strip(d, self._half_width[i]).reshape(xy.shape[:-1])
+
+    def boxes_off(self, corners: np.ndarray) -> np.ndarray:
+        """Whether boxes of corners [..., 4, 2] leave the drivable area -> [...] bool."""
+        return off_drivable_area(self.outside(corners), self.tolerance)

@@ -1,0 +1,86 @@
+"""nuPlan's time-to-collision rule: the ego and the others projected at constant velocity; the TTC
+is the first projected time at which the ego's box overlaps another's, and a TTC within
+TTC_BOUND_S is a violation.
+
+Two forms of the rule, each as its user needs it:
+- `time_to_collision_at`: the episode metrics' TTC of one logged step, the projections sampled
+  every TTC_STEP_S over TTC_HORIZON_S (nuPlan's), each vehicle at its heading and speed. As in
+  nuPlan, vehicles already overlapping the ego and vehicles behind the ego's rear axle (not the
+  ego's responsibility) are skipped, and a stopped ego has none.
+- `ttc_violations`: PDM-Closed's check of simulated proposals against forecasts, each step of a
+  proposal and of a forecast projected at its own velocity to the probe times PDM_TTC_PROBES_S
+  (up to the bound), an overlap counted where the ego may be at fault
+  (sim/rules/collisions.at_fault_overlaps).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from motion.boxes import box_corners, boxes_overlap
+from sim.rules.collisions import at_fault_overlaps
+
+#: nuPlan: a TTC within this is a violation [s].
+TTC_BOUND_S = 0.95
+#: nuPlan's constant-velocity projection: horizon and step [s].
+TTC_HORIZON_S = 3.0
+TTC_STEP_S = 0.1
+#: nuPlan treats the ego as stopped (no TTC) below this speed [m/s].
+TTC_STOPPED_SPEED_MPS = 5e-3
+#: Only vehicles within this centre distance of the ego can collide within the TTC horizon [m].
+TTC_RELEVANCE_RADIUS_M = 150.0
+#: PDM-Closed probes the constant-velocity projections at these times [s], the last one the bound.
+PDM_TTC_PROBES_S = (0.25, 0.5, 0.75, 0.95)
+
+
+def projection_times(horizon_s: float = TTC_HORIZON_S, step_s: float = TTC_STEP_S) -> np.ndarray:
+    """The projected times [H] [s]: 0, step, ... up to the horizon (included)."""
+    return np.arange(0.0, horizon_s + 1e-9, step_s)
+
+
+def time_to_collision_at(ego: np.ndarray, ego_size: np.ndarray, others: np.ndarray, others_size: np.ndarray,
+                         times: np.ndarray) -> float:
+    """The ego's TTC [s] (inf: none within the projected `times` [H]) from its state [4] (x, y, psi, v)
+    and size [2] (length, width) and the other vehicles' states [n, 4] and sizes [n, 2]."""
+    if ego[3] < TTC_STOPPED_SPEED_MPS:
+        return np.inf
+    rel = others[:, :2] - ego[:2]
+    near = np.linalg.norm(rel, axis=1) < TTC_RELEVANCE_RADIUS_M
+    others, others_size = others[near], others_size[near]
+    if len(others) == 0:
+        return np.inf
+    ego_box0 = box_corners(ego[:2], ego[2], ego_size[0], ego_size[1])
+    other_box0 = box_corners(others[:, :2], others[:, 2], others_size[:, 0], others_size[:, 1])
+    overlapping = boxes_overlap(ego_box0[None], other_box0)
+    # Behind the ego's rear axle (ego frame): not the ego's responsibility (nuPlan).
+    c, s = np.cos(ego[2]), np.sin(ego[2])
+    lon = c * (others[:, 0] - ego[0]) + s * (others[:, 1] - ego[1])
+    keep = ~overlapping & (lon > -ego_size[0] / 2.0)
+    others, others_size = others[keep], others_size[keep]
+    if len(others) == 0:
+        return np.inf
+    ego_xy = ego[:2] + times[:, None] * ego[3] * np.array([c, s])  # [H, 2]
+    ego_boxes = box_corners(ego_xy, np.full(len(times), ego[2]), ego_size[0], ego_size[1])  # [H, 4, 2]
+    vel = others[:, 3:4] * np.stack([np.cos(others[:, 2]), np.sin(others[:, 2])], axis=-1)  # [n, 2]
+    o_xy = others[None, :, :2] + times[:, None, None] * vel[None]  # [H, n, 2]
+    o_boxes = box_corners(o_xy, np.broadcast_to(others[:, 2], o_xy.shape[:2]), others_size[:, 0], others_size[:, 1])
+    hit_any = boxes_overlap(ego_boxes[:, None], o_boxes).any(axis=1)  # [H]
+    return float(times[int(np.argmax(hit_any))]) if hit_any.any() else np.inf
+
+
+def ttc_within_bound(min_ttc_s: float) -> bool:
+    """Whether a TTC passes nuPlan's check: beyond TTC_BOUND_S."""
+    return bool(min_ttc_s > TTC_BOUND_S)
+
+
+def ttc_violations(ego_xy: np.ndarray, ego_psi: np.ndarray, ego_v: np.ndarray, ego_size: tuple[float, float],
+                   agent_xy: np.ndarray, agent_psi: np.ndarray, agent_size: np.ndarray, agent_velocity: np.ndarray,
+                   probes_s: tuple[float, ...] = PDM_TTC_PROBES_S) -> np.ndarray:
+    """Whether each simulated ego trajectory comes within the TTC bound of each agent's mode:
+    ego xy [P, S, 2], psi, v [P, S]; agents xy, velocity [M, K, S, 2], psi [M, K, S], size [M, 2]
+    -> [P, M, K] bool (any step's projection to any probe time overlaps, the ego possibly at fault)."""
+    hit = np.zeros((ego_xy.shape[0],) + agent_xy.shape[:2], bool)  # [P, M, K]
+    ego_vel = np.stack([ego_v * np.cos(ego_psi), ego_v * np.sin(ego_psi)], axis=-1)  # [P, S, 2]
+    for tau in probes_s:
+        hit |= at_fault_overlaps(ego_xy + tau * ego_vel, ego_psi, ego_v, ego_size, agent_xy + tau * agent_velocity,
+                                 agent_psi, agent_size).any(-1)
+    return hit

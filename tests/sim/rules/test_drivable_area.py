@@ -1,0 +1,24 @@
+"""Drivable-area compliance: how far a point lies outside a lane strip, a box's corners against the
+tolerance, and PDM's sampled lanes on a real highway-env road."""
+import numpy as np
+from highway_env.road.road import RoadNetwork
+
+from motion.boxes import box_corners
+from sim.rules.drivable_area import EVALUATION_TOLERANCE_M, DrivableArea, off_drivable_area, outside_lane_strip
+
+
+def test_outside_a_strip_and_a_box_off_the_area():
+    # A 4 m lane: 2 m of half width; 2.5 m from its centre line is 0.5 m outside, 1 m from it 1 m inside.
+    np.testing.assert_allclose(outside_lane_strip(np.array([2.5, 1.0]), 2.0), [0.5, -1.0])
+    corners = np.array([[0.0, 0.5, 0.9, 0.2], [0.0, 0.0, 1.1, 0.0]])  # [2 boxes, 4 corners] outside [m]
+    assert off_drivable_area(corners, EVALUATION_TOLERANCE_M).tolist() == [False, True]
+
+
+def test_pdm_drivable_area_on_three_straight_lanes():
+    # Lanes along x, 4 m wide, centres at y = 0, 4, 8: the road spans y in [-2, 10].
+    area = DrivableArea(RoadNetwork.straight_road_network(lanes=3, length=200.0), spacing=1.0, tolerance=0.25)
+    np.testing.assert_allclose(area.outside(np.array([[50.0, 4.0], [50.0, 10.5]])), [-2.0, 0.5], atol=1e-9)
+    on_road = box_corners(np.array([[50.0, 4.0], [50.0, 8.5]]), np.zeros(2), 5.0, 2.0)  # y up to 9.5
+    leaving = box_corners(np.array([50.0, 9.5]), 0.0, 5.0, 2.0)  # y up to 10.5: 0.5 m out, beyond 0.25
+    assert area.boxes_off(on_road).tolist() == [False, False]
+    assert bool(area.boxes_off(leaving))
