@@ -161,60 +161,20 @@ def label_vehicle(
     involved = around.copy()
     involved[me] = True
 
-    lane = history.lane[w, :nv]
-    target = history.target_lane[w, :nv]
-    lane_ok = valid & (lane >= 0)
-    group = np.where(lane_ok, lanes.lane_group[lane.clip(0)], -1)
-    # Lane change: a change of lane code within the same road between consecutive valid steps,
-    # or a target lane that differs from the lane in the same road.
-    both = lane_ok[1:] & lane_ok[:-1]
-    changed = both & (group[1:] == group[:-1]) & (lane[1:] != lane[:-1])
-    target_ok = lane_ok & (target >= 0)
-    tgroup = np.where(target_ok, lanes.lane_group[target.clip(0)], -2)
-    changing = target_ok & (tgroup == group) & (target != lane)
-    lane_change_v = changed.any(axis=0) | changing.any(axis=0)
-
-    # Cutting across, among the vehicles involved: j heads into the lane k is on (its target lane
-    # while changing, or the lane it has just arrived on), within cut_in_radius_m of k.
-    # [T, n, n] over the n involved vehicles only.
-    arrived = np.zeros_like(lane_ok)
-    arrived[1:] = changed
-    into = np.where(changing, target, np.where(arrived, lane, -1))
-    sub = np.flatnonzero(involved)
-    dist2 = ((pos[:, sub, None] - pos[:, None, sub]) ** 2).sum(-1)
-    cut = ((into[:, sub, None] >= 0) & lane_ok[:, None, sub] & (into[:, sub, None] == lane[:, None, sub])
-           & (dist2 <= config.cut_in_radius_m ** 2))
-    cut &= ~np.eye(sub.size, dtype=bool)[None]
-    cut_v = np.zeros(nv, bool)
-    cut_v[sub] = cut.any(axis=(0, 2)) | cut.any(axis=(0, 1))
-
-    # Turning in a junction: on a junction lane that turns, or a large heading change while on a
-    # junction lane at some step; on a roundabout ring only entering or leaving it.
-    attr = lanes.lane_attr
-    ring = lane_ok & ring_lanes(lanes)[lane.clip(0)]
-    on_junction = lane_ok & (attr[lane.clip(0), _INTERSECTION] > 0.5)
-    off_ring_junction = on_junction & ~ring
-    turn_lane = off_ring_junction & (attr[lane.clip(0), _TURN] != TURN_NONE)
-    heading = np.unwrap(np.where(valid, history.heading[w, :nv], 0.0), axis=0)
-    first = np.argmax(valid, axis=0)
-    last = valid.shape[0] - 1 - np.argmax(valid[::-1], axis=0)
-    cols = np.arange(nv)
-    heading_change = np.abs(heading[last, cols] - heading[first, cols])
-    enters_or_leaves_ring = ring.any(axis=0) & (lane_ok & ~ring).any(axis=0)
-    turning_v = (turn_lane.any(axis=0) | enters_or_leaves_ring
-                 | ((heading_change > config.turn_heading_change_rad) & off_ring_junction.any(axis=0)))
-
+    moves = _LaneMoves.of(history.lane[w, :nv], history.target_lane[w, :nv], valid, lanes)
+    cut_v = _cutting_across(moves, pos, involved, config)
+    turning_v, on_junction = _turning(history, w, moves, valid, lanes, config)
     yielding_v = (history.yielding[w, :nv] & valid).any(axis=0)
     speed = history.speed[w, :nv]
     acc = np.diff(speed, axis=0) / STEP_S
     if acc.size:
-        brake_v = _longest_run(both & (acc < config.hard_brake_mps2)) >= config.hard_brake_min_steps
+        brake_v = _longest_run(moves.both & (acc < config.hard_brake_mps2)) >= config.hard_brake_min_steps
     else:
         brake_v = np.zeros(nv, bool)
 
     turning = bool(turning_v[me])
     turning_around = bool((turning_v & around).any())
-    lane_change = bool((lane_change_v & involved).any())
+    lane_change = bool((moves.lane_change & involved).any())
     cut_across = bool((cut_v & involved).any())
     yielding = bool((yielding_v & involved).any())
     hard_braking = bool((brake_v & involved).any())
@@ -231,6 +191,73 @@ def label_vehicle(
         level = SLIGHT
     return LabelResult(level, max_neighbours, turning, turning_around, lane_change, cut_across, yielding,
                        hard_braking, in_junction)
+
+
+@dataclass(frozen=True)
+class _LaneMoves:
+    """The lane changes of every vehicle over a window of T steps, N vehicles."""
+
+    lane: np.ndarray  #: [T, N] lane code (-1: none)
+    target: np.ndarray  #: [T, N] target lane code (-1: none)
+    lane_ok: np.ndarray  #: [T, N] observed on a lane
+    both: np.ndarray  #: [T-1, N] observed on a lane at this step and the next
+    changed: np.ndarray  #: [T-1, N] the lane code changed within the same road into the next step
+    changing: np.ndarray  #: [T, N] the target lane differs from the lane, in the same road
+    lane_change: np.ndarray  #: [N] changed or changing at some step
+
+    @classmethod
+    def of(cls, lane: np.ndarray, target: np.ndarray, valid: np.ndarray, lanes: LaneMap) -> "_LaneMoves":
+        lane_ok = valid & (lane >= 0)
+        group = np.where(lane_ok, lanes.lane_group[lane.clip(0)], -1)
+        # Lane change: a change of lane code within the same road between consecutive valid steps,
+        # or a target lane that differs from the lane in the same road.
+        both = lane_ok[1:] & lane_ok[:-1]
+        changed = both & (group[1:] == group[:-1]) & (lane[1:] != lane[:-1])
+        target_ok = lane_ok & (target >= 0)
+        tgroup = np.where(target_ok, lanes.lane_group[target.clip(0)], -2)
+        changing = target_ok & (tgroup == group) & (target != lane)
+        return cls(lane, target, lane_ok, both, changed, changing, changed.any(axis=0) | changing.any(axis=0))
+
+
+def _cutting_across(moves: _LaneMoves, pos: np.ndarray, involved: np.ndarray, config: LabelConfig) -> np.ndarray:
+    """[N] bool: among the vehicles involved, j heads into the lane k is on (its target lane while
+    changing, or the lane it has just arrived on) within cut_in_radius_m of k; both take part.
+    Computed as [T, n, n] over the n involved vehicles only."""
+    lane, lane_ok = moves.lane, moves.lane_ok
+    arrived = np.zeros_like(lane_ok)
+    arrived[1:] = moves.changed
+    into = np.where(moves.changing, moves.target, np.where(arrived, lane, -1))
+    sub = np.flatnonzero(involved)
+    dist2 = ((pos[:, sub, None] - pos[:, None, sub]) ** 2).sum(-1)
+    cut = ((into[:, sub, None] >= 0) & lane_ok[:, None, sub] & (into[:, sub, None] == lane[:, None, sub])
+           & (dist2 <= config.cut_in_radius_m ** 2))
+    cut &= ~np.eye(sub.size, dtype=bool)[None]
+    cut_v = np.zeros(involved.size, bool)
+    cut_v[sub] = cut.any(axis=(0, 2)) | cut.any(axis=(0, 1))
+    return cut_v
+
+
+def _turning(history: HistoryBuffer, w: slice, moves: _LaneMoves, valid: np.ndarray, lanes: LaneMap,
+             config: LabelConfig) -> tuple[np.ndarray, np.ndarray]:
+    """([N] turning in a junction, [T, N] on a junction lane): on a junction lane that turns, or a
+    large heading change while on a junction lane at some step; on a roundabout ring only
+    entering or leaving it."""
+    lane, lane_ok = moves.lane, moves.lane_ok
+    nv = valid.shape[1]
+    attr = lanes.lane_attr
+    ring = lane_ok & ring_lanes(lanes)[lane.clip(0)]
+    on_junction = lane_ok & (attr[lane.clip(0), _INTERSECTION] > 0.5)
+    off_ring_junction = on_junction & ~ring
+    turn_lane = off_ring_junction & (attr[lane.clip(0), _TURN] != TURN_NONE)
+    heading = np.unwrap(np.where(valid, history.heading[w, :nv], 0.0), axis=0)
+    first = np.argmax(valid, axis=0)
+    last = valid.shape[0] - 1 - np.argmax(valid[::-1], axis=0)
+    cols = np.arange(nv)
+    heading_change = np.abs(heading[last, cols] - heading[first, cols])
+    enters_or_leaves_ring = ring.any(axis=0) & (lane_ok & ~ring).any(axis=0)
+    turning_v = (turn_lane.any(axis=0) | enters_or_leaves_ring
+                 | ((heading_change > config.turn_heading_change_rad) & off_ring_junction.any(axis=0)))
+    return turning_v, on_junction
 
 
 def label_level(history: HistoryBuffer, lanes: LaneMap, vehicle_id: int, t_start: int, t_end: int,
