@@ -91,6 +91,24 @@ def _pairs_within(pos: torch.Tensor, ok: torch.Tensor, radius: float | None) -> 
     return idx[src], idx[dst]
 
 
+def _lane_tensors(sample: Mapping[str, Any], origin: np.ndarray) -> dict[str, torch.Tensor]:
+    """The lane segments of one sample, L of them: lane_start [L, 2] (relative to origin [2]),
+    lane_vec [L, 2], lane_cat [L, C] (LANE_CATEGORICAL codes, clipped to their cardinality),
+    lane_speed [L, 1] (speed limit / SPEED_LIMIT_SCALE)."""
+    lane_start = np.asarray(sample["lane_start"], dtype=np.float64).reshape(-1, 2) - origin
+    lane_vec = np.asarray(sample["lane_vec"], dtype=np.float32).reshape(-1, 2)
+    attr = np.asarray(sample["lane_attr"], dtype=np.float32).reshape(-1, len(LANE_ATTRS))
+    cats = []
+    for name in LANE_CATEGORICAL:
+        col = np.rint(attr[:, LANE_ATTRS.index(name)]).astype(np.int64)
+        cats.append(np.clip(col, 0, LANE_ATTR_CARDINALITY[name] - 1))
+    speed = attr[:, LANE_ATTRS.index("speed_limit")] / SPEED_LIMIT_SCALE
+    return {"lane_start": torch.from_numpy(lane_start.astype(np.float32)),
+            "lane_vec": torch.from_numpy(lane_vec),
+            "lane_cat": torch.from_numpy(np.stack(cats, 1) if cats else np.zeros((0, 4), np.int64)),
+            "lane_speed": torch.from_numpy(speed.astype(np.float32)).unsqueeze(1)}
+
+
 def scene_tensors(sample: Mapping[str, Any], local_radius: float, validate: bool = True) -> dict[str, torch.Tensor]:
     """One sample -> the per-scene tensors of a SceneBatch (indices local to the scene)."""
     if validate:
@@ -149,18 +167,7 @@ def scene_tensors(sample: Mapping[str, Any], local_radius: float, validate: bool
     t_idx, dst, src = torch.nonzero(near, as_tuple=True)
     out["aa_src"], out["aa_dst"] = src * h + t_idx, dst * h + t_idx
 
-    lane_start = np.asarray(sample["lane_start"], dtype=np.float64).reshape(-1, 2) - origin
-    lane_vec = np.asarray(sample["lane_vec"], dtype=np.float32).reshape(-1, 2)
-    attr = np.asarray(sample["lane_attr"], dtype=np.float32).reshape(-1, len(LANE_ATTRS))
-    cats = []
-    for name in LANE_CATEGORICAL:
-        col = np.rint(attr[:, LANE_ATTRS.index(name)]).astype(np.int64)
-        cats.append(np.clip(col, 0, LANE_ATTR_CARDINALITY[name] - 1))
-    out["lane_start"] = torch.from_numpy(lane_start.astype(np.float32))
-    out["lane_vec"] = torch.from_numpy(lane_vec)
-    out["lane_cat"] = torch.from_numpy(np.stack(cats, 1) if cats else np.zeros((0, 4), np.int64))
-    speed = attr[:, LANE_ATTRS.index("speed_limit")] / SPEED_LIMIT_SCALE
-    out["lane_speed"] = torch.from_numpy(speed.astype(np.float32)).unsqueeze(1)
+    out.update(_lane_tensors(sample, origin))
 
     # Lane -> agent edges: agents valid at the last history step, lane start within the radius.
     last_ok = hist_valid[:, h - 1]
