@@ -1,14 +1,22 @@
 """docs/adding-a-policy.md's worked example runs as written: its Python blocks, in order, write a
 policy, register it, build it and drive a short episode with it."""
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10 reads TOML with the tomli backport
+    import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCUMENT = ROOT / "docs" / "adding-a-policy.md"
 #: A fenced Python block: the code between ```python and the closing fence.
 PYTHON_BLOCK = re.compile(r"^```python\n(.*?)^```$", re.MULTILINE | re.DOTALL)
+#: A fenced TOML block: the example's experiment file.
+TOML_BLOCK = re.compile(r"^```toml\n(.*?)^```$", re.MULTILINE | re.DOTALL)
 #: The name the example registers its policy under.
 EXAMPLE_POLICY = "pure-pursuit"
 
@@ -19,6 +27,12 @@ def example_code() -> str:
     return "\n".join(blocks)
 
 
+def example_experiment() -> str:
+    blocks = TOML_BLOCK.findall(DOCUMENT.read_text(encoding="utf-8"))
+    assert len(blocks) == 1, f"{DOCUMENT.name}: expected one experiment file, found {len(blocks)}"
+    return blocks[0]
+
+
 def test_the_worked_example_registers_its_policy_and_drives_an_episode():
     from sim.loop.policies.registry import REGISTRY
 
@@ -27,6 +41,7 @@ def test_the_worked_example_registers_its_policy_and_drives_an_episode():
         exec(compile(example_code(), str(DOCUMENT), "exec"), namespace)
         assert REGISTRY[EXAMPLE_POLICY].description
         log, metrics = namespace["log"], namespace["metrics"]
+        experiment = tomllib.loads(example_experiment())
     finally:
         REGISTRY.pop(EXAMPLE_POLICY, None)
 
@@ -37,3 +52,4 @@ def test_the_worked_example_registers_its_policy_and_drives_an_episode():
     driven = np.asarray(log["ego_control"])[:-1][decided]
     assert len(driven) > 0 and np.isfinite(driven).all(), "a step the policy drove has no control"
     assert metrics["progress_m"] > 0
+    assert experiment["policies"]["primary"] == EXAMPLE_POLICY
