@@ -9,8 +9,9 @@
 No import of sim, highway-env or torch here: inputs are plain numpy arrays.
 """
 from .config import CostWeights, PlannerConfig, SafetyMargins, SolverSettings
-from .planner import Plan, Planner, PlanningInput
-from .planner import ProblemInstance, residual_jacobian, residual_vector, total_cost
+from .planner import Plan, Planner
+from .planning_input import PlanningInput
+from .problem import ProblemInstance, residual_jacobian, residual_vector, total_cost
 
 __all__ = ["CostWeights", "Plan", "Planner", "PlannerConfig", "PlanningInput", "SafetyMargins",
            "SolverSettings", "ProblemInstance", "residual_jacobian", "residual_vector", "total_cost"]

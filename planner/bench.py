@@ -3,7 +3,7 @@
 "random" (random_inputs.py): 10 neighbours x 6 modes, alternately straight and curved
 lanes; per instance a cold plan, then the next cycle (ego moved along its plan,
 predictions shifted one step and perturbed) planned warm. "conflict"
-(conflict_scenarios.py): issue 10's scripted situations (lead braking, stopped car, car
+(conflict_scenarios.py): the scripted conflict situations (lead braking, stopped car, car
 across the lane, crossing from either side, cut-in, on-ramp merge, slow lead plus crossing,
 oncoming), straight and on an arc, the ego's speed scaled by 0.9-1; cold at t = 0, warm
 at the next cycle with exact predictions. On exactly those problems, from exactly the
@@ -23,13 +23,15 @@ import time
 
 import numpy as np
 
+from atomic_io import write_text_atomic
+
 from .config import BACKEND_AUTO, BACKEND_COMPILED, BACKENDS, SolverSettings
 
-#: Targets of issue #3 (2 cores): warm median <= half of sqpmethod's, <= 10 ms, p95 <= 30 ms.
+#: The solver's targets (2 cores): warm median <= half of sqpmethod's, <= 10 ms, p95 <= 30 ms.
 TARGET_WARM_MEDIAN_S = 0.010
 TARGET_WARM_P95_S = 0.030
 TARGET_SQP_RATIO = 0.5
-#: Issue 10: the whole plan() call, all starts included, median <= 20 ms; >= 99 % of warm solves at scipy's cost.
+#: The whole plan() call, all starts included, median <= 20 ms; >= 99 % of warm solves at scipy's cost.
 TARGET_PLAN_WARM_MEDIAN_S = 0.020
 TARGET_SAME_OPTIMUM_FRACTION = 0.99
 MIXES = ("random", "conflict")
@@ -57,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"runs of each timed call, the fastest counts (default {DEFAULT_REPEATS}; the first "
                              "run's times are reported too, as time_ms_first)")
     parser.add_argument("--mix", default="both", choices=MIXES + ("both",),
-                        help="instances: random (10 neighbours x 6 modes), conflict (issue 10's scripted situations), "
+                        help="instances: random (10 neighbours x 6 modes), conflict (the scripted conflict situations), "
                              "or both (default; each reported on its own)")
     parser.add_argument("--no-reference", action="store_true",
                         help="skip scipy least_squares (no cost gaps; much faster)")
@@ -90,18 +92,14 @@ def _check_output_directory(path: str) -> None:
 
 
 def write_json_atomic(path: str, text: str) -> None:
-    """Write text to path via a temporary file and os.replace."""
+    """Write text and a newline to path atomically (atomic_io), into an existing folder."""
     _check_output_directory(path)
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as fh:
-        fh.write(text + "\n")
-    os.replace(tmp, path)
+    write_text_atomic(path, text + "\n")
 
 
 def run_benchmark(instances: int, seed: int, reference: bool = True, backend: str = BACKEND_AUTO,
                   repeats: int = DEFAULT_REPEATS, mixes: tuple[str, ...] = ("random",)) -> dict:
-    """The benchmark's JSON: the first mix's results at the top level (as before mixes existed),
-    every mix's under "mixes"."""
+    """The benchmark's JSON: the first mix's results at the top level, every mix's under "mixes"."""
     import casadi
     import scipy
 
@@ -231,9 +229,9 @@ def _conflict_cases(rng: np.random.Generator, instances: int) -> list:
 
 
 def _measure(planner, references: _SizedReferences, cases: list, reference: bool, repeats: int) -> dict:
-    from scipy.optimize import least_squares
-
-    from .planner import Plan, residual_jacobian, residual_vector, total_cost
+    """One mix's results: per case a cold plan and the next cycle's warm plan, each phase's
+    solvers timed from the start plan() returned (_measure_phase); statistics, cost gaps, targets."""
+    from .planner import Plan
 
     rows: dict[str, list] = {f"{who}_{phase}": [] for who in ("plan", "ours", "ours_interpreted", "sqp", "reference")
                              for phase in ("cold", "warm")}
@@ -258,35 +256,7 @@ def _measure(planner, references: _SizedReferences, cases: list, reference: bool
         warm_inst = planner.build_instance(nxt)
         warm, warm_times = _timed(plan_warm, repeats, lambda p: p.solve_time_s)
         for phase, inst, plan, plan_times in (("cold", cold_inst, cold, cold_times), ("warm", warm_inst, warm, warm_times)):
-            start = inst.starts[plan.start]
-            u0, params = start.controls.reshape(-1), start.params
-            slots = inst.problem.layout.neighbours
-            sqp, interpreted = references.sqp(slots), references.interpreted(slots)
-            rows[f"plan_{phase}"].append({**plan_times, "solver_time_s": plan.solver_time_s,
-                                          "iterations": plan.iterations, "success": plan.success,
-                                          "fallback": plan.fallback, "starts_solved": len(plan.starts_solved)})
-            ours, times = _timed(lambda: inst.solver.solve(u0, params), repeats, lambda r: r.solve_time_s)
-            rows[f"ours_{phase}"].append({**times, "iterations": ours.iterations,
-                                          "cost": ours.cost, "converged": ours.converged})
-            if interpreted is not None:
-                again, times = _timed(lambda: interpreted.solve(u0, params), repeats, lambda r: r.solve_time_s)
-                rows[f"ours_interpreted_{phase}"].append({**times, "iterations": again.iterations,
-                                                          "cost": again.cost, "converged": again.converged})
-            theirs, times = _timed(lambda: sqp.solve(u0, params), repeats, lambda r: r.solve_time_s)
-            inst_s = _with_params(inst, params)
-            rows[f"sqp_{phase}"].append({**times, "iterations": theirs.iterations,
-                                         "cost": total_cost(theirs.controls, inst_s),
-                                         "converged": theirs.status == "Solve_Succeeded"})
-            if reference:
-                t0 = time.perf_counter()
-                ref = least_squares(residual_vector, u0, jac=residual_jacobian, bounds=(inst.lower, inst.upper),
-                                    args=(inst_s,), method="trf", xtol=REFERENCE_TOLERANCE,
-                                    ftol=REFERENCE_TOLERANCE, gtol=REFERENCE_TOLERANCE,
-                                    max_nfev=REFERENCE_MAX_EVALUATIONS)
-                elapsed = time.perf_counter() - t0
-                rows[f"reference_{phase}"].append({"time_s": elapsed, "first_time_s": elapsed, "iterations": int(ref.nfev),
-                                                   "cost": total_cost(ref.x, inst_s),
-                                                   "converged": bool(ref.status > 0)})
+            _measure_phase(rows, phase, inst, plan, plan_times, references, reference, repeats)
     out: dict = {"instances": len(cases), "straight": int(len(cases) - sum(curved_flags)),
                  "curved": int(sum(curved_flags)), "results": {}}
     for key, values in rows.items():
@@ -316,6 +286,46 @@ def _measure(planner, references: _SizedReferences, cases: list, reference: bool
         out["targets"]["ours_warm_within_1e-3_of_scipy_ge_99pct"] = (
             res["ours_warm"]["gap_to_reference"]["fraction_within_1e-3"] >= TARGET_SAME_OPTIMUM_FRACTION)
     return out
+
+
+def _measure_phase(rows: dict[str, list], phase: str, inst, plan, plan_times: dict,
+                   references: _SizedReferences, reference: bool, repeats: int) -> None:
+    """Append one phase's ("cold" or "warm") rows: the plan() call, and from the start it returned,
+    on that start's problem, our solver, the interpreted one beside compiled, sqpmethod and
+    (with `reference`) scipy's least_squares."""
+    from scipy.optimize import least_squares
+
+    from .problem import residual_jacobian, residual_vector, total_cost
+
+    start = inst.starts[plan.start]
+    u0, params = start.controls.reshape(-1), start.params
+    slots = inst.problem.layout.neighbours
+    sqp, interpreted = references.sqp(slots), references.interpreted(slots)
+    rows[f"plan_{phase}"].append({**plan_times, "solver_time_s": plan.solver_time_s,
+                                  "iterations": plan.iterations, "success": plan.success,
+                                  "fallback": plan.fallback, "starts_solved": len(plan.starts_solved)})
+    ours, times = _timed(lambda: inst.solver.solve(u0, params), repeats, lambda r: r.solve_time_s)
+    rows[f"ours_{phase}"].append({**times, "iterations": ours.iterations,
+                                  "cost": ours.cost, "converged": ours.converged})
+    if interpreted is not None:
+        again, times = _timed(lambda: interpreted.solve(u0, params), repeats, lambda r: r.solve_time_s)
+        rows[f"ours_interpreted_{phase}"].append({**times, "iterations": again.iterations,
+                                                  "cost": again.cost, "converged": again.converged})
+    theirs, times = _timed(lambda: sqp.solve(u0, params), repeats, lambda r: r.solve_time_s)
+    inst_s = _with_params(inst, params)
+    rows[f"sqp_{phase}"].append({**times, "iterations": theirs.iterations,
+                                 "cost": total_cost(theirs.controls, inst_s),
+                                 "converged": theirs.status == "Solve_Succeeded"})
+    if reference:
+        t0 = time.perf_counter()
+        ref = least_squares(residual_vector, u0, jac=residual_jacobian, bounds=(inst.lower, inst.upper),
+                            args=(inst_s,), method="trf", xtol=REFERENCE_TOLERANCE,
+                            ftol=REFERENCE_TOLERANCE, gtol=REFERENCE_TOLERANCE,
+                            max_nfev=REFERENCE_MAX_EVALUATIONS)
+        elapsed = time.perf_counter() - t0
+        rows[f"reference_{phase}"].append({"time_s": elapsed, "first_time_s": elapsed, "iterations": int(ref.nfev),
+                                           "cost": total_cost(ref.x, inst_s),
+                                           "converged": bool(ref.status > 0)})
 
 
 def _with_params(inst, params: np.ndarray):

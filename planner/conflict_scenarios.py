@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from .planner import PlanningInput
+from .planning_input import PlanningInput
 from .random_inputs import VEHICLE_SIZE, Lane
 
 #: The arc of the curved variants [m]: sqrt(3 m/s^2 * 80 m) = 15.5 m/s, above every ego speed here.

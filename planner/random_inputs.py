@@ -10,7 +10,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .planner import Plan, PlanningInput
+from .planner import Plan
+from .planning_input import PlanningInput
 
 LANE_WIDTH = 4.0  #: [m], highway-env's default
 LINE_SPACING = 2.0  #: [m] between centre-line points (as sim samples lanes)

@@ -20,7 +20,8 @@ Residual blocks, in order (TERMS):
     safety                w_s sqrt(p_jk) max(0, c* - c_jkti)        [M K T D] footprint clearance
     yield_gap             w_y max(0, s_t + g0 + tau v_t - lim_t)    [T] route arc length (conflicts.py)
 with (s, l) the step's position in the reference point's frame,
-q = 1 - 2 k l + k^2 (s^2 + l^2) (notes/planner.md). Safety (config.SafetyMargins): ego
+q = 1 - 2 k l + k^2 (s^2 + l^2) (lane_lateral is the distance to the reference point's
+osculating circle). Safety (config.SafetyMargins): ego
 disc i (of D, at offset o_i along the planned heading psi_t) against neighbour j's mode k
 at step t as a capsule (segment of half length h_j along its predicted direction, radius
 r_j): c_jkti = |disc centre - nearest segment point| (smooth) and the parameter
@@ -28,7 +29,7 @@ c*_j = r_disc + r_j + buffer. Yield: s_t = s_ref,t + (the step's along-track off
 its reference point), the ego centre's arc length, monotone in progress; lim_t the
 arc length the ego's centre must stay behind (conflicts.py; +inf-like where no yield).
 
-The condensed Gauss-Newton Function (notes/planner.md): with r(S, U), A = dr/dS,
+The condensed Gauss-Newton Function: with r(S, U), A = dr/dS,
 B = dr/dU, Js = dS/dU through the rollout,
     g = Js^T A^T r + B^T r,   H = Js^T (A^T A) Js + Js^T A^T B + B^T A Js + B^T B,
 where A^T A is block-diagonal (every residual touches one step's state), so H costs
@@ -44,6 +45,8 @@ from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
+
+from motion.bicycle import slip_angle
 
 from .config import PlannerConfig
 from .dynamics import CONTROL_DIM, STATE_DIM, rollout_symbolic
@@ -167,7 +170,7 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
     Every hinge argument depends on one step's state only: z_nonneg,t = -w_0 v_t,
     z_safety,jkti = w_s sqrt(p_jk) (c*_j - c_jkti), z_yield,t = w_y (s_t + g0 + tau v_t - lim_t).
     """
-    T, M, K = layout.steps, layout.neighbours, layout.modes
+    T = layout.steps
     weights = _block(params, layout, "weights")
     w = SimpleNamespace(**{name: weights[i] for i, name in enumerate(TERMS)})  # xi_i by term name
     dt, half_l = config.step_s, 0.5 * config.wheelbase
@@ -180,12 +183,7 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
     ref_psi = _block(params, layout, "ref_heading")
     ref_k = _block(params, layout, "ref_curvature")
     ref_v = _block(params, layout, "ref_speed")
-    nbr_pos = _block(params, layout, "nbr_pos")  # C order [M, K, T, 2]
-    nbr_dir = _block(params, layout, "nbr_dir")
-    nbr_w = _block(params, layout, "nbr_sqrt_weight")  # [M, K]
-    nbr_margin = _block(params, layout, "nbr_margin")  # [M, 2]
     ref_s = _block(params, layout, "ref_arclength")
-    disc_offset = _block(params, layout, "ego_disc_offset")
     yield_limit = _block(params, layout, "yield_limit")
 
     a, delta = U[0, :].T, U[1, :].T  # [T]
@@ -194,11 +192,11 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
     d_prev = ca.vertcat(prev_u[1], delta[:-1])
     first_mask = ca.vertcat(prev_ok, ca.DM.ones(T - 1))
     v_start = ca.vertcat(state0[3], v[:-1])  # speed at the start of each step
-    beta = ca.atan(0.5 * ca.tan(delta))
+    beta = slip_angle(delta, ca.atan, ca.tan)
     # Yaw acceleration [T] of the steering: v_{t-1} (sin beta_t - sin beta_{t-1}) / (L/2) / dt, at one
     # step's speed so that the row touches one state (A^T A block-diagonal); the speed change's own
     # part, sin(beta) a / (L/2), is below 0.2 rad/s^2 within the normal bounds.
-    sin_beta_prev = ca.vertcat(ca.sin(ca.atan(0.5 * ca.tan(prev_u[1]))), ca.sin(beta[:-1]))
+    sin_beta_prev = ca.vertcat(ca.sin(slip_angle(prev_u[1], ca.atan, ca.tan)), ca.sin(beta[:-1]))
     yaw_acceleration = v_start * (ca.sin(beta) - sin_beta_prev) / half_l / dt
 
     blocks = {
@@ -213,7 +211,22 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
             ca.sqrt(yaw_acceleration ** 2 + YAW_ACCELERATION_LIMIT_SOFTNESS ** 2) - config.max_yaw_acceleration,
             YAW_ACCELERATION_LIMIT_SOFTNESS),
     }
-    # Lane adherence, exact on the osculating circle (notes/planner.md).
+    s_loc = _lane_blocks(blocks, w, ref_xy, ref_psi, ref_k, x, y, psi)
+    blocks["speed"] = w.speed * (v - ref_v)
+    hinge_args = {"nonnegative_speed": -w.nonnegative_speed * v}
+
+    # Yield: the centre's arc length along the route, exact to first order off the reference point.
+    gaps = config.conflicts
+    hinge_args["yield_gap"] = w.yield_gap * (ref_s + s_loc + gaps.standstill_gap + gaps.time_gap * v - yield_limit)
+
+    hinge_args["safety"] = _safety_clearances(config, layout, w.safety, params, x, y, psi)
+    return blocks, hinge_args
+
+
+def _lane_blocks(blocks: dict, w: SimpleNamespace, ref_xy: ca.SX, ref_psi: ca.SX, ref_k: ca.SX, x: ca.SX,
+                 y: ca.SX, psi: ca.SX) -> ca.SX:
+    """Add the lane adherence blocks, exact on the osculating circle of each reference point, to
+    `blocks`; returns s_loc [T], each step's along-track offset from its reference point."""
     c_r, s_r = ca.cos(ref_psi), ca.sin(ref_psi)
     dx, dy = x - ref_xy[0, :].T, y - ref_xy[1, :].T
     s_loc = c_r * dx + s_r * dy
@@ -222,22 +235,26 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
     q = 1 - 2 * ref_k * l_loc + ref_k ** 2 * rho2
     blocks["lane_lateral"] = w.lane_lateral * (2 * l_loc - ref_k * rho2) / (1 + ca.sqrt(q))
     blocks["lane_heading"] = w.lane_heading * ca.sin(psi - ref_psi - ca.atan2(ref_k * s_loc, 1 - ref_k * l_loc))
-    blocks["speed"] = w.speed * (v - ref_v)
-    hinge_args = {"nonnegative_speed": -w.nonnegative_speed * v}
+    return s_loc
 
-    # Yield: the centre's arc length along the route, exact to first order off the reference point.
-    gaps = config.conflicts
-    hinge_args["yield_gap"] = w.yield_gap * (ref_s + s_loc + gaps.standstill_gap + gaps.time_gap * v - yield_limit)
 
-    # Footprint clearance: ego discs against each neighbour mode's capsule (config.SafetyMargins).
+def _safety_clearances(config: PlannerConfig, layout: ProblemLayout, w_safety: ca.SX, params: ca.SX, x: ca.SX,
+                       y: ca.SX, psi: ca.SX) -> ca.SX:
+    """The safety hinge arguments [M K T D] (neighbour, mode, step, disc order): footprint
+    clearance of the ego discs against each neighbour mode's capsule (config.SafetyMargins)."""
+    T, M, K, D = layout.steps, layout.neighbours, layout.modes, layout.discs
+    nbr_pos = _block(params, layout, "nbr_pos")  # C order [M, K, T, 2]
+    nbr_dir = _block(params, layout, "nbr_dir")
+    nbr_w = _block(params, layout, "nbr_sqrt_weight")  # [M, K]
+    nbr_margin = _block(params, layout, "nbr_margin")  # [M, 2]
+    disc_offset = _block(params, layout, "ego_disc_offset")
     eps2 = config.margins.smoothing ** 2
-    D = layout.discs
     safety = []
     cos_psi, sin_psi = ca.cos(psi), ca.sin(psi)
     for j in range(M):
         half_seg, target = nbr_margin[2 * j], nbr_margin[2 * j + 1]
         for k in range(K):
-            weight = w.safety * nbr_w[j * K + k]
+            weight = w_safety * nbr_w[j * K + k]
             base = (j * K + k) * T * 2
             for t in range(T):
                 i = base + 2 * t
@@ -248,8 +265,7 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
                     along = ca.fmin(ca.fmax(c * ddx + s * ddy, -half_seg), half_seg)
                     ex, ey = ddx - along * c, ddy - along * s
                     safety.append(weight * (target - ca.sqrt(ex ** 2 + ey ** 2 + eps2)))
-    hinge_args["safety"] = ca.vertcat(*safety) if safety else ca.SX(0, 1)
-    return blocks, hinge_args
+    return ca.vertcat(*safety) if safety else ca.SX(0, 1)
 
 
 def _softplus(x, softness: float):
@@ -303,7 +319,7 @@ class ProblemFunctions:
         """
         if self._gauss_newton is None:
             U, P, r_u, S, r_of_s, S_of_u = self._symbols
-            # Condensed through the rollout, as notes/planner.md measured sqpmethod with.
+            # Condensed through the rollout: sqpmethod's fastest Hessian on this problem.
             A, B = ca.jacobian(r_of_s, S), ca.jacobian(r_of_s, U)
             pieces = ca.Function("pieces", [S, U, P], [ca.mtimes(A.T, A), ca.mtimes(A.T, B), ca.mtimes(B.T, B),
                                                        ca.mtimes(A.T, r_of_s), ca.mtimes(B.T, r_of_s)])

@@ -1,9 +1,9 @@
 """Projected Levenberg-Marquardt on the condensed Gauss-Newton Function, and CasADi's sqpmethod for comparison.
 
-The choice is measured (notes/planner.md): one CasADi Function returning cost, gradient
-and the condensed Gauss-Newton Hessian, called through a preallocated buffer, with the
-box bounds handled by projection (free variables only in the damped Newton system),
-beat every stock CasADi solver on this problem. `SqpReference` is the best stock one
+The choice is measured (`pioformer bench planner`, planner/bench.py): one CasADi Function
+returning cost, gradient and the condensed Gauss-Newton Hessian, called through a preallocated
+buffer, with the box bounds handled by projection (free variables only in the damped Newton
+system), beat every stock CasADi solver on this problem. `SqpReference` is the best stock one
 (sqpmethod with a Gauss-Newton Hessian and qrqp), kept for the benchmark.
 """
 from __future__ import annotations
@@ -334,20 +334,26 @@ class ProjectedLevenbergMarquardt:
             best, d, _ = newton(np.zeros(n))
         if best >= 0.0:
             # No Newton point decreased the model (a long step into inactive rows, or one bent
-            # by the box): fall back to the projected-gradient (Cauchy) direction, a descent
-            # direction of the model whenever the point is not stationary.
-            pg = projected_gradient(u, point.g, self.lower, self.upper)
-            curvature = pg @ (point.H @ pg) + mu * pg @ pg
-            t = (pg @ point.g) / curvature if curvature > 0 else 0.0
-            if t > 0:
-                for alpha in CAUCHY_FACTORS:
-                    trial = np.clip(u - alpha * t * point.g, self.lower, self.upper) - u
-                    value, _ = model(trial)
-                    if value < best:
-                        best, d = value, trial
-                        break
+            # by the box): fall back to the projected-gradient (Cauchy) direction.
+            best, d = self._cauchy_step(u, point, mu, model, best, d)
         predicted = -(best - 0.5 * mu * d @ d)  # decrease of the undamped model
         return d, predicted
+
+    def _cauchy_step(self, u: np.ndarray, point: "_Point", mu: float, model, best: float, d: np.ndarray
+                     ) -> tuple[float, np.ndarray]:
+        """(model value, step): the first of CAUCHY_FACTORS along the projected-gradient direction
+        (a descent direction of the model whenever the point is not stationary) that lowers
+        `model` below `best`, else (best, d) unchanged."""
+        pg = projected_gradient(u, point.g, self.lower, self.upper)
+        curvature = pg @ (point.H @ pg) + mu * pg @ pg
+        t = (pg @ point.g) / curvature if curvature > 0 else 0.0
+        if t > 0:
+            for alpha in CAUCHY_FACTORS:
+                trial = np.clip(u - alpha * t * point.g, self.lower, self.upper) - u
+                value, _ = model(trial)
+                if value < best:
+                    return value, trial
+        return best, d
 
 
 @dataclass
@@ -373,7 +379,7 @@ class _Point:
 class SqpReference:
     """CasADi's sqpmethod with a Gauss-Newton Hessian (`hess_lag` = J^T J) and qrqp, same problem.
 
-    For the benchmark only: the best stock CasADi solver of notes/planner.md. Needs the
+    For the benchmark only: the fastest stock CasADi solver on this problem. Needs the
     symbolic (interpreted) Functions: compiled ones have no derivatives.
     """
 

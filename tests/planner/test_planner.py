@@ -9,8 +9,9 @@ from scipy.optimize import least_squares
 
 from planner import Planner, PlannerConfig, PlanningInput, SolverSettings
 from planner.config import SAFETY_DIPP_CLOSEST_AHEAD
-from planner.planner import (FALLBACK_BRAKE, FALLBACK_CAR_FOLLOWING, FALLBACK_EMERGENCY, FALLBACK_INITIAL,
-                             FALLBACK_LOWEST_IMPACT, FALLBACK_PREVIOUS, residual_jacobian, residual_vector, total_cost)
+from planner.fallbacks import (FALLBACK_BRAKE, FALLBACK_CAR_FOLLOWING, FALLBACK_EMERGENCY, FALLBACK_INITIAL,
+                               FALLBACK_LOWEST_IMPACT, FALLBACK_PREVIOUS)
+from planner.problem import residual_jacobian, residual_vector, total_cost
 from planner.random_inputs import Lane, next_cycle, random_input
 from planner.residuals import TERMS
 from planner.solver import CONVERGED_STATUSES, NON_FINITE, SolveResult, projected_gradient, stationarity

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planner.conflict_scenarios import scenarios, unavoidable_stopped_car
-from planner.planner import FALLBACK_EMERGENCY
+from planner.fallbacks import FALLBACK_EMERGENCY
 
 from .closed_loop_drive import drive
 

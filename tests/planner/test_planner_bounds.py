@@ -9,7 +9,7 @@ import pytest
 from planner import Planner, PlannerConfig
 from planner.dynamics import rollout
 from planner.errors import PlannerInputError
-from planner.planner import FALLBACK_EMERGENCY
+from planner.fallbacks import FALLBACK_EMERGENCY
 from planner.random_inputs import Lane, random_input
 
 T, K = 30, 6
