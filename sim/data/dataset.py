@@ -9,7 +9,7 @@ scene stays usable. The episode is cut into 5 s windows (20 history + 30 future 
 never crashed at all 50 steps; `focal_per_window` of them (a seeded subsample, 0 = all) become
 samples (sim/data/extract.py), labelled by sim/data/labels.py; a sample is dropped when any of
 its agents is crashed at any step of its window. (Without `tow_crashed`, the windows that
-overlap or follow the first crash of any vehicle are dropped, as before.) Each shard's metadata
+overlap or follow the first crash of any vehicle are dropped.) Each shard's metadata
 counts the speed clamps, the towed vehicles and the agents per sample by level.
 
 One shard per episode (`shards/<scenario>-<seed>.npz`, predictor/shards.py), the split of an

@@ -172,7 +172,8 @@ def test_damaged_checkpoint_bytes_are_detected(checkpoint, tiny_model, tmp_path)
 
 
 def test_nineteen_bytes_flipped_in_a_tensor_fail_the_crc_check(checkpoint, tmp_path):
-    """The issue's case: 19 bytes flipped inside the zip used to load and evaluate with other metrics."""
+    """19 bytes flipped inside a tensor of the zip fail its CRC-32 check: without it the checkpoint would load
+    and evaluate with other metrics."""
     _, data, _ = checkpoint
     name, start, end = max((r for r in member_data_ranges(data) if "/data/" in r[0]), key=lambda r: r[2] - r[1])
     path = tmp_path / "flipped.pt"
@@ -551,7 +552,8 @@ def test_damaged_shard_bytes_are_detected(tmp_path):
 
 
 def test_tensor_path_rejects_nan_at_a_valid_step_naming_the_sample():
-    """The evaluate / training path (scene_tensors without full validation) used to turn NaN into 0."""
+    """The evaluate / training path (scene_tensors without full validation) refuses a NaN at a valid step
+    instead of turning it into 0."""
     sample = synthetic_scene(4, seed=2)
     sample["agent_pos"][1, 33, 0] = np.nan
     with pytest.raises(SampleError, match=r"scene synthetic, seed 2, t0 0\): agent_pos of agent 1 \(id 1\) at step 33, a valid step, is not finite"):
@@ -561,7 +563,7 @@ def test_tensor_path_rejects_nan_at_a_valid_step_naming_the_sample():
 
 
 def test_evaluate_rejects_a_nan_at_a_valid_step(tiny_model, checkpoint, tmp_path):
-    """`pioformer evaluate` used to exit 0 with other metrics (the tensor path turned NaN into 0)."""
+    """`pioformer evaluate` fails on a NaN at a valid step rather than exit 0 with other metrics."""
     import argparse
 
     from predictor import evaluate
