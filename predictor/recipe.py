@@ -276,7 +276,7 @@ def _target(comparison: dict, group: str, metric: str, at_most: float, change_of
 
 
 def summarise_study(results: Path, seeds: Sequence[int], control_seeds: Sequence[int] = (0,)) -> dict[str, Any]:
-    """Every comparison of COMPARISONS from the eval JSONs, and the issue's targets on them."""
+    """Every comparison of COMPARISONS from the eval JSONs, and the study's targets (CTN_TARGETS, CV_TARGET, HGNN_TARGET) on them."""
     out = {c.name: compare(results, c, control_seeds if c.control else seeds) for c in COMPARISONS}
     targets = [_target(out["pioformer_vs_ctn"], *t) for t in CTN_TARGETS]
     targets.append(_target(out["pioformer_vs_cv"], *CV_TARGET))
