@@ -308,20 +308,11 @@ class EpisodeRecorder:
         return self._fallback_names.index(name)
 
     def finish(self, termination: str) -> EpisodeLog:
+        """The EpisodeLog of the recorded steps; `termination` says why the episode ended."""
         s, v = len(self._states), len(self._sizes)
         if s == 0:
             raise ValueError("EpisodeRecorder.finish: no steps were recorded")
-        state = np.full((s, v, 4), np.nan, np.float32)
-        present = np.zeros((s, v), bool)
-        crashed = np.zeros((s, v), bool)
-        on_road = np.zeros((s, v), bool)
-        for step, by_id in enumerate(self._states):
-            for vid, vs in by_id.items():
-                j = self._index[vid]
-                state[step, j] = (vs.x, vs.y, vs.heading, vs.speed)
-                present[step, j] = True
-                crashed[step, j] = bool(vs.crashed)
-                on_road[step, j] = bool(vs.on_road)
+        state, present, crashed, on_road = self._state_arrays()
         p = self.plan_steps
         arrays: dict[str, np.ndarray] = {
             "vehicle_id": np.array(sorted(self._index, key=self._index.get), dtype=np.int64),
@@ -343,6 +334,39 @@ class EpisodeRecorder:
             for step, sec in times.items():
                 if 0 <= step < s:
                     arrays[key][step] = sec
+        self._fill_decisions(arrays, state)
+        meta = dict(self.meta)
+        meta.update(
+            format_version=LOG_FORMAT_VERSION,
+            step_s=self.step_s,
+            ego_id=self.ego_id,
+            ego_index=self._index[self.ego_id],
+            termination=termination,
+            events=list(self.events),
+            fallback_names=list(self._fallback_names),
+        )
+        return EpisodeLog(meta=meta, arrays=arrays)
+
+    def _state_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(state [S, V, 4] f32 NaN where absent, present, crashed, on_road [S, V] bool)."""
+        s, v = len(self._states), len(self._sizes)
+        state = np.full((s, v, 4), np.nan, np.float32)
+        present = np.zeros((s, v), bool)
+        crashed = np.zeros((s, v), bool)
+        on_road = np.zeros((s, v), bool)
+        for step, by_id in enumerate(self._states):
+            for vid, vs in by_id.items():
+                j = self._index[vid]
+                state[step, j] = (vs.x, vs.y, vs.heading, vs.speed)
+                present[step, j] = True
+                crashed[step, j] = bool(vs.crashed)
+                on_road[step, j] = bool(vs.on_road)
+        return state, present, crashed, on_road
+
+    def _fill_decisions(self, arrays: dict[str, np.ndarray], state: np.ndarray) -> None:
+        """Write every decision into its step's rows of `arrays`, and the prediction rows
+        (`pred_*`, R rows over all steps) after them; state [S, V, 4] gives their origins."""
+        s, p = len(self._states), self.plan_steps
         pred_step, pred_vehicle, pred_origin, pred_delta, pred_probs = [], [], [], [], []
         for step, d in sorted(self._decisions.items()):
             if not 0 <= step < s:
@@ -360,26 +384,7 @@ class EpisodeRecorder:
                 if part in d.timings:
                     arrays[f"time_{part}"][step] = d.timings[part]
             if d.pred_traj is not None and len(d.pred_traj):
-                ids = d.pred_vehicle_ids
-                if ids is None or len(ids) != len(d.pred_traj):
-                    raise ValueError(f"step {step}: pred_vehicle_ids must name each of the {len(d.pred_traj)} rows")
-                unknown = [int(i) for i in ids if int(i) not in self._index]
-                if unknown:
-                    raise ValueError(f"step {step}: predictions for vehicles {unknown} never recorded in a state")
-                idx = np.array([self._index[int(i)] for i in ids], np.int32)
-                origin = state[step, idx, :2].astype(np.float64)
-                # A vehicle absent at the step (should not happen) starts from its first point.
-                origin = np.where(np.isfinite(origin), origin, d.pred_traj[:, 0, 0, :])
-                pts = np.concatenate(
-                    [np.broadcast_to(origin[:, None, None, :], d.pred_traj[:, :, :1].shape), d.pred_traj], axis=2
-                )
-                rounded = np.round((pts - origin[:, None, None, :]) / PRED_QUANTUM_M)
-                delta = np.diff(rounded, axis=2)
-                if np.abs(delta).max(initial=0) > np.iinfo(np.int16).max:
-                    raise ValueError(
-                        f"step {step}: a predicted step moves more than {PRED_MAX_INCREMENT_M:.0f} m; "
-                        "the prediction is broken"
-                    )
+                idx, origin, delta = self._encoded_predictions(step, d, state)
                 pred_step.append(np.full(len(idx), step, np.int32))
                 pred_vehicle.append(idx)
                 pred_origin.append(origin)
@@ -393,17 +398,32 @@ class EpisodeRecorder:
             np.concatenate(pred_delta) if pred_delta else np.zeros((0, *k_t, 2), np.int16)
         )
         arrays["pred_probs"] = np.concatenate(pred_probs) if pred_probs else np.zeros((0, k_t[0]), np.float32)
-        meta = dict(self.meta)
-        meta.update(
-            format_version=LOG_FORMAT_VERSION,
-            step_s=self.step_s,
-            ego_id=self.ego_id,
-            ego_index=self._index[self.ego_id],
-            termination=termination,
-            events=list(self.events),
-            fallback_names=list(self._fallback_names),
+
+    def _encoded_predictions(self, step: int, d: _Decision, state: np.ndarray
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(vehicle index [n] int32, origin [n, 2] f64, increments [n, K, T, 2] in PRED_QUANTUM_M)
+        of one decision's predictions [n, K, T, 2], checked against the recorded vehicles."""
+        ids = d.pred_vehicle_ids
+        if ids is None or len(ids) != len(d.pred_traj):
+            raise ValueError(f"step {step}: pred_vehicle_ids must name each of the {len(d.pred_traj)} rows")
+        unknown = [int(i) for i in ids if int(i) not in self._index]
+        if unknown:
+            raise ValueError(f"step {step}: predictions for vehicles {unknown} never recorded in a state")
+        idx = np.array([self._index[int(i)] for i in ids], np.int32)
+        origin = state[step, idx, :2].astype(np.float64)
+        # A vehicle absent at the step (should not happen) starts from its first point.
+        origin = np.where(np.isfinite(origin), origin, d.pred_traj[:, 0, 0, :])
+        pts = np.concatenate(
+            [np.broadcast_to(origin[:, None, None, :], d.pred_traj[:, :, :1].shape), d.pred_traj], axis=2
         )
-        return EpisodeLog(meta=meta, arrays=arrays)
+        rounded = np.round((pts - origin[:, None, None, :]) / PRED_QUANTUM_M)
+        delta = np.diff(rounded, axis=2)
+        if np.abs(delta).max(initial=0) > np.iinfo(np.int16).max:
+            raise ValueError(
+                f"step {step}: a predicted step moves more than {PRED_MAX_INCREMENT_M:.0f} m; "
+                "the prediction is broken"
+            )
+        return idx, origin, delta
 
 
 def log_bytes(log: EpisodeLog) -> int:
