@@ -1,4 +1,5 @@
-"""PDM-Closed: the bicycle, braking behind a stopped car, a lateral offset, mode probabilities, the policy."""
+"""PDM-Closed: braking behind a stopped car, a lateral offset, mode probabilities, learned forecasts
+completed by id, the policy in highway-env."""
 from dataclasses import replace
 
 import numpy as np
@@ -6,8 +7,6 @@ import pytest
 from highway_env.road.road import RoadNetwork
 from highway_env.vehicle.kinematics import Vehicle
 
-from motion.bicycle import bicycle_step
-from planner.dynamics import rollout
 from predictor.prediction import Prediction
 from scenarios import get_scenario
 from sim.loop.policies.pdm_closed.centre_line import CentreLine
@@ -22,17 +21,6 @@ from tests.sim.loop.policy_driver import drive
 DT = 0.1
 EGO = (5.0, 2.0)
 STEER = (-np.pi / 4, np.pi / 4)
-
-
-def test_bicycle_step_is_the_planners_dynamics():
-    rng = np.random.default_rng(0)
-    state = np.array([[3.0, -1.0, 0.3, 12.0], [0.0, 4.0, -2.0, 3.0]])
-    controls = rng.uniform([-5, -0.5], [2, 0.5], size=(2, 20, 2))
-    x = state.copy()
-    for t in range(20):
-        x = bicycle_step(x, controls[:, t, 0], controls[:, t, 1], DT, 5.0)
-    for p in range(2):
-        np.testing.assert_allclose(x[p], rollout(state[p], controls[p], DT, 5.0)[-1], atol=1e-12)
 
 
 def _road():

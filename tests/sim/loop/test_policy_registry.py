@@ -1,4 +1,4 @@
-"""The policy seam: the registry, and every new policy driving highway-env through `Policy.act`."""
+"""The policy registry, and the policies driving highway-env through `Policy.act`."""
 from dataclasses import replace
 
 import numpy as np
@@ -9,27 +9,53 @@ from scenarios import get_scenario
 from sim.errors import PlannerOverrideError
 from sim.loop.policies.closed_loop_config import dipp_planner_config, planner_config
 from sim.loop.policy import Policy
-from sim.loop.policies.registry import REGISTRY, build_policy
+from sim.loop.policies import registry
+from sim.loop.policies.registry import POLICY_NAMES, REGISTRY, build_policy, register_policy
 from tests.sim.loop.policy_driver import drive
 
-#: The policies before the seam, with their descriptions (what reports and logs already show).
-EXISTING_POLICIES = {
+#: Every registered policy with its description (what runs, logs and reports show).
+POLICIES = {
     "pioformer-planner": "CasADi planner on Pioformer's forecasts (shipped checkpoint)",
     "ctn-planner": "CasADi planner on the CTN (stage-1 / HiVT) baseline's forecasts",
     "cv-planner": "CasADi planner on constant-velocity forecasts",
     "static-planner": "CasADi planner with neighbours held still; ego initial plan from constant velocity",
+    "pioformer-planner-dipp": "pioformer-planner with DIPP's safety selection (closest neighbour ahead, top mode) "
+                              "in the cost",
+    "oracle-planner": "CasADi planner on privileged forecasts: highway-env rolled forward 3 s",
+    "pdm-closed": "PDM-Closed: IDM proposals along the centre line scored with nuPlan's terms against "
+                  "constant-velocity forecasts",
+    "pdm-closed-pioformer": "PDM-Closed's proposals scored against Pioformer's forecasts (all modes by probability)",
     "idm": "highway-env's own IDM/MOBIL ego along its route",
 }
-NEW_POLICIES = {"oracle-planner", "pdm-closed", "pdm-closed-pioformer", "pioformer-planner-dipp"}
 
 
-def test_registry_has_every_policy_once_and_the_existing_ones_unchanged():
-    assert set(REGISTRY) == set(EXISTING_POLICIES) | NEW_POLICIES
-    for name, description in EXISTING_POLICIES.items():
+def test_registry_has_every_policy_once_with_its_description():
+    assert list(REGISTRY) == list(POLICIES) == list(POLICY_NAMES)
+    for name, description in POLICIES.items():
         assert REGISTRY[name].description == description
     with pytest.raises(ValueError) as info:
         build_policy("warp-drive")
     assert "warp-drive" in str(info.value) and all(n in str(info.value) for n in REGISTRY)
+
+
+def test_a_registered_builder_is_built_by_name_with_the_registry_s_name_and_description(monkeypatch):
+    from sim.loop.policies.rule_based import IdmPolicy
+
+    monkeypatch.setattr(registry, "REGISTRY", dict(REGISTRY))  # this test's registrations stay here
+
+    @register_policy("idm-again", "the idm policy under another name")
+    def build(planner_config):
+        return IdmPolicy()
+
+    policy = registry.build_policy("idm-again")
+    assert isinstance(policy, IdmPolicy) and not policy.drives_ego
+    assert (policy.name, policy.description) == ("idm-again", "the idm policy under another name")
+    assert policy.metadata()["policy_description"] == "the idm policy under another name"
+    assert registry.policy_names()[-1] == "idm-again" and "idm-again" not in POLICY_NAMES
+    with pytest.raises(ValueError, match="registered already"):
+        register_policy("idm-again", "twice")
+    with pytest.raises(ValueError, match="lower-case key"):
+        register_policy("My Policy", "spaces and capitals")
 
 
 def test_dipp_config_changes_only_the_safety_selection():

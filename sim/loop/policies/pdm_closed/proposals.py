@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from motion.angles import unit_circle_angle
 from motion.bicycle import bicycle_step, slip_angle
 from motion.idm import desired_gap, idm_acceleration
 from planner.config import HIGHWAY_ENV_WHEELBASE
@@ -70,7 +71,7 @@ def pure_pursuit_steering(line: CentreLine, x: np.ndarray, s: np.ndarray, offset
     lookahead = np.maximum(tracker.min_lookahead_m, tracker.lookahead_time_s * v)
     goal = line.at(s + lookahead, offsets)
     alpha = np.arctan2(goal[:, 1] - x[:, 1], goal[:, 0] - x[:, 0]) - (x[:, 2] + slip_prev)
-    alpha = np.arctan2(np.sin(alpha), np.cos(alpha))
+    alpha = unit_circle_angle(alpha)
     curvature = 2.0 * np.sin(alpha) / np.linalg.norm(goal - x[:, :2], axis=1).clip(MIN_GOAL_DISTANCE_M)
     beta = np.arcsin(np.clip(curvature * 0.5 * wheelbase, -1.0, 1.0))
     return np.clip(np.arctan(2.0 * np.tan(beta)), *steering_range)
