@@ -152,7 +152,7 @@ def test_bad_config_is_rejected_with_the_field_named(kwargs, field):
 
 
 def test_default_bounds_are_comfortable_inside_highway_env_continuous_action():
-    """Issue 10 item 5: normal plans brake no harder than -4 m/s^2 (nuPlan's -4.05) and accelerate no
+    """Normal plans brake no harder than -4 m/s^2 (nuPlan's -4.05) and accelerate no
     more than nuPlan's 2.40; highway-env's (-5, 5) still contains them; the emergency stop brakes beyond."""
     cfg = PlannerConfig()
     assert cfg.control_lower == (-4.0, -math.pi / 4) and cfg.control_upper == (2.4, math.pi / 4)
