@@ -5,8 +5,8 @@ TTC_BOUND_S is a violation.
 Two forms of the rule, each as its user needs it:
 - `time_to_collision_at`: the episode metrics' TTC of one logged step, the projections sampled
   every TTC_STEP_S over TTC_HORIZON_S (nuPlan's), each vehicle at its heading and speed. As in
-  nuPlan, vehicles already overlapping the ego and vehicles behind the ego's rear axle (not the
-  ego's responsibility) are skipped, and a stopped ego has none.
+  nuPlan, vehicles already overlapping the ego and vehicles at or behind the ego's rear axle (not
+  the ego's responsibility) are skipped, and a stopped ego has none.
 - `ttc_violations`: PDM-Closed's check of simulated proposals against forecasts, each step of a
   proposal and of a forecast projected at its own velocity to the probe times PDM_TTC_PROBES_S
   (up to the bound), an overlap counted where the ego may be at fault
@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from motion.boxes import box_corners, boxes_overlap
-from sim.rules.collisions import at_fault_overlaps
+from sim.rules.collisions import at_fault_overlaps, longitudinal_offset
 
 #: nuPlan: a TTC within this is a violation [s].
 TTC_BOUND_S = 0.95
@@ -29,7 +29,7 @@ TTC_STOPPED_SPEED_MPS = 5e-3
 #: Only vehicles within this centre distance of the ego can collide within the TTC horizon [m].
 TTC_RELEVANCE_RADIUS_M = 150.0
 #: PDM-Closed probes the constant-velocity projections at these times [s], the last one the bound.
-PDM_TTC_PROBES_S = (0.25, 0.5, 0.75, 0.95)
+PDM_TTC_PROBES_S = (0.25, 0.5, 0.75, TTC_BOUND_S)
 
 
 def projection_times(horizon_s: float = TTC_HORIZON_S, step_s: float = TTC_STEP_S) -> np.ndarray:
@@ -51,14 +51,14 @@ def time_to_collision_at(ego: np.ndarray, ego_size: np.ndarray, others: np.ndarr
     ego_box0 = box_corners(ego[:2], ego[2], ego_size[0], ego_size[1])
     other_box0 = box_corners(others[:, :2], others[:, 2], others_size[:, 0], others_size[:, 1])
     overlapping = boxes_overlap(ego_box0[None], other_box0)
-    # Behind the ego's rear axle (ego frame): not the ego's responsibility (nuPlan).
-    c, s = np.cos(ego[2]), np.sin(ego[2])
-    lon = c * (others[:, 0] - ego[0]) + s * (others[:, 1] - ego[1])
+    # At or behind the ego's rear axle, half a length behind its centre: not the ego's
+    # responsibility (nuPlan).
+    lon = longitudinal_offset(others[:, :2] - ego[:2], ego[2])
     keep = ~overlapping & (lon > -ego_size[0] / 2.0)
     others, others_size = others[keep], others_size[keep]
     if len(others) == 0:
         return np.inf
-    ego_xy = ego[:2] + times[:, None] * ego[3] * np.array([c, s])  # [H, 2]
+    ego_xy = ego[:2] + times[:, None] * ego[3] * np.array([np.cos(ego[2]), np.sin(ego[2])])  # [H, 2]
     ego_boxes = box_corners(ego_xy, np.full(len(times), ego[2]), ego_size[0], ego_size[1])  # [H, 4, 2]
     vel = others[:, 3:4] * np.stack([np.cos(others[:, 2]), np.sin(others[:, 2])], axis=-1)  # [n, 2]
     o_xy = others[None, :, :2] + times[:, None, None] * vel[None]  # [H, n, 2]
