@@ -12,10 +12,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from motion.idm import IDM_EXPONENT
 from sim.loop.policies.closed_loop_config import CLOSED_LOOP_PLANNER_OVERRIDES
 
-LATERAL_OFFSETS_M = (0.0, -1.0, 1.0)  # the centre line first: ties go to it
+#: The proposals' lateral offsets [m] from the centre line, the centre line first: ties go to it.
+LATERAL_OFFSETS_M = (0.0, -1.0, 1.0)
+#: The proposals' target speeds, as fractions of the line's speed limit.
 SPEED_FRACTIONS = (1.0, 0.8, 0.6, 0.4, 0.2)
+#: The proposals' horizon: 4 s at 10 Hz.
 HORIZON_STEPS = 40
 #: PDM's perception range [m]: 4 s at highway-env's 30 m/s motorway limit.
 PERCEPTION_RADIUS_M = 120.0
@@ -29,7 +33,7 @@ class IdmParameters:
     comfortable_deceleration: float = 3.0  #: b [m/s^2]
     time_headway: float = 1.5  #: T [s]
     min_gap: float = 2.0  #: s0, bumper to bumper [m]
-    exponent: float = 4.0  #: delta
+    exponent: float = IDM_EXPONENT  #: delta
     #: A forecast counts as the leader when its centre is within this much of the ego's corridor
     #: (half the widths summed) laterally [m].
     corridor_margin: float = 0.5
@@ -45,6 +49,8 @@ class TrackerParameters:
 
 @dataclass(frozen=True)
 class PdmConfig:
+    """PDM-Closed's set-up (see the module docstring); checked on construction."""
+
     lateral_offsets: tuple[float, ...] = LATERAL_OFFSETS_M
     speed_fractions: tuple[float, ...] = SPEED_FRACTIONS
     horizon_steps: int = HORIZON_STEPS
