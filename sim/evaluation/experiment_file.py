@@ -221,20 +221,21 @@ def _parse_target(raw: Any, entry: str, metrics: Mapping[str, TargetMetric], pol
 
 def parse_experiment(data: Mapping[str, Any], source: str = "experiment file") -> Experiment:
     """The Experiment of a parsed TOML document; ExperimentFileError names a bad entry and the known names."""
-    from sim.loop.policies.registry import POLICY_NAMES
+    from sim.loop.policies.registry import policy_names
 
+    known_policies = policy_names()  # read now: a policy registered after import counts
     if extra := sorted(set(data) - {"policies", "headroom", "targets", "before_after"}):
         raise _fail(source, f"[{extra[0]}]", "unknown table; known: policies, headroom, targets, before_after")
     policies, headroom = _table(data, "policies", source), _table(data, "headroom", source)
 
     def policy(table: Mapping[str, Any], key: str, entry: str) -> str:
-        return _known(_string(table, key, source, entry), POLICY_NAMES, source, f"{entry}.{key}", "policy")
+        return _known(_string(table, key, source, entry), known_policies, source, f"{entry}.{key}", "policy")
 
     opponents = policies.get("opponents", [])
     if not isinstance(opponents, list):
         raise _fail(source, "policies.opponents", "must be a list")
     for name in opponents:
-        _known(name, POLICY_NAMES, source, "policies.opponents", "policy")
+        _known(name, known_policies, source, "policies.opponents", "policy")
     targets = data.get("targets", [])
     after = _table(data, "before_after", source).get("targets", [])
     if not isinstance(targets, list) or not isinstance(after, list):
@@ -243,9 +244,9 @@ def parse_experiment(data: Mapping[str, Any], source: str = "experiment file") -
         primary=policy(policies, "primary", "policies"), opponents=tuple(opponents),
         reference=policy(policies, "reference", "policies"),
         floor=policy(headroom, "floor", "headroom"), ceiling=policy(headroom, "ceiling", "headroom"),
-        targets=tuple(_parse_target(t, f"targets[{i}]", TARGET_METRICS, POLICY_NAMES, source, False)
+        targets=tuple(_parse_target(t, f"targets[{i}]", TARGET_METRICS, known_policies, source, False)
                       for i, t in enumerate(targets)),
-        before_after_targets=tuple(_parse_target(t, f"before_after.targets[{i}]", BEFORE_AFTER_METRICS, POLICY_NAMES,
+        before_after_targets=tuple(_parse_target(t, f"before_after.targets[{i}]", BEFORE_AFTER_METRICS, known_policies,
                                                  source, True) for i, t in enumerate(after)),
         source=source)
 
