@@ -111,7 +111,8 @@ def _crossing(side: float, ego_speed: float, cross_s: float, speed: float) -> Sc
 
 
 def scenarios(curved: bool) -> list[ConflictScenario]:
-    """The situations of issue 10 on one lane (straight, or an arc of ARC_RADIUS turning left)."""
+    """The scripted conflicts (braking, stopped and crossing cars, cut-in, merge, oncoming) on one lane
+    (straight, or an arc of ARC_RADIUS turning left)."""
     lane = Lane(ARC_RADIUS if curved else None)
     tag = "arc" if curved else "straight"
     out = [

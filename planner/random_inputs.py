@@ -20,7 +20,7 @@ LINE_AHEAD = 140.0  #: [m] ahead (30 steps at 25 m/s is 75 m)
 VEHICLE_SIZE = (5.0, 2.0)  #: highway-env's LENGTH, WIDTH
 #: Neighbours start at least this far [m] from the ego's centre (no overlap at t = 0).
 MIN_START_GAP = 7.0
-#: Noise [m] on the ego's top-mode prediction (notes/planner.md measured IK with 5 cm).
+#: Noise [m] on the ego's top-mode prediction (inverse kinematics must cope with 5 cm).
 PREDICTION_NOISE = 0.05
 #: Next-cycle perturbation of the neighbours' predictions [m] (bench "warm" cycles).
 NEXT_CYCLE_NOISE = 0.1

@@ -42,8 +42,8 @@ def _input(state, lane=None, neighbours=(), speed_limit=15.0, **kw):
 
 
 def _check_plan(plan, min_speed=-0.05, config=PlannerConfig()):
-    """Shapes, finite values, no reversing, controls inside the bounds of the plan's mode (issue 14:
-    the normal range, or the emergency deceleration for the emergency stop)."""
+    """Shapes, finite values, no reversing, controls inside the bounds of the plan's mode (the normal
+    range, or the emergency deceleration for the emergency stop)."""
     assert plan.controls.shape == (T, 2) and plan.states.shape == (T, 4)
     assert np.all(np.isfinite(plan.controls)) and np.all(np.isfinite(plan.states))
     assert np.isfinite(plan.total_cost) and set(plan.costs) == set(TERMS)
@@ -189,7 +189,7 @@ def test_neighbour_exactly_on_the_plan_gives_a_finite_plan(planner):
 
 def test_zero_speed_behind_a_close_lead_car_does_not_reverse(planner):
     # Standing, a stopped car 6 m ahead (inside the safety margin), speed limit 0: the optimum
-    # of a soft v >= 0 would reverse (notes/planner.md).
+    # of a soft v >= 0 would reverse (a weight of 10 does).
     inp = _input([0, 0, 0, 0.0], neighbours=[(6.0, 0.0, 0.0)], speed_limit=0.0)
     planner.reset()
     plan = planner.plan(inp)
@@ -250,8 +250,8 @@ def test_unconverged_but_improved_solution_is_used_and_not_a_success():
 
 def test_failed_solve_falls_back_and_is_not_a_success(monkeypatch):
     """Every solve fails: the fallbacks are tried in order and only one that passes the safety check
-    is returned. (Before issue 10 the inverse-kinematics plan was returned here although it drives
-    into the slow car ahead; now the car-following plan that brakes for it is.)"""
+    is returned: not the inverse-kinematics plan, which drives into the slow car ahead, but the
+    car-following plan that brakes for it."""
     fallible = Planner(PlannerConfig(max_neighbours=2))
     inp = _input([0, 0.0, 0, 12.0], neighbours=[(25.0, 0.0, 3.0)], speed_limit=12.0)
 
@@ -467,7 +467,7 @@ def test_bench_command_writes_json(tmp_path):
 def test_the_yaw_acceleration_limit_prices_only_steering_changes_beyond_nuplans_bound(planner):
     """The yaw_acceleration_limit term against a hand computation: steady steering costs nothing, a
     0.05 -> 0.3 rad step at 10 m/s (5.1 rad/s^2) costs w softplus(|yaw acceleration| - 1.93)."""
-    from planner.dynamics import slip_angle
+    from motion.bicycle import slip_angle
     from planner.residuals import YAW_ACCELERATION_LIMIT_SOFTNESS as soft
 
     inp = _input([0, 0, 0, 10.0], previous_control=np.array([0.0, 0.05]))

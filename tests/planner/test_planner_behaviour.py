@@ -1,4 +1,4 @@
-"""Issue 10's behaviour suite: closed loop on scripted conflicts, real CasADi, exact predictions.
+"""The planner's behaviour suite: closed loop on scripted conflicts, real CasADi, exact predictions.
 
 Every situation (planner/conflict_scenarios.py) is avoidable by braking at -4 m/s^2 from the
 first cycle; with PlannerConfig() and with the closed loop's configuration the planner must keep

@@ -1,4 +1,4 @@
-"""Issue 14 item 3: every plan the planner returns, fallbacks included, has controls inside the bounds
+"""Every plan the planner returns, fallbacks included, has controls inside the bounds
 of its mode and is the rollout of those controls through the planner's bicycle; bad input raises the
 planner's own error (a ValueError) naming the field."""
 from dataclasses import replace
@@ -76,8 +76,8 @@ def test_random_and_degenerate_inputs_give_plans_inside_their_bounds(small_plann
 
 
 def test_negative_speed_fallbacks_stay_in_bounds(small_planner):
-    """Issue 14: a speed of -0.5 m/s made the inverse-kinematics fallback accelerate at -v/dt = 5 m/s^2
-    against a bound of 2; every fallback now recovers towards rest inside the bounds."""
+    """From a negative speed (-0.5 m/s would ask the inverse-kinematics fallback for -v/dt = 5 m/s^2
+    against a bound of 2) every fallback recovers towards rest inside the bounds."""
     lane = Lane(None)
     for v0 in (-0.5, -3.0, -25.0):
         inp = random_input(np.random.default_rng(1), curved=False, neighbours=2)
