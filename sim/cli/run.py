@@ -19,9 +19,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     # The singular and the plural are both accepted, as by `pioformer compare`.
     parser.add_argument("--scenario", "--scenarios", dest="scenario", default=None,
                         help=f"scenario name, comma list or 'all' (default: {', '.join(DEFAULT_RUN_SCENARIOS)})")
+    from sim.loop.policies.registry import FALLBACK_POLICIES, RUN_POLICIES
+
     parser.add_argument("--policy", "--policies", dest="policy", default=None,
-                        help="comma list of policies (default: pioformer-planner,idm; "
-                             "falls back to cv-planner,idm while no checkpoint ships)")
+                        help=f"comma list of policies (default: {','.join(RUN_POLICIES)}; "
+                             f"falls back to {','.join(FALLBACK_POLICIES)} while no checkpoint ships)")
     add_grid_arguments(parser, episodes=DEFAULT_EPISODES, out=DEFAULT_OUT)
     parser.add_argument("--no-report", action="store_true", help="skip the report")
 
