@@ -37,13 +37,20 @@ def off_drivable_area(corner_outside_m: np.ndarray, tolerance_m: float) -> np.nd
 
 
 class DrivableArea:
-    """The road's lanes sampled every `spacing` m in a KD-tree: a point's lane strip is that of its
-    nearest lane sample."""
+    """Lane samples in a KD-tree: a point's lane strip is that of its nearest lane sample."""
 
-    def __init__(self, network: Any, spacing: float, tolerance: float) -> None:
-        """`network`: highway-env's RoadNetwork; `tolerance` [m] as in `off_drivable_area`."""
+    def __init__(self, samples: np.ndarray, half_width: np.ndarray, tolerance: float) -> None:
+        """samples [N, 2] along the lanes' centre lines, the half width [N] [m] of each one's lane;
+        `tolerance` [m] as in `off_drivable_area`."""
         from scipy.spatial import cKDTree
 
+        self._tree = cKDTree(np.asarray(samples, np.float64))
+        self._half_width = np.asarray(half_width, np.float64)
+        self.tolerance = tolerance
+
+    @classmethod
+    def from_network(cls, network: Any, spacing: float, tolerance: float) -> "DrivableArea":
+        """Every lane of highway-env's RoadNetwork `network` sampled every `spacing` m."""
         from sim.scene.lanes import sample_lane
 
         pts, half = [], []
@@ -51,9 +58,7 @@ class DrivableArea:
             p = sample_lane(lane, spacing)
             pts.append(p)
             half.append(np.full(len(p), 0.5 * float(lane.width_at(0.0))))
-        self._tree = cKDTree(np.concatenate(pts))
-        self._half_width = np.concatenate(half)
-        self.tolerance = tolerance
+        return cls(np.concatenate(pts), np.concatenate(half), tolerance)
 
     def outside(self, xy: np.ndarray) -> np.ndarray:
         """How far [...] [m] points xy [..., 2] lie outside the strip of their nearest lane sample."""

@@ -46,7 +46,7 @@ def _plan(forecast, speed=15.0, config=PdmConfig()):
     line = CentreLine.build(np.array([lane.position(x, 0.0) for x in xs]), np.full(len(xs), 20.0))
     state0 = np.array([0.0, 4.0, 0.0, speed])
     proposals = simulate_proposals(state0, line, forecast, config, EGO, STEER, DT)
-    scores = score_proposals(proposals, forecast, line, DrivableArea(network, 1.0, 0.25), EGO, DT)
+    scores = score_proposals(proposals, forecast, line, DrivableArea.from_network(network, 1.0, 0.25), EGO, DT)
     return proposals, scores, choose_proposal(scores, proposals)
 
 

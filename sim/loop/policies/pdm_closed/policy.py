@@ -50,8 +50,8 @@ class PdmClosedPolicy(Policy):
 
     def reset(self, context: PolicyContext) -> None:
         self.context = context
-        self._drivable = DrivableArea(context.network, self.config.drivable_spacing_m,
-                                      self.config.drivable_tolerance_m)
+        self._drivable = DrivableArea.from_network(context.network, self.config.drivable_spacing_m,
+                                                   self.config.drivable_tolerance_m)
         self._s = {}
 
     def _centre_line(self, observation: Observation) -> CentreLine:
