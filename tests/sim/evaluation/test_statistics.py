@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from sim.evaluation import statistics as st
+from sim.evaluation.experiment_file import load_experiment
 from sim.evaluation.score import add_scores, closed_loop_score
 from sim.evaluation.verdicts import compare_pair, headroom, primary_comparisons
 
@@ -75,9 +76,9 @@ def test_closed_loop_score_by_hand():
     assert closed_loop_score(_row("p", 0, at_fault_collision=True), 100.0)["cls"] == 0.0
     assert closed_loop_score(_row("p", 0, progress_m=19.0), 100.0)["cls"] == 0.0
     assert closed_loop_score(_row("p", 0, speed_limit_compliance=None), 100.0)["cls"] is None
-    # The reference is idm on the same seed; without idm the best progress on that seed.
+    # The reference (idm here) on the same seed; without it the best progress on that seed.
     rows = add_scores([_row("idm", 0, progress_m=80.0), _row("cv-planner", 0, progress_m=40.0),
-                       _row("cv-planner", 1, progress_m=40.0), _row("pdm-closed", 1, progress_m=60.0)])
+                       _row("cv-planner", 1, progress_m=40.0), _row("pdm-closed", 1, progress_m=60.0)], "idm")
     got = {(r["policy"], r["seed"]): (r["cls_progress_ratio"], r["cls_reference"]) for r in rows}
     assert got[("cv-planner", 0)] == (0.5, "idm")
     assert got[("cv-planner", 1)][0] == pytest.approx(40.0 / 60.0) and got[("cv-planner", 1)][1] != "idm"
@@ -91,13 +92,13 @@ def test_paired_comparisons_holm_and_headroom():
         rows.append(_row("oracle-planner", s, ego_collision=False, cls=0.95))
     c = compare_pair(rows, "pioformer-planner", "cv-planner", "at_fault_collision", "rate")
     assert c["discordant"] == [0, 6] and c["p"] == pytest.approx(2 / 64) and c["difference"] == pytest.approx(-0.6)
-    primary = primary_comparisons(rows)
+    primary = primary_comparisons(rows, load_experiment())
     assert [(p["versus"], p["metric"]) for p in primary] == [("cv-planner", "at_fault_collision"), ("cv-planner", "cls")]
     # CLS: ten positive differences, exact Wilcoxon p = 2 / 2^10; Holm: sorted (0.00195, 0.03125) x (2, 1).
     assert primary[1]["p"] == pytest.approx(2 / 1024)
     assert primary[1]["p_holm"] == pytest.approx(4 / 1024) and primary[0]["p_holm"] == pytest.approx(2 / 64)
     # Headroom on collisions: (cv 70 % - pioformer 10 %) / (cv 70 % - oracle 0 %) = 6 / 7.
-    h = headroom(rows, "pioformer-planner")
+    h = headroom(rows, "pioformer-planner", load_experiment())
     assert h["ego_collision"]["value"] == pytest.approx(6 / 7)
     assert h["ego_collision"]["low"] <= 6 / 7 <= h["ego_collision"]["high"]
     # Progress is the same for all three: the oracle is not measurably better, so n/a.
@@ -117,7 +118,7 @@ def test_comparison_json_holds_every_pair_the_primary_family_and_the_cells():
                          collision_types=["ACTIVE_FRONT"] if s < 2 else [],
                          at_fault_collision_types=["ACTIVE_FRONT"] if s < 2 else []))
         rows.append(_row("idm", s))
-    comp = json.loads(json.dumps(json_safe(comparison(rows)), allow_nan=False))
+    comp = json.loads(json.dumps(json_safe(comparison(rows, load_experiment())), allow_nan=False))
     pairs = comp["pairs"]["by_scenario"]["intersection"]
     # 3 policies -> 3 pairs, each on 2 rates + 3 continuous metrics, less min TTC (not in these rows).
     assert len(pairs) == 3 * 4 and {(p["policy"], p["versus"]) for p in pairs} == {
@@ -157,7 +158,7 @@ def test_an_episode_crashed_in_the_warm_up_is_void_for_every_policy():
                              ego_collision_in_warmup=warmup_crash))
     rows.append(_row("cv-planner", 4, ego_collision=True, at_fault_collision=True, cls=0.0))
     rows.append(_row("pioformer-planner", 4, ego_collision=False, at_fault_collision=False, cls=0.9))
-    comp = comparison(rows)
+    comp = comparison(rows, load_experiment())
     assert comp["void_episodes"] == {"intersection": 2}
     cv = next(e for e in comp["by_scenario"] if e["policy"] == "cv-planner")
     assert cv["episodes"] == 4 and cv["collision rate"]["value"] == pytest.approx(1 / 4)  # not 1 / 5
