@@ -1,15 +1,10 @@
 """docs/adding-a-policy.md's worked example runs as written: its Python blocks, in order, write a
-policy, register it, build it and drive a short episode with it."""
+policy, register it, build it and drive a short episode with it; its experiment file names the
+new policy and is read as `--experiment` reads it."""
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10 reads TOML with the tomli backport
-    import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCUMENT = ROOT / "docs" / "adding-a-policy.md"
@@ -34,6 +29,7 @@ def example_experiment() -> str:
 
 
 def test_the_worked_example_registers_its_policy_and_drives_an_episode():
+    from sim.evaluation.experiment_file import parse_experiment_text
     from sim.loop.policies.registry import REGISTRY
 
     namespace: dict = {"__name__": "adding_a_policy_example"}
@@ -41,7 +37,7 @@ def test_the_worked_example_registers_its_policy_and_drives_an_episode():
         exec(compile(example_code(), str(DOCUMENT), "exec"), namespace)
         assert REGISTRY[EXAMPLE_POLICY].description
         log, metrics = namespace["log"], namespace["metrics"]
-        experiment = tomllib.loads(example_experiment())
+        experiment = parse_experiment_text(example_experiment(), str(DOCUMENT))  # names the new policy
     finally:
         REGISTRY.pop(EXAMPLE_POLICY, None)
 
@@ -52,4 +48,4 @@ def test_the_worked_example_registers_its_policy_and_drives_an_episode():
     driven = np.asarray(log["ego_control"])[:-1][decided]
     assert len(driven) > 0 and np.isfinite(driven).all(), "a step the policy drove has no control"
     assert metrics["progress_m"] > 0
-    assert experiment["policies"]["primary"] == EXAMPLE_POLICY
+    assert experiment.primary == EXAMPLE_POLICY
