@@ -1,7 +1,6 @@
 """Shared test set-up: headless rendering, a fixed small thread count, deterministic torch, an
 empty planner library cache (so no test silently runs a compiled library a developer built), and
 each planner problem built once per test process."""
-import functools
 import os
 import tempfile
 
@@ -20,16 +19,42 @@ except ImportError:  # pragma: no cover
     pass
 
 
+def _problem_key(config):
+    """The part of a PlannerConfig the symbolic problem is built from: neither the solver settings
+    nor the cost weights (a parameter block of the problem, planner.residuals.weight_vector)."""
+    from dataclasses import replace
+
+    from planner.config import CostWeights, SolverSettings
+
+    return replace(config, solver=SolverSettings(), weights=CostWeights())
+
+
 @pytest.fixture(autouse=True, scope="session")
 def one_planner_problem_build_per_config():
     """Every Planner builds its CasADi problems (seconds each); the tests build dozens of planners
-    with the same few configurations. Within one test process each (config, neighbour slots)
-    problem is built once and its Functions shared: they are pure, and every Planner still gets
-    its own solver and warm starts. Tests of build_problem itself import it from
+    with a few problem configurations. Within one test process each (problem configuration,
+    neighbour slots) is built once and its Functions shared: they are pure, and every Planner still
+    gets its own solver settings, weights and warm starts. The planner modules that call
+    build_problem get the shared builds; tests of build_problem itself import it from
     planner.residuals and are unaffected."""
-    import planner.planner as planner_module
+    import sys
+
+    import planner  # noqa: F401 - loads the modules that build problems
     from planner.residuals import build_problem
 
+    builds: dict = {}
+
+    def shared_build_problem(config, neighbours=None):
+        key = (_problem_key(config), neighbours)
+        if key not in builds:
+            builds[key] = build_problem(config, neighbours)
+        return builds[key]
+
+    callers = [m for name, m in list(sys.modules.items())
+               if (name == "planner" or name.startswith("planner.")) and name != "planner.residuals"
+               and getattr(m, "build_problem", None) is build_problem]
+    assert callers, "no planner module calls planner.residuals.build_problem: update this fixture"
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(planner_module, "build_problem", functools.lru_cache(maxsize=None)(build_problem))
+        for module in callers:
+            patch.setattr(module, "build_problem", shared_build_problem)
         yield

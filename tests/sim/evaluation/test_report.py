@@ -171,7 +171,8 @@ def test_report_declares_primary_comparisons_and_shows_headroom_and_cls(tmp_path
     assert "ego collision rate per interaction level" in md
 
 
-def test_gif_episodes_without_logs_are_re_simulated_from_their_seeds(tmp_path, capsys):
+@pytest.mark.parametrize("policy", ["idm", pytest.param("cv-planner", marks=pytest.mark.slow)])
+def test_gif_episodes_without_logs_are_re_simulated_from_their_seeds(policy, tmp_path, capsys):
     """A run kept as episodes.jsonl alone (the committed grid): the report re-runs the chosen episodes
     from their seeds; the re-simulated log equals the lost one; a line it cannot reproduce (a run from
     another machine) is named, and the figure's next candidate is drawn instead, the caption saying so."""
@@ -180,7 +181,7 @@ def test_gif_episodes_without_logs_are_re_simulated_from_their_seeds(tmp_path, c
     from sim.evaluation.experiment import run_grid
     from sim.loop.runner import EpisodeTask
 
-    run_grid([EpisodeTask("merge", "cv-planner", seed, 24) for seed in (100003, 100004)], tmp_path,
+    run_grid([EpisodeTask("merge", policy, seed, 24) for seed in (100003, 100004)], tmp_path,
              progress=False)  # 5 policy steps each
     originals = {p: load_episode_log(p)["state"] for p in (tmp_path / "logs").glob("*.npz")}
     lines = [json.loads(x) for x in (tmp_path / EPISODES_FILE).read_text().splitlines()]
@@ -208,7 +209,7 @@ def test_gif_episodes_without_logs_are_re_simulated_from_their_seeds(tmp_path, c
     html = lost_logs_report()
     tampered = next(x for x in lines if (tmp_path / x["log"]) == drawn)
     assert "differs from its line: progress_m" in capsys.readouterr().err
-    assert f"cv-planner / seed {tampered['seed']} did not reproduce on this machine" in html
+    assert f"{policy} / seed {tampered['seed']} did not reproduce on this machine" in html
     assert "data:image/gif;base64," in html and not drawn.is_file()
 
     for line in lines:
