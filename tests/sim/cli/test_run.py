@@ -184,7 +184,7 @@ def test_compare_in_passes_compares_every_finished_episode_of_the_run(tmp_path, 
     from sim.evaluation import experiment
 
     monkeypatch.setattr(experiment, "finish_run", lambda *a, **kw: None)  # the report: tested elsewhere
-    base = ["compare", "--scenarios", "merge", "--max-steps", "3", "--out", str(tmp_path)]
+    base = ["compare", "--scenarios", "merge", "--max-steps", "3", "--workers", "1", "--out", str(tmp_path)]
     assert cli.main(base + ["--policies", "idm", "--episodes", "2"]) == 0
     assert cli.main(base + ["--policies", "cv-planner", "--episodes", "1"]) == 0
     assert "also covers 2 finished episodes of earlier invocations" in capsys.readouterr().out
