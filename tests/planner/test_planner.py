@@ -60,10 +60,12 @@ def _check_plan(plan, min_speed=-0.05, config=PlannerConfig()):
         assert plan.fallback is not None or plan.status not in CONVERGED_STATUSES
 
 
-def test_solver_matches_scipy_least_squares_on_the_same_residuals(planner):
+# Random problems compared with scipy: a few by default, 20 in the slow suite (the same first ones).
+@pytest.mark.parametrize("n", [6, pytest.param(20, marks=pytest.mark.slow)])
+def test_solver_matches_scipy_least_squares_on_the_same_residuals(planner, n):
     rng = np.random.default_rng(7)
     tol = planner.config.solver.stationarity_tolerance
-    ok, valid, n = 0, 0, 20
+    ok, valid = 0, 0
     for i in range(n):
         inst = planner.build_instance(random_input(rng, curved=i % 2 == 1, neighbours=TEST_NEIGHBOURS))
         u0 = inst.initial.reshape(-1)
