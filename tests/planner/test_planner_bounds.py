@@ -13,7 +13,10 @@ from planner.fallbacks import FALLBACK_EMERGENCY
 from planner.random_inputs import Lane, random_input
 
 T, K = 30, 6
+#: Random inputs (every third with its degenerate variants) in the slow suite; the default suite
+#: runs the first FAST_RANDOM_CASES of them.
 RANDOM_CASES = 24
+FAST_RANDOM_CASES = 9
 
 
 @pytest.fixture(scope="module")
@@ -55,10 +58,11 @@ def _degenerate(rng, base):
     return cases
 
 
-def test_random_and_degenerate_inputs_give_plans_inside_their_bounds(small_planner):
+@pytest.mark.parametrize("cases", [FAST_RANDOM_CASES, pytest.param(RANDOM_CASES, marks=pytest.mark.slow)])
+def test_random_and_degenerate_inputs_give_plans_inside_their_bounds(small_planner, cases):
     rng = np.random.default_rng(2024)
     seen_emergency = False
-    for n in range(RANDOM_CASES):
+    for n in range(cases):
         base = random_input(rng, curved=n % 2 == 1, neighbours=4)
         inputs = {"random": base}
         if n % 3 == 0:
