@@ -88,6 +88,7 @@ def test_oracle_planner_drives_on_one_certain_mode_per_agent():
     assert policy.metadata()["oracle_config"]["reforecast_every"] >= 1
 
 
+@pytest.mark.slow  # its own planner problems (seconds); DIPP's selection: tests/planner/test_planner.py
 def test_pioformer_planner_dipp_plans_with_dipps_selection():
     policy = build_policy("pioformer-planner-dipp")
     assert policy.planner.config.safety_selection == SAFETY_DIPP_CLOSEST_AHEAD
