@@ -1,4 +1,4 @@
-"""One closed-loop episode: scenario + policy + seed -> an EpisodeLog (DESIGN.md section 6).
+"""One closed-loop episode: scenario + policy + seed -> an EpisodeLog.
 
 reset -> at least 2 s of history with the ego on highway-env's IDM along its route -> at takeover
 (the first step from TAKEOVER_STEP on at which the warm-up ego is settled in its lane, TakeoverRule) the
