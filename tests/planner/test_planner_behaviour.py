@@ -16,14 +16,15 @@ from .closed_loop_drive import drive
 CYCLES = 25
 MAX_LATERAL = 1.5  #: [m] from the lane centre (no situation here asks for a lane change)
 MIN_SPEED = -0.05  #: [m/s]
-#: Kept out of the default run (a straight and an arc case of every situation type stays in it).
-SLOW_CASES = set()
-
 CASES = [s for curved in (False, True) for s in scenarios(curved)]
+#: Kept out of the default run, per configuration: PlannerConfig() drives every situation type on
+#: the straight there, the closed loop's configuration on the arc, so a straight and an arc case of
+#: every type stays in it; the slow suite drives every case with both.
+SLOW_CASES = {"default": {s.name for s in scenarios(True)}, "closed_loop": {s.name for s in scenarios(False)}}
 
 
-def _param(scenario):
-    marks = [pytest.mark.slow] if scenario.name in SLOW_CASES else []
+def _param(scenario, config):
+    marks = [pytest.mark.slow] if scenario.name in SLOW_CASES[config] else []
     return pytest.param(scenario, id=scenario.name, marks=marks)
 
 
@@ -45,13 +46,13 @@ def _assert_safe_drive(result, config):
     assert np.array(result.states)[:, 3].min() >= MIN_SPEED
 
 
-@pytest.mark.parametrize("scenario", [_param(s) for s in CASES])
+@pytest.mark.parametrize("scenario", [_param(s, "default") for s in CASES])
 def test_default_config_avoids_the_conflict(default_config_planner, scenario):
     result = drive(default_config_planner, scenario, CYCLES)
     _assert_safe_drive(result, default_config_planner.config)
 
 
-@pytest.mark.parametrize("scenario", [_param(s) for s in CASES])
+@pytest.mark.parametrize("scenario", [_param(s, "closed_loop") for s in CASES])
 def test_closed_loop_config_avoids_the_conflict(closed_loop_planner, scenario):
     result = drive(closed_loop_planner, scenario, CYCLES)
     _assert_safe_drive(result, closed_loop_planner.config)
