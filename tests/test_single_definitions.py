@@ -4,6 +4,7 @@ For every piece: its name is defined only in its home module, and no other modul
 copy under another name (recognised by what the copy has to contain).
 """
 import ast
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -189,8 +190,15 @@ def _in(module: str, packages: tuple[str, ...]) -> bool:
     return any(module == p or module.startswith(p + ".") for p in packages)
 
 
+@functools.lru_cache(maxsize=None)
+def _parsed(module: str) -> ast.Module:
+    """A module's syntax tree, parsed once for every test here (the tests only read it)."""
+    path = MODULES[module]
+    return ast.parse(Path(path).read_text(), str(path))
+
+
 def _trees(packages: tuple[str, ...]) -> dict[str, ast.Module]:
-    return {m: ast.parse(Path(p).read_text(), str(p)) for m, p in MODULES.items() if _in(m, packages)}
+    return {m: _parsed(m) for m in MODULES if _in(m, packages)}
 
 
 def _docstrings(tree: ast.Module) -> set[int]:
