@@ -1,6 +1,7 @@
 """Shared test set-up: headless rendering, a fixed small thread count, deterministic torch, an
-empty planner library cache (so no test silently runs a compiled library a developer built), and
-each planner problem built once per test process."""
+empty planner library cache (so no test silently runs a compiled library a developer built),
+each planner problem built once per test process, and, with pytest-xdist's worker processes, one
+BLAS thread per worker and the test files that build the same problems in the same worker."""
 import os
 import tempfile
 
@@ -17,6 +18,38 @@ try:  # torch is optional for the scenario/planner tests
     torch.set_num_threads(1)
 except ImportError:  # pragma: no cover
     pass
+
+
+def pytest_configure(config):
+    """With worker processes (pytest-xdist's -n, 2 by default: the machine's 2 cores), one BLAS
+    thread each: two workers of two threads on two cores wait on each other's spinning threads
+    (a scipy test took 8x longer). Set before the workers start, so their numpy starts with it."""
+    if config.getoption("numprocesses", default=None):
+        os.environ["OMP_NUM_THREADS"] = os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+
+#: Test files that build the same planner problems (seconds each), run in one worker process so
+#: that each problem is built once: a group name per file; every other file is a group of its own.
+SHARED_PROBLEM_BUILDS = {
+    "tests/planner/test_planner.py": "default-planner-config",
+    "tests/planner/test_planner_behaviour.py": "default-planner-config",
+    "tests/sim/evaluation/test_episode_open_loop_planning.py": "default-planner-config",
+    "tests/sim/loop/test_episode.py": "closed-loop-policies",
+    "tests/sim/cli/test_run.py": "closed-loop-policies",
+    "tests/sim/loop/test_policy_registry.py": "closed-loop-policies",
+    "tests/sim/evaluation/test_experiment_file.py": "closed-loop-policies",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist's --dist loadgroup: each file in one worker (its module fixtures built
+    once), the files of SHARED_PROBLEM_BUILDS by group."""
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
+    root = config.rootpath
+    for item in items:
+        path = item.path.relative_to(root).as_posix() if item.path.is_relative_to(root) else str(item.path)
+        item.add_marker(pytest.mark.xdist_group(SHARED_PROBLEM_BUILDS.get(path, path)))
 
 
 def _problem_key(config):
