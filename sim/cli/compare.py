@@ -50,6 +50,7 @@ def main(args: argparse.Namespace) -> int:
     from sim.evaluation.experiment_file import load_experiment
     from sim.loop.policies.registry import check_policies, parse_policies
     from sim.loop.run_dir import COMPARISON_FILE, json_safe, read_episodes
+    from sim.loop.run_lock import run_dir_lock
 
     experiment = load_experiment(args.experiment)
     scenarios = [s.name for s in parse_scenarios(args.scenarios, default=DEFAULT_RUN_SCENARIOS)]
@@ -60,24 +61,25 @@ def main(args: argparse.Namespace) -> int:
         print(f"note: {experiment.reference} is not in --policies; no paired differences will be computed")
     out_dir = Path(args.out)
     tasks = grid_tasks(args, scenarios, names)
-    if not run_grid_tasks(args, tasks, out_dir, "compare"):
-        return EXIT_ALL_FAILED
-    # Every finished episode of the run directory, not only this invocation's: a grid run in passes
-    # (the main policies at 100 seeds, others at 50 on some scenes) is compared as one.
-    rows = [r for r in read_episodes(out_dir) if not r.get("error")]
-    earlier = {r["key"] for r in rows} - {t.key for t in tasks}
-    if earlier:
-        print(f"note: the comparison also covers {len(earlier)} finished episodes of earlier invocations in {out_dir}")
-    comp = comparison(rows, experiment)
-    cells = Counter((r["scenario"], r["policy"]) for r in rows)
-    comp.update(scenarios=_in_order(scenarios, (r["scenario"] for r in rows)),
-                policies=_in_order(names, (r["policy"] for r in rows)), seed=args.seed,
-                episodes_per_cell={f"{s}/{p}": n for (s, p), n in sorted(cells.items())})
-    path = out_dir / COMPARISON_FILE
-    write_text_atomic(path, json.dumps(json_safe(comp), indent=1, allow_nan=False))
-    print(format_comparison(comp))
-    print(f"comparison: {path}")
-    finish_run(out_dir, gifs=args.gif, experiment=experiment)
+    with run_dir_lock(out_dir, "pioformer compare"):
+        if not run_grid_tasks(args, tasks, out_dir, "compare"):
+            return EXIT_ALL_FAILED
+        # Every finished episode of the run directory, not only this invocation's: a grid run in passes
+        # (the main policies at 100 seeds, others at 50 on some scenes) is compared as one.
+        rows = [r for r in read_episodes(out_dir) if not r.get("error")]
+        earlier = {r["key"] for r in rows} - {t.key for t in tasks}
+        if earlier:
+            print(f"note: the comparison also covers {len(earlier)} finished episodes of earlier invocations in {out_dir}")
+        comp = comparison(rows, experiment)
+        cells = Counter((r["scenario"], r["policy"]) for r in rows)
+        comp.update(scenarios=_in_order(scenarios, (r["scenario"] for r in rows)),
+                    policies=_in_order(names, (r["policy"] for r in rows)), seed=args.seed,
+                    episodes_per_cell={f"{s}/{p}": n for (s, p), n in sorted(cells.items())})
+        path = out_dir / COMPARISON_FILE
+        write_text_atomic(path, json.dumps(json_safe(comp), indent=1, allow_nan=False))
+        print(format_comparison(comp))
+        print(f"comparison: {path}")
+        finish_run(out_dir, gifs=args.gif, experiment=experiment)
     return 0
 
 

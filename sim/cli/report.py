@@ -2,10 +2,13 @@
 
 The experiment file (--experiment; default: the one shipped with the package) names the primary
 policy, its opponents, the progress reference, the headroom's floor and ceiling and the targets.
+The report is written under the run directory's lock (sim/loop/run_lock.py): not while a `run` or
+`compare` writes into it.
 """
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from sim.cli.compare import add_experiment_argument
 
@@ -22,8 +25,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from sim.evaluation.experiment_file import load_experiment
     from sim.evaluation.report import build_report
+    from sim.loop.run_lock import run_dir_lock
 
-    path = build_report(args.run_dir, gifs=not args.no_gif, experiment=load_experiment(args.experiment),
-                        keep_gifs=args.keep_gifs)
+    experiment = load_experiment(args.experiment)
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():  # build_report names what is missing; there is nothing to lock
+        path = build_report(run_dir, gifs=not args.no_gif, experiment=experiment, keep_gifs=args.keep_gifs)
+    else:
+        with run_dir_lock(run_dir, "pioformer report"):
+            path = build_report(run_dir, gifs=not args.no_gif, experiment=experiment, keep_gifs=args.keep_gifs)
     print(f"report: {path} (Markdown twin: {path.with_suffix('.md')})")
     return 0

@@ -1,6 +1,7 @@
 """`pioformer run`: closed-loop episodes (predictor + planner drive the ego), then summary.json and a report.
 
-The run directory's layout and resume rule: sim/loop/run_dir.py.
+The run directory's layout and resume rule: sim/loop/run_dir.py; its lock (one writer at a time):
+sim/loop/run_lock.py.
 """
 from __future__ import annotations
 
@@ -32,12 +33,14 @@ def main(args: argparse.Namespace) -> int:
     from sim.cli import EXIT_ALL_FAILED
     from sim.evaluation.experiment import finish_run
     from sim.loop.policies.registry import resolve_policies
+    from sim.loop.run_lock import run_dir_lock
 
     scenarios = [s.name for s in parse_scenarios(args.scenario, default=DEFAULT_RUN_SCENARIOS)]
     policies = resolve_policies(args.policy)
     tasks = grid_tasks(args, scenarios, [p.name for p in policies])
     out_dir = Path(args.out)
-    if not run_grid_tasks(args, tasks, out_dir, "run"):
-        return EXIT_ALL_FAILED
-    finish_run(out_dir, gifs=args.gif, report=not args.no_report)
+    with run_dir_lock(out_dir, "pioformer run"):
+        if not run_grid_tasks(args, tasks, out_dir, "run"):
+            return EXIT_ALL_FAILED
+        finish_run(out_dir, gifs=args.gif, report=not args.no_report)
     return 0

@@ -18,6 +18,7 @@ scenario settings, seeds, counts per scene / split / level, speed clamps, agents
 histograms per scene and level, and the generation settings.
 Results do not depend on the number of workers; re-running skips episodes whose shard exists,
 is valid and was made with the same settings; the manifest is rebuilt from the shards.
+One generation writes into a folder at a time: it holds `generate.lock` there while it runs.
 
 `pioformer generate` with no scenario / episode arguments builds the default dataset
 (`DEFAULT_DATASET`) into `data/default`.
@@ -40,6 +41,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from atomic_io import write_text_atomic
+from atomic_io.dir_lock import hold_directory
 from predictor.manifest import MANIFEST, read_manifest
 from sim.errors import ArgumentError
 from predictor.sample import TOTAL_STEPS
@@ -49,6 +51,8 @@ from sim.scene.process import fix_threads
 
 SPLITS = ("train", "val", "test")
 SHARD_DIR = "shards"
+#: The lock file a generation holds its output folder with, relative to that folder.
+DATASET_LOCK_FILE = "generate.lock"
 #: Bumped when the simulation or the labels change what a shard holds, so old shards are
 #: regenerated on resume (2: no reversing, towed crashes, the labels that need 6 neighbours for strong).
 DATA_REVISION = 2
@@ -361,13 +365,24 @@ def generate(
     progress: bool = True,
     extra: Mapping[str, Any] | None = None,
 ) -> dict:
-    """Generate (or resume) the shards of `tasks` into `out` and write the manifest; returns it."""
+    """Generate (or resume) the shards of `tasks` into `out` and write the manifest; returns it.
+
+    `out` is held for the whole generation (DATASET_LOCK_FILE, atomic_io.dir_lock): a second
+    generation into the same folder fails at once, naming the holder, instead of writing every
+    shard a second time and racing on the manifest. Worker processes do not take the lock."""
     out = Path(out)
     if not tasks:
         raise ArgumentError("nothing to generate: no episodes")
     if workers < 1:
         raise ArgumentError(f"--workers must be >= 1, got {workers}")
     _check_writable(out)
+    with hold_directory(out, DATASET_LOCK_FILE, "pioformer generate"):
+        return _generate_held(out, tasks, workers, progress, extra)
+
+
+def _generate_held(out: Path, tasks: Sequence[Task], workers: int, progress: bool,
+                   extra: Mapping[str, Any] | None) -> dict:
+    """generate()'s work, run while it holds `out`."""
     (out / SHARD_DIR).mkdir(parents=True, exist_ok=True)
     for stale in (out / SHARD_DIR).glob(".*.tmp"):  # left by a killed worker; shards are replaced atomically
         stale.unlink()

@@ -6,6 +6,8 @@
   summary.json       aggregates per scenario and per interaction level (sim/evaluation/experiment.py)
   comparison.json    `pioformer compare` only: per group estimates and paired differences
   report.html/.md    sim/evaluation/report.py, with its figures in report_files/
+  run.lock           present while a `run`, `compare` or `report` writes here: one writer at a
+                     time (sim/loop/run_lock.py)
 
 An episode's key is "<scenario>__<policy>__seed<seed>". Resume: an episode is done when
 episodes.jsonl holds a line of it without "error"; an episode that raised gets a line with its

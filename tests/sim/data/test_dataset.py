@@ -1,5 +1,9 @@
-"""sim/data/dataset.py: deterministic generation (any worker count), resume, manifest, bad input."""
+"""sim/data/dataset.py: deterministic generation (any worker count), resume, manifest, bad input, the folder's lock."""
 import json
+import shutil
+import socket
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -7,9 +11,10 @@ import pytest
 from predictor.sample import TOTAL_STEPS, validate_sample
 from predictor.shards import read_shard
 from scenarios import get_scenario
+from atomic_io.dir_lock import acquire, release
 from sim import cli
 from predictor.manifest import MANIFEST, read_manifest as load_manifest
-from sim.data.dataset import DEFAULT_SPLITS, generate, plan_tasks, shard_paths
+from sim.data.dataset import DATASET_LOCK_FILE, DEFAULT_SPLITS, generate, plan_tasks, shard_paths
 
 SCENES = ["roundabout", "intersection"]
 
@@ -73,8 +78,6 @@ def test_manifest_counts_and_samples(one_worker):
 
 def test_resume_skips_valid_shards_and_redoes_broken_ones(one_worker, tmp_path):
     out, _ = one_worker
-    import shutil
-
     shutil.copytree(out, tmp_path / "d")
     d = tmp_path / "d"
     before = {p.name: p.stat().st_mtime_ns for p in (d / "shards").glob("*.npz")}
@@ -132,3 +135,40 @@ def test_cli_generate_and_stats(tmp_path, capsys):
     assert code == 0 and "intersection" in out.out and "strong" in out.out
     code, out = _cli(["dataset-stats", str(tmp_path / "nothing")], capsys)
     assert code == 2 and "manifest.json" in out.err
+
+
+def _copy_of(one_worker, tmp_path):
+    d = tmp_path / "copy"
+    shutil.copytree(one_worker[0], d)
+    return d
+
+
+def test_a_held_dataset_folder_refuses_a_second_generation(one_worker, tmp_path, capsys):
+    d = _copy_of(one_worker, tmp_path)
+    manifest = (d / MANIFEST).read_bytes()
+    holder = acquire(d, DATASET_LOCK_FILE, "pioformer generate")  # as another live generation would
+    try:
+        code, out = _cli(["generate", "--scenarios", ",".join(SCENES), "--episodes", "2", "--seed", "11",
+                          "--stride", "10", "--focal-per-window", "0", "--workers", "1", "--no-progress",
+                          "--out", str(d)], capsys)
+        assert code == 2 and len(out.err.strip().splitlines()) == 1
+        assert out.err.startswith("pioformer generate: error: ")
+        for fact in (f"PID {holder.pid}", holder.host, holder.started, f"remove {d / DATASET_LOCK_FILE}"):
+            assert fact in out.err
+        assert (d / MANIFEST).read_bytes() == manifest
+    finally:
+        release(d, DATASET_LOCK_FILE, holder)
+    assert not (d / DATASET_LOCK_FILE).exists()
+
+
+def test_a_stale_dataset_lock_is_taken_over(one_worker, tmp_path, capsys):
+    d = _copy_of(one_worker, tmp_path)
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    (d / DATASET_LOCK_FILE).write_text(json.dumps({"host": socket.gethostname(), "pid": gone.pid,
+                                                   "started": "2030-01-01T00:00:00+00:00",
+                                                   "command": "pioformer generate"}))
+    m = generate(d, _tasks(), workers=1, progress=False)
+    assert m["generation"]["episodes_generated_now"] == 0  # the killed generation's shards are kept
+    assert f"taking over the stale lock {d / DATASET_LOCK_FILE}" in capsys.readouterr().err
+    assert not (d / DATASET_LOCK_FILE).exists()
