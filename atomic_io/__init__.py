@@ -3,6 +3,8 @@
 A reader (or a resumed run) sees either the old file or the new one, never half of one.
 A base package below `predictor` and `sim`: `predictor` writes its checkpoints, shards and
 metrics through it, `sim` its logs, summaries and reports. It imports only the standard library.
+`atomic_io.dir_lock`: one writer per directory (a lock file naming its holder), held by the
+commands that write a run directory or a dataset folder.
 """
 from __future__ import annotations
 
