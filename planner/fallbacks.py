@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from motion.polyline import polyline_arclength
+
 from .config import PlannerConfig
 from .conflicts import nearest_conflict_limit
 from .decisions import impact_speed, safety_check, speed_floor
 from .dynamics import CONTROL_DIM, rollout
 from .initial_plan import braking_in_lane
 from .problem import ProblemInstance
-from .reference import vertex_arclength
 from .safety_check import CheckResult
 from .starts import START_CAR_FOLLOWING, car_following_controls, steering_of
 
@@ -43,7 +44,7 @@ def _candidates(inst: ProblemInstance, config: PlannerConfig) -> list[tuple[str,
     candidates.append((FALLBACK_CAR_FOLLOWING, following.controls if following else car_following_controls(
         inst, nearest_conflict_limit(inst.occupancy, inst.ego_arclength, inst.ego_size[0]), cfg)))
     candidates.append((FALLBACK_BRAKE, braking_in_lane(
-        inst.state0, inst.line, vertex_arclength(inst.line), inst.ego_arclength, cfg.horizon_steps, cfg.step_s,
+        inst.state0, inst.line, polyline_arclength(inst.line), inst.ego_arclength, cfg.horizon_steps, cfg.step_s,
         cfg.wheelbase, cfg.control_lower, cfg.control_upper, max_yaw_acceleration=cfg.max_yaw_acceleration,
         previous_steering=steering_of(inst.previous_control))))
     return candidates
@@ -55,7 +56,7 @@ def _emergency_or_lowest_impact(inst: ProblemInstance, normal: list, unusable: l
     known), else the plan of `normal` (impact speed, controls, what, check, solution) with the
     lowest impact speed."""
     cfg = config
-    controls = braking_in_lane(inst.state0, inst.line, vertex_arclength(inst.line), inst.ego_arclength,
+    controls = braking_in_lane(inst.state0, inst.line, polyline_arclength(inst.line), inst.ego_arclength,
                                cfg.horizon_steps, cfg.step_s, cfg.wheelbase, cfg.control_lower, cfg.control_upper,
                                deceleration=cfg.emergency_deceleration, max_yaw_acceleration=cfg.max_yaw_acceleration,
                                previous_steering=steering_of(inst.previous_control))

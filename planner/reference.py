@@ -14,13 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motion.polyline import nearest_segment
-from motion.polyline import polyline_arclength as vertex_arclength
+from motion.polyline import nearest_segment, polyline_arclength
 
 from .errors import PlannerInputError
 
 __all__ = ["CentreLine", "LaneReference", "clean_polyline", "lane_reference", "reference_speed", "speed_limit_at",
-           "vertex_arclength", "vertex_curvature"]
+           "vertex_curvature"]
 
 #: Below this |curvature| [1/m] (radius 1 km) the three vertices count as collinear.
 STRAIGHT_CURVATURE = 1e-4
@@ -93,7 +92,7 @@ class CentreLine:
     @classmethod
     def of(cls, line: np.ndarray) -> "CentreLine":
         points = clean_polyline(line)
-        return cls(points, vertex_arclength(points), vertex_curvature(points))
+        return cls(points, polyline_arclength(points), vertex_curvature(points))
 
 
 def lane_reference(line: np.ndarray | CentreLine, query: np.ndarray) -> LaneReference:
@@ -168,7 +167,7 @@ def speed_limit_at(line: np.ndarray, speed_limit, arclength: np.ndarray) -> np.n
         raise PlannerInputError("PlanningInput.speed_limit must be finite and >= 0 [m/s] at every point")
     keep = np.ones(len(line), dtype=bool)
     keep[1:] = np.linalg.norm(np.diff(line, axis=0), axis=1) > MIN_VERTEX_SPACING
-    s_vertex = vertex_arclength(line[keep])
+    s_vertex = polyline_arclength(line[keep])
     return np.interp(arclength, s_vertex, limit[keep])
 
 

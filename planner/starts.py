@@ -11,11 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from motion.polyline import polyline_arclength
+
 from .config import PlannerConfig
 from .conflicts import ConflictDecision
 from .initial_plan import car_following, idm_accelerations, inverse_kinematics, no_reverse_acceleration
 from .problem import ProblemInstance
-from .reference import LaneReference, vertex_arclength
+from .reference import LaneReference
 
 START_INITIAL, START_WARM, START_CAR_FOLLOWING = "initial", "warm", "car_following"
 
@@ -74,7 +76,7 @@ def car_following_controls(inst: ProblemInstance, limit: np.ndarray, config: Pla
     if speeds_only:
         return idm_accelerations(inst.state0[3], inst.ego_arclength, limit, speed, cfg.conflicts.standstill_gap,
                                  cfg.conflicts.time_gap, cfg.step_s, cfg.control_lower, cfg.control_upper)
-    return car_following(inst.state0, inst.line, vertex_arclength(inst.line), inst.ego_arclength, limit, speed,
+    return car_following(inst.state0, inst.line, polyline_arclength(inst.line), inst.ego_arclength, limit, speed,
                          cfg.conflicts.standstill_gap, cfg.conflicts.time_gap, cfg.step_s, cfg.wheelbase,
                          cfg.control_lower, cfg.control_upper, cfg.max_yaw_acceleration,
                          steering_of(inst.previous_control))

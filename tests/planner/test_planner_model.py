@@ -5,12 +5,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from motion.polyline import polyline_arclength
 from planner.config import ConflictSettings, CostWeights, PlannerConfig, SafetyMargins, SolverSettings
 from planner.errors import PlannerConfigError
 from planner.dynamics import rollout, rollout_symbolic
 from planner.initial_plan import braking_in_lane, inverse_kinematics
 from planner.random_inputs import Lane
-from planner.reference import CentreLine, lane_reference, reference_speed, speed_limit_at, vertex_arclength
+from planner.reference import CentreLine, lane_reference, reference_speed, speed_limit_at
 
 DT, L = 0.1, 5.0
 LOWER, UPPER = (-5.0, -math.pi / 4), (5.0, math.pi / 4)
@@ -83,7 +84,7 @@ def test_reference_speed_is_capped_by_curvature():
 def test_speed_limit_per_point_is_interpolated_and_validated():
     line = Lane(None).centre_line()
     limits = np.linspace(10, 20, len(line))
-    s = vertex_arclength(line)
+    s = polyline_arclength(line)
     np.testing.assert_allclose(speed_limit_at(line, limits, s[[0, 5]] + 1.0), np.interp(s[[0, 5]] + 1.0, s, limits))
     with pytest.raises(ValueError, match="speed_limit"):
         speed_limit_at(line, limits[:-1], s)
@@ -118,7 +119,7 @@ def test_braking_in_lane_stops_without_reversing_and_follows_the_lane():
     lane = Lane(30.0)
     line = lane.centre_line()
     state0 = np.array([0.0, 0.0, 0.0, 15.0])
-    controls = braking_in_lane(state0, line, vertex_arclength(line), 20.0, 30, DT, L, LOWER, UPPER)
+    controls = braking_in_lane(state0, line, polyline_arclength(line), 20.0, 30, DT, L, LOWER, UPPER)
     states = rollout(state0, controls, DT, L)
     assert states[:, 3].min() >= 0 and states[-1, 3] == pytest.approx(0.0, abs=1e-9)
     assert np.max(np.abs(lane_reference(line, states[:, :2]).lateral)) < 0.5
@@ -200,7 +201,7 @@ def test_lane_keeping_closes_an_offset_within_nuplans_yaw_acceleration(radius, s
     line = lane.centre_line()
     start = lane.point(np.array([0.0]), offset)[0]
     state0 = np.array([start[0], start[1], float(lane.heading(np.array([0.0]))[0]) + heading, speed])
-    controls = along_line(state0, line, vertex_arclength(line), 20.0, np.zeros(30), DT, L, LOWER, UPPER,
+    controls = along_line(state0, line, polyline_arclength(line), 20.0, np.zeros(30), DT, L, LOWER, UPPER,
                           max_yaw_acceleration=1.93, previous_steering=0.0)
     lateral = lane_reference(line, rollout(state0, controls, DT, L)[:, :2]).lateral
     assert np.max(np.abs(_yaw_accelerations(state0, controls))) <= 1.93 + 1e-9
@@ -213,7 +214,7 @@ def test_the_emergency_stop_keeps_the_yaw_acceleration_bound_from_the_applied_st
     lane = Lane(None)
     line = lane.centre_line()
     state0 = np.array([0.0, 0.2, 0.0, 10.0])
-    controls = braking_in_lane(state0, line, vertex_arclength(line), 20.0, 30, DT, L, LOWER, UPPER,
+    controls = braking_in_lane(state0, line, polyline_arclength(line), 20.0, 30, DT, L, LOWER, UPPER,
                                deceleration=-8.0, max_yaw_acceleration=1.93, previous_steering=0.3)
     assert np.max(np.abs(_yaw_accelerations(state0, controls, previous_steering=0.3))) <= 1.93 + 1e-9
     assert controls[0, 1] > 0.2  # not snapped straight in one step
