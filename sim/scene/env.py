@@ -13,6 +13,10 @@
   (`make_ego_idm`, used by datasets, the first 2 s of closed loop and the `idm` policy) and a
   plain kinematic `Vehicle` driven by normalised continuous actions (`make_ego_controlled`);
   the ego keeps its id across the switch;
+* every road our scenes build carries realistic lane speed limits before its vehicles are placed
+  (sim/scene/lanes.py `assign_speed_limits`: highway-env's own where it sets one, 50 km/h on the
+  roundabout's approaches, the road-design curve speed on the ring and the junctions' turns), so
+  background traffic, the ego's IDM, every policy and the metrics read the same limits;
 * no reversing: after every `road.step(dt)` of our scenes each vehicle's speed is
   clamped at 0, so v <- max(0, v + a dt) while the position update of that step (which uses
   the old, non-negative speed) is highway-env's own (`SpeedClamp`); the clamp lives on our
@@ -54,7 +58,7 @@ from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 from scenarios.types import FREQUENCY_HZ, Scenario  # noqa: E402
 
 from motion.angles import wrap_angle  # noqa: E402
-from sim.scene.lanes import LaneMap, LaneIndex, sample_lane  # noqa: E402
+from sim.scene.lanes import LaneMap, LaneIndex, assign_speed_limits, sample_lane  # noqa: E402
 from sim.scene.route import EgoRoute, lane_speed_limit  # noqa: E402
 from sim.scene.state import VehicleState  # noqa: E402
 
@@ -152,9 +156,21 @@ def _road_of(env):
     return env.__dict__.get("road")
 
 
+#: highway-env scenes (env classes, their subclasses included) built up: lanes highway-env leaves at
+#: its constructor's speed limit get the urban one (sim/scene/lanes.py `assign_speed_limits`).
+URBAN_ENV_CLASSES = ("RoundaboutEnv",)
+#: Set on a road network once its lanes carry our speed limits (a forked env shares the network).
+SPEED_LIMITS_ATTR = "_pioformer_speed_limits"
+
+
 def _set_road(env, road) -> None:
-    """Every road our env builds (in reset, before its vehicles move) gets a `SpeedClamp`."""
+    """Every road our env builds (in reset, before its vehicles are placed) gets our lanes' speed
+    limits (once per network) and a `SpeedClamp`."""
     env.__dict__["road"] = road
+    if road is not None and not getattr(road.network, SPEED_LIMITS_ATTR, False):
+        urban = any(cls.__name__ in URBAN_ENV_CLASSES for cls in type(env).__mro__)
+        assign_speed_limits(road.network, urban)
+        setattr(road.network, SPEED_LIMITS_ATTR, True)
     env.__dict__["speed_clamp"] = SpeedClamp(road) if road is not None else None
 
 

@@ -11,7 +11,25 @@ segments end exactly at the lane ends), with the attributes of `predictor/sample
 * `turn_direction`: from the heading change along the lane, TURN_RIGHT when it exceeds
   +TURN_THRESHOLD_RAD (highway-env's y axis points down, so a right turn is +pi/2),
   TURN_LEFT below -TURN_THRESHOLD_RAD, TURN_NONE otherwise;
-* `forbidden`, `speed_limit` [m/s], `priority` (clipped to 0..3): the lane's own fields.
+* `forbidden`, `speed_limit` [m/s], `priority` (clipped to 0..3): the lane's own fields, the
+  speed limit as `assign_speed_limits` leaves it.
+
+Speed limits (`assign_speed_limits`, applied by sim/scene/env.py to every road it builds, before
+any vehicle is placed, so background traffic, every policy, the speed-limit metric and the
+predictor's lane input read the same value):
+
+* a straight lane keeps the limit highway-env gives it (`speed_limit=30` m/s on the motorway and
+  the merge, 10 m/s on the intersection's approaches), except where highway-env leaves its
+  constructor's 20 m/s default in an urban scene: the roundabout's approaches and exits get
+  URBAN_SPEED_LIMIT_MPS, the usual 50 km/h limit inside built-up areas;
+* a lane that curves tighter than CURVE_RULE_MAX_RADIUS_M gets at most the speed the
+  road-design speed-radius relation allows on its tightest radius (`curve_speed_limit`: FHWA's
+  roundabout guide as kept in NCHRP Report 672, "Roundabouts: An Informational Guide", 2nd ed.,
+  2010, for a cross slope of +0.02: V = 3.4415 R^0.3861, V in mph, R in ft): the roundabout's
+  20 and 24 m ring lanes 7.74 and 8.30 m/s, its entries and exits (tightest radius 20.6 m)
+  7.83 m/s, the intersection's 9 m right turns 5.69 m/s and 13 m left turns 6.55 m/s (lateral
+  accelerations 2.9-3.6 m/s^2). Wider curves (the merge's on-ramp bends at about 200 m) keep
+  their lane's limit: the relation is one for low-speed urban curves.
 
 Each segment keeps its lane (`seg_lane`, a code into `LaneMap.keys`), so closed-loop code can
 go from a segment back to the highway-env lane object (`LaneMap.lane(index)`), which has the
@@ -38,6 +56,21 @@ SEGMENT_LENGTH_M = 2.0
 TURN_THRESHOLD_RAD = math.pi / 6
 #: Priority values are clipped to 0..MAX_PRIORITY (predictor/sample.py cardinality 4).
 MAX_PRIORITY = 3
+#: The speed limit inside built-up areas (50 km/h) [m/s]: lanes of an urban scene that highway-env
+#: leaves at its constructor default.
+URBAN_SPEED_LIMIT_MPS = 50.0 / 3.6
+#: The speed limit highway-env's lane constructors give a lane its scene sets none for [m/s].
+HIGHWAY_ENV_DEFAULT_SPEED_LIMIT_MPS = 20.0
+#: The speed-radius relation of low-speed curves, V = CURVE_SPEED_COEFFICIENT_MPH x R^CURVE_SPEED_EXPONENT
+#: (V in mph, R in ft; NCHRP Report 672, cross slope +0.02; see the module docstring).
+CURVE_SPEED_COEFFICIENT_MPH = 3.4415
+CURVE_SPEED_EXPONENT = 0.3861
+_FT_PER_M = 1.0 / 0.3048
+_MPS_PER_MPH = 0.44704
+#: Curves tighter than this radius get the curve speed as their limit [m]; wider ones keep theirs.
+CURVE_RULE_MAX_RADIUS_M = 100.0
+#: Spacing of the heading samples a lane's tightest radius is measured from [m].
+CURVATURE_SPACING_M = 0.5
 
 _COL = {name: i for i, name in enumerate(LANE_ATTRS)}
 
@@ -67,6 +100,51 @@ def lane_turn_direction(lane, threshold: float = TURN_THRESHOLD_RAD) -> int:
     if change < -threshold:
         return TURN_LEFT
     return TURN_NONE
+
+
+def curve_speed_limit(radius_m: float) -> float:
+    """The road-design speed [m/s] of a low-speed curve of radius `radius_m` [m] (NCHRP Report 672's
+    speed-radius relation, cross slope +0.02): 7.74 m/s at 20 m, 5.69 m/s at 9 m."""
+    if not radius_m > 0.0:
+        raise ValueError(f"curve_speed_limit: radius_m={radius_m!r} must be > 0 [m]")
+    return float(CURVE_SPEED_COEFFICIENT_MPH * (radius_m * _FT_PER_M) ** CURVE_SPEED_EXPONENT * _MPS_PER_MPH)
+
+
+def lane_min_radius(lane, spacing: float = CURVATURE_SPACING_M) -> float:
+    """The tightest radius of curvature along a lane [m] (inf for a straight one): a CircularLane's
+    radius, else from the heading change between samples `spacing` m apart."""
+    kind = type(lane).__name__
+    if kind == "StraightLane":
+        return math.inf
+    if kind == "CircularLane":
+        return float(lane.radius)
+    length = float(lane.length)
+    n = max(2, int(math.ceil(length / spacing)) + 1)
+    s = np.linspace(0.0, length, n)
+    headings = np.array([lane.heading_at(float(x)) for x in s])
+    curvature = np.abs(wrap_angle(np.diff(headings))) / np.diff(s)
+    peak = float(curvature.max(initial=0.0))
+    return math.inf if peak <= 0.0 else 1.0 / peak
+
+
+def realistic_speed_limit(lane, urban: bool) -> float:
+    """A lane's speed limit [m/s] by the module docstring's rule: its own (URBAN_SPEED_LIMIT_MPS where
+    an `urban` scene leaves highway-env's constructor default), capped on tight curves."""
+    own = lane.speed_limit
+    if own is None or (urban and float(own) == HIGHWAY_ENV_DEFAULT_SPEED_LIMIT_MPS):
+        own = URBAN_SPEED_LIMIT_MPS
+    limit = float(own)
+    radius = lane_min_radius(lane)
+    if radius < CURVE_RULE_MAX_RADIUS_M:
+        limit = min(limit, curve_speed_limit(radius))
+    return limit
+
+
+def assign_speed_limits(network, urban: bool) -> None:
+    """Set every lane's `speed_limit` of a highway-env road network to `realistic_speed_limit`
+    (in place; `urban`: the scene is a built-up one, the roundabout)."""
+    for lane in network.lanes_list():
+        lane.speed_limit = realistic_speed_limit(lane, urban)
 
 
 class LaneMap:

@@ -48,7 +48,11 @@ def test_intersection_attributes():
         assert lm.attributes(key)["is_intersection"] == 1.0
     assert lm.attributes(("o0", "ir0", 0))["is_intersection"] == 0.0
     assert lm.attributes(("o1", "ir1", 0))["priority"] == 3.0
-    assert lm.attributes(("o0", "ir0", 0))["speed_limit"] == 10.0
+    assert lm.attributes(("o0", "ir0", 0))["speed_limit"] == 10.0  # highway-env's own approach limit
+    # Turns: the speed-radius relation at highway-env's 9 m (right) and 13 m (left) turn radii.
+    assert lm.attributes(("ir0", "il3", 0))["speed_limit"] == pytest.approx(5.685, abs=1e-3)
+    assert lm.attributes(("ir0", "il1", 0))["speed_limit"] == pytest.approx(6.553, abs=1e-3)
+    assert lm.attributes(("ir0", "il2", 0))["speed_limit"] == 10.0
     from highway_env.road.lane import CircularLane
 
     assert isinstance(lm.lane(("ir0", "il1", 0)), CircularLane)
@@ -64,6 +68,40 @@ def test_highway_and_merge_attributes():
     _, rb = _lanes("roundabout")
     ring = [k for k in rb.keys if type(rb.lane(k)).__name__ == "CircularLane"]
     assert ring and all(rb.attributes(k)["is_intersection"] == 1.0 for k in ring)
+    # Every roundabout lane has a limit: 50 km/h on the approaches, the curve speed on the ring
+    # (radii 20 and 24 m) and on the entries and exits (tightest radius 20.6 m).
+    limits = {k: rb.attributes(k)["speed_limit"] for k in rb.keys}
+    assert limits[("ser", "ses", 0)] == pytest.approx(50 / 3.6, rel=1e-6)
+    assert sorted({round(limits[k], 2) for k in ring}) == [7.74, 8.3]
+    assert limits[("ses", "se", 0)] == pytest.approx(7.83, abs=0.01)
+    assert all(v > 0 for v in limits.values())
+    assert set(hw.seg_attr[:, COL["speed_limit"]]) == {30.0} and set(mg.seg_attr[:, COL["speed_limit"]]) == {30.0}
+
+
+def test_speed_limit_rule_on_hand_made_lanes():
+    from highway_env.road.lane import CircularLane, SineLane, StraightLane
+
+    from sim.scene.lanes import (URBAN_SPEED_LIMIT_MPS, curve_speed_limit, lane_min_radius,
+                                 realistic_speed_limit)
+
+    # V = 3.4415 R^0.3861 (mph, ft): 20 m = 65.62 ft -> 17.31 mph = 7.738 m/s.
+    assert curve_speed_limit(20.0) == pytest.approx(3.4415 * (20 / 0.3048) ** 0.3861 * 0.44704)
+    assert curve_speed_limit(20.0) == pytest.approx(7.738, abs=1e-3)
+    with pytest.raises(ValueError, match="radius_m"):
+        curve_speed_limit(0.0)
+    motorway = StraightLane([0, 0], [100, 0], speed_limit=30)
+    assert lane_min_radius(motorway) == np.inf
+    assert realistic_speed_limit(motorway, urban=False) == 30.0
+    assert realistic_speed_limit(StraightLane([0, 0], [100, 0]), urban=True) == pytest.approx(URBAN_SPEED_LIMIT_MPS)
+    assert realistic_speed_limit(StraightLane([0, 0], [100, 0]), urban=False) == 20.0  # not urban: its own
+    ring = CircularLane([0, 0], 20.0, 0.0, np.pi / 2)
+    assert lane_min_radius(ring) == 20.0
+    assert realistic_speed_limit(ring, urban=True) == pytest.approx(7.738, abs=1e-3)
+    wide = CircularLane([0, 0], 150.0, 0.0, 0.5, speed_limit=30)  # wider than the rule's 100 m: its own
+    assert realistic_speed_limit(wide, urban=False) == 30.0
+    # A sine lane's tightest radius is 1 / (amplitude x pulsation^2) = 1 / (2 x 0.1^2) = 50 m.
+    sine = SineLane([0, 0], [60, 0], 2.0, 0.1, 0.0)
+    assert lane_min_radius(sine, spacing=0.1) == pytest.approx(50.0, rel=0.02)
 
 
 @pytest.mark.parametrize("name", ["highway", "roundabout", "intersection"])
