@@ -24,6 +24,11 @@ Definitions (nuPlan's where nuPlan has one; the rules themselves in sim/rules/):
 - Comfort: nuPlan's six checks on the ego's logged states over the policy phase
   (signals, filters and bounds in sim/rules/comfort.py), the filters run from FILTER_REACH
   warm-up states before the takeover so that the judged signals carry no edge effect there.
+  Each state carries, as nuPlan's do, the acceleration the ego realised over the step into it
+  (`ego_realised` of the log): longitudinal, and lateral = speed x yaw rate of that step.
+  `comfort_source` names what was filtered: "realised_acceleration", or "speed_derivative" for
+  logs without realised accelerations (format 1 and 2), whose raw accelerations are derivatives
+  of the logged speed and heading (more lenient on steps, sim/rules/comfort.py).
 - Online prediction error: every logged prediction of a non-ego vehicle whose next
   T steps are all in the log; minFDE over modes, minADE of that same mode (the rule is
   predictor.metrics.per_agent_metrics), and the top-probability mode's ADE/FDE.
@@ -42,13 +47,15 @@ from sim.evaluation.collisions import Collision, after_takeover as _after_takeov
 from sim.evaluation.road_compliance import RoadOccupancy, road_occupancy
 from sim.loop.episode_log import NO_PLAN, SOLVER_PLAN, EpisodeLog
 from sim.rules.comfort import (ABS_BOUNDS, COMFORT_CHECKS, FILTER_REACH, MIN_STATES, comfort_extremes,
-                               comfort_passes, comfort_signals)
+                               comfort_passes, comfort_signals, comfort_signals_from_acceleration)
 from sim.rules.driving_direction import driving_direction_score
 from sim.rules.speed_limit import speed_limit_compliance
 from sim.rules.ttc import TTC_HORIZON_S, projection_times, time_to_collision_at, ttc_within_bound
 
 #: Fraction of the route length counted as "reached the end".
 ROUTE_COMPLETE_FRACTION = 0.98
+#: `comfort_source` of an episode row: what the comfort filters ran on.
+COMFORT_FROM_REALISED, COMFORT_FROM_SPEED = "realised_acceleration", "speed_derivative"
 #: Progress along the route: each point is searched within this arc length of the previous one
 #: (a vehicle moves < 10 m per 0.1 s step) [m].
 ROUTE_TRACK_SEARCH_M = 20.0
@@ -137,12 +144,19 @@ def _project_along_route(xy: np.ndarray, line: np.ndarray) -> np.ndarray:
 # --- comfort ------------------------------------------------------------------------------
 
 
-def comfort_checks(speed: np.ndarray, heading: np.ndarray, dt: float, judged_from: int = 0) -> dict[str, Any]:
+def comfort_checks(speed: np.ndarray, heading: np.ndarray, dt: float, judged_from: int = 0,
+                   realised: np.ndarray | None = None) -> dict[str, Any]:
     """Each check's pass flag and extreme value (sim/rules/comfort.py) over the states from `judged_from`
-    on, the earlier ones being the filters' context; None values when the trajectory is too short."""
+    on, the earlier ones being the filters' context; None values when the trajectory is too short.
+    speed, heading [n]; `realised` [n, 2]: the longitudinal and lateral acceleration each state
+    carries (None: derived from speed and heading)."""
     if len(speed) - judged_from < MIN_STATES:
         return {f"comfort_{c}_ok": None for c in COMFORT_CHECKS} | {"comfortable": None}
-    sig = comfort_signals(np.asarray(speed, np.float64), np.asarray(heading, np.float64), dt)
+    if realised is None:
+        sig = comfort_signals(np.asarray(speed, np.float64), np.asarray(heading, np.float64), dt)
+    else:
+        realised = np.asarray(realised, np.float64)
+        sig = comfort_signals_from_acceleration(realised[:, 0], realised[:, 1], np.asarray(heading, np.float64), dt)
     extremes = comfort_extremes(sig, judged_from)
     passes = comfort_passes(extremes)
     out: dict[str, Any] = {}
@@ -322,13 +336,31 @@ def _episode_comfort(log: EpisodeLog, phase: np.ndarray) -> dict[str, Any]:
     FILTER_REACH warm-up states before the takeover, only the policy's are judged."""
     ego = log.ego
     if not phase.any():
-        return {f"comfort_{c}_ok": None for c in COMFORT_CHECKS} | {"comfortable": None}
+        return {f"comfort_{c}_ok": None for c in COMFORT_CHECKS} | {"comfortable": None, "comfort_source": None}
     first = int(np.flatnonzero(phase)[0])
     start = first
     while start > 0 and first - start < FILTER_REACH and log["present"][start - 1, ego]:
         start -= 1
-    trace = log["state"][np.concatenate([np.arange(start, first), np.flatnonzero(phase)]), ego].astype(np.float64)
-    return comfort_checks(trace[:, 3], trace[:, 2], log.step_s, judged_from=first - start)
+    steps = np.concatenate([np.arange(start, first), np.flatnonzero(phase)])
+    trace = log["state"][steps, ego].astype(np.float64)
+    realised = _realised_accelerations(log, steps)
+    out = comfort_checks(trace[:, 3], trace[:, 2], log.step_s, judged_from=first - start, realised=realised)
+    out["comfort_source"] = COMFORT_FROM_SPEED if realised is None else COMFORT_FROM_REALISED
+    return out
+
+
+def _realised_accelerations(log: EpisodeLog, steps: np.ndarray) -> np.ndarray | None:
+    """[n, 2] the longitudinal and lateral acceleration the ego's states at `steps` [n] carry: those
+    realised over the step into each (the lateral one the step's yaw rate x the speed it started
+    from); None where the log lacks any of them."""
+    rows = steps - 1
+    if rows.size == 0 or rows.min() < 0:
+        return None
+    motion = log["ego_realised"][rows].astype(np.float64)  # [n, 2] acceleration, yaw rate
+    if not np.isfinite(motion).all():
+        return None
+    speed_before = log["state"][rows, log.ego, 3].astype(np.float64)
+    return np.stack([motion[:, 0], speed_before * motion[:, 1]], axis=-1)
 
 
 def episode_metrics(log: EpisodeLog) -> dict[str, Any]:

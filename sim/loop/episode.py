@@ -5,7 +5,8 @@ reset -> at least 2 s of history with the ego on highway-env's IDM along its rou
 policy (sim/loop/policy.py, built by sim.loop.policies.registry.build_policy) is reset on the episode's
 context -> then every 0.1 s: `policy.act(observation)` -> its `Decision.control` applied through
 highway-env's continuous action (or `env.step(None)` when the control is None: highway-env's
-IDM drives the ego) -> step, the decision's prediction, plan, timings and events logged.
+IDM drives the ego) -> step, the decision's prediction, plan, timings and events logged, and at
+every step (warm-up included) the acceleration and yaw rate the ego realised (`realised_motion`).
 Stops at the scenario's duration, an ego collision, the ego off the road, or the route's end.
 The loop knows no policy kind; what a policy does on a failure (e.g. the planner policies'
 exception fallback, sim/loop/policies/planner_based.py) is the policy's.
@@ -18,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from motion.angles import wrap_angle
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS
 from scenarios import Scenario
 from sim.loop.episode_log import EpisodeLog, EpisodeRecorder
@@ -92,6 +94,15 @@ def _log_geometry(env, route: EgoRoute, s0: float,
                 widths.append(width)
                 limits.append(limit)
     return lanes, widths, limits, route_pts
+
+
+def realised_motion(before, after, dt: float) -> tuple[float, float]:
+    """(acceleration [m/s^2], yaw rate [rad/s]) the ego realised over one step of `dt` from the
+    VehicleState `before` to `after`: highway-env's bicycle integrates speed and heading once per
+    step (simulation and policy both at 10 Hz), so the difference quotients are what it applied
+    after its clamps (top speed, a crashed vehicle braking to rest) and after our scenes' speed
+    clamp at 0."""
+    return (float(after.speed - before.speed) / dt, float(wrap_angle(after.heading - before.heading)) / dt)
 
 
 def _episode_meta(scenario: Scenario, policy: Policy, seed: int, config: EpisodeConfig,
@@ -182,9 +193,11 @@ def run_episode(
         action = None
         if decision is not None and decision.control is not None:
             action = bounds.to_normalised(float(decision.control[0]), float(decision.control[1]))
+        ego_before = env.ego_state()
         t_sim = time.perf_counter()
         env.step(action)
         recorder.record_sim_time(step, time.perf_counter() - t_sim)
+        recorder.record_realised_motion(step, *realised_motion(ego_before, env.ego_state(), env.dt))
         # What the ego applied this step, the policy's control or highway-env's IDM one during the
         # warm-up: at takeover the policy's first jerk and steering-rate terms start from the latter.
         applied = np.array(bounds.to_physical(action)) if action is not None else env.ego_applied_control()

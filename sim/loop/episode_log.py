@@ -22,6 +22,7 @@ K modes, T predicted steps, P plan steps):
 | `on_road`        | [S, V] bool    | highway-env's `on_road` |
 | `policy_active`  | [S] bool       | the policy (not the warm-up IDM) chose the ego's action |
 | `ego_control`    | [S, 2] f32     | applied acceleration [m/s^2], front-wheel steering [rad]; NaN if none |
+| `ego_realised`   | [S, 2] f32     | acceleration [m/s^2] and yaw rate [rad/s] the ego realised from s to s + 1, after every clamp of highway-env's bicycle and of our scenes (warm-up steps included); NaN at the last step (format 3; older logs load with all NaN) |
 | `pred_step`      | [R] int32      | decision step of the prediction row |
 | `pred_vehicle`   | [R] int32      | vehicle index (into `vehicle_id`) |
 | `pred_origin`    | [R, 2] f64     | position the offsets start from |
@@ -59,9 +60,9 @@ from sim.errors import RunDirectoryError
 from sim.scene.state import VehicleState
 
 #: Format version written into every log; bump when a key changes meaning.
-LOG_FORMAT_VERSION = 2
+LOG_FORMAT_VERSION = 3
 #: Older versions this code still reads, with the keys they lack (filled as documented above).
-READABLE_FORMAT_VERSIONS = {1: ("lane_speed_limit",), 2: ()}
+READABLE_FORMAT_VERSIONS = {1: ("lane_speed_limit", "ego_realised"), 2: ("ego_realised",), 3: ()}
 #: Quantum of the stored prediction increments [m].
 PRED_QUANTUM_M = 0.01
 #: Largest increment an int16 holds at that quantum [m].
@@ -74,7 +75,7 @@ LOG_SUFFIX = ".npz"
 _STEP_FLOAT_KEYS = ("plan_cost", "time_sim", "time_extract", "time_predict", "time_plan", "time_step")
 _REQUIRED_KEYS = (
     "vehicle_id", "vehicle_size", "state", "present", "crashed", "on_road", "policy_active",
-    "ego_control", "pred_step", "pred_vehicle", "pred_origin", "pred_delta_cm", "pred_probs",
+    "ego_control", "ego_realised", "pred_step", "pred_vehicle", "pred_origin", "pred_delta_cm", "pred_probs",
     "plan_states", "plan_fallback", "plan_iterations", "plan_reference",
     "lane_points", "lane_offsets", "lane_width", "lane_speed_limit", "route_line",
 ) + _STEP_FLOAT_KEYS
@@ -171,6 +172,8 @@ def load_episode_log(path: str | Path) -> EpisodeLog:
         )
     if "lane_speed_limit" in READABLE_FORMAT_VERSIONS[version] and "lane_width" in arrays:
         arrays["lane_speed_limit"] = np.full(arrays["lane_width"].shape, np.nan, np.float32)
+    if "ego_realised" in READABLE_FORMAT_VERSIONS[version] and "state" in arrays:
+        arrays["ego_realised"] = np.full((arrays["state"].shape[0], 2), np.nan, np.float32)
     missing = [k for k in _REQUIRED_KEYS if k not in arrays]
     if missing:
         raise RunDirectoryError(f"episode log {path} lacks {', '.join(missing)}; re-run the episodes")
@@ -232,6 +235,7 @@ class EpisodeRecorder:
         self._decisions: dict[int, _Decision] = {}
         self._sim_time: dict[int, float] = {}
         self._step_time: dict[int, float] = {}
+        self._realised: dict[int, tuple[float, float]] = {}
         self.events: list[dict[str, Any]] = []
         self._fallback_names: list[str] = [""]
 
@@ -257,6 +261,10 @@ class EpisodeRecorder:
     def record_sim_time(self, step: int, seconds: float) -> None:
         """Wall time of the env step that applied the decision of `step`."""
         self._sim_time[int(step)] = float(seconds)
+
+    def record_realised_motion(self, step: int, acceleration: float, yaw_rate: float) -> None:
+        """The acceleration [m/s^2] and yaw rate [rad/s] the ego realised from `step` to `step + 1`."""
+        self._realised[int(step)] = (float(acceleration), float(yaw_rate))
 
     def record_step_time(self, step: int, seconds: float) -> None:
         """Wall time of the whole closed-loop step `step` (extraction to the next state recorded)."""
@@ -320,6 +328,7 @@ class EpisodeRecorder:
             "state": state, "present": present, "crashed": crashed, "on_road": on_road,
             "policy_active": np.array(self._active, bool),
             "ego_control": np.full((s, 2), np.nan, np.float32),
+            "ego_realised": np.full((s, 2), np.nan, np.float32),
             "plan_states": np.full((s, p, 4), np.nan, np.float32),
             "plan_fallback": np.full(s, NO_PLAN, np.int8),
             "plan_iterations": np.full(s, -1, np.int16),
@@ -334,6 +343,9 @@ class EpisodeRecorder:
             for step, sec in times.items():
                 if 0 <= step < s:
                     arrays[key][step] = sec
+        for step, motion in self._realised.items():
+            if 0 <= step < s:
+                arrays["ego_realised"][step] = motion
         self._fill_decisions(arrays, state)
         meta = dict(self.meta)
         meta.update(

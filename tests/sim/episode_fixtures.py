@@ -25,11 +25,14 @@ def build_log(
     policy: str = "cv-planner",
     size: tuple[float, float] = (5.0, 2.0),
     speed_limit: float = 30.0,
+    realised: bool = False,
 ) -> EpisodeLog:
     """A log from `tracks` {vehicle id: [S, 4] x, y, psi, v (NaN rows = absent)}.
 
     `crashed` {id: first crashed step}; `predictions` {step: [N vehicles, K, T, 2]} for
-    every vehicle of `tracks` in id order (all present at that step).
+    every vehicle of `tracks` in id order (all present at that step). `realised`: record the ego's
+    realised acceleration and yaw rate from its track's differences, as sim/loop/episode.py does
+    (without them the log reads as one of format 2).
     """
     crashed = crashed or {}
     steps = len(next(iter(tracks.values())))
@@ -57,6 +60,9 @@ def build_log(
                 timings={"extract": 0.001, "predict": 0.002, "plan": 0.01},
             )
             rec.record_sim_time(s, 0.005)
+        if realised and s < steps - 1:
+            now, nxt = tracks[ego_id][s], tracks[ego_id][s + 1]
+            rec.record_realised_motion(s, (nxt[3] - now[3]) / STEP_S, (nxt[2] - now[2]) / STEP_S)
     return rec.finish(termination)
 
 

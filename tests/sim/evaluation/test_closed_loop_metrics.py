@@ -229,3 +229,18 @@ def test_a_jump_in_acceleration_at_the_takeover_is_seen():
     # The warm-up alone is not judged: constant braking there, then constant speed, passes.
     calm = _accelerating_track(np.concatenate([np.full(WARMUP - 14, -3.0), np.zeros(STEPS - WARMUP + 14)]), v0=20.0)
     assert metrics.episode_metrics(build_log({0: calm}, warmup_steps=WARMUP))["comfortable"] is True
+
+
+def test_comfort_filters_the_realised_acceleration_when_the_log_has_it():
+    # A braking step from 0 to -3.8 m/s^2 at the policy's 10th step. The realised accelerations
+    # through nuPlan's window-8 order-2 filter read -3.8 * 35/32 = -4.156 (fails -4.05); the speed
+    # derivative (window 5) smooths the step first and reads about -3.91 (passes).
+    accel = np.concatenate([np.zeros(WARMUP + 10), np.full(STEPS - WARMUP - 10, -3.8)])
+    track = _accelerating_track(accel, v0=25.0)
+    m = metrics.episode_metrics(build_log({0: track}, warmup_steps=WARMUP, realised=True))
+    assert m["comfort_source"] == metrics.COMFORT_FROM_REALISED
+    assert m["comfort_lon_accel_min"] == pytest.approx(-3.8 * 35 / 32, abs=1e-5)
+    assert m["comfort_lon_accel_ok"] is False
+    old = metrics.episode_metrics(build_log({0: track}, warmup_steps=WARMUP))
+    assert old["comfort_source"] == metrics.COMFORT_FROM_SPEED
+    assert old["comfort_lon_accel_min"] == pytest.approx(-3.91, abs=0.01) and old["comfort_lon_accel_ok"] is True

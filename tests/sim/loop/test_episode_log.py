@@ -79,5 +79,17 @@ def test_format_1_logs_load_without_speed_limits_and_others_fail_clearly(tmp_pat
     assert m["speed_limit_compliance"] is None and m["drivable_area_ok"] is True
     assert add_scores([dict(m, scenario="s", seed=0, policy="p")])[0]["cls"] is None  # not scored, not guessed
     _rewrite_as(path, 99)
-    with pytest.raises(ValueError, match="format version 99, this code reads 1, 2; re-run"):
+    with pytest.raises(ValueError, match="format version 99, this code reads 1, 2, 3; re-run"):
         load_episode_log(path)
+
+
+def test_format_2_logs_load_without_realised_motion_and_judge_comfort_from_speed(tmp_path):
+    from sim.evaluation.metrics import COMFORT_FROM_REALISED, COMFORT_FROM_SPEED, episode_metrics
+
+    log = build_log({0: constant_speed_track(10.0, 0.0, 10.0, 30)}, warmup_steps=15, realised=True)
+    path = log.save(tmp_path / "new.npz")
+    assert episode_metrics(load_episode_log(path))["comfort_source"] == COMFORT_FROM_REALISED
+    _rewrite_as(path, 2, drop=("ego_realised",))
+    old = load_episode_log(path)
+    assert old["ego_realised"].shape == (30, 2) and np.isnan(old["ego_realised"]).all()
+    assert episode_metrics(old)["comfort_source"] == COMFORT_FROM_SPEED
