@@ -1,15 +1,70 @@
 """The planner configuration of the closed loop: the planner's defaults (planner/config.py) with the
 closed loop's changes (`CLOSED_LOOP_PLANNER_OVERRIDES`) and a run's overrides (`planner_config`),
 checked against what the loop can feed (`check_closed_loop`); DIPP's variant of it
-(`dipp_planner_config`).
+(`dipp_planner_config`); and the one perception range of every policy (`PerceptionConfig`).
+
+Perception: every policy that plans on forecasts sees the vehicles within PERCEPTION_RANGE_M of
+the ego, at least the stopping distance from the scenes' top speed (`stopping_distance_m`: 1 s of
+reaction, then braking at 3 m/s^2; from highway-env's 30 m/s motorway limit, the highest lane
+limit of any scene, 30 m + 150 m = 180 m). The learned predictors keep the 50 m crop they were
+trained on (sim/data/extract.py CROP_RADIUS_M); the vehicles beyond it reach the policy as
+constant-velocity forecasts (sim/loop/policies/predictors.py `forecasts_in_range`).
 
 This module imports neither CasADi nor the planner at import time.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Mapping
 
-from sim.errors import PlannerOverrideError
+from sim.errors import PlannerOverrideError, SimInputError
+
+#: The braking the perception range must leave room for after the reaction time [m/s^2].
+PERCEPTION_DECELERATION_MPS2 = 3.0
+#: The reaction time before that braking starts [s].
+PERCEPTION_REACTION_S = 1.0
+#: The scenes' top speed [m/s]: the highest lane speed limit of any catalogue scene (highway-env's
+#: motorway and merge, 30 m/s; sim/scene/lanes.py); tests check every scene against it.
+SCENES_TOP_SPEED_MPS = 30.0
+
+
+def stopping_distance_m(speed_mps: float, deceleration_mps2: float = PERCEPTION_DECELERATION_MPS2,
+                        reaction_s: float = PERCEPTION_REACTION_S) -> float:
+    """Distance [m] to a stop from `speed_mps`: `reaction_s` at that speed, then braking at `deceleration_mps2`
+    (v t_r + v^2 / (2 b); 180 m from 30 m/s at 3 m/s^2 after 1 s)."""
+    return float(speed_mps * reaction_s + speed_mps ** 2 / (2.0 * deceleration_mps2))
+
+
+#: Every policy's perception range [m]: the stopping distance from the scenes' top speed (180 m).
+PERCEPTION_RANGE_M = stopping_distance_m(SCENES_TOP_SPEED_MPS)
+
+
+class PerceptionRangeError(SimInputError):
+    """A perception range shorter than the stopping distance it must cover."""
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    """How far every policy sees (see the module docstring); checked on construction."""
+
+    #: Vehicles within this distance of the ego are forecast for the policy [m].
+    range_m: float = PERCEPTION_RANGE_M
+    #: The top speed the range must cover a stop from [m/s].
+    top_speed_mps: float = SCENES_TOP_SPEED_MPS
+
+    def __post_init__(self) -> None:
+        check_perception_range(self.range_m, self.top_speed_mps)
+
+
+def check_perception_range(range_m: float, top_speed_mps: float, field: str = "PerceptionConfig.range_m") -> None:
+    """PerceptionRangeError, naming `field` and the fix, unless `range_m` [m] covers the stopping
+    distance from `top_speed_mps` [m/s] (stopping_distance_m)."""
+    needed = stopping_distance_m(top_speed_mps)
+    if not (isinstance(range_m, (int, float)) and not isinstance(range_m, bool) and range_m >= needed):
+        raise PerceptionRangeError(
+            f"{field}={range_m!r} is below the stopping distance from the scenes' top speed: {needed:.0f} m from "
+            f"{top_speed_mps:g} m/s ({PERCEPTION_REACTION_S:g} s of reaction, then {PERCEPTION_DECELERATION_MPS2:g} "
+            f"m/s^2 of braking); set {field} to at least {needed:.0f} m")
 
 #: Closed-loop changes to the planner's defaults (planner/config.py): nested dicts address
 #: CostWeights / SafetyMargins / SolverSettings fields. Tuned with cv-planner on seeds 1000-1007,

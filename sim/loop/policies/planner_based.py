@@ -4,6 +4,9 @@ pioformer-planner-dipp; the oracle's in oracle.py).
 
 One step: forecast every agent of the scene -> plan on the route's reference line(s)
 (`LinePlanner`: the ego's lane and, when useful, its neighbours) -> the plan's first control.
+The planner sees every vehicle within the perception range (closed_loop_config.PERCEPTION_RANGE_M):
+the forecaster's own forecasts for its 50 m crop, constant velocity beyond it
+(predictors.forecasts_in_range); the log keeps the forecaster's own rows.
 A planner exception keeps driving on the previous plan shifted by one step (braking in lane if
 there is none), with a "solver_error" event and the fallback FALLBACK_EXCEPTION. Every fallback
 the planner returns is logged as a "planner_fallback" event with its reason.
@@ -21,6 +24,8 @@ from typing import Any, Callable
 import numpy as np
 
 from predictor.sample import FUTURE_STEPS
+from sim.loop.policies.closed_loop_config import PERCEPTION_RANGE_M
+from sim.loop.policies.predictors import forecasts_in_range
 from sim.loop.policy import Decision, Observation, Policy, PolicyContext
 from sim.scene.route import EgoRoute, RouteLine
 
@@ -127,6 +132,7 @@ class PlannerPolicy(Policy):
         self.planner_config = planner_config if planner_config is not None else closed_loop_config()
         self.planner = Planner(self.planner_config)
         self.lane_choice = lane_choice
+        self.perception_range_m = PERCEPTION_RANGE_M  #: every vehicle within it is forecast for the planner [m]
         self.context: PolicyContext | None = None
         self._lines: LinePlanner | None = None
         self.previous_plan: np.ndarray | None = None  #: [T, 2] controls of the last decision
@@ -145,8 +151,10 @@ class PlannerPolicy(Policy):
         if self.context is None or self._lines is None:
             raise RuntimeError(f"policy {self.name!r}: act() called before reset()")
         scene = observation.scene()
+        wide = observation.scene(self.perception_range_m)
         t1 = time.perf_counter()
         prediction = self.forecast(observation)
+        seen = forecasts_in_range(prediction, scene, wide)  # rows: the perception range's agents
         t2 = time.perf_counter()
         ego_state = observation.ego_state
         # The control the ego last applied (highway-env's IDM one at takeover, then ours after
@@ -160,7 +168,7 @@ class PlannerPolicy(Policy):
         size = self.context.ego_size
 
         def make_input(pts, speed):
-            return planning_input(scene, prediction, pts, speed, ego_state, size, prev_u)
+            return planning_input(wide, seen, pts, speed, ego_state, size, prev_u)
 
         events = []
         try:
@@ -193,4 +201,5 @@ class PlannerPolicy(Policy):
             "predictor": getattr(self.forecaster, "name", None),
             "checkpoint_sha256": checkpoint_checksum(self.forecaster),
             "planner_config": asdict(self.planner_config), "lane_choice": asdict(self.lane_choice),
+            "perception_range_m": self.perception_range_m,
         }

@@ -1,5 +1,7 @@
 """The forecasters the planner-based policies plan on, built by kind (`build_predictor`): the
-shipped learned checkpoints (pioformer, ctn), constant velocity, and the held-still wrapper.
+shipped learned checkpoints (pioformer, ctn), constant velocity, and the held-still wrapper; and
+the forecast of the whole perception range (`forecasts_in_range`): the forecaster's own rows for
+the agents of its 50 m crop, constant velocity for the agents beyond it.
 
 This module imports neither torch nor highway-env at import time (the report lists policy
 names without them); a predictor is built on demand by `build_predictor`.
@@ -49,6 +51,40 @@ class StationaryNeighbours:
         if 0 <= ego < len(traj):
             traj[ego], probs[ego] = pred.traj[ego], pred.probs[ego]
         return Prediction(traj=traj, probs=probs, predicted=pred.predicted.copy(), scales=None)
+
+
+def forecasts_in_range(near: Any, near_scene: Mapping[str, Any], wide_scene: Mapping[str, Any]) -> Any:
+    """The Prediction of every agent of `wide_scene` (the policy's perception range): for the agents of
+    `near_scene` (the forecaster's crop; the same vehicle by `agent_id`) `near`'s own rows, for the rest
+    predictor.baselines.ConstantVelocityPredictor's (with `near`'s K modes and T steps), as PDM-Closed's
+    observation forecasts far agents.
+
+    traj [N wide agents, K modes, T steps, 2], probs [N, K], predicted [N]; scales [N, K, T, 2] when `near`
+    has them (the constant-velocity rows 0).
+    """
+    from predictor.baselines import ConstantVelocityPredictor
+    from predictor.prediction import Prediction
+
+    near_ids = np.asarray(near_scene["agent_id"])
+    wide_ids = np.asarray(wide_scene["agent_id"])
+    traj, probs = np.asarray(near.traj), np.asarray(near.probs)
+    row_of = {int(v): i for i, v in enumerate(near_ids)}
+    rows = np.array([row_of.get(int(v), -1) for v in wide_ids], np.int64)  # [N] near row, -1 beyond the crop
+    if rows.size and (rows >= 0).all() and len(near_ids) == len(wide_ids) and np.array_equal(near_ids, wide_ids):
+        return near
+    _, modes, steps, _ = traj.shape
+    far = ConstantVelocityPredictor(num_modes=modes, future_steps=steps).predict(wide_scene)
+    inside = rows >= 0
+    out_traj = np.asarray(far.traj, traj.dtype).copy()
+    out_probs = np.asarray(far.probs, probs.dtype).copy()
+    predicted = np.asarray(far.predicted, bool).copy()
+    out_traj[inside], out_probs[inside] = traj[rows[inside]], probs[rows[inside]]
+    predicted[inside] = np.asarray(near.predicted, bool)[rows[inside]]
+    scales = None
+    if near.scales is not None:
+        scales = np.zeros(out_traj.shape, np.asarray(near.scales).dtype)
+        scales[inside] = np.asarray(near.scales)[rows[inside]]
+    return Prediction(traj=out_traj, probs=out_probs, predicted=predicted, scales=scales)
 
 
 def _load_learned(kind: str) -> Callable[[], Any]:

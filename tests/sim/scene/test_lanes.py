@@ -20,6 +20,11 @@ def _lanes(name):
 def test_segments_lie_on_their_lanes(name):
     env, lm = _lanes(name)
     assert len(lm) > 0
+    # Every lane has a limit, none above the top speed the perception range is sized for.
+    from sim.loop.policies.closed_loop_config import SCENES_TOP_SPEED_MPS
+
+    limits = lm.lane_attr[:, COL["speed_limit"]]
+    assert (limits > 0).all() and limits.max() <= SCENES_TOP_SPEED_MPS
     lengths = np.linalg.norm(lm.seg_vec, axis=1)
     assert lengths.max() <= 1.02 * SEGMENT_LENGTH_M  # SineLane: s runs along the straight base
     step = max(1, len(lm) // 3000)
