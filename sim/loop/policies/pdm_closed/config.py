@@ -4,16 +4,16 @@ check and the perception range.
 
 Published PDM-Closed: 3 lateral offsets x 5 target speeds (15 proposals), 4 s at 10 Hz.
 
-Perception: PDM sees every vehicle within PERCEPTION_RADIUS_M of the ego (constant velocity),
-wider than the predictors' 50 m scene crop (sim/data/extract.py), which is shorter than the
-stopping distance at highway speed (30 m/s at 5 m/s^2: 90 m).
+Perception: PDM sees every vehicle within PERCEPTION_RADIUS_M of the ego (constant velocity), the
+one perception range of every policy (sim/loop/policies/closed_loop_config.py, 180 m: the stopping
+distance from the scenes' 30 m/s top speed).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 from motion.idm import IDM_EXPONENT
-from sim.loop.policies.closed_loop_config import CLOSED_LOOP_PLANNER_OVERRIDES
+from sim.loop.policies.closed_loop_config import CLOSED_LOOP_PLANNER_OVERRIDES, PERCEPTION_RANGE_M
 
 #: The proposals' lateral offsets [m] from the centre line, the centre line first: ties go to it.
 LATERAL_OFFSETS_M = (0.0, -1.0, 1.0)
@@ -21,8 +21,8 @@ LATERAL_OFFSETS_M = (0.0, -1.0, 1.0)
 SPEED_FRACTIONS = (1.0, 0.8, 0.6, 0.4, 0.2)
 #: The proposals' horizon: 4 s at 10 Hz.
 HORIZON_STEPS = 40
-#: PDM's perception range [m]: 4 s at highway-env's 30 m/s motorway limit.
-PERCEPTION_RADIUS_M = 120.0
+#: PDM's perception range [m]: every policy's (closed_loop_config.PERCEPTION_RANGE_M).
+PERCEPTION_RADIUS_M = PERCEPTION_RANGE_M
 
 
 @dataclass(frozen=True)
