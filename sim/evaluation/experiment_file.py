@@ -6,8 +6,12 @@ the file shipped with the package (sim/evaluation/experiments/default.toml). The
     [policies]
     primary = "pioformer-planner"            # the policy the run is about; the targets are its own
     opponents = ["cv-planner", "pdm-closed"]  # its primary comparisons (Holm-corrected per scene)
-    reference = "idm"                        # the CLS progress reference, and the baseline of
-                                             # every policy's paired difference
+    reference = "idm"                        # the baseline of every policy's paired difference
+
+    [progress]
+    reference = "free-flow"                  # the CLS progress reference (PROGRESS_REFERENCES): the
+                                             # free-flow progress along the route at the lanes'
+                                             # speed limits (sim/evaluation/progress_reference.py)
 
     [headroom]
     floor = "cv-planner"                     # headroom captured = (floor - policy) / (floor - ceiling)
@@ -48,6 +52,7 @@ else:  # pragma: no cover - Python 3.10 reads TOML with the tomli backport
 
 from scenarios import SCENARIOS, InteractionLevel
 from sim.errors import SimInputError
+from sim.evaluation.progress_reference import FREE_FLOW
 
 
 class ExperimentFileError(SimInputError):
@@ -97,6 +102,8 @@ DEFAULT_LABELS = {
     "progress_ratio": "{title} {comparison} {threshold:.0%} of {reference}'s",
 }
 DEFAULT_FILE = "default.toml"
+#: What CLS progress can be measured against (`[progress] reference`; FREE_FLOW when absent).
+PROGRESS_REFERENCES = (FREE_FLOW,)
 
 
 @dataclass(frozen=True)
@@ -148,6 +155,8 @@ class Experiment:
     ceiling: str
     targets: tuple[Target, ...] = ()
     before_after_targets: tuple[Target, ...] = ()
+    #: What CLS progress is measured against (PROGRESS_REFERENCES).
+    progress_reference: str = FREE_FLOW
     #: Where it was read from (for messages).
     source: str = ""
 
@@ -224,9 +233,16 @@ def parse_experiment(data: Mapping[str, Any], source: str = "experiment file") -
     from sim.loop.policies.registry import policy_names
 
     known_policies = policy_names()  # read now: a policy registered after import counts
-    if extra := sorted(set(data) - {"policies", "headroom", "targets", "before_after"}):
-        raise _fail(source, f"[{extra[0]}]", "unknown table; known: policies, headroom, targets, before_after")
+    if extra := sorted(set(data) - {"policies", "headroom", "progress", "targets", "before_after"}):
+        raise _fail(source, f"[{extra[0]}]", "unknown table; known: policies, headroom, progress, targets, before_after")
     policies, headroom = _table(data, "policies", source), _table(data, "headroom", source)
+    progress = _table(data, "progress", source)
+    if extra := sorted(set(progress) - {"reference"}):
+        raise _fail(source, f"progress.{extra[0]}", "unknown key; known: reference")
+    progress_reference = progress.get("reference", FREE_FLOW)
+    if not isinstance(progress_reference, str):
+        raise _fail(source, "progress.reference", "not a string")
+    _known(progress_reference, PROGRESS_REFERENCES, source, "progress.reference", "progress reference")
 
     def policy(table: Mapping[str, Any], key: str, entry: str) -> str:
         return _known(_string(table, key, source, entry), known_policies, source, f"{entry}.{key}", "policy")
@@ -248,7 +264,7 @@ def parse_experiment(data: Mapping[str, Any], source: str = "experiment file") -
                       for i, t in enumerate(targets)),
         before_after_targets=tuple(_parse_target(t, f"before_after.targets[{i}]", BEFORE_AFTER_METRICS, known_policies,
                                                  source, True) for i, t in enumerate(after)),
-        source=source)
+        progress_reference=progress_reference, source=source)
 
 
 def parse_experiment_text(text: str, source: str = "experiment file") -> Experiment:

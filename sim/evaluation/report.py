@@ -35,6 +35,7 @@ from sim.evaluation.document import (Cell, Figure, Gallery, Paragraph, Preformat
 from sim.rules.comfort import COMFORT_CHECKS
 from sim.evaluation.statistics import CONFIRMED, MET, MISSED
 from sim.evaluation.experiment_file import Experiment, load_experiment
+from sim.evaluation.progress_reference import FREE_FLOW
 from sim.evaluation.score import BEST_ON_SEED, add_scores
 from sim.loop.run_dir import EPISODES_FILE, FILES_DIR, LOG_DIR, REPORT_HTML, REPORT_MD, read_episodes
 
@@ -459,10 +460,17 @@ def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[st
                void: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str], reference: str) -> str:
     """What the run holds, its seeds, how intervals, collisions and CLS are computed."""
     references = sorted({str(r.get("cls_reference")) for r in ok_rows if r.get("cls_reference")})
-    reference_note = (f"progress is measured against {reference} on the same scenario and seed"
-                      if references == [reference] else
-                      f"progress is measured against {reference} on the same scenario and seed where the run "
-                      f"has it, else against the policy with the most progress on that seed ({BEST_ON_SEED})")
+    free_flow = (f"the {FREE_FLOW} progress along the route at the lanes' speed limits from the seed's "
+                 f"takeover state, the same for every policy on a seed")
+    legacy = (f"{reference} on the same scenario and seed where the run has it, else the policy with the most "
+              f"progress on that seed ({BEST_ON_SEED})")
+    if references == [FREE_FLOW]:
+        reference_note = f"progress is measured against {free_flow}"
+    elif FREE_FLOW in references:
+        reference_note = (f"progress is measured against {free_flow}; episodes logged without it against "
+                          f"{legacy}")
+    else:
+        reference_note = f"progress is measured against {legacy}"
     seed_note = _seed_note(ok_rows, policies)
     if void:
         where = ", ".join(f"{s} {n}" for s, n in sorted(void_counts(void).items()))

@@ -8,28 +8,33 @@ nuplan.planning.metrics.aggregator.weighted_average_metric_aggregator combines t
 - drivable area: 0 if a corner of the ego left it, else 1; driving direction: 1 / 0.5 / 0
   (sim/evaluation/metrics.py);
 - progress ratio: the ego's progress along its route over the reference's on the same
-  scenario and seed, clipped to [0, 1] (1 when the reference moved less than
-  MIN_REFERENCE_PROGRESS_M); making progress: ratio >= MAKING_PROGRESS_RATIO;
+  scenario and seed, clipped to [0, 1] (1 when the reference is shorter than
+  MIN_REFERENCE_PROGRESS_M, nuPlan's 2 m); making progress: ratio >= MAKING_PROGRESS_RATIO;
 - TTC: 1 if the min TTC stayed above 0.95 s; speed limit: nuPlan's compliance score;
   comfort: 1 if all six checks pass.
 
-There is no human expert here. The reference is the experiment's progress reference (its
-`reference` policy, sim/evaluation/experiment_file.py; `idm`, highway-env's IDM/MOBIL ego on the
-same traffic and seed, by default) when the run has it for that seed, otherwise the policy with
-the most progress on that seed; each row says which (`cls_reference`).
+There is no human expert here. The reference is the free-flow progress along the route at the
+lanes' speed limits from the seed's takeover state (sim/evaluation/progress_reference.py; the
+episode row's `reference_progress_m`): it exists for every seed whatever the grid holds, never
+crashes and is the same for every policy on a seed. An episode that ended in a collision keeps
+its progress up to the collision. Rows without it (written before it existed, or from logs
+without lane speed limits) are measured as they were: against the `reference` policy on the
+same scenario and seed when the run has it, else the policy with the most progress on that seed.
+Each row says which (`cls_reference`).
 """
 from __future__ import annotations
 
 from typing import Any, Iterable, Mapping
 
 from sim.evaluation.aggregate import pairing_key
+from sim.evaluation.progress_reference import FREE_FLOW
 
 #: Said when the reference policy did not run the seed.
 BEST_ON_SEED = "most progress on the seed"
 #: nuPlan's "ego is making progress" threshold on the progress ratio.
 MAKING_PROGRESS_RATIO = 0.2
-#: A reference that moved less than this cannot be fallen behind [m].
-MIN_REFERENCE_PROGRESS_M = 1.0
+#: A reference that moved less than this cannot be fallen behind [m] (nuPlan's minimum progress).
+MIN_REFERENCE_PROGRESS_M = 2.0
 #: Weights of the averaged terms (nuPlan).
 WEIGHTS = {"ttc": 5.0, "progress": 5.0, "speed_limit": 4.0, "comfort": 2.0}
 #: Row fields the score needs besides progress.
@@ -58,8 +63,8 @@ def closed_loop_score(row: Mapping[str, Any], reference_progress: float) -> dict
 
 def add_scores(rows: Iterable[Mapping[str, Any]], reference: str | None = None) -> list[dict[str, Any]]:
     """Copies of the rows with `cls`, `cls_progress_ratio` and `cls_reference` (what progress was
-    measured against: the `reference` policy on the same scenario and seed, or without it the
-    policy with the most progress on that seed)."""
+    measured against: the row's free-flow reference, FREE_FLOW; for rows without one, the `reference`
+    policy on the same scenario and seed, or without it the policy with the most progress on that seed)."""
     rows = [dict(r) for r in rows]
     by_episode: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:  # the same episode (scenario and seed) under each policy
@@ -73,5 +78,9 @@ def add_scores(rows: Iterable[Mapping[str, Any]], reference: str | None = None) 
             known = [float(r["progress_m"]) for r in group if r.get("progress_m") is not None]
             progress, name = (max(known), BEST_ON_SEED) if known else (0.0, BEST_ON_SEED)
         for r in group:
-            r.update(closed_loop_score(r, progress), cls_reference=name)
+            free_flow = r.get("reference_progress_m")
+            if free_flow is not None:
+                r.update(closed_loop_score(r, float(free_flow)), cls_reference=FREE_FLOW)
+            else:
+                r.update(closed_loop_score(r, progress), cls_reference=name)
     return rows

@@ -201,3 +201,16 @@ def test_report_keeps_a_gif_whose_log_is_missing(tmp_path):
     assert len(images) == len(chosen) > 0
     assert all("(its log is not kept; the GIF already in report_files/)" in line for line in images)
     assert not (run / "logs").exists()  # nothing was re-simulated
+
+
+def test_the_progress_reference_is_named_and_checked():
+    assert load_experiment().progress_reference == "free-flow"
+    assert parse_experiment_text(MINIMAL, "x.toml").progress_reference == "free-flow"  # the default
+    named = parse_experiment_text(MINIMAL + '[progress]\nreference = "free-flow"\n', "x.toml")
+    assert named.progress_reference == "free-flow"
+    for text, message in (('[progress]\nreference = "idm"\n', "x.toml: progress.reference: unknown progress "
+                                                              "reference 'idm'; known: free-flow"),
+                          ('[progress]\nminimum = 2\n', "x.toml: progress.minimum: unknown key; known: reference")):
+        with pytest.raises(ExperimentFileError) as err:
+            parse_experiment_text(MINIMAL + text, "x.toml")
+        assert str(err.value) == message
