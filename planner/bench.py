@@ -304,14 +304,14 @@ def _measure_phase(rows: dict[str, list], phase: str, inst, plan, plan_times: di
     rows[f"plan_{phase}"].append({**plan_times, "solver_time_s": plan.solver_time_s,
                                   "iterations": plan.iterations, "success": plan.success,
                                   "fallback": plan.fallback, "starts_solved": len(plan.starts_solved)})
-    ours, times = _timed(lambda: inst.solver.solve(u0, params), repeats, lambda r: r.solve_time_s)
+    ours, times = _timed(lambda: inst.solver.solve(u0, params, inst.lower, inst.upper), repeats, lambda r: r.solve_time_s)
     rows[f"ours_{phase}"].append({**times, "iterations": ours.iterations,
                                   "cost": ours.cost, "converged": ours.converged})
     if interpreted is not None:
-        again, times = _timed(lambda: interpreted.solve(u0, params), repeats, lambda r: r.solve_time_s)
+        again, times = _timed(lambda: interpreted.solve(u0, params, inst.lower, inst.upper), repeats, lambda r: r.solve_time_s)
         rows[f"ours_interpreted_{phase}"].append({**times, "iterations": again.iterations,
                                                   "cost": again.cost, "converged": again.converged})
-    theirs, times = _timed(lambda: sqp.solve(u0, params), repeats, lambda r: r.solve_time_s)
+    theirs, times = _timed(lambda: sqp.solve(u0, params, inst.lower, inst.upper), repeats, lambda r: r.solve_time_s)
     inst_s = _with_params(inst, params)
     rows[f"sqp_{phase}"].append({**times, "iterations": theirs.iterations,
                                  "cost": total_cost(theirs.controls, inst_s),

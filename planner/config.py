@@ -33,6 +33,15 @@ SAFETY_ALL_MODES = "all_modes"  #: every neighbour, every mode, weighted by prob
 SAFETY_DIPP_CLOSEST_AHEAD = "dipp_closest_ahead"  #: DIPP: closest interactive neighbour ahead, top mode
 SAFETY_SELECTIONS = (SAFETY_ALL_MODES, SAFETY_DIPP_CLOSEST_AHEAD)
 
+#: Planner modes: "robust" plans one trajectory clear of every probable mode; "contingency" plans
+#: a shared first segment, then one branch per scenario of the conflicting neighbours' modes
+#: (contingency_problem.py).
+MODE_ROBUST, MODE_CONTINGENCY = "robust", "contingency"
+PLANNER_MODES = (MODE_ROBUST, MODE_CONTINGENCY)
+#: How far the neighbour probabilities of one neighbour may be from summing to 1 in contingency
+#: mode (they weigh its branches, so they must mean what they say).
+PROBABILITY_SUM_TOLERANCE = 1e-3
+
 
 @dataclass(frozen=True)
 class CostWeights:
@@ -133,6 +142,37 @@ class SolverSettings:
 
 
 @dataclass(frozen=True)
+class ContingencySettings:
+    """The contingency mode (PlannerConfig.mode = "contingency"; scenario_tree.py, contingency_problem.py).
+
+    The plan is a shared first segment of `shared_s` (the controls executed before the future is
+    known), then one branch per scenario. A scenario assigns one mode to each conflicting
+    neighbour (one with a mode of p >= probability_floor in the ego's corridor; at most
+    max_branched_neighbours of them, the nearest, the others are walled off in every branch as in
+    the robust mode); the `scenarios` most probable joint assignments are kept and every other one
+    is merged into the kept one nearest to it. Branch s carries the residuals of the robust
+    problem against its own scenario, scaled by sqrt(w_s) (cost sum_s w_s J_s); the shared
+    segment also clears every mode of p >= probability_floor. w_s = p_s (expected cost) or, with
+    cvar_alpha < 1, the Rockafellar-Uryasev weights of CVaR_alpha by iteratively re-weighted
+    least squares (cvar_iterations solves at most).
+    """
+
+    scenarios: int = 4  #: S branches kept
+    shared_s: float = 1.0  #: [s] the shared first segment, shorter than the horizon
+    probability_floor: float = 0.05  #: modes at or above it are cleared by the shared segment
+    #: CVaR level: 1 is the expectation, towards 0 the worst scenario
+    cvar_alpha: float = 1.0
+    cvar_iterations: int = 3
+    max_branched_neighbours: int = 3
+    #: [m/s^2] the hardest braking of a branch. A branch is driven only by the next steps' plans,
+    #: whose first acceleration is bound to the comfort range and the jerk bound; a branch that
+    #: brakes harder than they can is a promise nobody keeps, so the default is the comfort bound
+    #: (nuPlan's -4.05 with margin). Down to emergency_deceleration may be set: a plan whose
+    #: branch uses it records that on the plan (ContingencyPlan.hard_braking_branches).
+    branch_braking: float = COMFORT_BRAKING
+
+
+@dataclass(frozen=True)
 class PlannerConfig:
     """Everything the planner needs besides its per-step inputs."""
 
@@ -190,6 +230,11 @@ class PlannerConfig:
     #: residual is exact wherever the reference point sits, so only curve transitions re-solve.
     reproject: bool = True
     reprojection_curvature_tolerance: float = 1e-3
+    #: The first acceleration of every plan within max_jerk * step_s of the one applied last step,
+    #: as a box bound (control_bounds.py); False: only the jerk residuals price the step.
+    bound_first_acceleration: bool = True
+    mode: str = MODE_ROBUST  #: PLANNER_MODES
+    contingency: ContingencySettings = field(default_factory=ContingencySettings)
 
     def __post_init__(self) -> None:
         _positive_int(self, "horizon_steps", "e.g. 30 (the predictor's 3 s at 10 Hz)")
@@ -260,6 +305,14 @@ class PlannerConfig:
                 raise PlannerConfigError(f"PlannerConfig.solver.{name}={value} must be > 0")
         if s.backend not in BACKENDS:
             raise PlannerConfigError(f"PlannerConfig.solver.backend={s.backend!r} is unknown; choose one of {BACKENDS}")
+        if self.mode not in PLANNER_MODES:
+            raise PlannerConfigError(f"PlannerConfig.mode={self.mode!r} is unknown; choose one of {PLANNER_MODES}")
+        _check_contingency(self)
+
+    @property
+    def shared_steps(self) -> int:
+        """The contingency mode's shared first segment in steps."""
+        return int(round(self.contingency.shared_s / self.step_s))
 
     @property
     def control_lower(self) -> tuple[float, float]:
@@ -288,6 +341,34 @@ class PlannerConfig:
 START_NAMES = ("initial", "warm", "car_following")
 #: More ego discs than this only grow the problem (3 cover a 5 m x 2 m car within 0.3 m).
 MAX_EGO_DISCS = 6
+
+
+def _check_contingency(cfg: PlannerConfig) -> None:
+    """PlannerConfigError naming the ContingencySettings field that is out of range."""
+    c = cfg.contingency
+    for name in ("scenarios", "cvar_iterations", "max_branched_neighbours"):
+        value = getattr(c, name)
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            raise PlannerConfigError(f"PlannerConfig.contingency.{name}={value!r} must be an int >= 1")
+    _number(c, "contingency.shared_s", 0.0, True)
+    horizon = cfg.horizon_steps * cfg.step_s
+    if not 1 <= cfg.shared_steps < cfg.horizon_steps:
+        raise PlannerConfigError(
+            f"PlannerConfig.contingency.shared_s={c.shared_s!r} s must cover at least one step of {cfg.step_s} s "
+            f"and be shorter than the horizon ({horizon:g} s), leaving the branches at least one step")
+    if not (isinstance(c.cvar_alpha, (int, float)) and not isinstance(c.cvar_alpha, bool)
+            and math.isfinite(c.cvar_alpha) and 0 < c.cvar_alpha <= 1):
+        raise PlannerConfigError(
+            f"PlannerConfig.contingency.cvar_alpha={c.cvar_alpha!r}; expected in (0, 1] (1: the expected cost)")
+    _number(c, "contingency.probability_floor", 0.0, True)
+    if c.probability_floor >= 1:
+        raise PlannerConfigError(
+            f"PlannerConfig.contingency.probability_floor={c.probability_floor}; expected in (0, 1)")
+    if not (isinstance(c.branch_braking, (int, float)) and math.isfinite(c.branch_braking)
+            and cfg.emergency_deceleration <= c.branch_braking <= cfg.acceleration_range[0]):
+        raise PlannerConfigError(
+            f"PlannerConfig.contingency.branch_braking={c.branch_braking!r}; expected between "
+            f"emergency_deceleration={cfg.emergency_deceleration} and acceleration_range[0]={cfg.acceleration_range[0]}")
 
 
 def _number(obj, name: str, low: float, strict: bool) -> None:

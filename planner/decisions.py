@@ -15,11 +15,11 @@ from __future__ import annotations
 import numpy as np
 
 from .config import PlannerConfig
-from .conflicts import decide
+from .conflicts import CorridorOccupancy, decide
 from .dynamics import CONTROL_DIM, rollout
 from .initial_plan import stopping_accelerations
 from .problem import ProblemInstance, pack_params
-from .reference import lane_reference
+from .reference import LaneReference, lane_reference
 from .residuals import NO_YIELD_LIMIT
 from .safety_check import CheckResult, check_plan, closes_from_behind, path_velocities
 from .solver import ProjectedLevenbergMarquardt, SolveResult
@@ -46,29 +46,39 @@ def braking_envelope(inst: ProblemInstance, previous: np.ndarray | None, config:
     return braking_s, braking_speed
 
 
+def start_problem(inst: ProblemInstance, occupancy: CorridorOccupancy, controls: np.ndarray,
+                  braking: tuple[np.ndarray, np.ndarray], config: PlannerConfig
+                  ) -> tuple[np.ndarray, LaneReference, tuple, np.ndarray]:
+    """(params [P], lane reference, yield decisions, speed cap [T]) of the problem started from
+    controls [T, 2]: its conflicts of `occupancy` decided yield-or-pass from its own path, the
+    progress term's reference speed capped behind the yielded ones; `braking` is braking_envelope's."""
+    cfg = config
+    T, state0 = cfg.horizon_steps, inst.state0
+    path = rollout(state0, controls, cfg.step_s, cfg.wheelbase)
+    ref = lane_reference(inst.centre, path[:, :2])
+    limit, decisions = decide(occupancy, ref.arclength, inst.ego_arclength, inst.ego_size[0], cfg.step_s,
+                              cfg.conflicts, *braking)
+    cap = np.full(T, np.inf)
+    if np.any(limit < NO_YIELD_LIMIT):
+        follow = car_following_controls(inst, limit, cfg, speeds_only=True)
+        cap = np.maximum(state0[3] + cfg.step_s * np.cumsum(follow), 0.0)
+    return pack_params(inst, ref, limit, cap, cfg), ref, tuple(decisions), cap
+
+
 def decided_starts(inst: ProblemInstance, start_controls: dict, solver: ProjectedLevenbergMarquardt,
                    previous: np.ndarray | None, config: PlannerConfig) -> dict[str, Start]:
     """name -> Start for every start of PlannerConfig.starts that has controls [T, 2], each with
     its own yield decisions and problem, cheapest first (stable: config order on ties)."""
     cfg = config
-    T, state0, ego_s0, ego_length = cfg.horizon_steps, inst.state0, inst.ego_arclength, inst.ego_size[0]
-    braking_s, braking_speed = braking_envelope(inst, previous, cfg)
+    braking = braking_envelope(inst, previous, cfg)
     starts = []
     for name in cfg.starts:
         controls = start_controls.get(name)
         if controls is None:
             continue
-        path = rollout(state0, controls, cfg.step_s, cfg.wheelbase)
-        ref = lane_reference(inst.centre, path[:, :2])
-        limit, decisions = decide(inst.occupancy, ref.arclength, ego_s0, ego_length, cfg.step_s, cfg.conflicts,
-                                  braking_s, braking_speed)
-        cap = np.full(T, np.inf)
-        if np.any(limit < NO_YIELD_LIMIT):
-            follow = car_following_controls(inst, limit, cfg, speeds_only=True)
-            cap = np.maximum(state0[3] + cfg.step_s * np.cumsum(follow), 0.0)
-        params = pack_params(inst, ref, limit, cap, cfg)
+        params, ref, decisions, cap = start_problem(inst, inst.occupancy, controls, braking, cfg)
         cost = solver.cost(controls.reshape(-1), params)
-        starts.append((name, Start(controls, params, ref, tuple(decisions), cost, cap)))
+        starts.append((name, Start(controls, params, ref, decisions, cost, cap)))
     starts.sort(key=lambda item: item[1].cost if np.isfinite(item[1].cost) else np.inf)
     return dict(starts)
 
@@ -98,30 +108,37 @@ def accept(result: SolveResult, start_cost: float, state0: np.ndarray, config: P
 
 def safety_check(inst: ProblemInstance, controls: np.ndarray, config: PlannerConfig) -> CheckResult:
     """The box-overlap check of controls [T, 2] against every probable mode (ConflictSettings),
-    ignoring a car closing from behind: in the ego's corridor from the start
-    (CorridorOccupancy.closing_from_behind), or, off the route's line (a car following the ego
-    round a ring, or cutting into its side from behind), one in contact only from behind the
-    ego's rear and faster, at every overlapping step (safety_check.closes_from_behind). Braking
-    for such a car only makes the contact worse; the safety residual still pushes the plan away
-    from it."""
-    cfg = config
+    ignoring a car closing from behind (`check_states`)."""
+    states = rollout(inst.state0, controls, config.step_s, config.wheelbase)
     occ = inst.occupancy
-    states = rollout(inst.state0, controls, cfg.step_s, cfg.wheelbase)
-    use = ~occ.closing_from_behind
-    j, k = occ.neighbour[use], occ.mode[use]
-    d = inst.directions[j, k]  # [C, T, 2]
+    return check_states(inst, states, occ, ~occ.closing_from_behind, config)
+
+
+def check_states(inst: ProblemInstance, states: np.ndarray, occupancy: CorridorOccupancy, use: np.ndarray,
+                 config: PlannerConfig) -> CheckResult:
+    """The box-overlap check of plan states [T', 4] (the first T' steps of a plan) against the
+    modes of `occupancy` selected by `use` [C], ignoring a car closing from behind: in the ego's
+    corridor from the start (CorridorOccupancy.closing_from_behind, where `use` leaves it out), or,
+    off the route's line (a car following the ego round a ring, or cutting into its side from
+    behind), one in contact only from behind the ego's rear and faster, at every overlapping step
+    (safety_check.closes_from_behind). Braking for such a car only makes the contact worse; the
+    safety residual still pushes the plan away from it."""
+    cfg = config
+    steps = len(states)
+    j, k = occupancy.neighbour[use], occupancy.mode[use]
+    d = inst.directions[j, k, :steps]  # [C, T', 2]
     headings = np.arctan2(d[..., 1], d[..., 0])
-    traj, sizes = inst.neighbours.traj[j, k], inst.neighbours.size[j]
+    traj, sizes = inst.neighbours.traj[j, k, :steps], inst.neighbours.size[j]
     result = check_plan(states, inst.ego_size, traj, headings, sizes, j, k)
     if result.passed:
         return result
     rear = set()
-    for (jj, kk), steps in zip(result.overlapping, result.overlap_steps):
+    for (jj, kk), overlap in zip(result.overlapping, result.overlap_steps):
         path = inst.neighbours.traj[jj, kk]  # [T, 2]
         velocity = path_velocities(path, cfg.step_s)
         # From behind at every overlapping step: a car that would go on alongside to the ego's
         # front (into a creeping ego's nose) stays in the check.
-        if all(closes_from_behind(states[t], inst.ego_size[0], path[t], velocity[t]) for t in steps):
+        if all(closes_from_behind(states[t], inst.ego_size[0], path[t], velocity[t]) for t in overlap):
             rear.add((jj, kk))
     if not rear:
         return result

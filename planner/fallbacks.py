@@ -46,8 +46,16 @@ def _candidates(inst: ProblemInstance, config: PlannerConfig) -> list[tuple[str,
     candidates.append((FALLBACK_BRAKE, braking_in_lane(
         inst.state0, inst.line, polyline_arclength(inst.line), inst.ego_arclength, cfg.horizon_steps, cfg.step_s,
         cfg.wheelbase, cfg.control_lower, cfg.control_upper, max_yaw_acceleration=cfg.max_yaw_acceleration,
-        previous_steering=steering_of(inst.previous_control))))
+        previous_steering=steering_of(inst.previous_control), **_braking_ramp(inst, cfg))))
     return candidates
+
+
+def _braking_ramp(inst: ProblemInstance, config: PlannerConfig) -> dict:
+    """The braking fallback's ramp from the applied acceleration at the jerk bound (none where the
+    applied control is unknown or the first acceleration is not bounded)."""
+    if inst.previous_control is None or not config.bound_first_acceleration:
+        return {}
+    return {"start_acceleration": float(inst.previous_control[0]), "max_jerk": config.max_jerk}
 
 
 def _emergency_or_lowest_impact(inst: ProblemInstance, normal: list, unusable: list[str], config: PlannerConfig
@@ -96,6 +104,7 @@ def fallback(inst: ProblemInstance, overlapping: list, config: PlannerConfig
     for name, candidate in candidates:
         if candidate is None:
             continue
+        # inside the normal bounds, the first acceleration within the jerk bound of the applied one
         candidate = np.clip(candidate, inst.lower.reshape(T, CONTROL_DIM), inst.upper.reshape(T, CONTROL_DIM))
         states = rollout(state0, candidate, cfg.step_s, cfg.wheelbase)
         if not (np.all(np.isfinite(candidate)) and np.all(np.isfinite(states))

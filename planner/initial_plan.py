@@ -196,12 +196,15 @@ def braking_in_lane(state0: np.ndarray, line_points: np.ndarray, line_arclength:
                     start_arclength: float, steps: int, step_s: float, wheelbase: float,
                     lower: tuple[float, float], upper: tuple[float, float],
                     deceleration: float | None = None, max_yaw_acceleration: float | None = None,
-                    previous_steering: float | None = None) -> np.ndarray:
+                    previous_steering: float | None = None, start_acceleration: float | None = None,
+                    max_jerk: float | None = None) -> np.ndarray:
     """Controls [T, 2]: braking to a stop (never reversing) at `deceleration` (default lower[0]) while
     steering along the centre line (`along_line`). line_points [P, 2] and line_arclength [P] describe
-    the centre line; start_arclength is the ego's projection on it."""
+    the centre line; start_arclength is the ego's projection on it. With start_acceleration (the one
+    applied last step) and max_jerk [m/s^3] the braking ramps up from it at the jerk bound."""
     decel = lower[0] if deceleration is None else deceleration
-    acc = stopping_accelerations(float(state0[3]), steps, step_s, decel, upper[0])
+    acc = stopping_accelerations(float(state0[3]), steps, step_s, decel, upper[0], start=start_acceleration,
+                                 max_jerk=max_jerk)
     return along_line(state0, line_points, line_arclength, start_arclength, acc, step_s, wheelbase,
                       (min(lower[0], decel), lower[1]), upper, max_yaw_acceleration, previous_steering)
 

@@ -25,17 +25,19 @@ without one line's solution warm-starting another's: call
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from .compiled import resolve_backend
-from .config import PlannerConfig
-from .conflicts import ConflictDecision, corridor_occupancy, nearest_conflict_limit
+from .config import MODE_CONTINGENCY, PlannerConfig
+from .control_bounds import control_bounds, within_bounds
+from .conflicts import corridor_occupancy, nearest_conflict_limit
+from .contingency_planner import ContingencyPlanner
 from .decisions import accept, decided_starts, impact_speed, safety_check
 from .dynamics import CONTROL_DIM, rollout
 from .errors import PlannerConfigError, PlannerInputError
 from .fallbacks import fallback
+from .plan import Plan
 from .planning_input import (PlanningInput, ego_size_of, ego_state_of, float_array, given_previous_control,
                              initial_trajectory, sanitise_neighbours)
 from .problem import ProblemInstance, motion_directions, reference_blocks, select_neighbours
@@ -47,34 +49,6 @@ from .starts import START_CAR_FOLLOWING, START_INITIAL, START_WARM, car_followin
 
 #: Default warm-start slot.
 DEFAULT_WARM_START_KEY = "default"
-
-
-@dataclass
-class Plan:
-    controls: np.ndarray  #: [T, 2] acceleration [m/s^2], front-wheel steering [rad]
-    states: np.ndarray  #: [T, 4] x, y, psi, v after each step
-    costs: dict[str, float]  #: 1/2 ||xi_i C_i||^2 per term (residuals.TERMS)
-    total_cost: float
-    status: str  #: solver status (solver.py), or why no solve ran
-    success: bool  #: the solver converged, its plan was accepted and passed the safety check (fallback None)
-    iterations: int
-    solve_time_s: float  #: whole plan() call
-    solver_time_s: float = 0.0  #: inside the solver (both solves when re-projected)
-    #: None (a solution), or one of fallbacks.py's FALLBACK_* names
-    fallback: str | None = None
-    #: Why a fallback was used, or why an accepted plan is not a success (not converged).
-    fallback_reason: str | None = None
-    start: str = "initial"  #: the start of the returned solution: "initial", "warm" or "car_following"
-    #: The returned plan's box-overlap check against every probable neighbour mode (safety_check.py).
-    safety_check_passed: bool = True
-    #: [m] smallest predicted box clearance to the modes the check considers (<= 0: overlap)
-    min_clearance: float = float("inf")
-    conflicts: tuple[ConflictDecision, ...] = ()  #: yield/pass decisions of the returned start
-    starts_solved: tuple[str, ...] = ()  #: the starts solved, in order
-    projected_gradient: float = float("nan")  #: infinity norm of the projected gradient
-    stationarity: float = float("nan")  #: solver.stationarity at the solution (converged: below tolerance)
-    notes: tuple[str, ...] = ()  #: input sanitation: dropped modes, masked neighbours
-    reference: LaneReference | None = field(default=None, repr=False)
 
 
 class Planner:
@@ -94,6 +68,7 @@ class Planner:
         #: compiled (compiled.py, SolverSettings.backend), and their solver.
         self.problem, self.solver, self.backend, self.library = self._sized_entry(cfg.max_neighbours)
         self._warm: dict[str, np.ndarray] = {}  # key -> [T, 2] last returned controls
+        self._contingency: ContingencyPlanner | None = None  # built on the first contingency plan
 
     def _sized_entry(self, slots: int) -> tuple[ProblemFunctions, ProjectedLevenbergMarquardt, str, object]:
         if slots not in self._sized:
@@ -122,6 +97,8 @@ class Planner:
             self._warm.clear()
         else:
             self._warm.pop(warm_start_key, None)
+        if self._contingency is not None:
+            self._contingency.reset(warm_start_key)
 
     def set_previous_plan(self, controls: np.ndarray, warm_start_key: str = DEFAULT_WARM_START_KEY) -> None:
         """Make `controls` [T, 2] this key's previous plan, as if plan() had just returned it
@@ -165,6 +142,10 @@ class Planner:
         if warm is not None:
             warm = warm_controls(warm, state0, cfg)
         previous = self._previous_control(inp, warm_start_key)
+        lower, upper = control_bounds(previous, state0[3], cfg)  # the first acceleration jerk-bounded
+        initial = within_bounds(initial, lower, upper)
+        if warm is not None:
+            warm = within_bounds(warm, lower, upper)
         # Neighbour selection from the start whose path we trust most: the warm plan if any.
         query_controls = warm if warm is not None else initial
         query = rollout(state0, query_controls, cfg.step_s, cfg.wheelbase)[:, :2]
@@ -176,7 +157,7 @@ class Planner:
         occupancy = corridor_occupancy(centre, neighbours.traj, directions, neighbours.probs, neighbours.valid,
                                        neighbours.size, ego_s0, ego_size, cfg.conflicts)
         instance = ProblemInstance(
-            problem=problem, solver=solver, params=np.zeros(0), lower=self.lower, upper=self.upper,
+            problem=problem, solver=solver, params=np.zeros(0), lower=lower, upper=upper,
             state0=state0, initial=initial, warm=warm, reference=None, line=line, centre=centre,
             raw_line=float_array(inp.reference_line, "reference_line", "[P, 2]"),
             speed_limit=inp.speed_limit, previous_control=previous, ego_size=ego_size,
@@ -188,18 +169,28 @@ class Planner:
         start_controls = {START_INITIAL: initial, START_WARM: warm}
         following_limit = nearest_conflict_limit(occupancy, ego_s0, ego_size[0])
         if START_CAR_FOLLOWING in cfg.starts:
-            start_controls[START_CAR_FOLLOWING] = car_following_controls(instance, following_limit, cfg)
+            start_controls[START_CAR_FOLLOWING] = within_bounds(
+                car_following_controls(instance, following_limit, cfg), lower, upper)
         instance.starts = decided_starts(instance, start_controls, solver, previous, cfg)
         first = list(instance.starts.values())[0]
         instance.params, instance.reference = first.params, first.reference
         return instance
 
     def plan(self, inp: PlanningInput, warm_start_key: str = DEFAULT_WARM_START_KEY) -> Plan:
-        """Plan T steps from inp.ego_state; warm-starts from this key's previous plan shifted."""
+        """Plan T steps from inp.ego_state; warm-starts from this key's previous plan shifted. In
+        contingency mode (PlannerConfig.mode) the plan is the shared segment and the most probable
+        branch, the whole tree on Plan.contingency (contingency_planner.py)."""
         t_start = time.perf_counter()
+        if self.config.mode == MODE_CONTINGENCY:
+            if self._contingency is None:
+                self._contingency = ContingencyPlanner(self)
+            return self._contingency.plan(inp, warm_start_key, t_start)
+        return self.plan_instance(self.build_instance(inp, warm_start_key), warm_start_key, t_start)
+
+    def plan_instance(self, inst: ProblemInstance, warm_start_key: str, t_start: float) -> Plan:
+        """The robust plan of a built instance (build_instance), from its starts or a fallback."""
         cfg = self.config
         T = cfg.horizon_steps
-        inst = self.build_instance(inp, warm_start_key)
         state0 = inst.state0
         solved: list[str] = []
         kept = []  # (cost, name, result, params, ref, check)
@@ -265,7 +256,7 @@ class Planner:
         """Solve from u0; re-project on the centre line where the solution left the reference
         points (curve transitions) and re-solve warm. (result, params, ref, iterations, seconds)."""
         cfg = self.config
-        result = inst.solver.solve(u0, params)
+        result = inst.solver.solve(u0, params, inst.lower, inst.upper)
         iterations, seconds = result.iterations, result.solve_time_s
         if (cfg.reproject and np.all(np.isfinite(result.controls))
                 and result.status in CONVERGED_STATUSES):
@@ -274,7 +265,7 @@ class Planner:
             if np.max(np.abs(new_ref.curvature - ref.curvature)) > cfg.reprojection_curvature_tolerance:
                 ref = new_ref
                 params = inst.problem.layout.replace(params, **reference_blocks(inst, ref, speed_cap, cfg))
-                result = inst.solver.solve(result.controls, params)
+                result = inst.solver.solve(result.controls, params, inst.lower, inst.upper)
                 iterations += result.iterations
                 seconds += result.solve_time_s
         return result, params, ref, iterations, seconds

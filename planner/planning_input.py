@@ -176,3 +176,26 @@ def sanitise_neighbours(inp: PlanningInput, config: PlannerConfig) -> tuple[Sani
     if heading is not None:
         heading = np.where(np.isfinite(heading), heading, np.nan)
     return SanitisedNeighbours(traj=traj, probs=p, size=size, heading=heading, valid=valid), notes
+
+
+def check_probabilities(inp: PlanningInput, tolerance: float) -> None:
+    """PlannerInputError unless every neighbour's mode probabilities (PlanningInput.neighbour_probs
+    [M, K]) are finite, >= 0 and sum to 1 within `tolerance`: the contingency mode weighs its
+    branches by them."""
+    probs = float_array(inp.neighbour_probs, "neighbour_probs", "[M, K]")
+    if probs.size == 0:
+        return
+    if probs.ndim != 2:
+        raise PlannerInputError(f"PlanningInput.neighbour_probs has shape {probs.shape}; expected [M, K]")
+    bad = ~np.all(np.isfinite(probs) & (probs >= 0), axis=1)
+    if np.any(bad):
+        raise PlannerInputError(
+            f"PlanningInput.neighbour_probs of neighbour {int(np.flatnonzero(bad)[0])} is not finite and >= 0 "
+            f"({probs[bad][0]!r}); the contingency mode weighs its branches by them: give finite probabilities")
+    total = probs.sum(axis=1)
+    off = np.abs(total - 1.0) > tolerance
+    if np.any(off):
+        m = int(np.flatnonzero(off)[0])
+        raise PlannerInputError(
+            f"PlanningInput.neighbour_probs of neighbour {m} sum to {total[m]:.6g}; expected 1 within {tolerance:g} "
+            "(the contingency mode weighs its branches by them: normalise each neighbour's modes)")

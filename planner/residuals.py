@@ -116,12 +116,21 @@ class ProblemLayout:
         sizes["safety"] = self.neighbours * self.modes * self.steps * self.discs
         return sizes
 
+    @property
+    def num_residuals(self) -> int:
+        return sum(self.term_sizes.values())
+
     def pack(self, **arrays: np.ndarray) -> np.ndarray:
         """One float64 parameter vector from every block (C order within a block)."""
         missing = set(self.slices) - set(arrays)
         if missing:
             raise ValueError(f"ProblemLayout.pack is missing blocks {sorted(missing)}")
         return self.replace(np.zeros(self.size), **arrays)
+
+    def block(self, params: np.ndarray, name: str) -> np.ndarray:
+        """The named block of the parameter vector `params`, in its shape (a copy)."""
+        sl, shape = self.slices[name]
+        return np.array(params[sl], dtype=float).reshape(shape)
 
     def replace(self, params: np.ndarray, **arrays: np.ndarray) -> np.ndarray:
         """A copy of the parameter vector `params` with the named blocks replaced."""
@@ -156,7 +165,11 @@ def weight_vector(config: PlannerConfig) -> np.ndarray:
 def build_residuals(config: PlannerConfig, layout: ProblemLayout, states: ca.SX, controls_flat: ca.SX,
                     params: ca.SX) -> ca.SX:
     """Residual column [R] (TERMS order) as an expression of states [4T], controls [2T], parameters [P]."""
-    smooth, hinge_args = build_residual_blocks(config, layout, states, controls_flat, params)
+    return residual_column(*build_residual_blocks(config, layout, states, controls_flat, params))
+
+
+def residual_column(smooth: dict[str, ca.SX], hinge_args: dict[str, ca.SX]) -> ca.SX:
+    """Residual column [R] (TERMS order) of the smooth blocks and the hinge arguments of build_residual_blocks."""
     blocks = dict(smooth)
     for name, sign in HINGE_TERMS.items():
         blocks[name] = sign * ca.fmax(0, hinge_args[name])
@@ -366,15 +379,34 @@ def build_problem(config: PlannerConfig, neighbours: int | None = None) -> Probl
     r_smooth = ca.vertcat(*(smooth[name] for name in TERMS if name not in HINGE_TERMS))
     z = ca.vertcat(*(hinge_args[name] for name in HINGE_TERMS))
     signs = np.concatenate([np.full(layout.term_sizes[name], sign) for name, sign in HINGE_TERMS.items()])
-    steps = hinge_steps(layout)
+    state0 = P[layout.slices["state0"][0]]
+    U_rows = ca.reshape(U, CONTROL_DIM, T).T
+    S_of_u = ca.vertcat(*rollout_symbolic(state0, U_rows, config.step_s, config.wheelbase))
+    sizes = layout.term_sizes
+    ends = np.cumsum([sizes[name] for name in TERMS])
+    term_rows = [np.arange(end - sizes[name], end) for name, end in zip(TERMS, ends)]
+    return assemble_problem(layout, U, P, S, r_smooth, z, signs, hinge_steps(layout),
+                            build_residuals(config, layout, S, U, P), S_of_u, term_rows)
+
+
+def assemble_problem(layout, U: ca.SX, P: ca.SX, S: ca.SX, r_smooth: ca.SX, z: ca.SX, signs: np.ndarray,
+                     steps: np.ndarray, r_full: ca.SX, S_of_u: ca.SX, term_rows: list[np.ndarray]
+                     ) -> ProblemFunctions:
+    """The Functions of a problem given as expressions of states S [4N], controls U, parameters P:
+    the smooth rows r_smooth, the hinge arguments z (residual signs * max(0, z), each a function of
+    the state at its step of `steps` [Nh], N state steps), the residual column r_full, the rollout
+    S_of_u (S as a function of U and P) and the rows of r_full that make each entry of term_costs.
+    `layout` needs `steps` (N), `num_controls` and `size` (a ProblemLayout, or contingency_problem's
+    TreeLayout, whose N steps are the branches' steps side by side)."""
+    N = layout.steps
     # dz/dS_t per hinge row, [4, Nh], grouped by step to keep the Jacobians small.
     gz_cols: list = [None] * len(steps)
-    for t in range(T):
+    for t in range(N):
         rows = np.flatnonzero(steps == t)
         jt = ca.jacobian(z[rows.tolist()], S[STATE_DIM * t:STATE_DIM * (t + 1)])  # [|rows|, 4]
         for n, i in enumerate(rows):
             gz_cols[i] = jt[n, :].T
-    gz = ca.horzcat(*gz_cols)
+    gz = ca.horzcat(*gz_cols) if gz_cols else ca.SX(STATE_DIM, 0)
     full_jz = ca.jacobian(z, S)
     if full_jz.nnz() > ca.densify(gz).numel():
         raise RuntimeError("a hinge row depends on more than one step's state")
@@ -384,27 +416,18 @@ def build_problem(config: PlannerConfig, neighbours: int | None = None) -> Probl
     At = A.T
     AtA = ca.mtimes(At, A)
     blocks = ca.horzcat(*(AtA[STATE_DIM * t:STATE_DIM * (t + 1), STATE_DIM * t:STATE_DIM * (t + 1)]
-                          for t in range(T)))
+                          for t in range(N)))
     if AtA.nnz() != blocks.nnz():
         raise RuntimeError("A^T A is not block-diagonal: a residual touches two steps' states")
-    r_full = build_residuals(config, layout, S, U, P)
     pieces = ca.Function("gn_pieces", [S, U, P],
                          [r_full, ca.mtimes(At, r_smooth), ca.mtimes(B.T, r_smooth), blocks,
                           ca.mtimes(At, B), ca.mtimes(B.T, B), z, gz])
-    state0 = P[layout.slices["state0"][0]]
-    U_rows = ca.reshape(U, CONTROL_DIM, T).T
-    S_of_u = ca.vertcat(*rollout_symbolic(state0, U_rows, config.step_s, config.wheelbase))
     Js = ca.jacobian(S_of_u, U)
     r_u, Atr, Btr, ata_blocks, AtB, BtB, z_u, gz_u = pieces(S_of_u, U, P)
     g_smooth = ca.mtimes(Js.T, Atr) + Btr  # sparse products: cheap in CasADi
     cross = ca.mtimes(Js.T, AtB)
     cost = 0.5 * ca.sumsqr(r_u)
-    sizes = layout.term_sizes
-    term_list, at = [], 0
-    for name in TERMS:
-        n = sizes[name]
-        term_list.append(0.5 * ca.sumsqr(r_u[at:at + n]) if n else ca.SX(0))
-        at += n
+    term_list = [0.5 * ca.sumsqr(r_u[rows.tolist()]) if len(rows) else ca.SX(0) for rows in term_rows]
     opts = {"cse": True}
     return ProblemFunctions(
         layout=layout,

@@ -106,8 +106,8 @@ class ProjectedLevenbergMarquardt:
         self.problem = problem
         self._steps = problem.hinge_steps
         self.settings = settings
-        self.lower = np.asarray(lower, dtype=float)
-        self.upper = np.asarray(upper, dtype=float)
+        self.lower = self.default_lower = np.asarray(lower, dtype=float)
+        self.upper = self.default_upper = np.asarray(upper, dtype=float)
         layout = problem.layout
         n, ns = layout.num_controls, STATE_DIM * layout.steps
         self._u = np.zeros(n)
@@ -169,10 +169,14 @@ class ProjectedLevenbergMarquardt:
         return _Point(cost=float(cost[0]), g=g, H=H, g_smooth=g_s, H_smooth=H_s, z=z.copy(), gz=gz.copy(),
                       js=js, active=active, jz_active=jz)
 
-    def solve(self, u0: np.ndarray, params: np.ndarray) -> SolveResult:
-        """Minimise 1/2 ||r(U, P)||^2 over lower <= U <= upper from u0."""
+    def solve(self, u0: np.ndarray, params: np.ndarray, lower: np.ndarray | None = None,
+              upper: np.ndarray | None = None) -> SolveResult:
+        """Minimise 1/2 ||r(U, P)||^2 over lower <= U <= upper from u0 (bounds [n]; None: the
+        solver's own, given at construction)."""
         t_start = time.perf_counter()
         s = self.settings
+        self.lower = self.default_lower if lower is None else np.asarray(lower, dtype=float)
+        self.upper = self.default_upper if upper is None else np.asarray(upper, dtype=float)
         self._p[:] = params
         u = np.clip(np.asarray(u0, dtype=float), self.lower, self.upper)
         point = self._evaluate(u)
@@ -406,9 +410,11 @@ class SqpReference:
         self.lower = lower
         self.upper = upper
 
-    def solve(self, u0: np.ndarray, params: np.ndarray) -> SolveResult:
+    def solve(self, u0: np.ndarray, params: np.ndarray, lower: np.ndarray | None = None,
+              upper: np.ndarray | None = None) -> SolveResult:
         t_start = time.perf_counter()
-        out = self.solver(x0=u0, p=params, lbx=self.lower, ubx=self.upper)
+        out = self.solver(x0=u0, p=params, lbx=self.lower if lower is None else lower,
+                          ubx=self.upper if upper is None else upper)
         elapsed = time.perf_counter() - t_start
         stats = self.solver.stats()
         u = np.array(out["x"]).ravel()

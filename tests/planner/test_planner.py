@@ -257,7 +257,7 @@ def test_failed_solve_falls_back_and_is_not_a_success(monkeypatch):
     fallible = Planner(PlannerConfig(max_neighbours=2))
     inp = _input([0, 0.0, 0, 12.0], neighbours=[(25.0, 0.0, 3.0)], speed_limit=12.0)
 
-    def broken_solve(u0, params):
+    def broken_solve(u0, params, lower=None, upper=None):
         return SolveResult(controls=np.full_like(u0, np.nan), cost=np.nan, start_cost=np.nan, iterations=0,
                            status=NON_FINITE, projected_gradient=np.nan, solve_time_s=0.0)
 

@@ -1,0 +1,397 @@
+"""The contingency mode's step: scenarios -> the tree problem from several starts -> the guarantee
+check -> the plan, or the robust plan, or (through it) its fallbacks and the emergency stop.
+
+The conflicting neighbours are those with a mode of p >= ContingencySettings.probability_floor
+in the ego's corridor (conflicts.py), the nearest max_branched_neighbours of them; without one
+the robust plan is the contingency plan (nothing to branch on). Starts, solved cheapest first
+until one passes: "warm" (the previous tree shifted one step, each branch from the previous
+branch of the same scenario, the shared segment from the most probable one), "initial" (inverse
+kinematics of the ego's top mode in every branch) and "car_following" (each branch IDM behind
+its own scenario's conflicts, the shared segment the most probable scenario's). Each branch decides its
+own conflicts yield-or-pass from its own path against its own scenario (decisions.start_problem).
+
+The guarantee (`guarantee`), with the robust mode's exact box check (decisions.check_states):
+the shared segment clears every mode of p >= the floor; every branch clears its own scenario
+(its modes of the branched neighbours, every mode of p >= mode_probability_threshold of the
+others), braking no harder than ContingencySettings.branch_braking (a box bound of the branch
+controls); and every mode of p >= the floor of a branched neighbour is cleared by some branch.
+A tree that fails it, or whose solution is not finite, is worse than its start or reverses, is
+not driven: the robust plan is (recorded as the fallback "robust_plan" where it is a solution,
+else as the robust plan's own fallback, the contingency's reasons first).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .config import PROBABILITY_SUM_TOLERANCE, PlannerConfig
+from .conflicts import CorridorOccupancy, corridor_occupancy, nearest_conflict_limit
+from .contingency_problem import TreeFunctions, build_tree_problem
+from .decisions import accept, braking_envelope, check_states, start_problem
+from .dynamics import rollout
+from .plan import Plan
+from .planning_input import check_probabilities
+from .problem import ProblemInstance
+from .residuals import NO_YIELD_LIMIT, TERMS, weight_vector
+from .scenario_tree import ScenarioSet, risk_weights, scenario_set
+from .solver import CONVERGED_STATUSES, ProjectedLevenbergMarquardt, SolveResult
+from .starts import car_following_controls
+
+#: The occupancy the scenarios are read from holds every mode of p above this (not only the probable ones).
+ANY_MODE_PROBABILITY = 1e-9
+#: The most probable scenario is the first (scenario_tree.scenario_set); its branch is the plan driven.
+NOMINAL_SCENARIO = 0
+#: The fallback recorded when the tree is not driven and the robust plan is.
+FALLBACK_ROBUST = "robust_plan"
+TREE_STARTS = ("warm", "initial", "car_following")
+#: CVaR weights that moved less than this (max abs) end the re-weighting.
+WEIGHT_TOLERANCE = 1e-3
+#: [m/s^2] a branch acceleration this far below acceleration_range[0] counts as harder braking.
+BRAKING_SLACK = 1e-9
+
+
+@dataclass(frozen=True)
+class Guarantee:
+    """The contingency plan's check (module docstring)."""
+
+    passed: bool
+    reason: str  #: why not ("" when passed)
+    shared_min_clearance: float  #: [m] of the shared segment to every mode of p >= the floor
+    branch_min_clearance: np.ndarray  #: [S] [m] of each branch to its own scenario
+    uncovered: tuple[tuple[int, int], ...] = ()  #: (neighbour, mode) of p >= the floor no branch clears
+
+
+@dataclass
+class ContingencyPlan:
+    """The tree behind a contingency plan: Plan.controls is the shared segment and branch `nominal`."""
+
+    shared_steps: int
+    controls: np.ndarray  #: [S, T, 2] every branch, the shared segment included
+    states: np.ndarray  #: [S, T, 4]
+    scenarios: ScenarioSet
+    weights: np.ndarray  #: [S] the branch weights of the cost (probabilities, or CVaR's)
+    branch_costs: np.ndarray  #: [S] J_s, each branch's own cost, unweighted
+    guarantee: Guarantee
+    nominal: int  #: the most probable scenario's branch (NOMINAL_SCENARIO)
+    #: branches braking harder than acceleration_range[0] (down to ContingencySettings.branch_braking)
+    hard_braking_branches: tuple[int, ...] = ()
+
+
+@dataclass
+class TreeStep:
+    """One step's tree problem: the robust instance it extends and what the branches share."""
+
+    inst: ProblemInstance
+    occupancy: CorridorOccupancy  #: every mode of p > 0
+    scenarios: ScenarioSet  #: padded to the problem's branches
+    tree: TreeFunctions
+    solver: ProjectedLevenbergMarquardt
+    lower: np.ndarray  #: [n]
+    upper: np.ndarray  #: [n]
+    braking: tuple[np.ndarray, np.ndarray]  #: decisions.braking_envelope
+    config: PlannerConfig
+    shared_params: np.ndarray | None = None
+
+
+def conflicting_neighbours(inst: ProblemInstance, occ: CorridorOccupancy, floor: float, limit: int) -> np.ndarray:
+    """[C] the sanitised indices of the slotted neighbours with a mode of p >= floor in the ego's
+    corridor (not behind it), the `limit` whose first entry into the corridor is nearest."""
+    slotted = {j for j, _ in inst.slots}
+    entry: dict[int, float] = {}
+    for c in range(occ.size):
+        j = int(occ.neighbour[c])
+        if (j not in slotted or occ.probability[c] < floor or occ.behind[c] or occ.closing_from_behind[c]
+                or not occ.occupied[c].any()):
+            continue
+        first = float(occ.s_min[c, np.flatnonzero(occ.occupied[c])[0]])
+        entry[j] = min(entry.get(j, np.inf), first)
+    order = sorted(entry, key=lambda j: (entry[j], j))
+    return np.array(order[:limit], dtype=int)
+
+
+def scenario_rows(step: TreeStep, s: int, threshold: float) -> np.ndarray:
+    """[C'] bool: the occupancy rows of scenario s's world: the branched neighbours' assigned modes,
+    the other neighbours' modes of p >= threshold."""
+    occ, sc = step.occupancy, step.scenarios
+    rows = np.zeros(occ.size, bool)
+    for c in range(occ.size):
+        mode = sc.mode_of(s, int(occ.neighbour[c]))
+        rows[c] = occ.probability[c] >= threshold if mode is None else int(occ.mode[c]) == mode
+    return rows
+
+
+def _subset(occ: CorridorOccupancy, rows: np.ndarray) -> CorridorOccupancy:
+    return CorridorOccupancy(*(getattr(occ, f)[rows] for f in (
+        "neighbour", "mode", "probability", "s_centre", "s_min", "s_max", "lateral", "occupied", "behind",
+        "same_direction")))
+
+
+def branch_params(step: TreeStep, s: int, controls: np.ndarray, weight: float) -> tuple[np.ndarray, tuple]:
+    """(params [P_branch], yield decisions) of branch s started from controls [T, 2]: its own
+    scenario's conflicts and modes (the branched neighbours' assigned mode at weight 1), its
+    weights scaled by sqrt(weight)."""
+    inst, cfg = step.inst, step.config
+    occ = _subset(step.occupancy, scenario_rows(step, s, cfg.conflicts.mode_probability_threshold))
+    params, _, decisions, _ = start_problem(inst, occ, controls, step.braking, cfg)
+    layout = step.tree.layout.branch
+    sqrt_w = layout.block(params, "nbr_sqrt_weight")
+    for slot, (j, _) in enumerate(inst.slots):
+        mode = step.scenarios.mode_of(s, j)
+        if mode is not None:
+            sqrt_w[slot] = 0.0
+            sqrt_w[slot, mode] = 1.0
+    return layout.replace(params, nbr_sqrt_weight=sqrt_w, weights=np.sqrt(weight) * weight_vector(cfg)), decisions
+
+
+def shared_params(step: TreeStep, branch0: np.ndarray) -> np.ndarray:
+    """[P_shared] the shared segment's safety rows: branch 0's blocks over the first Ts steps, every
+    mode of p >= the probability floor at weight 1."""
+    cfg, inst = step.config, step.inst
+    branch, shared = step.tree.layout.branch, step.tree.layout.shared
+    Ts = shared.steps
+    blocks = {}
+    for name, shape in shared.blocks:
+        value = branch.block(branch0, name)
+        if name in ("ref_xy", "ref_heading", "ref_curvature", "ref_speed", "ref_arclength"):
+            value = value[:Ts]
+        elif name in ("nbr_pos", "nbr_dir"):
+            value = value[:, :, :Ts]
+        blocks[name] = value
+    sqrt_w = np.zeros((shared.neighbours, shared.modes))
+    for slot, (j, _) in enumerate(inst.slots):
+        sqrt_w[slot] = inst.neighbours.probs[j] >= cfg.contingency.probability_floor
+    blocks.update(nbr_sqrt_weight=sqrt_w, yield_limit=np.full(Ts, NO_YIELD_LIMIT), weights=weight_vector(cfg))
+    return shared.pack(**blocks)
+
+
+def tree_problem(step: TreeStep, controls: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
+    """(u0 [n], params [P], decisions per branch) of the tree started from controls [S, T, 2]
+    (the shared segment of branch 0 in every branch), branch weights [S]."""
+    layout = step.tree.layout
+    u0 = np.clip(layout.tree_controls(controls), step.lower, step.upper)
+    per_branch = layout.branch_controls(u0)
+    packed, decisions = [], []
+    for s in range(layout.branches):
+        params, dec = branch_params(step, s, per_branch[s], float(weights[s]))
+        packed.append(params)
+        decisions.append(dec)
+    if step.shared_params is None:
+        step.shared_params = shared_params(step, packed[0])
+    return u0, layout.pack(packed, step.shared_params), decisions
+
+
+def reweighted(step: TreeStep, params: np.ndarray, old: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """params with every branch's weights rescaled from weights `old` [S] to `new` [S]."""
+    layout = step.tree.layout
+    out = np.array(params)
+    for s in range(layout.branches):
+        sl = slice(s * layout.branch.size, (s + 1) * layout.branch.size)
+        scaled = layout.branch.block(out[sl], "weights") * np.sqrt(new[s] / old[s])
+        out[sl] = layout.branch.replace(out[sl], weights=scaled)
+    return out
+
+
+def solve_tree(step: TreeStep, u0: np.ndarray, params: np.ndarray, weights: np.ndarray
+               ) -> tuple[SolveResult, np.ndarray, np.ndarray, np.ndarray, int, float]:
+    """Solve the tree from u0; with cvar_alpha < 1, re-weight by CVaR at the branch costs and
+    re-solve warm (cvar_iterations solves at most). (result, params, weights, branch costs J_s [S],
+    iterations, seconds)."""
+    c = step.config.contingency
+    result = step.solver.solve(u0, params, step.lower, step.upper)
+    iterations, seconds = result.iterations, result.solve_time_s
+    costs = branch_costs(step, result.controls, params, weights)
+    for _ in range(c.cvar_iterations - 1 if c.cvar_alpha < 1 else 0):
+        new = risk_weights(costs, step.scenarios.probability, c.cvar_alpha)
+        if np.max(np.abs(new - weights)) < WEIGHT_TOLERANCE or not np.all(np.isfinite(result.controls)):
+            break
+        params, weights = reweighted(step, params, weights, new), new
+        result = step.solver.solve(result.controls, params, step.lower, step.upper)
+        iterations += result.iterations
+        seconds += result.solve_time_s
+        costs = branch_costs(step, result.controls, params, weights)
+    return result, params, weights, costs, iterations, seconds
+
+
+def branch_costs(step: TreeStep, u: np.ndarray, params: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """[S] J_s: each branch's own cost at u, unweighted."""
+    return np.array(step.tree.branch_costs(u, params)).ravel() / np.maximum(weights, 1e-300)
+
+
+def guarantee(step: TreeStep, states: np.ndarray) -> Guarantee:
+    """The check of branch states [S, T, 4] (module docstring)."""
+    cfg, inst, occ, sc = step.config, step.inst, step.occupancy, step.scenarios
+    floor = cfg.contingency.probability_floor
+    probable = (occ.probability >= floor) & ~occ.closing_from_behind
+    shared = check_states(inst, states[0, :cfg.shared_steps], occ, probable, cfg)
+    reasons = [] if shared.passed else [
+        f"shared segment overlaps neighbour {shared.overlapping[0][0]} mode {shared.overlapping[0][1]} "
+        f"at step {shared.first_overlap_step + 1}"]
+    own = []
+    for s in range(sc.count):
+        check = check_states(inst, states[s], occ, scenario_rows(step, s, cfg.conflicts.mode_probability_threshold)
+                             & ~occ.closing_from_behind, cfg)
+        own.append(check.min_clearance)
+        if not check.passed:
+            reasons.append(f"branch {s} overlaps its neighbour {check.overlapping[0][0]} mode "
+                           f"{check.overlapping[0][1]} at step {check.first_overlap_step + 1}")
+    uncovered = []
+    for c in np.flatnonzero(probable & np.isin(occ.neighbour, sc.neighbours)):
+        one = np.zeros(occ.size, bool)
+        one[c] = True
+        if not any(check_states(inst, states[s], occ, one, cfg).passed for s in range(sc.count)):
+            uncovered.append((int(occ.neighbour[c]), int(occ.mode[c])))
+    if uncovered:
+        reasons.append(f"no branch clears neighbour {uncovered[0][0]} mode {uncovered[0][1]}")
+    return Guarantee(not reasons, "; ".join(reasons), shared.min_clearance, np.array(own), tuple(uncovered))
+
+
+def check_tree(step: TreeStep, result: SolveResult, start_cost: float) -> tuple[Guarantee | None, np.ndarray, str]:
+    """(the guarantee or None where the solution is not accepted, branch states [S, T, 4], why not)."""
+    cfg, inst = step.config, step.inst
+    controls = step.tree.layout.branch_controls(result.controls)
+    states = np.stack([rollout(inst.state0, c, cfg.step_s, cfg.wheelbase) for c in controls])
+    for s, branch in enumerate(controls):
+        ok, why = accept(replace(result, controls=branch.reshape(-1)), start_cost, inst.state0, cfg)
+        if not ok:
+            return None, states, f"branch {s}: {why}"
+    check = guarantee(step, states)
+    return check, states, check.reason
+
+
+class ContingencyPlanner:
+    """The contingency mode of one Planner: its tree problems (per neighbour slots, built on first
+    use) and the previous trees per warm-start key."""
+
+    def __init__(self, planner) -> None:
+        self.planner = planner
+        self.config = planner.config
+        self._trees: dict[int, tuple[TreeFunctions, ProjectedLevenbergMarquardt]] = {}
+        #: key -> (branched neighbours [C], assignments [S, C], probability [S], controls [S, T, 2])
+        self._previous: dict[str, tuple] = {}
+
+    def tree(self, slots: int) -> tuple[TreeFunctions, ProjectedLevenbergMarquardt]:
+        """The tree problem of `slots` neighbour slots and its solver, built on first use (seconds)."""
+        if slots not in self._trees:
+            cfg = self.config
+            tree = build_tree_problem(cfg, slots, cfg.contingency.scenarios)
+            n = tree.layout.num_controls
+            self._trees[slots] = (tree, ProjectedLevenbergMarquardt(tree.functions, np.full(n, -np.inf),
+                                                                     np.full(n, np.inf), cfg.solver))
+        return self._trees[slots]
+
+    def reset(self, warm_start_key: str | None = None) -> None:
+        if warm_start_key is None:
+            self._previous.clear()
+        else:
+            self._previous.pop(warm_start_key, None)
+
+    def plan(self, inp, warm_start_key: str, t_start: float) -> Plan:
+        """The contingency plan of inp (module docstring)."""
+        cfg = self.config
+        check_probabilities(inp, PROBABILITY_SUM_TOLERANCE)
+        inst = self.planner.build_instance(inp, warm_start_key)
+        step = self._step(inst)
+        if step is None:  # nothing to branch on
+            self._previous.pop(warm_start_key, None)
+            return self.planner.plan_instance(inst, warm_start_key, t_start)
+        reasons, iterations, seconds, solved = [], 0, 0.0, []
+        for name, controls in self._starts(step, warm_start_key):
+            weights = step.scenarios.probability.copy()
+            u0, params, decisions = tree_problem(step, controls, weights)
+            result, params, weights, costs, its, secs = solve_tree(step, u0, params, weights)
+            solved.append(name)
+            iterations, seconds = iterations + its, seconds + secs
+            check, states, why = check_tree(step, result, step.solver.cost(u0, params))
+            if check is None or not check.passed:
+                reasons.append(f"contingency {name}: {why}")
+                continue
+            tree = ContingencyPlan(cfg.shared_steps, step.tree.layout.branch_controls(result.controls), states,
+                                   step.scenarios, weights, costs, check, NOMINAL_SCENARIO,
+                                   _hard_braking(step.tree.layout.branch_controls(result.controls), cfg))
+            return self._plan_of(step, tree, result, params, decisions, (iterations, seconds, solved), warm_start_key,
+                                 t_start)
+        plan = self.planner.plan_instance(inst, warm_start_key, t_start)
+        self._previous.pop(warm_start_key, None)
+        plan.fallback_reason = "; ".join(reasons + ([plan.fallback_reason] if plan.fallback_reason else []))
+        plan.fallback = plan.fallback or FALLBACK_ROBUST
+        plan.success = False
+        return plan
+
+    def _step(self, inst: ProblemInstance) -> TreeStep | None:
+        """The step's tree problem, or None where no neighbour conflicts (the robust plan is driven)."""
+        cfg = self.config
+        c = cfg.contingency
+        nb = inst.neighbours
+        occ = corridor_occupancy(inst.centre, nb.traj, inst.directions, nb.probs, nb.valid, nb.size, inst.ego_arclength,
+                                 inst.ego_size, replace(cfg.conflicts, mode_probability_threshold=ANY_MODE_PROBABILITY))
+        branched = conflicting_neighbours(inst, occ, c.probability_floor, c.max_branched_neighbours)
+        if len(branched) == 0:
+            return None
+        scenarios = scenario_set(branched, nb.probs[branched], nb.traj[branched, :, -1], c.scenarios).padded(c.scenarios)
+        tree, solver = self.tree(inst.problem.layout.neighbours)
+        lower, upper = tree.layout.tree_bounds(inst.lower, inst.upper, c.branch_braking)
+        return TreeStep(inst, occ, scenarios, tree, solver, lower, upper,
+                        braking_envelope(inst, inst.previous_control, cfg), cfg)
+
+    def _starts(self, step: TreeStep, key: str):
+        """(name, controls [S, T, 2]) of the tree's starts, in TREE_STARTS order."""
+        cfg, inst = self.config, step.inst
+        S = step.scenarios.count
+        previous = self._previous.get(key)
+        if previous is not None:
+            yield "warm", _shifted(previous, step.scenarios, cfg.shared_steps)
+        yield "initial", np.repeat(inst.initial[None], S, axis=0)
+        threshold = cfg.conflicts.mode_probability_threshold
+        branches = []
+        for s in range(S):
+            occ = _subset(step.occupancy, scenario_rows(step, s, threshold))
+            limit = nearest_conflict_limit(occ, inst.ego_arclength, inst.ego_size[0])
+            branches.append(car_following_controls(inst, limit, cfg))
+        yield "car_following", np.stack(branches)
+
+    def _plan_of(self, step: TreeStep, tree: ContingencyPlan, result: SolveResult, params: np.ndarray,
+                 decisions: list, solved: tuple, key: str, t_start: float) -> Plan:
+        """The Plan of a tree that passed: the shared segment and the nominal branch."""
+        cfg, inst = self.config, step.inst
+        iterations, seconds, names = solved
+        s = tree.nominal
+        controls, states = tree.controls[s].copy(), tree.states[s].copy()
+        self._previous[key] = (step.scenarios.neighbours.copy(), step.scenarios.assignments.copy(),
+                               step.scenarios.probability.copy(), tree.controls.copy())
+        self.planner.set_previous_plan(controls, key)
+        terms = np.array(step.tree.functions.term_costs(result.controls, params)).ravel()
+        converged = result.status in CONVERGED_STATUSES
+        return Plan(
+            controls=controls, states=states, costs={n: float(v) for n, v in zip(TERMS, terms)},
+            total_cost=float(result.cost), status=result.status, success=converged, iterations=iterations,
+            solve_time_s=time.perf_counter() - t_start, solver_time_s=seconds, fallback=None,
+            fallback_reason=None if converged else f"solver did not converge (status {result.status}); its tree is used",
+            start=names[-1], safety_check_passed=True, min_clearance=float(tree.guarantee.shared_min_clearance),
+            conflicts=tuple(decisions[s]), starts_solved=tuple(names), projected_gradient=result.projected_gradient,
+            stationarity=result.stationarity, notes=inst.notes, contingency=tree)
+
+
+def _shifted(previous: tuple, scenarios: ScenarioSet, shared_steps: int) -> np.ndarray:
+    """[S, T, 2] the previous tree shifted one step: each branch from the previous branch of the same
+    assignment (the most probable previous one where none), the shared segment from the most probable."""
+    neighbours, assignments, probability, controls = previous
+    top = NOMINAL_SCENARIO
+    same_neighbours = np.array_equal(neighbours, scenarios.neighbours)
+    out = []
+    for s in range(scenarios.count):
+        match = top
+        if same_neighbours:
+            same = np.flatnonzero(np.all(assignments == scenarios.assignments[s], axis=1))
+            match = int(same[0]) if len(same) else top
+        out.append(np.vstack([controls[match][1:], controls[match][-1:]]))
+    out = np.stack(out)
+    out[:, :shared_steps] = np.vstack([controls[top][1:], controls[top][-1:]])[:shared_steps]
+    return out
+
+
+def _hard_braking(controls: np.ndarray, cfg: PlannerConfig) -> tuple[int, ...]:
+    """The branches (of controls [S, T, 2]) braking harder than the normal range allows."""
+    low = cfg.acceleration_range[0] - BRAKING_SLACK
+    return tuple(int(s) for s in np.flatnonzero(controls[:, :, 0].min(axis=1) < low))

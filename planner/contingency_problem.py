@@ -1,0 +1,153 @@
+"""The contingency mode's least-squares problem: a shared first segment, then one branch per scenario.
+
+Decision variables U: the shared controls [2 Ts] (executed before the future is known), then
+each branch's own controls [2 (T - Ts)], branch after branch. Branch b's trajectory is the
+rollout of (shared, branch b) over the whole horizon, and it carries every residual of the
+robust problem (residuals.py), with its own parameter vector: its scenario's modes for the
+conflicting neighbours (weight 1: certain in this branch) and every mode of the others, its own
+yield limits, its own lane reference, and its weights scaled by sqrt(w_b) (every residual is
+linear in its weight), so the cost is sum_b w_b J_b. The shared segment adds the safety
+residuals of its Ts steps against every mode of p >= the probability floor (weight 1 each:
+the segment must clear them all whatever happens). All in one problem of the form the solver
+takes (solver.py): each residual row touches one state of one branch, the branches' states
+side by side (branch b's step t is state step b T + t), so A^T A stays block-diagonal.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from .config import PlannerConfig
+from .dynamics import CONTROL_DIM, STATE_DIM, rollout_symbolic
+from .residuals import (HINGE_TERMS, TERMS, ProblemFunctions, ProblemLayout, assemble_problem, build_residual_blocks,
+                        hinge_steps, residual_column)
+
+
+@dataclass(frozen=True)
+class TreeLayout:
+    """Sizes of the tree problem, and the packing of its controls and parameters."""
+
+    branch: ProblemLayout  #: one branch over the whole horizon (T steps)
+    shared: ProblemLayout  #: the shared segment's safety rows (Ts steps)
+    branches: int  #: S
+
+    @property
+    def shared_steps(self) -> int:
+        return self.shared.steps
+
+    @property
+    def horizon(self) -> int:
+        return self.branch.steps
+
+    @property
+    def steps(self) -> int:
+        """State steps of the problem: every branch's T side by side."""
+        return self.branches * self.branch.steps
+
+    @property
+    def num_controls(self) -> int:
+        return CONTROL_DIM * (self.shared_steps + self.branches * (self.horizon - self.shared_steps))
+
+    @property
+    def size(self) -> int:
+        return self.branches * self.branch.size + self.shared.size
+
+    @cached_property
+    def branch_control_index(self) -> np.ndarray:
+        """[S, 2T] the entries of U that make branch b's flat controls (a_0, delta_0, ...)."""
+        shared = np.arange(CONTROL_DIM * self.shared_steps)
+        own = CONTROL_DIM * (self.horizon - self.shared_steps)
+        return np.stack([np.concatenate([shared, len(shared) + b * own + np.arange(own)])
+                         for b in range(self.branches)])
+
+    def branch_controls(self, u: np.ndarray) -> np.ndarray:
+        """[S, T, 2] every branch's controls of the flat tree controls u [n]."""
+        return np.asarray(u, dtype=float)[self.branch_control_index].reshape(self.branches, self.horizon, CONTROL_DIM)
+
+    def tree_controls(self, controls: np.ndarray) -> np.ndarray:
+        """[n] flat tree controls of per-branch controls [S, T, 2]; the shared part from branch 0."""
+        u = np.zeros(self.num_controls)
+        flat = np.asarray(controls, dtype=float).reshape(self.branches, -1)
+        for b in range(self.branches - 1, -1, -1):  # branch 0 last: its shared controls stay
+            u[self.branch_control_index[b]] = flat[b]
+        return u
+
+    def tree_bounds(self, lower: np.ndarray, upper: np.ndarray, branch_lower_acceleration: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """(lower [n], upper [n]) of the tree's controls from one plan's bounds [2T]: the shared steps
+        keep them, the branch steps brake down to branch_lower_acceleration."""
+        branch_lower = np.array(lower, dtype=float)
+        branch_lower[CONTROL_DIM * self.shared_steps::CONTROL_DIM] = branch_lower_acceleration
+        lo, hi = np.zeros(self.num_controls), np.zeros(self.num_controls)
+        for b in range(self.branches):
+            lo[self.branch_control_index[b]] = branch_lower
+            hi[self.branch_control_index[b]] = upper
+        return lo, hi
+
+    def pack(self, branch_params: list[np.ndarray], shared_params: np.ndarray) -> np.ndarray:
+        """[P] the tree's parameter vector: each branch's (branch layout), then the shared segment's."""
+        return np.concatenate([*branch_params, shared_params])
+
+    def branch_params(self, params: np.ndarray, b: int) -> np.ndarray:
+        """[P_branch] branch b's parameter vector (a view)."""
+        return params[b * self.branch.size:(b + 1) * self.branch.size]
+
+
+@dataclass
+class TreeFunctions:
+    """The tree problem's Functions: those the solver takes, and the cost of each branch."""
+
+    layout: TreeLayout
+    functions: ProblemFunctions  #: of U [n], P [P]; term_costs summed over the branches
+    #: (U, P) -> [S] 1/2 ||r_b||^2 of each branch's own rows, as weighted (the shared rows not included)
+    branch_costs: ca.Function
+
+
+def build_tree_problem(config: PlannerConfig, neighbours: int, branches: int) -> TreeFunctions:
+    """Build the tree problem of `branches` branches and `neighbours` slots (seconds: S times the
+    robust problem of as many slots)."""
+    T, Ts = config.horizon_steps, config.shared_steps
+    branch = ProblemLayout(steps=T, neighbours=neighbours, modes=config.num_modes, discs=config.margins.ego_discs)
+    shared = ProblemLayout(steps=Ts, neighbours=neighbours, modes=config.num_modes, discs=config.margins.ego_discs)
+    layout = TreeLayout(branch, shared, branches)
+    U = ca.SX.sym("U", layout.num_controls)
+    P = ca.SX.sym("P", layout.size)
+    S = ca.SX.sym("S", STATE_DIM * layout.steps)
+    smooth_rows, hinge_rows, full_rows, rollouts = [], [], [], []
+    signs, steps, term_rows, branch_rows = [], [], {name: [] for name in TERMS}, []
+    at = 0
+    for b in range(branches):
+        states = S[b * STATE_DIM * T:(b + 1) * STATE_DIM * T]
+        controls = U[layout.branch_control_index[b].tolist()]
+        params = P[b * branch.size:(b + 1) * branch.size]
+        smooth, hinge_args = build_residual_blocks(config, branch, states, controls, params)
+        smooth_rows += [smooth[name] for name in TERMS if name not in HINGE_TERMS]
+        hinge_rows += [hinge_args[name] for name in HINGE_TERMS]
+        signs += [np.full(branch.term_sizes[name], sign) for name, sign in HINGE_TERMS.items()]
+        steps.append(b * T + hinge_steps(branch))
+        full_rows.append(residual_column(smooth, hinge_args))
+        for name in TERMS:
+            term_rows[name].append(at + np.arange(branch.term_sizes[name]))
+            at += branch.term_sizes[name]
+        branch_rows.append(np.arange(at - branch.num_residuals, at))
+        state0 = params[branch.slices["state0"][0]]
+        rollouts += rollout_symbolic(state0, ca.reshape(controls, CONTROL_DIM, T).T, config.step_s, config.wheelbase)
+    # The shared segment against every mode above the floor, on branch 0's states (all branches' are equal there).
+    shared_params = P[branches * branch.size:]
+    _, shared_hinges = build_residual_blocks(config, shared, S[:STATE_DIM * Ts], U[:CONTROL_DIM * Ts], shared_params)
+    z_shared = shared_hinges["safety"]
+    hinge_rows.append(z_shared)
+    signs.append(np.ones(shared.term_sizes["safety"]))
+    steps.append(np.tile(np.repeat(np.arange(Ts), shared.discs), shared.neighbours * shared.modes))
+    full_rows.append(ca.fmax(0, z_shared))
+    term_rows["safety"].append(at + np.arange(shared.term_sizes["safety"]))
+    functions = assemble_problem(layout, U, P, S, ca.vertcat(*smooth_rows), ca.vertcat(*hinge_rows),
+                                 np.concatenate(signs), np.concatenate(steps), ca.vertcat(*full_rows),
+                                 ca.vertcat(*rollouts), [np.concatenate(term_rows[name]) for name in TERMS])
+    r_u = functions._symbols[2]
+    branch_costs = ca.Function("branch_costs", [U, P], [ca.vertcat(*(0.5 * ca.sumsqr(r_u[rows.tolist()])
+                                                                     for rows in branch_rows))])
+    return TreeFunctions(layout, functions, branch_costs)

@@ -1,0 +1,102 @@
+"""The scenarios of the contingency mode, and their weights.
+
+A scenario assigns one predicted mode to each conflicting neighbour; with the neighbours'
+modes independent, its probability is the product of the assigned modes' probabilities. The
+`count` most probable joint assignments are kept; every other one is merged into the kept one
+nearest to it (the sum over the conflicting neighbours of the distance between the endpoints
+of the two assigned modes), adding its probability, so the kept scenarios' probabilities sum
+to 1 and a merged assignment is represented by the kept one whose future looks most like it.
+`covered` records the probability the kept assignments held themselves.
+
+The branch weights: the scenario probabilities (expected cost), or CVaR_alpha's by
+Rockafellar and Uryasev: CVaR_alpha(J) = min_eta eta + E[max(0, J - eta)] / alpha, whose
+minimiser eta is the value at risk; at it the scenarios above it weigh p_s / alpha, the one at
+it the rest of the alpha tail, those below nothing. Re-solving with these weights until they
+settle is the iteratively re-weighted least-squares form.
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Branches below the value at risk keep this fraction of their probability as weight, so that
+#: their controls stay determined (a branch of weight 0 has no cost, and any controls).
+CVAR_FLOOR_FRACTION = 1e-3
+
+
+@dataclass(frozen=True)
+class ScenarioSet:
+    """S kept scenarios over C conflicting neighbours."""
+
+    neighbours: np.ndarray  #: [C] sanitised neighbour indices
+    #: [S, C] the mode of each conflicting neighbour in each scenario, the most probable assignment first
+    assignments: np.ndarray
+    probability: np.ndarray  #: [S] the kept assignment's probability plus those merged into it; sums to 1
+    covered: float  #: the probability of the kept assignments alone, before merging
+
+    @property
+    def count(self) -> int:
+        return len(self.probability)
+
+    def mode_of(self, scenario: int, neighbour: int) -> int | None:
+        """The mode scenario `scenario` assigns to sanitised neighbour `neighbour`, None where it is not branched."""
+        where = np.flatnonzero(self.neighbours == neighbour)
+        return int(self.assignments[scenario, where[0]]) if len(where) else None
+
+    def padded(self, count: int) -> "ScenarioSet":
+        """The set with `count` scenarios: the most probable one repeated, its probability split among
+        its copies (the same optimum: identical branches of split weight), for a problem of `count` branches."""
+        extra = count - self.count
+        if extra <= 0:
+            return self
+        probability = self.probability.copy()
+        top = 0  # the most probable assignment
+        probability[top] /= extra + 1
+        return ScenarioSet(self.neighbours, np.vstack([self.assignments] + [self.assignments[top:top + 1]] * extra),
+                           np.concatenate([probability, np.full(extra, probability[top])]), self.covered)
+
+
+def scenario_set(neighbours: np.ndarray, probs: np.ndarray, endpoints: np.ndarray, count: int) -> ScenarioSet:
+    """The `count` most probable joint assignments of the neighbours' modes, the others merged.
+
+    neighbours [C] their indices; probs [C, K] each neighbour's mode probabilities (summing to 1,
+    0 for no mode); endpoints [C, K, 2] each mode's last predicted position.
+    """
+    C = len(neighbours)
+    if C == 0:
+        return ScenarioSet(np.zeros(0, int), np.zeros((1, 0), int), np.ones(1), 1.0)
+    modes = [np.flatnonzero(probs[c] > 0) for c in range(C)]
+    joint = np.array(list(itertools.product(*modes)), dtype=int)  # [N, C]
+    p = np.prod(probs[np.arange(C)[None, :], joint], axis=1)  # [N]
+    order = np.argsort(-p, kind="stable")
+    kept = order[:count]
+    # distance[n, s]: summed endpoint distance of assignment n to kept scenario s
+    distance = np.zeros((len(joint), len(kept)))
+    for c in range(C):
+        gaps = np.linalg.norm(endpoints[c][:, None] - endpoints[c][None, :], axis=2)  # [K, K]
+        distance += gaps[joint[:, c][:, None], joint[kept, c][None, :]]
+    nearest = np.argmin(distance, axis=1)
+    nearest[kept] = np.arange(len(kept))
+    merged = np.bincount(nearest, weights=p, minlength=len(kept))
+    total = float(p.sum())
+    return ScenarioSet(np.asarray(neighbours, int), joint[kept], merged / total, float(p[kept].sum() / total))
+
+
+def risk_weights(costs: np.ndarray, probability: np.ndarray, alpha: float) -> np.ndarray:
+    """[S] branch weights of CVaR_alpha at the branch costs `costs` [S] (Rockafellar-Uryasev):
+    p_s / alpha above the value at risk, the rest of the alpha tail at it, CVAR_FLOOR_FRACTION p_s
+    below; alpha = 1 is the expectation (the probabilities themselves)."""
+    probability = np.asarray(probability, dtype=float)
+    if alpha >= 1.0:
+        return probability.copy()
+    weights = np.zeros_like(probability)
+    remaining = alpha
+    for s in np.argsort(-np.asarray(costs, dtype=float), kind="stable"):  # worst first
+        take = min(probability[s], remaining)
+        weights[s] = take / alpha
+        remaining -= take
+        if remaining <= 0:
+            break
+    return np.maximum(weights, CVAR_FLOOR_FRACTION * probability)
