@@ -4,7 +4,7 @@ pioformer-planner-dipp; the oracle's in oracle.py).
 
 One step: forecast every agent of the scene -> plan on the route's reference line(s)
 (`LinePlanner`: the ego's lane and, when useful, its neighbours) -> the plan's first control.
-The planner sees every vehicle within the perception range (closed_loop_config.PERCEPTION_RANGE_M):
+The planner sees every vehicle within the perception range (closed_loop_config.PerceptionConfig, 180 m):
 the forecaster's own forecasts for its 50 m crop, constant velocity beyond it
 (predictors.forecasts_in_range); the log keeps the forecaster's own rows.
 A planner exception keeps driving on the previous plan shifted by one step (braking in lane if
@@ -24,7 +24,7 @@ from typing import Any, Callable
 import numpy as np
 
 from predictor.sample import FUTURE_STEPS
-from sim.loop.policies.closed_loop_config import PERCEPTION_RANGE_M
+from sim.loop.policies.closed_loop_config import PerceptionConfig
 from sim.loop.policies.predictors import forecasts_in_range
 from sim.loop.policy import Decision, Observation, Policy, PolicyContext
 from sim.scene.route import EgoRoute, RouteLine
@@ -122,7 +122,7 @@ class PlannerPolicy(Policy):
     drives_ego = True
 
     def __init__(self, name: str, description: str, forecaster: Any, planner_config: Any = None,
-                 lane_choice: LaneChoice = LaneChoice()) -> None:
+                 lane_choice: LaneChoice = LaneChoice(), perception: PerceptionConfig = PerceptionConfig()) -> None:
         from planner import Planner
 
         from sim.loop.policies.closed_loop_config import planner_config as closed_loop_config
@@ -132,7 +132,8 @@ class PlannerPolicy(Policy):
         self.planner_config = planner_config if planner_config is not None else closed_loop_config()
         self.planner = Planner(self.planner_config)
         self.lane_choice = lane_choice
-        self.perception_range_m = PERCEPTION_RANGE_M  #: every vehicle within it is forecast for the planner [m]
+        #: Every vehicle within this distance of the ego is forecast for the planner [m] (checked by PerceptionConfig).
+        self.perception_range_m = float(perception.range_m)
         self.context: PolicyContext | None = None
         self._lines: LinePlanner | None = None
         self.previous_plan: np.ndarray | None = None  #: [T, 2] controls of the last decision
