@@ -4,8 +4,15 @@ A collision is the first step, after the policy took over, at which the ego's bo
 vehicle's box intersect; the same pair counts once (a contact that began during the warm-up is
 not the policy's). If highway-env flags the ego crashed with no such overlap in the log, the
 vehicle closest to the ego's box at that step is the other party. Its type, fault and energy
-come from the two states at first contact and the ego's lane situation then (straddling, off
-the drivable area: sim/evaluation/road_compliance.py).
+come from the two states at first contact and the ego's lane situation then (within one lane or
+connected lanes, off the drivable area: sim/evaluation/road_compliance.py).
+
+A STOPPED_EGO collision is never the ego's fault in nuPlan. One with the ego standing inside a
+junction's conflict area (its rear axle in it, sim/rules/junctions.py) is reported on its own
+line, STOPPED_IN_JUNCTION ("stopped in a junction"): highway-env's traffic does not yield to a
+vehicle already inside a junction, so a policy that stops there gets hit, and counting those
+with the blameless rest would score a timid policy as safe. `collision_line` gives each
+collision its report line (COLLISION_LINES).
 """
 from __future__ import annotations
 
@@ -15,7 +22,16 @@ import numpy as np
 
 from motion.boxes import box_corners, box_distance, boxes_overlap
 from sim.loop.episode_log import EpisodeLog
-from sim.rules.collisions import at_fault, collision_type, ego_delta_v
+from sim.rules.collisions import (ACTIVE_FRONT, ACTIVE_LATERAL, ACTIVE_REAR, STOPPED_EGO, STOPPED_TRACK, at_fault,
+                                  collision_type, ego_delta_v)
+
+#: The report line of a STOPPED_EGO collision inside a junction's conflict area.
+STOPPED_IN_JUNCTION = "STOPPED_IN_JUNCTION"
+#: Every report line of a collision, in the order of nuPlan's types; STOPPED_EGO counts only the
+#: ego's stops outside junctions.
+COLLISION_LINES = (STOPPED_EGO, STOPPED_IN_JUNCTION, STOPPED_TRACK, ACTIVE_REAR, ACTIVE_FRONT, ACTIVE_LATERAL)
+#: How the report names each line.
+COLLISION_LINE_LABELS = {STOPPED_IN_JUNCTION: "stopped in a junction"}
 
 
 @dataclass(frozen=True)
@@ -28,6 +44,13 @@ class Collision:
     ego_speed: float
     other_speed: float
     ego_delta_v: float  #: collision energy [m/s]
+    in_junction: bool = False  #: the ego's rear axle inside a junction's conflict area at first contact
+
+
+def collision_line(c: Collision) -> str:
+    """The report line of a collision (COLLISION_LINES): its type, STOPPED_IN_JUNCTION for a
+    STOPPED_EGO one inside a junction."""
+    return STOPPED_IN_JUNCTION if c.type == STOPPED_EGO and c.in_junction else c.type
 
 
 def after_takeover(active: np.ndarray) -> np.ndarray:
@@ -81,8 +104,10 @@ def _crash_partner(log: EpisodeLog) -> tuple[int, int] | None:
     return step, int(others[int(np.argmin(box_distance(ego_box[None], boxes)))])
 
 
-def ego_collisions(log: EpisodeLog, straddling: np.ndarray, off_drivable: np.ndarray) -> list[Collision]:
-    """Every ego collision after takeover, first contact first. straddling, off_drivable: [S] bool of the ego."""
+def ego_collisions(log: EpisodeLog, straddling: np.ndarray, off_drivable: np.ndarray,
+                   in_junction: np.ndarray | None = None) -> list[Collision]:
+    """Every ego collision after takeover, first contact first. straddling (not within one lane or
+    connected lanes), off_drivable, in_junction: [S] bool of the ego (in_junction None: never)."""
     contacts = _contacts(log)
     if not contacts:
         partner = _crash_partner(log)
@@ -97,5 +122,6 @@ def ego_collisions(log: EpisodeLog, straddling: np.ndarray, off_drivable: np.nda
             step=step, other_index=j, other_id=int(log["vehicle_id"][j]), type=kind,
             at_fault=at_fault(kind, bool(straddling[step]), bool(off_drivable[step])),
             ego_speed=float(e[3]), other_speed=float(o[3]), ego_delta_v=ego_delta_v(e, o),
+            in_junction=bool(in_junction[step]) if in_junction is not None else False,
         ))
     return out

@@ -8,7 +8,10 @@ Definitions (nuPlan's where nuPlan has one; the rules themselves in sim/rules/):
 - Ego collisions, their type, fault and energy: nuPlan's rules (sim/rules/collisions.py, applied
   to the log by sim/evaluation/collisions.py), with the ego's lane situation (straddling, off the
   drivable area) from sim/evaluation/road_compliance.py. `collision_*` describe the first;
-  `collision_types` lists every collision's type; `at_fault_collision` is any at-fault one.
+  `collision_types` lists every collision's type; `at_fault_collision` is any at-fault one;
+  `collision_lines` every collision's report line (sim/evaluation/collisions.COLLISION_LINES:
+  a STOPPED_EGO collision with the ego's rear axle inside a junction's conflict area is
+  STOPPED_IN_JUNCTION, "stopped in a junction"), `stopped_in_junction_collisions` their count.
 - Road compliance over the policy phase, as nuPlan scores it: `drivable_area_ok` (no corner
   beyond sim/rules/drivable_area.EVALUATION_TOLERANCE_M off the lanes, highway-env's `on_road`
   never down), `driving_direction_score` (sim/rules/driving_direction.py: 1 / 0.5 / 0 by the
@@ -16,11 +19,14 @@ Definitions (nuPlan's where nuPlan has one; the rules themselves in sim/rules/):
   (sim/rules/speed_limit.py; None for logs without speed limits).
 - Background crashes: vehicles other than the ego and its collision partner whose
   `crashed` flag gets set; reported, never charged to the policy.
-- Min TTC the nuPlan way (sim/rules/ttc.py): at each policy step, the ego and every other
-  vehicle projected at constant velocity (heading and speed held) over TTC_HORIZON_S in
-  TTC_STEP_S steps; the TTC with a vehicle is the first projected time at which the oriented
-  boxes intersect. `min_ttc_s` is capped at TTC_HORIZON_S (= no collision course); `ttc_ok` is
-  min TTC > TTC_BOUND_S.
+- Min TTC the nuPlan way (sim/rules/ttc.py): at each policy step, the ego and nuPlan's agent set
+  (ahead of the ego's rear axle within 30 degrees; while the ego is not within one lane or
+  connected lanes, or its rear axle is in a junction's conflict area, every agent not behind it)
+  projected at constant velocity (heading and speed held) in TTC_STEP_S steps below
+  TTC_HORIZON_S; the TTC with a vehicle is the first projected time at which the oriented boxes
+  intersect. A vehicle the ego collided with drops out from that step on; a step with an
+  at-fault collision has TTC 0 (nuPlan). `min_ttc_s` is capped at TTC_HORIZON_S (= no collision
+  course); `ttc_ok` is min TTC > TTC_BOUND_S.
 - Comfort: nuPlan's six checks on the ego's logged states over the policy phase
   (signals, filters and bounds in sim/rules/comfort.py), the filters run from FILTER_REACH
   warm-up states before the takeover so that the judged signals carry no edge effect there.
@@ -46,7 +52,7 @@ from motion.boxes import box_corners, box_distance
 from motion.comfort_bounds import MAX_LON_ACCEL, MIN_LON_ACCEL
 from motion.polyline import polyline_arclength, polyline_length, project_on_polyline
 from predictor.metrics import per_agent_metrics
-from sim.evaluation.collisions import Collision, after_takeover as _after_takeover, ego_collisions
+from sim.evaluation.collisions import Collision, after_takeover as _after_takeover, collision_line, ego_collisions
 from sim.evaluation.progress_reference import episode_reference_progress
 from sim.evaluation.road_compliance import RoadOccupancy, road_occupancy
 from sim.loop.episode_log import NO_PLAN, SOLVER_PLAN, EpisodeLog
@@ -98,8 +104,15 @@ def background_crashes(log: EpisodeLog, exclude: set[int]) -> tuple[int, int]:
 # --- TTC and distance ---------------------------------------------------------------------
 
 
-def time_to_collision(log: EpisodeLog) -> np.ndarray:
-    """TTC [S] of the ego at every step (inf where none within the horizon, NaN outside the policy phase)."""
+def time_to_collision(log: EpisodeLog, lateral_too: np.ndarray | None = None,
+                      collisions: list[Collision] | None = None) -> np.ndarray:
+    """TTC [S] of the ego at every step (inf where none within the horizon, NaN outside the policy phase).
+    lateral_too [S] bool: the steps at which nuPlan counts lateral agents too (the ego not within one
+    lane or connected lanes, or in a junction; None: never); `collisions`: the ego's (their other
+    vehicles drop out from the collision on, an at-fault one's step has TTC 0)."""
+    collisions = collisions or []
+    collided_at = {c.other_index: c.step for c in collisions}
+    at_fault_steps = {c.step for c in collisions if c.at_fault}
     ego = log.ego
     state = log["state"].astype(np.float64)
     present = log["present"]
@@ -108,9 +121,14 @@ def time_to_collision(log: EpisodeLog) -> np.ndarray:
     times = projection_times()  # [H]
     ttc = np.full(log.num_steps, np.nan)
     for step in np.flatnonzero(active & present[:, ego]):
-        others = np.flatnonzero(present[step])
-        others = others[others != ego]
-        ttc[step] = time_to_collision_at(state[step, ego], size[ego], state[step, others], size[others], times)
+        if step in at_fault_steps:
+            ttc[step] = 0.0
+            continue
+        others = np.array([j for j in np.flatnonzero(present[step])
+                           if j != ego and collided_at.get(int(j), step + 1) > step], int)
+        lateral = bool(lateral_too[step]) if lateral_too is not None else False
+        ttc[step] = time_to_collision_at(state[step, ego], size[ego], state[step, others].reshape(-1, 4),
+                                         size[others].reshape(-1, 2), times, lateral_too=lateral)
     return ttc
 
 
@@ -263,6 +281,8 @@ def _collision_metrics(collisions: list[Collision]) -> dict[str, Any]:
         "collision_type": None if col is None else col.type,
         "collision_at_fault": None if col is None else col.at_fault,
         "collision_types": [c.type for c in collisions],
+        "collision_lines": [collision_line(c) for c in collisions],
+        "stopped_in_junction_collisions": sum(1 for c in collisions if collision_line(c) != c.type),
         "at_fault_collision_types": [c.type for c in collisions if c.at_fault],
         "at_fault_collision": any(c.at_fault for c in collisions),
         "collision_speed_mps": None if col is None else col.ego_speed,
@@ -302,10 +322,10 @@ def _background_metrics(log: EpisodeLog, collisions: list[Collision]) -> dict[st
     }
 
 
-def _ttc_metrics(log: EpisodeLog) -> dict[str, Any]:
+def _ttc_metrics(log: EpisodeLog, occupancy: RoadOccupancy, collisions: list[Collision]) -> dict[str, Any]:
     """The smallest TTC over the policy phase (capped at the horizon), whether it passes, and the
     smallest box distance."""
-    ttc = time_to_collision(log)
+    ttc = time_to_collision(log, occupancy.straddling | occupancy.in_junction, collisions)
     finite_ttc = ttc[~np.isnan(ttc)]
     out: dict[str, Any] = {"min_ttc_s": None, "ttc_ok": None}
     if finite_ttc.size:
@@ -387,11 +407,11 @@ def episode_metrics(log: EpisodeLog) -> dict[str, Any]:
                                np.where(log["present"][:, ego, None], log["state"][:, ego], np.nan),
                                float(log["vehicle_size"][ego, 0]), float(log["vehicle_size"][ego, 1]))
     off_drivable = occupancy.off_drivable | (log["present"][:, ego] & ~log["on_road"][:, ego])
-    collisions = ego_collisions(log, occupancy.straddling, off_drivable)
+    collisions = ego_collisions(log, occupancy.straddling, off_drivable, occupancy.in_junction)
     out.update(_collision_metrics(collisions))
     out.update(_road_metrics(log, occupancy, off_drivable, phase, ego_state[:, 3]))
     out.update(_background_metrics(log, collisions))
-    out.update(_ttc_metrics(log))
+    out.update(_ttc_metrics(log, occupancy, collisions))
     out.update(_route_metrics(log, ego_state, phase))
     out.update(_episode_comfort(log, phase))
     out.update(online_prediction_error(log))

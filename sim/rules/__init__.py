@@ -5,9 +5,12 @@ forecasts over its proposals' horizon, and by the episode metrics (sim/evaluatio
 them to the logged episode:
 
 - collisions.py: collision types, which of them the ego is at fault for, the collision energy,
-  and the at-fault box overlaps of forecast trajectories;
+  nuPlan's ahead / behind angles from the rear axle, and the at-fault box overlaps of forecast
+  trajectories;
 - ttc.py: time to collision under constant-velocity projection;
-- drivable_area.py: whether the ego's box stays on the road's lanes;
+- drivable_area.py: whether the ego's box stays on the road's lanes and junction pavement;
+- junctions.py: the lane graph, junctions' conflict areas and pavement from the lanes' centre
+  lines, and nuPlan's test of a box within one lane or connected lanes;
 - driving_direction.py: distance driven against the lane direction, and its score;
 - speed_limit.py: speed-limit compliance;
 - comfort.py: nuPlan's six filtered comfort checks.

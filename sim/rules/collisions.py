@@ -7,15 +7,22 @@ The type comes from the two states at first contact, tested in this order:
 |-----------------|----------------------------------------------------------------|----------|
 | STOPPED_EGO     | the ego's speed <= STOPPED_SPEED_MPS                           | never |
 | STOPPED_TRACK   | the other's speed <= STOPPED_SPEED_MPS                         | always |
-| ACTIVE_REAR     | the other's centre is behind the ego's rear axle               | never |
+| ACTIVE_REAR     | `is_agent_behind`: the other's centre more than 150 degrees off the ego's heading, seen from its rear axle | never |
 | ACTIVE_FRONT    | the other's box touches the ego's front edge                   | always |
-| ACTIVE_LATERAL  | anything else                                                  | only while the ego straddles lanes or is off the drivable area |
+| ACTIVE_LATERAL  | anything else                                                  | only while the ego is not within one lane or connected lanes (`in_common_or_connected_lanes`, sim/evaluation/road_compliance.py) |
+
+nuPlan's angles (`is_agent_ahead`, `is_agent_behind` of nuplan-devkit's IDM utilities): the angle
+between the ego's heading and the direction from its rear axle to the other's centre, in [0, 180]
+degrees; "ahead" below AHEAD_MAX_ANGLE_DEG (TTC's lead and crossing agents), "behind" above
+BEHIND_MIN_ANGLE_DEG (a 60-degree cone behind the rear axle). A centre exactly on the rear axle
+is neither (nuPlan's angle is undefined there).
 
 Where the rear axle lies depends on the vehicle model: highway-env's kinematic bicycle
-(highway_env.vehicle.kinematics.Vehicle.step: slip angle arctan(tan(delta) / 2), l_r = LENGTH / 2)
-puts it half a length behind the centre, at the rear edge (HIGHWAY_ENV_REAR_AXLE_FRACTION, what
-the episode metrics use); nuPlan's vehicle has it NUPLAN_REAR_AXLE_BEHIND_CENTRE_M behind the
-centre (what PDM-Closed's scorer uses, as published).
+(highway_env.vehicle.kinematics.Vehicle.step: slip angle arctan(tan(delta) / 2), the heading rate
+v sin(beta) / (LENGTH / 2), i.e. l_r = l_f = LENGTH / 2 about the centre) puts it half a length
+behind the centre, at the rear edge: 2.5 m behind the centre of our 5 m cars
+(HIGHWAY_ENV_REAR_AXLE_FRACTION, what the episode metrics use); nuPlan's vehicle has it
+NUPLAN_REAR_AXLE_BEHIND_CENTRE_M behind the centre (what PDM-Closed's scorer uses, as published).
 
 Collision energy: the ego's delta-v, m_o / (m_e + m_o) * |v_e - v_o| (velocity vectors:
 sqrt(v_e^2 + v_o^2 - 2 v_e v_o cos(psi_e - psi_o))), both masses VEHICLE_MASS_KG.
@@ -38,6 +45,10 @@ VEHICLE_MASS_KG = 2000.0
 HIGHWAY_ENV_REAR_AXLE_FRACTION = 0.5
 #: nuPlan's vehicle: the rear axle lies this far behind its centre [m].
 NUPLAN_REAR_AXLE_BEHIND_CENTRE_M = 1.46
+#: nuPlan's `is_agent_ahead` tolerance: at most this far off the ego's heading [deg].
+AHEAD_MAX_ANGLE_DEG = 30.0
+#: nuPlan's `is_agent_behind` tolerance: more than this off the ego's heading [deg].
+BEHIND_MIN_ANGLE_DEG = 150.0
 
 STOPPED_EGO = "STOPPED_EGO"
 STOPPED_TRACK = "STOPPED_TRACK"
@@ -60,8 +71,40 @@ def longitudinal_offset(relative_xy: np.ndarray, heading: np.ndarray | float) ->
 
 
 def behind_rear_axle(longitudinal_m: np.ndarray | float, rear_axle_behind_centre_m: np.ndarray | float) -> np.ndarray:
-    """Whether a point `longitudinal_m` [...] ahead of the ego's centre lies behind its rear axle."""
+    """Whether a point `longitudinal_m` [...] ahead of the ego's centre lies behind its rear axle
+    (a half-plane; the collision and TTC rules use nuPlan's cone, `is_agent_behind`)."""
     return np.asarray(longitudinal_m) < -np.asarray(rear_axle_behind_centre_m)
+
+
+def rear_axle_xy(xy: np.ndarray, heading: np.ndarray | float, behind_centre_m: np.ndarray | float) -> np.ndarray:
+    """The rear axle [..., 2] of vehicles centred at xy [..., 2] with heading [...]."""
+    heading = np.asarray(heading, np.float64)
+    back = np.asarray(behind_centre_m, np.float64)
+    return np.asarray(xy, np.float64) - back[..., None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+
+
+def agent_relative_angle(axle_xy: np.ndarray, heading: np.ndarray | float, other_xy: np.ndarray) -> np.ndarray:
+    """nuPlan's angle [...] [rad, 0..pi] between the ego's heading [...] and the direction from its
+    rear axle axle_xy [..., 2] to the other's centre other_xy [..., 2] (broadcast); NaN where they coincide."""
+    rel = np.asarray(other_xy, np.float64) - np.asarray(axle_xy, np.float64)
+    norm = np.linalg.norm(rel, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = (rel[..., 0] * np.cos(heading) + rel[..., 1] * np.sin(heading)) / norm
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+def is_agent_ahead(axle_xy: np.ndarray, heading: np.ndarray | float, other_xy: np.ndarray,
+                   max_angle_deg: float = AHEAD_MAX_ANGLE_DEG) -> np.ndarray:
+    """nuPlan's `is_agent_ahead` [...] bool: the other's centre within `max_angle_deg` of the heading."""
+    with np.errstate(invalid="ignore"):
+        return agent_relative_angle(axle_xy, heading, other_xy) < np.deg2rad(max_angle_deg)
+
+
+def is_agent_behind(axle_xy: np.ndarray, heading: np.ndarray | float, other_xy: np.ndarray,
+                    min_angle_deg: float = BEHIND_MIN_ANGLE_DEG) -> np.ndarray:
+    """nuPlan's `is_agent_behind` [...] bool: the other's centre more than `min_angle_deg` off the heading."""
+    with np.errstate(invalid="ignore"):
+        return agent_relative_angle(axle_xy, heading, other_xy) > np.deg2rad(min_angle_deg)
 
 
 #: nuPlan's cones seen from the ego's rear axle (nuplan-devkit's `is_agent_ahead` / `is_agent_behind`):
@@ -97,8 +140,8 @@ def collision_type(ego: np.ndarray, other: np.ndarray, ego_size: np.ndarray, oth
         return STOPPED_EGO
     if is_stopped(float(other[3])):
         return STOPPED_TRACK
-    lon = longitudinal_offset(np.asarray(other[:2]) - np.asarray(ego[:2]), ego[2])
-    if behind_rear_axle(lon, HIGHWAY_ENV_REAR_AXLE_FRACTION * float(ego_size[0])):
+    axle = rear_axle_xy(np.asarray(ego[:2], np.float64), float(ego[2]), HIGHWAY_ENV_REAR_AXLE_FRACTION * float(ego_size[0]))
+    if bool(is_agent_behind(axle, float(ego[2]), np.asarray(other[:2], np.float64))):
         return ACTIVE_REAR
     ego_box = box_corners(ego[:2], ego[2], ego_size[0], ego_size[1])  # [4, 2], corners 0 and 1 are the front
     # The front edge as a degenerate box (its corners 0, 1, 1, 0): the separating-axis test then
@@ -111,7 +154,10 @@ def collision_type(ego: np.ndarray, other: np.ndarray, ego_size: np.ndarray, oth
 
 
 def at_fault(kind: str, straddling: bool, off_drivable: bool) -> bool:
-    """nuPlan's fault of a collision type, given the ego's lane situation at first contact."""
+    """nuPlan's fault of a collision type, given the ego's lane situation at first contact
+    (`classify_at_fault_collisions`: a lateral contact is the ego's while it is not within one lane or
+    connected lanes, which covers a corner off the lanes; `straddling` is that test, `off_drivable`
+    any further off-road flag)."""
     if kind in (STOPPED_EGO, ACTIVE_REAR):
         return False
     if kind in (STOPPED_TRACK, ACTIVE_FRONT):
@@ -133,7 +179,8 @@ def at_fault_overlaps(ego_xy: np.ndarray, ego_psi: np.ndarray, ego_v: np.ndarray
                       agent_xy: np.ndarray, agent_psi: np.ndarray, agent_size: np.ndarray,
                       rear_axle_behind_centre_m: float = NUPLAN_REAR_AXLE_BEHIND_CENTRE_M) -> np.ndarray:
     """Whether the ego's box overlaps each agent's at each step, and the ego may be at fault (not
-    stopped, the agent's centre not behind its rear axle; lateral contacts count):
+    stopped, the agent's centre not behind it as seen from its rear axle, `is_agent_behind`;
+    lateral contacts count):
     ego xy [P, S, 2], psi, v [P, S]; agents xy [M, K, S, 2], psi [M, K, S], size [M, 2] -> [P, M, K, S] bool.
 
     Only pairs whose centres are closer than their half diagonals summed are tested box by box.
@@ -152,7 +199,7 @@ def at_fault_overlaps(ego_xy: np.ndarray, ego_psi: np.ndarray, ego_v: np.ndarray
     ego_box = box_corners(ego_xy[p, s], ego_psi[p, s], ego_size[0], ego_size[1])
     agent_box = box_corners(agent_xy[m, k, s], agent_psi[m, k, s], agent_size[m, 0], agent_size[m, 1])
     hit = boxes_overlap(ego_box, agent_box)
-    along = longitudinal_offset(rel[p, m, k, s], ego_psi[p, s])
-    blamed = ~is_stopped(ego_v[p, s]) & ~behind_rear_axle(along, rear_axle_behind_centre_m)
+    axle = rear_axle_xy(ego_xy[p, s], ego_psi[p, s], rear_axle_behind_centre_m)
+    blamed = ~is_stopped(ego_v[p, s]) & ~is_agent_behind(axle, ego_psi[p, s], agent_xy[m, k, s])
     out[p, m, k, s] = hit & blamed
     return out

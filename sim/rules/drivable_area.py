@@ -1,18 +1,19 @@
 """nuPlan's drivable-area compliance: every corner of the ego's box stays on the drivable area.
 
 Our drivable area is the union of the lanes' strips (a lane's centre line widened by half its
-width on either side). A point lies `outside_lane_strip` by its distance to the lane's centre
-line minus the half width; a box leaves the drivable area when one of its corners lies
-farther than a tolerance outside every strip (`off_drivable_area`).
+width on either side) and the junctions' pavement (sim/rules/junctions.py: the convex hull of
+the lanes meeting at a fork, merge or crossing, near it). A point lies `outside_lane_strip` by
+its distance to the lane's centre line minus the half width; a box leaves the drivable area when
+one of its corners lies farther than a tolerance outside every strip and pavement
+(`off_drivable_area`).
 
-nuPlan allows 0.3 m outside map polygons that include the pavement between lanes at junctions;
-the union of our lane strips leaves that pavement out (a corner cut at a roundabout entry reaches
-0.4 m, a turn across the intersection square 0.7 m), so the episode metrics allow half a car's
-width (EVALUATION_TOLERANCE_M): a real departure from the road (a wheel off the outer lane)
-still counts. They measure the distance to each lane's centre line segment by segment
-(sim/evaluation/road_compliance.py). PDM-Closed checks its proposals with `DrivableArea`: the
-lanes sampled every metre in a KD-tree, a point's strip that of its nearest lane sample, with its
-own tolerance (PdmConfig.drivable_tolerance_m).
+The episode metrics allow nuPlan's 0.3 m (EVALUATION_TOLERANCE_M; nuplan-devkit's
+`drivable_area_compliance` max_violation_threshold). nuPlan's map polygons include the pavement
+between lanes at junctions; without the junction pavement, correct turns at the roundabout's
+entries and exits reach 0.4 m outside the strips. They measure the distance to each lane's
+centre line segment by segment (sim/evaluation/road_compliance.py). PDM-Closed checks its
+proposals with `DrivableArea`: the lanes sampled every metre in a KD-tree, a point's strip that
+of its nearest lane sample, with its own tolerance (PdmConfig.drivable_tolerance_m).
 """
 from __future__ import annotations
 
@@ -20,8 +21,9 @@ from typing import Any
 
 import numpy as np
 
-#: The episode metrics: a corner this far outside every lane strip leaves the drivable area [m].
-EVALUATION_TOLERANCE_M = 1.0
+#: nuPlan's tolerance: a corner this far outside every lane strip and junction pavement leaves the
+#: drivable area [m].
+EVALUATION_TOLERANCE_M = 0.3
 
 
 def outside_lane_strip(distance_m: np.ndarray, half_width_m: np.ndarray) -> np.ndarray:

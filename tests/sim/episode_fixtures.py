@@ -26,17 +26,19 @@ def build_log(
     size: tuple[float, float] = (5.0, 2.0),
     speed_limit: float = 30.0,
     realised: bool = False,
+    lanes: list[np.ndarray] | None = None,
 ) -> EpisodeLog:
     """A log from `tracks` {vehicle id: [S, 4] x, y, psi, v (NaN rows = absent)}.
 
     `crashed` {id: first crashed step}; `predictions` {step: [N vehicles, K, T, 2]} for
     every vehicle of `tracks` in id order (all present at that step). `realised`: record the ego's
     realised acceleration and yaw rate from its track's differences, as sim/loop/episode.py does
-    (without them the log reads as one of format 2).
+    (without them the log reads as one of format 2). `lanes`: 4 m lanes' centre lines (default
+    `straight_lanes()`); the route follows the first.
     """
     crashed = crashed or {}
     steps = len(next(iter(tracks.values())))
-    lanes = straight_lanes()
+    lanes = straight_lanes() if lanes is None else lanes
     rec = EpisodeRecorder(
         meta={"scenario": "test", "policy": policy, "seed": 0, "level": "slight"},
         ego_id=ego_id, lanes=lanes, lane_widths=[4.0] * len(lanes), route_line=lanes[0], step_s=STEP_S,

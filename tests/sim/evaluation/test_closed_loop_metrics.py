@@ -244,3 +244,48 @@ def test_comfort_filters_the_realised_acceleration_when_the_log_has_it():
     old = metrics.episode_metrics(build_log({0: track}, warmup_steps=WARMUP))
     assert old["comfort_source"] == metrics.COMFORT_FROM_SPEED
     assert old["comfort_lon_accel_min"] == pytest.approx(-3.91, abs=0.01) and old["comfort_lon_accel_ok"] is True
+
+
+def _four_way() -> list[np.ndarray]:
+    """A crossing of 4 m lanes around the origin: approaches end at A (0, -10) from the south and at
+    D (-10, 0) from the west; connectors A -> B (0, 10), A -> C (10, 0), D -> C, D -> B; exits leave
+    B and C. Each of A, B, C, D joins three lane ends: the connectors' hull is the conflict area."""
+    def line(a, b):
+        return np.linspace(a, b, 41)
+
+    a, b, c, d = [0.0, -10.0], [0.0, 10.0], [10.0, 0.0], [-10.0, 0.0]
+    return [line([0.0, -200.0], a), line(a, b), line(a, c), line([-200.0, 0.0], d), line(d, c), line(d, b),
+            line(b, [0.0, 200.0]), line(c, [200.0, 0.0])]
+
+
+def test_a_stopped_ego_hit_inside_a_junction_is_reported_on_its_own_line():
+    # The ego stands at (0, -2) facing north, its rear axle (2.5 m back) at (0, -4.5): inside the
+    # conflict area. A car crossing east along y = 0 at 10 m/s from x = -30 reaches its side
+    # (x = -1) with its front (x = -30 + 2.5 + 10 t) at t = 2.65 s: step 27 (the first overlap).
+    north = np.pi / 2
+    ego = constant_speed_track(0.0, -2.0, 0.0, STEPS, heading=north)
+    crossing = constant_speed_track(-30.0, 0.0, 10.0, STEPS)
+    m = _collide({0: ego, 1: crossing}, lanes=_four_way())
+    assert m["collision_type"] == "STOPPED_EGO" and m["at_fault_collision"] is False
+    assert m["collision_lines"] == ["STOPPED_IN_JUNCTION"] and m["stopped_in_junction_collisions"] == 1
+    assert m["collision_step"] == 27
+    # Stopped on the approach, 20 m before the junction, and rear-ended: a STOPPED_EGO line.
+    waiting = constant_speed_track(0.0, -30.0, 0.0, STEPS, heading=north)
+    follower = constant_speed_track(0.0, -60.0, 10.0, STEPS, heading=north)
+    m = _collide({0: waiting, 1: follower}, lanes=_four_way())
+    assert m["collision_lines"] == ["STOPPED_EGO"] and m["stopped_in_junction_collisions"] == 0
+
+
+def test_ttc_is_zero_at_an_at_fault_collision_and_the_partner_drops_out():
+    # The ego (20 m/s) runs into a lead at 10 m/s 30 m ahead: first overlap at step 25 (ACTIVE_FRONT,
+    # at fault): nuPlan's TTC there is 0, and the lead counts no more afterwards.
+    ego = constant_speed_track(0.0, 0.0, 20.0, 30)
+    lead = constant_speed_track(30.0, 0.0, 10.0, 30)
+    log = build_log({0: ego, 1: lead})
+    m = metrics.episode_metrics(log)
+    assert m["collision_step"] == 25 and m["at_fault_collision"] is True
+    assert m["min_ttc_s"] == 0.0 and m["ttc_ok"] is False
+    ttc = metrics.time_to_collision(log, None, metrics.ego_collisions(log, np.zeros(30, bool), np.zeros(30, bool)))
+    assert ttc[25] == 0.0 and np.isinf(ttc[26:29]).all()
+    # Before contact: the 25 m bumper gap closing at 10 m/s, 2.5 s at step 0 (0.5 s less every 5 steps).
+    assert ttc[0] == pytest.approx(2.5) and ttc[20] == pytest.approx(0.5)
