@@ -5,29 +5,48 @@ Reading validates, in this order, each failure a `CheckpointError` (predictor/er
 the file and the problem: the recorded sha256 (given, or from a weights sidecar `<stem>.json`
 next to the file, see `recorded_sha256`), the zip archive (CRC-32 of every member), the
 payload (format tag, version, `model_config` fields with types and ranges, `stage` an int the
-variant has, `state_dict` a mapping of names to finite tensors) and, when a model is built, the
+variant has, `state_dict` a mapping of names to finite tensors, `temperature` a finite number > 0,
+1.0 where absent) and, when a model is built, the
 weights' names, shapes and dtypes against that model.
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import re
 import zipfile
-from dataclasses import fields
+from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any, Mapping
 
 import torch
 
 from atomic_io import write_atomic
-from predictor.config import ModelConfig
+from predictor.config import LossConfig, ModelConfig
 from predictor.errors import CheckpointError
 from predictor.pioformer import Pioformer
 
 CHECKPOINT_FORMAT = "pioformer-checkpoint"
 CHECKPOINT_VERSION = 1
+#: Payload key of the mode-probability temperature T (probabilities = softmax(logits / T)),
+#: fitted by `pioformer calibrate`; a checkpoint without it has T = DEFAULT_TEMPERATURE.
+TEMPERATURE_FIELD = "temperature"
+DEFAULT_TEMPERATURE = 1.0
+
+
+def check_temperature(path: str | os.PathLike, value: Any) -> float:
+    """The temperature as a float, or a CheckpointError naming the field, the value and the fix."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+        raise CheckpointError(f"checkpoint {path}: {TEMPERATURE_FIELD} is {value!r:.40}; expected a finite number > 0 "
+                              "(the mode-probability temperature); re-fit it with `pioformer calibrate`")
+    return float(value)
+
+
+def checkpoint_temperature(path: str | os.PathLike, data: Mapping[str, Any]) -> float:
+    """The temperature a loaded checkpoint records (DEFAULT_TEMPERATURE for one written before the field)."""
+    return check_temperature(path, data.get(TEMPERATURE_FIELD, DEFAULT_TEMPERATURE))
 
 
 def sha256_of(path: str | os.PathLike) -> str:
@@ -43,13 +62,18 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
 
 
 def save_checkpoint(path: str | os.PathLike, model: Pioformer, stage: int, metrics: Mapping[str, float] | None = None,
-                    extra: Mapping[str, Any] | None = None) -> Path:
-    """Weights (CPU tensors) + model config + stage + metrics (+ `extra`: plain data / tensors only)."""
+                    extra: Mapping[str, Any] | None = None, temperature: float = DEFAULT_TEMPERATURE,
+                    loss_config: LossConfig | None = None) -> Path:
+    """Weights (CPU tensors) + model config + stage + metrics + the mode-probability temperature
+    (TEMPERATURE_FIELD) + the loss config trained with, if given (+ `extra`: plain data / tensors only)."""
+    check_temperature(path, temperature)
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     payload = {
         "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "model_config": model.cfg.to_dict(),
-        "stage": int(stage), "state_dict": state, "metrics": dict(metrics or {}),
+        "stage": int(stage), "state_dict": state, "metrics": dict(metrics or {}), TEMPERATURE_FIELD: float(temperature),
     }
+    if loss_config is not None:
+        payload["loss_config"] = asdict(loss_config)
     payload.update(extra or {})
     return atomic_torch_save(payload, path)
 
@@ -146,6 +170,7 @@ def check_payload(path: Path, data: Any) -> ModelConfig:
         if value.is_floating_point() and not bool(torch.isfinite(value).all()):
             raise CheckpointError(f"checkpoint {path}: weight {key} holds NaN or inf; the training diverged "
                                   "or the file is damaged")
+    checkpoint_temperature(path, data)
     return cfg
 
 

@@ -6,9 +6,13 @@ from typing import Any, Literal, Mapping, get_args
 
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, NUM_MODES
 
-#: Model variants: the full model, the CTN alone (stage 1 / HiVT baseline), and the
-#: ablations of paper Table 5 (without TPN, without PRN) and Table 6 (pairwise GNN).
-Variant = Literal["pioformer", "ctn", "no-tpn", "no-prn", "gnn"]
+#: Model variants: the full model, the CTN alone (stage 1 / HiVT baseline), the ablations of
+#: paper Table 5 (without TPN, without PRN) and Table 6 (pairwise graphs), and two controls:
+#: "no-prn-offsets" trains stage 3's losses with the PRN's offsets held at zero (the refined
+#: output is the proposals), "gnn" passes pairwise messages among each agent's hyperedge
+#: members, "pairwise-gnn" lets each agent attend to every neighbour within `local_radius`
+#: (no affinity grouping: the plain pairwise graph).
+Variant = Literal["pioformer", "ctn", "no-tpn", "no-prn", "gnn", "no-prn-offsets", "pairwise-gnn"]
 VARIANTS: tuple[str, ...] = get_args(Variant)
 #: Hyperedge search methods for eq. 10; "auto" = exhaustive up to `exhaustive_max_agents`, greedy above.
 HyperedgeSearch = Literal["auto", "exhaustive", "greedy", "topk"]
@@ -16,8 +20,9 @@ HYPEREDGE_SEARCHES: tuple[str, ...] = get_args(HyperedgeSearch)
 #: How the decoders' location output becomes positions (ModelConfig.trajectory_param).
 TrajectoryParam = Literal["position", "displacement", "velocity-residual"]
 TRAJECTORY_PARAMS: tuple[str, ...] = get_args(TrajectoryParam)
-#: The TPN's interactor: hypergraph (eq. 11-12) or pairwise graph (paper Table 6).
-Interactor = Literal["hgnn", "gnn"]
+#: The TPN's interactor: hypergraph (eq. 11-12), pairwise messages among hyperedge members, or
+#: attention over every neighbour within the local radius (the plain pairwise graph, paper Table 6).
+Interactor = Literal["hgnn", "gnn", "pairwise"]
 INTERACTORS: tuple[str, ...] = get_args(Interactor)
 #: ModelConfig fields the CTN does not depend on (the variant and the TPN / PRN settings):
 #: a stage-1 checkpoint serves every config that agrees on the other fields.
@@ -60,16 +65,24 @@ class ModelConfig:
 
     @property
     def use_tpn(self) -> bool:
-        return self.variant in ("pioformer", "no-prn", "gnn")
+        return self.variant in ("pioformer", "no-prn", "gnn", "no-prn-offsets", "pairwise-gnn")
 
     @property
     def use_prn(self) -> bool:
-        return self.variant in ("pioformer", "no-tpn", "gnn")
+        """Whether the model has a third stage with the PRN's losses (for "no-prn-offsets" the PRN
+        has no weights and its offsets are zero: the refined output is the proposals)."""
+        return self.variant in ("pioformer", "no-tpn", "gnn", "no-prn-offsets", "pairwise-gnn")
+
+    @property
+    def prn_offsets(self) -> bool:
+        """Whether the PRN computes offsets (False: held at zero, the "no-prn-offsets" control)."""
+        return self.use_prn and self.variant != "no-prn-offsets"
 
     @property
     def interactor(self) -> Interactor:
-        """"hgnn" (hypergraph, eq. 11-12) or "gnn" (pairwise graph, paper Table 6)."""
-        return "gnn" if self.variant == "gnn" else "hgnn"
+        """"hgnn" (hypergraph, eq. 11-12), "gnn" (messages among hyperedge members) or "pairwise"
+        (attention over every neighbour within the local radius, paper Table 6)."""
+        return {"gnn": "gnn", "pairwise-gnn": "pairwise"}.get(self.variant, "hgnn")
 
     def __post_init__(self) -> None:
         check_model_config_ranges(self)
@@ -105,12 +118,34 @@ class ModelConfig:
         return replace(self, **changes)
 
 
+#: Targets of the classification losses (eq. 25, 29, 32; LossConfig.cls_target):
+#: "soft": softmax_k(-ADE_k / cls_temperature), HiVT's; "wta": one-hot of the best mode by FDE;
+#: "mixture-nll": QCNet's negative log-likelihood of the endpoint under the mixture, trajectories
+#: and scales detached (its gradient pulls the probabilities to the posterior responsibilities).
+ClsTarget = Literal["soft", "wta", "mixture-nll"]
+CLS_TARGETS: tuple[str, ...] = get_args(ClsTarget)
+#: [m] the soft target's temperature by default (HiVT's softmax of -ADE over 1 m).
+DEFAULT_CLS_TEMPERATURE = 1.0
+
+
 @dataclass(frozen=True)
 class LossConfig:
-    """Loss weights (eq. 27, 33): lambda1 = 1, lambda2 = 5 (paper Sec. 5.1)."""
+    """Loss weights (eq. 27, 33): lambda1 = 1, lambda2 = 5 (paper Sec. 5.1), and the target of the
+    classification terms (CLS_TARGETS; the regression winner is the same for every target)."""
 
     lambda1: float = 1.0
     lambda2: float = 5.0
+    cls_target: ClsTarget = "soft"
+    cls_temperature: float = DEFAULT_CLS_TEMPERATURE  #: [m] tau of the "soft" target
+
+    def __post_init__(self) -> None:
+        if self.cls_target not in CLS_TARGETS:
+            raise ConfigError(f"LossConfig.cls_target {self.cls_target!r} unknown; choose from {', '.join(CLS_TARGETS)} "
+                              "(pioformer train --cls-target)")
+        value = self.cls_temperature
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"LossConfig.cls_temperature is {value!r}; expected a finite number > 0 in metres "
+                              "(pioformer train --cls-temperature)")
 
 
 @dataclass(frozen=True)

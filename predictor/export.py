@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 
 from atomic_io import write_text_atomic
-from predictor.checkpoint import read_checkpoint, save_checkpoint, sha256_of
+from predictor.checkpoint import checkpoint_temperature, read_checkpoint, save_checkpoint, sha256_of
 from predictor.errors import PredictorInputError
 from predictor.inference import SHIPPED, WEIGHTS_DIR
 from predictor.pioformer import Pioformer
@@ -29,7 +29,8 @@ def export(run: Path, kind: str, commands: list[str], weights_dir: Path = WEIGHT
     model = Pioformer(cfg)
     load_weights(model, data["state_dict"], source)
     pt, meta_path = weights_dir / f"{SHIPPED[kind][0]}.pt", weights_dir / f"{SHIPPED[kind][0]}.json"
-    save_checkpoint(pt, model, int(data["stage"]), metrics=data.get("metrics", {}))
+    save_checkpoint(pt, model, int(data["stage"]), metrics=data.get("metrics", {}),
+                    temperature=checkpoint_temperature(source, data))
     history = {}
     for stage_dir in sorted(run.glob("stage*")):
         done = stage_dir / "done.json"

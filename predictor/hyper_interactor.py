@@ -2,7 +2,10 @@
 future-trajectory features tau_i, built from the cosine affinity A (eq. 9) with one hyperedge
 of S agents per agent maximising ||A_{Omega,Omega}||_{1,1} (eq. 10); node -> hyperedge
 (eq. 11) and hyperedge -> node (eq. 12) MLPs; a low-order MLP branch (eq. 13) mixed in by a
-sigmoid gate (eq. 14-15). A pairwise-GNN variant (paper Table 6) shares the neighbour sets."""
+sigmoid gate (eq. 14-15). Two pairwise controls in place of the hypergraph messages: "gnn"
+passes messages among each agent's hyperedge members (the affinity grouping kept), "pairwise"
+lets each agent attend to every neighbour within the local radius (no affinity grouping, the
+plain pairwise graph of paper Table 6); both keep the low-order branch and the gate."""
 from __future__ import annotations
 
 import torch
@@ -11,7 +14,34 @@ from torch import nn
 
 from predictor.config import ModelConfig
 from predictor.data import SceneBatch
-from predictor.layers import mlp
+from predictor.layers import mlp, scatter_softmax
+
+
+def radius_neighbours(batch: SceneBatch, history_steps: int, radius: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Directed edges (src j, dst i), j != i, of the agents observed at the last history step
+    within `radius` of each other there: ([E] long, [E] long), from the Global Interactor's pairs."""
+    last = batch.positions[:, history_steps - 1]
+    dist = (last.index_select(0, batch.gi_src) - last.index_select(0, batch.gi_dst)).norm(dim=-1)
+    keep = dist <= radius
+    return batch.gi_src[keep], batch.gi_dst[keep]
+
+
+class NeighbourAttention(nn.Module):
+    """Multi-head dot-product attention of each agent over its neighbours' features: query from
+    tau_i, key and value from tau_j; an agent without neighbours receives zeros. [N, D] -> [N, D]."""
+
+    def __init__(self, dim: int, num_heads: int) -> None:
+        super().__init__()
+        self.num_heads, self.head_dim = num_heads, dim // num_heads
+        self.query, self.key, self.value = nn.Linear(dim, dim), nn.Linear(dim, dim), nn.Linear(dim, dim)
+
+    def forward(self, tau: torch.Tensor, src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
+        e, h, dh = src.numel(), self.num_heads, self.head_dim
+        q = self.query(tau).index_select(0, dst).view(e, h, dh)
+        k = self.key(tau).index_select(0, src).view(e, h, dh)
+        v = self.value(tau).index_select(0, src).view(e, h, dh)
+        alpha = scatter_softmax((q * k).sum(-1) / dh ** 0.5, dst, tau.shape[0])  # [E, H]
+        return tau.new_zeros(tau.shape).index_add_(0, dst, (alpha.unsqueeze(-1) * v).reshape(e, h * dh))
 
 
 def cosine_affinity(tau: torch.Tensor) -> torch.Tensor:
@@ -102,7 +132,10 @@ class HyperInteractor(nn.Module):
         self.cfg = cfg
         self.history_steps = cfg.history_steps
         self.fuse = mlp(2 * d, d, d)  # tau_i: fusion of the CTN embeddings into a future-trajectory feature
-        self.phi_hyperedge = mlp(d, d, d)  # eq. 11 (GNN variant: the per-neighbour message MLP)
+        if cfg.interactor == "pairwise":  # attention over the radius neighbours instead of eq. 11
+            self.neighbour_attention = NeighbourAttention(d, cfg.num_heads)
+        else:
+            self.phi_hyperedge = mlp(d, d, d)  # eq. 11 (GNN variant: the per-neighbour message MLP)
         self.phi_node = mlp(2 * d, d, d)  # eq. 12
         self.phi_s = mlp(d, d, d)  # eq. 13, low-order residual branch
         self.phi_weight = nn.Linear(d, d)  # eq. 14, gate
@@ -132,6 +165,10 @@ class HyperInteractor(nn.Module):
 
     def forward(self, local: torch.Tensor, global_feat: torch.Tensor, batch: SceneBatch) -> torch.Tensor:
         tau = self.fuse(torch.cat((local, global_feat), -1))  # [N, D]
+        if self.cfg.interactor == "pairwise":  # every neighbour within the radius, no hypergraph
+            src, dst = radius_neighbours(batch, self.history_steps, self.cfg.local_radius)
+            incoming = self.neighbour_attention(tau, src, dst)
+            return self._combine(tau, incoming)
         node, edge = self.incidence(tau, batch)
         if self.cfg.interactor == "hgnn":
             summed = tau.new_zeros(tau.shape).index_add_(0, edge, tau.index_select(0, node))
@@ -141,6 +178,10 @@ class HyperInteractor(nn.Module):
             pair = node != edge
             src, dst = node[pair], edge[pair]
             incoming = tau.new_zeros(tau.shape).index_add_(0, dst, self.phi_hyperedge(tau).index_select(0, src))
+        return self._combine(tau, incoming)
+
+    def _combine(self, tau: torch.Tensor, incoming: torch.Tensor) -> torch.Tensor:
+        """Eq. 12-15 from tau [N, D] and the messages each agent received [N, D]."""
         r_high = self.phi_node(torch.cat((tau, incoming), -1))  # eq. 12
         r_low = self.phi_s(tau)  # eq. 13
         omega = torch.sigmoid(self.phi_weight(tau))  # eq. 14

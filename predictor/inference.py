@@ -10,7 +10,8 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from predictor.checkpoint import load_model, read_sidecar, sha256_of
+from predictor.checkpoint import (DEFAULT_TEMPERATURE, check_temperature, checkpoint_temperature, load_model,
+                                  read_sidecar, sha256_of)
 from predictor.config import ModelConfig
 from predictor.errors import CheckpointError, PredictorInputError
 from predictor.data import collate, scene_tensors
@@ -48,15 +49,19 @@ class PioformerPredictor:
     model is the CTN, whose auxiliary decoder is its output).
 
     `scales` are the Laplace scales of the proposals (main decoder, or the CTN's decoder) along
-    each agent's own heading and its left normal, not rotated into the world frame.
+    each agent's own heading and its left normal, not rotated into the world frame. The mode
+    probabilities are softmax(logits / temperature), the temperature the checkpoint records
+    (`pioformer calibrate`; 1.0 leaves them as trained).
     """
 
     model: Pioformer
     stage: int
     name: str = "pioformer"
     device: str = "cpu"
+    temperature: float = DEFAULT_TEMPERATURE
 
     def __post_init__(self) -> None:
+        self.temperature = check_temperature(f"<{self.name} predictor>", self.temperature)
         self.model.eval().to(self.device)
 
     @torch.inference_mode()
@@ -75,7 +80,7 @@ class PioformerPredictor:
             local = loc.transpose(0, 1).double().cpu()  # [N, K, F, 2]
             world = unrotate(local, batch.rot.double().cpu()) + batch.positions[:, HISTORY_STEPS - 1].double().cpu()[:, None, None]
             world = world.numpy() + tensors["origin"].numpy()
-            p = torch.softmax(logits.double(), -1).cpu().numpy()
+            p = torch.softmax(logits.double() / self.temperature, -1).cpu().numpy()
             s = scale.transpose(0, 1).double().cpu().numpy()
             traj[predicted], probs[predicted], scales[predicted] = world[predicted], p[predicted], s[predicted]
             if not (np.isfinite(traj[predicted]).all() and np.isfinite(probs[predicted]).all()):
@@ -115,7 +120,8 @@ def load_shipped_model(kind: str) -> tuple[Pioformer, dict[str, Any]]:
     model, data = load_model(pt, expected=expected, expected_sha256=meta["sha256"])
     if data["stage"] != meta["stage"]:
         raise CheckpointError(f"{pt} has stage {data['stage']}, its sidecar {meta_path.name} records {meta['stage']}")
-    return model, {"checkpoint": str(pt), "sha256": meta["sha256"], "stage": data["stage"]}
+    return model, {"checkpoint": str(pt), "sha256": meta["sha256"], "stage": data["stage"],
+                   "temperature": checkpoint_temperature(pt, data)}
 
 
 def load_predictor_model(kind: str, checkpoint: str | None = None) -> tuple[Pioformer, dict[str, Any]]:
@@ -126,7 +132,8 @@ def load_predictor_model(kind: str, checkpoint: str | None = None) -> tuple[Piof
     if kind == "pioformer" and model.cfg.variant == "ctn":
         raise CheckpointError(f"{checkpoint} is a CTN (variant 'ctn'); evaluate it with --predictor ctn")
     stage = 1 if kind == "ctn" else data["stage"]
-    return model, {"checkpoint": str(checkpoint), "sha256": sha256_of(checkpoint), "stage": stage}
+    return model, {"checkpoint": str(checkpoint), "sha256": sha256_of(checkpoint), "stage": stage,
+                   "temperature": checkpoint_temperature(checkpoint, data)}
 
 
 def load_pretrained(kind: str = "pioformer", device: str = "cpu", threads: int | None = None,
@@ -138,7 +145,8 @@ def load_pretrained(kind: str = "pioformer", device: str = "cpu", threads: int |
     model, info = load_shipped_model(kind)
     if compile:
         compile_for_inference(model)
-    return PioformerPredictor(model=model, stage=info["stage"], name=kind, device=device)
+    return PioformerPredictor(model=model, stage=info["stage"], name=kind, device=device,
+                              temperature=info["temperature"])
 
 
 def predictor_from_checkpoint(path: str, kind: str = "pioformer", device: str = "cpu",
@@ -146,4 +154,5 @@ def predictor_from_checkpoint(path: str, kind: str = "pioformer", device: str = 
     model, info = load_predictor_model(kind, path)
     if compile:
         compile_for_inference(model)
-    return PioformerPredictor(model=model, stage=info["stage"], name=kind, device=device)
+    return PioformerPredictor(model=model, stage=info["stage"], name=kind, device=device,
+                              temperature=info["temperature"])

@@ -1,8 +1,15 @@
 """Training losses (paper Sec. 4.5, eq. 24-33).
 
 Every agent with a target is supervised, masked to its valid future steps. For each
-decoder, the best mode k* is the one with the smallest sum of L2 errors over valid steps
-(winner takes all, HiVT); the soft target pi_k = softmax_k(-l2_k / valid_steps), detached.
+decoder, the best mode k* (the regression winner) is the one with the smallest sum of L2
+errors over valid steps (winner takes all, HiVT), whatever the classification target. The
+classification terms (eq. 25, 29, 32) take their target from `LossConfig.cls_target`:
+  "soft"         pi_k = softmax_k(-ADE_k / tau), tau = `cls_temperature` [m], detached (HiVT: tau 1 m);
+  "wta"          the one-hot of the best mode by FDE (at the agent's last valid step);
+  "mixture-nll"  -log sum_k p_k Laplace(y_end | mu_k,end, b_k,end) at the last valid step, the
+                 locations and scales detached (QCNet): its gradient in the logits is p - r, r_k the
+                 posterior responsibility p_k Laplace_k / sum_j p_j Laplace_j, so the
+                 responsibilities are its target.
 """
 from __future__ import annotations
 
@@ -19,19 +26,50 @@ from predictor.pioformer import PioformerOutput
 
 @dataclass
 class WinnerTakesAll:
-    best: torch.Tensor  #: [M] best mode per supervised agent
-    soft_target: torch.Tensor  #: [M, K]
+    best: torch.Tensor  #: [M] regression winner per supervised agent (smallest summed L2 error)
     agents: torch.Tensor  #: [M] indices of the supervised agents
+    #: [M, K] the classification target distribution ("soft", "wta"); None for "mixture-nll"
+    cls_target: torch.Tensor | None
+    #: [M, K] detached log-density of each mode at the endpoint ("mixture-nll"), else None
+    endpoint_log_density: torch.Tensor | None = None
 
 
-def winner_takes_all(loc: torch.Tensor, y: torch.Tensor, mask: torch.Tensor) -> WinnerTakesAll:
-    """loc [K, N, F, 2], y [N, F, 2], mask [N, F] -> best modes and soft targets of agents with targets."""
+def last_valid_step(mask: torch.Tensor) -> torch.Tensor:
+    """mask [M, F] bool (each row with a valid step) -> [M] long: the index of the last valid step."""
+    steps = torch.arange(mask.shape[1], device=mask.device)
+    return torch.where(mask, steps, torch.full_like(steps, -1)).amax(1)
+
+
+def laplace_endpoint_log_density(loc: torch.Tensor, scale: torch.Tensor, y: torch.Tensor, last: torch.Tensor) -> torch.Tensor:
+    """log prod_d Laplace(y_d | mu_d, b_d) of each mode at step `last` of each agent.
+
+    loc, scale [K, M, F, 2], y [M, F, 2], last [M] -> [M, K]."""
+    rows = torch.arange(y.shape[0], device=y.device)
+    mu, b = loc[:, rows, last], scale[:, rows, last]  # [K, M, 2]
+    return -(torch.log(2.0 * b) + (y[rows, last] - mu).abs() / b).sum(-1).t()
+
+
+def winner_takes_all(loc: torch.Tensor, y: torch.Tensor, mask: torch.Tensor, cfg: LossConfig | None = None,
+                     scale: torch.Tensor | None = None) -> WinnerTakesAll:
+    """loc [K, N, F, 2], y [N, F, 2], mask [N, F] (scale [K, N, F, 2], needed by "mixture-nll")
+    -> the regression winners and the classification targets of the agents with targets."""
+    cfg = cfg or LossConfig()
     agents = torch.nonzero(mask.any(1)).squeeze(1)
-    err = (loc[:, agents] - y[agents]).norm(dim=-1) * mask[agents]  # [K, M, F]
+    valid = mask[agents]
+    err = (loc[:, agents] - y[agents]).norm(dim=-1) * valid  # [K, M, F]
     l2 = err.sum(-1)  # [K, M]
-    steps = mask[agents].sum(-1).clamp_min(1)
-    soft = torch.softmax(-l2 / steps, dim=0).t().detach()  # [M, K]
-    return WinnerTakesAll(best=l2.argmin(0), soft_target=soft, agents=agents)
+    best = l2.argmin(0)
+    last = last_valid_step(valid)
+    if cfg.cls_target == "soft":
+        ade = l2 / valid.sum(-1).clamp_min(1)
+        return WinnerTakesAll(best, agents, torch.softmax(-ade / cfg.cls_temperature, dim=0).t().detach())
+    if cfg.cls_target == "wta":
+        fde = err[:, torch.arange(agents.numel(), device=loc.device), last]  # [K, M]
+        return WinnerTakesAll(best, agents, F.one_hot(fde.argmin(0), loc.shape[0]).to(loc.dtype).detach())
+    if scale is None:
+        raise ValueError("the mixture-nll classification target needs the decoder's Laplace scales")
+    log_density = laplace_endpoint_log_density(loc[:, agents].detach(), scale[:, agents].detach(), y[agents], last)
+    return WinnerTakesAll(best, agents, None, log_density)
 
 
 #: A loss term before normalisation: (sum over its elements, number of elements).
@@ -58,8 +96,14 @@ def laplace_nll_sum(out: ModeOutput, y: torch.Tensor, mask: torch.Tensor, wta: W
 
 
 def soft_cross_entropy_sum(logits: torch.Tensor, wta: WinnerTakesAll) -> SumCount:
-    """Eq. 25 / 29 / 32 before the mean: -sum_k pi_k log softmax(logits)_k, summed over supervised agents."""
-    per_agent = -(wta.soft_target * F.log_softmax(logits[wta.agents], -1)).sum(-1)  # [M]
+    """Eq. 25 / 29 / 32 before the mean, summed over supervised agents: the cross-entropy
+    -sum_k pi_k log softmax(logits)_k against the target pi ("soft", "wta"), or the mixture's
+    endpoint NLL -log sum_k softmax(logits)_k exp(log-density_k) ("mixture-nll")."""
+    log_p = F.log_softmax(logits[wta.agents], -1)  # [M, K]
+    if wta.cls_target is not None:
+        per_agent = -(wta.cls_target * log_p).sum(-1)  # [M]
+    else:
+        per_agent = -torch.logsumexp(log_p + wta.endpoint_log_density, -1)
     return _sum_count(per_agent, torch.ones_like(per_agent, dtype=torch.bool), logits)
 
 
@@ -92,19 +136,22 @@ def smooth_l1_displacement(loc: torch.Tensor, y: torch.Tensor, mask: torch.Tenso
     return _mean(smooth_l1_displacement_sum(loc, y, mask, wta))
 
 
-def loss_terms(out: PioformerOutput, y: torch.Tensor, mask: torch.Tensor) -> dict[str, SumCount]:
-    """Every term of the parts that ran (out.main / out.refined_loc not None), before normalisation."""
+def loss_terms(out: PioformerOutput, y: torch.Tensor, mask: torch.Tensor,
+               cfg: LossConfig | None = None) -> dict[str, SumCount]:
+    """Every term of the parts that ran (out.main / out.refined_loc not None), before normalisation.
+    The refined trajectories have no scales of their own: "mixture-nll" uses the proposals'."""
     terms: dict[str, SumCount] = {}
     if out.aux is not None:
-        wta = winner_takes_all(out.aux.loc, y, mask)
+        wta = winner_takes_all(out.aux.loc, y, mask, cfg, out.aux.scale)
         terms["reg_aux"] = laplace_nll_sum(out.aux, y, mask, wta)
         terms["cls_aux"] = soft_cross_entropy_sum(out.aux.logits, wta)
     if out.main is not None:
-        wta = winner_takes_all(out.main.loc, y, mask)
+        wta = winner_takes_all(out.main.loc, y, mask, cfg, out.main.scale)
         terms["reg_base"] = laplace_nll_sum(out.main, y, mask, wta)
         terms["cls_base"] = soft_cross_entropy_sum(out.main.logits, wta)
     if out.refined_loc is not None:
-        wta = winner_takes_all(out.refined_loc, y, mask)
+        proposal = out.main if out.main is not None else out.aux
+        wta = winner_takes_all(out.refined_loc, y, mask, cfg, None if proposal is None else proposal.scale)
         terms["reg_refine"] = smooth_l1_displacement_sum(out.refined_loc, y, mask, wta)
         terms["cls_refine"] = soft_cross_entropy_sum(out.refined_logits, wta)
     return terms
@@ -128,7 +175,7 @@ def pioformer_loss(out: PioformerOutput, y: torch.Tensor, mask: torch.Tensor, cf
     over the processes they equal the single-process loss of the whole batch, whatever the
     split. The logged parts are this process's shares then (the caller sums them).
     """
-    terms = loss_terms(out, y, mask)
+    terms = loss_terms(out, y, mask, cfg)
     names = list(terms)
     counts = torch.stack([terms[n][1] for n in names]) if names else y.new_zeros(0)
     if reduce_counts is not None:

@@ -12,8 +12,15 @@ The runs (batch 32, 200-step epochs: `--epoch-samples 6400`):
   pioformer-64-s<k>       three stages x 600 steps (the shipped recipe)
   ctn-64-s<k>             the CTN alone, 1,800 steps (the equal-budget baseline)
   no-prn-stage3-64-s<k>   "stage 3 without the PRN": from pioformer-64-s<k>'s stage 2, 600 more
-                          steps of the stage-2 losses on stage 3's schedule (the PRN's own share)
-  gnn-64-s<k>             the pairwise GNN for the HGNN, stages 2-3 on pioformer-64-s<k>'s stage 1
+                          steps of the stage-2 losses on stage 3's schedule
+  no-prn-offsets-64-s<k>  "w/o PRN offsets": from pioformer-64-s<k>'s stage 2, 600 steps of stage 3's
+                          own losses with the PRN's offsets held at zero (the losses the same, so the
+                          difference is what the PRN itself adds)
+  gnn-64-s<k>             messages among the hyperedge members for the HGNN, stages 2-3 on
+                          pioformer-64-s<k>'s stage 1
+  pairwise-gnn-64-s<k>    the plain pairwise graph (each agent attends to every neighbour within the
+                          local radius, no affinity grouping) for the HGNN, stages 2-3 on
+                          pioformer-64-s<k>'s stage 1
   ctn-position-64-s<k>    the CTN with HiVT's direct position output (no velocity residual)
 Evaluations on the test split: every run's final output, plus Pioformer's main decoder alone
 (`--output-stage 2`, its PRN offsets switched off), and constant velocity once.
@@ -77,6 +84,10 @@ def recipe(seeds: Sequence[int], control_seeds: Sequence[int]) -> list[RecipeRun
         runs.append(RecipeRun(f"no-prn-stage3-64-s{k}", ("--variant", "no-prn", *e), (3,),
                               starts_from=(("--stage2-from", f"pioformer-64-s{k}", 2),)))
         runs.append(RecipeRun(f"gnn-64-s{k}", ("--variant", "gnn", *e), (2, 3),
+                              starts_from=(("--stage1-from", f"pioformer-64-s{k}", 1),)))
+        runs.append(RecipeRun(f"no-prn-offsets-64-s{k}", ("--variant", "no-prn-offsets", *e), (3,),
+                              starts_from=(("--stage2-from", f"pioformer-64-s{k}", 2),)))
+        runs.append(RecipeRun(f"pairwise-gnn-64-s{k}", ("--variant", "pairwise-gnn", *e), (2, 3),
                               starts_from=(("--stage1-from", f"pioformer-64-s{k}", 1),)))
     runs.append(RecipeRun(f"ctn-position-64-s{control_seeds[0]}",
                           ("--variant", "ctn", "--trajectory-param", "position", "--epochs", str(CTN_EPOCHS),
@@ -216,8 +227,15 @@ COMPARISONS = (
     Comparison("stage3_without_prn", "stage 3 without the PRN (600 more steps of the stage-2 losses on stage 3's "
                "schedule, from the same stage-2 checkpoint) against the full stage 3",
                ("no-prn-stage3-64-s{k}", "full"), ("pioformer-64-s{k}", "full"), control=True),
-    Comparison("pairwise_gnn", "the pairwise GNN in place of the HGNN (stages 2-3 from the same stage 1) against "
-               "Pioformer", ("gnn-64-s{k}", "full"), ("pioformer-64-s{k}", "full"), control=True),
+    Comparison("prn_offsets_zero", "w/o PRN offsets: stage 3's own losses with the PRN's offsets held at zero "
+               "(from the same stage-2 checkpoint, same schedule) against the full stage 3",
+               ("no-prn-offsets-64-s{k}", "full"), ("pioformer-64-s{k}", "full"), control=True),
+    Comparison("pairwise_gnn", "pairwise messages among the hyperedge members in place of the HGNN (stages 2-3 from "
+               "the same stage 1) against Pioformer", ("gnn-64-s{k}", "full"), ("pioformer-64-s{k}", "full"),
+               control=True),
+    Comparison("plain_pairwise_gnn", "the plain pairwise graph (every neighbour within the radius, no affinity "
+               "grouping) in place of the HGNN (stages 2-3 from the same stage 1) against Pioformer",
+               ("pairwise-gnn-64-s{k}", "full"), ("pioformer-64-s{k}", "full"), control=True),
     Comparison("position_output", "the CTN with HiVT's direct position output against the CTN with the "
                "constant-velocity prior plus a learned residual", ("ctn-position-64-s{k}", "full"),
                ("ctn-64-s{k}", "full"), control=True),
@@ -227,8 +245,10 @@ SUMMARY_METRICS = ("minADE6", "minFDE6", "MR6", "brier_minFDE6")
 CTN_TARGETS = (("overall", "minFDE6", -10.0), ("overall", "MR6", -15.0), ("overall", "brier_minFDE6", -6.0),
                ("strong", "minFDE6", -15.0))
 CV_TARGET = ("overall", "minFDE6", -50.0)
-#: HGNN against the GNN in the strong level: Pioformer / GNN - 1 at most this [%].
+#: HGNN against the plain pairwise graph (paper Table 6) in the strong level: Pioformer / GNN - 1 at most this [%].
 HGNN_TARGET = ("strong", "minFDE6", -5.0)
+#: The comparison HGNN_TARGET is judged on.
+HGNN_COMPARISON = "plain_pairwise_gnn"
 
 
 def _eval_path(results: Path, run: str, evaluation: str, seed: int) -> Path:
@@ -280,9 +300,10 @@ def summarise_study(results: Path, seeds: Sequence[int], control_seeds: Sequence
     out = {c.name: compare(results, c, control_seeds if c.control else seeds) for c in COMPARISONS}
     targets = [_target(out["pioformer_vs_ctn"], *t) for t in CTN_TARGETS]
     targets.append(_target(out["pioformer_vs_cv"], *CV_TARGET))
-    # HGNN vs GNN from the pairwise_gnn comparison (GNN / Pioformer - 1): Pioformer / GNN - 1 = 1 / (1 + c) - 1
-    targets.append({**_target(out["pairwise_gnn"], *HGNN_TARGET, change_of=lambda c: 100.0 * (1.0 / (1.0 + c / 100.0) - 1.0)),
-                    "note": "HGNN (Pioformer) against the GNN"})
+    # HGNN vs the plain pairwise graph (GNN / Pioformer - 1): Pioformer / GNN - 1 = 1 / (1 + c) - 1
+    targets.append({**_target(out[HGNN_COMPARISON], *HGNN_TARGET,
+                              change_of=lambda c: 100.0 * (1.0 / (1.0 + c / 100.0) - 1.0)),
+                    "note": "HGNN (Pioformer) against the plain pairwise GNN"})
     worse = []
     main = out["pioformer_vs_ctn"]["by_group"]
     for level, cell in main.items():

@@ -17,6 +17,11 @@ per layer, linear in N, instead of K x N^2 x 3 layers.
 
 Deviation from the paper, eq. 23: the confidence offsets are added to the base *logits*
 and then softmaxed, so the refined confidences stay a distribution.
+
+Control "no-prn-offsets" (`ModelConfig.prn_offsets` False): the PRN has no weights and its
+offsets are zero, so the refined output is the proposals and stage 3 trains its own losses
+(eq. 30 + 32) on them: against the full stage 3 this isolates what the PRN's offsets and its
+pathway into the CTN and TPN add, the losses being the same.
 """
 from __future__ import annotations
 
@@ -56,6 +61,8 @@ class ProposalRefinementNetwork(nn.Module):
         super().__init__()
         d = cfg.embed_dim
         self.cfg = cfg
+        if not cfg.prn_offsets:
+            return  # offsets held at zero: nothing to learn
         if cfg.history_steps % GRU_CHUNK_STEPS or cfg.future_steps % GRU_CHUNK_STEPS or d % 2:
             raise ValueError(f"history/future steps must be multiples of {GRU_CHUNK_STEPS} and embed_dim even")
         self.encoder = nn.GRU(STEP_FEATURES * GRU_CHUNK_STEPS, d // 2, batch_first=True, bidirectional=True)  # eq. 17
@@ -68,6 +75,8 @@ class ProposalRefinementNetwork(nn.Module):
                 proposal: ModeOutput, gi: GlobalInteractor, gi_edge_embed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """-> refined loc [K, N, F, 2] (eq. 22) and refined logits [N, K] (eq. 23, on logits)."""
         cfg = self.cfg
+        if not cfg.prn_offsets:
+            return proposal.loc, proposal.logits  # eq. 22-23 with zero offsets
         h = cfg.history_steps
         k, n = global_modes.shape[:2]
         # History as positions relative to the last observed one, local frame: [N, H, 2].

@@ -16,7 +16,10 @@ gloo on CPU, NCCL on GPUs): --batch-size is the global batch, each process takes
 sample of it, and each loss term is normalised over the global batch, so G processes take the
 same steps as one process would (tests/predictor/test_training_controls.py).
 `--variant no-prn --stage 3 --stage2-from CKPT` is the no-PRN control: stage 3's schedule and
-batches on the stage-2 losses, every part but the PRN trained, from the same stage-2 weights.
+batches on the stage-2 losses, every part but the PRN trained, from the same stage-2 weights;
+`--variant no-prn-offsets --stage 3 --stage2-from CKPT` trains stage 3's own losses with the
+PRN's offsets held at zero. `--cls-target` / `--cls-temperature` choose the classification
+losses' target (predictor/losses.py); every checkpoint records the loss config it was trained with.
 """
 from __future__ import annotations
 
@@ -37,8 +40,8 @@ from torch import nn
 from atomic_io import write_text_atomic
 from predictor.checkpoint import CheckpointError, check_config, load_weights, read_checkpoint, save_checkpoint, sha256_of
 from cli_values import float_in, int_at_least, positive_float
-from predictor.config import (NON_CTN_FIELDS, NON_TPN_FIELDS, TRAJECTORY_PARAMS, VARIANTS, LossConfig, ModelConfig,
-                              TrainConfig)
+from predictor.config import (CLS_TARGETS, NON_CTN_FIELDS, NON_TPN_FIELDS, TRAJECTORY_PARAMS, VARIANTS, LossConfig,
+                              ModelConfig, TrainConfig)
 from predictor.data import SampleDataset, collate, focal_complete, load_split, spread_subset
 from predictor.errors import PredictorInputError
 from predictor.losses import pioformer_loss
@@ -271,7 +274,7 @@ class StageTrainer:
         """last.pt: everything --resume needs to continue from `progress` (main process only)."""
         if not self.dist.main:
             return
-        save_checkpoint(self.state_path, self.model, self.forward_stage, extra={
+        save_checkpoint(self.state_path, self.model, self.forward_stage, loss_config=self.tcfg.loss, extra={
             "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
             "epoch": progress.epoch, "step_in_epoch": progress.step_in_epoch, "step": progress.step,
             "best": progress.best, "wall_s": progress.wall_s, "rng": torch.get_rng_state(),
@@ -340,11 +343,12 @@ class StageTrainer:
         fde = val.get("minFDE6")
         if fde is not None and fde < progress.best:
             progress.best = float(fde)
-            save_checkpoint(self.best_path, self.model, self.forward_stage,
+            save_checkpoint(self.best_path, self.model, self.forward_stage, loss_config=self.tcfg.loss,
                             metrics={k: v for k, v in val.items() if v is not None},
                             extra={"epoch": epoch + 1, "step": progress.step})
         elif not self.best_path.exists():
-            save_checkpoint(self.best_path, self.model, self.forward_stage, extra={"epoch": epoch + 1, "step": progress.step})
+            save_checkpoint(self.best_path, self.model, self.forward_stage, loss_config=self.tcfg.loss,
+                            extra={"epoch": epoch + 1, "step": progress.step})
         record = {"stage": self.stage, "epoch": epoch + 1, "step": progress.step,
                   "train": {k: v / max(count, 1) for k, v in sums.items()}, "val": val,
                   "best_minFDE6": progress.best, "epoch_s": round(epoch_s, 1), "lr": self.scheduler.get_last_lr()[0]}
@@ -415,6 +419,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dropout", type=float_in(0.0, 1.0), default=m.dropout, help=f"dropout rate (default {m.dropout})")
     parser.add_argument("--trajectory-param", default=m.trajectory_param, choices=TRAJECTORY_PARAMS,
                         help="how the decoders' output becomes positions (default %(default)s; 'position' is HiVT's)")
+    parser.add_argument("--cls-target", default=t.loss.cls_target, choices=CLS_TARGETS,
+                        help="target of the classification losses: soft = softmax(-ADE / --cls-temperature) "
+                             "(HiVT's), wta = one-hot of the best mode by FDE, mixture-nll = QCNet's endpoint "
+                             "mixture NLL (default %(default)s)")
+    parser.add_argument("--cls-temperature", type=positive_float, default=t.loss.cls_temperature, metavar="METRES",
+                        help="temperature tau of the soft target, in metres of ADE (default %(default)s)")
     parser.add_argument("--seed", type=int_at_least(0), default=t.seed)
     parser.add_argument("--max-steps", type=int_at_least(0, "0 = no limit"), default=0,
                         help="stop each stage after this many optimisation steps (0: no limit)")
@@ -432,6 +442,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true")
 
 
+def _check_same_loss(run: Path, old: dict, loss: LossConfig) -> None:
+    """A resumed run keeps its classification target (a run.json from before the field: "soft", 1 m)."""
+    old_loss = {**asdict(LossConfig()), **((old.get("train") or {}).get("loss") or {})}
+    for name in ("cls_target", "cls_temperature"):
+        if old_loss[name] != getattr(loss, name):
+            flag = "--" + name.replace("_", "-")
+            raise PredictorInputError(f"{run} was trained with {flag} {old_loss[name]}, not {getattr(loss, name)}; "
+                                      f"resume it with {flag} {old_loss[name]} or use a new --out")
+
+
 def main(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -440,7 +460,7 @@ def main(args: argparse.Namespace) -> int:
     tcfg = TrainConfig(lr=args.lr, weight_decay=args.weight_decay, batch_size=args.batch_size, epochs=args.epochs,
                        seed=args.seed, checkpoint_every_steps=args.checkpoint_every, max_steps=args.max_steps,
                        epoch_samples=args.epoch_samples,
-                       loss=LossConfig())
+                       loss=LossConfig(cls_target=args.cls_target, cls_temperature=args.cls_temperature))
     run = Path(args.out)
     run_file = run / "run.json"
     settings = {"model": cfg.to_dict(), "train": asdict(tcfg), "data": str(args.data), "stage": args.stage,
@@ -457,6 +477,7 @@ def main(args: argparse.Namespace) -> int:
             raise FileExistsError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
         if old.get("model") != settings["model"]:
             raise PredictorInputError(f"{run} was trained with another model config ({old.get('model')}); use a new --out")
+        _check_same_loss(run, old, tcfg.loss)
     dist = Distributed(args.device)
     if dist.main:
         run.mkdir(parents=True, exist_ok=True)

@@ -29,6 +29,8 @@ COMMANDS: tuple[Command, ...] = (
     Command("reproduce-predictor", "predictor.recipe",
             "the predictor study (Pioformer vs CTN over seeds, controls), resumable; keeps results/ to commit"),
     Command("evaluate", "predictor.evaluate", "open-loop Argoverse metrics (minADE/minFDE/MR/brier) of a predictor on a split"),
+    Command("calibrate", "predictor.calibrate",
+            "fit a checkpoint's mode-probability temperature on a split (default val); stored in the checkpoint"),
     Command("run", "sim.cli.run", "closed-loop episodes: predictor + planner drive the ego; writes a report"),
     Command("compare", "sim.cli.compare", "run the scenario x policy x seed grid and compare policies by interaction level"),
     Command("before-after", "sim.cli.before_after", "one policy in two runs of the same grid (before / after a change), paired by seed"),

@@ -27,7 +27,8 @@ def _train_args(data, out, **over):
     args = dict(data=str(data), stage="all", epochs=1, out=str(out), resume=False, dim=64, variant="pioformer",
                 end_to_end=False, seed=0, max_steps=0, batch_size=6, lr=5e-4, weight_decay=1e-4, checkpoint_every=0,
                 val_samples=0, train_samples=0, epoch_samples=0, device="cpu", threads=0, no_progress=True,
-                stage1_from=None, stage2_from=None, dropout=0.1, trajectory_param="velocity-residual")
+                stage1_from=None, stage2_from=None, dropout=0.1, trajectory_param="velocity-residual",
+                cls_target="soft", cls_temperature=1.0)
     args.update(over)
     return argparse.Namespace(**args)
 
@@ -142,10 +143,12 @@ def test_bad_checkpoints_name_the_problem(tmp_path):
         load_model(tmp_path / "nope.pt")
 
 
-def test_evaluate_cv_writes_tables(dataset, tmp_path):
+def test_evaluate_cv_writes_tables(dataset, tmp_path, monkeypatch):
     import json
 
     from predictor import evaluate
+
+    monkeypatch.setattr(evaluate, "write_reliability", lambda path, result: "")  # the PNG: test_calibrate_cli.py (slow)
 
     out = tmp_path / "cv.json"
     args = argparse.Namespace(data=str(dataset), split="test", predictor="cv", checkpoint=None, json=str(out),

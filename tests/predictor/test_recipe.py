@@ -17,7 +17,8 @@ def dataset(tmp_path_factory):
     return folder
 
 
-def test_finished_stages_survive_a_fresh_machine(dataset, tmp_path):
+def test_finished_stages_survive_a_fresh_machine(dataset, tmp_path, monkeypatch):
+    monkeypatch.setattr("predictor.evaluate.write_reliability", lambda path, result: "")  # no PNG: matplotlib is slow
     study = Study(dataset, tmp_path / "runs", tmp_path / "results", eval_threads=1)
     first = RecipeRun("pioformer", TINY, (1, 2))
     study.train(first)
@@ -45,6 +46,11 @@ def test_a_run_waits_for_the_run_it_starts_from(dataset, tmp_path):
 
 def test_recipe_orders_dependencies_and_interval():
     names = [r.name for r in recipe([0, 1, 2], [0])]
+    controls = {r.name: r for r in recipe([0], [0, 1, 2])}
+    assert controls["no-prn-offsets-64-s2"].train_args[:2] == ("--variant", "no-prn-offsets")
+    assert controls["no-prn-offsets-64-s2"].starts_from == (("--stage2-from", "pioformer-64-s2", 2),)
+    assert controls["pairwise-gnn-64-s1"].stages == (2, 3)
+    assert controls["pairwise-gnn-64-s1"].starts_from == (("--stage1-from", "pioformer-64-s1", 1),)
     for r in recipe([0, 1, 2], [0]):
         for _, other, _ in r.starts_from:
             assert names.index(other) < names.index(r.name)
@@ -69,7 +75,7 @@ def test_summary_changes_and_target_verdicts_by_hand(tmp_path):
         _eval_json(tmp_path / f"pioformer-64-s{k}" / "eval-full.json", ours, 1.2 * ours, mr=0.1)
         _eval_json(tmp_path / f"ctn-64-s{k}" / "eval-full.json", ctn, 1.2 * ctn, mr=0.2)
     _eval_json(tmp_path / "eval-cv.json", 4.0, 5.0)
-    _eval_json(tmp_path / "gnn-64-s0" / "eval-full.json", 0.89, 1.2 * 0.89 / 0.9)  # strong: Pioformer -10 % vs the GNN
+    _eval_json(tmp_path / "pairwise-gnn-64-s0" / "eval-full.json", 0.89, 1.2 * 0.89 / 0.9)  # strong: Pioformer -10 % vs the GNN
     _eval_json(tmp_path / "ctn-position-64-s0" / "eval-full.json", 1.1, 1.3, stride=1)  # another stride: ignored
     s = summarise_study(tmp_path, [0, 1, 2], [0])
     main = s["comparisons"]["pioformer_vs_ctn"]["by_group"]["overall"]["minFDE6"]["change_pct"]
