@@ -1,9 +1,11 @@
 """Shared test set-up: headless rendering, a fixed small thread count, deterministic torch, an
 empty planner library cache (so no test silently runs a compiled library a developer built),
-each planner problem built once per test process, and, with pytest-xdist's worker processes, one
+each planner problem built once per test run, and, with pytest-xdist's worker processes, one
 BLAS thread per worker and the test files that build the same problems in the same worker."""
 import os
+import shutil
 import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -19,6 +21,9 @@ try:  # torch is optional for the scenario/planner tests
 except ImportError:  # pragma: no cover
     pass
 
+#: Names the directory in which pytest-xdist's workers share their planner problem builds.
+SHARED_PROBLEMS_ENV = "PIOFORMER_SIM_TEST_PROBLEMS"
+
 
 def pytest_configure(config):
     """With worker processes (pytest-xdist's -n, 2 by default: the machine's 2 cores), one BLAS
@@ -26,6 +31,16 @@ def pytest_configure(config):
     (a scipy test took 8x longer). Set before the workers start, so their numpy starts with it."""
     if config.getoption("numprocesses", default=None):
         os.environ["OMP_NUM_THREADS"] = os.environ["OPENBLAS_NUM_THREADS"] = "1"
+        if not hasattr(config, "workerinput"):  # the controller: one directory for the run's workers
+            os.environ[SHARED_PROBLEMS_ENV] = tempfile.mkdtemp(prefix="pioformer-sim-test-problems-")
+            config.shared_problems_dir = os.environ[SHARED_PROBLEMS_ENV]
+
+
+def pytest_unconfigure(config):
+    """The controller removes the run's shared problem builds (tens of MB each)."""
+    directory = getattr(config, "shared_problems_dir", None)
+    if directory is not None:
+        shutil.rmtree(directory, ignore_errors=True)
 
 
 #: Test files that build the same planner problems (seconds each), run in one worker process so
@@ -65,23 +80,20 @@ def _problem_key(config):
 @pytest.fixture(autouse=True, scope="session")
 def one_planner_problem_build_per_config():
     """Every Planner builds its CasADi problems (seconds each); the tests build dozens of planners
-    with a few problem configurations. Within one test process each (problem configuration,
-    neighbour slots) is built once and its Functions shared: they are pure, and every Planner still
-    gets its own solver settings, weights and warm starts. The planner modules that call
-    build_problem get the shared builds; tests of build_problem itself import it from
-    planner.residuals and are unaffected."""
+    with a few problem configurations. Each (problem configuration, neighbour slots) is built once
+    per test run (tests/problem_build_cache.py: under pytest-xdist the worker processes share the
+    builds through files) and its Functions shared: they are pure, and every Planner still gets its
+    own solver settings, weights and warm starts. The planner modules that call build_problem get
+    the shared builds; tests of build_problem itself import it from planner.residuals and are
+    unaffected."""
     import sys
 
     import planner  # noqa: F401 - loads the modules that build problems
     from planner.residuals import build_problem
+    from tests.problem_build_cache import ProblemBuildCache
 
-    builds: dict = {}
-
-    def shared_build_problem(config, neighbours=None):
-        key = (_problem_key(config), neighbours)
-        if key not in builds:
-            builds[key] = build_problem(config, neighbours)
-        return builds[key]
+    shared = os.environ.get(SHARED_PROBLEMS_ENV) if os.environ.get("PYTEST_XDIST_WORKER") else None
+    shared_build_problem = ProblemBuildCache(build_problem, _problem_key, None if shared is None else Path(shared))
 
     callers = [m for name, m in list(sys.modules.items())
                if (name == "planner" or name.startswith("planner.")) and name != "planner.residuals"

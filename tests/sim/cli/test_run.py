@@ -23,6 +23,7 @@ def _keys(out):
     return [json.loads(line)["key"] for line in (out / EPISODES_FILE).read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_resume_after_a_kill_neither_loses_nor_repeats(tmp_path):
     out = tmp_path / "run"
     args = [sys.executable, "-m", "sim.cli", "run", "--scenario", "highway,merge", "--policy", "idm",
@@ -47,6 +48,19 @@ def test_resume_after_a_kill_neither_loses_nor_repeats(tmp_path):
     assert f"{8 - len(first)} episodes run, {len(first)} already done" in done.stdout
     assert all((out / "logs" / f"{k}.npz").is_file() for k in keys)
     assert (out / "summary.json").is_file()
+
+
+def test_resume_after_a_torn_line_runs_each_missing_episode_once(tmp_path):
+    """In one process, what the kill test checks across processes: a run stopped part-way, its last
+    line torn, resumes with the finished episodes kept and every other one run exactly once."""
+    tasks = [EpisodeTask("merge", "idm", seed, MAX_STEPS) for seed in (5, 6, 7)]
+    assert run_grid(tasks[:1], tmp_path, progress=False) == (1, 0)
+    first = _keys(tmp_path)
+    with open(tmp_path / EPISODES_FILE, "a") as fh:
+        fh.write('{"key": "merge__idm__se')
+    assert run_grid(tasks, tmp_path, progress=False) == (2, 1)
+    keys = _keys(tmp_path)
+    assert keys[:1] == first and sorted(keys) == sorted(t.key for t in tasks)
 
 
 def test_finished_grid_is_not_rerun(tmp_path):

@@ -34,6 +34,7 @@ def _shard_bytes(folder):
     return {p.name: p.read_bytes() for p in sorted((folder / "shards").glob("*.npz"))}
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes_with_any_worker_count(one_worker, tmp_path):
     out1, m1 = one_worker
     m2 = generate(tmp_path, _tasks(), workers=2, progress=False)

@@ -1,0 +1,96 @@
+"""Planner problems built once per test run, shared by pytest-xdist's worker processes.
+
+Building one planner problem (planner.residuals.build_problem) takes seconds, and several test
+files in different worker processes need the same ones. The first worker to need a problem builds
+it and writes its CasADi Functions, serialised, to a directory of this test run; the others wait
+for it (a lock per problem) and load the file, which takes a tenth of the build. Within a process
+each problem is held in memory after its first use.
+
+A loaded ProblemFunctions is the built one Function for Function (CasADi's own serialisation);
+the symbols its lazily built Functions (`jacobian`, `gauss_newton`) differentiate are rebuilt by
+calling the loaded Functions on fresh symbols, the same expressions up to common subexpressions.
+"""
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import hashlib
+import os
+import pickle
+from pathlib import Path
+
+import casadi as ca
+
+#: The field of ProblemFunctions holding its symbols, (U, P, r(U), S, r(S, U), S(U)).
+SYMBOLS_FIELD = "_symbols"
+#: The extra Function saved beside the problem's own: r(S, U, P), the residuals of the states.
+RESIDUAL_OF_STATES = "residual_of_states"
+
+
+def problem_file_stem(key) -> str:
+    """A file name for a problem key (a repr of frozen dataclasses and ints: stable across processes)."""
+    return hashlib.sha256(repr(key).encode()).hexdigest()[:24]
+
+
+def _pack(problem) -> dict:
+    """The problem's fields, every Function serialised, the symbols replaced by r(S, U, P)."""
+    packed = {}
+    for field in dataclasses.fields(problem):
+        value = getattr(problem, field.name)
+        if field.name == SYMBOLS_FIELD:
+            U, P, _, S, r_of_s, _ = value
+            packed[RESIDUAL_OF_STATES] = ca.Function(RESIDUAL_OF_STATES, [S, U, P], [r_of_s]).serialize()
+        elif isinstance(value, ca.Function):
+            packed[field.name] = ("function", value.serialize())
+        else:
+            packed[field.name] = ("value", value)
+    return packed
+
+
+def _unpack(problem_type, packed: dict):
+    """A problem of `problem_type` from `_pack`'s dict, its symbols rebuilt from the loaded Functions."""
+    fields = {}
+    for name, entry in packed.items():
+        if name == RESIDUAL_OF_STATES:
+            continue
+        kind, value = entry
+        fields[name] = ca.Function.deserialize(value) if kind == "function" else value
+    if RESIDUAL_OF_STATES in packed:
+        r_of_s_fn = ca.Function.deserialize(packed[RESIDUAL_OF_STATES])
+        U = ca.SX.sym("U", fields["residual"].size1_in(0))
+        P = ca.SX.sym("P", fields["residual"].size1_in(1))
+        S = ca.SX.sym("S", r_of_s_fn.size1_in(0))
+        fields[SYMBOLS_FIELD] = (U, P, fields["residual"](U, P), S, r_of_s_fn(S, U, P), fields["states"](U, P))
+    return problem_type(**fields)
+
+
+class ProblemBuildCache:
+    """build(config, neighbours) through an in-process dict and, when `directory` is given, a file
+    per problem in it shared with the other processes of the test run."""
+
+    def __init__(self, build, key_of, directory: Path | None):
+        self._build, self._key_of, self._directory = build, key_of, directory
+        self._in_process: dict = {}
+
+    def __call__(self, config, neighbours=None):
+        key = (self._key_of(config), neighbours)
+        if key not in self._in_process:
+            self._in_process[key] = (self._build(config, neighbours) if self._directory is None
+                                     else self._shared(key, config, neighbours))
+        return self._in_process[key]
+
+    def _shared(self, key, config, neighbours):
+        """Load the problem's file, or build and write it, holding its lock meanwhile."""
+        self._directory.mkdir(parents=True, exist_ok=True)
+        stem = problem_file_stem(key)
+        path = self._directory / f"{stem}.pkl"
+        with open(self._directory / f"{stem}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if path.is_file():
+                problem_type, packed = pickle.loads(path.read_bytes())
+                return _unpack(problem_type, packed)
+            problem = self._build(config, neighbours)
+            partial = path.with_suffix(".partial")
+            partial.write_bytes(pickle.dumps((type(problem), _pack(problem)), protocol=pickle.HIGHEST_PROTOCOL))
+            os.replace(partial, path)
+            return problem
