@@ -1,0 +1,45 @@
+"""The test run's shared planner problem builds (tests/problem_build_cache.py): a problem loaded
+from another process's file computes what the built one computes, bit for bit, its lazily built
+Functions included, and a problem is built once per directory."""
+from dataclasses import replace
+
+import numpy as np
+
+from planner import PlannerConfig
+from planner.residuals import build_problem
+from tests.problem_build_cache import ProblemBuildCache
+
+#: A small problem (12 steps, 1 neighbour, 2 modes): built in about a second.
+SMALL = replace(PlannerConfig(), horizon_steps=12, max_neighbours=1, num_modes=2)
+
+
+def _outputs(function, *args):
+    out = function(*args)
+    return [np.array(o) for o in (out if isinstance(out, (list, tuple)) else [out])]
+
+
+def test_a_loaded_problem_computes_what_the_built_one_does(tmp_path):
+    builds = []
+
+    def counting_build(config, neighbours=None):
+        builds.append(neighbours)
+        return build_problem(config, neighbours)
+
+    built = ProblemBuildCache(counting_build, lambda c: c, tmp_path)(SMALL, 1)
+    loaded = ProblemBuildCache(counting_build, lambda c: c, tmp_path)(SMALL, 1)  # another process's view
+    assert builds == [1] and loaded is not built
+    rng = np.random.default_rng(0)
+    U, P = rng.normal(size=built.layout.num_controls), rng.normal(size=built.layout.size)
+    for name in ("residual", "gauss_newton_pieces", "cost", "term_costs", "states", "jacobian", "gauss_newton"):
+        for a, b in zip(_outputs(getattr(built, name), U, P), _outputs(getattr(loaded, name), U, P)):
+            np.testing.assert_array_equal(a, b, err_msg=name)
+    np.testing.assert_array_equal(built.hinge_steps, loaded.hinge_steps)
+    np.testing.assert_array_equal(built.hinge_signs, loaded.hinge_signs)
+
+
+def test_without_a_directory_each_problem_is_built_once_in_the_process():
+    builds = []
+    cache = ProblemBuildCache(lambda config, neighbours=None: builds.append(neighbours) or object(),
+                              lambda c: c, None)
+    assert cache(SMALL, 1) is cache(SMALL, 1) and cache(SMALL, None) is not cache(SMALL, 1)
+    assert builds == [1, None]
