@@ -177,15 +177,24 @@ def _stage_list(model: Pioformer, stage_arg: str, end_to_end: bool) -> list[int 
 ADOPTABLE_STAGES = {1: (CTN_PARTS, NON_CTN_FIELDS), 2: (CTN_PARTS + TPN_PARTS, NON_TPN_FIELDS)}
 
 
-def adopt_stage(run: Path, cfg: ModelConfig, source: str | os.PathLike, stage: int) -> Path:
+def stage_seed(seed: int, stage: int | str) -> int:
+    """The torch seed a stage's model is built under (a function of the training seed and the stage)."""
+    return int(seed) * 1000 + (0 if stage == END_TO_END else int(stage))
+
+
+def adopt_stage(run: Path, cfg: ModelConfig, source: str | os.PathLike, stage: int, seed: int = 0) -> Path:
     """Write RUN/stage<stage>/best.pt from the weights of another run's checkpoint: the CTN for
     stage 1, the CTN and TPN for stage 2 (any variant that agrees on the config fields those
-    parts depend on); the later parts of `source`, if any, are not taken."""
+    parts depend on); the later parts of `source`, if any, are not taken. The parts not taken
+    start as a stage-1 trainer builds them under `seed` (stage_seed; a stage passes the parts it
+    does not train on unchanged), so an adopted stage 2 of the same variant and seed equals the
+    source run's own stage-2 checkpoint."""
     parts, free_fields = ADOPTABLE_STAGES[stage]
     source = Path(source)
     data = read_checkpoint(source)
     src_cfg = ModelConfig.from_dict(data["model_config"])
     check_config(source, src_cfg.with_(**{f: getattr(cfg, f) for f in free_fields}), cfg)
+    torch.manual_seed(stage_seed(seed, 1))
     model = Pioformer(cfg)
     keys = [k for k in model.state_dict() if k.split(".", 1)[0] in parts]
     missing = [k for k in keys if k not in data["state_dict"]]
@@ -224,7 +233,7 @@ class StageTrainer:
         self.stage, self.tcfg, self.dist = stage, tcfg, dist
         self.sdir = run / f"stage{stage}"
         self.best_path, self.state_path = self.sdir / BEST_FILE, self.sdir / STATE_FILE
-        torch.manual_seed(tcfg.seed * 1000 + (0 if stage == END_TO_END else int(stage)))
+        torch.manual_seed(stage_seed(tcfg.seed, stage))
         self.model = Pioformer(cfg)
         # A variant without the PRN trains its third stage on the stage-2 losses (the no-PRN control).
         self.forward_stage = self.model.max_stage if stage == END_TO_END else min(int(stage), self.model.max_stage)
@@ -503,7 +512,7 @@ def main(args: argparse.Namespace) -> int:
         if adopted_stage == 2 and not cfg.use_tpn:
             raise PredictorInputError(f"--stage2-from needs a variant with a TPN; --variant {cfg.variant} has none")
         if dist.main and not (args.resume and (run / f"stage{adopted_stage}" / DONE_FILE).exists()):
-            adopt_stage(run, cfg, source, adopted_stage)
+            adopt_stage(run, cfg, source, adopted_stage, tcfg.seed)
         dist.barrier()
         stages = [s for s in stages if s != END_TO_END and s > adopted_stage]
         if not stages:

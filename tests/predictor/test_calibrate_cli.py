@@ -4,6 +4,7 @@ reporting the calibration before and after with a reliability diagram, and the t
 import json
 
 import pytest
+import torch
 
 from predictor import train as train_mod
 from predictor.checkpoint import read_checkpoint
@@ -51,6 +52,11 @@ def test_target_calibrate_evaluate(dataset, tmp_path):
 def test_controls_train_from_the_same_stages(dataset, tmp_path):
     base = tmp_path / "base"
     assert train_mod.main(_train_args(dataset, base, dim=16, max_steps=1, stage="all")) == 0
+    same = tmp_path / "same"  # the parts not adopted start as the source run's own stage 1 built them
+    assert train_mod.main(_train_args(dataset, same, dim=16, max_steps=1, stage="3",
+                                      stage2_from=str(base / "stage2" / "best.pt"))) == 0
+    adopted, own = (read_checkpoint(r / "stage2" / "best.pt")["state_dict"] for r in (same, base))
+    assert all(torch.equal(v, own[k]) for k, v in adopted.items()) and adopted.keys() == own.keys()
     zero = tmp_path / "zero"
     assert train_mod.main(_train_args(dataset, zero, dim=16, max_steps=1, stage="3", variant="no-prn-offsets",
                                       stage2_from=str(base / "stage2" / "best.pt"))) == 0
