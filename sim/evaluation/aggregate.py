@@ -12,6 +12,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 from scipy import stats
 
+from sim.evaluation.collisions import COLLISION_LINES
 from sim.rules.collisions import COLLISION_TYPES
 from sim.rules.comfort import COMFORT_CHECKS
 from sim.evaluation.statistics import CONFIDENCE, paired_bootstrap, wilson_interval
@@ -166,6 +167,17 @@ def collision_type_counts(rows: Sequence[Mapping[str, Any]], key: str = "collisi
     return counts
 
 
+def collision_line_counts(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
+    """Collisions on each report line (sim/evaluation/collisions.COLLISION_LINES: STOPPED_EGO split
+    into stops in a junction and elsewhere) over the rows; rows scored without lines count by type."""
+    counts = {t: 0 for t in COLLISION_LINES}
+    for r in rows:
+        lines = r.get("collision_lines")
+        for t in (lines if lines is not None else r.get("collision_types")) or []:
+            counts[t] = counts.get(t, 0) + 1
+    return counts
+
+
 def comfort_failure_counts(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
     """Episodes failing each of the six comfort checks (sim/evaluation/metrics.py COMFORT_CHECKS)."""
     return {c: sum(1 for r in rows if r.get(f"comfort_{c}_ok") is False) for c in COMFORT_CHECKS}
@@ -177,6 +189,7 @@ def cell_entry(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     for col in SUMMARY_COLUMNS:
         entry[col.title] = col.estimate(rows).as_dict()
     entry["collisions by type"] = collision_type_counts(rows)
+    entry["collisions by line"] = collision_line_counts(rows)
     entry["at-fault collisions by type"] = collision_type_counts(rows, "at_fault_collision_types")
     entry["comfort failures by check"] = comfort_failure_counts(rows)
     entry["CLS progress reference"] = sorted({str(r["cls_reference"]) for r in rows if r.get("cls_reference")})

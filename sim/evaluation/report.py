@@ -25,11 +25,11 @@ import numpy as np
 
 from scenarios import SCENARIOS, InteractionLevel
 from sim.evaluation import findings, verdicts
-from sim.evaluation.aggregate import (SUMMARY_COLUMNS, Estimate, bootstrap_mean, collision_type_counts,
-                                      comfort_failure_counts, group_by, judged_episodes, mean, paired_differences,
-                                      rate, void_counts)
+from sim.evaluation.aggregate import (SUMMARY_COLUMNS, Estimate, bootstrap_mean, collision_line_counts,
+                                      collision_type_counts, comfort_failure_counts, group_by, judged_episodes, mean,
+                                      paired_differences, rate, void_counts)
 from atomic_io import write_bytes_atomic, write_text_atomic
-from sim.rules.collisions import COLLISION_TYPES
+from sim.evaluation.collisions import COLLISION_LINE_LABELS, COLLISION_LINES
 from sim.evaluation.document import (Cell, Figure, Gallery, Paragraph, Preformatted, Section, Table, render_html,
                                      render_markdown)
 from sim.rules.comfort import COMFORT_CHECKS
@@ -38,6 +38,7 @@ from sim.evaluation.experiment_file import Experiment, load_experiment
 from sim.evaluation.progress_reference import FREE_FLOW
 from sim.evaluation.score import BEST_ON_SEED, add_scores
 from sim.loop.run_dir import EPISODES_FILE, FILES_DIR, LOG_DIR, REPORT_HTML, REPORT_MD, read_episodes
+from sim.scene.traffic_mode import DEFAULT_TRAFFIC, TRAFFIC_MODE_MEANINGS
 
 LEVEL_ORDER = tuple(level.label for level in InteractionLevel)
 #: Scenarios in catalogue order.
@@ -237,8 +238,9 @@ def _summary_table(rows: Sequence[Mapping[str, Any]], key: str, order: Sequence[
 
 
 def _counts_table(rows: Sequence[Mapping[str, Any]]) -> Table:
-    """Per scenario and policy: collisions by nuPlan type (at fault in brackets) and comfort failures by check."""
-    header = (["scenario", "policy", "episodes"] + [f"{t} (at fault)" for t in COLLISION_TYPES]
+    """Per scenario and policy: collisions by nuPlan type, a stopped ego's inside a junction on their own
+    line (at fault in brackets), and comfort failures by check."""
+    header = (["scenario", "policy", "episodes"] + [f"{COLLISION_LINE_LABELS.get(t, t)} (at fault)" for t in COLLISION_LINES]
               + [f"comfort fails: {c}" for c in COMFORT_CHECKS])
     body = []
     groups = group_by(rows, "scenario", "policy")
@@ -246,8 +248,8 @@ def _counts_table(rows: Sequence[Mapping[str, Any]]) -> Table:
         for p in _policy_order(r.get("policy") for r in rows):
             g = groups.get((k, p))
             if g:
-                every, fault = collision_type_counts(g), collision_type_counts(g, "at_fault_collision_types")
-                body.append([str(k), p, str(len(g))] + [f"{every[t]} ({fault[t]})" for t in COLLISION_TYPES]
+                every, fault = collision_line_counts(g), collision_type_counts(g, "at_fault_collision_types")
+                body.append([str(k), p, str(len(g))] + [f"{every[t]} ({fault.get(t, 0)})" for t in COLLISION_LINES]
                             + [str(v) for v in comfort_failure_counts(g).values()])
     return Table.of(header, body)
 
@@ -456,6 +458,12 @@ def _seed_note(ok_rows: Sequence[Mapping[str, Any]], policies: list[str]) -> str
     return " " + "; ".join(f"{p}: {d}" for p, d in described.items()) + "."
 
 
+def _traffic_note(rows: Sequence[Mapping[str, Any]]) -> str:
+    """Which background traffic the episodes ran with (a line without "traffic" ran the default)."""
+    modes = sorted({str(r.get("traffic") or DEFAULT_TRAFFIC) for r in rows}) or [DEFAULT_TRAFFIC]
+    return " Background traffic: " + "; ".join(f"{m} ({TRAFFIC_MODE_MEANINGS.get(m, m)})" for m in modes) + "."
+
+
 def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, Any]],
                void: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str], reference: str) -> str:
     """What the run holds, its seeds, how intervals, collisions and CLS are computed."""
@@ -477,7 +485,7 @@ def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[st
         seed_note += (f" {len(void)} further episodes are void and left out of every table: the ego crashed during "
                       f"the warm-up, while highway-env's IDM drove it, so no policy was judged ({where}).")
     return (f"{len(ok_rows)} episodes ({len(failed)} failed) of {len(scenarios)} scenarios x "
-            f"{len(policies)} policies: {', '.join(policies)}.{seed_note} Intervals are 95 % (Wilson for rates, "
+            f"{len(policies)} policies: {', '.join(policies)}.{_traffic_note(ok_rows)}{seed_note} Intervals are 95 % (Wilson for rates, "
             f"Student t for means, percentile bootstrap over episodes for CLS); n/a = not computable, with the "
             f"count of such episodes. Collisions and fault follow nuPlan's rules (the type from the states at "
             f"first contact; lateral touches are the ego's fault only while it straddles lanes or leaves the "

@@ -39,6 +39,7 @@ def test_report_builds_from_saved_logs_alone(tmp_path):
     assert html.count("data:image/png;base64,") >= 6 and "data:image/gif;base64," in html
     assert "first at-fault collision" in html and "first at-fault collision" in md
     assert "issue #" not in md and "Collisions by type" in md and "ACTIVE_FRONT (at fault)" in md
+    assert "stopped in a junction (at fault)" in md  # a STOPPED_EGO line of its own
     assert "| test | cv-planner | 1 | 100 %" in md  # the one cv-planner episode collided
     assert "n/a (1 missing)" in md  # idm made no predictions: shown, not averaged as NaN
     assert "nan" not in md.lower().replace("nan ", "")
@@ -167,7 +168,8 @@ def test_report_declares_primary_comparisons_and_shows_headroom_and_cls(tmp_path
     # (cv 67 % - pioformer 8 %) / (cv 67 % - oracle 0 %) = 7 / 8.
     assert "| intersection | pioformer-planner | 12 |" in md and "88% [" in md
     assert "progress is measured against idm" in md
-    assert "| intersection | pioformer-planner | 12 | 0 (0) | 0 (0) | 0 (0) | 1 (1) | 0 (0) |" in md
+    # Lines: STOPPED_EGO, stopped in a junction, STOPPED_TRACK, ACTIVE_REAR, ACTIVE_FRONT, ACTIVE_LATERAL.
+    assert "| intersection | pioformer-planner | 12 | 0 (0) | 0 (0) | 0 (0) | 0 (0) | 1 (1) | 0 (0) |" in md
     assert "ego collision rate per interaction level" in md
 
 
