@@ -14,6 +14,7 @@ SIGTERM (turned into SystemExit while the lock is held, so that `finally` runs).
 """
 from __future__ import annotations
 
+import errno
 import json
 import os
 import signal
@@ -26,6 +27,8 @@ from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from types import FrameType
+
+from atomic_io import naming_a_full_disk
 
 #: Permissions of the lock file.
 LOCK_FILE_MODE = 0o644
@@ -81,16 +84,26 @@ def _is_stale(holder: LockHolder | None) -> bool:
 
 
 def _create(path: Path, holder: LockHolder) -> bool:
-    """Create the lock file exclusively with the holder's content; False when it already exists."""
-    try:
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, LOCK_FILE_MODE)
-    except FileExistsError:
-        return False
-    try:
-        os.write(fd, (json.dumps(asdict(holder)) + "\n").encode())
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    """Create the lock file exclusively with the holder's content; False when it already exists.
+
+    A lock file that cannot be filled (a full disk: DiskFullError) is removed again, so that it
+    does not read as held by a holder still writing it."""
+    with naming_a_full_disk(path):
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, LOCK_FILE_MODE)
+        except FileExistsError:
+            return False
+        try:
+            try:
+                data = (json.dumps(asdict(holder)) + "\n").encode()
+                if os.write(fd, data) != len(data):
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except BaseException:
+            path.unlink(missing_ok=True)
+            raise
     return True
 
 

@@ -19,7 +19,7 @@ import re
 import zipfile
 from dataclasses import asdict, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import torch
 
@@ -57,8 +57,17 @@ def sha256_of(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
+def _torch_save(obj: Any, tmp: str) -> None:
+    # Through a Python file object: a write that finds the disk full then raises OSError(ENOSPC), which
+    # atomic_io turns into DiskFullError naming the checkpoint (torch's own file writer raises a
+    # RuntimeError that does not say why).
+    with open(tmp, "wb") as fh:
+        torch.save(obj, fh)
+
+
 def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
-    return write_atomic(path, lambda tmp: torch.save(obj, tmp))
+    """torch.save into `path` atomically (atomic_io.write_atomic): the old file stays whole until the new one is."""
+    return write_atomic(path, lambda tmp: _torch_save(obj, tmp))
 
 
 def save_checkpoint(path: str | os.PathLike, model: Pioformer, stage: int, metrics: Mapping[str, float] | None = None,
@@ -76,6 +85,62 @@ def save_checkpoint(path: str | os.PathLike, model: Pioformer, stage: int, metri
         payload["loss_config"] = asdict(loss_config)
     payload.update(extra or {})
     return atomic_torch_save(payload, path)
+
+
+#: Suffix added to a checkpoint that was refused on resume (read_newest_good): kept for a look, never
+#: resumed from nor rotated over the previous good one.
+REFUSED_SUFFIX = ".refused"
+
+
+def save_keeping_previous(path: str | os.PathLike, previous: str | os.PathLike, model: Pioformer, stage: int,
+                          **kwargs: Any) -> Path:
+    """save_checkpoint into `path` (its keyword arguments in `kwargs`), the checkpoint it replaces
+    moved to `previous` first: a kill or a full disk at any point leaves the newest whole checkpoint
+    in `path` or, between the move and the write, in `previous`; a `path` damaged later still leaves
+    `previous` to resume from (read_newest_good)."""
+    path = Path(path)
+    if path.is_file():
+        os.replace(path, previous)
+    return save_checkpoint(path, model, stage, **kwargs)
+
+
+def _refuse(path: Path, reason: str) -> None:
+    """Name a refused checkpoint on stderr and move it aside (path + REFUSED_SUFFIX)."""
+    import sys
+
+    aside = path.with_name(path.name + REFUSED_SUFFIX)
+    os.replace(path, aside)
+    print(f"warning: {reason}; refused and moved to {aside}", file=sys.stderr)
+
+
+def read_newest_good(paths: Sequence[str | os.PathLike], required: Sequence[str],
+                     order: str) -> tuple[Path, dict[str, Any]] | None:
+    """Of the checkpoints in `paths` that exist, the one that reads (read_checkpoint) with every
+    `required` key and the largest `order` value (the first of `paths` on a tie): (its path, its
+    dict). Each one refused (corrupted, truncated, lacking a key) is named on stderr and moved aside
+    (REFUSED_SUFFIX). None when none exists; CheckpointError, naming each and why, when every one
+    that exists is refused."""
+    good: list[tuple[Path, dict[str, Any]]] = []
+    reasons = []
+    for path in (Path(p) for p in paths):
+        if not path.is_file():
+            continue
+        try:
+            data = read_checkpoint(path)
+            absent = [k for k in required if k not in data]
+            if absent:
+                raise CheckpointError(f"checkpoint {path} lacks {', '.join(absent)}: it is not a resume state")
+        except CheckpointError as exc:
+            reasons.append(str(exc))
+            _refuse(path, str(exc))
+            continue
+        good.append((path, data))
+    if good:
+        return max(good, key=lambda found: found[1][order])
+    if reasons:
+        raise CheckpointError(f"no readable checkpoint to resume from ({'; '.join(reasons)}); each was moved "
+                              f"aside ({REFUSED_SUFFIX}): run the same command again to train from the start")
+    return None
 
 
 #: Keys of a weights sidecar (`<stem>.json`, written by predictor/export.py) and their types.

@@ -4,13 +4,22 @@ Each subcommand is a module exposing `add_arguments(parser)` and `main(args) -> 
 a thin argparse shim in sim/cli/ over the layer that does the work (sim's commands), or
 predictor's / planner's own command modules. This file only lists them, so that
 `pioformer --help` is instant and a subcommand imports torch or highway-env only when it runs.
+
+A full disk ends any command with one line (exit status EXIT_DISK_FULL): the file it was writing,
+what is safe, and the command that finishes the work. A command module may say the last two in
+its own words with `disk_full_advice(args, command_line) -> str`; otherwise every file written
+before is whole (atomic_io) and the same command line, run again once there is room, finishes.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import shlex
 import sys
 from dataclasses import dataclass
+from types import ModuleType
+
+from atomic_io import DiskFullError, disk_full_cause
 
 
 @dataclass(frozen=True)
@@ -66,6 +75,8 @@ EXIT_BAD_INPUT = 2
 #: Exit status of `run` / `compare` when every episode failed (each is retried on resume).
 EXIT_ALL_FAILED = 1
 EXIT_INTERRUPTED = 130
+#: Exit status of a command stopped by a full disk (sysexits' EX_TEMPFAIL: run it again once there is room).
+EXIT_DISK_FULL = 75
 
 
 def is_bad_input(exc: BaseException) -> bool:
@@ -77,11 +88,26 @@ def is_bad_input(exc: BaseException) -> bool:
                for cls in type(exc).__mro__)
 
 
+def disk_full_message(module: ModuleType, args: argparse.Namespace, argv: list[str], exc: BaseException) -> str:
+    """The one line of a command stopped by a full disk (`exc` is or was raised from an OSError with
+    a disk-full errno, atomic_io.disk_full_cause): the file, what is safe, how to finish."""
+    cause = disk_full_cause(exc)
+    path = exc.filename if isinstance(exc, DiskFullError) else getattr(cause, "filename", None)
+    reason = (getattr(cause, "strerror", None) or "no space left on device").lower()
+    command_line = shlex.join(["pioformer", *argv])
+    advise = getattr(module, "disk_full_advice", None)
+    advice = advise(args, command_line) if advise is not None else (
+        "Every file written before is whole (each write replaces a file whole or not at all). "
+        f"Free space, then run `{command_line}` again")
+    return " ".join(f"{reason} writing {path or 'a file'}. {advice}".split())
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns its exit status (argparse usage errors: 2, bad input: 2, success: 0).
 
-    Bad input (is_bad_input) is printed as one line on stderr without a traceback; any other
-    exception propagates with its traceback.
+    Bad input (is_bad_input) is printed as one line on stderr without a traceback, and so is a full
+    disk (disk_full_message, exit status EXIT_DISK_FULL); any other exception propagates with its
+    traceback.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     top = _top_parser()
@@ -107,6 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(module.main(args) or 0)
     except Exception as exc:
+        if disk_full_cause(exc) is not None:
+            print(f"pioformer {command.name}: error: {disk_full_message(module, args, argv, exc)}", file=sys.stderr)
+            return EXIT_DISK_FULL
         if not is_bad_input(exc):
             raise
         message = " ".join(str(exc).split()) or type(exc).__name__

@@ -18,7 +18,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from scenarios import DEFAULT_RUN_SCENARIOS, parse_scenarios
-from sim.cli.grid import add_grid_arguments, grid_tasks, run_grid_tasks
+from sim.cli.grid import add_grid_arguments, disk_full_advice, grid_tasks, run_grid_tasks  # noqa: F401 - disk_full_advice: the CLI's
 
 DEFAULT_EPISODES = 20
 

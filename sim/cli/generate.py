@@ -31,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="focal vehicles per window, seeded subsample, 0 = all (default per scenario: "
                              + ", ".join(f"{k} {v}" for k, v in d.focal_per_window.items()) + ")")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from sim.cli.grid import add_traffic_argument
+
+    add_traffic_argument(parser, "the episodes are generated with (a folder whose manifest names another mode is refused)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -50,7 +53,7 @@ def main(args: argparse.Namespace) -> int:
     episodes = {sc.name: (args.episodes if args.episodes is not None else d.episodes[sc.name]) for sc in scenarios}
     focal = {sc.name: (args.focal_per_window if args.focal_per_window is not None else d.focal_per_window.get(sc.name, 0))
              for sc in scenarios}
-    tasks = plan_tasks(scenarios, episodes, args.seed, args.stride, focal)
+    tasks = plan_tasks(scenarios, episodes, args.seed, args.stride, focal, args.traffic)
     extra = {"command": "pioformer generate " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "pioformer generate",
              "base_seed": args.seed, "default_dataset": is_default}
     manifest = generate(out, tasks, workers=args.workers, progress=not args.no_progress, extra=extra)
@@ -58,3 +61,12 @@ def main(args: argparse.Namespace) -> int:
     print(f"wrote {out}/{MANIFEST}: {c['samples']} samples from {c['episodes']} episodes in {manifest['_elapsed_s']:.1f} s")
     print(format_stats(manifest))
     return 0
+
+
+def disk_full_advice(args: argparse.Namespace, command_line: str) -> str:
+    """What a full disk left safe in the dataset folder and how to finish (sim/cli/__init__.py)."""
+    from sim.data.dataset import DEFAULT_DATASET, SHARD_DIR
+
+    shards = Path(args.out or DEFAULT_DATASET.out) / SHARD_DIR
+    return (f"The shards already in {shards} are whole. Free space, then run `{command_line}` again: it generates "
+            "only the missing shards, then writes the manifest")

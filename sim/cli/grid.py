@@ -3,11 +3,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Iterable
 
 from cli_values import int_at_least
 from sim.errors import ArgumentError
 from sim.loop.runner import BACKENDS, EpisodeTask, make_tasks, read_planner_overrides
+from sim.scene.traffic_mode import DEFAULT_TRAFFIC, TRAFFIC_MODE_MEANINGS, TRAFFIC_MODES, check_traffic_mode
 
 #: Worker processes by default.
 DEFAULT_WORKERS = 2
@@ -15,10 +17,25 @@ DEFAULT_WORKERS = 2
 CLOSED_LOOP_FIRST_SEED = 100_000
 
 
+def traffic_mode_value(text: str) -> str:
+    """An argparse type: a traffic mode (sim/scene/traffic_mode.py), else a usage error naming the choices."""
+    try:
+        return check_traffic_mode(text, field="")
+    except ArgumentError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_traffic_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    """--traffic {default,reactive}: the background traffic `what` runs with."""
+    modes = "; ".join(f"{m}: {TRAFFIC_MODE_MEANINGS[m]}" for m in TRAFFIC_MODES)
+    parser.add_argument("--traffic", type=traffic_mode_value, default=DEFAULT_TRAFFIC, metavar="{" + ",".join(TRAFFIC_MODES) + "}",
+                        help=f"background traffic {what} ({modes}; default {DEFAULT_TRAFFIC})")
+
+
 def add_grid_arguments(parser: argparse.ArgumentParser, episodes: int, out: str | None) -> None:
     """--episodes (default `episodes`), --seed, --allow-dataset-seeds, --out (default `out`; required if
-    None), --workers, --backend, --gif, --max-steps, --planner-config. Scenario and policy options are the
-    command's."""
+    None), --workers, --backend, --gif, --max-steps, --planner-config, --traffic. Scenario and policy options
+    are the command's."""
     parser.add_argument("--episodes", type=int_at_least(1), default=episodes, help="episodes (seeds) per scenario and policy")
     parser.add_argument("--seed", type=int_at_least(0), default=CLOSED_LOOP_FIRST_SEED,
                         help="first seed; episode i uses seed + i, the same seeds for every policy "
@@ -36,6 +53,7 @@ def add_grid_arguments(parser: argparse.ArgumentParser, episodes: int, out: str 
     parser.add_argument("--planner-config", default=None,
                         help="planner overrides: a JSON object of PlannerConfig fields (nested weights/margins/solver), "
                              "inline or in a file; checked before the first episode")
+    add_traffic_argument(parser, "the episodes run with")
 
 
 def dataset_seed_overlap(scenarios: Iterable[str], first: int, count: int) -> dict[str, tuple[int, int]]:
@@ -73,10 +91,14 @@ def check_seeds(scenarios: Iterable[str], first: int, count: int, allow_dataset_
 
 def grid_tasks(args: argparse.Namespace, scenarios: list[str], policies: list[str]) -> list[EpisodeTask]:
     """The scenario x policy x seed tasks of parsed grid options; seeds the default dataset uses are
-    refused unless --allow-dataset-seeds (check_seeds)."""
+    refused unless --allow-dataset-seeds (check_seeds), and so is a run directory that holds episodes of
+    another traffic mode (sim/loop/run_dir.py check_run_traffic)."""
+    from sim.loop.run_dir import check_run_traffic
+
     check_seeds(scenarios, args.seed, args.episodes, args.allow_dataset_seeds)
+    check_run_traffic(args.out, args.traffic)
     return make_tasks(scenarios, policies, args.episodes, args.seed, args.max_steps,
-                      read_planner_overrides(args.planner_config))
+                      read_planner_overrides(args.planner_config), args.traffic)
 
 
 def run_grid_tasks(args: argparse.Namespace, tasks: list[EpisodeTask], out_dir, command: str) -> bool:
@@ -91,3 +113,14 @@ def run_grid_tasks(args: argparse.Namespace, tasks: list[EpisodeTask], out_dir, 
         print(f"pioformer {command}: error: {failure}", file=sys.stderr)
         return False
     return True
+
+
+def disk_full_advice(args: argparse.Namespace, command_line: str) -> str:
+    """What a full disk left safe in the run directory and how to finish (sim/cli/__init__.py)."""
+    from sim.loop.run_dir import EPISODES_FILE, read_episodes
+
+    out = Path(args.out)
+    finished = sum(not r.get("error") for r in read_episodes(out))
+    return (f"The {finished} finished episodes in {out / EPISODES_FILE} and their logs are whole. Free space, then "
+            f"run `{command_line}` again: it runs only the episodes not yet done, each once, then writes the "
+            "summary and the report")

@@ -36,3 +36,9 @@ def main(args: argparse.Namespace) -> int:
             path = build_report(run_dir, gifs=not args.no_gif, experiment=experiment, keep_gifs=args.keep_gifs)
     print(f"report: {path} (Markdown twin: {path.with_suffix('.md')})")
     return 0
+
+
+def disk_full_advice(args: argparse.Namespace, command_line: str) -> str:
+    """What a full disk left safe and how to finish (sim/cli/__init__.py): a report only reads the run."""
+    return (f"The run's episodes and logs in {args.run_dir} are untouched (a report only reads them). Free space, "
+            f"then run `{command_line}` again")

@@ -20,6 +20,10 @@ Results do not depend on the number of workers; re-running skips episodes whose 
 is valid and was made with the same settings; the manifest is rebuilt from the shards.
 One generation writes into a folder at a time: it holds `generate.lock` there while it runs.
 
+The traffic mode (`--traffic`, sim/scene/traffic_mode.py) is a generation setting: the manifest's
+"traffic" names it (a manifest without it holds default traffic), and a generation into a folder
+whose manifest names another mode is refused (`check_dataset_traffic`).
+
 `pioformer generate` with no scenario / episode arguments builds the default dataset
 (`DEFAULT_DATASET`) into `data/default`.
 """
@@ -40,7 +44,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from atomic_io import write_text_atomic
+from atomic_io import DiskFullError, disk_full_cause, write_text_atomic
 from atomic_io.dir_lock import hold_directory
 from predictor.manifest import MANIFEST, read_manifest
 from sim.errors import ArgumentError
@@ -48,6 +52,7 @@ from predictor.sample import TOTAL_STEPS
 from predictor.shards import FORMAT_VERSION, ShardError, read_meta, read_shard, write_shard
 from scenarios import SCENARIOS, InteractionLevel, Scenario, get_scenario
 from sim.scene.process import fix_threads
+from sim.scene.traffic_mode import DEFAULT_TRAFFIC, check_traffic_mode
 
 SPLITS = ("train", "val", "test")
 SHARD_DIR = "shards"
@@ -87,8 +92,12 @@ class GenerationSettings:
     tow_crashed: bool = True
     format_version: int = FORMAT_VERSION
     revision: int = DATA_REVISION
+    #: Background traffic (sim/scene/traffic_mode.py); left out of the shards' settings when default,
+    #: so shards made before the mode existed stay valid.
+    traffic: str = DEFAULT_TRAFFIC
 
     def validate(self) -> None:
+        check_traffic_mode(self.traffic)
         if self.stride < 1:
             raise ArgumentError(f"--stride must be >= 1 step, got {self.stride}")
         if self.focal_per_window < 0:
@@ -146,7 +155,7 @@ def episode_samples(scenario: Scenario, seed: int, settings: GenerationSettings)
     from sim.data.labels import label_level
     from sim.scene.lanes import LaneMap
 
-    env = SceneEnv(scenario, seed)
+    env = SceneEnv(scenario, seed, traffic=settings.traffic)
     try:
         env.reset()
         if settings.segment_length_m != env.lanes.segment_length:
@@ -219,7 +228,10 @@ def merge_histograms(hists: Sequence[Sequence[int]]) -> list[int]:
 
 
 def _settings_dict(settings: GenerationSettings) -> dict:
-    return asdict(settings)
+    out = asdict(settings)
+    if out["traffic"] == DEFAULT_TRAFFIC:
+        del out["traffic"]
+    return out
 
 
 def generate_shard(task: Task, out_dir: str) -> dict:
@@ -249,7 +261,7 @@ def _generate_shard_star(args: tuple[Task, str]) -> dict:
 # --------------------------------------------------------------------------- the dataset
 def plan_tasks(
     scenarios: Sequence[Scenario], episodes: Mapping[str, int], seed: int,
-    stride: int, focal_per_window: Mapping[str, int],
+    stride: int, focal_per_window: Mapping[str, int], traffic: str = DEFAULT_TRAFFIC,
 ) -> list[Task]:
     """The (scenario, episode seed) tasks: seeds seed .. seed + episodes - 1 for each scenario."""
     tasks = []
@@ -257,7 +269,8 @@ def plan_tasks(
         n = int(episodes[sc.name])
         if n <= 0:
             raise ArgumentError(f"--episodes must be >= 1, got {n} for scenario {sc.name!r}")
-        settings = GenerationSettings(stride=stride, focal_per_window=int(focal_per_window.get(sc.name, 0)))
+        settings = GenerationSettings(stride=stride, focal_per_window=int(focal_per_window.get(sc.name, 0)),
+                                      traffic=traffic)
         settings.validate()
         tasks += [Task(sc.name, seed + i, settings) for i in range(n)]
     return tasks
@@ -275,6 +288,8 @@ def _check_writable(out: Path) -> None:
         os.close(fd)
         os.unlink(name)
     except OSError as exc:
+        if disk_full_cause(exc) is not None:
+            raise DiskFullError(exc.errno, exc.strerror, str(out)) from None
         raise PermissionError(f"output folder {out} is not writable ({parent}: {exc.strerror or exc})") from None
 
 
@@ -329,6 +344,7 @@ def build_manifest(out: Path, tasks: Sequence[Task], metas: Mapping[tuple[str, i
         scene["seeds"] = {"first": min(seeds), "last": max(seeds), "count": len(seeds)}
     return {
         "format_version": FORMAT_VERSION,
+        "traffic": tasks[0].settings.traffic if tasks else DEFAULT_TRAFFIC,
         "scenarios": {name: SCENARIOS[name].summary() for name in by_scene},
         "settings": {name: _settings_dict(next(t.settings for t in tasks if t.scenario == name)) for name in by_scene},
         "splits": asdict(DEFAULT_SPLITS),
@@ -346,6 +362,22 @@ def build_manifest(out: Path, tasks: Sequence[Task], metas: Mapping[tuple[str, i
         },
         "shards": shards,
     }
+
+
+def dataset_traffic(folder: str | os.PathLike) -> str | None:
+    """The traffic mode a dataset's manifest names (a manifest without "traffic": the default); None
+    where the folder has no manifest yet."""
+    if not (Path(folder) / MANIFEST).is_file():
+        return None
+    return str(read_manifest(folder).get("traffic") or DEFAULT_TRAFFIC)
+
+
+def check_dataset_traffic(folder: str | os.PathLike, traffic: str) -> None:
+    """Refuse a dataset whose manifest names another traffic mode than `traffic` (one asked for)."""
+    found = dataset_traffic(folder)
+    if found is not None and found != traffic:
+        raise ArgumentError(f"{Path(folder) / MANIFEST}: traffic is {found!r}, but --traffic {traffic} was asked for; "
+                            f"use another folder for {traffic} traffic, or pass --traffic {found}")
 
 
 def _label_summary() -> dict:
@@ -376,6 +408,8 @@ def generate(
     if workers < 1:
         raise ArgumentError(f"--workers must be >= 1, got {workers}")
     _check_writable(out)
+    for traffic in sorted({t.settings.traffic for t in tasks}):
+        check_dataset_traffic(out, traffic)
     with hold_directory(out, DATASET_LOCK_FILE, "pioformer generate"):
         return _generate_held(out, tasks, workers, progress, extra)
 
@@ -423,6 +457,10 @@ def _generate_held(out: Path, tasks: Sequence[Task], workers: int, progress: boo
                     if bar is not None:
                         bar.update(1)
                         bar.set_postfix(samples=samples_done, refresh=False)
+            except BaseException:  # a full disk, a signal: the episodes not yet done are not started
+                if pool is not None:
+                    pool.terminate()
+                raise
             finally:
                 if pool is not None:
                     pool.close()

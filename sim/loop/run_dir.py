@@ -9,7 +9,9 @@
   run.lock           present while a `run`, `compare` or `report` writes here: one writer at a
                      time (sim/loop/run_lock.py)
 
-An episode's key is "<scenario>__<policy>__seed<seed>". Resume: an episode is done when
+An episode's key is "<scenario>__<policy>__seed<seed>"; its line's "traffic" names the traffic mode
+it ran with (sim/scene/traffic_mode.py; a line without it ran the default), and a run directory holds
+one mode only (check_run_traffic). Resume: an episode is done when
 episodes.jsonl holds a line of it without "error"; an episode that raised gets a line with its
 "error" and "attempt" and is run again on resume, up to MAX_ATTEMPTS attempts in all, after
 which it is failed for good (reported, never re-run). A killed run leaves at most a torn last
@@ -17,10 +19,14 @@ line and logs without lines (re-run and overwritten), so a re-run neither loses 
 A line that is not a JSON object with LINE_FIELDS of their types (a torn line, `[1, 2]`, `null`)
 is malformed: a resumed run removes such lines, every reader skips them with one warning.
 Appending a line is the one write here that is not a whole-file replace (atomic_io):
-a single O_APPEND write of a whole line, then fsync, is what makes the torn-line rule hold.
+a single O_APPEND write of a whole line, then fsync, is what makes the torn-line rule hold; an
+append that finds the disk full takes its part-line back. A full disk ends a sweep (DiskFullError,
+atomic_io) without recording the episode it was writing: it is no failure of that episode, so it
+costs no attempt, and the same command re-runs it once there is room.
 """
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -30,8 +36,10 @@ from typing import Any
 
 import numpy as np
 
-from atomic_io import write_text_atomic
+from atomic_io import naming_a_full_disk, write_text_atomic
+from sim.errors import RunDirectoryError
 from sim.loop.episode_log import LOG_SUFFIX
+from sim.scene.traffic_mode import DEFAULT_TRAFFIC
 
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"
@@ -131,6 +139,21 @@ def failed_attempts(run_dir: Path) -> dict[str, int]:
     return {r["key"]: r["attempts"] for r in read_episodes(run_dir) if r.get("error")}
 
 
+def run_traffic_modes(run_dir: Path) -> set[str]:
+    """The traffic modes the episodes of a run directory ran with (a line without "traffic": the default)."""
+    return {str(r.get("traffic") or DEFAULT_TRAFFIC) for r in read_episodes(run_dir)}
+
+
+def check_run_traffic(run_dir: str | Path, traffic: str) -> None:
+    """Refuse to run `traffic`-mode episodes into a run directory that holds another mode's: their keys
+    would collide (one would be skipped as done) and their tables would mix."""
+    other = sorted(run_traffic_modes(Path(run_dir)) - {traffic})
+    if other:
+        raise RunDirectoryError(f"{Path(run_dir) / EPISODES_FILE} holds episodes run with --traffic {other[0]}, not "
+                                f"--traffic {traffic}: give another --out for {traffic} traffic, or pass --traffic "
+                                f"{other[0]} to resume this run")
+
+
 def done_keys(run_dir: Path) -> set[str]:
     """Keys of the episodes that need no more runs: finished, or failed MAX_ATTEMPTS times.
 
@@ -149,11 +172,23 @@ def done_keys(run_dir: Path) -> set[str]:
 
 
 def append_episode(run_dir: Path, line: dict[str, Any]) -> None:
-    """Append one JSON line to episodes.jsonl with a single O_APPEND write, then fsync."""
+    """Append one JSON line to episodes.jsonl with a single O_APPEND write, then fsync.
+
+    A write that finds no room (DiskFullError, atomic_io) or is cut short takes back what it wrote
+    of the line (the file is truncated to its length before), so the lines before are untouched
+    and no part of the line is left for the next append to run into."""
+    path = Path(run_dir) / EPISODES_FILE
     data = (json.dumps(json_safe(line), sort_keys=True, allow_nan=False) + "\n").encode()
-    fd = os.open(Path(run_dir) / EPISODES_FILE, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-    try:
-        os.write(fd, data)
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    with naming_a_full_disk(path):
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            before = os.fstat(fd).st_size
+            try:
+                if os.write(fd, data) != len(data):
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+                os.fsync(fd)
+            except BaseException:
+                os.ftruncate(fd, before)
+                raise
+        finally:
+            os.close(fd)
