@@ -3,6 +3,8 @@
 Run layout (RUN = --out):
   RUN/run.json                 arguments and model config of the run
   RUN/stage<s>/last.pt         resume state after every epoch (and every --checkpoint-every steps)
+  RUN/stage<s>/previous.pt     the resume state before it (kept: a damaged last.pt is refused, and
+                               --resume continues from this one)
   RUN/stage<s>/best.pt         weights with the best validation minFDE6 of that stage
   RUN/stage<s>/history.jsonl   one line per epoch: losses, val metrics, wall time
   RUN/stage<s>/done.json       written when the stage has finished
@@ -10,7 +12,10 @@ Run layout (RUN = --out):
 Stage 2 starts from stage 1's best weights and copies the auxiliary decoder into the main
 decoder; stage 3 starts from stage 2's best. `--resume` continues a killed run where its
 last checkpoint left it (the shuffling of each epoch is a function of seed, stage and
-epoch, so a resumed epoch sees the same batches). CPU by default, CUDA when present;
+epoch, so a resumed epoch sees the same batches; the weights, optimiser, schedule, torch RNG and the
+epoch's loss sums come back from the resume state, so a run killed at any point, even by SIGKILL,
+and resumed ends with the same checkpoints as one never stopped: equal weights, optimiser state
+and metrics, only the wall times differ). CPU by default, CUDA when present;
 multi-process with `torchrun --nproc_per_node G -m sim.cli train ...` (DistributedDataParallel,
 gloo on CPU, NCCL on GPUs): --batch-size is the global batch, each process takes every G-th
 sample of it, and each loss term is normalised over the global batch, so G processes take the
@@ -29,7 +34,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -38,7 +43,8 @@ import torch
 from torch import nn
 
 from atomic_io import write_text_atomic
-from predictor.checkpoint import CheckpointError, check_config, load_weights, read_checkpoint, save_checkpoint, sha256_of
+from predictor.checkpoint import (CheckpointError, check_config, load_weights, read_checkpoint, read_newest_good,
+                                  save_checkpoint, save_keeping_previous, sha256_of)
 from cli_values import float_in, int_at_least, positive_float
 from predictor.config import (CLS_TARGETS, NON_CTN_FIELDS, NON_TPN_FIELDS, TRAJECTORY_PARAMS, VARIANTS, LossConfig,
                               ModelConfig, TrainConfig)
@@ -51,6 +57,10 @@ from predictor.pioformer import CTN_PARTS, TPN_PARTS, Pioformer
 #: Stage label of end-to-end training (all parts at once from scratch, paper Table 4).
 END_TO_END = "e2e"
 STATE_FILE, BEST_FILE, DONE_FILE, HISTORY_FILE = "last.pt", "best.pt", "done.json", "history.jsonl"
+#: The resume state last.pt replaced (predictor.checkpoint.save_keeping_previous).
+PREVIOUS_FILE = "previous.pt"
+#: What a resume state holds beyond a checkpoint's weights (StageTrainer.save_progress).
+RESUME_FIELDS = ("optimizer", "scheduler", "epoch", "step_in_epoch", "step", "best", "wall_s", "rng")
 
 
 def param_groups(model: nn.Module, parts: Sequence[str], weight_decay: float) -> list[dict[str, Any]]:
@@ -223,6 +233,7 @@ class StageProgress:
     step: int = 0  #: optimisation steps so far
     best: float = math.inf  #: best validation minFDE6 so far
     wall_s: float = 0.0  #: training wall time so far (batches only)
+    loss_sums: dict[str, float] = field(default_factory=dict)  #: summed loss parts of epoch `epoch`'s batches so far
 
 
 class StageTrainer:
@@ -233,6 +244,7 @@ class StageTrainer:
         self.stage, self.tcfg, self.dist = stage, tcfg, dist
         self.sdir = run / f"stage{stage}"
         self.best_path, self.state_path = self.sdir / BEST_FILE, self.sdir / STATE_FILE
+        self.previous_path = self.sdir / PREVIOUS_FILE
         torch.manual_seed(stage_seed(tcfg.seed, stage))
         self.model = Pioformer(cfg)
         # A variant without the PRN trains its third stage on the stage-2 losses (the no-PRN control).
@@ -265,28 +277,34 @@ class StageTrainer:
             self.model.init_tpn_as_ctn()
 
     def resume(self) -> StageProgress:
-        """The progress saved in last.pt (weights, optimiser, schedule and RNG restored), or a fresh start."""
-        if not self.state_path.exists():
+        """The progress of the newest good resume state, last.pt or previous.pt (weights, optimiser,
+        schedule, RNG and the epoch's loss sums restored), or a fresh start when there is none. A
+        corrupted or truncated one is refused with a warning and moved aside (read_newest_good)."""
+        found = read_newest_good([self.state_path, self.previous_path], RESUME_FIELDS, "step")
+        if found is None:
             return StageProgress()
-        st = read_checkpoint(self.state_path)
-        load_weights(self.model, st["state_dict"], self.state_path)
+        path, st = found
+        load_weights(self.model, st["state_dict"], path)
         self.optimizer.load_state_dict(st["optimizer"])
         self.scheduler.load_state_dict(st["scheduler"])
         progress = StageProgress(int(st["epoch"]), int(st["step_in_epoch"]), int(st["step"]), float(st["best"]),
-                                 float(st["wall_s"]))
+                                 float(st["wall_s"]), dict(st.get("loss_sums", {})))
         torch.set_rng_state(st["rng"])
         if self.dist.main:
-            print(f"stage {self.stage}: resuming at epoch {progress.epoch + 1}, step {progress.step}", file=sys.stderr)
+            print(f"stage {self.stage}: resuming at epoch {progress.epoch + 1}, step {progress.step} from {path}",
+                  file=sys.stderr)
         return progress
 
     def save_progress(self, progress: StageProgress) -> None:
         """last.pt: everything --resume needs to continue from `progress` (main process only)."""
         if not self.dist.main:
             return
-        save_checkpoint(self.state_path, self.model, self.forward_stage, loss_config=self.tcfg.loss, extra={
+        save_keeping_previous(self.state_path, self.previous_path, self.model, self.forward_stage,
+                              loss_config=self.tcfg.loss, extra={
             "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
             "epoch": progress.epoch, "step_in_epoch": progress.step_in_epoch, "step": progress.step,
             "best": progress.best, "wall_s": progress.wall_s, "rng": torch.get_rng_state(),
+            "loss_sums": dict(progress.loss_sums),
         })
 
     def train_epoch(self, net: nn.Module, dataset: SampleDataset, epoch: int, first: int, progress: StageProgress,
@@ -303,10 +321,14 @@ class StageTrainer:
             bar = tqdm(total=len(batches), initial=first, desc=f"stage {self.stage} epoch {epoch + 1}/{tcfg.epochs}",
                        unit="batch", dynamic_ncols=True, file=sys.stderr, mininterval=1.0 if sys.stderr.isatty() else 30.0)
         net.train()
-        sums: dict[str, float] = {}
-        count = 0
+        # Resumed mid-epoch: the loss sums of the epoch's first batches come from the resume state.
+        sums: dict[str, float] = dict(progress.loss_sums) if first else {}
+        count = first if sums else 0
         stop = False
         for b_idx in range(first, len(batches)):
+            if tcfg.max_steps and progress.step >= tcfg.max_steps:  # resumed from the step that reached it
+                stop = True
+                break
             t0 = time.perf_counter()
             batch = collate([dataset[i] for i in batches[b_idx][dist.rank::dist.world]]).to(dist.device)
             out = net(batch, stage=self.forward_stage, need_aux=True)
@@ -336,7 +358,7 @@ class StageTrainer:
                 bar.set_postfix(loss=f"{sums['loss'] / count:.3f}", samples_s=f"{len(batches[b_idx]) / dt:.1f}",
                                 refresh=False)
             if tcfg.checkpoint_every_steps and progress.step % tcfg.checkpoint_every_steps == 0:
-                progress.epoch, progress.step_in_epoch = epoch, b_idx + 1
+                progress.epoch, progress.step_in_epoch, progress.loss_sums = epoch, b_idx + 1, dict(sums)
                 self.save_progress(progress)
             if tcfg.max_steps and progress.step >= tcfg.max_steps:
                 stop = True
@@ -365,7 +387,7 @@ class StageTrainer:
         print(f"stage {self.stage} epoch {epoch + 1}: loss {record['train'].get('loss', float('nan')):.4f}  "
               f"val minFDE6 {fde if fde is None else round(fde, 4)}  best {progress.best:.4f}  ({record['epoch_s']} s)",
               file=sys.stderr)
-        progress.epoch, progress.step_in_epoch = epoch + 1, 0
+        progress.epoch, progress.step_in_epoch, progress.loss_sums = epoch + 1, 0, {}
         self.save_progress(progress)
 
     def finish(self, progress: StageProgress) -> None:
@@ -381,6 +403,17 @@ def _append_line(path: Path, line: str) -> None:
     write_text_atomic(path, old + line + "\n")
 
 
+def _drop_history_after(path: Path, epochs: int) -> None:
+    """Remove the history lines of epochs after the first `epochs` (a resumed run trains those again:
+    it was killed after writing their lines, before its resume state had them)."""
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines()
+    kept = [line for line in lines if json.loads(line).get("epoch", 0) <= epochs]
+    if len(kept) < len(lines):
+        write_text_atomic(path, "".join(line + "\n" for line in kept))
+
+
 def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig, train_samples: Sequence[dict],
                 val_samples: Sequence[dict], dist: Distributed, resume: bool, progress: bool) -> Path:
     """Train one stage (or continue it with `resume`); returns the path of its best checkpoint."""
@@ -392,10 +425,14 @@ def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig
     sdir.mkdir(parents=True, exist_ok=True)
     trainer = StageTrainer(run, stage, cfg, tcfg, len(train_samples), dist)
     state = trainer.resume() if resume else StageProgress()
+    if resume and dist.main:
+        _drop_history_after(sdir / HISTORY_FILE, state.epoch)
     net = dist.wrap(trainer.model)
     dataset = SampleDataset(train_samples, cfg.local_radius)
     start_epoch, skip = state.epoch, state.step_in_epoch
     for epoch in range(start_epoch, tcfg.epochs):
+        if tcfg.max_steps and state.step >= tcfg.max_steps and not (epoch == start_epoch and skip):
+            break  # resumed after the epoch that reached --max-steps ended: nothing is left to train
         t_epoch = time.perf_counter()
         sums, count, stop = trainer.train_epoch(net, dataset, epoch, skip if epoch == start_epoch else 0, state, progress)
         if dist.main:
@@ -528,3 +565,10 @@ def main(args: argparse.Namespace) -> int:
         write_text_atomic(run / "final.json", json.dumps(final, indent=2))
         print(f"done: {run / final['checkpoint']}  val {final['metrics']}", file=sys.stderr)
     return 0
+
+
+def disk_full_advice(args: argparse.Namespace, command_line: str) -> str:
+    """What a full disk left safe in the run folder and how to finish (the `pioformer` CLI's one line)."""
+    resume = command_line if args.resume else f"{command_line} --resume"
+    return (f"The checkpoints in {args.out} are whole: each stage's {STATE_FILE} (or {PREVIOUS_FILE}) holds its "
+            f"resume state. Free space, then run `{resume}`: it continues from there")
