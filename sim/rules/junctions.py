@@ -21,7 +21,9 @@ pavement between them. An episode log holds only the lanes' centre lines and wid
   each within JUNCTION_REACH_M of the node along its centre line. It covers the pavement inside
   the bend from one lane into the next, which the union of strips leaves out: a correct turn's
   inner corners cut across it (on the roundabout's entries and exits up to 0.4 m outside every
-  strip, measured on highway-env's own IDM ego).
+  strip, measured on highway-env's own IDM ego). Being convex, it also takes in ground beside a
+  junction's mouths that a real junction may not pave: up to 2.1 m beyond the strips at the
+  intersection's corners, 2.8 m between a roundabout entry and its exit.
 
 A strip is a lane's centre line widened by half its width on either side (drivable_area.py).
 Polygons are [k, 2] counter-clockwise vertices.
