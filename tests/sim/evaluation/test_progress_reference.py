@@ -70,3 +70,16 @@ def test_rows_without_a_free_flow_reference_are_measured_as_before():
     rows = add_scores([_row("idm", 0, 80.0), _row("cv-planner", 0, 40.0), _row("cv-planner", 1, 30.0)], "idm")
     got = {(r["policy"], r["seed"]): (r["cls_progress_ratio"], r["cls_reference"]) for r in rows}
     assert got == {("idm", 0): (1.0, "idm"), ("cv-planner", 0): (0.5, "idm"), ("cv-planner", 1): (1.0, BEST_ON_SEED)}
+
+
+def test_an_episode_row_carries_its_seeds_free_flow_reference():
+    from sim.evaluation.metrics import episode_metrics
+    from tests.sim.episode_fixtures import build_log
+
+    # The ego at 10 m/s on a 20 m/s lane; it takes over at step 10 of 51, so 4 s are left: free flow
+    # speeds up at 2.4 m/s^2 (to 19.6 m/s, under the limit): 10 x 4 + 2.4 x 4^2 / 2 = 59.2 m.
+    t = np.arange(51) * DT
+    ego = np.column_stack([10.0 * t, np.zeros_like(t), np.zeros_like(t), np.full_like(t, 10.0)])
+    row = episode_metrics(build_log({0: ego}, warmup_steps=10, speed_limit=20.0))
+    assert row["reference_progress_m"] == pytest.approx(59.2, abs=0.05)
+    assert row["progress_m"] == pytest.approx(40.0, abs=0.05)
