@@ -32,6 +32,11 @@ def fit_checkpoint_temperature(checkpoint: str, samples: list, predictor: str = 
     """The fitted temperature of `checkpoint` on `samples` and what it changes (best-mode NLL, ECE)."""
     chosen = scorable_samples(samples, sample_stride, what="fit a temperature on")
     model, meta = load_for_evaluation(predictor, checkpoint, None)
+    own_stage = read_checkpoint(checkpoint)["stage"]
+    if meta["stage"] != own_stage:
+        raise PredictorInputError(f"--predictor {predictor} scores stage {meta['stage']} of {checkpoint}, a stage-"
+                                  f"{own_stage} checkpoint; its temperature applies to its last stage: calibrate it "
+                                  "with --predictor pioformer")
     traj, logits, _, gt = model_focal_logits(model, chosen, stage=meta["stage"], batch_size=batch_size)
     best = best_mode_by_fde(traj, gt)
     temperature = fit_temperature(logits, best)
@@ -72,15 +77,12 @@ def main(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     out = Path(args.out) if args.out else Path(args.checkpoint)
-    if args.out is None and recorded_sha256(args.checkpoint) is not None:
-        raise PredictorInputError(f"{args.checkpoint} has a sidecar recording its sha256 (shipped or exported weights); "
-                                  "rewriting it in place would break that record: pass --out for the calibrated copy")
+    if out.is_file() and recorded_sha256(out) is not None:
+        raise PredictorInputError(f"{out} has a sidecar recording its sha256 (shipped or exported weights); "
+                                  "rewriting it would break that record: pass another --out for the calibrated copy")
     t0 = time.perf_counter()
     samples = load_split(args.data, args.split)
-    try:
-        fit = fit_checkpoint_temperature(args.checkpoint, samples, args.predictor, args.batch_size, args.sample_stride)
-    except PredictorInputError as exc:
-        raise PredictorInputError(f"--split {args.split} of {args.data}: {exc}") from None
+    fit = fit_checkpoint_temperature(args.checkpoint, samples, args.predictor, args.batch_size, args.sample_stride)
     fit.update({"data": str(args.data), "split": args.split, "checkpoint": str(args.checkpoint),
                 "seconds": round(time.perf_counter() - t0, 2)})
     write_temperature(args.checkpoint, out, fit["temperature"], fit)

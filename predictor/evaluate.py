@@ -111,6 +111,8 @@ def load_for_evaluation(predictor: str, checkpoint: str | None, output_stage: in
         if not 1 <= output_stage <= meta["stage"]:
             raise PredictorInputError(f"--output-stage {output_stage}: the checkpoint's model is stage "
                                       f"{meta['stage']}; expected 1..{meta['stage']}")
+        if output_stage != meta["stage"]:  # the temperature was fitted on the last stage's output
+            meta = {**meta, "temperature": 1.0}
         meta = {**meta, "stage": output_stage, "output_stage": output_stage}
     return model, meta
 

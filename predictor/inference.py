@@ -132,8 +132,11 @@ def load_predictor_model(kind: str, checkpoint: str | None = None) -> tuple[Piof
     if kind == "pioformer" and model.cfg.variant == "ctn":
         raise CheckpointError(f"{checkpoint} is a CTN (variant 'ctn'); evaluate it with --predictor ctn")
     stage = 1 if kind == "ctn" else data["stage"]
+    # The temperature belongs to the checkpoint's own last stage; the CTN output of a later-stage
+    # checkpoint keeps its probabilities as trained.
+    temperature = checkpoint_temperature(checkpoint, data) if stage == data["stage"] else DEFAULT_TEMPERATURE
     return model, {"checkpoint": str(checkpoint), "sha256": sha256_of(checkpoint), "stage": stage,
-                   "temperature": checkpoint_temperature(checkpoint, data)}
+                   "temperature": temperature}
 
 
 def load_pretrained(kind: str = "pioformer", device: str = "cpu", threads: int | None = None,

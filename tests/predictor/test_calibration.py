@@ -128,3 +128,13 @@ def test_a_split_without_scorable_agents_is_refused(tiny_checkpoint):
     scene["agent_valid"][int(scene["focal"]), -1] = False  # the focal agent's last future step unobserved
     with pytest.raises(PredictorInputError, match="no sample of this split.*fit a temperature on.*--split"):
         fit_checkpoint_temperature(str(tiny_checkpoint[1]), [scene], predictor="ctn")
+
+
+def test_the_temperature_belongs_to_the_last_stage(tmp_path):
+    from predictor.inference import load_predictor_model
+
+    torch.manual_seed(4)
+    path = save_checkpoint(tmp_path / "p.pt", Pioformer(ModelConfig(**TINY)), stage=3, temperature=2.0)
+    assert load_predictor_model("ctn", str(path))[1]["temperature"] == 1.0  # its CTN output: as trained
+    with pytest.raises(PredictorInputError, match="calibrate it with --predictor pioformer"):
+        fit_checkpoint_temperature(str(path), [synthetic_scene(2, seed=0)], predictor="ctn")
