@@ -12,6 +12,12 @@ the position and heading updates using the old psi and v, exactly as highway-env
 vehicle (no reversing); `euler_update` is the unclamped update of one state, written once for
 numpy, for Python floats (pass math.cos / math.sin) and for CasADi expressions (ca.cos / ca.sin),
 so every model of the bicycle in the project evaluates the same expression.
+
+nuPlan's kinematic bicycle with actuator lags (nuplan-devkit's KinematicBicycleModel, which
+tuplan_garage's PDM-Closed simulates its proposals with) is `lagged_bicycle_step`: the reference
+point at the rear axle, psi' = v tan(delta) / L, and the commanded acceleration and steering
+angle reaching the vehicle through first-order lags. In continuous time it is highway-env's
+bicycle seen from the rear axle, L / 2 behind the centre (`centre_from_rear_axle`).
 """
 from __future__ import annotations
 
@@ -24,6 +30,11 @@ STATE_DIM = 4  #: x, y, psi, v
 CONTROL_DIM = 2  #: a, delta
 #: highway-env's kinematic Vehicle: LENGTH 5 m, the wheelbase its length, the reference point at the centre.
 HIGHWAY_ENV_WHEELBASE = 5.0  # [m]
+#: nuPlan's kinematic bicycle: first-order time constants of the acceleration and steering angle [s].
+ACCEL_TIME_CONSTANT_S = 0.2
+STEERING_TIME_CONSTANT_S = 0.05
+#: The lagged bicycle's state: rear-axle x, y, heading, rear-axle speed, applied acceleration and steering angle.
+LAGGED_STATE_DIM = 6
 
 
 def slip_angle(steer, atan: Callable = np.arctan, tan: Callable = np.tan):
@@ -70,3 +81,50 @@ def bicycle_rollout(state0: np.ndarray, controls: np.ndarray, dt: float, wheelba
         v = max(0.0, v)
         out[t] = (x, y, psi, v)
     return out
+
+
+def lag_filter(current: np.ndarray, commanded: np.ndarray, dt: float, time_constant: float) -> np.ndarray:
+    """One step of a first-order lag (nuPlan's discretisation): current + dt / (dt + tau) (commanded - current)."""
+    return current + dt / (dt + time_constant) * (commanded - current)
+
+
+def lagged_bicycle_step(state: np.ndarray, accel_cmd: np.ndarray, steering_rate_cmd: np.ndarray, dt: float,
+                        wheelbase: float, max_steering: float,
+                        accel_time_constant: float = ACCEL_TIME_CONSTANT_S,
+                        steering_time_constant: float = STEERING_TIME_CONSTANT_S) -> np.ndarray:
+    """nuPlan's kinematic bicycle, one step: states [..., 6] (rear-axle x, y, psi, v, applied acceleration,
+    steering angle) under commanded accelerations and steering rates [...] -> [..., 6].
+
+    The commands pass through the lags first: the acceleration towards its command, the steering
+    angle towards (steering angle + dt x commanded rate). Position and heading then move with the
+    old speed, heading and steering angle, the speed with the new acceleration, and the steering
+    angle takes its new value clipped to +-max_steering (the integration order of nuPlan's model).
+    The speed is held at 0 (no reversing), as the scenes hold every vehicle.
+    """
+    state = np.asarray(state, np.float64)
+    x, y, psi, v, accel, steer = np.moveaxis(state, -1, 0)
+    new_accel = lag_filter(accel, accel_cmd, dt, accel_time_constant)
+    new_steer = lag_filter(steer, steer + dt * np.asarray(steering_rate_cmd), dt, steering_time_constant)
+    out = np.stack([x + v * np.cos(psi) * dt, y + v * np.sin(psi) * dt,
+                    psi + v * np.tan(steer) / wheelbase * dt, np.maximum(0.0, v + new_accel * dt),
+                    new_accel, np.clip(new_steer, -max_steering, max_steering)], axis=-1)
+    return out
+
+
+def centre_from_rear_axle(state: np.ndarray, wheelbase: float) -> np.ndarray:
+    """highway-env's centre states [..., 4] (x, y, psi, v) of lagged-bicycle states [..., 6]: the centre
+    half a wheelbase ahead of the rear axle, its speed v / cos(beta) (beta the slip angle at the centre)."""
+    x, y, psi, v = np.moveaxis(np.asarray(state, np.float64)[..., :4], -1, 0)
+    beta = slip_angle(np.asarray(state)[..., 5])
+    half = 0.5 * wheelbase
+    return np.stack([x + half * np.cos(psi), y + half * np.sin(psi), psi, v / np.cos(beta)], axis=-1)
+
+
+def rear_axle_from_centre(state: np.ndarray, accel: np.ndarray, steer: np.ndarray, wheelbase: float) -> np.ndarray:
+    """The lagged-bicycle states [..., 6] of highway-env centre states [..., 4] (x, y, psi, v) applying
+    accelerations and steering angles [...] (the inverse of `centre_from_rear_axle`)."""
+    x, y, psi, v = np.moveaxis(np.asarray(state, np.float64), -1, 0)
+    steer = np.asarray(steer, np.float64)
+    half = 0.5 * wheelbase
+    return np.stack(np.broadcast_arrays(x - half * np.cos(psi), y - half * np.sin(psi), psi,
+                                        v * np.cos(slip_angle(steer)), np.asarray(accel, np.float64), steer), axis=-1)

@@ -29,6 +29,15 @@ def project_on_segments(points: np.ndarray, start: np.ndarray, vec: np.ndarray) 
     return t, np.linalg.norm(start + t[..., None] * vec - points, axis=-1)
 
 
+def project_on_segments_xy(px: np.ndarray, py: np.ndarray, sx: np.ndarray, sy: np.ndarray, vx: np.ndarray,
+                           vy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`project_on_segments` with x and y as separate arrays (all [...], broadcast together): (t, distance);
+    about half the time of [..., 2] arrays reduced over their last axis, for per-step checks of many points."""
+    rx, ry = px - sx, py - sy
+    t = np.clip((rx * vx + ry * vy) / np.maximum(vx * vx + vy * vy, MIN_SEGMENT_LENGTH2_M2), 0.0, 1.0)
+    return t, np.hypot(rx - t * vx, ry - t * vy)
+
+
 def nearest_segment(line: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(index [n], fraction t in [0, 1] [n]) of the segment of the polyline `line` [m, 2] nearest to
     each of points [n, 2], for a line without repeated vertices.

@@ -4,6 +4,10 @@ Per step, the distance against the direction is the step's displacement along th
 counted where negative (`against_direction_m`); nuPlan sums it over windows of
 DIRECTION_WINDOW_S and scores the worst window 1 up to DIRECTION_OK_M, 0.5 up to
 DIRECTION_HALF_M and 0 beyond (`driving_direction_score`).
+
+PDM-Closed scores its simulated proposals the way tuplan_garage's scorer does: the distance
+driven in one stretch with the centre on no lane of the route (`oncoming_distance_m`), against
+the same distances (`oncoming_scores`).
 """
 from __future__ import annotations
 
@@ -30,3 +34,18 @@ def driving_direction_score(against_m: np.ndarray, dt: float) -> tuple[float, fl
     sums = np.convolve(a, np.ones(window), mode="valid") if len(a) >= window else np.array([a.sum()])
     worst = float(sums.max()) if sums.size else 0.0
     return (1.0 if worst <= DIRECTION_OK_M else 0.5 if worst <= DIRECTION_HALF_M else 0.0), worst
+
+
+def oncoming_distance_m(step_m: np.ndarray, oncoming: np.ndarray) -> np.ndarray:
+    """PDM-Closed's form (tuplan_garage's PDMScorer): the longest distance [P] driven in one stretch
+    of states whose centre lies on no on-route lane, from the distance covered into each state,
+    step_m [P, S] (0 for the first), and whether each state is off the route, oncoming [P, S] bool."""
+    run = np.cumsum(np.where(oncoming, step_m, 0.0), axis=1)
+    base = np.maximum.accumulate(np.where(oncoming, 0.0, run), axis=1)  # the sum where the stretch began
+    return (run - base).max(axis=1, initial=0.0)
+
+
+def oncoming_scores(distance_m: np.ndarray) -> np.ndarray:
+    """Driving-direction scores [P] of the longest oncoming stretches distance_m [P] [m]: 1 below
+    DIRECTION_OK_M, 0.5 below DIRECTION_HALF_M, else 0."""
+    return np.where(distance_m < DIRECTION_OK_M, 1.0, np.where(distance_m < DIRECTION_HALF_M, 0.5, 0.0))

@@ -1,9 +1,9 @@
 """nuPlan's speed-limit compliance: the ego's speed above its lane's limit, scaled by
 MAX_OVERSPEED_MPS (an excess of that much, held throughout, scores 0).
 
-Two forms: `speed_limit_compliance`, the episode metrics' time integral of the excess over one
-logged trajectory (steps without a known limit left out), and `overspeed_scores`, PDM-Closed's
-mean excess of each simulated proposal.
+`speed_limit_compliance` is the episode metrics' time integral of the excess over one logged
+trajectory (steps without a known limit left out). PDM-Closed's scorer has no speed-limit term
+(its proposals' target speeds are fractions of the limit).
 """
 from __future__ import annotations
 
@@ -23,8 +23,3 @@ def speed_limit_compliance(speed: np.ndarray, limit: np.ndarray, dt: float) -> f
     duration = max(len(speed) * dt, dt)
     return float(max(0.0, 1.0 - excess.sum() * dt / (MAX_OVERSPEED_MPS * duration)))
 
-
-def overspeed_scores(speed: np.ndarray, limit: np.ndarray) -> np.ndarray:
-    """1 - mean max(0, v - limit) / MAX_OVERSPEED_MPS, clipped to [0, 1], of trajectories'
-    speeds and limits [P, S] [m/s] -> [P]."""
-    return np.clip(1.0 - np.maximum(speed - limit, 0.0).mean(1) / MAX_OVERSPEED_MPS, 0.0, 1.0)

@@ -1,8 +1,8 @@
-"""Speed-limit compliance: the metrics' time integral and PDM's mean excess, hand-computed."""
+"""Speed-limit compliance: the metrics' time integral of the excess, hand-computed."""
 import numpy as np
 import pytest
 
-from sim.rules.speed_limit import MAX_OVERSPEED_MPS, overspeed_scores, speed_limit_compliance
+from sim.rules.speed_limit import MAX_OVERSPEED_MPS, speed_limit_compliance
 
 
 def test_the_episode_integral_of_the_excess():
@@ -15,7 +15,3 @@ def test_the_episode_integral_of_the_excess():
     assert speed_limit_compliance(np.full(10, 30.0), limit, dt) == 0.0
     assert speed_limit_compliance(np.full(10, 30.0), np.full(10, np.nan), dt) is None
 
-
-def test_pdm_mean_overspeed_per_proposal():
-    speed = np.array([[20.0, 22.0], [25.0, 25.0]])
-    np.testing.assert_allclose(overspeed_scores(speed, np.full((2, 2), 20.0)), [1.0 - 1.0 / MAX_OVERSPEED_MPS, 0.0])

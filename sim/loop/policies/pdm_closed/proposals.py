@@ -1,9 +1,18 @@
-"""PDM-Closed's proposals (tuplan_garage's PDMGenerator and PDMSimulator): the centre line shifted
-by each of `PdmConfig.lateral_offsets`, times an IDM target speed of each of
-`PdmConfig.speed_fractions` of the line's speed limit, each simulated `horizon_steps` steps with
-highway-env's kinematic bicycle (motion/bicycle.py, vectorised over proposals): pure pursuit on the
-shifted line for the steering, IDM (motion/idm.py) for the acceleration, its leader the nearest
-forecast ahead within the ego's corridor along the line.
+"""PDM-Closed's proposals (tuplan_garage's PDMGenerator and PDMSimulator).
+
+1. Paths: the centre line and its copies shifted by `PdmConfig.lateral_offsets` (each a line of its
+   own arc length).
+2. References: along each path, IDM (motion/idm.py, the published constants) for each target speed
+   (`PdmConfig.speed_fractions` of the lane's speed limit) moves the ego's rear axle; the leading
+   agent is the forecast box nearest to the ego's box among those ahead that touch the path's
+   driving corridor (the path buffered by half the ego's width, as far as the fastest target speed
+   reaches in 8 s), looked up every `leader_update_steps` steps. The gap is the distance between
+   the boxes (floored at the minimum gap), the leader's speed its speed along the ego's heading.
+   A reference is the path's pose at each step's progress.
+3. Simulation: nuPlan's LQR tracker (motion/lqr_tracker.py) follows each reference with nuPlan's
+   kinematic bicycle and its actuator lags (motion/bicycle.lagged_bicycle_step), from the ego's
+   state and the acceleration and steering it applied last step; the states are converted to
+   highway-env's centre reference point for scoring.
 """
 from __future__ import annotations
 
@@ -11,135 +20,183 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motion.angles import unit_circle_angle
-from motion.bicycle import bicycle_step, slip_angle
+from motion.bicycle import HIGHWAY_ENV_WHEELBASE, centre_from_rear_axle, lagged_bicycle_step, rear_axle_from_centre
+from motion.boxes import box_corners, box_distance
 from motion.idm import desired_gap, idm_acceleration
-from planner.config import HIGHWAY_ENV_WHEELBASE
+from motion.lqr_tracker import LqrTracker
 from sim.loop.policies.pdm_closed.centre_line import CentreLine
-from sim.loop.policies.pdm_closed.config import IdmParameters, PdmConfig, TrackerParameters
+from sim.loop.policies.pdm_closed.config import IdmParameters, PdmConfig
 from sim.loop.policies.pdm_closed.forecast import Forecast
 
-#: Searching a proposal's projection this far around its last arc length [m] (40 m/s x 0.1 s = 4 m).
-PROJECTION_REACH_M = 10.0
-#: The pursuit goal is taken at least this far away [m] (curvature's denominator).
-MIN_GOAL_DISTANCE_M = 1e-3
-#: IDM's gap and desired speed are floored at these (no division by 0) [m], [m/s].
-MIN_IDM_GAP_M = 1e-2
+#: The agents looked at for a path's leader: within this much more than the corridors' reach [m].
+CORRIDOR_MARGIN_M = 2.0
+#: IDM's target speed is floored at this (no division by 0) [m/s].
 MIN_IDM_TARGET_MPS = 1e-3
 
 
 @dataclass
 class Proposals:
-    """Simulated proposals: states [P, H + 1, 4] (the current state first), controls [P, H, 2],
-    offsets and target speeds [P], arc length along the centre line [P, H + 1]."""
+    """Simulated proposals, P of them, H steps: centre states [P, H + 1, 4] (x, y, psi, v; the current
+    state first), the lagged bicycle's states [P, H + 1, 6] (rear axle, with the applied
+    acceleration and steering angle), the applied controls [P, H, 2] (acceleration, steering
+    angle), the references [P, H + 1, 3] (rear-axle poses), offsets, target speeds and path index [P],
+    and each centre state's arc length along the centre line [P, H + 1]."""
 
     states: np.ndarray
+    bicycle: np.ndarray
     controls: np.ndarray
+    reference: np.ndarray
     offsets: np.ndarray
     target_speeds: np.ndarray
+    path: np.ndarray
     arclength: np.ndarray
 
 
 @dataclass
-class LeaderTracks:
-    """The leaders' most probable modes along the centre line, per forecast step (the current
-    one first): arc length, signed lateral offset and speed along the line [M, H + 1], lengths
-    and half widths [M]."""
+class _Leaders:
+    """The leading agent of each proposal at one step: progress, speed and rear length [P]."""
 
-    s: np.ndarray
-    lateral: np.ndarray
+    progress: np.ndarray
     speed: np.ndarray
-    length: np.ndarray
-    half_width: np.ndarray
-
-    @classmethod
-    def along(cls, line: CentreLine, leaders: Forecast, horizon: int, step_s: float) -> "LeaderTracks":
-        M = leaders.num_agents
-        top = np.argmax(leaders.probs, axis=1)
-        lead_xy = np.concatenate([leaders.now[:, None], leaders.traj[np.arange(M), top]], axis=1)  # [M, H + 1, 2]
-        lead_s, lead_l = line.project(lead_xy) if M else (np.zeros((0, horizon + 1)), np.zeros((0, horizon + 1)))
-        lead_v = np.gradient(lead_s, step_s, axis=1) if M else lead_s
-        return cls(s=lead_s, lateral=lead_l, speed=lead_v, length=leaders.size[:, 0], half_width=0.5 * leaders.size[:, 1])
+    rear_length: np.ndarray
 
 
-def pure_pursuit_steering(line: CentreLine, x: np.ndarray, s: np.ndarray, offsets: np.ndarray,
-                          slip_prev: np.ndarray, tracker: TrackerParameters, wheelbase: float,
-                          steering_range: tuple[float, float]) -> np.ndarray:
-    """Front-wheel angles [P] steering states x [P, 4] at arc lengths s [P] towards their lines
-    shifted by `offsets` [P] (centre reference point: the heading plus last step's slip angle)."""
-    v = np.maximum(x[:, 3], 0.0)
-    lookahead = np.maximum(tracker.min_lookahead_m, tracker.lookahead_time_s * v)
-    goal = line.at(s + lookahead, offsets)
-    alpha = np.arctan2(goal[:, 1] - x[:, 1], goal[:, 0] - x[:, 0]) - (x[:, 2] + slip_prev)
-    alpha = unit_circle_angle(alpha)
-    curvature = 2.0 * np.sin(alpha) / np.linalg.norm(goal - x[:, :2], axis=1).clip(MIN_GOAL_DISTANCE_M)
-    beta = np.arcsin(np.clip(curvature * 0.5 * wheelbase, -1.0, 1.0))
-    return np.clip(np.arctan(2.0 * np.tan(beta)), *steering_range)
+def _corridor_agents(path: CentreLine, corners: np.ndarray, corridor: tuple[float, float], half_width: float,
+                     window: tuple[float, float]) -> np.ndarray:
+    """Which agent boxes (corners [M, 4, 2]) touch the path's corridor between arc lengths `corridor`
+    (the corners projected on the segments within `window`)."""
+    s_from, s_to = corridor
+    s, lateral = path.project(corners, window)  # [M, 4]
+    across = (np.abs(lateral) <= half_width).any(-1) | ((lateral.min(-1) < 0) & (lateral.max(-1) > 0))
+    along = (s.max(-1) >= s_from) & (s.min(-1) <= s_to)
+    return across & along
 
 
-def leader_gap(tracks: LeaderTracks, t: int, s: np.ndarray, lateral: np.ndarray, v: np.ndarray,
-               ego_size: tuple[float, float], corridor_margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """(bumper-to-bumper gap [P] to the nearest leader ahead in each proposal's corridor at step t,
-    inf for none; approach rate [P], 0 for none) of proposals at arc length s, lateral offset and speed v [P]."""
-    P = len(s)
-    if len(tracks.s) == 0:
-        return np.full(P, np.inf), np.zeros(P)
+def _leaders(path: CentreLine, rows: np.ndarray, progress: np.ndarray, ego_pose: np.ndarray, boxes: np.ndarray,
+             centres: np.ndarray, agent_heading: np.ndarray, agent_speed: np.ndarray, corridor: tuple[float, float],
+             ego_size: tuple[float, float], wheelbase: float, leaders: _Leaders) -> None:
+    """Fills `leaders` at `rows` (the proposals along `path`, at rear-axle progress [n] and poses [n, 3])
+    from the agents' boxes [M, 4, 2], centres [M, 2], headings and speeds [M] at the step."""
     length, width = ego_size
-    ahead = tracks.s[None, :, t] > s[:, None]  # [P, M]
-    corridor = np.abs(tracks.lateral[None, :, t] - lateral[:, None]) < 0.5 * width + tracks.half_width[None] \
-        + corridor_margin
-    g = tracks.s[None, :, t] - s[:, None] - 0.5 * (length + tracks.length[None])
-    g = np.where(ahead & corridor, g, np.inf)
-    j = np.argmin(g, axis=1)
-    gap = g[np.arange(P), j]
-    return gap, np.where(np.isfinite(gap), v - tracks.speed[j, t], 0.0)
+    window = (corridor[0] - CORRIDOR_MARGIN_M, corridor[1] + CORRIDOR_MARGIN_M)
+    touching = _corridor_agents(path, boxes, corridor, 0.5 * width, window) if len(boxes) else np.zeros(0, bool)
+    leaders.progress[rows] = path.arclength[-1]
+    leaders.speed[rows] = 0.0
+    leaders.rear_length[rows] = 0.5 * length
+    if not touching.any():
+        return
+    idx = np.flatnonzero(touching)
+    agent_s, _ = path.project(centres[idx], window)  # [m]
+    centre = ego_pose[:, :2] + 0.5 * wheelbase * np.stack([np.cos(ego_pose[:, 2]), np.sin(ego_pose[:, 2])], -1)
+    ego_box = box_corners(centre, ego_pose[:, 2], length, width)  # [n, 4, 2]
+    gap = box_distance(ego_box[:, None], boxes[idx][None])  # [n, m]
+    gap = np.where(agent_s[None] > progress[:, None], gap, np.inf)
+    j = np.argmin(gap, axis=1)
+    found = np.isfinite(gap[np.arange(len(rows)), j])
+    r = rows[found]
+    leaders.progress[r] = progress[found] + gap[found, j[found]]
+    leaders.rear_length[r] = 0.0
+    leaders.speed[r] = agent_speed[idx[j[found]]] * np.cos(agent_heading[idx[j[found]]] - ego_pose[found, 2])
 
 
-def proposal_acceleration(v: np.ndarray, gap: np.ndarray, approach_rate: np.ndarray, target: np.ndarray,
-                          idm: IdmParameters, acceleration_range: tuple[float, float], step_s: float) -> np.ndarray:
-    """IDM's acceleration [P] within the bounds, never reversing (speed v, gap, approach rate, target [P])."""
-    s_star = desired_gap(v, approach_rate, idm.min_gap, idm.time_headway, idm.max_acceleration,
-                         idm.comfortable_deceleration)
-    accel = idm_acceleration(v, np.maximum(target, MIN_IDM_TARGET_MPS), np.maximum(gap, MIN_IDM_GAP_M), s_star,
-                             idm.max_acceleration, idm.exponent)
-    accel = np.clip(accel, *acceleration_range)
-    return np.maximum(accel, -v / step_s)  # stop at v = 0, never reverse
+def idm_step(progress: np.ndarray, speed: np.ndarray, leaders: _Leaders, target: np.ndarray, idm: IdmParameters,
+             dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """One step of the published IDM along the paths: (progress, speed) [P] -> the next ones. The gap
+    to the leader is floored at the minimum gap, the acceleration clipped to [-b, a]; the speed is
+    held at 0 (the reference never reverses)."""
+    s_star = desired_gap(speed, speed - leaders.speed, idm.min_gap, idm.time_headway, idm.max_acceleration,
+                         idm.comfortable_deceleration, floor_dynamic_part=False)
+    gap = np.maximum(leaders.progress - progress - leaders.rear_length, idm.min_gap)
+    accel = idm_acceleration(speed, np.maximum(target, MIN_IDM_TARGET_MPS), gap, s_star, idm.max_acceleration,
+                             idm.exponent)
+    accel = np.clip(accel, -idm.comfortable_deceleration, idm.max_acceleration)
+    return progress + dt * speed, np.maximum(0.0, speed + dt * accel)
 
 
-def simulate_proposals(state0: np.ndarray, line: CentreLine, leaders: Forecast, config: PdmConfig,
-                       ego_size: tuple[float, float], steering_range: tuple[float, float],
-                       step_s: float, wheelbase: float = HIGHWAY_ENV_WHEELBASE) -> Proposals:
-    """Every (offset, target speed) proposal simulated `config.horizon_steps` steps (see the module docstring).
+def _agents_at(forecast: Forecast, t: int, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The agents `rows`' most probable mode at forecast step t (0: now): centres [m, 2], boxes [m, 4, 2],
+    headings and speeds [m]."""
+    top = np.argmax(forecast.probs[rows], axis=1)
+    k = max(t - 1, 0)
+    xy = forecast.now[rows] if t == 0 else forecast.traj[rows, top, k]
+    heading = forecast.heading[rows, top, k]
+    speed = np.linalg.norm(forecast.velocity[rows, top, k], axis=-1)
+    return xy, box_corners(xy, heading, forecast.size[rows, 0], forecast.size[rows, 1]), heading, speed
 
-    `leaders`: the forecasts IDM follows (constant velocity in PDM-Closed), their most probable mode.
-    """
+
+def _near_corridors(line: CentreLine, forecast: Forecast, steps: int, s_window: tuple[float, float],
+                    reach_m: float) -> np.ndarray:
+    """[M, steps + 1] bool: the agents whose most probable centre at each step (0: now) lies within
+    the arc lengths `s_window` of the centre line and within `reach_m` of it sideways (so their box
+    may touch some path's corridor)."""
+    M = forecast.num_agents
+    if M == 0:
+        return np.zeros((0, steps + 1), bool)
+    top = np.argmax(forecast.probs, axis=1)
+    xy = np.concatenate([forecast.now[:, None], forecast.traj[np.arange(M), top, :steps]], axis=1)
+    s, lateral = line.project(xy, s_window)
+    return (np.abs(lateral) <= reach_m) & (s >= s_window[0]) & (s <= s_window[1])
+
+
+def idm_references(paths: list[CentreLine], offsets: np.ndarray, rear_xy: np.ndarray, rear_speed: float,
+                   forecast: Forecast, config: PdmConfig, ego_size: tuple[float, float], dt: float, wheelbase: float,
+                   target: np.ndarray) -> np.ndarray:
+    """The reference rear-axle poses [P, H + 1, 3] of every (path, target speed [n]) proposal; paths[0]
+    is the centre line, the others shifted from it by `offsets`."""
+    H, idm, n = config.horizon_steps, config.idm, len(target)
+    P = len(paths) * n
+    path_of = np.repeat(np.arange(len(paths)), n)
+    start = np.array([float(p.project(rear_xy[None])[0][0]) for p in paths])
+    progress, speed = start[path_of].copy(), np.full(P, rear_speed)
+    poses = np.empty((P, H + 1, 3))
+    leaders = _Leaders(np.zeros(P), np.zeros(P), np.zeros(P))
+    reach = float(np.max(target)) * idm.corridor_steps * dt
+    sideways = float(np.max(np.abs(offsets))) + 0.5 * ego_size[1] + 0.5 * float(np.hypot(*forecast.size.max(0))) \
+        if forecast.num_agents else 0.0
+    near = _near_corridors(paths[0], forecast, H, (start[0] - CORRIDOR_MARGIN_M, start[0] + reach + CORRIDOR_MARGIN_M),
+                           sideways + CORRIDOR_MARGIN_M)
+    for t in range(H + 1):
+        for i, path in enumerate(paths):
+            rows = np.flatnonzero(path_of == i)
+            poses[rows, t, :2] = path.at(progress[rows], np.zeros(len(rows)))
+            poses[rows, t, 2] = path.heading_at(progress[rows])
+        if t == H:
+            break
+        if t == 0 or (t + 1) % idm.leader_update_steps == 0:
+            centres, boxes, heading, agent_speed = _agents_at(forecast, t + 1, np.flatnonzero(near[:, t + 1]))
+            for i, path in enumerate(paths):
+                rows = np.flatnonzero(path_of == i)
+                _leaders(path, rows, progress[rows], poses[rows, t], boxes, centres, heading, agent_speed,
+                         (start[i], start[i] + reach), ego_size, wheelbase, leaders)
+        progress, speed = idm_step(progress, speed, leaders, np.tile(target, len(paths)), idm, dt)
+    return poses
+
+
+def simulate_proposals(state0: np.ndarray, previous_control: np.ndarray, line: CentreLine, forecast: Forecast,
+                       config: PdmConfig, ego_size: tuple[float, float], max_steering: float, dt: float,
+                       wheelbase: float = HIGHWAY_ENV_WHEELBASE) -> Proposals:
+    """Every (offset, target speed) proposal over `config.horizon_steps` steps (see the module docstring):
+    the ego's centre state0 [4], the (acceleration, steering angle) it applied last step [2]."""
     H = config.horizon_steps
-    offsets = np.repeat(np.asarray(config.lateral_offsets, np.float64), len(config.speed_fractions))
-    fractions = np.tile(np.asarray(config.speed_fractions, np.float64), len(config.lateral_offsets))
-    P = len(offsets)
-    s0, _ = line.project(state0[None, :2])
-    target = fractions * float(line.limit_at(s0)[0])
-    tracks = LeaderTracks.along(line, leaders, H, step_s)
-    states = np.empty((P, H + 1, 4))
-    controls = np.empty((P, H, 2))
-    arclength = np.empty((P, H + 1))
-    states[:, 0] = state0
-    x = np.repeat(state0[None], P, axis=0)
-    slip = np.zeros(P)
-    s_prev = np.full(P, float(s0[0]))
+    paths = [line.shifted(o) for o in config.lateral_offsets]
+    n = len(config.speed_fractions)
+    rear0 = rear_axle_from_centre(state0, previous_control[0], previous_control[1], wheelbase)
+    s0, _ = line.project(rear0[None, :2])
+    limit = float(line.limit_at(s0)[0])
+    limit = limit if np.isfinite(limit) and limit > 0 else config.idm.fallback_target_speed
+    target = np.asarray(config.speed_fractions, np.float64) * limit
+    reference = idm_references(paths, np.asarray(config.lateral_offsets, np.float64), rear0[:2], float(rear0[3]), forecast, config, ego_size, dt, wheelbase, target)
+    tracker = LqrTracker(reference, dt, wheelbase, config.tracker)
+    bicycle = np.empty(reference.shape[:2] + (6,))
+    bicycle[:, 0] = rear0
     for t in range(H):
-        # A step moves at most v dt (< PROJECTION_REACH_M at highway-env's top speed) along the line.
-        s, lateral = line.project(x[:, :2], (s_prev.min() - PROJECTION_REACH_M, s_prev.max() + PROJECTION_REACH_M))
-        s_prev = s
-        arclength[:, t] = s
-        v = np.maximum(x[:, 3], 0.0)
-        steer = pure_pursuit_steering(line, x, s, offsets, slip, config.tracker, wheelbase, steering_range)
-        slip = slip_angle(steer)
-        gap, approach_rate = leader_gap(tracks, t, s, lateral, v, ego_size, config.idm.corridor_margin)
-        accel = proposal_acceleration(v, gap, approach_rate, target, config.idm, config.acceleration_range, step_s)
-        controls[:, t] = np.stack([accel, steer], axis=1)
-        x = bicycle_step(x, accel, steer, step_s, wheelbase)
-        states[:, t + 1] = x
-    arclength[:, H] = line.project(x[:, :2], (s_prev.min() - PROJECTION_REACH_M,
-                                              s_prev.max() + PROJECTION_REACH_M))[0]
-    return Proposals(states=states, controls=controls, offsets=offsets, target_speeds=target, arclength=arclength)
+        accel, rate = tracker.command(t, bicycle[:, t])
+        bicycle[:, t + 1] = lagged_bicycle_step(bicycle[:, t], accel, rate, dt, wheelbase, max_steering,
+                                                config.accel_time_constant_s, config.steering_time_constant_s)
+    states = centre_from_rear_axle(bicycle, wheelbase)
+    arclength, _ = line.project(states[..., :2])
+    P = len(reference)
+    return Proposals(states=states, bicycle=bicycle, controls=bicycle[:, 1:, 4:6].copy(), reference=reference,
+                     offsets=np.repeat(np.asarray(config.lateral_offsets, np.float64), n),
+                     target_speeds=np.tile(target, len(paths)), path=np.repeat(np.arange(len(paths)), n),
+                     arclength=arclength.reshape(P, H + 1))

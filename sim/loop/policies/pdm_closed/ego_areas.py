@@ -1,0 +1,114 @@
+"""Where PDM-Closed's simulated ego boxes lie on the road (tuplan_garage's PDMScorer ego areas):
+per state, whether the box is in several lanes at once, leaves the drivable area, has its centre
+off every on-route lane (oncoming traffic), and whether its rear axle lies in an intersection.
+
+The road is the union of the lanes' strips (sim/rules/drivable_area.py: a lane's centre line
+widened by half its width). Each lane is cut into segments of about `spacing` m; a point's
+candidate lanes are those of its `CANDIDATE_SEGMENTS` nearest segment midpoints, and it lies in a
+lane's strip when its distance to one of that lane's segments is within half the lane's width plus
+the tolerance. Following the published scorer:
+- several lanes: more than one lane holds a corner of the box and no lane holds all four;
+- off the drivable area: some corner lies in no lane's strip (`off_drivable_area`);
+- oncoming traffic: the centre lies in no on-route lane (a lane of a road the route passes);
+- intersection: the rear axle lies in a lane LaneMap marks `is_intersection` (junction
+  connectors and the roundabout ring).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from motion.polyline import project_on_segments_xy
+from sim.rules.drivable_area import off_drivable_area, outside_lane_strip
+
+#: Segments looked at per point (the nearest midpoints; enough for the lanes overlapping a junction).
+CANDIDATE_SEGMENTS = 16
+#: How far outside every strip a point with no candidate segment counts [m].
+FAR_OUTSIDE_M = 1e3
+
+
+@dataclass
+class BoxAreas:
+    """Per box [...] bool: in several lanes, off the drivable area, centre off the route, rear axle in an intersection."""
+
+    multiple_lanes: np.ndarray
+    off_drivable: np.ndarray
+    oncoming: np.ndarray
+    intersection: np.ndarray
+
+
+class LaneStrips:
+    """Every lane of a network as segments with their lane's code, half width and intersection flag."""
+
+    def __init__(self, start: np.ndarray, vec: np.ndarray, lane: np.ndarray, half_width: np.ndarray,
+                 intersection: np.ndarray, keys: list, tolerance: float) -> None:
+        """start, vec [S, 2] of each segment; lane [S] its lane's code (into `keys`); half_width [S] [m];
+        intersection [num lanes] bool per lane code; `tolerance` [m] outside a strip still on it."""
+        from scipy.spatial import cKDTree
+
+        self.start, self.vec, self.lane = start, vec, lane
+        self.half_width, self.intersection, self.keys, self.tolerance = half_width, intersection, keys, tolerance
+        self._tree = cKDTree(start + 0.5 * vec)
+
+    @classmethod
+    def from_lane_map(cls, lane_map: Any, spacing: float, tolerance: float) -> "LaneStrips":
+        """The lanes of a sim.scene.lanes.LaneMap, each sampled every `spacing` m."""
+        from predictor.sample import LANE_ATTRS
+        from sim.scene.lanes import sample_lane
+
+        starts, vecs, codes, half = [], [], [], []
+        for code, key in enumerate(lane_map.keys):
+            lane = lane_map.lane(key)
+            pts = sample_lane(lane, spacing)
+            starts.append(pts[:-1])
+            vecs.append(np.diff(pts, axis=0))
+            codes.append(np.full(len(pts) - 1, code))
+            half.append(np.full(len(pts) - 1, 0.5 * float(lane.width_at(0.0))))
+        junction = np.asarray(lane_map.lane_attr)[:, LANE_ATTRS.index("is_intersection")] > 0.5
+        return cls(np.concatenate(starts), np.concatenate(vecs), np.concatenate(codes), np.concatenate(half),
+                   junction, list(lane_map.keys), tolerance)
+
+    def codes_of_roads(self, lanes: tuple) -> np.ndarray:
+        """The codes [n] of every lane of the roads (from, to) that `lanes` (lane indices) pass."""
+        roads = {(k[0], k[1]) for k in lanes}
+        return np.array([c for c, k in enumerate(self.keys) if (k[0], k[1]) in roads], int)
+
+    def holding(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lane codes [n, C] of the candidate segments whose strip holds each point of xy [n, 2],
+        -1 elsewhere; how far [n] [m] the point lies outside its nearest strip)."""
+        k = min(CANDIDATE_SEGMENTS, len(self.lane))
+        _, idx = self._tree.query(xy, k=k)
+        idx = idx.reshape(len(xy), k)
+        _, distance = project_on_segments_xy(xy[:, :1], xy[:, 1:], self.start[idx, 0], self.start[idx, 1],
+                                             self.vec[idx, 0], self.vec[idx, 1])  # [n, C]
+        outside = outside_lane_strip(distance, self.half_width[idx])
+        inside = outside <= self.tolerance
+        return np.where(inside, self.lane[idx], -1), outside.min(axis=1)
+
+    def box_areas(self, corners: np.ndarray, centre: np.ndarray, rear_axle: np.ndarray,
+                  on_route: np.ndarray) -> BoxAreas:
+        """The areas of boxes of corners [..., 4, 2], centres and rear axles [..., 2], the on-route lane codes [r]."""
+        lead = corners.shape[:-2]
+        pts = np.concatenate([corners.reshape(-1, 4, 2), centre.reshape(-1, 1, 2), rear_axle.reshape(-1, 1, 2)], 1)
+        n = len(pts)
+        codes, outside = self.holding(pts.reshape(-1, 2))
+        codes = codes.reshape(n, 6, -1)
+        outside = outside.reshape(n, 6)
+        corner_codes = codes[:, :4].reshape(n, -1)  # [n, 4 C]
+        ordered = np.sort(corner_codes, axis=1)
+        distinct = ((np.diff(ordered, axis=1) != 0) & (ordered[:, 1:] >= 0)).sum(1) + (ordered[:, 0] >= 0)
+        # A lane holds all four corners: one of corner 0's lanes is among each other corner's.
+        first = codes[:, 0]  # [n, C]
+        in_all = np.ones(first.shape, bool)
+        for c in range(1, 4):
+            in_all &= (first[:, :, None] == codes[:, c][:, None, :]).any(-1)
+        single = (in_all & (first >= 0)).any(1)
+        centre_codes = codes[:, 4]
+        on = np.isin(centre_codes, on_route) & (centre_codes >= 0)
+        rear = codes[:, 5]
+        junction = np.where(rear >= 0, self.intersection[np.maximum(rear, 0)], False).any(1)
+        return BoxAreas(multiple_lanes=((distinct > 1) & ~single).reshape(lead),
+                        off_drivable=off_drivable_area(outside[:, :4], self.tolerance).reshape(lead),
+                        oncoming=(~on.any(1)).reshape(lead), intersection=junction.reshape(lead))
