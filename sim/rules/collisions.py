@@ -107,32 +107,6 @@ def is_agent_behind(axle_xy: np.ndarray, heading: np.ndarray | float, other_xy: 
         return agent_relative_angle(axle_xy, heading, other_xy) > np.deg2rad(min_angle_deg)
 
 
-#: nuPlan's cones seen from the ego's rear axle (nuplan-devkit's `is_agent_ahead` / `is_agent_behind`):
-#: an agent's centre within AHEAD_CONE_DEG of the ego's heading is ahead, beyond BEHIND_CONE_DEG behind [deg].
-AHEAD_CONE_DEG = 30.0
-BEHIND_CONE_DEG = 150.0
-
-
-def bearing_from_rear_axle(rear_axle_xy: np.ndarray, heading: np.ndarray, other_xy: np.ndarray) -> np.ndarray:
-    """The angle [...] [rad, 0..pi] between the ego's heading and the direction from its rear axle
-    rear_axle_xy [..., 2] to another centre other_xy [..., 2] (nuPlan's `get_agent_relative_angle`)."""
-    rel = np.asarray(other_xy, np.float64) - np.asarray(rear_axle_xy, np.float64)
-    along = longitudinal_offset(rel, heading)
-    return np.arccos(np.clip(along / np.maximum(np.linalg.norm(rel, axis=-1), 1e-12), -1.0, 1.0))
-
-
-def is_agent_ahead(rear_axle_xy: np.ndarray, heading: np.ndarray, other_xy: np.ndarray,
-                   cone_deg: float = AHEAD_CONE_DEG) -> np.ndarray:
-    """Whether other centres [...] lie within `cone_deg` of the ego's heading, seen from its rear axle."""
-    return bearing_from_rear_axle(rear_axle_xy, heading, other_xy) < np.deg2rad(cone_deg)
-
-
-def is_agent_behind(rear_axle_xy: np.ndarray, heading: np.ndarray, other_xy: np.ndarray,
-                    cone_deg: float = BEHIND_CONE_DEG) -> np.ndarray:
-    """Whether other centres [...] lie more than `cone_deg` off the ego's heading, seen from its rear axle."""
-    return bearing_from_rear_axle(rear_axle_xy, heading, other_xy) > np.deg2rad(cone_deg)
-
-
 def collision_type(ego: np.ndarray, other: np.ndarray, ego_size: np.ndarray, other_size: np.ndarray) -> str:
     """nuPlan's type of a contact between states [x, y, psi, v] of boxes of size [length, width],
     the ego's rear axle where highway-env's bicycle has it."""
