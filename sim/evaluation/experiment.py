@@ -16,7 +16,7 @@ from sim.evaluation.aggregate import cell_entry, group_by, judged_episodes, void
 from sim.evaluation.experiment_file import Experiment, load_experiment
 from sim.evaluation.metrics import episode_metrics
 from sim.evaluation.score import add_scores
-from sim.loop.run_dir import MAX_ATTEMPTS, SUMMARY_FILE, read_episodes
+from sim.loop.run_dir import MAX_ATTEMPTS, SUMMARY_FILE, read_episodes, run_traffic_modes
 from sim.loop.runner import Backend, EpisodeTask, run_tasks
 
 
@@ -43,7 +43,8 @@ def all_failed(out_dir: Path, tasks: list[EpisodeTask]) -> str | None:
 def write_summary(out_dir: Path, reference: str | None = None) -> Path:
     """summary.json: per (scenario, policy) and (level, policy), every SUMMARY_COLUMNS estimate, collisions
     by type and comfort failures by check (sim.evaluation.aggregate.cell_entry), CLS included;
-    speed_clamps is the run's total of vehicles' would-be reversals (sim/scene/env.py); void counts per
+    speed_clamps is the run's total of vehicles' would-be reversals (sim/scene/env.py); traffic the traffic
+    modes its episodes ran with (sim/scene/traffic_mode.py); void counts per
     scenario the episodes left out because the ego crashed during the warm-up (aggregate.judged_episodes).
     CLS progress is measured against the `reference` policy (sim.evaluation.score.add_scores; None:
     the reference of the experiment file shipped with the package)."""
@@ -55,6 +56,7 @@ def write_summary(out_dir: Path, reference: str | None = None) -> Path:
     summary: dict[str, Any] = {"episodes": len(rows), "failed": len(lines) - len(finished),
                                "void": void_counts(void),
                                "speed_clamps": sum(int(r.get("speed_clamps") or 0) for r in finished),
+                               "traffic": sorted(run_traffic_modes(out_dir)),
                                "by_scenario": [], "by_level": []}
     for key, target in (("scenario", "by_scenario"), ("level", "by_level")):
         for (k, policy), group in sorted(group_by(rows, key, "policy").items(), key=lambda kv: str(kv[0])):

@@ -38,6 +38,7 @@ from sim.evaluation.experiment_file import Experiment, load_experiment
 from sim.evaluation.progress_reference import FREE_FLOW
 from sim.evaluation.score import BEST_ON_SEED, add_scores
 from sim.loop.run_dir import EPISODES_FILE, FILES_DIR, LOG_DIR, REPORT_HTML, REPORT_MD, read_episodes
+from sim.scene.traffic_mode import DEFAULT_TRAFFIC, TRAFFIC_MODE_MEANINGS
 
 LEVEL_ORDER = tuple(level.label for level in InteractionLevel)
 #: Scenarios in catalogue order.
@@ -457,6 +458,12 @@ def _seed_note(ok_rows: Sequence[Mapping[str, Any]], policies: list[str]) -> str
     return " " + "; ".join(f"{p}: {d}" for p, d in described.items()) + "."
 
 
+def _traffic_note(rows: Sequence[Mapping[str, Any]]) -> str:
+    """Which background traffic the episodes ran with (a line without "traffic" ran the default)."""
+    modes = sorted({str(r.get("traffic") or DEFAULT_TRAFFIC) for r in rows}) or [DEFAULT_TRAFFIC]
+    return " Background traffic: " + "; ".join(f"{m} ({TRAFFIC_MODE_MEANINGS.get(m, m)})" for m in modes) + "."
+
+
 def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, Any]],
                void: Sequence[Mapping[str, Any]], policies: list[str], scenarios: list[str], reference: str) -> str:
     """What the run holds, its seeds, how intervals, collisions and CLS are computed."""
@@ -478,7 +485,7 @@ def _run_intro(ok_rows: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[st
         seed_note += (f" {len(void)} further episodes are void and left out of every table: the ego crashed during "
                       f"the warm-up, while highway-env's IDM drove it, so no policy was judged ({where}).")
     return (f"{len(ok_rows)} episodes ({len(failed)} failed) of {len(scenarios)} scenarios x "
-            f"{len(policies)} policies: {', '.join(policies)}.{seed_note} Intervals are 95 % (Wilson for rates, "
+            f"{len(policies)} policies: {', '.join(policies)}.{_traffic_note(ok_rows)}{seed_note} Intervals are 95 % (Wilson for rates, "
             f"Student t for means, percentile bootstrap over episodes for CLS); n/a = not computable, with the "
             f"count of such episodes. Collisions and fault follow nuPlan's rules (the type from the states at "
             f"first contact; lateral touches are the ego's fault only while it straddles lanes or leaves the "

@@ -13,6 +13,7 @@ from scenarios import SCENARIOS
 from sim.evaluation.metrics import episode_metrics
 from sim.loop.episode_log import EpisodeLog
 from sim.loop.runner import EpisodeTask, simulate_task
+from sim.scene.traffic_mode import DEFAULT_TRAFFIC
 
 #: Line fields a re-simulated episode must reproduce (resimulate_episode), with their tolerance.
 REPRODUCED_FIELDS: dict[str, float] = {"steps": 0.0, "progress_m": 1e-6, "ego_collision": 0.0}
@@ -28,7 +29,8 @@ def resimulate_episode(line: Mapping[str, Any]) -> EpisodeLog:
     the re-run uses no planner overrides)."""
     provenance = line.get("provenance") or {}
     max_steps = (provenance.get("episode_config") or {}).get("max_steps")
-    task = EpisodeTask(line["scenario"], line["policy"], int(line["seed"]), max_steps)
+    task = EpisodeTask(line["scenario"], line["policy"], int(line["seed"]), max_steps,
+                       traffic=str(line.get("traffic") or DEFAULT_TRAFFIC))
     log = simulate_task(task, SCENARIOS[task.scenario])
     metrics = episode_metrics(log)
     differ = [f"{name} {line.get(name)!r} -> {metrics.get(name)!r}" for name, tol in REPRODUCED_FIELDS.items()

@@ -71,6 +71,9 @@ class EpisodeConfig:
     #: Stop at the scenario's duration; a shorter max_steps cuts episodes (tests, benchmarks).
     max_steps: int | None = None
     takeover: TakeoverRule = TakeoverRule()
+    #: Background traffic: highway-env's behaviour models ("default") or reactive traffic
+    #: ("reactive", sim/scene/reactive_traffic.py); the log's meta["traffic"] says which ran.
+    traffic: str = "default"
 
 
 def _log_geometry(env, route: EgoRoute, s0: float,
@@ -111,7 +114,7 @@ def _episode_meta(scenario: Scenario, policy: Policy, seed: int, config: Episode
     meta = {"scenario": scenario.name, "policy": policy.name, "seed": int(seed), "level": scenario.level.label}
     meta.update(policy.metadata())
     meta.update({
-        "env_config": scenario.env_config(), "episode_config": asdict(config),
+        "env_config": scenario.env_config(), "episode_config": asdict(config), "traffic": config.traffic,
         "route_lanes": [list(map(str, lane)) for lane in route.route.lanes],
     })
     meta.update(extra or {})
@@ -168,7 +171,7 @@ def run_episode(
     """Simulate one episode of `policy` (reset here at takeover) and return its log (sim/loop/episode_log.py)."""
     from sim.scene.env import SceneEnv
 
-    env = SceneEnv(scenario, seed)
+    env = SceneEnv(scenario, seed, traffic=config.traffic)
     env.reset()
     env.make_ego_idm()
     route = env.ego_route()

@@ -23,6 +23,9 @@
   road objects only, highway-env's `Road` and `Vehicle` classes are untouched;
 * a scenario's `behaviour_mix` replaces a seeded share of the background vehicles, the first
   time each is seen, by other highway-env behaviour classes (Aggressive / Defensive drivers);
+* with `traffic="reactive"` every background IDM vehicle, the first time it is seen, becomes its
+  reactive variant (sim/scene/reactive_traffic.py: IDM along its route, braking for anything in its
+  path, the ego included); the default traffic mode leaves highway-env's behaviour models as they are;
 * process-wide state highway-env mutates (the IDM class constants the intersection scene
   rewrites) is restored around every reset and step (`ClassConstantGuard`), so scenes built in
   one process do not leak into each other.
@@ -60,6 +63,8 @@ from scenarios.types import FREQUENCY_HZ, Scenario  # noqa: E402
 from motion.angles import wrap_angle  # noqa: E402
 from sim.scene.lanes import LaneMap, LaneIndex, assign_speed_limits, sample_lane  # noqa: E402
 from sim.scene.route import EgoRoute, lane_speed_limit  # noqa: E402
+from sim.scene.reactive_traffic import ReactiveTraffic, make_reactive  # noqa: E402
+from sim.scene.traffic_mode import DEFAULT_TRAFFIC, REACTIVE_TRAFFIC, check_traffic_mode  # noqa: E402
 from sim.scene.state import VehicleState  # noqa: E402
 
 #: Attribute set on every highway-env vehicle object: our stable integer id.
@@ -318,9 +323,13 @@ _QUIET_CLASSES: dict = {}
 class SceneEnv:
     """One highway-env scene for a scenario and an episode seed (see the module docstring)."""
 
-    def __init__(self, scenario: Scenario, seed: int, render_mode: str | None = None) -> None:
+    def __init__(self, scenario: Scenario, seed: int, render_mode: str | None = None,
+                 traffic: str = DEFAULT_TRAFFIC) -> None:
         self.scenario = scenario
         self.seed = int(seed)
+        #: The traffic mode (sim/scene/traffic_mode.py TRAFFIC_MODES).
+        self.traffic = check_traffic_mode(traffic, "traffic")
+        self.reactive_traffic: ReactiveTraffic | None = None  # installed on each reset's road
         ClassConstantGuard.apply(PRISTINE_CONSTANTS)
         self.env = make_raw_env(scenario, render_mode=render_mode)
         ClassConstantGuard.apply(PRISTINE_CONSTANTS)
@@ -441,6 +450,7 @@ class SceneEnv:
         finally:
             ClassConstantGuard.apply(PRISTINE_CONSTANTS)
         self.env.observation_type.observe = lambda: _EMPTY_OBS  # we read road.vehicles directly
+        self.reactive_traffic = ReactiveTraffic(self.road) if self.traffic == REACTIVE_TRAFFIC else None
         self._next_id = 0
         self.history = HistoryBuffer(steps=max(self.scenario.steps + 2, 16))
         self.lanes = LaneMap(self.road.network)
@@ -488,7 +498,10 @@ class SceneEnv:
         # order highway-env lists them: deterministic for a seed.
         for v in list(self.road.vehicles):
             if getattr(v, ID_ATTR, None) is None:
-                self.vehicle_id(self._assign_behaviour(v))
+                v = self._assign_behaviour(v)
+                if self.reactive_traffic is not None and v is not self.ego:
+                    make_reactive(v)
+                self.vehicle_id(v)
         vehicles = list(self.road.vehicles)
         ids = [self.vehicle_id(v) for v in vehicles]
         code = self.lanes.code
