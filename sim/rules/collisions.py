@@ -114,7 +114,8 @@ def collision_type(ego: np.ndarray, other: np.ndarray, ego_size: np.ndarray, oth
         return STOPPED_EGO
     if is_stopped(float(other[3])):
         return STOPPED_TRACK
-    axle = rear_axle_xy(np.asarray(ego[:2], np.float64), float(ego[2]), HIGHWAY_ENV_REAR_AXLE_FRACTION * float(ego_size[0]))
+    rear_axle_behind = HIGHWAY_ENV_REAR_AXLE_FRACTION * float(ego_size[0])
+    axle = rear_axle_xy(np.asarray(ego[:2], np.float64), float(ego[2]), rear_axle_behind)
     if bool(is_agent_behind(axle, float(ego[2]), np.asarray(other[:2], np.float64))):
         return ACTIVE_REAR
     ego_box = box_corners(ego[:2], ego[2], ego_size[0], ego_size[1])  # [4, 2], corners 0 and 1 are the front

@@ -102,8 +102,8 @@ def junction_areas(lanes: list[np.ndarray], widths: np.ndarray) -> tuple[list[np
     junction = ends_at >= JUNCTION_MIN_LANE_ENDS
     pavement = []
     for node in np.flatnonzero(junction):
-        outline = [_strip_outline(_piece(lanes[i], True, JUNCTION_REACH_M), half[i]) for i in np.flatnonzero(first == node)]
-        outline += [_strip_outline(_piece(lanes[i], False, JUNCTION_REACH_M), half[i]) for i in np.flatnonzero(last == node)]
+        meeting = [(i, True) for i in np.flatnonzero(first == node)] + [(i, False) for i in np.flatnonzero(last == node)]
+        outline = [_strip_outline(_piece(lanes[i], starts, JUNCTION_REACH_M), half[i]) for i, starts in meeting]
         pavement.append(_hull(np.concatenate(outline)))
     connector = (first >= 0) & (last >= 0) & junction[np.maximum(first, 0)] & junction[np.maximum(last, 0)]
     return [_hull(np.concatenate([_strip_outline(lanes[i], half[i]) for i in group]))
@@ -131,8 +131,14 @@ def in_common_or_connected_lanes(corner_in: np.ndarray, outgoing: np.ndarray) ->
     its corners, corner_in [n, 4, L] bool (motion.boxes corner order), and the lane graph
     outgoing [L, L] bool (b continues a) -> [n] bool."""
     fl, rl, rr, fr = (corner_in[:, c] for c in (_FL, _RL, _RR, _FR))  # [n, L] each
-    out_of = lambda lanes: lanes | ((lanes.astype(int) @ outgoing.astype(int)) > 0)  # noqa: E731 - a lane or its successor
-    into = lambda lanes: lanes | ((lanes.astype(int) @ outgoing.T.astype(int)) > 0)  # noqa: E731 - a lane or its predecessor
+    step = outgoing.astype(int)
+
+    def out_of(lanes: np.ndarray) -> np.ndarray:  # each lane or its successor
+        return lanes | ((lanes.astype(int) @ step) > 0)
+
+    def into(lanes: np.ndarray) -> np.ndarray:  # each lane or its predecessor
+        return lanes | ((lanes.astype(int) @ step.T) > 0)
+
     every_corner_on_a_lane = corner_in.any(axis=2).all(axis=1)
     common = (fl & rl & rr & fr).any(axis=1)
     rr_on, rl_on = out_of(rr), out_of(rl)
