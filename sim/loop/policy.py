@@ -77,12 +77,15 @@ class Observation:
 
     def scene(self, radius: float | None = None) -> dict:
         """The closed-loop scene sample (predictor/sample.py), history only, centred on the ego; agents
-        within `radius` [m] of it (None: extract.CROP_RADIUS_M, what the predictors were trained on)."""
+        within `radius` [m] of it (None: extract.CROP_RADIUS_M, what the predictors were trained on, with
+        its lanes; a wider one, a rule-based policy's or the planner's perception range, has no lanes)."""
         if radius not in self._scenes:
             from sim.data.extract import scene_from_env
 
             t0 = time.perf_counter()
-            self._scenes[radius] = scene_from_env(self.env) if radius is None else scene_from_env(self.env, radius=radius)
+            # A wider scene is a perception range's agents only: no consumer reads its lanes.
+            self._scenes[radius] = (scene_from_env(self.env) if radius is None
+                                    else scene_from_env(self.env, radius=radius, lane_radius=0.0))
             self.extract_s += time.perf_counter() - t0
         return self._scenes[radius]
 
