@@ -7,7 +7,8 @@ comparisons, every pair, headroom, target verdicts) and the report, and prints t
 The experiment file (--experiment; default: the one shipped with the package,
 sim/evaluation/experiments/default.toml) names the primary policy, its opponents, the progress
 reference, the headroom's floor and ceiling and the targets. Seeds start at 100000 by default; seeds of the default dataset are refused unless --allow-dataset-seeds
-(sim/cli/grid.py).
+(sim/cli/grid.py). --traffic picks the background traffic (sim/scene/traffic_mode.py); comparison.json's
+"traffic" names it, and a run directory holds one mode.
 """
 from __future__ import annotations
 
@@ -73,7 +74,7 @@ def main(args: argparse.Namespace) -> int:
         comp = comparison(rows, experiment)
         cells = Counter((r["scenario"], r["policy"]) for r in rows)
         comp.update(scenarios=_in_order(scenarios, (r["scenario"] for r in rows)),
-                    policies=_in_order(names, (r["policy"] for r in rows)), seed=args.seed,
+                    policies=_in_order(names, (r["policy"] for r in rows)), seed=args.seed, traffic=args.traffic,
                     episodes_per_cell={f"{s}/{p}": n for (s, p), n in sorted(cells.items())})
         path = out_dir / COMPARISON_FILE
         write_text_atomic(path, json.dumps(json_safe(comp), indent=1, allow_nan=False))
