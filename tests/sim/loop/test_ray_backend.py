@@ -1,6 +1,8 @@
 """The "ray" backend of sim/loop/runner.py on a real local Ray cluster of 2 workers: the same
-episodes.jsonl as the local backend, and a sweep killed mid-run resumes with every episode exactly
-once. Slow: starting a Ray cluster and its workers takes tens of seconds."""
+episodes.jsonl as the local backend; a sweep killed mid-run resumes with every episode exactly
+once; a worker process killed mid-episode has that episode run again, once (a worker that dies
+on every try gives the episode a failed line), and the sweep ends with every episode once.
+Slow: starting a Ray cluster and its workers takes tens of seconds."""
 import json
 import os
 import signal
@@ -13,9 +15,10 @@ import numpy as np
 import pytest
 
 from sim.evaluation.experiment import run_grid
+from sim.evaluation.metrics import episode_metrics
 from sim.loop.episode_log import load_episode_log
-from sim.loop.run_dir import EPISODES_FILE, read_episodes
-from sim.loop.runner import make_tasks
+from sim.loop.run_dir import EPISODES_FILE, episode_key, read_episodes
+from sim.loop.runner import RAY_TASK_RETRIES, make_tasks, run_tasks
 
 ray = pytest.importorskip("ray")
 
@@ -35,6 +38,24 @@ RUN_FIELDS = ("provenance", "wall_s")
 TIMING_PREFIX = "time_"
 #: How long the killed sweep may take to write its first line (Ray's start included).
 FIRST_LINE_TIMEOUT_S = 300
+#: The environment variable naming the folder where the dying scorer counts each episode's tries.
+TRIES_DIR_ENV = "PIOFORMER_TEST_RAY_TRIES"
+#: The episodes whose worker the scorer kills: on the first try only, and on every try.
+DIES_ONCE, DIES_ALWAYS = episode_key("merge", "idm", FIRST_SEED), episode_key("highway", "idm", FIRST_SEED + 1)
+#: The process title of a Ray worker while it runs an episode (Ray names it after the task's function).
+EPISODE_WORKER_TITLE = "ray::run_episode_task"
+
+
+def score_killing_workers(log) -> dict:
+    """episode_metrics, after counting the try in TRIES_DIR_ENV; SIGKILLs its own worker on the first
+    try of DIES_ONCE and on every try of DIES_ALWAYS (mid-episode: the log is saved, no line returned)."""
+    key = episode_key(log.meta["scenario"], log.meta["policy"], log.meta["seed"])
+    tries = Path(os.environ[TRIES_DIR_ENV]) / key
+    with open(tries, "a") as fh:
+        fh.write("try\n")
+    if key == DIES_ALWAYS or (key == DIES_ONCE and tries.read_text().count("try") == 1):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return episode_metrics(log)
 
 
 def _ray_env() -> dict[str, str]:
@@ -118,3 +139,69 @@ def test_ray_sweep_killed_mid_run_resumes_with_every_episode_once(tmp_path):
     assert f"{len(expected) - len(first)} episodes run, {len(first)} already done" in done.stdout
     assert not any(r.get("error") for r in read_episodes(out))
     assert all((out / "logs" / f"{k}.npz").is_file() for k in keys)
+
+
+def test_a_ray_worker_killed_mid_episode_runs_it_again_once(tmp_path, monkeypatch):
+    """2 scenes x idm x 2 seeds; the worker of one episode is killed on its first try, another's on
+    every try: the first is run again once and finishes, the second gets one failed line after
+    1 + RAY_TASK_RETRIES tries, and every other episode runs once; the sweep goes on to the end."""
+    for name, value in _ray_env().items():
+        monkeypatch.setenv(name, value)
+    tries = tmp_path / "tries"
+    tries.mkdir()
+    monkeypatch.setenv(TRIES_DIR_ENV, str(tries))
+    tasks = make_tasks(["merge", "highway"], ["idm"], 2, FIRST_SEED, max_steps=MAX_STEPS)
+    try:
+        assert run_tasks(tasks, tmp_path / "run", score_killing_workers, workers=RAY_WORKERS, backend="ray",
+                         progress=False) == (len(tasks), 0)
+    finally:
+        ray.shutdown()
+    counts = {p.name: p.read_text().count("try") for p in tries.iterdir()}
+    assert counts == {t.key: {DIES_ONCE: 2, DIES_ALWAYS: 1 + RAY_TASK_RETRIES}.get(t.key, 1) for t in tasks}
+    lines = [json.loads(x) for x in (tmp_path / "run" / EPISODES_FILE).read_text().splitlines()]
+    assert sorted(x["key"] for x in lines) == sorted(t.key for t in tasks)  # each once
+    failed = [x for x in lines if x.get("error")]
+    assert [x["key"] for x in failed] == [DIES_ALWAYS] and failed[0]["attempt"] == 1
+    assert "the Ray worker running the episode died" in failed[0]["error"]
+
+
+def _episode_workers() -> list[int]:
+    """PIDs of this machine's processes titled EPISODE_WORKER_TITLE (Ray workers running an episode)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and (proc / "cmdline").read_bytes().startswith(EPISODE_WORKER_TITLE.encode()):
+                pids.append(int(proc.name))
+        except OSError:  # gone meanwhile
+            pass
+    return pids
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").is_file(), reason="finds Ray's workers through /proc")
+def test_a_ray_worker_killed_from_outside_leaves_every_episode_once(tmp_path):
+    """`pioformer run --backend ray`, and a Ray worker SIGKILLed while it runs an episode: the sweep
+    ends (exit 0) with every episode exactly once and none failed."""
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "sim.cli", "run", "--scenario", "highway,merge", "--policy", "idm",
+            "--episodes", "2", "--seed", str(FIRST_SEED), "--max-steps", str(MAX_STEPS),
+            "--workers", str(RAY_WORKERS), "--backend", "ray", "--out", str(out), "--no-report"]
+    proc = subprocess.Popen(args, env=_ray_env(), cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        deadline, killed = time.time() + FIRST_LINE_TIMEOUT_S, None
+        while time.time() < deadline and proc.poll() is None and killed is None:
+            workers = _episode_workers()
+            if workers:
+                killed = workers[0]
+                os.kill(killed, signal.SIGKILL)
+            time.sleep(0.05)
+        stdout, stderr = proc.communicate(timeout=FIRST_LINE_TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert killed is not None, "no Ray worker was seen running an episode"
+    assert proc.returncode == 0, stderr[-3000:]
+    keys = _keys(out)
+    assert sorted(keys) == sorted(t.key for t in make_tasks(["highway", "merge"], ["idm"], 2, FIRST_SEED))
+    assert not any(r.get("error") for r in read_episodes(out))
+    assert "4 episodes run, 0 already done" in stdout
