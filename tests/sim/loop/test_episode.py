@@ -52,6 +52,17 @@ def test_idm_policy_logs_its_own_controls():
     assert log["policy_active"][TAKEOVER_STEP:].all()
     assert (log["plan_fallback"] == -1).all() and log["pred_step"].size == 0
     assert np.isfinite(log["ego_control"][TAKEOVER_STEP:-1]).all()
+    # The realised motion: highway-env's bicycle integrates once per 0.1 s step, so the logged
+    # acceleration and yaw rate are the ego's speed and heading differences (float32 states), and
+    # with no clamp reached, the acceleration its IDM applied.
+    ego, realised = log["state"][:, log.ego].astype(np.float64), log["ego_realised"].astype(np.float64)
+    assert np.isnan(realised[-1]).all() and np.isfinite(realised[:-1]).all()
+    np.testing.assert_allclose(realised[:-1, 0], np.diff(ego[:, 3]) / 0.1, atol=1e-3)
+    np.testing.assert_allclose(realised[:-1, 1], np.diff(np.unwrap(ego[:, 2])) / 0.1, atol=1e-3)
+    moving = ego[TAKEOVER_STEP:-1, 3] > 1.0
+    np.testing.assert_allclose(realised[TAKEOVER_STEP:-1, 0][moving],
+                               log["ego_control"][TAKEOVER_STEP:-1, 0][moving], atol=1e-3)
+    assert episode_metrics(log)["comfort_source"] == "realised_acceleration"
 
 
 class _FailingPlanner:
