@@ -3,15 +3,17 @@ per state, whether the box is in several lanes at once, leaves the drivable area
 off every on-route lane (oncoming traffic), and whether its rear axle lies in an intersection.
 
 The road is the union of the lanes' strips (sim/rules/drivable_area.py: a lane's centre line
-widened by half its width). Each lane is cut into segments of about `spacing` m; a point's
-candidate lanes are those of its `CANDIDATE_SEGMENTS` nearest segment midpoints, and it lies in a
-lane's strip when its distance to one of that lane's segments is within half the lane's width plus
-the tolerance. Following the published scorer:
+widened by half its width) and the junctions' pavement (sim/rules/junctions.py). Each lane is cut
+into segments of about `spacing` m; a point's candidate lanes are those of its
+`CANDIDATE_SEGMENTS` nearest segment midpoints, and it lies in a lane's strip when its distance
+to one of that lane's segments is within half the lane's width plus the tolerance. Following
+the published scorer:
 - several lanes: more than one lane holds a corner of the box and no lane holds all four;
-- off the drivable area: some corner lies in no lane's strip (`off_drivable_area`);
+- off the drivable area: some corner lies in no lane's strip and on no junction's pavement
+  (`off_drivable_area`);
 - oncoming traffic: the centre lies in no on-route lane (a lane of a road the route passes);
-- intersection: the rear axle lies in a lane LaneMap marks `is_intersection` (junction
-  connectors and the roundabout ring).
+- intersection: the rear axle lies in a junction's conflict area (nuPlan's intersection layer:
+  the intersection's square, the roundabout's disc).
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ import numpy as np
 
 from motion.polyline import project_on_segments_xy
 from sim.rules.drivable_area import off_drivable_area, outside_lane_strip
+from sim.rules.junctions import junction_areas, outside_polygons
 
 #: Segments looked at per point (the nearest midpoints; enough for the lanes overlapping a junction).
 CANDIDATE_SEGMENTS = 16
@@ -39,26 +42,38 @@ class BoxAreas:
     intersection: np.ndarray
 
 
+def _outside_polygons_near(points: np.ndarray, polygons: list, reach: float) -> np.ndarray:
+    """`outside_polygons` of points [n, 2], each polygon tested only on the points within `reach` of
+    its bounding box (the others lie farther than `reach` outside it: inf)."""
+    out = np.full(len(points), np.inf)
+    for poly in polygons:
+        near = np.all((points >= poly.min(0) - reach) & (points <= poly.max(0) + reach), axis=1)
+        if near.any():
+            out[near] = np.minimum(out[near], outside_polygons(points[near], [poly]))
+    return out
+
+
 class LaneStrips:
     """Every lane of a network as segments with their lane's code, half width and intersection flag."""
 
     def __init__(self, start: np.ndarray, vec: np.ndarray, lane: np.ndarray, half_width: np.ndarray,
-                 intersection: np.ndarray, keys: list, tolerance: float) -> None:
+                 keys: list, tolerance: float, conflict_areas: list, pavement: list) -> None:
         """start, vec [S, 2] of each segment; lane [S] its lane's code (into `keys`); half_width [S] [m];
-        intersection [num lanes] bool per lane code; `tolerance` [m] outside a strip still on it."""
+        `tolerance` [m] outside a strip still on it; the junctions' conflict areas and pavement
+        (convex polygons [k, 2], sim/rules/junctions.junction_areas)."""
         from scipy.spatial import cKDTree
 
         self.start, self.vec, self.lane = start, vec, lane
-        self.half_width, self.intersection, self.keys, self.tolerance = half_width, intersection, keys, tolerance
+        self.half_width, self.keys, self.tolerance = half_width, keys, tolerance
+        self.conflict_areas, self.pavement = conflict_areas, pavement
         self._tree = cKDTree(start + 0.5 * vec)
 
     @classmethod
     def from_lane_map(cls, lane_map: Any, spacing: float, tolerance: float) -> "LaneStrips":
         """The lanes of a sim.scene.lanes.LaneMap, each sampled every `spacing` m."""
-        from predictor.sample import LANE_ATTRS
         from sim.scene.lanes import sample_lane
 
-        starts, vecs, codes, half = [], [], [], []
+        starts, vecs, codes, half, lines, widths = [], [], [], [], [], []
         for code, key in enumerate(lane_map.keys):
             lane = lane_map.lane(key)
             pts = sample_lane(lane, spacing)
@@ -66,9 +81,11 @@ class LaneStrips:
             vecs.append(np.diff(pts, axis=0))
             codes.append(np.full(len(pts) - 1, code))
             half.append(np.full(len(pts) - 1, 0.5 * float(lane.width_at(0.0))))
-        junction = np.asarray(lane_map.lane_attr)[:, LANE_ATTRS.index("is_intersection")] > 0.5
+            lines.append(pts)
+            widths.append(float(lane.width_at(0.0)))
+        conflict, pavement = junction_areas(lines, np.array(widths))
         return cls(np.concatenate(starts), np.concatenate(vecs), np.concatenate(codes), np.concatenate(half),
-                   junction, list(lane_map.keys), tolerance)
+                   list(lane_map.keys), tolerance, conflict, pavement)
 
     def codes_of_roads(self, lanes: tuple) -> np.ndarray:
         """The codes [n] of every lane of the roads (from, to) that `lanes` (lane indices) pass."""
@@ -107,8 +124,13 @@ class LaneStrips:
         single = (in_all & (first >= 0)).any(1)
         centre_codes = codes[:, 4]
         on = np.isin(centre_codes, on_route) & (centre_codes >= 0)
-        rear = codes[:, 5]
-        junction = np.where(rear >= 0, self.intersection[np.maximum(rear, 0)], False).any(1)
+        corner_out = outside[:, :4].copy()
+        off_strips = corner_out > self.tolerance
+        if off_strips.any():  # on no strip: maybe on a junction's pavement
+            corner_out[off_strips] = np.minimum(corner_out[off_strips],
+                                                _outside_polygons_near(pts[:, :4][off_strips], self.pavement,
+                                                                       self.tolerance))
+        junction = _outside_polygons_near(pts[:, 5], self.conflict_areas, 0.0) <= 0.0
         return BoxAreas(multiple_lanes=((distinct > 1) & ~single).reshape(lead),
-                        off_drivable=off_drivable_area(outside[:, :4], self.tolerance).reshape(lead),
+                        off_drivable=off_drivable_area(corner_out, self.tolerance).reshape(lead),
                         oncoming=(~on.any(1)).reshape(lead), intersection=junction.reshape(lead))

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motion.bicycle import HIGHWAY_ENV_WHEELBASE, centre_from_rear_axle, lagged_bicycle_step, rear_axle_from_centre
+from motion.bicycle import (HIGHWAY_ENV_WHEELBASE, LAGGED_STATE_DIM, centre_from_rear_axle, lagged_bicycle_step,
+                            rear_axle_from_centre)
 from motion.boxes import box_corners, box_distance
 from motion.idm import desired_gap, idm_acceleration
 from motion.lqr_tracker import LqrTracker
@@ -72,31 +73,38 @@ def _corridor_agents(path: CentreLine, corners: np.ndarray, corridor: tuple[floa
     return across & along
 
 
-def _leaders(path: CentreLine, rows: np.ndarray, progress: np.ndarray, ego_pose: np.ndarray, boxes: np.ndarray,
-             centres: np.ndarray, agent_heading: np.ndarray, agent_speed: np.ndarray, corridor: tuple[float, float],
-             ego_size: tuple[float, float], wheelbase: float, leaders: _Leaders) -> None:
-    """Fills `leaders` at `rows` (the proposals along `path`, at rear-axle progress [n] and poses [n, 3])
-    from the agents' boxes [M, 4, 2], centres [M, 2], headings and speeds [M] at the step."""
+def _leaders(paths: list[CentreLine], path_of: np.ndarray, progress: np.ndarray, ego_pose: np.ndarray,
+             boxes: np.ndarray, centres: np.ndarray, agent_heading: np.ndarray, agent_speed: np.ndarray,
+             corridors: list[tuple[float, float]], ego_size: tuple[float, float], wheelbase: float,
+             leaders: _Leaders) -> None:
+    """Fills `leaders` of every proposal (along paths[path_of], at rear-axle progress [P] and poses
+    [P, 3]) from the agents' boxes [m, 4, 2], centres [m, 2], headings and speeds [m] at the step."""
     length, width = ego_size
-    window = (corridor[0] - CORRIDOR_MARGIN_M, corridor[1] + CORRIDOR_MARGIN_M)
-    touching = _corridor_agents(path, boxes, corridor, 0.5 * width, window) if len(boxes) else np.zeros(0, bool)
-    leaders.progress[rows] = path.arclength[-1]
-    leaders.speed[rows] = 0.0
-    leaders.rear_length[rows] = 0.5 * length
-    if not touching.any():
+    leaders.progress[:] = np.array([p.arclength[-1] for p in paths])[path_of]
+    leaders.speed[:] = 0.0
+    leaders.rear_length[:] = 0.5 * length
+    if len(boxes) == 0:
         return
-    idx = np.flatnonzero(touching)
-    agent_s, _ = path.project(centres[idx], window)  # [m]
-    centre = ego_pose[:, :2] + 0.5 * wheelbase * np.stack([np.cos(ego_pose[:, 2]), np.sin(ego_pose[:, 2])], -1)
-    ego_box = box_corners(centre, ego_pose[:, 2], length, width)  # [n, 4, 2]
-    gap = box_distance(ego_box[:, None], boxes[idx][None])  # [n, m]
-    gap = np.where(agent_s[None] > progress[:, None], gap, np.inf)
+    eligible = np.zeros((len(progress), len(boxes)), bool)  # [P, m]: in the path's corridor and ahead
+    for i, path in enumerate(paths):
+        window = (corridors[i][0] - CORRIDOR_MARGIN_M, corridors[i][1] + CORRIDOR_MARGIN_M)
+        touching = _corridor_agents(path, boxes, corridors[i], 0.5 * width, window)
+        rows = np.flatnonzero(path_of == i)
+        if touching.any() and len(rows):
+            agent_s, _ = path.project(centres, window)  # [m]
+            eligible[rows] = touching[None] & (agent_s[None] > progress[rows, None])
+    if not eligible.any():
+        return
+    cols = np.flatnonzero(eligible.any(0))
+    rows = np.flatnonzero(eligible.any(1))
+    centre = ego_pose[rows, :2] + 0.5 * wheelbase * np.stack([np.cos(ego_pose[rows, 2]), np.sin(ego_pose[rows, 2])], -1)
+    ego_box = box_corners(centre, ego_pose[rows, 2], length, width)  # [r, 4, 2]
+    gap = np.where(eligible[np.ix_(rows, cols)], box_distance(ego_box[:, None], boxes[cols][None]), np.inf)
     j = np.argmin(gap, axis=1)
-    found = np.isfinite(gap[np.arange(len(rows)), j])
-    r = rows[found]
-    leaders.progress[r] = progress[found] + gap[found, j[found]]
-    leaders.rear_length[r] = 0.0
-    leaders.speed[r] = agent_speed[idx[j[found]]] * np.cos(agent_heading[idx[j[found]]] - ego_pose[found, 2])
+    nearest = cols[j]
+    leaders.progress[rows] = progress[rows] + gap[np.arange(len(rows)), j]
+    leaders.rear_length[rows] = 0.0
+    leaders.speed[rows] = agent_speed[nearest] * np.cos(agent_heading[nearest] - ego_pose[rows, 2])
 
 
 def idm_step(progress: np.ndarray, speed: np.ndarray, leaders: _Leaders, target: np.ndarray, idm: IdmParameters,
@@ -138,6 +146,15 @@ def _near_corridors(line: CentreLine, forecast: Forecast, steps: int, s_window: 
     return (np.abs(lateral) <= reach_m) & (s >= s_window[0]) & (s <= s_window[1])
 
 
+def _poses(paths: list[CentreLine], rows_of: list[np.ndarray], progress: np.ndarray) -> np.ndarray:
+    """The path poses [P, ..., 3] (x, y, heading) at each proposal's progress [P, ...] along its path."""
+    out = np.empty(progress.shape + (3,))
+    for path, rows in zip(paths, rows_of):
+        out[rows, ..., :2] = path.at(progress[rows], np.zeros(progress[rows].shape))
+        out[rows, ..., 2] = path.heading_at(progress[rows])
+    return out
+
+
 def idm_references(paths: list[CentreLine], offsets: np.ndarray, rear_xy: np.ndarray, rear_speed: float,
                    forecast: Forecast, config: PdmConfig, ego_size: tuple[float, float], dt: float, wheelbase: float,
                    target: np.ndarray) -> np.ndarray:
@@ -148,27 +165,25 @@ def idm_references(paths: list[CentreLine], offsets: np.ndarray, rear_xy: np.nda
     path_of = np.repeat(np.arange(len(paths)), n)
     start = np.array([float(p.project(rear_xy[None])[0][0]) for p in paths])
     progress, speed = start[path_of].copy(), np.full(P, rear_speed)
-    poses = np.empty((P, H + 1, 3))
     leaders = _Leaders(np.zeros(P), np.zeros(P), np.zeros(P))
     reach = float(np.max(target)) * idm.corridor_steps * dt
     sideways = float(np.max(np.abs(offsets))) + 0.5 * ego_size[1] + 0.5 * float(np.hypot(*forecast.size.max(0))) \
         if forecast.num_agents else 0.0
     near = _near_corridors(paths[0], forecast, H, (start[0] - CORRIDOR_MARGIN_M, start[0] + reach + CORRIDOR_MARGIN_M),
                            sideways + CORRIDOR_MARGIN_M)
-    for t in range(H + 1):
-        for i, path in enumerate(paths):
-            rows = np.flatnonzero(path_of == i)
-            poses[rows, t, :2] = path.at(progress[rows], np.zeros(len(rows)))
-            poses[rows, t, 2] = path.heading_at(progress[rows])
-        if t == H:
-            break
+    rows_of = [np.flatnonzero(path_of == i) for i in range(len(paths))]
+    track = np.empty((P, H + 1))  # each proposal's progress along its path
+    corridors = [(start[i], start[i] + reach) for i in range(len(paths))]
+    for t in range(H):
+        track[:, t] = progress
         if t == 0 or (t + 1) % idm.leader_update_steps == 0:
+            pose = _poses(paths, rows_of, progress)
             centres, boxes, heading, agent_speed = _agents_at(forecast, t + 1, np.flatnonzero(near[:, t + 1]))
-            for i, path in enumerate(paths):
-                rows = np.flatnonzero(path_of == i)
-                _leaders(path, rows, progress[rows], poses[rows, t], boxes, centres, heading, agent_speed,
-                         (start[i], start[i] + reach), ego_size, wheelbase, leaders)
+            _leaders(paths, path_of, progress, pose, boxes, centres, heading, agent_speed, corridors, ego_size,
+                     wheelbase, leaders)
         progress, speed = idm_step(progress, speed, leaders, np.tile(target, len(paths)), idm, dt)
+    track[:, H] = progress
+    poses = _poses(paths, rows_of, track)
     return poses
 
 
@@ -187,7 +202,7 @@ def simulate_proposals(state0: np.ndarray, previous_control: np.ndarray, line: C
     target = np.asarray(config.speed_fractions, np.float64) * limit
     reference = idm_references(paths, np.asarray(config.lateral_offsets, np.float64), rear0[:2], float(rear0[3]), forecast, config, ego_size, dt, wheelbase, target)
     tracker = LqrTracker(reference, dt, wheelbase, config.tracker)
-    bicycle = np.empty(reference.shape[:2] + (6,))
+    bicycle = np.empty(reference.shape[:2] + (LAGGED_STATE_DIM,))
     bicycle[:, 0] = rear0
     for t in range(H):
         accel, rate = tracker.command(t, bicycle[:, t])
