@@ -195,15 +195,19 @@ def reweighted(step: TreeStep, params: np.ndarray, old: np.ndarray, new: np.ndar
 
 def solve_tree(step: TreeStep, u0: np.ndarray, params: np.ndarray, weights: np.ndarray
                ) -> tuple[SolveResult, np.ndarray, np.ndarray, np.ndarray, int, float]:
-    """Solve the tree from u0; with cvar_alpha < 1, re-weight by CVaR at the branch costs and
-    re-solve warm (cvar_iterations solves at most). (result, params, weights, branch costs J_s [S],
+    """Solve the tree from u0; with cvar_alpha < 1, re-weight by CVaR at the branch costs (the
+    mean of the Rockafellar-Uryasev weights at the solutions so far) and re-solve warm
+    (cvar_iterations solves at most). (result, params, weights, branch costs J_s [S],
     iterations, seconds)."""
     c = step.config.contingency
     result = step.solver.solve(u0, params, step.lower, step.upper)
     iterations, seconds = result.iterations, result.solve_time_s
     costs = branch_costs(step, result.controls, params, weights)
+    tail = []  # the Rockafellar-Uryasev weights at each solution so far
     for _ in range(c.cvar_iterations - 1 if c.cvar_alpha < 1 else 0):
-        new = risk_weights(costs, step.scenarios.probability, c.cvar_alpha)
+        tail.append(risk_weights(costs, step.scenarios.probability, c.cvar_alpha))
+        # Averaged: a branch that leaves the tail once re-weighted would otherwise flip back and forth.
+        new = np.mean(tail, axis=0)
         if np.max(np.abs(new - weights)) < WEIGHT_TOLERANCE or not np.all(np.isfinite(result.controls)):
             break
         params, weights = reweighted(step, params, weights, new), new
