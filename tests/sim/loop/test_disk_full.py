@@ -251,3 +251,29 @@ def test_a_checkpoint_that_fills_the_disk_keeps_the_old_one(tmp_path, monkeypatc
     with pytest.raises(DiskFullError, match="last.pt"):
         checkpoint.atomic_torch_save({"w": torch.ones(1000)}, path)
     assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["last.pt"]
+
+
+def test_a_full_disk_in_a_ray_worker_stops_the_sweep_and_a_dead_worker_fails_its_episode():
+    """The Ray backend's results (runner._ray_result, with stand-ins for Ray's exception types): a
+    task that raised DiskFullError has it raised in the driver, unwrapped from Ray's RayTaskError;
+    a task whose worker died on every try becomes a failed line."""
+    from types import SimpleNamespace
+
+    class RayError(Exception):
+        pass
+
+    class RayTaskError(RayError):
+        def __init__(self, cause):
+            self.cause = cause
+
+    def get(ref):
+        raise ref
+
+    fake_ray = SimpleNamespace(exceptions=SimpleNamespace(RayError=RayError, RayTaskError=RayTaskError), get=get)
+    task = runner.EpisodeTask("merge", "idm", 1)
+    full = DiskFullError(errno.ENOSPC, os.strerror(errno.ENOSPC), "logs/merge__idm__seed1.npz")
+    with pytest.raises(DiskFullError, match="merge__idm__seed1.npz"):
+        runner._ray_result(fake_ray, RayTaskError(full), task, {})
+    line = runner._ray_result(fake_ray, RayError("worker died"), task, {"backend": "ray"})
+    assert line["key"] == task.key and "the Ray worker running the episode died" in line["error"]
+    assert line["provenance"] == {"backend": "ray", "seed": 1}
