@@ -13,6 +13,7 @@ import numpy as np
 from scipy import stats
 
 from sim.evaluation.collisions import COLLISION_LINES
+from sim.evaluation.metrics import COMFORT_FROM_SPEED
 from sim.rules.collisions import COLLISION_TYPES
 from sim.rules.comfort import COMFORT_CHECKS
 from sim.evaluation.statistics import CONFIDENCE, paired_bootstrap, wilson_interval
@@ -193,6 +194,9 @@ def cell_entry(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     entry["at-fault collisions by type"] = collision_type_counts(rows, "at_fault_collision_types")
     entry["comfort failures by check"] = comfort_failure_counts(rows)
     entry["CLS progress reference"] = sorted({str(r["cls_reference"]) for r in rows if r.get("cls_reference")})
+    # What comfort was filtered from; rows scored before the source was named filtered the speed derivative.
+    entry["comfort source"] = sorted({str(r.get("comfort_source") or COMFORT_FROM_SPEED) for r in rows
+                                      if r.get("comfortable") is not None})
     return entry
 
 

@@ -130,6 +130,8 @@ def test_comparison_json_holds_every_pair_the_primary_family_and_the_cells():
     assert cell["CLS"]["value"] == pytest.approx(4 / 6) and cell["CLS progress reference"] == ["idm"]
     main = next(e for e in comp["by_scenario"] if e["policy"] == "pioformer-planner")
     assert main["comfort failures by check"]["lon_accel"] == 1 and main["headroom captured"] is None
+    # These rows name no comfort source: scored before it was named, from the speed derivative.
+    assert main["comfort source"] == ["speed_derivative"]
     assert any(t["target"] == "at-fault collisions <= 2%" for t in comp["targets"])
     assert comp["by_level"][0]["level"] == "strong"
 
