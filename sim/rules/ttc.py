@@ -32,7 +32,7 @@ TTC_BOUND_S = 0.95
 #: nuPlan's constant-velocity projection: horizon and step [s].
 TTC_HORIZON_S = 3.0
 TTC_STEP_S = 0.1
-#: nuPlan treats the ego as stopped (no TTC) below this speed [m/s].
+#: nuPlan treats the ego as stopped (no TTC) at or below this speed [m/s].
 TTC_STOPPED_SPEED_MPS = 5e-3
 #: PDM-Closed probes the constant-velocity projections at these times [s], the last one the bound.
 PDM_TTC_PROBES_S = (0.25, 0.5, 0.75, TTC_BOUND_S)
