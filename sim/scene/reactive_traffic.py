@@ -12,7 +12,8 @@ Reactive traffic does the same on highway-env's vehicles:
 * the **path ahead** of a vehicle starts at its front bumper on its lane and follows its route
   (highway-env's `route`, the lanes `RoadNetwork.next_lane` would take, on a copy of the route
   so nothing is consumed) for `lookahead(speed)` metres, sampled every `spacing_m`;
-* its **corridor** is that path cut into pieces of the vehicle's width (`corridor_pieces`);
+* its **corridor** is that path cut into pieces of the vehicle's width plus `lateral_margin_m` on
+  each side (`corridor_pieces`; highway-env's lane following lags the centre line on curves);
   while it changes lanes, the corridors along both its current and its target lane count, the
   harder braking wins (as highway-env's IDM checks both lanes);
 * the **obstacles** are the boxes of every other vehicle on the road (the ego, crashed and
@@ -21,8 +22,9 @@ Reactive traffic does the same on highway-env's vehicles:
   vehicles whose centre is ahead of the follower's front bumper, so a close follower's
   projection never reads as an obstacle ahead of the car it follows);
 * the **leader** is the obstacle that touches the corridor nearest along the path; the gap is the
-  path's arc length from the front bumper to the first corridor piece it touches, its speed is
-  the leader's speed along the path there (a crossing car moves across the path: about 0);
+  path's arc length from the front bumper to the first corridor piece it touches (at most one
+  piece early), its speed is the leader's speed along the path there (a crossing car moves
+  across the path: about 0);
 * the **acceleration** is IDM (motion/idm.py) with the vehicle's own highway-env constants of
   the scene (COMFORT_ACC_MAX, COMFORT_ACC_MIN, DISTANCE_WANTED less the vehicle's length as the
   bumper-to-bumper standstill gap, TIME_WANTED, DELTA) and its target speed capped by its lane's

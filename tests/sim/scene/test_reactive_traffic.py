@@ -208,8 +208,8 @@ def test_default_shard_settings_are_those_of_before_the_mode():
 
 # --------------------------------------------------------------------------- real scenes (slow)
 #: The intersection-dense seed and the ego's place and heading for the stopped-ego case: at rest in
-#: the junction's conflict area, from reset on, where highway-env's IDM hits it after 3.0 s. (Where a
-#: car is already within its braking distance when the ego appears, 0.7-1.1 s after reset on other
+#: the junction's conflict area, from reset on, where highway-env's IDM hits it after 3.1 s. (Where a
+#: car is already within its braking distance when the ego appears, 0.3-1.2 s after reset on other
 #: seeds, no traffic can stop in time.)
 STOPPED_EGO_SEED = 1
 STOPPED_EGO_XY = (0.0, 2.0)
