@@ -1,12 +1,11 @@
 """nuPlan's closed-loop rules, defined once, as pure functions on arrays.
 
-Used by PDM-Closed's scorer (sim/loop/policies/pdm_closed/scorer.py), which applies them to
-forecasts over its proposals' horizon, and by the episode metrics (sim/evaluation/), which apply
-them to the logged episode:
+Used by PDM-Closed's scorer (sim/loop/policies/pdm_closed/scorer.py and ego_areas.py), which
+applies them to its simulated proposals against forecasts, and by the episode metrics
+(sim/evaluation/), which apply them to the logged episode:
 
 - collisions.py: collision types, which of them the ego is at fault for, the collision energy,
-  nuPlan's ahead / behind angles from the rear axle, and the at-fault box overlaps of forecast
-  trajectories;
+  nuPlan's ahead / behind angles from the rear axle;
 - ttc.py: time to collision under constant-velocity projection;
 - drivable_area.py: whether the ego's box stays on the road's lanes and junction pavement;
 - junctions.py: the lane graph, junctions' conflict areas and pavement from the lanes' centre

@@ -21,15 +21,13 @@ Where the rear axle lies depends on the vehicle model: highway-env's kinematic b
 (highway_env.vehicle.kinematics.Vehicle.step: slip angle arctan(tan(delta) / 2), the heading rate
 v sin(beta) / (LENGTH / 2), i.e. l_r = l_f = LENGTH / 2 about the centre) puts it half a length
 behind the centre, at the rear edge: 2.5 m behind the centre of our 5 m cars
-(HIGHWAY_ENV_REAR_AXLE_FRACTION, what the episode metrics use); nuPlan's vehicle has it
-NUPLAN_REAR_AXLE_BEHIND_CENTRE_M behind the centre (what PDM-Closed's scorer uses, as published).
+(HIGHWAY_ENV_REAR_AXLE_FRACTION, what the episode metrics and PDM-Closed's scorer use; nuPlan's
+vehicle has it 1.46 m behind the centre).
 
 Collision energy: the ego's delta-v, m_o / (m_e + m_o) * |v_e - v_o| (velocity vectors:
 sqrt(v_e^2 + v_o^2 - 2 v_e v_o cos(psi_e - psi_o))), both masses VEHICLE_MASS_KG.
 
-PDM-Closed scores forecasts, where the contact's type is not worked out: `at_fault_overlaps`
-counts an overlap unless it is of a never-at-fault type (the ego stopped, the other behind its
-rear axle), so lateral contacts count as at fault.
+PDM-Closed's scorer classifies each simulated first contact with `collision_type` and `at_fault`.
 """
 from __future__ import annotations
 
@@ -43,8 +41,6 @@ STOPPED_SPEED_MPS = 0.05
 VEHICLE_MASS_KG = 2000.0
 #: highway-env's rear axle behind the box centre, as a fraction of the length.
 HIGHWAY_ENV_REAR_AXLE_FRACTION = 0.5
-#: nuPlan's vehicle: the rear axle lies this far behind its centre [m].
-NUPLAN_REAR_AXLE_BEHIND_CENTRE_M = 1.46
 #: nuPlan's `is_agent_ahead` tolerance: at most this far off the ego's heading [deg].
 AHEAD_MAX_ANGLE_DEG = 30.0
 #: nuPlan's `is_agent_behind` tolerance: more than this off the ego's heading [deg].
@@ -149,32 +145,3 @@ def ego_delta_v(ego: np.ndarray, other: np.ndarray, ego_mass: float = VEHICLE_MA
     closing = ve * ve + vo * vo - 2.0 * ve * vo * np.cos(float(ego[2]) - float(other[2]))
     return float(other_mass / (ego_mass + other_mass) * np.sqrt(max(0.0, closing)))
 
-
-def at_fault_overlaps(ego_xy: np.ndarray, ego_psi: np.ndarray, ego_v: np.ndarray, ego_size: tuple[float, float],
-                      agent_xy: np.ndarray, agent_psi: np.ndarray, agent_size: np.ndarray,
-                      rear_axle_behind_centre_m: float = NUPLAN_REAR_AXLE_BEHIND_CENTRE_M) -> np.ndarray:
-    """Whether the ego's box overlaps each agent's at each step, and the ego may be at fault (not
-    stopped, the agent's centre not behind it as seen from its rear axle, `is_agent_behind`;
-    lateral contacts count):
-    ego xy [P, S, 2], psi, v [P, S]; agents xy [M, K, S, 2], psi [M, K, S], size [M, 2] -> [P, M, K, S] bool.
-
-    Only pairs whose centres are closer than their half diagonals summed are tested box by box.
-    """
-    P, S = ego_xy.shape[:2]
-    M, K = agent_xy.shape[:2]
-    out = np.zeros((P, M, K, S), bool)
-    if M == 0:
-        return out
-    rel = agent_xy[None] - ego_xy[:, None, None]  # [P, M, K, S, 2]
-    reach = 0.5 * (np.hypot(*ego_size) + np.hypot(agent_size[:, 0], agent_size[:, 1]))  # [M]
-    near = (rel ** 2).sum(-1) < (reach ** 2)[None, :, None, None]
-    if not near.any():
-        return out
-    p, m, k, s = np.nonzero(near)
-    ego_box = box_corners(ego_xy[p, s], ego_psi[p, s], ego_size[0], ego_size[1])
-    agent_box = box_corners(agent_xy[m, k, s], agent_psi[m, k, s], agent_size[m, 0], agent_size[m, 1])
-    hit = boxes_overlap(ego_box, agent_box)
-    axle = rear_axle_xy(ego_xy[p, s], ego_psi[p, s], rear_axle_behind_centre_m)
-    blamed = ~is_stopped(ego_v[p, s]) & ~is_agent_behind(axle, ego_psi[p, s], agent_xy[m, k, s])
-    out[p, m, k, s] = hit & blamed
-    return out

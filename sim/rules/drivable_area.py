@@ -12,8 +12,9 @@ The episode metrics allow nuPlan's 0.3 m (EVALUATION_TOLERANCE_M; nuplan-devkit'
 between lanes at junctions; without the junction pavement, correct turns at the roundabout's
 entries and exits reach 0.4 m outside the strips. They measure the distance to each lane's
 centre line segment by segment (sim/evaluation/road_compliance.py). PDM-Closed checks its
-proposals with `DrivableArea`: the lanes sampled every metre in a KD-tree, a point's strip that
-of its nearest lane sample, with its own tolerance (PdmConfig.drivable_tolerance_m).
+proposals' corners against the lane strips (`outside_lane_strip`, segment by segment) and the
+junction pavement with no tolerance, as published (sim/loop/policies/pdm_closed/ego_areas.py).
+`DrivableArea` is the lookup by the nearest lane sample in a KD-tree.
 """
 from __future__ import annotations
 

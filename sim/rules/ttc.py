@@ -2,7 +2,6 @@
 is the first projected time at which the ego's box overlaps another's, and a TTC within
 TTC_BOUND_S is a violation.
 
-Two forms of the rule, each as its user needs it:
 - `time_to_collision_at`: the episode metrics' TTC of one logged step, the projections sampled
   every TTC_STEP_S from TTC_STEP_S up to, not including, TTC_HORIZON_S (nuPlan's
   `np.arange(step, horizon, step)`), each vehicle at its heading and speed, the ego's box from its
@@ -14,18 +13,17 @@ Two forms of the rule, each as its user needs it:
   drops them from the collision on; the caller passes the others, and the one overlapping now is
   that collision), and a stopped ego (speed <= TTC_STOPPED_SPEED_MPS) has none. nuPlan sets the
   TTC of a step with an at-fault collision to 0: the caller does (sim/evaluation/metrics.py).
-- `ttc_violations`: PDM-Closed's check of simulated proposals against forecasts, each step of a
-  proposal and of a forecast projected at its own velocity to the probe times PDM_TTC_PROBES_S
-  (up to the bound), an overlap counted where the ego may be at fault
-  (sim/rules/collisions.at_fault_overlaps).
+
+PDM-Closed's scorer applies the same agent set (`is_agent_ahead`, `is_agent_behind`) to its
+proposals in tuplan_garage's own form (sim/loop/policies/pdm_closed/scorer.py: each state's box
+moved by 0 to 0.9 s against the forecasts then).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from motion.boxes import box_corners, boxes_overlap
-from sim.rules.collisions import (HIGHWAY_ENV_REAR_AXLE_FRACTION, at_fault_overlaps, is_agent_ahead, is_agent_behind,
-                                  rear_axle_xy)
+from sim.rules.collisions import HIGHWAY_ENV_REAR_AXLE_FRACTION, is_agent_ahead, is_agent_behind, rear_axle_xy
 
 #: nuPlan: a TTC within this is a violation [s].
 TTC_BOUND_S = 0.95
@@ -34,8 +32,6 @@ TTC_HORIZON_S = 3.0
 TTC_STEP_S = 0.1
 #: nuPlan treats the ego as stopped (no TTC) at or below this speed [m/s].
 TTC_STOPPED_SPEED_MPS = 5e-3
-#: PDM-Closed probes the constant-velocity projections at these times [s], the last one the bound.
-PDM_TTC_PROBES_S = (0.25, 0.5, 0.75, TTC_BOUND_S)
 
 
 def projection_times(horizon_s: float = TTC_HORIZON_S, step_s: float = TTC_STEP_S) -> np.ndarray:
@@ -82,16 +78,3 @@ def ttc_within_bound(min_ttc_s: float) -> bool:
     """Whether a TTC passes nuPlan's check: beyond TTC_BOUND_S."""
     return bool(min_ttc_s > TTC_BOUND_S)
 
-
-def ttc_violations(ego_xy: np.ndarray, ego_psi: np.ndarray, ego_v: np.ndarray, ego_size: tuple[float, float],
-                   agent_xy: np.ndarray, agent_psi: np.ndarray, agent_size: np.ndarray, agent_velocity: np.ndarray,
-                   probes_s: tuple[float, ...] = PDM_TTC_PROBES_S) -> np.ndarray:
-    """Whether each simulated ego trajectory comes within the TTC bound of each agent's mode:
-    ego xy [P, S, 2], psi, v [P, S]; agents xy, velocity [M, K, S, 2], psi [M, K, S], size [M, 2]
-    -> [P, M, K] bool (any step's projection to any probe time overlaps, the ego possibly at fault)."""
-    hit = np.zeros((ego_xy.shape[0],) + agent_xy.shape[:2], bool)  # [P, M, K]
-    ego_vel = np.stack([ego_v * np.cos(ego_psi), ego_v * np.sin(ego_psi)], axis=-1)  # [P, S, 2]
-    for tau in probes_s:
-        hit |= at_fault_overlaps(ego_xy + tau * ego_vel, ego_psi, ego_v, ego_size, agent_xy + tau * agent_velocity,
-                                 agent_psi, agent_size).any(-1)
-    return hit

@@ -1,5 +1,5 @@
 """nuPlan's collision rules on hand-built contacts: the type table in its order, fault, energy,
-and the at-fault overlaps of forecast trajectories."""
+and nuPlan's angles from the rear axle."""
 import numpy as np
 import pytest
 
@@ -47,26 +47,6 @@ def test_delta_v_is_the_mass_weighted_closing_speed():
     assert rules.ego_delta_v(np.array([0, 0, 0.0, 10.0]), np.array([0, 0, np.pi, 10.0])) == pytest.approx(10.0)
     # At right angles: sqrt(3^2 + 4^2) / 2.
     assert rules.ego_delta_v(np.array([0, 0, 0.0, 3.0]), np.array([0, 0, np.pi / 2, 4.0])) == pytest.approx(2.5)
-
-
-def test_at_fault_overlaps_blames_the_moving_ego_not_a_hit_from_behind():
-    # Two ego proposals over 2 steps along +x at 10 m/s: the first ends 3 m behind a car at x = 8
-    # (bumpers overlapping by 2 m at its last step), the second stopped at x = 0.
-    ego_xy = np.array([[[0.0, 0.0], [5.0, 0.0]], [[0.0, 0.0], [0.0, 0.0]]])  # [P 2, S 2, 2]
-    ego_psi = np.zeros((2, 2))
-    ego_v = np.array([[10.0, 10.0], [0.0, 0.0]])
-    ahead = np.array([[8.0, 0.0], [8.0, 0.0]])  # [S, 2]
-    behind = np.array([[-8.0, 0.0], [-3.0, 0.0]])  # reaches the second proposal's rear at its last step
-    agent_xy = np.stack([ahead, behind])[:, None]  # [M 2, K 1, S 2, 2]
-    agent_psi = np.zeros((2, 1, 2))
-    out = rules.at_fault_overlaps(ego_xy, ego_psi, ego_v, (5.0, 2.0), agent_xy, agent_psi, np.array([SIZE, SIZE]))
-    assert out.shape == (2, 2, 1, 2)
-    assert out[0, 0, 0].tolist() == [False, True]  # the moving ego runs into the car ahead
-    assert not out[0, 1].any()  # the car behind never reaches the moving ego
-    assert not out[1].any()  # the stopped ego is never at fault, though hit from behind
-    empty = rules.at_fault_overlaps(ego_xy, ego_psi, ego_v, (5.0, 2.0), np.zeros((0, 1, 2, 2)), np.zeros((0, 1, 2)),
-                                    np.zeros((0, 2)))
-    assert empty.shape == (2, 0, 1, 2)
 
 
 def test_nuplans_ahead_and_behind_angles_from_the_rear_axle():

@@ -1,4 +1,4 @@
-"""nuPlan's TTC rule on hand-computed closing cases: the metrics' sampled projection and PDM's probes."""
+"""nuPlan's TTC rule on hand-computed closing cases: the metrics' sampled projection and its agent set."""
 import numpy as np
 import pytest
 
@@ -32,18 +32,6 @@ def test_no_ttc_for_a_stopped_ego_a_car_behind_an_overlapping_one_or_a_far_one()
     far = np.array([[200.0, 0.0, np.pi, 30.0]])
     assert ttc.time_to_collision_at(moving, SIZE, far, sizes, times) == np.inf
     assert ttc.time_to_collision_at(moving, SIZE, np.zeros((0, 4)), np.zeros((0, 2)), times) == np.inf
-
-
-def test_pdm_probes_flag_a_gap_that_closes_within_the_bound():
-    # One proposal step at x = 0, 10 m/s; an agent stopped with its centre 12 m ahead (7 m of bumper gap):
-    # at 0.95 s the ego's projection has moved 9.5 m, overlapping; 20 m ahead (15 m of gap) it does not.
-    ego_xy, ego_psi, ego_v = np.zeros((1, 1, 2)), np.zeros((1, 1)), np.full((1, 1), 10.0)
-    near = np.array([[[[12.0, 0.0]]]])  # [M 1, K 1, S 1, 2]
-    far = np.array([[[[20.0, 0.0]]]])
-    still = np.zeros((1, 1, 1, 2))
-    for agent, expected in ((near, True), (far, False)):
-        hit = ttc.ttc_violations(ego_xy, ego_psi, ego_v, (5.0, 2.0), agent, np.zeros((1, 1, 1)), np.array([SIZE]), still)
-        assert hit.shape == (1, 1, 1) and bool(hit[0, 0, 0]) is expected
 
 
 def test_nuplans_agent_set_ahead_and_lateral_while_changing_lanes_or_in_a_junction():
