@@ -246,3 +246,20 @@ def test_bad_probabilities_never_reach_the_solver(planners, monkeypatch):
     with pytest.raises(PlannerInputError, match="neighbour_probs"):
         contingency.plan(inp)
 
+
+
+@pytest.mark.slow
+def test_cvar_weighs_the_adverse_branch_by_its_tail():
+    """CVaR_0.5 of the lead that may brake hard: the braking branch (p 0.3, the costlier) weighs
+    0.3 / 0.5, the cruising scenario the rest of the tail; the tree still keeps its promise."""
+    lane, t = _lane(False), _times()
+    cruise = (25.0 + 15.0 * t, np.zeros(T))
+    tc = np.clip(t, 0.0, 2.5)
+    brake = (25.0 + 15.0 * tc - 3.0 * tc ** 2, np.zeros(T))
+    planner = Planner(_config(mode="contingency", contingency=ContingencySettings(cvar_alpha=0.5)))
+    plan = planner.plan(_input(lane, 15.0, [brake, cruise]))
+    tree = _assert_tree_keeps_its_promise(plan, lane, [brake, cruise], [lane.heading(brake[0]), lane.heading(cruise[0])])
+    adverse = np.array([tree.scenarios.mode_of(s, 0) == 0 for s in range(len(tree.weights))])
+    # (copies of a scenario below the value at risk keep CVAR_FLOOR_FRACTION of their probability)
+    assert tree.weights[adverse].sum() == pytest.approx(P_ADVERSE / 0.5, abs=CVAR_FLOOR_FRACTION)
+    assert tree.weights[~adverse].sum() == pytest.approx(1 - P_ADVERSE / 0.5, abs=CVAR_FLOOR_FRACTION)
