@@ -3,7 +3,10 @@ MAX_OVERSPEED_MPS (an excess of that much, held throughout, scores 0).
 
 `speed_limit_compliance` is the episode metrics' time integral of the excess over one logged
 trajectory (steps without a known limit left out). PDM-Closed's scorer has no speed-limit term
-(its proposals' target speeds are fractions of the limit).
+(its proposals' target speeds are fractions of the limit). The limits are the lanes' own, which
+every lane of our scenes carries (sim/scene/lanes.py `assign_speed_limits`: highway-env's where it
+sets one, 50 km/h on the roundabout's approaches, the road-design curve speed on the ring and the
+junctions' turns).
 """
 from __future__ import annotations
 
