@@ -28,8 +28,6 @@ from sim.rules.junctions import junction_areas, outside_polygons
 
 #: Segments looked at per point (the nearest midpoints; enough for the lanes overlapping a junction).
 CANDIDATE_SEGMENTS = 16
-#: How far outside every strip a point with no candidate segment counts [m].
-FAR_OUTSIDE_M = 1e3
 
 
 @dataclass

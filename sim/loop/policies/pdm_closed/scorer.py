@@ -26,7 +26,7 @@ expectation over its modes: P(no event) = prod_agents (1 - sum_k p_k event_k).
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -45,8 +45,6 @@ WEIGHT_PROGRESS, WEIGHT_TTC, WEIGHT_COMFORT = 5.0, 5.0, 2.0
 MIN_PROGRESS_M = 0.1
 #: TTC: each state projected this many steps ahead at constant velocity (0 to 0.9 s).
 TTC_PROBE_STEPS = (0, 3, 6, 9)
-#: Scores are rounded to this many decimals where they are written out.
-SCORE_DECIMALS = 6
 
 
 @dataclass
@@ -63,10 +61,6 @@ class Scores:
     total: np.ndarray
     collision_step: np.ndarray
     ttc_step: np.ndarray
-
-    def rounded(self) -> dict[str, list[float]]:
-        """The scores as lists of floats rounded to SCORE_DECIMALS (for logs and reports)."""
-        return {k: np.round(np.asarray(v, np.float64), SCORE_DECIMALS).tolist() for k, v in asdict(self).items()}
 
 
 @dataclass
