@@ -191,7 +191,7 @@ def test_a_full_disk_stops_the_training_and_resume_finishes_it(dataset, tmp_path
     whole, full = tmp_path / "whole", tmp_path / "full"
     argv = _train_argv(dataset, full, "--stage", "1", "--variant", "ctn")
     assert cli.main(_train_argv(dataset, whole, "--stage", "1", "--variant", "ctn")) == 0
-    disk = FullDisk(monkeypatch, STATE_FILE, after=4)  # the fifth resume state finds no room
+    disk = FullDisk(monkeypatch, tmp_path, STATE_FILE, after=4)  # the fifth resume state finds no room
     capsys.readouterr()
     assert cli.main(argv) == cli.EXIT_DISK_FULL
     err = capsys.readouterr().err

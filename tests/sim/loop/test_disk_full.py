@@ -86,14 +86,14 @@ def test_a_write_that_fills_the_disk_names_the_file_and_keeps_the_old_one(tmp_pa
 
 def test_a_replace_that_fills_the_disk_keeps_the_old_file(tmp_path, monkeypatch):
     path = write_text_atomic(tmp_path / "report.html", "old")
-    FullDisk(monkeypatch, "report.html")
+    FullDisk(monkeypatch, tmp_path, "report.html")
     with pytest.raises(DiskFullError, match="report.html"):
         write_text_atomic(path, "new")
     assert path.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["report.html"]
 
 
 def test_a_lock_that_cannot_be_written_is_not_left_behind(tmp_path, monkeypatch):
-    FullDisk(monkeypatch, RUN_LOCK_FILE)
+    FullDisk(monkeypatch, tmp_path, RUN_LOCK_FILE)
     with pytest.raises(DiskFullError, match=RUN_LOCK_FILE):
         acquire(tmp_path, RUN_LOCK_FILE, "pioformer run")
     assert not (tmp_path / RUN_LOCK_FILE).exists()  # else the next command would read it as held
@@ -103,7 +103,7 @@ def test_an_append_that_fills_the_disk_takes_its_part_line_back(tmp_path, monkey
     line = {"key": "merge__idm__seed1", "scenario": "merge", "policy": "idm", "seed": 1, "level": "slight"}
     append_episode(tmp_path, line)
     before = (tmp_path / EPISODES_FILE).read_bytes()
-    disk = FullDisk(monkeypatch, EPISODES_FILE)
+    disk = FullDisk(monkeypatch, tmp_path, EPISODES_FILE)
     with pytest.raises(DiskFullError, match=EPISODES_FILE):
         append_episode(tmp_path, dict(line, key="merge__idm__seed2", seed=2))
     assert (tmp_path / EPISODES_FILE).read_bytes() == before
@@ -124,7 +124,7 @@ def test_run_on_a_full_disk_ends_in_one_line_and_resumes_each_episode_once(
     file, what is safe and the command; the first episode's line and log are whole; once there is
     room the same command runs every other episode once."""
     out = tmp_path / "run"
-    disk = FullDisk(monkeypatch, full_file, after=after)
+    disk = FullDisk(monkeypatch, tmp_path, full_file, after=after)
     assert cli.main(_run_argv(out)) == cli.EXIT_DISK_FULL
     message = _one_line_error(capsys)
     assert message.startswith("pioformer run: error: no space left on device writing ")
@@ -146,7 +146,7 @@ def test_a_full_disk_costs_an_episode_no_attempt(fake_episodes, tmp_path, monkey
     """An episode whose log finds no room is not recorded as failed: no attempt of its MAX_ATTEMPTS."""
     from sim.loop.run_dir import read_episodes
 
-    FullDisk(monkeypatch, "*.npz")
+    FullDisk(monkeypatch, tmp_path, "*.npz")
     with pytest.raises(DiskFullError):
         runner.run_tasks(runner.make_tasks(["merge"], ["idm"], 2, FIRST_SEED), tmp_path, lambda log: {},
                          progress=False)
@@ -164,7 +164,7 @@ def test_report_on_a_full_disk_keeps_the_old_report(fake_episodes, tmp_path, mon
     assert cli.main(_run_argv(out)) == 0
     write_text_atomic(out / "report.html", "the old report")
     monkeypatch.setattr(report, "_charts", lambda *a: [])  # the charts: a write path of their own below
-    disk = FullDisk(monkeypatch, "report.html")
+    disk = FullDisk(monkeypatch, tmp_path, "report.html")
     capsys.readouterr()
     assert cli.main(["report", str(out), "--no-gif"]) == cli.EXIT_DISK_FULL
     message = _one_line_error(capsys)
@@ -183,7 +183,7 @@ def test_a_chart_and_a_gif_on_a_full_disk(tmp_path, monkeypatch):
     monkeypatch.setattr(render, "render_frames", lambda log, config: [np.zeros((8, 8, 3), np.uint8)] * 2)
     run = tmp_path / "run"
     _fake_episode(runner.EpisodeTask("merge", "idm", 1), None).save(run / "logs" / "merge__idm__seed1.npz")
-    FullDisk(monkeypatch, "bar.png", "*.gif")
+    FullDisk(monkeypatch, tmp_path, "bar.png", "*.gif")
     with pytest.raises(DiskFullError, match="bar.png"):
         report.build_report(run, gifs=False)
     with pytest.raises(DiskFullError, match="ep.gif"):
@@ -207,7 +207,7 @@ def test_generate_on_a_full_disk_keeps_its_shards_and_finishes_after(tmp_path, m
     out = tmp_path / "data"
     argv = ["generate", "--scenarios", "merge", "--episodes", "3", "--workers", "1", "--out", str(out),
             "--no-progress"]
-    disk = FullDisk(monkeypatch, "merge-*.npz", after=1)
+    disk = FullDisk(monkeypatch, tmp_path, "merge-*.npz", after=1)
     assert cli.main(argv) == cli.EXIT_DISK_FULL
     message = _one_line_error(capsys)
     assert "no space left on device writing" in message and f"The shards already in {out / 'shards'}" in message
