@@ -3,8 +3,8 @@ check -> the plan, or the robust plan, or (through it) its fallbacks and the eme
 
 The conflicting neighbours are those with a mode of p >= ContingencySettings.probability_floor
 in the ego's corridor (conflicts.py), the nearest max_branched_neighbours of them; without one
-the robust plan is the contingency plan (nothing to branch on). Starts, solved cheapest first
-until one passes: "warm" (the previous tree shifted one step, each branch from the previous
+the robust plan is the contingency plan (nothing to branch on). Starts, tried in this order
+until one passes (each built only when the ones before it failed): "warm" (the previous tree shifted one step, each branch from the previous
 branch of the same scenario, the shared segment from the most probable one), "initial" (inverse
 kinematics of the ego's top mode in every branch) and "car_following" (each branch IDM behind
 its own scenario's conflicts, the shared segment the most probable scenario's). Each branch decides its
