@@ -154,6 +154,8 @@ SUMMARY_COLUMNS: tuple[Column, ...] = (
     Column("predict [ms/step]", _field_mean("time_predict_mean_ms"), "{:.1f}"),
     Column("plan [ms/step]", _field_mean("time_plan_mean_ms"), "{:.1f}"),
     Column("fallbacks/episode", _field_mean("planner_fallbacks"), "{:.1f}"),
+    Column("tree covered p", _field_mean("contingency_covered_mean"), "{:.2f}"),
+    Column("tree fallbacks/episode", _field_mean("contingency_robust_fallbacks"), "{:.1f}"),
     Column("background crashes/episode", _field_mean("background_crash_events"), "{:.1f}"),
     Column("speed clamps/episode", _field_mean("speed_clamps"), "{:.1f}"),
 )

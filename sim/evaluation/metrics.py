@@ -56,6 +56,7 @@ from sim.evaluation.collisions import Collision, after_takeover as _after_takeov
 from sim.evaluation.progress_reference import episode_reference_progress
 from sim.evaluation.road_compliance import RoadOccupancy, road_occupancy
 from sim.loop.episode_log import NO_PLAN, SOLVER_PLAN, EpisodeLog
+from sim.loop.policies.planner_based import CONTINGENCY_EVENT
 from sim.rules.comfort import (ABS_BOUNDS, COMFORT_CHECKS, FILTER_REACH, MIN_STATES, comfort_extremes,
                                comfort_passes, comfort_signals, comfort_signals_from_acceleration)
 from sim.rules.driving_direction import driving_direction_score
@@ -258,11 +259,25 @@ def planner_statistics(log: EpisodeLog) -> dict[str, Any]:
     for code in fb[planned & (fb != SOLVER_PLAN)]:
         name = names[int(code)] if 0 <= int(code) < len(names) else f"code {int(code)}"
         reasons[name] = reasons.get(name, 0) + 1
+    events = log.meta.get("events", [])
     return {
         "planned_steps": int(planned.sum()),
         "planner_fallbacks": int((planned & (fb != SOLVER_PLAN)).sum()),
         "planner_fallback_reasons": reasons,
-        "solver_errors": sum(1 for e in log.meta.get("events", []) if e.get("kind") == "solver_error"),
+        "solver_errors": sum(1 for e in events if e.get("kind") == "solver_error"),
+    } | contingency_statistics(events)
+
+
+def contingency_statistics(events: list[dict[str, Any]]) -> dict[str, Any]:
+    """The contingency planner's steps (planner_based.CONTINGENCY_EVENT): the steps that drove a
+    tree, the mean probability those trees' kept scenarios covered (None without one), and the
+    steps whose tree failed its check and fell back to the robust plan (0 for a robust planner)."""
+    trees = [e for e in events if e.get("kind") == CONTINGENCY_EVENT]
+    covered = [float(e["covered"]) for e in trees if e.get("tree")]
+    return {
+        "contingency_steps": len(covered),
+        "contingency_covered_mean": float(np.mean(covered)) if covered else None,
+        "contingency_robust_fallbacks": sum(1 for e in trees if not e.get("tree")),
     }
 
 

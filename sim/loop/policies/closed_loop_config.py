@@ -1,7 +1,7 @@
 """The planner configuration of the closed loop: the planner's defaults (planner/config.py) with the
 closed loop's changes (`CLOSED_LOOP_PLANNER_OVERRIDES`) and a run's overrides (`planner_config`),
 checked against what the loop can feed (`check_closed_loop`); DIPP's variant of it
-(`dipp_planner_config`); and the one perception range of every policy (`PerceptionConfig`).
+(`dipp_planner_config`) and its contingency mode (`contingency_planner_config`); and the one perception range of every policy (`PerceptionConfig`).
 
 Perception: every policy that plans on forecasts sees the vehicles within PERCEPTION_RANGE_M of
 the ego, at least the stopping distance from the scenes' top speed (`stopping_distance_m`: 1 s of
@@ -177,3 +177,15 @@ def dipp_planner_config(config: Any = None) -> Any:
     from planner.config import SAFETY_DIPP_CLOSEST_AHEAD
 
     return replace(config if config is not None else planner_config(), safety_selection=SAFETY_DIPP_CLOSEST_AHEAD)
+
+
+def contingency_planner_config(config: Any = None) -> Any:
+    """The closed-loop planner config (`config`, or `planner_config()` when None) in the planner's
+    contingency mode (planner/contingency_planner.py: one shared first segment, then a branch per
+    scenario of the conflicting neighbours' modes), its ContingencySettings at their defaults;
+    everything else, the planner's own checks included, kept."""
+    from dataclasses import replace
+
+    from planner.config import MODE_CONTINGENCY
+
+    return replace(config if config is not None else planner_config(), mode=MODE_CONTINGENCY)

@@ -9,7 +9,10 @@ the forecaster's own forecasts for its 50 m crop, constant velocity beyond it
 (predictors.forecasts_in_range); the log keeps the forecaster's own rows.
 A planner exception keeps driving on the previous plan shifted by one step (braking in lane if
 there is none), with a "solver_error" event and the fallback FALLBACK_EXCEPTION. Every fallback
-the planner returns is logged as a "planner_fallback" event with its reason.
+the planner returns is logged as a "planner_fallback" event with its reason. In the planner's
+contingency mode (PlannerConfig.mode = "contingency"), every step whose plan is a contingency tree
+or whose tree failed its check also logs a CONTINGENCY_EVENT (`contingency_event`): what the tree
+covered, or that it fell back (sim/evaluation/metrics.py counts both per episode).
 
 The forecaster is any TrajectoryPredictor (`predict(scene) -> Prediction`, rows = the scene's
 agents); privileged forecasters (the oracle) override `PlannerPolicy.forecast`, which gets the
@@ -35,6 +38,31 @@ EMERGENCY_DECELERATION = -4.0
 FALLBACK_EXCEPTION = "exception_previous_shifted"
 #: A fallback's reason is logged as a "planner_fallback" event, cut to this many characters.
 FALLBACK_REASON_CHARS = 400
+#: The event of a contingency-mode step that planned a tree (`contingency_event`).
+CONTINGENCY_EVENT = "contingency_plan"
+
+
+def contingency_event(plan, tree_fallback: str) -> tuple[str, dict[str, Any]] | None:
+    """(CONTINGENCY_EVENT, fields) of a contingency-mode plan, None where no tree was planned.
+
+    A driven tree (`plan.contingency`, planner.contingency_planner.ContingencyPlan): "tree" True,
+    "covered" the probability its kept scenarios held before the others were merged into them,
+    "branched" its branched neighbours, "scenarios" its distinct scenarios, "hard_braking_branches"
+    its branches braking past the comfort bound. A tree that failed its check (the plan's fallback
+    is `tree_fallback`, the robust plan driven instead): "tree" False and that fallback. A step with
+    nothing to branch on plans no tree.
+    """
+    tree = getattr(plan, "contingency", None)
+    if tree is not None:
+        scenarios = tree.scenarios
+        return CONTINGENCY_EVENT, {
+            "tree": True, "covered": float(scenarios.covered), "branched": int(len(scenarios.neighbours)),
+            "scenarios": int(len(np.unique(scenarios.assignments, axis=0))),
+            "hard_braking_branches": int(len(tree.hard_braking_branches)),
+        }
+    if plan.fallback == tree_fallback:
+        return CONTINGENCY_EVENT, {"tree": False, "fallback": plan.fallback}
+    return None
 
 
 @dataclass(frozen=True)
@@ -72,6 +100,18 @@ def planning_input(scene: dict, prediction, line_pts: np.ndarray, speed: np.ndar
         previous_control=previous_control,
         neighbour_heading=heading_now[others].astype(np.float64),
     )
+
+
+def contingency_fallback_name(config) -> str | None:
+    """The fallback name of a contingency tree that failed its check, for a planner in contingency
+    mode (planner.contingency_planner.FALLBACK_ROBUST); None in the robust mode."""
+    from planner.config import MODE_CONTINGENCY
+
+    if getattr(config, "mode", None) != MODE_CONTINGENCY:
+        return None
+    from planner.contingency_planner import FALLBACK_ROBUST
+
+    return FALLBACK_ROBUST
 
 
 def line_key(line: RouteLine) -> str:
@@ -131,6 +171,8 @@ class PlannerPolicy(Policy):
         self.forecaster = forecaster
         self.planner_config = planner_config if planner_config is not None else closed_loop_config()
         self.planner = Planner(self.planner_config)
+        #: The fallback a failed contingency tree is recorded as; None for the robust mode (no tree events).
+        self._tree_fallback = contingency_fallback_name(self.planner_config)
         self.lane_choice = lane_choice
         #: Every vehicle within this distance of the ego is forecast for the planner [m] (checked by PerceptionConfig).
         self.perception_range_m = float(perception.range_m)
@@ -179,6 +221,10 @@ class PlannerPolicy(Policy):
             if plan.fallback:  # why, in the log (the per-step arrays hold only the fallback's name)
                 events.append(("planner_fallback", {"fallback": plan.fallback,
                                                     "reason": (plan.fallback_reason or "")[:FALLBACK_REASON_CHARS]}))
+            if self._tree_fallback is not None:
+                tree_event = contingency_event(plan, self._tree_fallback)
+                if tree_event is not None:
+                    events.append(tree_event)
         except Exception as exc:  # noqa: BLE001 - any planner failure: keep driving on the fallback
             events.append(("solver_error", {"error": f"{type(exc).__name__}: {exc}"}))
             if self.previous_plan is not None:

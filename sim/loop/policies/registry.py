@@ -92,6 +92,12 @@ def _dipp_config(config: Any) -> Any:
     return dipp_planner_config(config)
 
 
+def _contingency_config(config: Any) -> Any:
+    from sim.loop.policies.closed_loop_config import contingency_planner_config
+
+    return contingency_planner_config(config)
+
+
 _planner_policy("pioformer-planner", "CasADi planner on Pioformer's forecasts (shipped checkpoint)", "pioformer")
 _planner_policy("ctn-planner", "CasADi planner on the CTN (stage-1 / HiVT) baseline's forecasts", "ctn")
 _planner_policy("cv-planner", "CasADi planner on constant-velocity forecasts", "cv")
@@ -99,6 +105,11 @@ _planner_policy("static-planner", "CasADi planner with neighbours held still; eg
                 "cv", hold_neighbours_still=True)
 _planner_policy("pioformer-planner-dipp", "pioformer-planner with DIPP's safety selection (closest neighbour ahead, "
                 "top mode) in the cost", "pioformer", config_of=_dipp_config)
+_planner_policy("pioformer-contingency", "pioformer-planner with the planner in contingency mode: a shared first "
+                "second, then one branch per probable joint mode of the conflicting neighbours",
+                "pioformer", config_of=_contingency_config)
+_planner_policy("ctn-contingency", "ctn-planner with the planner in contingency mode", "ctn",
+                config_of=_contingency_config)
 
 
 @register_policy("oracle-planner", "CasADi planner on privileged forecasts: highway-env rolled forward 3 s")
@@ -107,6 +118,15 @@ def _oracle(config: Any) -> Policy:
     from sim.loop.policies.oracle import OraclePlannerPolicy
 
     return OraclePlannerPolicy(planner_config=config if config is not None else planner_config())
+
+
+@register_policy("oracle-in-modes", "contingency planner on Pioformer's modes, the one nearest highway-env's roll-out "
+                 "(by ADE) replaced by it, probabilities unchanged", ("pioformer",))
+def _oracle_in_modes(config: Any) -> Policy:
+    from sim.loop.policies.oracle_in_modes import OracleInModesPolicy
+    from sim.loop.policies.predictors import build_predictor
+
+    return OracleInModesPolicy(build_predictor("pioformer"), planner_config=_contingency_config(config))
 
 
 @register_policy("pdm-closed", "PDM-Closed: IDM proposals along the centre line scored with nuPlan's terms "

@@ -11,7 +11,8 @@ from sim.loop.policies.registry import POLICY_NAMES, build_policy, parse_policie
 
 def test_catalogue_and_parsing():
     assert set(POLICY_NAMES) == {"pioformer-planner", "ctn-planner", "cv-planner", "static-planner", "idm",
-                                 "pioformer-planner-dipp", "oracle-planner", "pdm-closed", "pdm-closed-pioformer"}
+                                 "pioformer-planner-dipp", "oracle-planner", "pdm-closed", "pdm-closed-pioformer",
+                                 "pioformer-contingency", "ctn-contingency", "oracle-in-modes"}
     assert [p.name for p in parse_policies("cv-planner, idm")] == ["cv-planner", "idm"]
     assert [p.name for p in parse_policies(None)] == ["pioformer-planner", "idm"]
     assert not build_policy("idm").drives_ego
