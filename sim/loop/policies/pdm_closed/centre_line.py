@@ -26,9 +26,9 @@ DISTINCT_POINTS_M = 1e-9
 #: A vertex whose two segments differ in heading by more than this is a kink [rad].
 KINK_TURN_RAD = 0.25
 #: The kinks' rounding: the moving average's half width, the reach of the full and of the faded blend [m].
-KINK_AVERAGE_HALF_M = 6.0
-KINK_FULL_M = 12.0
-KINK_BLEND_M = 18.0
+KINK_AVERAGE_HALF_M = 5.0
+KINK_FULL_M = 10.0
+KINK_BLEND_M = 15.0
 
 
 def _moving_average(points: np.ndarray, half: int) -> np.ndarray:
