@@ -196,6 +196,13 @@ def test_a_dataset_of_another_traffic_mode_is_refused(tmp_path, monkeypatch):
     dataset.check_dataset_traffic(tmp_path / "new", "reactive")  # no manifest yet: nothing to refuse
 
 
+def test_the_report_says_which_traffic_ran():
+    from sim.evaluation.report import _traffic_note
+
+    assert "reactive (IDM along each vehicle's route" in _traffic_note([{"traffic": "reactive"}])
+    assert _traffic_note([{}]) == " Background traffic: default (highway-env's own behaviour models)."
+
+
 def test_default_shard_settings_are_those_of_before_the_mode():
     """A default-traffic generation keeps its shards' settings as they were, so existing shards resume."""
     from sim.data.dataset import GenerationSettings, _settings_dict
