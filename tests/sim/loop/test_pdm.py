@@ -257,8 +257,8 @@ def _road_plan(agent_xy, speed=15.0, config=PdmConfig()):
     st = proposals.states
     from motion.boxes import box_corners
 
-    areas = strips.box_areas(box_corners(st[..., :2], st[..., 2], *EGO), st[..., :2], proposals.bicycle[..., :2],
-                             strips.codes_of_roads((("0", "1", 1),)))
+    areas = strips.box_areas(box_corners(st[..., :2], st[..., 2], *EGO), st[..., :2], st[..., 2],
+                             proposals.bicycle[..., :2], strips.codes_of_roads((("0", "1", 1),)))
     scores = score_proposals(proposals, forecast, areas, EGO, DT)
     return proposals, scores, choose_proposal(scores)
 

@@ -10,7 +10,9 @@ to one of that lane's segments is within half the lane's width plus the toleranc
 the published scorer:
 - several lanes: more than one lane holds a corner of the box and no lane holds all four;
 - off the drivable area: some corner lies in no lane's strip and on no junction's pavement
-  (`off_drivable_area`);
+  (`off_drivable_area`), or the centre lies outside the lane highway-env would assign the box
+  (`on_own_lane`: highway-env ends an episode when the ego's centre leaves that lane, even on
+  another lane's strip or a junction's pavement);
 - oncoming traffic: the centre lies in no on-route lane (a lane of a road the route passes);
 - intersection: the rear axle lies in a junction's conflict area (nuPlan's intersection layer:
   the intersection's square, the roundabout's disc).
@@ -22,10 +24,16 @@ from typing import Any
 
 import numpy as np
 
+from motion.angles import wrap_angle
 from motion.polyline import project_on_segments_xy
 from sim.rules.drivable_area import off_drivable_area, outside_lane_strip
 from sim.rules.junctions import junction_areas, outside_polygons
 
+#: highway-env's lane assignment: a radian of heading difference weighs as a metre of distance.
+HIGHWAY_ENV_HEADING_WEIGHT = 1.0
+#: The centre must stay this far inside the lane highway-env assigns it [m]: the proposals are
+#: re-planned each step, and a proposal grazing the lane's edge leaves the ego no way back.
+CENTRE_MARGIN_M = 0.25
 #: Segments looked at per point (the nearest midpoints; enough for the lanes overlapping a junction).
 CANDIDATE_SEGMENTS = 16
 
@@ -64,6 +72,7 @@ class LaneStrips:
         self.start, self.vec, self.lane = start, vec, lane
         self.half_width, self.keys, self.tolerance = half_width, keys, tolerance
         self.conflict_areas, self.pavement = conflict_areas, pavement
+        self.heading = np.arctan2(vec[:, 1], vec[:, 0])  # [S]
         self._tree = cKDTree(start + 0.5 * vec)
 
     @classmethod
@@ -90,21 +99,37 @@ class LaneStrips:
         roads = {(k[0], k[1]) for k in lanes}
         return np.array([c for c, k in enumerate(self.keys) if (k[0], k[1]) in roads], int)
 
-    def holding(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(lane codes [n, C] of the candidate segments whose strip holds each point of xy [n, 2],
-        -1 elsewhere; how far [n] [m] the point lies outside its nearest strip)."""
+    def _candidates(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(indices [n, C] of the candidate segments of points xy [n, 2], the points' distances [n, C] to them)."""
         k = min(CANDIDATE_SEGMENTS, len(self.lane))
         _, idx = self._tree.query(xy, k=k)
         idx = idx.reshape(len(xy), k)
         _, distance = project_on_segments_xy(xy[:, :1], xy[:, 1:], self.start[idx, 0], self.start[idx, 1],
-                                             self.vec[idx, 0], self.vec[idx, 1])  # [n, C]
+                                             self.vec[idx, 0], self.vec[idx, 1])
+        return idx, distance
+
+    def holding(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lane codes [n, C] of the candidate segments whose strip holds each point of xy [n, 2],
+        -1 elsewhere; how far [n] [m] the point lies outside its nearest strip)."""
+        idx, distance = self._candidates(xy)
         outside = outside_lane_strip(distance, self.half_width[idx])
         inside = outside <= self.tolerance
         return np.where(inside, self.lane[idx], -1), outside.min(axis=1)
 
-    def box_areas(self, corners: np.ndarray, centre: np.ndarray, rear_axle: np.ndarray,
+    def on_own_lane(self, xy: np.ndarray, heading: np.ndarray) -> np.ndarray:
+        """highway-env's on-road flag [n] of vehicles centred at xy [n, 2] with heading [n]: the centre
+        within the strip of the lane highway-env assigns it, the one nearest by distance plus heading
+        difference (HIGHWAY_ENV_HEADING_WEIGHT per radian; RoadNetwork.get_closest_lane_index)."""
+        idx, distance = self._candidates(xy)
+        cost = distance + HIGHWAY_ENV_HEADING_WEIGHT * np.abs(wrap_angle(heading[:, None] - self.heading[idx]))
+        j = np.argmin(cost, axis=1)
+        rows = np.arange(len(xy))
+        return outside_lane_strip(distance[rows, j], self.half_width[idx[rows, j]]) <= self.tolerance - CENTRE_MARGIN_M
+
+    def box_areas(self, corners: np.ndarray, centre: np.ndarray, heading: np.ndarray, rear_axle: np.ndarray,
                   on_route: np.ndarray) -> BoxAreas:
-        """The areas of boxes of corners [..., 4, 2], centres and rear axles [..., 2], the on-route lane codes [r]."""
+        """The areas of boxes of corners [..., 4, 2], centres [..., 2], headings [...] and rear axles
+        [..., 2], the on-route lane codes [r]."""
         lead = corners.shape[:-2]
         pts = np.concatenate([corners.reshape(-1, 4, 2), centre.reshape(-1, 1, 2), rear_axle.reshape(-1, 1, 2)], 1)
         n = len(pts)
@@ -129,6 +154,7 @@ class LaneStrips:
                                                 _outside_polygons_near(pts[:, :4][off_strips], self.pavement,
                                                                        self.tolerance))
         junction = _outside_polygons_near(pts[:, 5], self.conflict_areas, 0.0) <= 0.0
-        return BoxAreas(multiple_lanes=((distinct > 1) & ~single).reshape(lead),
-                        off_drivable=off_drivable_area(corner_out, self.tolerance).reshape(lead),
+        # highway-env ends an episode once the ego's centre leaves the lane it assigns: off the road too.
+        off = off_drivable_area(corner_out, self.tolerance) | ~self.on_own_lane(pts[:, 4], heading.reshape(-1))
+        return BoxAreas(multiple_lanes=((distinct > 1) & ~single).reshape(lead), off_drivable=off.reshape(lead),
                         oncoming=(~on.any(1)).reshape(lead), intersection=junction.reshape(lead))

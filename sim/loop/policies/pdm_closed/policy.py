@@ -90,7 +90,7 @@ class PdmClosedPolicy(Policy):
         length, width = self.context.ego_size
         st = proposals.states
         corners = box_corners(st[..., :2], st[..., 2], length, width)
-        areas = self._strips.box_areas(corners, st[..., :2], proposals.bicycle[..., :2],
+        areas = self._strips.box_areas(corners, st[..., :2], st[..., 2], proposals.bicycle[..., :2],
                                        self._strips.codes_of_roads(lanes))
         return score_proposals(proposals, forecast, areas, self.context.ego_size, self.context.step_s)
 
