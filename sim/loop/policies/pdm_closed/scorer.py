@@ -8,7 +8,8 @@ the multipliers and the weighted mean. Per term, as published:
   classified (sim/rules/collisions.collision_type); a contact the ego is not at fault for (the
   ego stopped, the agent behind it, a lateral contact while the ego is in one lane) makes the
   agent ignored afterwards; an at-fault one scores 0;
-- drivable area: 0 when a corner of some state's box lies in no lane's strip (no tolerance);
+- drivable area: 0 when a corner of some state's box lies on no lane strip or junction pavement
+  (no tolerance), or its centre leaves the lane highway-env assigns it (ego_areas.py);
 - driving direction: the longest stretch driven with the centre off every on-route lane, 1 below
   2 m, 0.5 below 6 m, else 0 (sim/rules/driving_direction.oncoming_distance_m);
 - progress: the distance along the centre line from the first state to the last, times the
