@@ -271,7 +271,8 @@ def planner_statistics(log: EpisodeLog) -> dict[str, Any]:
 def contingency_statistics(events: list[dict[str, Any]]) -> dict[str, Any]:
     """The contingency planner's steps (planner_based.CONTINGENCY_EVENT): the steps that drove a
     tree, the mean probability those trees' kept scenarios covered (None without one), and the
-    steps whose tree failed its check and fell back to the robust plan (0 for a robust planner)."""
+    steps whose tree failed its check and fell back to the robust planner, whose plan or own
+    fallback was driven instead (0 for a robust planner)."""
     trees = [e for e in events if e.get("kind") == CONTINGENCY_EVENT]
     covered = [float(e["covered"]) for e in trees if e.get("tree")]
     return {

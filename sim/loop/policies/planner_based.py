@@ -40,6 +40,9 @@ FALLBACK_EXCEPTION = "exception_previous_shifted"
 FALLBACK_REASON_CHARS = 400
 #: The event of a contingency-mode step that planned a tree (`contingency_event`).
 CONTINGENCY_EVENT = "contingency_plan"
+#: How the contingency planner's reasons for a failed tree begin ("contingency <start>: ..."), first
+#: in the fallback reason of the robust plan driven instead (planner/contingency_planner.py).
+TREE_REASON_PREFIX = "contingency "
 
 
 def contingency_event(plan, tree_fallback: str) -> tuple[str, dict[str, Any]] | None:
@@ -48,9 +51,10 @@ def contingency_event(plan, tree_fallback: str) -> tuple[str, dict[str, Any]] | 
     A driven tree (`plan.contingency`, planner.contingency_planner.ContingencyPlan): "tree" True,
     "covered" the probability its kept scenarios held before the others were merged into them,
     "branched" its branched neighbours, "scenarios" its distinct scenarios, "hard_braking_branches"
-    its branches braking past the comfort bound. A tree that failed its check (the plan's fallback
-    is `tree_fallback`, the robust plan driven instead): "tree" False and that fallback. A step with
-    nothing to branch on plans no tree.
+    its branches braking past the comfort bound. A tree that failed its check, the robust planner
+    driven instead: "tree" False and the plan's fallback, `tree_fallback` where the robust plan is a
+    solution, else the robust plan's own (its reason then starts with the tree's,
+    TREE_REASON_PREFIX). A step with nothing to branch on plans no tree.
     """
     tree = getattr(plan, "contingency", None)
     if tree is not None:
@@ -60,7 +64,8 @@ def contingency_event(plan, tree_fallback: str) -> tuple[str, dict[str, Any]] | 
             "scenarios": int(len(np.unique(scenarios.assignments, axis=0))),
             "hard_braking_branches": int(len(tree.hard_braking_branches)),
         }
-    if plan.fallback == tree_fallback:
+    after_tree = bool(plan.fallback) and (plan.fallback_reason or "").startswith(TREE_REASON_PREFIX)
+    if plan.fallback == tree_fallback or after_tree:
         return CONTINGENCY_EVENT, {"tree": False, "fallback": plan.fallback}
     return None
 

@@ -74,12 +74,12 @@ def test_replace_nearest_modes_replaces_exactly_that_mode_and_keeps_the_probabil
     assert replaced.tolist() == [1, 1, -1]  # row 0: mode 1 (y = -1) nearest y = -1.2
 
 
-def _plan(covered=None, fallback=None, assignments=((0, 1), (1, 1), (0, 1), (0, 1)), hard=()):
+def _plan(covered=None, fallback=None, reason=None, assignments=((0, 1), (1, 1), (0, 1), (0, 1)), hard=()):
     tree = None
     if covered is not None:
         scenarios = SimpleNamespace(covered=covered, neighbours=np.array([3, 5]), assignments=np.array(assignments))
         tree = SimpleNamespace(scenarios=scenarios, hard_braking_branches=hard)
-    return SimpleNamespace(contingency=tree, fallback=fallback)
+    return SimpleNamespace(contingency=tree, fallback=fallback, fallback_reason=reason)
 
 
 def test_a_contingency_step_records_what_its_tree_covered_or_that_it_fell_back():
@@ -89,7 +89,10 @@ def test_a_contingency_step_records_what_its_tree_covered_or_that_it_fell_back()
     assert contingency_event(_plan(fallback="robust_plan"), "robust_plan") == (
         CONTINGENCY_EVENT, {"tree": False, "fallback": "robust_plan"})
     assert contingency_event(_plan(), "robust_plan") is None  # nothing to branch on: the robust plan, no tree
-    assert contingency_event(_plan(fallback="emergency_stop"), "robust_plan") is None
+    # the robust plan itself fell back: after a failed tree (its reasons first) or with no tree at all
+    assert contingency_event(_plan(fallback="lowest_impact", reason="contingency warm: branch 0 overlaps ..."),
+                             "robust_plan") == (CONTINGENCY_EVENT, {"tree": False, "fallback": "lowest_impact"})
+    assert contingency_event(_plan(fallback="emergency_stop", reason="every start overlaps"), "robust_plan") is None
 
 
 def test_an_episode_row_counts_the_trees_their_covered_probability_and_their_fallbacks():
