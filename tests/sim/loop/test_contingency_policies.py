@@ -133,6 +133,7 @@ def test_a_short_episode_of_each_contingency_policy_runs_to_its_end(name):
                       config=EpisodeConfig(max_steps=TAKEOVER_STEP + SLOW_STEPS))
     m = episode_metrics(log)
     assert m["planned_steps"] >= SLOW_STEPS - 1 and m["solver_errors"] == 0
-    assert m["contingency_steps"] + m["contingency_robust_fallbacks"] <= m["planned_steps"]
-    assert m["contingency_covered_mean"] is None or 0.0 < m["contingency_covered_mean"] <= 1.0
+    # three neighbours conflict from takeover on: a tree every step, each covering a few per cent
+    assert 0 < m["contingency_steps"] + m["contingency_robust_fallbacks"] <= m["planned_steps"]
+    assert m["contingency_steps"] > 0 and 0.0 < m["contingency_covered_mean"] <= 1.0
     assert not m["ego_collision"] and m["mean_speed_mps"] > 10.0
