@@ -352,10 +352,13 @@ def _check_contingency(cfg: PlannerConfig) -> None:
             raise PlannerConfigError(f"PlannerConfig.contingency.{name}={value!r} must be an int >= 1")
     _number(c, "contingency.shared_s", 0.0, True)
     horizon = cfg.horizon_steps * cfg.step_s
-    if not 1 <= cfg.shared_steps < cfg.horizon_steps:
+    # The shared segment only has to fit the horizon where the tree is planned: a robust planner
+    # with a short horizon does not use it.
+    if cfg.mode == MODE_CONTINGENCY and not 1 <= cfg.shared_steps < cfg.horizon_steps:
         raise PlannerConfigError(
             f"PlannerConfig.contingency.shared_s={c.shared_s!r} s must cover at least one step of {cfg.step_s} s "
-            f"and be shorter than the horizon ({horizon:g} s), leaving the branches at least one step")
+            f"and be shorter than the horizon (horizon_steps={cfg.horizon_steps}: {horizon:g} s), leaving the "
+            "branches at least one step; shorten contingency.shared_s or lengthen horizon_steps")
     if not (isinstance(c.cvar_alpha, (int, float)) and not isinstance(c.cvar_alpha, bool)
             and math.isfinite(c.cvar_alpha) and 0 < c.cvar_alpha <= 1):
         raise PlannerConfigError(

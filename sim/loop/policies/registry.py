@@ -129,8 +129,8 @@ def _oracle_in_modes(config: Any) -> Policy:
     return OracleInModesPolicy(build_predictor("pioformer"), planner_config=_contingency_config(config))
 
 
-@register_policy("pdm-closed", "PDM-Closed: IDM proposals along the centre line scored with nuPlan's terms "
-                 "against constant-velocity forecasts")
+@register_policy("pdm-closed", "PDM-Closed as published: 15 IDM proposals (centre line and +-1 m) tracked by "
+                 "an LQR, scored with its terms against constant-velocity forecasts")
 def _pdm(config: Any) -> Policy:
     from sim.loop.policies.pdm_closed.policy import PdmClosedPolicy
 

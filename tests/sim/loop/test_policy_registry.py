@@ -21,9 +21,14 @@ POLICIES = {
     "static-planner": "CasADi planner with neighbours held still; ego initial plan from constant velocity",
     "pioformer-planner-dipp": "pioformer-planner with DIPP's safety selection (closest neighbour ahead, top mode) "
                               "in the cost",
+    "pioformer-contingency": "pioformer-planner with the planner in contingency mode: a shared first second, "
+                             "then one branch per probable joint mode of the conflicting neighbours",
+    "ctn-contingency": "ctn-planner with the planner in contingency mode",
     "oracle-planner": "CasADi planner on privileged forecasts: highway-env rolled forward 3 s",
-    "pdm-closed": "PDM-Closed: IDM proposals along the centre line scored with nuPlan's terms against "
-                  "constant-velocity forecasts",
+    "oracle-in-modes": "contingency planner on Pioformer's modes, the one nearest highway-env's roll-out (by ADE) "
+                       "replaced by it, probabilities unchanged",
+    "pdm-closed": "PDM-Closed as published: 15 IDM proposals (centre line and +-1 m) tracked by an LQR, "
+                  "scored with its terms against constant-velocity forecasts",
     "pdm-closed-pioformer": "PDM-Closed's proposals scored against Pioformer's forecasts (all modes by probability)",
     "idm": "highway-env's own IDM/MOBIL ego along its route",
 }
