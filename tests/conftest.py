@@ -67,14 +67,23 @@ def pytest_collection_modifyitems(config, items):
         item.add_marker(pytest.mark.xdist_group(SHARED_PROBLEM_BUILDS.get(path, path)))
 
 
-def _problem_key(config):
-    """The part of a PlannerConfig the symbolic problem is built from: neither the solver settings
-    nor the cost weights (a parameter block of the problem, planner.residuals.weight_vector)."""
+#: PlannerConfig fields the symbolic problem is not built from: the solver settings, the cost
+#: weights (a parameter block of the problem, planner.residuals.weight_vector), which neighbours
+#: fill the slots and how many slots a planner keeps (build_problem is given its slots), and the
+#: planner's mode (the contingency tree is a problem of its own, planner/contingency_problem.py).
+NOT_IN_THE_PROBLEM = ("solver", "weights", "max_neighbours", "neighbour_capacities", "safety_selection",
+                      "dipp_corridor_half_width", "mode", "contingency")
+
+
+def _problem_key(config, neighbours):
+    """What a planner problem is built from: the config less NOT_IN_THE_PROBLEM, and its slots."""
     from dataclasses import replace
 
-    from planner.config import CostWeights, SolverSettings
+    from planner.config import PlannerConfig
 
-    return replace(config, solver=SolverSettings(), weights=CostWeights())
+    defaults = PlannerConfig()
+    slots = config.max_neighbours if neighbours is None else neighbours
+    return replace(config, **{name: getattr(defaults, name) for name in NOT_IN_THE_PROBLEM}), slots
 
 
 @pytest.fixture(autouse=True, scope="session")

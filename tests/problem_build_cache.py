@@ -66,14 +66,15 @@ def _unpack(problem_type, packed: dict):
 
 class ProblemBuildCache:
     """build(config, neighbours) through an in-process dict and, when `directory` is given, a file
-    per problem in it shared with the other processes of the test run."""
+    per problem in it shared with the other processes of the test run; key_of(config, neighbours)
+    says which calls build the same problem."""
 
     def __init__(self, build, key_of, directory: Path | None):
         self._build, self._key_of, self._directory = build, key_of, directory
         self._in_process: dict = {}
 
     def __call__(self, config, neighbours=None):
-        key = (self._key_of(config), neighbours)
+        key = self._key_of(config, neighbours)
         if key not in self._in_process:
             self._in_process[key] = (self._build(config, neighbours) if self._directory is None
                                      else self._shared(key, config, neighbours))

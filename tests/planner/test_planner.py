@@ -431,6 +431,7 @@ def test_default_planner_on_ten_neighbours_and_curves(default_planner):
         assert plan2.success
 
 
+@pytest.mark.slow
 def test_warm_solves_near_the_steering_bound_do_not_crawl(default_planner):
     """The benchmark's first 40 warm problems (seed 0): with steps clipped at the bounds two of
     them crawled into the 60-iteration cap; fixing near-bound controls on their bound converges

@@ -200,8 +200,8 @@ def test_compare_in_passes_compares_every_finished_episode_of_the_run(tmp_path, 
     monkeypatch.setattr(experiment, "finish_run", lambda *a, **kw: None)  # the report: tested elsewhere
     base = ["compare", "--scenarios", "merge", "--max-steps", "3", "--workers", "1", "--out", str(tmp_path)]
     assert cli.main(base + ["--policies", "idm", "--episodes", "2"]) == 0
-    assert cli.main(base + ["--policies", "cv-planner", "--episodes", "1"]) == 0
+    assert cli.main(base + ["--policies", "pdm-closed", "--episodes", "1"]) == 0
     assert "also covers 2 finished episodes of earlier invocations" in capsys.readouterr().out
     comp = json.loads((tmp_path / "comparison.json").read_text())
-    assert comp["episodes_per_cell"] == {"merge/cv-planner": 1, "merge/idm": 2}
-    assert comp["policies"] == ["cv-planner", "idm"] and comp["scenarios"] == ["merge"]
+    assert comp["episodes_per_cell"] == {"merge/idm": 2, "merge/pdm-closed": 1}
+    assert comp["policies"] == ["pdm-closed", "idm"] and comp["scenarios"] == ["merge"]  # the registry's order
