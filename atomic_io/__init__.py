@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import errno
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -105,3 +106,8 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
 def write_bytes_atomic(path: str | os.PathLike, data: bytes, make_parents: bool = True) -> Path:
     """Write `data` to `path` atomically."""
     return write_atomic(path, lambda tmp: Path(tmp).write_bytes(data), make_parents=make_parents)
+
+
+def copy_atomic(source: str | os.PathLike, path: str | os.PathLike) -> Path:
+    """Copy the file `source` onto `path` atomically (its contents and modification time)."""
+    return write_atomic(path, lambda tmp: shutil.copy2(source, tmp))

@@ -30,13 +30,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import shutil
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from atomic_io import write_text_atomic
+from atomic_io import copy_atomic, write_text_atomic
 
 #: The shipped recipe's optimisation settings (README "Predictor"): 200 steps of batch 32 an epoch.
 COMMON_TRAIN_ARGS = ("--epoch-samples", "6400", "--val-samples", "800", "--checkpoint-every", "50",
@@ -113,7 +112,7 @@ class Study:
         dst.mkdir(parents=True, exist_ok=True)
         for name in STAGE_FILES:
             if (src / name).is_file() and not (dst / name).is_file():
-                shutil.copy2(src / name, dst / name)
+                copy_atomic(src / name, dst / name)
 
     def keep(self, run: str, stage: int) -> None:
         """RUNS/<run>/stage<s>/ -> RESULTS/<run>/stage<s>/ (best.pt first, done.json last: a
@@ -122,11 +121,9 @@ class Study:
         dst.mkdir(parents=True, exist_ok=True)
         for name in STAGE_FILES:
             if (src / name).is_file():
-                tmp = dst / (name + ".tmp")
-                shutil.copy2(src / name, tmp)
-                tmp.replace(dst / name)
+                copy_atomic(src / name, dst / name)
         if (self.runs_dir / run / "run.json").is_file():
-            shutil.copy2(self.runs_dir / run / "run.json", self.results / run / "run.json")
+            copy_atomic(self.runs_dir / run / "run.json", self.results / run / "run.json")
 
     def train(self, spec: RecipeRun) -> None:
         from predictor import train as train_mod
