@@ -50,6 +50,7 @@ SHARED_PROBLEM_BUILDS = {
     "tests/planner/test_planner_behaviour.py": "default-planner-config",
     "tests/sim/evaluation/test_episode_open_loop_planning.py": "default-planner-config",
     "tests/sim/loop/test_episode.py": "closed-loop-policies",
+    "tests/sim/loop/test_takeover.py": "closed-loop-policies",
     "tests/sim/cli/test_run.py": "closed-loop-policies",
     "tests/sim/loop/test_policy_registry.py": "closed-loop-policies",
     "tests/sim/evaluation/test_experiment_file.py": "closed-loop-policies",
