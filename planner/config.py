@@ -147,10 +147,12 @@ class ContingencySettings:
 
     The plan is a shared first segment of `shared_s` (the controls executed before the future is
     known), then one branch per scenario. A scenario assigns one mode to each conflicting
-    neighbour (one with a mode of p >= probability_floor in the ego's corridor; at most
-    max_branched_neighbours of them, the nearest, the others are walled off in every branch as in
-    the robust mode); the `scenarios` most probable joint assignments are kept and every other one
-    is merged into the kept one nearest to it. Branch s carries the residuals of the robust
+    branched neighbour (one whose modes of p >= probability_floor differ in what they demand of
+    the ego: some conflict with its corridor and some do not, or their yield limits differ by
+    demand_tolerance or more; at most max_branched_neighbours of them, the nearest; every other
+    neighbour is walled off in every branch as in the robust mode); a neighbour's modes closer
+    than mode_merge_distance at their endpoints are one mode; the `scenarios` most probable joint
+    assignments are kept and every other one is merged into the kept one nearest to it. Branch s carries the residuals of the robust
     problem against its own scenario, scaled by sqrt(w_s) (cost sum_s w_s J_s); the shared
     segment also clears every mode of p >= probability_floor. w_s = p_s (expected cost) or, with
     cvar_alpha < 1, the Rockafellar-Uryasev weights of CVaR_alpha by iteratively re-weighted
@@ -164,6 +166,13 @@ class ContingencySettings:
     cvar_alpha: float = 1.0
     cvar_iterations: int = 3
     max_branched_neighbours: int = 3
+    #: [m] a neighbour's modes whose endpoints lie closer than this to a more probable one's are one
+    #: mode to the scenarios (scenario_tree.mode_groups): under half a car length, the same future.
+    mode_merge_distance: float = 2.0
+    #: [m] two probable modes of a neighbour that both conflict demand the same of the ego when
+    #: their yield limits (conflicts.nearest_conflict_limit) differ by less than this at every
+    #: step; a neighbour is branched on only when its probable modes demand different things.
+    demand_tolerance: float = 2.0
     #: [m/s^2] the hardest braking of a branch. A branch is driven only by the next steps' plans,
     #: whose first acceleration is bound to the comfort range and the jerk bound; a branch that
     #: brakes harder than they can is a promise nobody keeps, so the default is the comfort bound
@@ -364,6 +373,8 @@ def _check_contingency(cfg: PlannerConfig) -> None:
         raise PlannerConfigError(
             f"PlannerConfig.contingency.cvar_alpha={c.cvar_alpha!r}; expected in (0, 1] (1: the expected cost)")
     _number(c, "contingency.probability_floor", 0.0, True)
+    _number(c, "contingency.mode_merge_distance", 0.0, False)
+    _number(c, "contingency.demand_tolerance", 0.0, True)
     if c.probability_floor >= 1:
         raise PlannerConfigError(
             f"PlannerConfig.contingency.probability_floor={c.probability_floor}; expected in (0, 1)")

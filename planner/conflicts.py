@@ -166,3 +166,17 @@ def nearest_conflict_limit(occ: CorridorOccupancy, ego_s0: float, ego_length: fl
         entry[ahead] = np.minimum(entry[ahead], occ.s_min[c, ahead])
     limit = np.minimum.accumulate(entry[::-1])[::-1]
     return np.where(limit < NO_YIELD_LIMIT, limit - 0.5 * ego_length, NO_YIELD_LIMIT)
+
+
+def mode_yield_limits(occ: CorridorOccupancy, ego_s0: float, ego_length: float) -> np.ndarray:
+    """[C, T] each occupancy row's own nearest_conflict_limit: what yielding to that mode alone
+    demands of the ego at each step (NO_YIELD_LIMIT where the mode asks nothing)."""
+    return np.stack([nearest_conflict_limit(_row(occ, c), ego_s0, ego_length) for c in range(occ.size)]) \
+        if occ.size else np.zeros((0, occ.occupied.shape[1]))
+
+
+def _row(occ: CorridorOccupancy, c: int) -> CorridorOccupancy:
+    """The occupancy of row c alone."""
+    return CorridorOccupancy(*(getattr(occ, f)[c:c + 1] for f in (
+        "neighbour", "mode", "probability", "s_centre", "s_min", "s_max", "lateral", "occupied", "behind",
+        "same_direction")))

@@ -1,9 +1,11 @@
 """The contingency mode's step: scenarios -> the tree problem from several starts -> the guarantee
 check -> the plan, or the robust plan, or (through it) its fallbacks and the emergency stop.
 
-The conflicting neighbours are those with a mode of p >= ContingencySettings.probability_floor
-in the ego's corridor (conflicts.py), the nearest max_branched_neighbours of them; without one
-the robust plan is the contingency plan (nothing to branch on). Starts, tried in this order
+The branched neighbours are those whose modes of p >= ContingencySettings.probability_floor
+differ in what they demand of the ego (branched_neighbours: some reach into its corridor and some
+do not, or their yield limits, conflicts.mode_yield_limits, lie demand_tolerance apart), the
+nearest max_branched_neighbours of them; every other neighbour is walled off in every branch as
+in the robust mode. Without one the robust plan is the contingency plan (nothing to branch on). Starts, tried in this order
 until one passes (each built only when the ones before it failed): "warm" (the previous tree shifted one step, each branch from the previous
 branch of the same scenario, the shared segment from the most probable one), "initial" (inverse
 kinematics of the ego's top mode in every branch) and "car_following" (each branch IDM behind
@@ -26,8 +28,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .config import PROBABILITY_SUM_TOLERANCE, PlannerConfig
-from .conflicts import CorridorOccupancy, corridor_occupancy, nearest_conflict_limit
+from .config import PROBABILITY_SUM_TOLERANCE, ContingencySettings, PlannerConfig
+from .conflicts import CorridorOccupancy, corridor_occupancy, mode_yield_limits, nearest_conflict_limit
 from .contingency_problem import TreeFunctions, build_tree_problem
 from .decisions import accept, braking_envelope, check_states, start_problem
 from .dynamics import rollout
@@ -95,20 +97,35 @@ class TreeStep:
     shared_params: np.ndarray | None = None
 
 
-def conflicting_neighbours(inst: ProblemInstance, occ: CorridorOccupancy, floor: float, limit: int) -> np.ndarray:
-    """[C] the sanitised indices of the slotted neighbours with a mode of p >= floor in the ego's
-    corridor (not behind it), the `limit` whose first entry into the corridor is nearest."""
-    slotted = {j for j, _ in inst.slots}
+def demands_differ(limits: np.ndarray, tolerance: float) -> bool:
+    """Whether yield limits [k, T] of one neighbour's probable modes (conflicts.mode_yield_limits)
+    demand different things of the ego: at some step one mode asks for a yield and another does
+    not, or two yield limits lie tolerance [m] or more apart."""
+    asks = limits < NO_YIELD_LIMIT  # [k, T]
+    if np.any(asks.any(axis=0) & ~asks.all(axis=0)):
+        return True
+    both = asks.all(axis=0)
+    return bool(both.any() and np.ptp(limits[:, both], axis=0).max() >= tolerance)
+
+
+def branched_neighbours(occ: CorridorOccupancy, slotted: set[int], ego_s0: float, ego_length: float,
+                        settings: ContingencySettings) -> np.ndarray:
+    """[C] the sanitised indices of the slotted neighbours the tree branches on: those whose modes of
+    p >= probability_floor (not closing from behind) differ in what they demand of the ego
+    (demands_differ), the max_branched_neighbours whose first entry into the corridor is nearest.
+    A neighbour whose probable modes demand the same (all conflict alike, or none conflicts) gains
+    nothing from a branch per mode: it is walled off in every branch as in the robust mode."""
+    limits = mode_yield_limits(occ, ego_s0, ego_length)  # [C', T]
+    probable = (occ.probability >= settings.probability_floor) & ~occ.closing_from_behind & ~occ.behind
     entry: dict[int, float] = {}
-    for c in range(occ.size):
-        j = int(occ.neighbour[c])
-        if (j not in slotted or occ.probability[c] < floor or occ.behind[c] or occ.closing_from_behind[c]
-                or not occ.occupied[c].any()):
+    for j in sorted(slotted):
+        rows = np.flatnonzero(probable & (occ.neighbour == j))
+        if len(rows) < 2 or not demands_differ(limits[rows], settings.demand_tolerance):
             continue
-        first = float(occ.s_min[c, np.flatnonzero(occ.occupied[c])[0]])
-        entry[j] = min(entry.get(j, np.inf), first)
+        entries = [occ.s_min[c, np.flatnonzero(occ.occupied[c])[0]] for c in rows if occ.occupied[c].any()]
+        entry[j] = float(min(entries))
     order = sorted(entry, key=lambda j: (entry[j], j))
-    return np.array(order[:limit], dtype=int)
+    return np.array(order[:settings.max_branched_neighbours], dtype=int)
 
 
 def scenario_rows(step: TreeStep, s: int, threshold: float) -> np.ndarray:
@@ -117,8 +134,8 @@ def scenario_rows(step: TreeStep, s: int, threshold: float) -> np.ndarray:
     occ, sc = step.occupancy, step.scenarios
     rows = np.zeros(occ.size, bool)
     for c in range(occ.size):
-        mode = sc.mode_of(s, int(occ.neighbour[c]))
-        rows[c] = occ.probability[c] >= threshold if mode is None else int(occ.mode[c]) == mode
+        modes = sc.modes_of(s, int(occ.neighbour[c]))
+        rows[c] = occ.probability[c] >= threshold if modes is None else int(occ.mode[c]) in modes
     return rows
 
 
@@ -138,10 +155,10 @@ def branch_params(step: TreeStep, s: int, controls: np.ndarray, weight: float) -
     layout = step.tree.layout.branch
     sqrt_w = layout.block(params, "nbr_sqrt_weight")
     for slot, (j, _) in enumerate(inst.slots):
-        mode = step.scenarios.mode_of(s, j)
-        if mode is not None:
+        modes = step.scenarios.modes_of(s, j)
+        if modes is not None:
             sqrt_w[slot] = 0.0
-            sqrt_w[slot, mode] = 1.0
+            sqrt_w[slot, modes] = 1.0
     return layout.replace(params, nbr_sqrt_weight=sqrt_w, weights=np.sqrt(weight) * weight_vector(cfg)), decisions
 
 
@@ -330,10 +347,11 @@ class ContingencyPlanner:
         nb = inst.neighbours
         occ = corridor_occupancy(inst.centre, nb.traj, inst.directions, nb.probs, nb.valid, nb.size, inst.ego_arclength,
                                  inst.ego_size, replace(cfg.conflicts, mode_probability_threshold=ANY_MODE_PROBABILITY))
-        branched = conflicting_neighbours(inst, occ, c.probability_floor, c.max_branched_neighbours)
+        branched = branched_neighbours(occ, {j for j, _ in inst.slots}, inst.ego_arclength, inst.ego_size[0], c)
         if len(branched) == 0:
             return None
-        scenarios = scenario_set(branched, nb.probs[branched], nb.traj[branched, :, -1], c.scenarios).padded(c.scenarios)
+        scenarios = scenario_set(branched, nb.probs[branched], nb.traj[branched, :, -1], c.scenarios,
+                                 c.mode_merge_distance).padded(c.scenarios)
         tree, solver = self.tree(inst.problem.layout.neighbours)
         lower, upper = tree.layout.tree_bounds(inst.lower, inst.upper, c.branch_braking)
         return TreeStep(inst, occ, scenarios, tree, solver, lower, upper,

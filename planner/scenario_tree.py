@@ -1,7 +1,12 @@
 """The scenarios of the contingency mode, and their weights.
 
-A scenario assigns one predicted mode to each conflicting neighbour; with the neighbours'
-modes independent, its probability is the product of the assigned modes' probabilities. The
+A scenario assigns one predicted mode to each branched neighbour (contingency_planner.py says
+which are branched: those whose probable modes demand different things of the ego). First each
+neighbour's modes whose endpoints lie within the merge distance of a more probable one are one
+mode group, represented by its most probable mode and weighing the group's summed probability
+(`mode_groups`): two modes that end a car length apart are one future to the planner. With the
+neighbours' modes independent, a scenario's probability is the product of the assigned groups'
+probabilities. The
 `count` most probable joint assignments are kept; every other one is merged into the kept one
 nearest to it (the sum over the conflicting neighbours of the distance between the endpoints
 of the two assigned modes), adding its probability, so the kept scenarios' probabilities sum
@@ -31,10 +36,14 @@ class ScenarioSet:
     """S kept scenarios over C conflicting neighbours."""
 
     neighbours: np.ndarray  #: [C] sanitised neighbour indices
-    #: [S, C] the mode of each conflicting neighbour in each scenario, the most probable assignment first
+    #: [S, C] the mode group (its representative mode) of each branched neighbour in each scenario,
+    #: the most probable assignment first
     assignments: np.ndarray
     probability: np.ndarray  #: [S] the kept assignment's probability plus those merged into it; sums to 1
     covered: float  #: the probability of the kept assignments alone, before merging
+    #: [C, K] each mode's group: the representative mode it is merged into (itself for a
+    #: representative), -1 for a mode of p = 0; None: every mode its own group
+    groups: np.ndarray | None = None
 
     @property
     def count(self) -> int:
@@ -44,6 +53,15 @@ class ScenarioSet:
         """The mode scenario `scenario` assigns to sanitised neighbour `neighbour`, None where it is not branched."""
         where = np.flatnonzero(self.neighbours == neighbour)
         return int(self.assignments[scenario, where[0]]) if len(where) else None
+
+    def modes_of(self, scenario: int, neighbour: int) -> np.ndarray | None:
+        """[k] every mode of scenario `scenario`'s group of sanitised neighbour `neighbour` (its
+        representative and the modes merged into it), None where the neighbour is not branched."""
+        where = np.flatnonzero(self.neighbours == neighbour)
+        if not len(where):
+            return None
+        mode = int(self.assignments[scenario, where[0]])
+        return np.array([mode]) if self.groups is None else np.flatnonzero(self.groups[where[0]] == mode)
 
     def padded(self, count: int) -> "ScenarioSet":
         """The set with `count` scenarios: the most probable one repeated, its probability split among
@@ -55,18 +73,38 @@ class ScenarioSet:
         top = 0  # the most probable assignment
         probability[top] /= extra + 1
         return ScenarioSet(self.neighbours, np.vstack([self.assignments] + [self.assignments[top:top + 1]] * extra),
-                           np.concatenate([probability, np.full(extra, probability[top])]), self.covered)
+                           np.concatenate([probability, np.full(extra, probability[top])]), self.covered, self.groups)
 
 
-def scenario_set(neighbours: np.ndarray, probs: np.ndarray, endpoints: np.ndarray, count: int) -> ScenarioSet:
-    """The `count` most probable joint assignments of the neighbours' modes, the others merged.
+def mode_groups(probs: np.ndarray, endpoints: np.ndarray, merge_distance: float) -> np.ndarray:
+    """[K] each mode's group of one neighbour's modes, probs [K], endpoints [K, 2]: the most probable
+    mode not yet grouped represents every ungrouped mode whose endpoint lies closer than
+    merge_distance [m] to its own, and so on down; -1 for a mode of p = 0."""
+    group = np.full(len(probs), -1)
+    for k in np.argsort(-probs, kind="stable"):
+        if probs[k] <= 0 or group[k] >= 0:
+            continue
+        near = (np.linalg.norm(endpoints - endpoints[k], axis=1) < merge_distance) & (group < 0) & (probs > 0)
+        group[near] = k
+        group[k] = k
+    return group
+
+
+def scenario_set(neighbours: np.ndarray, probs: np.ndarray, endpoints: np.ndarray, count: int,
+                 merge_distance: float = 0.0) -> ScenarioSet:
+    """The `count` most probable joint assignments of the neighbours' mode groups, the others merged.
 
     neighbours [C] their indices; probs [C, K] each neighbour's mode probabilities (summing to 1,
-    0 for no mode); endpoints [C, K, 2] each mode's last predicted position.
+    0 for no mode); endpoints [C, K, 2] each mode's last predicted position; merge_distance [m]
+    (mode_groups; 0: every mode its own group).
     """
     C = len(neighbours)
     if C == 0:
         return ScenarioSet(np.zeros(0, int), np.zeros((1, 0), int), np.ones(1), 1.0)
+    groups = np.stack([mode_groups(probs[c], endpoints[c], merge_distance) for c in range(C)])  # [C, K]
+    # each group's probability, on its representative mode
+    probs = np.stack([np.bincount(groups[c][groups[c] >= 0], weights=probs[c][groups[c] >= 0],
+                                  minlength=probs.shape[1]) for c in range(C)])
     modes = [np.flatnonzero(probs[c] > 0) for c in range(C)]
     joint = np.array(list(itertools.product(*modes)), dtype=int)  # [N, C]
     p = np.prod(probs[np.arange(C)[None, :], joint], axis=1)  # [N]
@@ -81,7 +119,8 @@ def scenario_set(neighbours: np.ndarray, probs: np.ndarray, endpoints: np.ndarra
     nearest[kept] = np.arange(len(kept))
     merged = np.bincount(nearest, weights=p, minlength=len(kept))
     total = float(p.sum())
-    return ScenarioSet(np.asarray(neighbours, int), joint[kept], merged / total, float(p[kept].sum() / total))
+    return ScenarioSet(np.asarray(neighbours, int), joint[kept], merged / total, float(p[kept].sum() / total),
+                       groups)
 
 
 def risk_weights(costs: np.ndarray, probability: np.ndarray, alpha: float) -> np.ndarray:

@@ -21,7 +21,10 @@ from planner.errors import PlannerConfigError, PlannerInputError
 from planner.planning_input import check_probabilities
 from planner.random_inputs import VEHICLE_SIZE, Lane
 from planner.safety_check import check_plan
-from planner.scenario_tree import CVAR_FLOOR_FRACTION, risk_weights, scenario_set
+from planner.config import ConflictSettings
+from planner.conflicts import corridor_occupancy
+from planner.contingency_planner import ANY_MODE_PROBABILITY, branched_neighbours
+from planner.scenario_tree import CVAR_FLOOR_FRACTION, mode_groups, risk_weights, scenario_set
 
 T, DT = 30, 0.1
 P_ADVERSE = 0.3
@@ -49,6 +52,81 @@ def test_scenarios_keep_the_most_probable_and_merge_the_rest_into_the_nearest():
 def test_no_conflicting_neighbour_is_one_certain_scenario():
     sc = scenario_set(np.zeros(0, int), np.zeros((0, 6)), np.zeros((0, 6, 2)), count=4)
     assert sc.count == 1 and sc.covered == 1.0
+
+
+# A straight road along x, the ego's centre at x = 0 driving +x; neighbours' modes move along x at
+# constant speed from (x0, y0) to lateral offset y1 at the horizon's end.
+ROAD = np.stack([np.linspace(-50.0, 250.0, 301), np.zeros(301)], axis=1)
+EGO_SIZE = (5.0, 2.0)
+
+
+def _mode(x0: float, speed: float, y0: float, y1: float) -> np.ndarray:
+    """[T, 2] one mode's centres."""
+    t = DT * np.arange(1, T + 1)
+    return np.stack([x0 + speed * t, y0 + (y1 - y0) * t / t[-1]], axis=1)
+
+
+def _branched(neighbours: list[list[np.ndarray]], probs: list[list[float]], **settings) -> np.ndarray:
+    """branched_neighbours of neighbours' modes ([M][K] arrays [T, 2]) with probabilities [M][K]."""
+    traj = np.array([[np.asarray(m) for m in modes] for modes in neighbours])  # [M, K, T, 2]
+    directions = np.zeros_like(traj)
+    directions[..., 0] = 1.0
+    M = len(neighbours)
+    occ = corridor_occupancy(ROAD, traj, directions, np.array(probs), np.ones(M, bool), np.tile(VEHICLE_SIZE, (M, 1)),
+                             0.0, EGO_SIZE, ConflictSettings(mode_probability_threshold=ANY_MODE_PROBABILITY))
+    return branched_neighbours(occ, set(range(M)), 0.0, EGO_SIZE[0], ContingencySettings(**settings))
+
+
+#: a neighbour two lanes over, whatever it does: none of its modes reaches the ego's corridor
+FAR = [_mode(15.0, 12.0, 8.0, 8.0), _mode(15.0, 8.0, 8.0, 9.0), _mode(15.0, 16.0, 8.0, 7.5)]
+#: a neighbour in the next lane that keeps it, slows in it, or cuts in
+SPLIT = [_mode(10.0, 10.0, 4.0, 4.0), _mode(10.0, 6.0, 4.0, 4.0), _mode(10.0, 10.0, 4.0, 0.0)]
+#: a lead car 25 m ahead whose modes all end within a metre of one another: each asks the same
+LEAD_ALIKE = [_mode(25.0, 10.0, 0.0, 0.0), _mode(25.0, 10.2, 0.0, 0.0), _mode(25.0, 9.8, 0.0, 0.2)]
+#: a lead car that cruises or brakes: both conflict, their yield limits end 12 m apart
+LEAD_BRAKES = [_mode(25.0, 10.0, 0.0, 0.0), _mode(25.0, 6.0, 0.0, 0.0), _mode(25.0, 10.0, 0.0, 0.0)]
+THIRDS = [0.4, 0.35, 0.25]
+
+
+def test_a_neighbour_whose_modes_all_stay_off_the_corridor_is_not_branched():
+    assert len(_branched([FAR], [THIRDS])) == 0
+
+
+def test_a_neighbour_whose_modes_split_between_conflicting_and_not_is_branched():
+    np.testing.assert_array_equal(_branched([FAR, SPLIT], [THIRDS, THIRDS]), [1])
+    # the cut-in mode below the probability floor: the probable modes all stay off the corridor
+    assert len(_branched([SPLIT], [[0.6, 0.38, 0.02]])) == 0
+
+
+def test_a_lead_is_branched_only_where_its_modes_ask_different_things():
+    assert len(_branched([LEAD_ALIKE], [THIRDS])) == 0  # all conflict alike: walled off in every branch
+    np.testing.assert_array_equal(_branched([LEAD_BRAKES], [THIRDS]), [0])
+    assert len(_branched([LEAD_BRAKES], [THIRDS], demand_tolerance=50.0)) == 0
+
+
+def test_coverage_is_the_split_neighbours_mode_mass_when_only_it_splits():
+    branched = _branched([FAR, SPLIT, LEAD_ALIKE], [THIRDS, THIRDS, THIRDS])
+    np.testing.assert_array_equal(branched, [1])
+    endpoints = np.array([[m[-1] for m in SPLIT]])
+    sc = scenario_set(branched, np.array([THIRDS]), endpoints, count=4, merge_distance=2.0)
+    assert sc.covered == pytest.approx(1.0)
+    np.testing.assert_allclose(np.sort(sc.probability)[::-1], THIRDS)
+    # against every neighbour branched on (27 joint assignments, 4 kept): a fraction
+    everyone = scenario_set(np.arange(3), np.array([THIRDS] * 3), np.zeros((3, 3, 2)) + np.arange(3)[None, :, None],
+                            count=4)
+    assert everyone.covered < 0.3
+
+
+def test_modes_that_end_near_each_other_are_one_mode():
+    endpoints = np.array([[0.0, 0.0], [1.5, 0.0], [10.0, 0.0], [11.0, 0.0], [30.0, 0.0]])
+    probs = np.array([0.3, 0.1, 0.2, 0.25, 0.15])
+    np.testing.assert_array_equal(mode_groups(probs, endpoints, 2.0), [0, 0, 3, 3, 4])
+    sc = scenario_set(np.array([5]), probs[None], endpoints[None], count=4, merge_distance=2.0)
+    np.testing.assert_allclose(sc.probability, [0.45, 0.4, 0.15])
+    assert sc.covered == pytest.approx(1.0)
+    np.testing.assert_array_equal(sc.modes_of(0, 5), [2, 3])
+    np.testing.assert_array_equal(sc.modes_of(1, 5), [0, 1])
+    assert sc.modes_of(0, 4) is None
 
 
 def test_cvar_weights_are_rockafellar_uryasev_s():
