@@ -46,6 +46,8 @@ WEIGHT_PROGRESS, WEIGHT_TTC, WEIGHT_COMFORT = 5.0, 5.0, 2.0
 MIN_PROGRESS_M = 0.1
 #: TTC: each state projected this many steps ahead at constant velocity (0 to 0.9 s).
 TTC_PROBE_STEPS = (0, 3, 6, 9)
+#: The box-by-box overlap test's pre-filter keeps this much more room than geometry needs [m].
+OVERLAP_FILTER_MARGIN_M = 1e-6
 
 
 @dataclass
@@ -84,11 +86,27 @@ class AgentTracks:
         return cls(xy=xy, heading=heading, speed=np.concatenate([speed[:, :, :1], speed], axis=2),
                    size=forecast.size, probs=forecast.probs)
 
+    def distinct_modes(self) -> "AgentTracks":
+        """These tracks with mode 0 alone where every agent's modes are all the same (the constant-velocity
+        forecasts' identical modes; their probabilities kept), else these tracks: each mode's events are a
+        function of that mode alone, so they are found once and repeated over the modes (`over_modes`)."""
+        K = self.xy.shape[1]
+        same = all(np.array_equal(a, np.broadcast_to(a[:, :1], a.shape)) for a in (self.xy, self.heading, self.speed))
+        if K == 1 or not same:
+            return self
+        return AgentTracks(xy=self.xy[:, :1], heading=self.heading[:, :1], speed=self.speed[:, :1], size=self.size,
+                           probs=self.probs)
+
     def boxes(self, steps: np.ndarray) -> np.ndarray:
         """Corners [M, K, len(steps), 4, 2] at `steps` (clipped to the last forecast step)."""
         s = np.minimum(steps, self.xy.shape[2] - 1)
         return box_corners(self.xy[:, :, s], self.heading[:, :, s], self.size[:, None, None, 0],
                            self.size[:, None, None, 1])
+
+
+def over_modes(events: np.ndarray, modes: int) -> np.ndarray:
+    """Per-mode events [P, M, k] found on k of `modes` identical modes (k 1 or `modes`) -> [P, M, modes]."""
+    return events if events.shape[2] == modes else np.repeat(events, modes, axis=2)
 
 
 def agent_event_probability(event: np.ndarray, probs: np.ndarray) -> np.ndarray:
@@ -100,6 +118,23 @@ def agent_event_probability(event: np.ndarray, probs: np.ndarray) -> np.ndarray:
     return 1.0 - np.prod(1.0 - per_agent, axis=1)
 
 
+def _within_ego_rectangle(ego_boxes: np.ndarray, rel: np.ndarray, reach: np.ndarray) -> np.ndarray:
+    """[P, M, K, S] bool: the agent centres rel [P, M, K, S, 2] (from the ego's centres) that lie in the
+    ego's box [P, S, 4, 2] grown by the agent's half diagonal (reach [M] less the ego's) on every side
+    (plus OVERLAP_FILTER_MARGIN_M): a box can only overlap the ego's with its centre there, so the
+    pairs outside need no box-by-box test."""
+    along = ego_boxes[..., 0, :] - ego_boxes[..., 3, :]  # [P, S, 2] rear-left to front-left
+    across = ego_boxes[..., 0, :] - ego_boxes[..., 1, :]  # front-right to front-left
+    half_length = 0.5 * np.hypot(along[..., 0], along[..., 1])
+    half_width = 0.5 * np.hypot(across[..., 0], across[..., 1])
+    unit_along = along / np.maximum(2.0 * half_length, OVERLAP_FILTER_MARGIN_M)[..., None]
+    unit_across = across / np.maximum(2.0 * half_width, OVERLAP_FILTER_MARGIN_M)[..., None]
+    grow = (reach[None, :, None, None] - np.hypot(half_length, half_width)[:, None, None]) + OVERLAP_FILTER_MARGIN_M
+    ahead = np.abs(rel[..., 0] * unit_along[:, None, None, :, 0] + rel[..., 1] * unit_along[:, None, None, :, 1])
+    side = np.abs(rel[..., 0] * unit_across[:, None, None, :, 0] + rel[..., 1] * unit_across[:, None, None, :, 1])
+    return (ahead <= half_length[:, None, None] + grow) & (side <= half_width[:, None, None] + grow)
+
+
 def first_overlaps(ego_boxes: np.ndarray, ego_xy: np.ndarray, agent_boxes: np.ndarray, agent_xy: np.ndarray,
                    reach: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """The first index along the last axis [P, M, K] (-1: none) at which ego boxes [P, S, 4, 2]
@@ -107,6 +142,7 @@ def first_overlaps(ego_boxes: np.ndarray, ego_xy: np.ndarray, agent_boxes: np.nd
     indices `valid` [P, S] allows; only pairs closer than `reach` [M] are tested box by box."""
     rel = agent_xy[None] - ego_xy[:, None, None]  # [P, M, K, S, 2]
     near = ((rel ** 2).sum(-1) < (reach ** 2)[None, :, None, None]) & valid[:, None, None]
+    near &= _within_ego_rectangle(ego_boxes, rel, reach)
     hit = np.zeros(near.shape, bool)
     p, m, k, s = np.nonzero(near)
     if len(p):
@@ -190,14 +226,15 @@ def score_proposals(proposals: Proposals, forecast: Forecast, areas: BoxAreas, e
                     dt: float) -> Scores:
     """The published terms of every proposal against the forecast, given its boxes' areas [P, H + 1]."""
     agents = AgentTracks.of(forecast)
-    collide, collide_step = at_fault_collisions(proposals, agents, areas, ego_size)
+    distinct, K = agents.distinct_modes(), agents.probs.shape[1]
+    collide, collide_step = (over_modes(e, K) for e in at_fault_collisions(proposals, distinct, areas, ego_size))
     no_collision = 1.0 - agent_event_probability(collide, agents.probs)
     drivable = (~areas.off_drivable.any(axis=1)).astype(float)
     step_m = np.concatenate([np.zeros((len(proposals.states), 1)),
                              np.linalg.norm(np.diff(proposals.states[..., :2], axis=1), axis=-1)], axis=1)
     direction = oncoming_scores(oncoming_distance_m(step_m, areas.oncoming))
     multiplier = no_collision * drivable * direction
-    ttc_event, ttc_step = ttc_violations(proposals, agents, areas, ego_size, dt)
+    ttc_event, ttc_step = (over_modes(e, K) for e in ttc_violations(proposals, distinct, areas, ego_size, dt))
     ttc = 1.0 - agent_event_probability(ttc_event, agents.probs)
     progress = progress_scores(proposals, multiplier)
     comfort = comfort_scores(proposals, dt)
