@@ -108,19 +108,23 @@ class LaneStrips:
                                              self.vec[idx, 0], self.vec[idx, 1])
         return idx, distance
 
-    def holding(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def holding(self, xy: np.ndarray, candidates: tuple[np.ndarray, np.ndarray] | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
         """(lane codes [n, C] of the candidate segments whose strip holds each point of xy [n, 2],
-        -1 elsewhere; how far [n] [m] the point lies outside its nearest strip)."""
-        idx, distance = self._candidates(xy)
+        -1 elsewhere; how far [n] [m] the point lies outside its nearest strip); `candidates`: the
+        points' `_candidates` where already found."""
+        idx, distance = self._candidates(xy) if candidates is None else candidates
         outside = outside_lane_strip(distance, self.half_width[idx])
         inside = outside <= self.tolerance
         return np.where(inside, self.lane[idx], -1), outside.min(axis=1)
 
-    def on_own_lane(self, xy: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    def on_own_lane(self, xy: np.ndarray, heading: np.ndarray,
+                    candidates: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """highway-env's on-road flag [n] of vehicles centred at xy [n, 2] with heading [n]: the centre
         within the strip of the lane highway-env assigns it, the one nearest by distance plus heading
-        difference (HIGHWAY_ENV_HEADING_WEIGHT per radian; RoadNetwork.get_closest_lane_index)."""
-        idx, distance = self._candidates(xy)
+        difference (HIGHWAY_ENV_HEADING_WEIGHT per radian; RoadNetwork.get_closest_lane_index);
+        `candidates`: the centres' `_candidates` where already found."""
+        idx, distance = self._candidates(xy) if candidates is None else candidates
         cost = distance + HIGHWAY_ENV_HEADING_WEIGHT * np.abs(wrap_angle(heading[:, None] - self.heading[idx]))
         j = np.argmin(cost, axis=1)
         rows = np.arange(len(xy))
@@ -133,9 +137,12 @@ class LaneStrips:
         lead = corners.shape[:-2]
         pts = np.concatenate([corners.reshape(-1, 4, 2), centre.reshape(-1, 1, 2), rear_axle.reshape(-1, 1, 2)], 1)
         n = len(pts)
-        codes, outside = self.holding(pts.reshape(-1, 2))
-        codes = codes.reshape(n, 6, -1)
-        outside = outside.reshape(n, 6)
+        # The corners and centres' candidate segments, found once (the rear axles need none).
+        idx, distance = self._candidates(pts[:, :5].reshape(-1, 2))
+        codes, outside = self.holding(pts[:, :5].reshape(-1, 2), (idx, distance))
+        codes = codes.reshape(n, 5, -1)
+        outside = outside.reshape(n, 5)
+        centres = (idx.reshape(n, 5, -1)[:, 4], distance.reshape(n, 5, -1)[:, 4])
         corner_codes = codes[:, :4].reshape(n, -1)  # [n, 4 C]
         ordered = np.sort(corner_codes, axis=1)
         distinct = ((np.diff(ordered, axis=1) != 0) & (ordered[:, 1:] >= 0)).sum(1) + (ordered[:, 0] >= 0)
@@ -155,6 +162,6 @@ class LaneStrips:
                                                                        self.tolerance))
         junction = _outside_polygons_near(pts[:, 5], self.conflict_areas, 0.0) <= 0.0
         # highway-env ends an episode once the ego's centre leaves the lane it assigns: off the road too.
-        off = off_drivable_area(corner_out, self.tolerance) | ~self.on_own_lane(pts[:, 4], heading.reshape(-1))
+        off = off_drivable_area(corner_out, self.tolerance) | ~self.on_own_lane(pts[:, 4], heading.reshape(-1), centres)
         return BoxAreas(multiple_lanes=((distinct > 1) & ~single).reshape(lead), off_drivable=off.reshape(lead),
                         oncoming=(~on.any(1)).reshape(lead), intersection=junction.reshape(lead))
