@@ -62,6 +62,20 @@ class _Leaders:
     rear_length: np.ndarray
 
 
+@dataclass
+class _StepAgents:
+    """The agents near the corridors at one leader update: centres [m, 2], boxes [m, 4, 2], headings
+    and speeds [m], and per path whether each touches its corridor and its centre's arc length
+    ([n paths, m] each)."""
+
+    centres: np.ndarray
+    boxes: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    touching: np.ndarray
+    arclength: np.ndarray
+
+
 def _corridor_agents(path: CentreLine, corners: np.ndarray, corridor: tuple[float, float], half_width: float,
                      window: tuple[float, float]) -> np.ndarray:
     """Which agent boxes (corners [M, 4, 2]) touch the path's corridor between arc lengths `corridor`
@@ -73,26 +87,44 @@ def _corridor_agents(path: CentreLine, corners: np.ndarray, corridor: tuple[floa
     return across & along
 
 
+def _step_agents(paths: list[CentreLine], corridors: list[tuple[float, float]], half_width: float,
+                 agents: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]) -> list[_StepAgents]:
+    """The agents (centres, boxes, headings, speeds) of every leader update, each path's corridor test
+    and arc lengths included: the projections of all updates at once (each point's projection
+    is its own, so the batch changes no value)."""
+    counts = [len(a[0]) for a in agents]
+    ends = np.cumsum(counts)[:-1]
+    corners = np.concatenate([a[1] for a in agents]) if agents else np.zeros((0, 4, 2))
+    centres = np.concatenate([a[0] for a in agents]) if agents else np.zeros((0, 2))
+    touching = np.zeros((len(paths), len(corners)), bool)
+    arclength = np.zeros((len(paths), len(corners)))
+    for i, path in enumerate(paths):
+        if len(corners) == 0:
+            break
+        window = (corridors[i][0] - CORRIDOR_MARGIN_M, corridors[i][1] + CORRIDOR_MARGIN_M)
+        touching[i] = _corridor_agents(path, corners, corridors[i], half_width, window)
+        if touching[i].any():
+            arclength[i], _ = path.project(centres, window)
+    return [_StepAgents(*a, touching=t, arclength=s) for a, t, s in
+            zip(agents, np.split(touching, ends, axis=1), np.split(arclength, ends, axis=1))]
+
+
 def _leaders(paths: list[CentreLine], path_of: np.ndarray, progress: np.ndarray, ego_pose: np.ndarray,
-             boxes: np.ndarray, centres: np.ndarray, agent_heading: np.ndarray, agent_speed: np.ndarray,
-             corridors: list[tuple[float, float]], ego_size: tuple[float, float], wheelbase: float,
-             leaders: _Leaders) -> None:
+             agents: _StepAgents, ego_size: tuple[float, float], wheelbase: float, leaders: _Leaders) -> None:
     """Fills `leaders` of every proposal (along paths[path_of], at rear-axle progress [P] and poses
-    [P, 3]) from the agents' boxes [m, 4, 2], centres [m, 2], headings and speeds [m] at the step."""
+    [P, 3]) from the agents near the corridors at the step."""
     length, width = ego_size
     leaders.progress[:] = np.array([p.arclength[-1] for p in paths])[path_of]
     leaders.speed[:] = 0.0
     leaders.rear_length[:] = 0.5 * length
+    boxes = agents.boxes
     if len(boxes) == 0:
         return
     eligible = np.zeros((len(progress), len(boxes)), bool)  # [P, m]: in the path's corridor and ahead
-    for i, path in enumerate(paths):
-        window = (corridors[i][0] - CORRIDOR_MARGIN_M, corridors[i][1] + CORRIDOR_MARGIN_M)
-        touching = _corridor_agents(path, boxes, corridors[i], 0.5 * width, window)
+    for i in range(len(paths)):
         rows = np.flatnonzero(path_of == i)
-        if touching.any() and len(rows):
-            agent_s, _ = path.project(centres, window)  # [m]
-            eligible[rows] = touching[None] & (agent_s[None] > progress[rows, None])
+        if agents.touching[i].any() and len(rows):
+            eligible[rows] = agents.touching[i][None] & (agents.arclength[i][None] > progress[rows, None])
     if not eligible.any():
         return
     cols = np.flatnonzero(eligible.any(0))
@@ -104,7 +136,7 @@ def _leaders(paths: list[CentreLine], path_of: np.ndarray, progress: np.ndarray,
     nearest = cols[j]
     leaders.progress[rows] = progress[rows] + gap[np.arange(len(rows)), j]
     leaders.rear_length[rows] = 0.0
-    leaders.speed[rows] = agent_speed[nearest] * np.cos(agent_heading[nearest] - ego_pose[rows, 2])
+    leaders.speed[rows] = agents.speed[nearest] * np.cos(agents.heading[nearest] - ego_pose[rows, 2])
 
 
 def idm_step(progress: np.ndarray, speed: np.ndarray, leaders: _Leaders, target: np.ndarray, idm: IdmParameters,
@@ -174,13 +206,15 @@ def idm_references(paths: list[CentreLine], offsets: np.ndarray, rear_xy: np.nda
     rows_of = [np.flatnonzero(path_of == i) for i in range(len(paths))]
     track = np.empty((P, H + 1))  # each proposal's progress along its path
     corridors = [(start[i], start[i] + reach) for i in range(len(paths))]
+    updates = [t for t in range(H) if t == 0 or (t + 1) % idm.leader_update_steps == 0]
+    agents = dict(zip(updates, _step_agents(paths, corridors, 0.5 * ego_size[1],
+                                            [_agents_at(forecast, t + 1, np.flatnonzero(near[:, t + 1]))
+                                             for t in updates])))
     for t in range(H):
         track[:, t] = progress
-        if t == 0 or (t + 1) % idm.leader_update_steps == 0:
-            pose = _poses(paths, rows_of, progress)
-            centres, boxes, heading, agent_speed = _agents_at(forecast, t + 1, np.flatnonzero(near[:, t + 1]))
-            _leaders(paths, path_of, progress, pose, boxes, centres, heading, agent_speed, corridors, ego_size,
-                     wheelbase, leaders)
+        if t in agents:
+            _leaders(paths, path_of, progress, _poses(paths, rows_of, progress), agents[t], ego_size, wheelbase,
+                     leaders)
         progress, speed = idm_step(progress, speed, leaders, np.tile(target, len(paths)), idm, dt)
     track[:, H] = progress
     poses = _poses(paths, rows_of, track)
