@@ -10,7 +10,8 @@ from motion.bicycle import (ACCEL_TIME_CONSTANT_S, HIGHWAY_ENV_WHEELBASE, STEERI
                             centre_from_rear_axle, lagged_bicycle_step, rear_axle_from_centre)
 from motion.lqr_tracker import LqrTracker
 from predictor.prediction import Prediction
-from sim.loop.policies.pdm_closed.centre_line import CentreLine, round_kinks
+from motion.polyline import nearest_segment
+from sim.loop.policies.pdm_closed.centre_line import CentreLine, SegmentBlocks, round_kinks
 from sim.loop.policies.pdm_closed.config import PdmConfig
 from sim.loop.policies.pdm_closed.ego_areas import BoxAreas
 from sim.loop.policies.pdm_closed.emergency_brake import brake_states, needs_emergency_brake
@@ -211,6 +212,22 @@ def test_kinks_are_rounded_and_smooth_curves_kept():
     angle = np.arange(0.0, 1.5, 1.0 / 9.0)  # highway-env's tightest lane: a 9 m circle, 1 m steps
     circle = np.stack([9.0 * np.sin(angle), 9.0 * (1 - np.cos(angle))], 1)
     np.testing.assert_array_equal(round_kinks(circle), circle)
+
+
+def test_the_block_search_finds_the_nearest_segment_bitwise():
+    # A line that comes back near itself (a hairpin), points on, beside and far off it, whole and windowed.
+    rng = np.random.default_rng(0)
+    angle = np.linspace(0.0, 1.9 * np.pi, 120)
+    pts = np.stack([20.0 * np.sin(angle) + 0.05 * np.arange(120), 8.0 * (1 - np.cos(angle))], 1)
+    line = CentreLine.build(pts, np.full(120, 10.0), extension=0.0, rounded=False)
+    near = line.points[:: 3] + rng.normal(0.0, 0.5, (40, 2))
+    blocks = SegmentBlocks.of(line.points)
+    for xy, (lo, hi) in [(near, (0, 119)), (near[10:30], (30, 90)), (rng.uniform(-40.0, 40.0, (150, 2)), (0, 119)),
+                         (near, (13, 61)), (near, (40, 44)), (near, (0, 9))]:
+        i, frac = blocks.nearest(xy, lo, hi)
+        j, ref = nearest_segment(line.points[lo:hi + 1], xy)
+        np.testing.assert_array_equal(i, lo + j)
+        np.testing.assert_array_equal(frac, ref)
 
 
 def test_bad_config_names_the_field():

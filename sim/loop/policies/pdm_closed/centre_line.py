@@ -12,7 +12,7 @@ either side, applied twice), fully within KINK_FULL_M and fading out linearly be
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,6 +29,9 @@ KINK_TURN_RAD = 0.25
 KINK_AVERAGE_HALF_M = 5.0
 KINK_FULL_M = 10.0
 KINK_BLEND_M = 15.0
+#: The nearest-segment search: segments per block, and the room kept on the blocks' distance bounds [m].
+SEGMENTS_PER_BLOCK = 8
+BLOCK_BOUND_MARGIN_M = 1e-6
 
 
 def _moving_average(points: np.ndarray, half: int) -> np.ndarray:
@@ -56,6 +59,62 @@ def round_kinks(points: np.ndarray) -> np.ndarray:
 
 
 @dataclass
+class SegmentBlocks:
+    """A polyline's segments in blocks of SEGMENTS_PER_BLOCK consecutive ones, each within a circle
+    (centres [b, 2], radii [b]), so a point's nearest segment is searched only in the blocks that can
+    hold it: a block whose circle lies farther than some block's circle reaches cannot."""
+
+    points: np.ndarray  #: [W, 2] the polyline
+    centre: np.ndarray
+    radius: np.ndarray
+
+    @classmethod
+    def of(cls, points: np.ndarray) -> "SegmentBlocks":
+        starts = np.arange(0, len(points) - 1, SEGMENTS_PER_BLOCK)
+        centre, radius = np.empty((len(starts), 2)), np.empty(len(starts))
+        for b, i in enumerate(starts):
+            vertices = points[i:i + SEGMENTS_PER_BLOCK + 1]
+            centre[b] = 0.5 * (vertices.min(0) + vertices.max(0))
+            radius[b] = np.hypot(*(vertices - centre[b]).T).max()
+        return cls(points=points, centre=centre, radius=radius)
+
+    def nearest(self, points: np.ndarray, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
+        """motion.polyline.nearest_segment of points [n, 2] on the segments lo .. hi - 1, the same
+        index and fraction (each segment's distance computed as it computes it, the first of equal
+        distances taken), from the blocks that can hold the nearest one."""
+        B = SEGMENTS_PER_BLOCK
+        first, last = -(-lo // B), hi // B  # the blocks wholly within the segments
+        if len(points) == 0 or last <= first:
+            i, frac = nearest_segment(self.points[lo:hi + 1], points)
+            return lo + i, frac
+        reach = np.hypot(points[:, None, 0] - self.centre[None, :, 0], points[:, None, 1] - self.centre[None, :, 1])
+        bound = (reach[:, first:last] + self.radius[first:last]).min(1)  # [n] no farther than this
+        blocks = np.arange(len(self.radius))
+        can = (reach - self.radius <= bound[:, None] + BLOCK_BOUND_MARGIN_M) & (blocks >= lo // B) & \
+            (blocks <= (hi - 1) // B)
+        width = int(can.sum(1).max())
+        if width * B >= hi - lo:
+            i, frac = nearest_segment(self.points[lo:hi + 1], points)
+            return lo + i, frac
+        chosen = np.sort(np.where(can, blocks, len(blocks)), axis=1)[:, :width]  # [n, width] ascending
+        seg = (chosen[:, :, None] * B + np.arange(B)).reshape(len(points), -1)  # [n, width B]
+        valid = (seg >= lo) & (seg < hi)
+        seg = np.where(valid, seg, lo)
+        return self._nearest_of(points, seg, valid)
+
+    def _nearest_of(self, points: np.ndarray, seg: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The nearest of the segments seg [n, c] (where `valid`) to each point [n, 2]: (index, fraction) [n]."""
+        x, y = self.points[:, 0], self.points[:, 1]
+        dx, dy = np.diff(x)[seg], np.diff(y)[seg]
+        rx, ry = points[:, :1] - x[seg], points[:, 1:2] - y[seg]
+        frac = np.clip((rx * dx + ry * dy) / (dx * dx + dy * dy), 0.0, 1.0)
+        ex, ey = rx - frac * dx, ry - frac * dy
+        j = np.argmin(np.where(valid, ex * ex + ey * ey, np.inf), axis=1)
+        rows = np.arange(len(points))
+        return seg[rows, j], frac[rows, j]
+
+
+@dataclass
 class CentreLine:
     """A polyline (points [W, 2]) with arc length, unit segment tangents and speed limits; lateral
     offsets are along the left normal (-t_y, t_x)."""
@@ -64,6 +123,7 @@ class CentreLine:
     arclength: np.ndarray  #: [W]
     tangent: np.ndarray  #: [W, 2] of the segment starting at each point (last: the previous one's)
     speed_limit: np.ndarray  #: [W]
+    blocks: SegmentBlocks | None = field(default=None, repr=False, compare=False)  #: built on the first projection
 
     @classmethod
     def build(cls, points: np.ndarray, speed_limit: np.ndarray, extension: float = LINE_EXTENSION_M,
@@ -95,8 +155,9 @@ class CentreLine:
         if s_range is not None:
             lo = max(0, int(np.searchsorted(self.arclength, s_range[0], side="right")) - 1)
             hi = min(hi, max(lo + 1, int(np.searchsorted(self.arclength, s_range[1]))))
-        i, frac = nearest_segment(self.points[lo:hi + 1], flat)  # [n] nearest segment, fraction along it
-        i = lo + i
+        if self.blocks is None:
+            self.blocks = SegmentBlocks.of(self.points)
+        i, frac = self.blocks.nearest(flat, lo, hi)  # [n] nearest segment, fraction along it
         s = self.arclength[i] + frac * (self.arclength[i + 1] - self.arclength[i])
         tan = self.tangent[i]
         r = flat - self.points[i]
