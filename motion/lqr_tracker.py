@@ -114,14 +114,18 @@ class LqrTracker:
         [0, 0, 1]] and input (0, 0, dt); A stays upper unitriangular, so its three free entries, G's
         and g's are propagated as [B] arrays."""
         B, dt, p = len(error0), self.dt, self.params
-        a01, a02, a12 = np.zeros(B), np.zeros(B), np.zeros(B)
-        g0, g1, g2 = np.zeros(B), np.zeros(B), np.zeros(B)  # the input's column G
-        f0, f1 = np.zeros(B), np.zeros(B)  # the affine term g (its third entry stays 0)
-        for v, kappa in zip(velocity.T, curvature.T):
-            c, d = v * dt, v * dt / self.wheelbase
-            a02, a01, a12 = a02 + c * a12, a01 + c, a12 + d
-            g0, g1, g2 = g0 + c * g1, g1 + d * g2, g2 + dt
-            f0, f1 = f0 + c * f1, f1 - v * kappa * dt
+        c_all = velocity * dt  # [B, horizon] each step's v dt, v dt / L and v kappa dt
+        d_all, turn = c_all / self.wheelbase, -(velocity * curvature * dt)
+        # Rows (A's entry, G's, g's): first (a02, g0, f0) gains c times second (a12, g1, f1), which
+        # gains (d, d g2, -v kappa dt); g2 (the same for all) gains dt.
+        first, second, a01, g2 = np.zeros((3, B)), np.zeros((3, B)), np.zeros(B), 0.0
+        for i in range(velocity.shape[1]):
+            c, d = c_all[:, i], d_all[:, i]
+            first = first + c * second
+            a01 = a01 + c
+            second = second + np.stack([d, d * g2, turn[:, i]])
+            g2 = g2 + dt
+        (a02, g0, f0), (a12, g1, f1), g2 = first, second, np.full(B, g2)
         e, theta, delta = error0.T
         free = np.stack([e + a01 * theta + a02 * delta + f0, theta + a12 * delta + f1, delta], axis=1)
         free[:, 1:] = unit_circle_angle(free[:, 1:])  # the lookahead error with no steering rate
