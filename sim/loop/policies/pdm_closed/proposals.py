@@ -109,10 +109,10 @@ def _step_agents(paths: list[CentreLine], corridors: list[tuple[float, float]], 
             zip(agents, np.split(touching, ends, axis=1), np.split(arclength, ends, axis=1))]
 
 
-def _leaders(paths: list[CentreLine], path_of: np.ndarray, progress: np.ndarray, ego_pose: np.ndarray,
+def _leaders(paths: list[CentreLine], path_of: np.ndarray, rows_of: list[np.ndarray], progress: np.ndarray,
              agents: _StepAgents, ego_size: tuple[float, float], wheelbase: float, leaders: _Leaders) -> None:
-    """Fills `leaders` of every proposal (along paths[path_of], at rear-axle progress [P] and poses
-    [P, 3]) from the agents near the corridors at the step."""
+    """Fills `leaders` of every proposal (along paths[path_of], the rows of each path `rows_of`, at
+    rear-axle progress [P]) from the agents near the corridors at the step."""
     length, width = ego_size
     leaders.progress[:] = np.array([p.arclength[-1] for p in paths])[path_of]
     leaders.speed[:] = 0.0
@@ -129,6 +129,7 @@ def _leaders(paths: list[CentreLine], path_of: np.ndarray, progress: np.ndarray,
         return
     cols = np.flatnonzero(eligible.any(0))
     rows = np.flatnonzero(eligible.any(1))
+    ego_pose = _poses(paths, rows_of, progress)  # [P, 3] the rear axles' poses on their paths
     centre = ego_pose[rows, :2] + 0.5 * wheelbase * np.stack([np.cos(ego_pose[rows, 2]), np.sin(ego_pose[rows, 2])], -1)
     ego_box = box_corners(centre, ego_pose[rows, 2], length, width)  # [r, 4, 2]
     gap = np.where(eligible[np.ix_(rows, cols)], box_distance(ego_box[:, None], boxes[cols][None]), np.inf)
@@ -213,8 +214,7 @@ def idm_references(paths: list[CentreLine], offsets: np.ndarray, rear_xy: np.nda
     for t in range(H):
         track[:, t] = progress
         if t in agents:
-            _leaders(paths, path_of, progress, _poses(paths, rows_of, progress), agents[t], ego_size, wheelbase,
-                     leaders)
+            _leaders(paths, path_of, rows_of, progress, agents[t], ego_size, wheelbase, leaders)
         progress, speed = idm_step(progress, speed, leaders, np.tile(target, len(paths)), idm, dt)
     track[:, H] = progress
     poses = _poses(paths, rows_of, track)
