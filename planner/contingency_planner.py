@@ -45,6 +45,8 @@ from .starts import car_following_controls
 ANY_MODE_PROBABILITY = 1e-9
 #: The most probable scenario is the first (scenario_tree.scenario_set); its branch is the plan driven.
 NOMINAL_SCENARIO = 0
+#: The smaller tree problem's branch count (branch_capacities).
+MIN_TREE_BRANCHES = 2
 #: The fallback recorded when the tree is not driven and the robust plan is.
 FALLBACK_ROBUST = "robust_plan"
 TREE_STARTS = ("warm", "initial", "car_following")
@@ -87,7 +89,7 @@ class TreeStep:
 
     inst: ProblemInstance
     occupancy: CorridorOccupancy  #: every mode of p > 0
-    scenarios: ScenarioSet  #: padded to the problem's branches
+    scenarios: ScenarioSet  #: padded to the problem's branches (branch_capacities)
     tree: TreeFunctions
     solver: ProjectedLevenbergMarquardt
     lower: np.ndarray  #: [n]
@@ -95,6 +97,14 @@ class TreeStep:
     braking: tuple[np.ndarray, np.ndarray]  #: decisions.braking_envelope
     config: PlannerConfig
     shared_params: np.ndarray | None = None
+
+
+def branch_capacities(scenarios: int) -> tuple[int, ...]:
+    """The branch counts a tree problem is built with, smallest first: MIN_TREE_BRANCHES (a
+    branched neighbour's two futures, the commonest tree) and the configured `scenarios`. A
+    scenario set of fewer scenarios runs on the smallest that holds it, padded (ScenarioSet.padded:
+    the same optimum), so that two scenarios do not pay for S branches."""
+    return tuple(sorted({min(MIN_TREE_BRANCHES, scenarios), scenarios}))
 
 
 def demands_differ(limits: np.ndarray, tolerance: float) -> bool:
@@ -288,19 +298,20 @@ class ContingencyPlanner:
     def __init__(self, planner) -> None:
         self.planner = planner
         self.config = planner.config
-        self._trees: dict[int, tuple[TreeFunctions, ProjectedLevenbergMarquardt]] = {}
+        self._trees: dict[tuple[int, int], tuple[TreeFunctions, ProjectedLevenbergMarquardt]] = {}
         #: key -> (branched neighbours [C], assignments [S, C], probability [S], controls [S, T, 2])
         self._previous: dict[str, tuple] = {}
 
-    def tree(self, slots: int) -> tuple[TreeFunctions, ProjectedLevenbergMarquardt]:
-        """The tree problem of `slots` neighbour slots and its solver, built on first use (seconds)."""
-        if slots not in self._trees:
+    def tree(self, slots: int, branches: int) -> tuple[TreeFunctions, ProjectedLevenbergMarquardt]:
+        """The tree problem of `slots` neighbour slots and `branches` branches and its solver, built
+        on first use (seconds)."""
+        if (slots, branches) not in self._trees:
             cfg = self.config
-            tree = build_tree_problem(cfg, slots, cfg.contingency.scenarios)
+            tree = build_tree_problem(cfg, slots, branches)
             n = tree.layout.num_controls
-            self._trees[slots] = (tree, ProjectedLevenbergMarquardt(tree.functions, np.full(n, -np.inf),
-                                                                     np.full(n, np.inf), cfg.solver))
-        return self._trees[slots]
+            self._trees[slots, branches] = (tree, ProjectedLevenbergMarquardt(tree.functions, np.full(n, -np.inf),
+                                                                               np.full(n, np.inf), cfg.solver))
+        return self._trees[slots, branches]
 
     def reset(self, warm_start_key: str | None = None) -> None:
         if warm_start_key is None:
@@ -351,8 +362,10 @@ class ContingencyPlanner:
         if len(branched) == 0:
             return None
         scenarios = scenario_set(branched, nb.probs[branched], nb.traj[branched, :, -1], c.scenarios,
-                                 c.mode_merge_distance).padded(c.scenarios)
-        tree, solver = self.tree(inst.problem.layout.neighbours)
+                                 c.mode_merge_distance)
+        branches = next(b for b in branch_capacities(c.scenarios) if b >= scenarios.count)
+        tree, solver = self.tree(inst.problem.layout.neighbours, branches)
+        scenarios = scenarios.padded(branches)
         lower, upper = tree.layout.tree_bounds(inst.lower, inst.upper, c.branch_braking)
         return TreeStep(inst, occ, scenarios, tree, solver, lower, upper,
                         braking_envelope(inst, inst.previous_control, cfg), cfg)

@@ -347,16 +347,30 @@ class ProblemFunctions:
 
 
 def assemble_smooth_gauss_newton(g_smooth: np.ndarray, ata_blocks: np.ndarray, cross: np.ndarray,
-                                 btb: np.ndarray, js: np.ndarray) -> np.ndarray:
-    """H [2T, 2T] of the smooth rows: Js^T (A^T A) Js + Js^T A^T B + B^T A Js + B^T B (module docstring).
+                                 btb: np.ndarray, js: np.ndarray, column_blocks: np.ndarray | None = None
+                                 ) -> np.ndarray:
+    """H [n, n] of the smooth rows: Js^T (A^T A) Js + Js^T A^T B + B^T A Js + B^T B (module docstring).
 
-    ata_blocks [4, 4T] holds the T diagonal 4x4 blocks of A^T A side by side, cross is
-    Js^T A^T B [2T, 2T] and js is Js [4T, 2T]; the dense product runs in numpy (BLAS).
+    ata_blocks [4, 4N] holds the N diagonal 4x4 blocks of A^T A side by side, cross is
+    Js^T A^T B [n, n] and js is Js [4N, n]; the products run in numpy (BLAS). column_blocks
+    [S, m] (a tree's branch_control_index): the N steps are S blocks of N / S steps side by side,
+    block b's states depending only on controls column_blocks[b], so Js^T (A^T A) Js is the sum
+    of S products of [4N / S, m] blocks (S^2 times fewer operations than the dense product);
+    None: one block of every control.
     """
-    T = ata_blocks.shape[1] // STATE_DIM
-    blocks = ata_blocks.reshape(STATE_DIM, T, STATE_DIM).transpose(1, 0, 2)  # [T, 4, 4]
-    ata_js = np.matmul(blocks, js.reshape(T, STATE_DIM, -1)).reshape(T * STATE_DIM, -1)  # [4T, 2T]
-    return js.T @ ata_js + cross + cross.T + btb
+    N = ata_blocks.shape[1] // STATE_DIM
+    blocks = ata_blocks.reshape(STATE_DIM, N, STATE_DIM).transpose(1, 0, 2)  # [N, 4, 4]
+    H = cross + cross.T + btb
+    if column_blocks is None:
+        ata_js = np.matmul(blocks, js.reshape(N, STATE_DIM, -1)).reshape(N * STATE_DIM, -1)  # [4N, n]
+        return H + js.T @ ata_js
+    S = len(column_blocks)
+    steps = N // S
+    for b, columns in enumerate(column_blocks):
+        j_b = js[b * steps * STATE_DIM:(b + 1) * steps * STATE_DIM][:, columns]  # [4N / S, m]
+        ata_j = np.matmul(blocks[b * steps:(b + 1) * steps], j_b.reshape(steps, STATE_DIM, -1))
+        H[np.ix_(columns, columns)] += j_b.T @ ata_j.reshape(steps * STATE_DIM, -1)
+    return H
 
 
 def hinge_jacobian(gz: np.ndarray, js: np.ndarray, steps: np.ndarray, rows: np.ndarray) -> np.ndarray:

@@ -133,6 +133,8 @@ class ProjectedLevenbergMarquardt:
         self._terms_buffer.set_arg(1, memoryview(self._p))
         self._terms_buffer.set_res(0, memoryview(self._terms_out))
         self.evaluations = 0  #: Gauss-Newton evaluations since construction
+        #: [S, m] the controls each block of state steps depends on (a tree's branches), or None
+        self._column_blocks = getattr(layout, "branch_control_index", None)
 
     def evaluate(self, u: np.ndarray, params: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """(cost, gradient [2T], Gauss-Newton Hessian J^T J [2T, 2T]) at u."""
@@ -161,7 +163,7 @@ class ProjectedLevenbergMarquardt:
         cost, g_out, ata, cross, btb, js_out, z, gz = self._outputs
         js = js_out.copy()
         g_s = g_out.copy()
-        H_s = assemble_smooth_gauss_newton(g_s, ata, cross, btb, js)
+        H_s = assemble_smooth_gauss_newton(g_s, ata, cross, btb, js, self._column_blocks)
         active = np.flatnonzero(z > 0)
         jz = hinge_jacobian(gz, js, self._steps, active)
         g = g_s + jz.T @ z[active]

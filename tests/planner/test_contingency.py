@@ -24,6 +24,7 @@ from planner.safety_check import check_plan
 from planner.config import ConflictSettings
 from planner.conflicts import corridor_occupancy
 from planner.contingency_planner import ANY_MODE_PROBABILITY, branched_neighbours
+from planner.residuals import assemble_smooth_gauss_newton
 from planner.scenario_tree import CVAR_FLOOR_FRACTION, mode_groups, risk_weights, scenario_set
 
 T, DT = 30, 0.1
@@ -127,6 +128,21 @@ def test_modes_that_end_near_each_other_are_one_mode():
     np.testing.assert_array_equal(sc.modes_of(0, 5), [2, 3])
     np.testing.assert_array_equal(sc.modes_of(1, 5), [0, 1])
     assert sc.modes_of(0, 4) is None
+
+
+def test_the_branch_block_hessian_equals_the_dense_one():
+    # 3 branches of 4 steps sharing 2 of 6 controls each: Js is zero outside each branch's columns.
+    rng = np.random.default_rng(0)
+    columns = np.array([[0, 1, 2, 3], [0, 1, 4, 5], [0, 1, 6, 7]])
+    js = np.zeros((3 * 4 * 4, 8))
+    for b, cols in enumerate(columns):
+        js[b * 16:(b + 1) * 16, cols] = rng.normal(size=(16, 4))
+    root = rng.normal(size=(12, 4, 4))
+    ata = np.matmul(root.transpose(0, 2, 1), root).transpose(1, 0, 2).reshape(4, 48)  # [4, 4N], N = 12
+    cross, btb = rng.normal(size=(8, 8)), np.eye(8)
+    dense = assemble_smooth_gauss_newton(np.zeros(8), ata, cross, btb, js)
+    np.testing.assert_allclose(assemble_smooth_gauss_newton(np.zeros(8), ata, cross, btb, js, columns), dense,
+                               rtol=1e-12, atol=1e-12)
 
 
 def test_cvar_weights_are_rockafellar_uryasev_s():
