@@ -34,7 +34,7 @@ SAFETY_DIPP_CLOSEST_AHEAD = "dipp_closest_ahead"  #: DIPP: closest interactive n
 SAFETY_SELECTIONS = (SAFETY_ALL_MODES, SAFETY_DIPP_CLOSEST_AHEAD)
 
 #: Planner modes: "robust" plans one trajectory clear of every probable mode; "contingency" plans
-#: a shared first segment, then one branch per scenario of the conflicting neighbours' modes
+#: a shared first segment, then one branch per scenario of the branched neighbours' modes
 #: (contingency_problem.py).
 MODE_ROBUST, MODE_CONTINGENCY = "robust", "contingency"
 PLANNER_MODES = (MODE_ROBUST, MODE_CONTINGENCY)

@@ -5,12 +5,12 @@ The branched neighbours are those whose modes of p >= ContingencySettings.probab
 differ in what they demand of the ego (branched_neighbours: some reach into its corridor and some
 do not, or their yield limits, conflicts.mode_yield_limits, lie demand_tolerance apart), the
 nearest max_branched_neighbours of them; every other neighbour is walled off in every branch as
-in the robust mode. Without one the robust plan is the contingency plan (nothing to branch on). Starts, tried in this order
-until one passes (each built only when the ones before it failed): "warm" (the previous tree shifted one step, each branch from the previous
-branch of the same scenario, the shared segment from the most probable one), "initial" (inverse
-kinematics of the ego's top mode in every branch) and "car_following" (each branch IDM behind
-its own scenario's conflicts, the shared segment the most probable scenario's). Each branch decides its
-own conflicts yield-or-pass from its own path against its own scenario (decisions.start_problem).
+in the robust mode. Without one the robust plan is the contingency plan (nothing to branch on).
+Starts, tried in this order until one passes (each built only when the ones before it failed):
+"warm" (the previous tree shifted one step, each branch from the previous branch of the same
+scenario, the shared segment from the most probable one), "initial" (inverse kinematics of the
+ego's top mode in every branch) and "car_following" (each branch IDM behind its own scenario's
+conflicts, the shared segment the most probable scenario's). Each branch decides its own conflicts yield-or-pass from its own path against its own scenario (decisions.start_problem).
 
 The guarantee (`guarantee`), with the robust mode's exact box check (decisions.check_states):
 the shared segment clears every mode of p >= the floor; every branch clears its own scenario

@@ -4,7 +4,7 @@ Decision variables U: the shared controls [2 Ts] (executed before the future is 
 each branch's own controls [2 (T - Ts)], branch after branch. Branch b's trajectory is the
 rollout of (shared, branch b) over the whole horizon, and it carries every residual of the
 robust problem (residuals.py), with its own parameter vector: its scenario's modes for the
-conflicting neighbours (weight 1: certain in this branch) and every mode of the others, its own
+branched neighbours (weight 1: certain in this branch) and every mode of the others, its own
 yield limits, its own lane reference, and its weights scaled by sqrt(w_b) (every residual is
 linear in its weight), so the cost is sum_b w_b J_b. The shared segment adds the safety
 residuals of its Ts steps against every mode of p >= the probability floor (weight 1 each:

@@ -36,5 +36,5 @@ class Plan:
     notes: tuple[str, ...] = ()  #: input sanitation: dropped modes, masked neighbours
     reference: LaneReference | None = field(default=None, repr=False)
     #: The contingency mode's tree (contingency_planner.ContingencyPlan); None in robust mode, and
-    #: where the robust plan was driven instead (no conflicting neighbour, or the tree failed its check)
+    #: where the robust plan was driven instead (no branched neighbour, or the tree failed its check)
     contingency: object | None = field(default=None, repr=False)

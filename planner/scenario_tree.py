@@ -1,16 +1,15 @@
 """The scenarios of the contingency mode, and their weights.
 
-A scenario assigns one predicted mode to each branched neighbour (contingency_planner.py says
-which are branched: those whose probable modes demand different things of the ego). First each
-neighbour's modes whose endpoints lie within the merge distance of a more probable one are one
-mode group, represented by its most probable mode and weighing the group's summed probability
-(`mode_groups`): two modes that end a car length apart are one future to the planner. With the
-neighbours' modes independent, a scenario's probability is the product of the assigned groups'
-probabilities. The
-`count` most probable joint assignments are kept; every other one is merged into the kept one
-nearest to it (the sum over the conflicting neighbours of the distance between the endpoints
-of the two assigned modes), adding its probability, so the kept scenarios' probabilities sum
-to 1 and a merged assignment is represented by the kept one whose future looks most like it.
+A scenario assigns one predicted mode group to each branched neighbour (contingency_planner.py
+says which are branched: those whose probable modes demand different things of the ego). First
+each neighbour's modes whose endpoints lie within the merge distance of a more probable one are
+one mode group, represented by its most probable mode and weighing the group's summed
+probability (`mode_groups`): two modes that end under half a car length apart are one future to
+the planner. With the neighbours' modes independent, a scenario's probability is the product of
+the assigned groups' probabilities. The `count` most probable joint assignments are kept; every
+other one is merged into the kept one nearest to it (the sum over the branched neighbours of the
+distance between the endpoints of the two assigned modes), adding its probability, so the kept
+scenarios' probabilities sum to 1 and a merged assignment is represented by the kept one whose future looks most like it.
 `covered` records the probability the kept assignments held themselves.
 
 The branch weights: the scenario probabilities (expected cost), or CVaR_alpha's by
@@ -33,7 +32,7 @@ CVAR_FLOOR_FRACTION = 1e-3
 
 @dataclass(frozen=True)
 class ScenarioSet:
-    """S kept scenarios over C conflicting neighbours."""
+    """S kept scenarios over C branched neighbours."""
 
     neighbours: np.ndarray  #: [C] sanitised neighbour indices
     #: [S, C] the mode group (its representative mode) of each branched neighbour in each scenario,
