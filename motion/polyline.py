@@ -56,6 +56,22 @@ def nearest_segment(line: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, n
     return idx, frac[np.arange(len(points)), idx]
 
 
+
+def nearest_segment_among(line: np.ndarray, points: np.ndarray, seg: np.ndarray,
+                          valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`nearest_segment` of points [n, 2] on the polyline `line` [m, 2] among each point's segments
+    seg [n, c] (indices, ascending; only where `valid` [n, c]): (index [n], fraction [n]), the same as
+    `nearest_segment` wherever its nearest segment is among them (each distance computed the same
+    way, the first of equal ones taken), for callers that can rule out the others."""
+    x, y = line[:, 0], line[:, 1]
+    dx, dy = np.diff(x)[seg], np.diff(y)[seg]  # [n, c]
+    rx, ry = points[:, :1] - x[seg], points[:, 1:2] - y[seg]
+    frac = np.clip((rx * dx + ry * dy) / (dx * dx + dy * dy), 0.0, 1.0)
+    ex, ey = rx - frac * dx, ry - frac * dy
+    j = np.argmin(np.where(valid, ex * ex + ey * ey, np.inf), axis=1)
+    rows = np.arange(len(points))
+    return seg[rows, j], frac[rows, j]
+
 def project_on_polyline(
     points: np.ndarray,
     line: np.ndarray,

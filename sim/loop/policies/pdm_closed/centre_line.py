@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from motion.angles import wrap_angle
-from motion.polyline import nearest_segment, polyline_arclength
+from motion.polyline import nearest_segment, nearest_segment_among, polyline_arclength
 
 #: Centre lines are extended straight this far beyond the route's end [m], so proposals never run out.
 LINE_EXTENSION_M = 60.0
@@ -100,18 +100,7 @@ class SegmentBlocks:
         seg = (chosen[:, :, None] * B + np.arange(B)).reshape(len(points), -1)  # [n, width B]
         valid = (seg >= lo) & (seg < hi)
         seg = np.where(valid, seg, lo)
-        return self._nearest_of(points, seg, valid)
-
-    def _nearest_of(self, points: np.ndarray, seg: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The nearest of the segments seg [n, c] (where `valid`) to each point [n, 2]: (index, fraction) [n]."""
-        x, y = self.points[:, 0], self.points[:, 1]
-        dx, dy = np.diff(x)[seg], np.diff(y)[seg]
-        rx, ry = points[:, :1] - x[seg], points[:, 1:2] - y[seg]
-        frac = np.clip((rx * dx + ry * dy) / (dx * dx + dy * dy), 0.0, 1.0)
-        ex, ey = rx - frac * dx, ry - frac * dy
-        j = np.argmin(np.where(valid, ex * ex + ey * ey, np.inf), axis=1)
-        rows = np.arange(len(points))
-        return seg[rows, j], frac[rows, j]
+        return nearest_segment_among(self.points, points, seg, valid)
 
 
 @dataclass
