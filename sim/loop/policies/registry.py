@@ -106,7 +106,8 @@ _planner_policy("static-planner", "CasADi planner with neighbours held still; eg
 _planner_policy("pioformer-planner-dipp", "pioformer-planner with DIPP's safety selection (closest neighbour ahead, "
                 "top mode) in the cost", "pioformer", config_of=_dipp_config)
 _planner_policy("pioformer-contingency", "pioformer-planner with the planner in contingency mode: a shared first "
-                "second, then one branch per probable joint mode of the conflicting neighbours",
+                "second, then one branch per probable joint mode of the neighbours whose modes ask different "
+                "things of the ego",
                 "pioformer", config_of=_contingency_config)
 _planner_policy("ctn-contingency", "ctn-planner with the planner in contingency mode", "ctn",
                 config_of=_contingency_config)

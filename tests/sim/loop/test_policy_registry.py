@@ -22,7 +22,8 @@ POLICIES = {
     "pioformer-planner-dipp": "pioformer-planner with DIPP's safety selection (closest neighbour ahead, top mode) "
                               "in the cost",
     "pioformer-contingency": "pioformer-planner with the planner in contingency mode: a shared first second, "
-                             "then one branch per probable joint mode of the conflicting neighbours",
+                             "then one branch per probable joint mode of the neighbours whose modes ask different "
+                             "things of the ego",
     "ctn-contingency": "ctn-planner with the planner in contingency mode",
     "oracle-planner": "CasADi planner on privileged forecasts: highway-env rolled forward 3 s",
     "oracle-in-modes": "contingency planner on Pioformer's modes, the one nearest highway-env's roll-out (by ADE) "
