@@ -14,11 +14,8 @@ entries and exits reach 0.4 m outside the strips. They measure the distance to e
 centre line segment by segment (sim/evaluation/road_compliance.py). PDM-Closed checks its
 proposals' corners against the lane strips (`outside_lane_strip`, segment by segment) and the
 junction pavement with no tolerance, as published (sim/loop/policies/pdm_closed/ego_areas.py).
-`DrivableArea` is the lookup by the nearest lane sample in a KD-tree.
 """
 from __future__ import annotations
-
-from typing import Any
 
 import numpy as np
 
@@ -37,38 +34,3 @@ def off_drivable_area(corner_outside_m: np.ndarray, tolerance_m: float) -> np.nd
     """Whether boxes leave the drivable area, from how far outside the nearest lane strip each of
     their corners lies, corner_outside_m [..., 4] -> [...] bool."""
     return (corner_outside_m > tolerance_m).any(axis=-1)
-
-
-class DrivableArea:
-    """Lane samples in a KD-tree: a point's lane strip is that of its nearest lane sample."""
-
-    def __init__(self, samples: np.ndarray, half_width: np.ndarray, tolerance: float) -> None:
-        """samples [N, 2] along the lanes' centre lines, the half width [N] [m] of each one's lane;
-        `tolerance` [m] as in `off_drivable_area`."""
-        from scipy.spatial import cKDTree
-
-        self._tree = cKDTree(np.asarray(samples, np.float64))
-        self._half_width = np.asarray(half_width, np.float64)
-        self.tolerance = tolerance
-
-    @classmethod
-    def from_network(cls, network: Any, spacing: float, tolerance: float) -> "DrivableArea":
-        """Every lane of highway-env's RoadNetwork `network` sampled every `spacing` m."""
-        from sim.scene.lanes import sample_lane
-
-        pts, half = [], []
-        for lane in network.lanes_list():
-            p = sample_lane(lane, spacing)
-            pts.append(p)
-            half.append(np.full(len(p), 0.5 * float(lane.width_at(0.0))))
-        return cls(np.concatenate(pts), np.concatenate(half), tolerance)
-
-    def outside(self, xy: np.ndarray) -> np.ndarray:
-        """How far [...] [m] points xy [..., 2] lie outside the strip of their nearest lane sample."""
-        xy = np.asarray(xy, np.float64)
-        d, i = self._tree.query(xy.reshape(-1, 2))
-        return outside_lane_strip(d, self._half_width[i]).reshape(xy.shape[:-1])
-
-    def boxes_off(self, corners: np.ndarray) -> np.ndarray:
-        """Whether boxes of corners [..., 4, 2] leave the drivable area -> [...] bool."""
-        return off_drivable_area(self.outside(corners), self.tolerance)
