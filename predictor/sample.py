@@ -1,7 +1,9 @@
 """The scene sample: the one contract between `sim` (which writes it) and `predictor`.
 
-A sample is a 5 s window (HISTORY_STEPS + FUTURE_STEPS at 10 Hz) around one focal
-vehicle, world frame, float32 unless said:
+A sample is a 5 s window (HISTORY_STEPS + FUTURE_STEPS at 10 Hz) of one scene around its
+centre vehicle (`focal`), world frame, float32 unless said. In a dataset the centre is the
+ego and the window holds every vehicle near it, each with its own interaction label
+(`agent_level`); a closed-loop scene is the ego's 2 s history alone:
 
 | key             | shape            | meaning                                              |
 |-----------------|------------------|------------------------------------------------------|
@@ -11,17 +13,21 @@ vehicle, world frame, float32 unless said:
 | `agent_size`    | [N, 2]           | length, width [m]                                    |
 | `agent_type`    | [N] int64        | vehicle class (AGENT_TYPES)                          |
 | `agent_id`      | [N] int64        | stable vehicle id within the episode                 |
-| `focal`         | [] int64         | index of the focal vehicle                           |
+| `agent_level`   | [N] int64        | interaction label 0/1/2 of each scored agent, NO_LEVEL (-1) for the others (optional: absent, only the focal agent is scored, at `level`) |
+| `focal`         | [] int64         | index of the centre (focal) vehicle                  |
 | `ego`           | [] int64         | index of the ego vehicle, -1 if absent               |
 | `lane_start`    | [L, 2]           | lane centre-line segment start point                 |
 | `lane_vec`      | [L, 2]           | segment vector (end - start)                         |
 | `lane_attr`     | [L, LANE_ATTR_DIM] | LANE_ATTRS columns                                 |
-| `level`         | [] int64         | interaction label of the focal vehicle: 0/1/2        |
+| `level`         | [] int64         | interaction label of the focal vehicle: 0/1/2 (NO_LEVEL: not scored) |
 | `scene`         | str              | scenario name (provenance)                           |
 | `seed`, `t0`    | [] int64         | episode seed, window start step (provenance)         |
 
 Positions and headings at invalid steps are 0 and must be ignored. The ego is an
-ordinary agent here; nothing tells the predictor which agent it is.
+ordinary agent here; nothing tells the predictor which agent it is. A scored agent is one
+with a label whose 30 future steps and last history step are all observed (`scored_rows`):
+metrics count each scored agent of each sample once; training supervises every agent at its
+observed future steps, scored or not.
 """
 from __future__ import annotations
 
@@ -49,6 +55,12 @@ LANE_ATTR_CARDINALITY = {"is_intersection": 2, "turn_direction": 3, "forbidden":
 AGENT_TYPES = ("vehicle",)
 
 AGENT_KEYS = ("agent_pos", "agent_heading", "agent_valid", "agent_size", "agent_type", "agent_id")
+#: The per-agent label array: required in dataset shards, optional in a sample.
+AGENT_LEVEL_KEY = "agent_level"
+#: The label of an agent that is not scored (and of a sample whose focal agent is not).
+NO_LEVEL = -1
+#: The labels an agent may carry: NO_LEVEL and the interaction levels 0 slight, 1 moderate, 2 strong.
+LEVEL_VALUES = (NO_LEVEL, 0, 1, 2)
 LANE_KEYS = ("lane_start", "lane_vec", "lane_attr")
 SCALAR_KEYS = ("focal", "ego", "level", "seed", "t0")
 ARRAY_KEYS = AGENT_KEYS + LANE_KEYS + SCALAR_KEYS
@@ -180,7 +192,34 @@ def validate_sample(sample: Mapping[str, Any], steps: int | None = None) -> None
     for key in ("ego", "level", "seed", "t0"):
         if key in sample:
             _index(sample, key)
+    if AGENT_LEVEL_KEY in sample:
+        levels = _array(sample, AGENT_LEVEL_KEY, INTEGER_KINDS)
+        _check_shape(AGENT_LEVEL_KEY, levels, (n,), "[N]")
+        if not np.isin(levels, LEVEL_VALUES).all():
+            bad = int(np.flatnonzero(~np.isin(levels, LEVEL_VALUES))[0])
+            raise SampleError(f"{AGENT_LEVEL_KEY} of agent {bad} is {int(levels[bad])}; expected one of "
+                              f"{LEVEL_VALUES} ({NO_LEVEL}: not scored)")
     check_finite_at_valid(sample)
+
+
+def agent_levels(sample: Mapping[str, Any]) -> np.ndarray:
+    """[N] int64 label of each agent: `agent_level`, or where a sample has none, `level` at the
+    focal agent and NO_LEVEL elsewhere (a sample cut around one focal agent)."""
+    if AGENT_LEVEL_KEY in sample:
+        return np.asarray(sample[AGENT_LEVEL_KEY], np.int64)
+    out = np.full(np.asarray(sample["agent_pos"]).shape[0], NO_LEVEL, np.int64)
+    out[int(sample["focal"])] = int(sample.get("level", NO_LEVEL))
+    return out
+
+
+def scored_rows(sample: Mapping[str, Any]) -> np.ndarray:
+    """[S] ascending rows of the sample's scored agents: labelled (not NO_LEVEL), observed at the
+    last history step and at all FUTURE_STEPS future steps. Empty for a closed-loop scene."""
+    valid = np.asarray(sample["agent_valid"], bool)
+    if valid.shape[1] < TOTAL_STEPS:
+        return np.zeros(0, np.int64)
+    complete = valid[:, HISTORY_STEPS - 1:TOTAL_STEPS].all(1)
+    return np.flatnonzero(complete & (agent_levels(sample) != NO_LEVEL))
 
 
 def history_only(sample: Mapping[str, Any]) -> dict[str, Any]:

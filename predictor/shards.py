@@ -2,14 +2,14 @@
 
 No highway-env import here: the predictor reads shards with numpy alone.
 
-Layout (FORMAT_VERSION 1), S samples, sum N agents, sum L lane segments, U unique segments:
+Layout (FORMAT_VERSION 2), S samples, sum N agents, sum L lane segments, U unique segments:
 
 | array            | shape              | meaning                                                   |
 |------------------|--------------------|-----------------------------------------------------------|
 | `format_version` | [] int64           | FORMAT_VERSION                                            |
 | `meta`           | [] unicode         | JSON: generation settings, scenario, episode seed, split  |
 | `agent_offsets`  | [S + 1] int64      | sample i's agents are rows agent_offsets[i]:[i+1]          |
-| `agent_pos`      | [sum N, T, 2] f32  | concatenated per sample; likewise `agent_heading`, `agent_valid`, `agent_size`, `agent_type`, `agent_id` |
+| `agent_pos`      | [sum N, T, 2] f32  | concatenated per sample; likewise `agent_heading`, `agent_valid`, `agent_size`, `agent_type`, `agent_id`, `agent_level` |
 | `lane_offsets`   | [S + 1] int64      | sample i's lane segments are `lane_index[lane_offsets[i]:[i+1]]` |
 | `lane_index`     | [sum L] int32      | rows of the unique segment pool (samples of one episode share lanes) |
 | `lane_start`, `lane_vec`, `lane_attr` | [U, 2], [U, 2], [U, A] f32 | the segment pool          |
@@ -23,6 +23,10 @@ and validates the version, the dtype and shape of every array, the offsets and i
 finite values at valid steps (NaN at invalid steps is allowed; writers store 0 there). A truncated,
 corrupted or inconsistent file, or one of another format version, raises `ShardError`
 (predictor/errors.py, importable from here too) naming the file and what is wrong.
+
+Version 2 stores every agent's label (`agent_level`): a sample is a scene window with all its
+agents scored. Version 1 shards (one sample per focal agent, only that agent labelled) are refused
+with the command that regenerates them.
 
 API for the predictor's data reader::
 
@@ -47,18 +51,22 @@ import numpy as np
 from atomic_io import write_bytes_atomic
 
 from .errors import ShardError
-from .sample import (AGENT_KEYS, HISTORY_STEPS, LANE_ATTR_DIM, LANE_KEYS, SCALAR_KEYS, TOTAL_STEPS,
-                     describe_value, first_bad_lane, first_bad_step)
+from .sample import (AGENT_KEYS, AGENT_LEVEL_KEY, HISTORY_STEPS, LANE_ATTR_DIM, LANE_KEYS, LEVEL_VALUES, SCALAR_KEYS,
+                     TOTAL_STEPS, agent_levels, describe_value, first_bad_lane, first_bad_step)
 
 #: Bump when the layout changes; readers reject other versions.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: What each older version held, for the message that refuses it.
+OLDER_VERSIONS = {1: "one sample per focal agent, only that agent labelled"}
+#: The per-agent arrays of a shard: the sample's agent arrays and every agent's label.
+SHARD_AGENT_KEYS = AGENT_KEYS + (AGENT_LEVEL_KEY,)
 SHARD_SUFFIX = ".npz"
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _AGENT_DTYPES = {
     "agent_pos": np.float32, "agent_heading": np.float32, "agent_valid": np.bool_,
-    "agent_size": np.float32, "agent_type": np.int64, "agent_id": np.int64,
+    "agent_size": np.float32, "agent_type": np.int64, "agent_id": np.int64, AGENT_LEVEL_KEY: np.int64,
 }
-_REQUIRED = ("format_version", "meta", "agent_offsets", "lane_offsets", "lane_index", "scene") + AGENT_KEYS + LANE_KEYS + SCALAR_KEYS
+_REQUIRED = ("format_version", "meta", "agent_offsets", "lane_offsets", "lane_index", "scene") + SHARD_AGENT_KEYS + LANE_KEYS + SCALAR_KEYS
 
 
 # --------------------------------------------------------------------------- pack / unpack
@@ -66,7 +74,8 @@ def pack(samples: Sequence[Mapping[str, Any]], steps: int | None = None) -> dict
     """Samples -> the shard's ragged arrays (without `format_version` / `meta`).
 
     Lane segments are de-duplicated across samples (exact byte equality of start, vector and
-    attributes), which shrinks a shard of one episode many times over.
+    attributes), which shrinks a shard of one episode many times over. A sample without
+    `agent_level` is stored with its focal agent labelled `level` (predictor.sample.agent_levels).
     """
     if steps is None:
         steps = int(np.asarray(samples[0]["agent_pos"]).shape[1]) if samples else 50
@@ -74,7 +83,7 @@ def pack(samples: Sequence[Mapping[str, Any]], steps: int | None = None) -> dict
     counts = np.array([np.asarray(s["agent_pos"]).shape[0] for s in samples], np.int64)
     out["agent_offsets"] = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     for key, dtype in _AGENT_DTYPES.items():
-        parts = [np.asarray(s[key], dtype=dtype) for s in samples]
+        parts = [np.asarray(agent_levels(s) if key == AGENT_LEVEL_KEY else s[key], dtype=dtype) for s in samples]
         if parts:
             out[key] = np.ascontiguousarray(np.concatenate(parts, axis=0))
         else:
@@ -156,7 +165,7 @@ class Shard:
         s0, s1 = int(a["agent_offsets"][i]), int(a["agent_offsets"][i + 1])
         l0, l1 = int(a["lane_offsets"][i]), int(a["lane_offsets"][i + 1])
         lanes = a["lane_index"][l0:l1]
-        out: dict[str, Any] = {key: a[key][s0:s1] for key in AGENT_KEYS}
+        out: dict[str, Any] = {key: a[key][s0:s1] for key in SHARD_AGENT_KEYS}
         out["lane_start"] = a["lane_start"][lanes]
         out["lane_vec"] = a["lane_vec"][lanes]
         out["lane_attr"] = a["lane_attr"][lanes]
@@ -212,6 +221,7 @@ _SCHEMA: dict[str, tuple[str, tuple[str, ...]]] = {
     "agent_offsets": ("iu", ("S+1",)), "lane_offsets": ("iu", ("S+1",)), "lane_index": ("iu", ("L",)),
     "agent_pos": ("f", ("A", "T", "2")), "agent_heading": ("f", ("A", "T")), "agent_valid": ("b", ("A", "T")),
     "agent_size": ("f", ("A", "2")), "agent_type": ("iu", ("A",)), "agent_id": ("iu", ("A",)),
+    AGENT_LEVEL_KEY: ("iu", ("A",)),
     "lane_start": ("f", ("U", "2")), "lane_vec": ("f", ("U", "2")), "lane_attr": ("f", ("U", str(LANE_ATTR_DIM))),
     **{key: ("iu", ("S",)) for key in SCALAR_KEYS}, "scene": ("U", ("S",)),
 }
@@ -258,9 +268,11 @@ def _version_of(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
     _check_schema(path, arrays, ("format_version",))
     version = int(arrays["format_version"])
     if version != FORMAT_VERSION:
+        held = f" ({OLDER_VERSIONS[version]})" if version in OLDER_VERSIONS else ""
         raise ShardError(
-            f"shard {path} has format version {version}, this reader needs version {FORMAT_VERSION}; "
-            "re-generate the dataset with this code"
+            f"shard {path} has format version {version}{held}, this reader needs version {FORMAT_VERSION} "
+            "(scene windows, every agent labelled); re-generate the dataset with this code: "
+            "`pioformer generate` with the folder's scenarios and --out (it replaces shards of another version)"
         )
 
 
@@ -300,7 +312,7 @@ def _validate(path: Path, a: Mapping[str, np.ndarray]) -> None:
     if lo.shape != ao.shape or lo[0] != 0 or np.any(lo[1:] < lo[:-1]):
         raise ShardError(f"shard {path}: lane_offsets are inconsistent with agent_offsets")
     total_agents, total_lanes = int(ao[-1]), int(lo[-1])
-    for key in AGENT_KEYS:
+    for key in SHARD_AGENT_KEYS:
         if a[key].shape[0] != total_agents:
             raise ShardError(f"shard {path}: {key} has {a[key].shape[0]} rows, offsets say {total_agents}")
     steps = a["agent_pos"].shape[1]
@@ -325,6 +337,10 @@ def _validate(path: Path, a: Mapping[str, np.ndarray]) -> None:
         bad = int(np.flatnonzero((a["focal"] < 0) | (a["focal"] >= focal_n))[0])
         raise ShardError(f"shard {path}: sample {bad} has focal index {int(a['focal'][bad])}, "
                          f"expected 0 <= focal < {int(focal_n[bad])} (its agents)")
+    if total_agents and not np.isin(a[AGENT_LEVEL_KEY], LEVEL_VALUES).all():
+        row = int(np.flatnonzero(~np.isin(a[AGENT_LEVEL_KEY], LEVEL_VALUES))[0])
+        raise ShardError(f"shard {path}: {AGENT_LEVEL_KEY} of row {row} is {int(a[AGENT_LEVEL_KEY][row])}, expected one "
+                         f"of {LEVEL_VALUES}; delete the shard and re-generate it")
     _check_finite(path, a)
 
 

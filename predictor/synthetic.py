@@ -74,7 +74,7 @@ def write_synthetic_dataset(folder, samples_per_split: dict[str, int], agents: t
 
     from atomic_io import write_text_atomic
     from predictor.manifest import MANIFEST
-    from predictor.shards import write_shard
+    from predictor.shards import FORMAT_VERSION, write_shard
 
     folder = Path(folder)
     (folder / "shards").mkdir(parents=True, exist_ok=True)
@@ -92,6 +92,6 @@ def write_synthetic_dataset(folder, samples_per_split: dict[str, int], agents: t
             name = f"shards/synthetic-{split}-{start}.npz"
             write_shard(folder / name, samples, {"split": split})
             entries.append({"path": name, "scene": "synthetic", "split": split, "samples": len(samples)})
-    manifest = {"format_version": 1, "shards": entries}
+    manifest = {"format_version": FORMAT_VERSION, "shards": entries}
     write_text_atomic(folder / MANIFEST, json.dumps(manifest, indent=2))
     return manifest

@@ -5,7 +5,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from predictor.sample import LANE_ATTR_DIM, validate_sample
+from predictor.sample import AGENT_LEVEL_KEY, LANE_ATTR_DIM, NO_LEVEL, agent_levels, validate_sample
 from predictor.shards import (FORMAT_VERSION, ShardError, check_shard, pack, read_meta, read_shard,
                               shard_bytes, unpack, write_shard)
 
@@ -30,12 +30,17 @@ def _sample(rng, n, lanes, t0=0, shared_lanes=None):
 def _samples(k=6, seed=0):
     rng = np.random.default_rng(seed)
     pool = (rng.normal(size=(40, 2)).astype(np.float32), rng.normal(size=(40, 2)).astype(np.float32))
-    return [_sample(rng, n=1 + i, lanes=5 * i, t0=10 * i, shared_lanes=pool if i % 2 else None) for i in range(k)]
+    samples = [_sample(rng, n=1 + i, lanes=5 * i, t0=10 * i, shared_lanes=pool if i % 2 else None) for i in range(k)]
+    for s in samples[::2]:  # windows with every agent labelled; the others carry their focal agent's label only
+        s[AGENT_LEVEL_KEY] = rng.integers(NO_LEVEL, 3, size=len(s["agent_id"])).astype(np.int64)
+    return samples
 
 
 def _equal(a, b):
-    assert set(a) == set(b)
-    for key in a:
+    """The same sample; one written without labels reads back with agent_levels of it."""
+    assert set(a) | {AGENT_LEVEL_KEY} == set(b) | {AGENT_LEVEL_KEY}
+    assert np.array_equal(agent_levels(a), agent_levels(b))
+    for key in set(a) - {AGENT_LEVEL_KEY}:
         if key == "scene":
             assert a[key] == b[key]
         else:
@@ -140,3 +145,21 @@ def test_meta_is_json(tmp_path):
     path = write_shard(tmp_path / "m.npz", _samples(1), {"a": [1, 2], "b": {"c": "d"}})
     with np.load(path, allow_pickle=False) as z:
         assert json.loads(str(z["meta"])) == {"a": [1, 2], "b": {"c": "d"}}
+
+
+def test_labels_outside_the_levels_and_version_1_shards_are_refused(tmp_path):
+    samples = _samples(2)
+    samples[0][AGENT_LEVEL_KEY] = np.array([3], np.int64)
+    with pytest.raises(ShardError, match=r"agent_level of row 0 is 3, expected one of \(-1, 0, 1, 2\)"):
+        read_shard(write_shard(tmp_path / "bad.npz", samples))
+    old = tmp_path / "v1.npz"
+    with zipfile.ZipFile(write_shard(tmp_path / "v2.npz", _samples(2))) as src, zipfile.ZipFile(old, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "format_version.npy":
+                buf = __import__("io").BytesIO()
+                np.lib.format.write_array(buf, np.array(1, np.int64))
+                data = buf.getvalue()
+            dst.writestr(info, data)
+    with pytest.raises(ShardError, match=r"format version 1 \(one sample per focal agent.*re-generate the dataset"):
+        read_shard(old)
