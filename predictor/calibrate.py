@@ -2,7 +2,7 @@
 
 One temperature T for all agents (Guo et al., 2017): the T in [0.05, 20] minimising the mean
 negative log-likelihood of the best mode (smallest FDE) under softmax(logits / T), over the
-focal agents of the split whose future is fully observed (the agents `pioformer evaluate`
+scored agents of the split (labelled, future fully observed: the agents `pioformer evaluate`
 scores; predictor/calibration.py `fit_temperature`). T is stored in the checkpoint's metadata
 (`temperature`), which predict() and `pioformer evaluate` then apply; the weights are unchanged,
 and so is which mode is on top. Fit on the validation split, report on the test split.
@@ -22,7 +22,7 @@ from predictor.calibration import best_mode_by_fde, best_mode_nll, calibration_m
 from predictor.checkpoint import TEMPERATURE_FIELD, atomic_torch_save, check_temperature, read_checkpoint, recorded_sha256
 from predictor.data import load_split
 from predictor.errors import PredictorInputError
-from predictor.evaluate import load_for_evaluation, model_focal_logits, scorable_samples
+from predictor.evaluate import load_for_evaluation, model_agent_logits, scorable_agents
 
 PREDICTORS = ("pioformer", "ctn")
 
@@ -30,14 +30,14 @@ PREDICTORS = ("pioformer", "ctn")
 def fit_checkpoint_temperature(checkpoint: str, samples: list, predictor: str = "pioformer", batch_size: int = 32,
                                sample_stride: int = 1) -> dict[str, Any]:
     """The fitted temperature of `checkpoint` on `samples` and what it changes (best-mode NLL, ECE)."""
-    chosen = scorable_samples(samples, sample_stride, what="fit a temperature on")
+    chosen = scorable_agents(samples, sample_stride, what="fit a temperature on")
     model, meta = load_for_evaluation(predictor, checkpoint, None)
     own_stage = read_checkpoint(checkpoint)["stage"]
     if meta["stage"] != own_stage:
         raise PredictorInputError(f"--predictor {predictor} scores stage {meta['stage']} of {checkpoint}, a stage-"
                                   f"{own_stage} checkpoint; its temperature applies to its last stage: calibrate it "
                                   "with --predictor pioformer")
-    traj, logits, _, gt = model_focal_logits(model, chosen, stage=meta["stage"], batch_size=batch_size)
+    traj, logits, _, gt = model_agent_logits(model, chosen, stage=meta["stage"], batch_size=batch_size)
     best = best_mode_by_fde(traj, gt)
     temperature = fit_temperature(logits, best)
     before = calibration_metrics(log_softmax(logits), best)
@@ -68,7 +68,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", default=None, help="write the fit (temperature, NLL and ECE before / after) here")
     parser.add_argument("--batch-size", type=int_at_least(1), default=32)
     parser.add_argument("--sample-stride", type=int_at_least(1), default=1, metavar="N",
-                        help="fit on every N-th scoreable sample of the split (default 1: all)")
+                        help="fit on the scored agents of every N-th sample (scene window) of the split "
+                             "(default 1: all)")
     parser.add_argument("--threads", type=int_at_least(1), default=2, help="torch CPU threads (default 2)")
 
 

@@ -148,6 +148,13 @@ class LossConfig:
                               "(pioformer train --cls-temperature)")
 
 
+#: What a training sample is (TrainConfig.sampler): "windows", one scene window with every agent
+#: supervised (each window once an epoch); "crops", one crop around each scored agent of a window
+#: (predictor/crops.py; a window's agents several times an epoch).
+Sampler = Literal["windows", "crops"]
+SAMPLERS: tuple[str, ...] = get_args(Sampler)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Optimisation (paper Sec. 5.1 and HiVT): AdamW, cosine annealing, batch 32."""
@@ -162,6 +169,12 @@ class TrainConfig:
     max_steps: int = 0  #: 0 = no cap; otherwise stop each stage after this many steps
     epoch_samples: int = 0  #: 0 = an epoch is the whole training set; else M samples per epoch
     loss: LossConfig = field(default_factory=LossConfig)
+    sampler: Sampler = "windows"  #: SAMPLERS
+
+    def __post_init__(self) -> None:
+        if self.sampler not in SAMPLERS:
+            raise ConfigError(f"TrainConfig.sampler {self.sampler!r} unknown; choose from {', '.join(SAMPLERS)} "
+                              "(pioformer train --sampler)")
 
 
 # --------------------------------------------------------------------------- numeric ranges

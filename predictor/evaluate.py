@@ -1,7 +1,8 @@
 """`pioformer evaluate`: open-loop Argoverse metrics of a predictor on a dataset split.
 
-Metrics are computed for the focal agent of each sample whose 30 future steps are all
-observed, overall, per interaction level and per scene. The mode probabilities are those
+Metrics are computed for every scored agent of each sample (a labelled agent whose 30 future
+steps are all observed, predictor/scored_agents.py), each once, overall, per interaction level
+(the agent's own label) and per scene. The mode probabilities are those
 predict() gives: softmax(logits / T), T the checkpoint's temperature (`pioformer calibrate`,
 1.0 if never fitted). Beside them, "calibration" holds the calibration metrics
 (predictor/calibration.py) overall and per level, before (T = 1) and after the temperature,
@@ -22,21 +23,23 @@ from atomic_io import write_text_atomic
 from cli_values import int_at_least
 from predictor.calibration import (ENDPOINT_DENSITY, best_mode_by_fde, grouped_calibration, log_softmax, softmax,
                                    write_reliability_diagram)
-from predictor.data import LEVEL_NAMES, focal_complete, load_split
+from predictor.data import LEVEL_NAMES, load_split
 from predictor.errors import PredictorInputError
 from predictor.metrics import grouped_metrics, per_agent_metrics, summarise
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, NUM_MODES, history_only
+from predictor.scored_agents import ScoredAgents, scored_agents
 
 PREDICTORS = ("pioformer", "ctn", "cv")
 METRIC_KEYS = ("minADE6", "minFDE6", "MR6", "brier_minFDE6", "p_best6", "top1_is_best6")
 
 
-def model_focal_logits(model, samples: Sequence[Mapping[str, Any]], stage: int | None = None, batch_size: int = 32,
+def model_agent_logits(model, agents: ScoredAgents, stage: int | None = None, batch_size: int = 32,
                        device: str = "cpu") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Focal-agent predictions of a Pioformer on samples (local frame, matching the targets).
+    """A Pioformer's predictions of the scored agents (local frame, matching the targets); each
+    sample runs whole (every agent of a window in one pass), `batch_size` samples a batch.
 
-    -> traj [S, K, F, 2], logits [S, K], endpoint Laplace scales [S, K, 2] (the last future
-    step), gt [S, F, 2]. Runs in eval mode without the auxiliary decoder unless the stage needs it.
+    -> traj [A, K, F, 2], logits [A, K], endpoint Laplace scales [A, K, 2] (the last future
+    step), gt [A, F, 2]. Runs in eval mode without the auxiliary decoder unless the stage needs it.
     """
     import torch
 
@@ -46,60 +49,68 @@ def model_focal_logits(model, samples: Sequence[Mapping[str, Any]], stage: int |
     model.eval()
     trajs, logits_out, scales, gts = [], [], [], []
     radius = model.cfg.local_radius
+    groups = list(agents.by_sample())
     with torch.inference_mode():
-        for start in range(0, len(samples), batch_size):
-            batch = collate([scene_tensors(s, radius, validate=False) for s in samples[start:start + batch_size]]).to(device)
+        for start in range(0, len(groups), batch_size):
+            chunk = groups[start:start + batch_size]
+            scenes = [scene_tensors(agents.samples[i], radius, validate=False) for i, _ in chunk]
+            batch = collate(scenes).to(device)
+            offsets = np.cumsum([0] + [s["positions"].shape[0] for s in scenes[:-1]])
+            rows = torch.from_numpy(np.concatenate([off + r for off, (_, r) in zip(offsets, chunk)])).to(device)
             loc, logits, scale = model(batch, stage=stage, need_aux=False).final()
-            trajs.append(loc[:, batch.focal].transpose(0, 1).float().cpu().numpy())
-            logits_out.append(logits[batch.focal].double().cpu().numpy())
-            scales.append(scale[:, batch.focal, -1].transpose(0, 1).double().cpu().numpy())
-            gts.append(batch.y[batch.focal].float().cpu().numpy())
+            trajs.append(loc[:, rows].transpose(0, 1).float().cpu().numpy())
+            logits_out.append(logits[rows].double().cpu().numpy())
+            scales.append(scale[:, rows, -1].transpose(0, 1).double().cpu().numpy())
+            gts.append(batch.y[rows].float().cpu().numpy())
     model.train(was_training)
+    if not trajs:
+        raise PredictorInputError("no scored agent to predict (an empty agent list)")
     return np.concatenate(trajs), np.concatenate(logits_out), np.concatenate(scales), np.concatenate(gts)
 
 
-def model_focal_outputs(model, samples: Sequence[Mapping[str, Any]], stage: int | None = None, batch_size: int = 32,
+def model_agent_outputs(model, agents: ScoredAgents, stage: int | None = None, batch_size: int = 32,
                         device: str = "cpu") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`model_focal_logits` as traj [S, K, F, 2], probs softmax(logits) [S, K] (no temperature), gt [S, F, 2]."""
-    traj, logits, _, gt = model_focal_logits(model, samples, stage, batch_size, device)
+    """`model_agent_logits` as traj [A, K, F, 2], probs softmax(logits) [A, K] (no temperature), gt [A, F, 2]."""
+    traj, logits, _, gt = model_agent_logits(model, agents, stage, batch_size, device)
     return traj, softmax(logits), gt
 
 
-def cv_focal_outputs(samples: Sequence[Mapping[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Constant-velocity predictions of the focal agents, world frame: traj, probs, gt."""
+def cv_agent_outputs(agents: ScoredAgents) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Constant-velocity predictions of the scored agents, world frame: traj, probs, gt."""
     from predictor.baselines import ConstantVelocityPredictor
 
     cv = ConstantVelocityPredictor()
     trajs, probs, gts = [], [], []
-    for s in samples:
-        f = int(s["focal"])
-        pred = cv.predict(history_only(s))
-        trajs.append(pred.traj[f])
-        probs.append(pred.probs[f])
-        gts.append(np.asarray(s["agent_pos"], np.float64)[f, HISTORY_STEPS:])
-    return np.stack(trajs), np.stack(probs), np.stack(gts)
+    for i, rows in agents.by_sample():
+        sample = agents.samples[i]
+        pred = cv.predict(history_only(sample))
+        trajs.append(pred.traj[rows])
+        probs.append(pred.probs[rows])
+        gts.append(np.asarray(sample["agent_pos"], np.float64)[rows, HISTORY_STEPS:])
+    return np.concatenate(trajs), np.concatenate(probs), np.concatenate(gts)
 
 
-def metric_table(samples: Sequence[Mapping[str, Any]], traj: np.ndarray, probs: np.ndarray, gt: np.ndarray) -> dict[str, Any]:
+def metric_table(agents: ScoredAgents, traj: np.ndarray, probs: np.ndarray, gt: np.ndarray) -> dict[str, Any]:
     per_agent = per_agent_metrics(traj, probs, gt, np.ones(gt.shape[:2], bool))
-    levels = np.array([int(s.get("level", -1)) for s in samples])
-    out = grouped_metrics(per_agent, levels, NUM_MODES, LEVEL_NAMES)
-    scenes = np.array([str(s.get("scene", "")) for s in samples])
+    out = grouped_metrics(per_agent, agents.levels(), NUM_MODES, LEVEL_NAMES)
+    scenes = agents.scenes()
     out["by_scene"] = {name: summarise({k: v[scenes == name] for k, v in per_agent.items()}, NUM_MODES)
                        for name in sorted(set(scenes))}
     return out
 
 
-def scorable_samples(samples: Sequence[Mapping[str, Any]], sample_stride: int = 1, what: str = "score"
-                     ) -> list[Mapping[str, Any]]:
-    """Every `sample_stride`-th sample whose focal agent has all its future steps observed, in order;
-    PredictorInputError when the split has none."""
-    keep = focal_complete(samples)
-    if not keep:
-        raise PredictorInputError(f"no sample of this split ({len(samples)} samples) has a focal agent with all "
+def scorable_agents(samples: Sequence[Mapping[str, Any]], sample_stride: int = 1, what: str = "score"
+                    ) -> ScoredAgents:
+    """Every scored agent of every `sample_stride`-th sample that has any, in order (a window is
+    run whole, so a stride over windows, not over agents, is what saves time); PredictorInputError
+    when the split has none."""
+    agents = scored_agents(samples)
+    if not len(agents):
+        raise PredictorInputError(f"no sample of this split ({len(samples)} samples) has a labelled agent with all "
                                   f"{FUTURE_STEPS} future steps observed; expected at least one to {what} "
                                   "(choose another --split, or regenerate the dataset)")
-    return [samples[i] for i in keep[::sample_stride]]
+    with_any = np.unique(agents.refs[:, 0])
+    return agents.subset(np.isin(agents.refs[:, 0], with_any[::sample_stride]))
 
 
 def load_for_evaluation(predictor: str, checkpoint: str | None, output_stage: int | None) -> tuple[Any, dict[str, Any]]:
@@ -117,12 +128,12 @@ def load_for_evaluation(predictor: str, checkpoint: str | None, output_stage: in
     return model, meta
 
 
-def calibration_report(samples: Sequence[Mapping[str, Any]], traj: np.ndarray, logits: np.ndarray,
+def calibration_report(levels: np.ndarray, traj: np.ndarray, logits: np.ndarray,
                        end_scale: np.ndarray | None, gt: np.ndarray, temperature: float) -> dict[str, Any]:
     """predictor/calibration.py's metrics overall and per level, before (T = 1) and after `temperature`.
-    traj [S, K, F, 2], logits [S, K], end_scale [S, K, 2] or None (no scales: no endpoint NLL), gt [S, F, 2]."""
+    levels [A] (each agent's label), traj [A, K, F, 2], logits [A, K], end_scale [A, K, 2] or None (no
+    scales: no endpoint NLL), gt [A, F, 2]."""
     best = best_mode_by_fde(traj, gt)
-    levels = np.array([int(s.get("level", -1)) for s in samples])
     endpoint = None if end_scale is None else (traj[:, :, -1], end_scale, gt[:, -1])
     return {"temperature": temperature, "event": "the top mode is the best one by FDE",
             "endpoint_density": ENDPOINT_DENSITY if end_scale is not None else None,
@@ -133,24 +144,24 @@ def calibration_report(samples: Sequence[Mapping[str, Any]], traj: np.ndarray, l
 
 def evaluate_samples(samples: Sequence[Mapping[str, Any]], predictor: str, checkpoint: str | None = None,
                      batch_size: int = 32, output_stage: int | None = None, sample_stride: int = 1) -> dict[str, Any]:
-    """Metrics of the predictor's focal-agent predictions (probabilities with the checkpoint's
-    temperature, as predict() gives them) and their calibration before and after it; `output_stage`
-    scores an earlier stage's output of a later-stage model (2 on a stage-3 Pioformer: the main
-    decoder, PRN offsets off). `sample_stride` N scores every N-th scoreable sample in the split's
-    order (the same ones for every predictor)."""
-    chosen = scorable_samples(samples, sample_stride)
+    """Metrics of the predictor's predictions of every scored agent (probabilities with the
+    checkpoint's temperature, as predict() gives them) and their calibration before and after it;
+    `output_stage` scores an earlier stage's output of a later-stage model (2 on a stage-3
+    Pioformer: the main decoder, PRN offsets off). `sample_stride` N scores the agents of every
+    N-th sample with a scored agent, in the split's order (the same ones for every predictor)."""
+    chosen = scorable_agents(samples, sample_stride)
     info: dict[str, Any] = {"predictor": predictor, "sample_stride": sample_stride}
     if predictor == "cv":
-        traj, probs, gt = cv_focal_outputs(chosen)
+        traj, probs, gt = cv_agent_outputs(chosen)
         with np.errstate(divide="ignore"):
             logits, end_scale, temperature = np.log(probs), None, 1.0
     else:
         model, meta = load_for_evaluation(predictor, checkpoint, output_stage)
         info.update(meta)
-        traj, logits, end_scale, gt = model_focal_logits(model, chosen, stage=meta["stage"], batch_size=batch_size)
+        traj, logits, end_scale, gt = model_agent_logits(model, chosen, stage=meta["stage"], batch_size=batch_size)
         temperature = meta["temperature"]
     info.update(metric_table(chosen, traj, softmax(logits, temperature), gt))
-    info["calibration"] = calibration_report(chosen, traj, logits, end_scale, gt, temperature)
+    info["calibration"] = calibration_report(chosen.levels(), traj, logits, end_scale, gt, temperature)
     return info
 
 
@@ -221,8 +232,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "Pioformer = the main decoder's proposals, PRN offsets switched off)")
     parser.add_argument("--threads", type=int_at_least(1), default=2, help="torch CPU threads (default 2)")
     parser.add_argument("--sample-stride", type=int_at_least(1), default=1, metavar="N",
-                        help="score every N-th scoreable sample of the split, in order (default 1: all). A split "
-                             "holds about 12 focal agents per scene window, so a stride keeps every scene")
+                        help="score the agents of every N-th sample (scene window) with a scored agent, in the "
+                             "split's order (default 1: every agent once); a window runs whole, so this "
+                             "stride saves time where a stride over agents would not")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -46,9 +46,11 @@ from atomic_io import write_text_atomic
 from predictor.checkpoint import (CheckpointError, check_config, load_weights, read_checkpoint, read_newest_good,
                                   save_checkpoint, save_keeping_previous, sha256_of)
 from cli_values import float_in, int_at_least, positive_float
-from predictor.config import (CLS_TARGETS, NON_CTN_FIELDS, NON_TPN_FIELDS, TRAJECTORY_PARAMS, VARIANTS, LossConfig,
-                              ModelConfig, TrainConfig)
-from predictor.data import SampleDataset, collate, focal_complete, load_split, spread_subset
+from predictor.config import (CLS_TARGETS, NON_CTN_FIELDS, NON_TPN_FIELDS, SAMPLERS, TRAJECTORY_PARAMS, VARIANTS,
+                              LossConfig, ModelConfig, TrainConfig)
+from predictor.crops import CropSamples
+from predictor.data import SampleDataset, collate, load_split, spread_subset
+from predictor.scored_agents import ScoredAgents, scored_agents, spread_agents
 from predictor.errors import PredictorInputError
 from predictor.losses import pioformer_loss
 from predictor.metrics import per_agent_metrics, summarise
@@ -159,13 +161,13 @@ def epoch_batches(n: int, seed: int, stage: int | str, epoch: int, epoch_samples
     return [b for b in batches if len(b) >= world]
 
 
-def validate(model: Pioformer, samples: Sequence[dict], stage: int, device: torch.device, batch_size: int) -> dict[str, Any]:
-    """Validation metrics of the stage's final output for focal agents with complete futures."""
-    from predictor.evaluate import model_focal_outputs
+def validate(model: Pioformer, agents: ScoredAgents, stage: int, device: torch.device, batch_size: int) -> dict[str, Any]:
+    """Validation metrics of the stage's final output for the scored agents (labelled, complete futures)."""
+    from predictor.evaluate import model_agent_outputs
 
-    if not samples:
+    if not len(agents):
         return {"count": 0}
-    traj, probs, gt = model_focal_outputs(model, samples, stage=stage, batch_size=batch_size, device=str(device))
+    traj, probs, gt = model_agent_outputs(model, agents, stage=stage, batch_size=batch_size, device=str(device))
     return summarise(per_agent_metrics(traj, probs, gt, np.ones(gt.shape[:2], bool)), traj.shape[1])
 
 
@@ -367,10 +369,10 @@ class StageTrainer:
             bar.close()
         return sums, count, stop
 
-    def end_epoch(self, epoch: int, val_samples: Sequence[dict], sums: dict[str, float], count: int,
+    def end_epoch(self, epoch: int, val_agents: ScoredAgents, sums: dict[str, float], count: int,
                   progress: StageProgress, epoch_s: float) -> None:
         """Validate, keep best.pt, append the epoch to history.jsonl and save last.pt (main process)."""
-        val = validate(self.model, val_samples, self.forward_stage, self.dist.device, self.tcfg.batch_size)
+        val = validate(self.model, val_agents, self.forward_stage, self.dist.device, self.tcfg.batch_size)
         fde = val.get("minFDE6")
         if fde is not None and fde < progress.best:
             progress.best = float(fde)
@@ -415,7 +417,7 @@ def _drop_history_after(path: Path, epochs: int) -> None:
 
 
 def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig, train_samples: Sequence[dict],
-                val_samples: Sequence[dict], dist: Distributed, resume: bool, progress: bool) -> Path:
+                val_agents: ScoredAgents, dist: Distributed, resume: bool, progress: bool) -> Path:
     """Train one stage (or continue it with `resume`); returns the path of its best checkpoint."""
     sdir = run / f"stage{stage}"
     if resume and (sdir / DONE_FILE).exists() and (sdir / BEST_FILE).exists():
@@ -436,7 +438,7 @@ def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig
         t_epoch = time.perf_counter()
         sums, count, stop = trainer.train_epoch(net, dataset, epoch, skip if epoch == start_epoch else 0, state, progress)
         if dist.main:
-            trainer.end_epoch(epoch, val_samples, sums, count, state, time.perf_counter() - t_epoch)
+            trainer.end_epoch(epoch, val_agents, sums, count, state, time.perf_counter() - t_epoch)
         dist.barrier()
         if stop:
             break
@@ -479,7 +481,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr", type=positive_float, default=t.lr)
     parser.add_argument("--weight-decay", type=float_in(0.0, math.inf), default=t.weight_decay)
     parser.add_argument("--checkpoint-every", type=int_at_least(0, "0 = only at epoch ends"), default=0, help="also save the resume state every M steps")
-    parser.add_argument("--val-samples", type=int_at_least(0, "0 = all"), default=0, help="validate on M val samples spread over the split (default all)")
+    parser.add_argument("--val-samples", type=int_at_least(0, "0 = all"), default=0,
+                        help="validate on M scored agents spread over the val split (default all)")
+    parser.add_argument("--sampler", default=t.sampler, choices=SAMPLERS,
+                        help="a training sample: windows = a scene window, every agent supervised, each window "
+                             "once an epoch; crops = a 50 m crop around each scored agent of a window "
+                             "(default %(default)s)")
     parser.add_argument("--train-samples", type=int_at_least(0, "0 = all"), default=0, help="train on M samples spread over the split (default all)")
     parser.add_argument("--epoch-samples", type=int_at_least(0, "0 = all"), default=0,
                         help="samples per epoch (default 0: the whole training set); consecutive epochs walk through it")
@@ -488,14 +495,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true")
 
 
-def _check_same_loss(run: Path, old: dict, loss: LossConfig) -> None:
-    """A resumed run keeps its classification target (a run.json from before the field: "soft", 1 m)."""
-    old_loss = {**asdict(LossConfig()), **((old.get("train") or {}).get("loss") or {})}
-    for name in ("cls_target", "cls_temperature"):
-        if old_loss[name] != getattr(loss, name):
+#: What a run.json from before a training field held: the soft target over 1 m, crops.
+FIELDS_BEFORE_RECORDED = {"cls_target": "soft", "cls_temperature": 1.0, "sampler": "crops"}
+
+
+def _check_same_training(run: Path, old: dict, tcfg: TrainConfig) -> None:
+    """A resumed run keeps its classification target and its sampler."""
+    old_train = old.get("train") or {}
+    recorded = {**FIELDS_BEFORE_RECORDED, **(old_train.get("loss") or {}),
+                **({"sampler": old_train["sampler"]} if "sampler" in old_train else {})}
+    for name in FIELDS_BEFORE_RECORDED:
+        now = getattr(tcfg if name == "sampler" else tcfg.loss, name)
+        if recorded[name] != now:
             flag = "--" + name.replace("_", "-")
-            raise PredictorInputError(f"{run} was trained with {flag} {old_loss[name]}, not {getattr(loss, name)}; "
-                                      f"resume it with {flag} {old_loss[name]} or use a new --out")
+            raise PredictorInputError(f"{run} was trained with {flag} {recorded[name]}, not {now}; "
+                                      f"resume it with {flag} {recorded[name]} or use a new --out")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -505,7 +519,7 @@ def main(args: argparse.Namespace) -> int:
                       trajectory_param=args.trajectory_param)
     tcfg = TrainConfig(lr=args.lr, weight_decay=args.weight_decay, batch_size=args.batch_size, epochs=args.epochs,
                        seed=args.seed, checkpoint_every_steps=args.checkpoint_every, max_steps=args.max_steps,
-                       epoch_samples=args.epoch_samples,
+                       epoch_samples=args.epoch_samples, sampler=args.sampler,
                        loss=LossConfig(cls_target=args.cls_target, cls_temperature=args.cls_temperature))
     run = Path(args.out)
     run_file = run / "run.json"
@@ -523,20 +537,21 @@ def main(args: argparse.Namespace) -> int:
             raise FileExistsError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
         if old.get("model") != settings["model"]:
             raise PredictorInputError(f"{run} was trained with another model config ({old.get('model')}); use a new --out")
-        _check_same_loss(run, old, tcfg.loss)
+        _check_same_training(run, old, tcfg)
     dist = Distributed(args.device)
     if dist.main:
         run.mkdir(parents=True, exist_ok=True)
         write_text_atomic(run_file, json.dumps(settings, indent=2))
     train_samples = load_split(args.data, "train")
-    val_samples = load_split(args.data, "val")
+    if tcfg.sampler == "crops":
+        train_samples = CropSamples(train_samples)
+    val_agents = spread_agents(scored_agents(load_split(args.data, "val")), args.val_samples)
     if args.train_samples:
         train_samples = spread_subset(train_samples, args.train_samples)
-    val_samples = spread_subset([val_samples[i] for i in focal_complete(val_samples)], args.val_samples)
     if not train_samples:
         raise PredictorInputError(f"dataset {args.data} has no training samples")
     if dist.main:
-        print(f"train {len(train_samples)} samples, val {len(val_samples)} focal agents; device {dist.device}; "
+        print(f"train {len(train_samples)} {tcfg.sampler}, val {len(val_agents)} scored agents; device {dist.device}; "
               f"variant {cfg.variant}, dim {cfg.embed_dim}", file=sys.stderr)
     stages = _stage_list(Pioformer(cfg), args.stage, args.end_to_end)
     adopted = [(stage, src) for stage, src in ((1, args.stage1_from), (2, args.stage2_from)) if src]
@@ -558,7 +573,7 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     best = None
     for stage in stages:
-        best = train_stage(run, stage, cfg, tcfg, train_samples, val_samples, dist, args.resume, not args.no_progress)
+        best = train_stage(run, stage, cfg, tcfg, train_samples, val_agents, dist, args.resume, not args.no_progress)
     if dist.main and best is not None:
         final = {"checkpoint": str(best.relative_to(run)), "stages": [str(s) for s in stages],
                  "metrics": read_checkpoint(best).get("metrics", {}), "wall_s_this_invocation": round(time.perf_counter() - t0, 1)}

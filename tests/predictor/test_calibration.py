@@ -75,8 +75,7 @@ def test_report_before_and_after_temperature():
     traj = np.zeros((2, 2, 2, 2))
     traj[:, 0, -1] = [3.0, 0.0]
     assert best_mode_by_fde(traj, gt).tolist() == [1, 1]
-    samples = [{"level": 0}, {"level": 2}]
-    report = calibration_report(samples, traj, np.log([[0.5, 0.5], [0.25, 0.75]]), np.ones((2, 2, 2)), gt, 0.5)
+    report = calibration_report(np.array([0, 2]), traj, np.log([[0.5, 0.5], [0.25, 0.75]]), np.ones((2, 2, 2)), gt, 0.5)
     before, after = report["before_temperature"]["overall"], report["after_temperature"]["overall"]
     assert before["p_best6"] == pytest.approx((0.5 + 0.75) / 2)
     assert after["p_best6"] == pytest.approx((0.5 + 0.9) / 2)  # 0.75 at T = 1/2: 9 / (9 + 1)

@@ -28,7 +28,7 @@ def _train_args(data, out, **over):
                 end_to_end=False, seed=0, max_steps=0, batch_size=6, lr=5e-4, weight_decay=1e-4, checkpoint_every=0,
                 val_samples=0, train_samples=0, epoch_samples=0, device="cpu", threads=0, no_progress=True,
                 stage1_from=None, stage2_from=None, dropout=0.1, trajectory_param="velocity-residual",
-                cls_target="soft", cls_temperature=1.0)
+                cls_target="soft", cls_temperature=1.0, sampler="windows")
     args.update(over)
     return argparse.Namespace(**args)
 
