@@ -1,4 +1,4 @@
-"""Dataset generation throughput: scene samples per second with 1 and 2 workers (JSON)."""
+"""Dataset generation throughput: windows and scored agents per second with 1 and 2 workers (JSON)."""
 from __future__ import annotations
 
 import argparse
@@ -32,8 +32,7 @@ def main(args: argparse.Namespace) -> int:
     if not workers or min(workers) < 1:
         raise ArgumentError(f"--workers must list counts >= 1, got {args.workers!r}")
     scenarios = parse_scenarios(args.scenarios)
-    focal = {s.name: DEFAULT_DATASET.focal_per_window.get(s.name, 0) for s in scenarios}
-    tasks = plan_tasks(scenarios, {s.name: args.episodes for s in scenarios}, args.seed, DEFAULT_DATASET.stride, focal)
+    tasks = plan_tasks(scenarios, {s.name: args.episodes for s in scenarios}, args.seed, DEFAULT_DATASET.stride)
     runs = []
     shard_sets = []
     for w in workers:
@@ -42,17 +41,19 @@ def main(args: argparse.Namespace) -> int:
             manifest = generate(tmp, tasks, workers=w, progress=False)
             elapsed = time.perf_counter() - t
             shard_sets.append({p.name: p.read_bytes() for p in (Path(tmp) / "shards").glob("*.npz")})
-        samples = manifest["counts"]["samples"]
+        windows, scored = manifest["counts"]["windows"], manifest["counts"]["scored_agents"]
         runs.append({
-            "workers": w, "episodes": len(tasks), "samples": samples, "wall_s": round(elapsed, 3),
-            "samples_per_s": round(samples / elapsed, 1), "episodes_per_s": round(len(tasks) / elapsed, 3),
+            "workers": w, "episodes": len(tasks), "windows": windows, "scored_agents": scored,
+            "wall_s": round(elapsed, 3), "windows_per_s": round(windows / elapsed, 1),
+            "scored_agents_per_s": round(scored / elapsed, 1), "episodes_per_s": round(len(tasks) / elapsed, 3),
         })
     result = {
         "benchmark": "generate",
         "scenarios": [s.name for s in scenarios],
         "episodes_per_scenario": args.episodes,
         "stride": DEFAULT_DATASET.stride,
-        "focal_per_window": focal,
+        "window_radius_m": tasks[0].settings.window_radius_m,
+        "score_radius_m": tasks[0].settings.score_radius_m,
         "runs": runs,
         "identical_shards_across_worker_counts": all(s == shard_sets[0] for s in shard_sets),
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},

@@ -1,4 +1,5 @@
-"""`pioformer generate`: roll out highway-env episodes and write a dataset of scene samples (sim/data/dataset.py)."""
+"""`pioformer generate`: roll out highway-env episodes and write a dataset of scene windows, one sample
+per window around the ego with every agent near it labelled (sim/data/dataset.py)."""
 from __future__ import annotations
 
 import argparse
@@ -27,9 +28,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help=f"output folder (default {d.out} for the default dataset; required otherwise)")
     parser.add_argument("--workers", type=int_at_least(1), default=DEFAULT_WORKERS, help="parallel worker processes (default 2)")
     parser.add_argument("--stride", type=int_at_least(1), default=d.stride, help=f"steps between window starts (default {d.stride} = 1 s)")
-    parser.add_argument("--focal-per-window", type=int_at_least(0, "0 = all"), default=None,
-                        help="focal vehicles per window, seeded subsample, 0 = all (default per scenario: "
-                             + ", ".join(f"{k} {v}" for k, v in d.focal_per_window.items()) + ")")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     from sim.cli.grid import add_traffic_argument
 
@@ -51,14 +49,13 @@ def main(args: argparse.Namespace) -> int:
         if args.episodes is None and sc.name not in d.episodes:
             raise ArgumentError(f"scenario {sc.name!r} has no default episode count: pass --episodes")
     episodes = {sc.name: (args.episodes if args.episodes is not None else d.episodes[sc.name]) for sc in scenarios}
-    focal = {sc.name: (args.focal_per_window if args.focal_per_window is not None else d.focal_per_window.get(sc.name, 0))
-             for sc in scenarios}
-    tasks = plan_tasks(scenarios, episodes, args.seed, args.stride, focal, args.traffic)
+    tasks = plan_tasks(scenarios, episodes, args.seed, args.stride, args.traffic)
     extra = {"command": "pioformer generate " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "pioformer generate",
              "base_seed": args.seed, "default_dataset": is_default}
     manifest = generate(out, tasks, workers=args.workers, progress=not args.no_progress, extra=extra)
     c = manifest["counts"]
-    print(f"wrote {out}/{MANIFEST}: {c['samples']} samples from {c['episodes']} episodes in {manifest['_elapsed_s']:.1f} s")
+    print(f"wrote {out}/{MANIFEST}: {c['windows']} windows with {c['scored_agents']} scored agents from "
+          f"{c['episodes']} episodes in {manifest['_elapsed_s']:.1f} s")
     print(format_stats(manifest))
     return 0
 

@@ -1,21 +1,40 @@
-"""Dataset generation (`pioformer generate`, sim/cli/generate.py): highway-env episodes -> shards of scene samples.
+"""Dataset generation (`pioformer generate`, sim/cli/generate.py): highway-env episodes -> shards of scene windows.
 
 Each episode (scenario, episode seed) runs with every vehicle, the ego included, on
 highway-env's own models (the ego an `IDMVehicle` along the scenario's route). Speeds never go
 below 0 (`SpeedClamp`, sim/scene/env.py). Crashed background vehicles are towed away right
 after their crash (`SceneEnv.remove_crashed`, setting `tow_crashed`), so the rest of a busy
 scene stays usable. The episode is cut into 5 s windows (20 history + 30 future steps) every
-`stride` steps. In each window the focal candidates are the vehicles observed, on the road and
-never crashed at all 50 steps; `focal_per_window` of them (a seeded subsample, 0 = all) become
-samples (sim/data/extract.py), labelled by sim/data/labels.py; a sample is dropped when any of
-its agents is crashed at any step of its window. (Without `tow_crashed`, the windows that
-overlap or follow the first crash of any vehicle are dropped.) Each shard's metadata
-counts the speed clamps, the towed vehicles and the agents per sample by level.
+`stride` steps, and each window is one sample (sim/data/extract.py `extract_window`):
+
+* centred on the ego (`focal` = `ego` = its row), holding every vehicle whose last valid
+  history position lies within `window_radius_m` of the ego's position at the last history
+  step (WINDOW_RADIUS_M = 100 m: the closed loop's 50 m crop around the ego plus the
+  predictor's 50 m local radius), and the lane segments within `lane_radius_m` of them;
+* each agent labelled on its own (`agent_level`, sim/data/labels.py `label_level`) when it is a
+  candidate (observed, on the road and never crashed at all 50 steps) within `score_radius_m`
+  of the ego (SCORE_RADIUS_M = 50 m = window radius less the local radius, so every scored agent
+  has its whole neighbourhood in the window); every other agent is NO_LEVEL (context only, still
+  supervised where observed). `level` is the ego's label.
+* An agent that crashes keeps the track it drove before its crash, but its steps from its first
+  crashed step on are invalid (`crash_masked`): nothing after a crash is supervised or scored.
+  The window itself is kept: crashes happen where traffic is dense and interacting (most
+  roundabout and intersection episodes), and a window holds every agent within 100 m, so
+  dropping each window with a crash would drop the other agents' real, interacting motion and
+  most strong windows with it. (Without `tow_crashed`, the windows that overlap or follow the
+  first crash of any vehicle are dropped: the wrecks would stay on the road.)
+* A window without its centre (the ego absent or crashed at its last history step) has no
+  vehicle to cut around and is skipped (counted as `windows_without_ego`).
+
+Each shard's metadata counts the windows, the scored agents per level, the histograms of agents
+and of scored agents per window and of each scored agent's neighbours within the predictor's
+local radius per level (`window_statistics`), the speed clamps, the towed vehicles and the
+agents that crashed inside a window.
 
 One shard per episode (`shards/<scenario>-<seed>.npz`, predictor/shards.py), the split of an
 episode is a hash of its seed (train / val / test), `manifest.json` holds the format version,
-scenario settings, seeds, counts per scene / split / level, speed clamps, agents-per-sample
-histograms per scene and level, and the generation settings.
+scenario settings, seeds, counts per scene / split / level (of scored agents) and of windows,
+speed clamps, the histograms per scene, and the generation settings.
 Results do not depend on the number of workers; re-running skips episodes whose shard exists,
 is valid and was made with the same settings; the manifest is rebuilt from the shards.
 One generation writes into a folder at a time: it holds `generate.lock` there while it runs.
@@ -29,6 +48,7 @@ whose manifest names another mode is refused (`check_dataset_traffic`).
 """
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import multiprocessing as mp
@@ -36,11 +56,9 @@ import os
 import sys
 import tempfile
 import time
-import zlib
-from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
@@ -48,19 +66,25 @@ from atomic_io import DiskFullError, disk_full_cause, write_text_atomic
 from atomic_io.dir_lock import hold_directory
 from predictor.manifest import MANIFEST, read_manifest
 from sim.errors import ArgumentError
-from predictor.sample import TOTAL_STEPS
+from predictor.sample import AGENT_LEVEL_KEY, HISTORY_STEPS, NO_LEVEL, TOTAL_STEPS, agent_levels, scored_rows
 from predictor.shards import FORMAT_VERSION, ShardError, read_meta, read_shard, write_shard
 from scenarios import SCENARIOS, InteractionLevel, Scenario, get_scenario
+from sim.data.extract import LANE_RADIUS_M, LOCAL_RADIUS_M, SCORE_RADIUS_M, WINDOW_RADIUS_M, last_history_positions
 from sim.scene.process import fix_threads
 from sim.scene.traffic_mode import DEFAULT_TRAFFIC, check_traffic_mode
+
+if TYPE_CHECKING:  # annotations only: highway-env loads where an episode runs, not for the settings or stats
+    from sim.scene.env import HistoryBuffer
+    from sim.scene.lanes import LaneMap
 
 SPLITS = ("train", "val", "test")
 SHARD_DIR = "shards"
 #: The lock file a generation holds its output folder with, relative to that folder.
 DATASET_LOCK_FILE = "generate.lock"
 #: Bumped when the simulation or the labels change what a shard holds, so old shards are
-#: regenerated on resume (2: no reversing, towed crashes, the labels that need 6 neighbours for strong).
-DATA_REVISION = 2
+#: regenerated on resume (2: no reversing, towed crashes, the labels that need 6 neighbours for strong;
+#: 3: a sample is a window around the ego with every nearby agent labelled).
+DATA_REVISION = 3
 
 
 @dataclass(frozen=True)
@@ -84,9 +108,11 @@ class GenerationSettings:
     """Everything that determines a shard's contents besides the scenario and the seed."""
 
     stride: int = 10  #: steps between window starts (10 = 1 s)
-    focal_per_window: int = 0  #: focal vehicles per window (seeded subsample); 0 = all candidates
-    crop_radius_m: float = 50.0
-    lane_radius_m: float = 50.0
+    #: [m] a window holds the vehicles within this distance of the ego (sim/data/extract.py).
+    window_radius_m: float = WINDOW_RADIUS_M
+    #: [m] a window labels (scores) its candidates within this distance of the ego.
+    score_radius_m: float = SCORE_RADIUS_M
+    lane_radius_m: float = LANE_RADIUS_M
     segment_length_m: float = 2.0
     #: Crashed background vehicles leave the road right after their crash.
     tow_crashed: bool = True
@@ -100,19 +126,23 @@ class GenerationSettings:
         check_traffic_mode(self.traffic)
         if self.stride < 1:
             raise ArgumentError(f"--stride must be >= 1 step, got {self.stride}")
-        if self.focal_per_window < 0:
-            raise ArgumentError(f"--focal-per-window must be >= 0 (0 = all), got {self.focal_per_window}")
+        if not self.window_radius_m > 0:
+            raise ArgumentError(f"window_radius_m must be > 0 m, got {self.window_radius_m}")
+        if not 0 <= self.score_radius_m <= self.window_radius_m:
+            raise ArgumentError(f"score_radius_m must be between 0 and window_radius_m ({self.window_radius_m} m), "
+                                f"got {self.score_radius_m}: an agent scored outside the window is not in it")
+        if not self.lane_radius_m >= 0:
+            raise ArgumentError(f"lane_radius_m must be >= 0 m, got {self.lane_radius_m}")
 
 
 @dataclass(frozen=True)
 class DefaultDataset:
     """The default dataset every later figure refers to (`pioformer generate` without arguments).
 
-    Every scene, the dense ones weighted most: the dense scenes carry the samples
-    with many agents and the strong interactions, the sparse ones keep slight samples and the
-    original scenes in the data. Focal vehicles: all candidates, except the sparse highways and
-    merge (many alike windows) and the dense merge (8 per window: it has many candidates).
-    `cost` [CPU-s per episode, measured] orders the work, most expensive first.
+    Every scene, the dense ones weighted most: the dense scenes carry the windows
+    with many agents and the strong interactions, the sparse ones keep slight agents and the
+    original scenes in the data. `cost` [CPU-s per episode, measured] orders the work, most
+    expensive first.
     """
 
     out: str = "data/default"
@@ -121,10 +151,6 @@ class DefaultDataset:
     episodes: Mapping[str, int] = field(default_factory=lambda: {
         "highway": 100, "highway-dense": 80, "merge": 100, "roundabout": 150, "intersection": 150,
         "intersection-dense": 200, "roundabout-dense": 200, "merge-dense": 150, "highway-cutin": 250,
-    })
-    focal_per_window: Mapping[str, int] = field(default_factory=lambda: {
-        "highway": 4, "highway-dense": 4, "merge": 4, "roundabout": 0, "intersection": 0,
-        "intersection-dense": 0, "roundabout-dense": 0, "merge-dense": 8, "highway-cutin": 0,
     })
     cost: Mapping[str, float] = field(default_factory=lambda: {
         "highway": 1.15, "highway-dense": 2.71, "merge": 0.95, "roundabout": 1.07, "intersection": 1.0,
@@ -148,11 +174,9 @@ class Task:
 
 
 # --------------------------------------------------------------------------- one episode
-def episode_samples(scenario: Scenario, seed: int, settings: GenerationSettings) -> tuple[list[dict], dict]:
-    """Roll out one episode and cut its samples. Returns (samples, info)."""
+def _rollout(scenario: Scenario, seed: int, settings: GenerationSettings):
+    """Run one episode on highway-env's models; (history, lanes, ego id, info about the rollout)."""
     from sim.scene.env import SceneEnv
-    from sim.data.extract import extract_sample
-    from sim.data.labels import label_level
     from sim.scene.lanes import LaneMap
 
     env = SceneEnv(scenario, seed, traffic=settings.traffic)
@@ -166,59 +190,107 @@ def episode_samples(scenario: Scenario, seed: int, settings: GenerationSettings)
             env.step(None)
             if settings.tow_crashed:
                 towed += env.remove_crashed()
-        h, lanes, ego_id = env.history, env.lanes, env.ego_id
-        clamps, clamped = env.speed_clamp_events, env.speed_clamped_vehicles
+        info = {"towed_vehicles": towed, "speed_clamps": env.speed_clamp_events,
+                "speed_clamped_vehicles": env.speed_clamped_vehicles}
+        return env.history, env.lanes, env.ego_id, info
     finally:
         env.close()
+
+
+def crash_masked(history: HistoryBuffer) -> HistoryBuffer:
+    """A view of `history` whose `valid` [steps, vehicles] is False at and after each vehicle's first
+    crashed step (the other arrays are shared): a crashed agent keeps the track it drove before
+    its crash, and nothing after it is supervised or scored."""
+    masked = copy.copy(history)
+    masked.valid = history.valid & ~np.logical_or.accumulate(history.crashed, axis=0)
+    return masked
+
+
+def window_candidates(history: HistoryBuffer, t0: int) -> np.ndarray:
+    """[vehicles] bool: observed, on the road and never crashed at all TOTAL_STEPS steps from t0
+    (the vehicles a window may score)."""
+    nv = history.num_vehicles
+    w = slice(t0, t0 + TOTAL_STEPS)
+    return history.valid[w, :nv].all(0) & history.on_road[w, :nv].all(0) & ~history.crashed[w, :nv].any(0)
+
+
+def window_levels(sample: Mapping[str, Any], history: HistoryBuffer, lanes: LaneMap, candidates: np.ndarray,
+                  score_radius: float) -> np.ndarray:
+    """[N agents] int64 label of each agent of window `sample`: `label_level` over the window for a
+    candidate (`candidates` [vehicles]) whose position at the last history step lies within
+    `score_radius` of the centre (focal) agent's; NO_LEVEL for every other agent."""
+    from sim.data.labels import label_level
+
+    pos, has = last_history_positions(sample)
+    centre = pos[int(sample["focal"])]
+    ids = np.asarray(sample["agent_id"])
+    near = has & (((pos - centre) ** 2).sum(-1) <= score_radius * score_radius)
+    t0 = int(sample["t0"])
+    out = np.full(ids.size, NO_LEVEL, np.int64)
+    for row in np.flatnonzero(near & candidates[ids]):
+        out[row] = label_level(history, lanes, int(ids[row]), t0, t0 + TOTAL_STEPS)
+    return out
+
+
+def episode_samples(scenario: Scenario, seed: int, settings: GenerationSettings) -> tuple[list[dict], dict]:
+    """Roll out one episode and cut it into windows, one sample each (the module docstring). Returns
+    (samples, info)."""
+    from sim.data.extract import extract_window
+
+    h, lanes, ego_id, info = _rollout(scenario, seed, settings)
     crash = h.first_crash_step()
-    nv = h.num_vehicles
+    masked = crash_masked(h)
     samples: list[dict] = []
-    windows = dropped = 0
-    scene_hash = zlib.crc32(scenario.name.encode())
+    without_ego = crashed_agents = 0
     for t0 in range(0, h.num_steps - TOTAL_STEPS + 1, settings.stride):
         if not settings.tow_crashed and crash is not None and t0 + TOTAL_STEPS > crash:
             break
-        w = slice(t0, t0 + TOTAL_STEPS)
-        ok = h.valid[w, :nv].all(0) & h.on_road[w, :nv].all(0) & ~h.crashed[w, :nv].any(0)
-        candidates = np.flatnonzero(ok)
-        if candidates.size == 0:
+        if not masked.valid[t0 + HISTORY_STEPS - 1, ego_id]:  # no centre: the ego is gone or crashed
+            without_ego += 1
             continue
-        windows += 1
-        k = settings.focal_per_window
-        if 0 < k < candidates.size:
-            rng = np.random.default_rng([int(seed), scene_hash, t0])
-            candidates = np.sort(rng.choice(candidates, size=k, replace=False))
-        crashed_in_window = h.crashed[w, :nv].any(0)  # [nv]
-        for vid in candidates:
-            level = label_level(h, lanes, int(vid), t0, t0 + TOTAL_STEPS)
-            sample = extract_sample(
-                h, lanes, int(vid), t0, scene=scenario.name, seed=seed, level=level, ego_id=ego_id,
-                radius=settings.crop_radius_m, lane_radius=settings.lane_radius_m,
-            )
-            if crashed_in_window[sample["agent_id"]].any():
-                dropped += 1
-                continue
-            samples.append(sample)
-    info = {"steps": int(h.num_steps), "vehicles": int(nv), "first_crash_step": crash, "windows": windows,
-            "towed_vehicles": towed, "samples_dropped_crash": dropped,
-            "speed_clamps": clamps, "speed_clamped_vehicles": clamped}
+        sample = extract_window(masked, lanes, ego_id, t0, TOTAL_STEPS, scene=scenario.name, seed=seed,
+                                ego_id=ego_id, radius=settings.window_radius_m, lane_radius=settings.lane_radius_m)
+        levels = window_levels(sample, h, lanes, window_candidates(h, t0), settings.score_radius_m)
+        sample[AGENT_LEVEL_KEY] = levels
+        sample["level"] = np.int64(levels[int(sample["focal"])])
+        crashed_agents += int(h.crashed[t0:t0 + TOTAL_STEPS, sample["agent_id"]].any(0).sum())
+        samples.append(sample)
+    info = {"steps": int(h.num_steps), "vehicles": int(h.num_vehicles), "first_crash_step": crash,
+            "windows": len(samples), "windows_without_ego": without_ego, "crashed_agents": crashed_agents, **info}
     return samples, info
 
 
-def _counts(samples: Sequence[Mapping[str, Any]]) -> dict[str, int]:
-    c = Counter(int(s["level"]) for s in samples)
-    return {level.label: int(c.get(int(level), 0)) for level in InteractionLevel}
+def _agents_per_level(levels: np.ndarray) -> dict[str, int]:
+    """{level name: agents of that level} of the labels `levels` (NO_LEVEL not counted)."""
+    return {level.label: int((levels == int(level)).sum()) for level in InteractionLevel}
 
 
-def agents_histogram(samples: Sequence[Mapping[str, Any]]) -> dict[str, list[int]]:
-    """{level name: [number of samples with n agents, n = 0, 1, ...]}: agents per sample by level."""
-    out: dict[str, list[int]] = {level.label: [] for level in InteractionLevel}
+def _histogram(values: Sequence[int]) -> list[int]:
+    """[k] = how many of `values` equal k, k = 0 .. max."""
+    return np.bincount(np.asarray(values, np.int64), minlength=1).tolist() if len(values) else []
+
+
+def window_statistics(samples: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """A shard's counts: windows, scored agents (in all and per level), and the histograms
+    `agents` (agents per window), `scored` (scored agents per window) and `neighbours`
+    ({level: agents within LOCAL_RADIUS_M of each scored agent at the last history step,
+    itself included}: the neighbourhood the predictor sees around an agent, per level)."""
+    levels, agents, scored = [], [], []
+    neighbours: dict[str, list[int]] = {level.label: [] for level in InteractionLevel}
     for s in samples:
-        hist = out[InteractionLevel(int(s["level"])).label]
-        n = len(s["agent_id"])
-        hist.extend([0] * (n + 1 - len(hist)))
-        hist[n] += 1
-    return out
+        lv = agent_levels(s)
+        rows = scored_rows(s)
+        agents.append(lv.size)
+        scored.append(rows.size)
+        levels.append(lv[rows])
+        pos, has = last_history_positions(s)
+        for row in rows:
+            near = has & (((pos - pos[row]) ** 2).sum(-1) <= LOCAL_RADIUS_M * LOCAL_RADIUS_M)
+            neighbours[InteractionLevel(int(lv[row])).label].append(int(near.sum()))
+    all_levels = np.concatenate(levels) if levels else np.zeros(0, np.int64)
+    return {"samples": len(samples), "windows": len(samples), "scored_agents": int(all_levels.size),
+            "levels": _agents_per_level(all_levels), "agents": _histogram(agents), "scored": _histogram(scored),
+            "neighbours": {name: _histogram(v) for name, v in neighbours.items()}}
 
 
 def merge_histograms(hists: Sequence[Sequence[int]]) -> list[int]:
@@ -243,9 +315,7 @@ def generate_shard(task: Task, out_dir: str) -> dict:
         "scene": scenario.name,
         "seed": int(task.seed),
         "split": DEFAULT_SPLITS.split_of(task.seed),
-        "samples": len(samples),
-        "levels": _counts(samples),
-        "agents": agents_histogram(samples),
+        **window_statistics(samples),
         "settings": _settings_dict(task.settings),
         "episode": info,
     }
@@ -260,18 +330,17 @@ def _generate_shard_star(args: tuple[Task, str]) -> dict:
 
 # --------------------------------------------------------------------------- the dataset
 def plan_tasks(
-    scenarios: Sequence[Scenario], episodes: Mapping[str, int], seed: int,
-    stride: int, focal_per_window: Mapping[str, int], traffic: str = DEFAULT_TRAFFIC,
+    scenarios: Sequence[Scenario], episodes: Mapping[str, int], seed: int, stride: int,
+    traffic: str = DEFAULT_TRAFFIC,
 ) -> list[Task]:
     """The (scenario, episode seed) tasks: seeds seed .. seed + episodes - 1 for each scenario."""
+    settings = GenerationSettings(stride=stride, traffic=traffic)
+    settings.validate()
     tasks = []
     for sc in scenarios:
         n = int(episodes[sc.name])
         if n <= 0:
             raise ArgumentError(f"--episodes must be >= 1, got {n} for scenario {sc.name!r}")
-        settings = GenerationSettings(stride=stride, focal_per_window=int(focal_per_window.get(sc.name, 0)),
-                                      traffic=traffic)
-        settings.validate()
         tasks += [Task(sc.name, seed + i, settings) for i in range(n)]
     return tasks
 
@@ -307,41 +376,61 @@ def _existing_meta(path: Path, task: Task) -> dict | None:
     return meta
 
 
+def _level_counts() -> dict[str, int]:
+    return {level.label: 0 for level in InteractionLevel}
+
+
+def _new_scene() -> dict[str, Any]:
+    """A scene's manifest counts before its first shard is added."""
+    return {"episodes": 0, "samples": 0, "windows": 0, "scored_agents": 0, "levels": _level_counts(),
+            "splits": {s: 0 for s in SPLITS}, "split_windows": {s: 0 for s in SPLITS}, "seeds": [],
+            "crashed_episodes": 0, "crashed_agents": 0, "windows_without_ego": 0, "speed_clamps": 0,
+            "speed_clamped_vehicles": 0, "episodes_with_clamps": 0, "towed_vehicles": 0,
+            "agents": [], "scored": [], "neighbours": {lv: [] for lv in _level_counts()}}
+
+
+def _add_shard(scene: dict[str, Any], split: dict[str, int], m: Mapping[str, Any]) -> None:
+    """Add shard metadata `m` to its scene's counts and to its split's."""
+    episode = m["episode"]
+    scene["episodes"] += 1
+    for key in ("samples", "windows", "scored_agents"):
+        scene[key] += m[key]
+        split[key] += m[key]
+    scene["splits"][m["split"]] += m["scored_agents"]
+    scene["split_windows"][m["split"]] += m["windows"]
+    scene["crashed_episodes"] += int(episode["first_crash_step"] is not None)
+    for key in ("speed_clamps", "speed_clamped_vehicles", "towed_vehicles", "crashed_agents", "windows_without_ego"):
+        scene[key] += int(episode.get(key, 0))
+    scene["episodes_with_clamps"] += int(episode["speed_clamps"] > 0)
+    scene["agents"] = merge_histograms([scene["agents"], m["agents"]])
+    scene["scored"] = merge_histograms([scene["scored"], m["scored"]])
+    for lv in scene["levels"]:
+        scene["neighbours"][lv] = merge_histograms([scene["neighbours"][lv], m["neighbours"][lv]])
+        scene["levels"][lv] += m["levels"][lv]
+        split[lv] += m["levels"][lv]
+    split["episodes"] += 1
+
+
 def build_manifest(out: Path, tasks: Sequence[Task], metas: Mapping[tuple[str, int], dict], extra: Mapping[str, Any]) -> dict:
-    """The manifest from the shards' metadata (independent of how they were produced)."""
+    """The manifest from the shards' metadata (independent of how they were produced). Its level and
+    split counts count scored agents; `samples` = `windows` counts windows."""
     by_scene: dict[str, dict] = {}
-    levels = [level.label for level in InteractionLevel]
-    by_split = {s: {"episodes": 0, "samples": 0, **{lv: 0 for lv in levels}} for s in SPLITS}
-    by_level = {lv: 0 for lv in levels}
+    by_split = {s: {"episodes": 0, "samples": 0, "windows": 0, "scored_agents": 0, **_level_counts()} for s in SPLITS}
     shards = []
     for task in sorted(tasks, key=lambda t: (t.scenario, t.seed)):
         m = metas[(task.scenario, task.seed)]
-        scene = by_scene.setdefault(task.scenario, {
-            "episodes": 0, "samples": 0, "levels": {lv: 0 for lv in levels},
-            "splits": {s: 0 for s in SPLITS}, "seeds": [], "crashed_episodes": 0,
-            "speed_clamps": 0, "speed_clamped_vehicles": 0, "episodes_with_clamps": 0, "towed_vehicles": 0,
-            "agents": {lv: [] for lv in levels},
-        })
-        scene["episodes"] += 1
-        scene["samples"] += m["samples"]
-        scene["splits"][m["split"]] += m["samples"]
+        scene = by_scene.setdefault(task.scenario, _new_scene())
+        _add_shard(scene, by_split[m["split"]], m)
         scene["seeds"].append(task.seed)
-        scene["crashed_episodes"] += int(m["episode"]["first_crash_step"] is not None)
-        for key in ("speed_clamps", "speed_clamped_vehicles", "towed_vehicles"):
-            scene[key] += int(m["episode"][key])
-        scene["episodes_with_clamps"] += int(m["episode"]["speed_clamps"] > 0)
-        for lv in levels:
-            scene["agents"][lv] = merge_histograms([scene["agents"][lv], m["agents"][lv]])
-            scene["levels"][lv] += m["levels"][lv]
-            by_split[m["split"]][lv] += m["levels"][lv]
-            by_level[lv] += m["levels"][lv]
-        by_split[m["split"]]["episodes"] += 1
-        by_split[m["split"]]["samples"] += m["samples"]
         shards.append({"path": f"{SHARD_DIR}/{task.shard_name}", "scene": task.scenario, "seed": task.seed,
-                       "split": m["split"], "samples": m["samples"], "levels": m["levels"]})
+                       "split": m["split"], "samples": m["samples"], "windows": m["windows"],
+                       "scored_agents": m["scored_agents"], "levels": m["levels"]})
     for scene in by_scene.values():
         seeds = scene.pop("seeds")
         scene["seeds"] = {"first": min(seeds), "last": max(seeds), "count": len(seeds)}
+    total = {key: sum(s[key] for s in by_scene.values())
+             for key in ("samples", "windows", "scored_agents", "speed_clamps", "speed_clamped_vehicles",
+                         "episodes_with_clamps")}
     return {
         "format_version": FORMAT_VERSION,
         "traffic": tasks[0].settings.traffic if tasks else DEFAULT_TRAFFIC,
@@ -351,14 +440,12 @@ def build_manifest(out: Path, tasks: Sequence[Task], metas: Mapping[tuple[str, i
         "labels": _label_summary(),
         "generation": dict(extra),
         "counts": {
-            "samples": sum(s["samples"] for s in by_scene.values()),
+            "samples": total["samples"], "windows": total["windows"], "scored_agents": total["scored_agents"],
             "episodes": len(shards),
             "per_scene": by_scene,
             "per_split": by_split,
-            "per_level": by_level,
-            "speed_clamps": sum(s["speed_clamps"] for s in by_scene.values()),
-            "speed_clamped_vehicles": sum(s["speed_clamped_vehicles"] for s in by_scene.values()),
-            "episodes_with_clamps": sum(s["episodes_with_clamps"] for s in by_scene.values()),
+            "per_level": {lv: sum(s["levels"][lv] for s in by_scene.values()) for lv in _level_counts()},
+            **{key: total[key] for key in ("speed_clamps", "speed_clamped_vehicles", "episodes_with_clamps")},
         },
         "shards": shards,
     }
@@ -439,7 +526,7 @@ def _generate_held(out: Path, tasks: Sequence[Task], workers: int, progress: boo
 
         bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="episode", desc="generate",
                    dynamic_ncols=True, file=sys.stderr)
-    samples_done = sum(m["samples"] for m in metas.values())
+    windows_done = sum(m["windows"] for m in metas.values())
     try:
         if todo:
             if workers == 1:
@@ -453,10 +540,10 @@ def _generate_held(out: Path, tasks: Sequence[Task], workers: int, progress: boo
                 for meta in results:
                     meta.pop("_seconds", None)
                     metas[(meta["scene"], meta["seed"])] = meta
-                    samples_done += meta["samples"]
+                    windows_done += meta["windows"]
                     if bar is not None:
                         bar.update(1)
-                        bar.set_postfix(samples=samples_done, refresh=False)
+                        bar.set_postfix(windows=windows_done, refresh=False)
             except BaseException:  # a full disk, a signal: the episodes not yet done are not started
                 if pool is not None:
                     pool.terminate()

@@ -8,8 +8,9 @@ Two entry points, one conversion:
   ending at `t_now` (default: the latest step), centred on the ego; no future.
 
 Agents: the centre vehicle plus every vehicle with at least one valid history step whose
-position at its last valid history step lies within `CROP_RADIUS_M` of the centre vehicle's
-position at the last history step. Rows are in ascending vehicle id. Steps where a vehicle is
+position at its last valid history step lies within `radius` of the centre vehicle's
+position at the last history step (`CROP_RADIUS_M` in the closed loop; a dataset window uses
+`WINDOW_RADIUS_M`, sim/data/dataset.py). Rows are in ascending vehicle id. Steps where a vehicle is
 absent (or before step 0 of the episode) are invalid, with position and heading 0.
 
 Lanes: every lane segment whose midpoint is within `LANE_RADIUS_M` of any included agent's
@@ -18,15 +19,30 @@ edges within 50 m are complete for every agent).
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
+from predictor.config import ModelConfig
 from predictor.sample import AGENT_TYPES, FUTURE_STEPS, HISTORY_STEPS, TOTAL_STEPS
 
-from sim.scene.env import HistoryBuffer
-from sim.scene.lanes import LaneMap
+if TYPE_CHECKING:  # annotations only: the dataset's settings and statistics import this module without highway-env
+    from sim.scene.env import HistoryBuffer
+    from sim.scene.lanes import LaneMap
 
-#: Agents within this distance of the centre (focal / ego) vehicle are in the sample [m].
+#: Agents within this distance of the centre (focal / ego) vehicle are in the sample [m]: the
+#: closed loop's crop around the ego (extract_scene), the agents a policy's predictor forecasts.
 CROP_RADIUS_M = 50.0
+#: The predictor's local radius [m] (its agent-agent and lane-agent edges, predictor/config.py
+#: `ModelConfig.local_radius`): an agent's neighbourhood as the predictor sees it.
+LOCAL_RADIUS_M = float(ModelConfig.local_radius)
+#: A dataset window holds every vehicle within this distance of the ego [m]: the closed loop's crop
+#: plus the predictor's local radius, so every agent within CROP_RADIUS_M of the ego has its whole
+#: local neighbourhood in the window.
+WINDOW_RADIUS_M = CROP_RADIUS_M + LOCAL_RADIUS_M
+#: A dataset window scores (labels) its agents within this distance of the ego [m]: the window
+#: radius less the local radius (= CROP_RADIUS_M), the agents whose neighbourhood is complete.
+SCORE_RADIUS_M = WINDOW_RADIUS_M - LOCAL_RADIUS_M
 #: Lane segments within this distance of any included agent are in the sample [m].
 LANE_RADIUS_M = 50.0
 _VEHICLE_TYPE = AGENT_TYPES.index("vehicle")
@@ -72,7 +88,7 @@ def extract_window(
     h_inside = inside[:history_steps]
     hist[h_inside] = history.valid[ts[:history_steps][h_inside], :nv]
     has_hist = hist.any(axis=0)
-    last = history_steps - 1 - np.argmax(hist[::-1], axis=0)  # last valid history index per vehicle
+    last = last_valid_index(hist.T)  # last valid history index per vehicle
     last_pos = history.pos[ts[last].clip(0, history.num_steps - 1), np.arange(nv)]
     center = history.pos[t_last, center_id]
     d2 = ((last_pos - center) ** 2).sum(-1)
@@ -164,6 +180,21 @@ def scene_from_env(env, level: int | None = None, **kwargs) -> dict:
         env.history, env.lanes, env.ego_id, scene=env.scenario.name, seed=env.seed,
         level=int(env.scenario.level if level is None else level), **kwargs,
     )
+
+
+def last_valid_index(valid: np.ndarray) -> np.ndarray:
+    """[N] index of each row's last True step of `valid` [N agents, T steps] (0 for a row with none)."""
+    valid = np.asarray(valid, bool)
+    return valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)
+
+
+def last_history_positions(sample: dict) -> tuple[np.ndarray, np.ndarray]:
+    """([N, 2] float64 position of each agent of `sample` at its last valid history step, [N] bool
+    whether it has one): where a window's agents are selected, scored and counted from."""
+    valid = np.asarray(sample["agent_valid"], bool)[:, :HISTORY_STEPS]
+    last = last_valid_index(valid)
+    pos = np.asarray(sample["agent_pos"], np.float64)[np.arange(valid.shape[0]), last]
+    return pos, valid.any(axis=1)
 
 
 # --------------------------------------------------------------------------- frames

@@ -246,7 +246,7 @@ INT_OPTIONS: tuple[tuple[tuple[str, ...], str, int], ...] = (
     (("run",), "--max-steps", 1), (("run",), "--seed", 0), (("run",), "--episodes", 1), (("run",), "--workers", 1),
     (("compare", "--out", "x"), "--episodes", 1), (("compare", "--out", "x"), "--seed", 0),
     (("generate",), "--episodes", 1), (("generate",), "--workers", 1), (("generate",), "--stride", 1),
-    (("generate",), "--seed", 0), (("generate",), "--focal-per-window", 0),
+    (("generate",), "--seed", 0),
     (("train", "--data", "d", "--out", "o"), "--batch-size", 1), (("train", "--data", "d", "--out", "o"), "--epochs", 1),
     (("train", "--data", "d", "--out", "o"), "--threads", 0), (("train", "--data", "d", "--out", "o"), "--seed", 0),
     (("train", "--data", "d", "--out", "o"), "--train-samples", 0),

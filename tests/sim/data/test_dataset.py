@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from predictor.sample import TOTAL_STEPS, validate_sample
+from predictor.sample import TOTAL_STEPS, scored_rows, validate_sample
 from predictor.shards import read_shard
 from scenarios import get_scenario
 from atomic_io.dir_lock import acquire, release
@@ -19,9 +19,8 @@ from sim.data.dataset import DATASET_LOCK_FILE, DEFAULT_SPLITS, generate, plan_t
 SCENES = ["roundabout", "intersection"]
 
 
-def _tasks(seed=11, episodes=2, stride=10, focal=0):
-    return plan_tasks([get_scenario(n) for n in SCENES], {n: episodes for n in SCENES}, seed, stride,
-                      {n: focal for n in SCENES})
+def _tasks(seed=11, episodes=2, stride=10):
+    return plan_tasks([get_scenario(n) for n in SCENES], {n: episodes for n in SCENES}, seed, stride)
 
 
 @pytest.fixture(scope="module")
@@ -56,22 +55,29 @@ def test_manifest_counts_and_samples(one_worker):
     assert disk["counts"] == m["counts"] and disk["format_version"] == m["format_version"]
     c = m["counts"]
     assert c["episodes"] == 4 and set(c["per_scene"]) == set(SCENES)
-    assert c["samples"] == sum(s["samples"] for s in c["per_scene"].values())
-    assert c["samples"] == sum(c["per_level"].values()) == sum(v["samples"] for v in c["per_split"].values())
+    # samples are windows; the level and split counts count scored agents
+    assert c["samples"] == c["windows"] == sum(s["windows"] for s in c["per_scene"].values())
+    assert c["windows"] == sum(v["windows"] for v in c["per_split"].values())
+    assert c["scored_agents"] == sum(c["per_level"].values()) == sum(v["scored_agents"] for v in c["per_split"].values())
+    assert c["scored_agents"] > c["windows"] > 0
     assert set(m["scenarios"]) == set(SCENES) and m["scenarios"]["roundabout"]["env_id"] == "roundabout-generic-v1"
     for entry in m["shards"]:
         shard = read_shard(out / entry["path"])
-        assert len(shard) == entry["samples"] and entry["split"] == DEFAULT_SPLITS.split_of(entry["seed"])
+        assert len(shard) == entry["samples"] == entry["windows"] and entry["split"] == DEFAULT_SPLITS.split_of(entry["seed"])
+        scored = 0
         for s in shard:
             validate_sample(s, TOTAL_STEPS)
-            assert s["agent_valid"][s["focal"]].all()
+            assert s["agent_id"][s["focal"]] == s["agent_id"][s["ego"]] and s["ego"] >= 0  # centred on the ego
+            assert s["level"] == s["agent_level"][s["focal"]]
             assert s["scene"] == entry["scene"] and s["seed"] == entry["seed"]
-        # Crashed vehicles are towed and only samples holding a crash are dropped.
+            scored += len(scored_rows(s))
+        assert scored == entry["scored_agents"] == sum(entry["levels"].values())
         assert shard.meta["settings"]["tow_crashed"]
-        assert sum(sum(h) for h in shard.meta["agents"].values()) == len(shard)
+        assert sum(shard.meta["agents"]) == sum(shard.meta["scored"]) == len(shard)
+        assert sum(sum(h) for h in shard.meta["neighbours"].values()) == scored
         assert shard.meta["episode"]["speed_clamps"] >= shard.meta["episode"]["speed_clamped_vehicles"] >= 0
     for name, scene in c["per_scene"].items():
-        assert sum(sum(h) for h in scene["agents"].values()) == scene["samples"]
+        assert sum(scene["agents"]) == scene["windows"] and sum(scene["splits"].values()) == scene["scored_agents"]
         assert scene["speed_clamps"] >= 0
     assert c["speed_clamps"] == sum(s["speed_clamps"] for s in c["per_scene"].values())
     assert shard_paths(out, split="train") == [out / e["path"] for e in m["shards"] if e["split"] == "train"]
@@ -128,12 +134,17 @@ def test_custom_dataset_needs_out(capsys):
 
 def test_cli_generate_and_stats(tmp_path, capsys):
     code, out = _cli(["generate", "--scenarios", "intersection", "--episodes", "1", "--seed", "3", "--out", str(tmp_path),
-                      "--workers", "1", "--no-progress", "--focal-per-window", "2"], capsys)
-    assert code == 0 and "samples from 1 episodes" in out.out
+                      "--workers", "1", "--no-progress"], capsys)
+    assert code == 0 and "windows with" in out.out and "scored agents from 1 episodes" in out.out
     m = json.loads((tmp_path / MANIFEST).read_text())
-    assert m["settings"]["intersection"]["focal_per_window"] == 2
+    assert m["settings"]["intersection"]["window_radius_m"] == 100.0
+    assert m["settings"]["intersection"]["score_radius_m"] == 50.0
     code, out = _cli(["dataset-stats", str(tmp_path)], capsys)
-    assert code == 0 and "intersection" in out.out and "strong" in out.out
+    assert code == 0 and "intersection" in out.out and "strong" in out.out and "per window" in out.out
+    code, out = _cli(["dataset-stats", "--json", str(tmp_path)], capsys)
+    stats = json.loads(out.out)
+    assert code == 0 and stats["windows"] == m["counts"]["windows"]
+    assert stats["distributions"]["all"]["agents_per_window"]["n"] == m["counts"]["windows"]
     code, out = _cli(["dataset-stats", str(tmp_path / "nothing")], capsys)
     assert code == 2 and "manifest.json" in out.err
 
@@ -150,7 +161,7 @@ def test_a_held_dataset_folder_refuses_a_second_generation(one_worker, tmp_path,
     holder = acquire(d, DATASET_LOCK_FILE, "pioformer generate")  # as another live generation would
     try:
         code, out = _cli(["generate", "--scenarios", ",".join(SCENES), "--episodes", "2", "--seed", "11",
-                          "--stride", "10", "--focal-per-window", "0", "--workers", "1", "--no-progress",
+                          "--stride", "10", "--workers", "1", "--no-progress",
                           "--out", str(d)], capsys)
         assert code == 2 and len(out.err.strip().splitlines()) == 1
         assert out.err.startswith("pioformer generate: error: ")

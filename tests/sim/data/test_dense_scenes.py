@@ -40,14 +40,18 @@ def test_agents_distribution_from_a_histogram():
 
 
 def _manifest():
-    scene = {"episodes": 1, "samples": 3, "crashed_episodes": 0, "splits": {"train": 3, "val": 0, "test": 0},
+    scene = {"episodes": 1, "samples": 2, "windows": 2, "scored_agents": 3, "crashed_episodes": 0,
+             "splits": {"train": 3, "val": 0, "test": 0}, "split_windows": {"train": 2, "val": 0, "test": 0},
              "levels": {"slight": 1, "moderate": 0, "strong": 2}, "speed_clamps": 4, "episodes_with_clamps": 1,
-             "agents": {"slight": [0, 0, 1], "moderate": [], "strong": [0] * 14 + [2]}}
-    other = dict(scene, levels={"slight": 3, "moderate": 0, "strong": 0}, speed_clamps=0, episodes_with_clamps=0,
-                 agents={"slight": [0, 0, 0, 3], "moderate": [], "strong": []})
-    counts = {"samples": 6, "episodes": 2, "per_scene": {"a": scene, "b": other}, "speed_clamps": 4,
-              "episodes_with_clamps": 1,
-              "per_split": {k: {"samples": v} for k, v in (("train", 6), ("val", 0), ("test", 0))},
+             "agents": [0, 0, 0, 1, 0, 1], "scored": [0, 1, 1],
+             "neighbours": {"slight": [0, 0, 1], "moderate": [], "strong": [0] * 14 + [2]}}
+    other = dict(scene, scored_agents=3, levels={"slight": 3, "moderate": 0, "strong": 0}, speed_clamps=0,
+                 episodes_with_clamps=0, agents=[0, 0, 0, 0, 2], scored=[0, 1, 1],
+                 neighbours={"slight": [0, 0, 0, 3], "moderate": [], "strong": []})
+    counts = {"samples": 4, "windows": 4, "scored_agents": 6, "episodes": 2, "per_scene": {"a": scene, "b": other},
+              "speed_clamps": 4, "episodes_with_clamps": 1,
+              "per_split": {k: {"samples": w, "windows": w, "scored_agents": v}
+                            for k, w, v in (("train", 4, 6), ("val", 0, 0), ("test", 0, 0))},
               "per_level": {"slight": 4, "moderate": 0, "strong": 2}}
     return {"counts": counts}
 
@@ -55,21 +59,26 @@ def _manifest():
 def test_stats_table_per_scene_and_level():
     m = _manifest()
     t = agents_table(m)
-    assert t["a"]["strong"]["median"] == 14 and t["a"]["strong"]["share_gt_12"] == 1.0
-    assert t["all"]["slight"]["n"] == 4 and t["all"]["all"]["n"] == 6
+    assert t["a"]["neighbours"]["strong"]["median"] == 14 and t["a"]["neighbours"]["strong"]["share_gt_12"] == 1.0
+    assert t["all"]["neighbours"]["slight"]["n"] == 4 and t["all"]["neighbours"]["all"]["n"] == 6
+    # windows of 3, 5, 4 and 4 agents; 1, 2, 1, 2 scored
+    assert t["all"]["agents_per_window"] == {"n": 4, "median": 4.0, "p90": 5.0, "share_ge_8": 0.0, "share_gt_12": 0.0}
+    assert t["all"]["scored_per_window"]["n"] == 4 and t["b"]["agents_per_window"]["median"] == 4.0
     assert strong_scenes(m) == ["a"]
     text = format_stats(m)
-    assert "agents per sample" in text and "clamps" in text and "strong samples from 1 scenes: a" in text
+    assert "per window" in text and "clamps" in text and "strong agents from 1 scenes: a" in text
+    assert "train (windows / scored)" in text and "4 / 6" in text  # all: 4 windows, 6 scored agents in train
 
 
-def test_crashed_vehicles_are_towed_and_no_sample_holds_a_crash():
+@pytest.mark.slow
+def test_windows_with_a_crash_are_kept_and_the_crashed_agents_futures_are_invalid():
     from sim.data.dataset import GenerationSettings, episode_samples
     from sim.scene.env import SceneEnv
+    from predictor.sample import HISTORY_STEPS, NO_LEVEL, scored_rows
 
-    sc, seed = get_scenario("roundabout-dense"), 424242  # background crash at about 4.5 s
+    sc, seed = get_scenario("roundabout-dense"), 424242  # background crash at about 8.3 s
     samples, info = episode_samples(sc, seed, GenerationSettings())
-    assert info["first_crash_step"] is not None and info["towed_vehicles"] >= 2
-    assert any(s["t0"] + TOTAL_STEPS > info["first_crash_step"] for s in samples)  # the scene stays usable
+    assert info["first_crash_step"] is not None and info["towed_vehicles"] >= 2 and info["crashed_agents"] >= 2
     env = SceneEnv(sc, seed)  # the same rollout again, to read its crash flags
     env.reset()
     env.make_ego_idm()
@@ -78,5 +87,17 @@ def test_crashed_vehicles_are_towed_and_no_sample_holds_a_crash():
         env.remove_crashed()
         assert not any(v.crashed for v in env.road.vehicles if v is not env.ego)
     crashed = env.history.crashed
+    with_crash = 0
     for s in samples:
-        assert not crashed[s["t0"]: s["t0"] + TOTAL_STEPS, s["agent_id"]].any()
+        ids, t0 = s["agent_id"], int(s["t0"])
+        assert ids[s["focal"]] == env.ego_id == ids[s["ego"]]
+        hit = crashed[t0: t0 + TOTAL_STEPS, ids]  # [T, N]
+        for row in np.flatnonzero(hit.any(0)):
+            first = int(np.argmax(hit[:, row]))
+            assert not s["agent_valid"][row, first:].any() and s["agent_level"][row] == NO_LEVEL
+            assert s["agent_valid"][row, :first].any()  # its track before the crash stays, as context
+            with_crash += 1
+        rows = scored_rows(s)
+        d = np.linalg.norm(s["agent_pos"][rows, HISTORY_STEPS - 1] - s["agent_pos"][s["focal"], HISTORY_STEPS - 1], axis=-1)
+        assert (d <= GenerationSettings().score_radius_m).all()
+    assert with_crash == info["crashed_agents"] >= 2
