@@ -31,8 +31,8 @@ class Command:
 
 COMMANDS: tuple[Command, ...] = (
     Command("scenarios", "sim.cli.scenarios", "list the named scenarios (scene, traffic, route, interaction level)"),
-    Command("generate", "sim.cli.generate", "roll out highway-env episodes and write a training dataset of scene samples"),
-    Command("dataset-stats", "sim.cli.dataset_stats", "print a dataset's sample counts per scene, split and interaction level"),
+    Command("generate", "sim.cli.generate", "roll out highway-env episodes and write a training dataset of scene windows"),
+    Command("dataset-stats", "sim.cli.dataset_stats", "print a dataset's windows and scored agents per scene, split and interaction level"),
     Command("model-info", "predictor.model_info", "print Pioformer's parameter counts per part and stage"),
     Command("train", "predictor.train", "train Pioformer (stage 1, 2, 3 or all) or the CTN baseline on a dataset"),
     Command("reproduce-predictor", "predictor.recipe",
