@@ -184,3 +184,15 @@ def test_a_stale_dataset_lock_is_taken_over(one_worker, tmp_path, capsys):
     assert m["generation"]["episodes_generated_now"] == 0  # the killed generation's shards are kept
     assert f"taking over the stale lock {d / DATASET_LOCK_FILE}" in capsys.readouterr().err
     assert not (d / DATASET_LOCK_FILE).exists()
+
+
+@pytest.mark.slow
+def test_bench_generate_reports_windows_and_scored_agents_per_second(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    code, _ = _cli(["bench", "generate", "--scenarios", "roundabout", "--episodes", "1", "--workers", "1",
+                    "--json", str(out)], capsys)
+    result = json.loads(out.read_text())
+    run = result["runs"][0]
+    assert code == 0 and run["windows"] > 0 and run["scored_agents"] >= run["windows"]
+    assert run["windows_per_s"] > 0 and run["scored_agents_per_s"] > run["windows_per_s"]
+    assert result["window_radius_m"] == 100.0 and result["identical_shards_across_worker_counts"]
