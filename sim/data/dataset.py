@@ -127,12 +127,15 @@ class GenerationSettings:
         if self.stride < 1:
             raise ArgumentError(f"--stride must be >= 1 step, got {self.stride}")
         if not self.window_radius_m > 0:
-            raise ArgumentError(f"window_radius_m must be > 0 m, got {self.window_radius_m}")
+            raise ArgumentError(f"GenerationSettings.window_radius_m must be > 0 m, got {self.window_radius_m}; "
+                                f"the default is {WINDOW_RADIUS_M:g} m")
         if not 0 <= self.score_radius_m <= self.window_radius_m:
-            raise ArgumentError(f"score_radius_m must be between 0 and window_radius_m ({self.window_radius_m} m), "
-                                f"got {self.score_radius_m}: an agent scored outside the window is not in it")
+            raise ArgumentError(f"GenerationSettings.score_radius_m must be between 0 and window_radius_m "
+                                f"({self.window_radius_m:g} m), got {self.score_radius_m} (an agent scored outside "
+                                f"the window is not in it); the default is window radius - {LOCAL_RADIUS_M:g} m")
         if not self.lane_radius_m >= 0:
-            raise ArgumentError(f"lane_radius_m must be >= 0 m, got {self.lane_radius_m}")
+            raise ArgumentError(f"GenerationSettings.lane_radius_m must be >= 0 m, got {self.lane_radius_m}; "
+                                f"the default is {LANE_RADIUS_M:g} m")
 
 
 @dataclass(frozen=True)
