@@ -153,6 +153,9 @@ class LossConfig:
 #: (predictor/crops.py; a window's agents several times an epoch).
 Sampler = Literal["windows", "crops"]
 SAMPLERS: tuple[str, ...] = get_args(Sampler)
+#: The validation metric that picks a stage's best.pt and that early stopping watches (lower is better).
+SelectMetric = Literal["minFDE6", "brier_minFDE6"]
+SELECT_METRICS: tuple[str, ...] = get_args(SelectMetric)
 
 
 @dataclass(frozen=True)
@@ -170,11 +173,22 @@ class TrainConfig:
     epoch_samples: int = 0  #: 0 = an epoch is the whole training set; else M samples per epoch
     loss: LossConfig = field(default_factory=LossConfig)
     sampler: Sampler = "windows"  #: SAMPLERS
+    select_metric: SelectMetric = "minFDE6"  #: SELECT_METRICS
+    #: Stop a stage once `select_metric` has not improved for this many validations (0: never early)...
+    patience: int = 0
+    #: ...but not before this many optimisation steps.
+    min_steps: int = 0
 
     def __post_init__(self) -> None:
-        if self.sampler not in SAMPLERS:
-            raise ConfigError(f"TrainConfig.sampler {self.sampler!r} unknown; choose from {', '.join(SAMPLERS)} "
-                              "(pioformer train --sampler)")
+        for name, known, flag in (("sampler", SAMPLERS, "--sampler"), ("select_metric", SELECT_METRICS, "--select-metric")):
+            if getattr(self, name) not in known:
+                raise ConfigError(f"TrainConfig.{name} {getattr(self, name)!r} unknown; choose from {', '.join(known)} "
+                                  f"(pioformer train {flag})")
+        for name in ("patience", "min_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ConfigError(f"TrainConfig.{name} is {value!r}; expected an int >= 0 "
+                                  f"(pioformer train --{name.replace('_', '-')})")
 
 
 # --------------------------------------------------------------------------- numeric ranges

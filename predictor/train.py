@@ -46,8 +46,8 @@ from atomic_io import write_text_atomic
 from predictor.checkpoint import (CheckpointError, check_config, load_weights, read_checkpoint, read_newest_good,
                                   save_checkpoint, save_keeping_previous, sha256_of)
 from cli_values import float_in, int_at_least, positive_float
-from predictor.config import (CLS_TARGETS, NON_CTN_FIELDS, NON_TPN_FIELDS, SAMPLERS, TRAJECTORY_PARAMS, VARIANTS,
-                              LossConfig, ModelConfig, TrainConfig)
+from predictor.config import (CLS_TARGETS, NON_CTN_FIELDS, NON_TPN_FIELDS, SAMPLERS, SELECT_METRICS, TRAJECTORY_PARAMS,
+                              VARIANTS, LossConfig, ModelConfig, TrainConfig)
 from predictor.crops import CropSamples
 from predictor.data import SampleDataset, collate, load_split, spread_subset
 from predictor.scored_agents import ScoredAgents, scored_agents, spread_agents
@@ -129,6 +129,12 @@ class Distributed:
         total = values.detach().clone()
         dist.all_reduce(total)
         return total
+
+    def any_process(self, flag: bool) -> bool:
+        """Whether `flag` is set on any process (a barrier: every process calls it)."""
+        if self.world == 1:
+            return flag
+        return bool(self.sum_over_processes(torch.tensor([float(flag)], device=self.device)).item() > 0)
 
 
 def epoch_size(n: int, epoch_samples: int) -> int:
@@ -233,7 +239,8 @@ class StageProgress:
     epoch: int = 0  #: epochs finished
     step_in_epoch: int = 0  #: batches of epoch `epoch` already done (a mid-epoch checkpoint)
     step: int = 0  #: optimisation steps so far
-    best: float = math.inf  #: best validation minFDE6 so far
+    best: float = math.inf  #: best validation `select_metric` so far
+    stale_evaluations: int = 0  #: validations since `best` last improved
     wall_s: float = 0.0  #: training wall time so far (batches only)
     loss_sums: dict[str, float] = field(default_factory=dict)  #: summed loss parts of epoch `epoch`'s batches so far
 
@@ -290,7 +297,7 @@ class StageTrainer:
         self.optimizer.load_state_dict(st["optimizer"])
         self.scheduler.load_state_dict(st["scheduler"])
         progress = StageProgress(int(st["epoch"]), int(st["step_in_epoch"]), int(st["step"]), float(st["best"]),
-                                 float(st["wall_s"]), dict(st.get("loss_sums", {})))
+                                 int(st.get("stale_evaluations", 0)), float(st["wall_s"]), dict(st.get("loss_sums", {})))
         torch.set_rng_state(st["rng"])
         if self.dist.main:
             print(f"stage {self.stage}: resuming at epoch {progress.epoch + 1}, step {progress.step} from {path}",
@@ -305,7 +312,8 @@ class StageTrainer:
                               loss_config=self.tcfg.loss, extra={
             "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
             "epoch": progress.epoch, "step_in_epoch": progress.step_in_epoch, "step": progress.step,
-            "best": progress.best, "wall_s": progress.wall_s, "rng": torch.get_rng_state(),
+            "best": progress.best, "stale_evaluations": progress.stale_evaluations, "wall_s": progress.wall_s,
+            "rng": torch.get_rng_state(),
             "loss_sums": dict(progress.loss_sums),
         })
 
@@ -370,32 +378,39 @@ class StageTrainer:
         return sums, count, stop
 
     def end_epoch(self, epoch: int, val_agents: ScoredAgents, sums: dict[str, float], count: int,
-                  progress: StageProgress, epoch_s: float) -> None:
-        """Validate, keep best.pt, append the epoch to history.jsonl and save last.pt (main process)."""
-        val = validate(self.model, val_agents, self.forward_stage, self.dist.device, self.tcfg.batch_size)
-        fde = val.get("minFDE6")
-        if fde is not None and fde < progress.best:
-            progress.best = float(fde)
+                  progress: StageProgress, epoch_s: float) -> bool:
+        """Validate, keep best.pt, append the epoch to history.jsonl and save last.pt (main process).
+        Returns whether the stage stops early (TrainConfig.patience)."""
+        tcfg = self.tcfg
+        val = validate(self.model, val_agents, self.forward_stage, self.dist.device, tcfg.batch_size)
+        fde, score = val.get("minFDE6"), val.get(tcfg.select_metric)
+        progress.stale_evaluations += 1
+        if score is not None and score < progress.best:
+            progress.best, progress.stale_evaluations = float(score), 0
             save_checkpoint(self.best_path, self.model, self.forward_stage, loss_config=self.tcfg.loss,
                             metrics={k: v for k, v in val.items() if v is not None},
                             extra={"epoch": epoch + 1, "step": progress.step})
         elif not self.best_path.exists():
             save_checkpoint(self.best_path, self.model, self.forward_stage, loss_config=self.tcfg.loss,
                             extra={"epoch": epoch + 1, "step": progress.step})
+        stop = bool(tcfg.patience and progress.step >= tcfg.min_steps and progress.stale_evaluations >= tcfg.patience)
         record = {"stage": self.stage, "epoch": epoch + 1, "step": progress.step,
                   "train": {k: v / max(count, 1) for k, v in sums.items()}, "val": val,
-                  "best_minFDE6": progress.best, "epoch_s": round(epoch_s, 1), "lr": self.scheduler.get_last_lr()[0]}
+                  f"best_{tcfg.select_metric}": progress.best, "stale_evaluations": progress.stale_evaluations,
+                  "stopped_early": stop, "epoch_s": round(epoch_s, 1), "lr": self.scheduler.get_last_lr()[0]}
         _append_line(self.sdir / HISTORY_FILE, json.dumps(record))
         print(f"stage {self.stage} epoch {epoch + 1}: loss {record['train'].get('loss', float('nan')):.4f}  "
-              f"val minFDE6 {fde if fde is None else round(fde, 4)}  best {progress.best:.4f}  ({record['epoch_s']} s)",
+              f"val minFDE6 {fde if fde is None else round(fde, 4)}  best {tcfg.select_metric} {progress.best:.4f}  "
+              f"({record['epoch_s']} s){'  stopping: no improvement for ' + str(tcfg.patience) + ' validations' if stop else ''}",
               file=sys.stderr)
         progress.epoch, progress.step_in_epoch, progress.loss_sums = epoch + 1, 0, {}
         self.save_progress(progress)
+        return stop
 
     def finish(self, progress: StageProgress) -> None:
         """done.json: the stage has finished (main process)."""
         write_text_atomic(self.sdir / DONE_FILE, json.dumps(
-            {"stage": self.stage, "steps": progress.step, "best_minFDE6": progress.best,
+            {"stage": self.stage, "steps": progress.step, f"best_{self.tcfg.select_metric}": progress.best,
              "train_wall_s": round(progress.wall_s, 1)}))
 
 
@@ -435,11 +450,13 @@ def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig
     for epoch in range(start_epoch, tcfg.epochs):
         if tcfg.max_steps and state.step >= tcfg.max_steps and not (epoch == start_epoch and skip):
             break  # resumed after the epoch that reached --max-steps ended: nothing is left to train
+        if tcfg.patience and state.step >= tcfg.min_steps and state.stale_evaluations >= tcfg.patience:
+            break  # resumed after the validation that stopped the stage early
         t_epoch = time.perf_counter()
         sums, count, stop = trainer.train_epoch(net, dataset, epoch, skip if epoch == start_epoch else 0, state, progress)
         if dist.main:
-            trainer.end_epoch(epoch, val_agents, sums, count, state, time.perf_counter() - t_epoch)
-        dist.barrier()
+            stop |= trainer.end_epoch(epoch, val_agents, sums, count, state, time.perf_counter() - t_epoch)
+        stop = dist.any_process(stop)
         if stop:
             break
     if dist.main:
@@ -483,6 +500,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint-every", type=int_at_least(0, "0 = only at epoch ends"), default=0, help="also save the resume state every M steps")
     parser.add_argument("--val-samples", type=int_at_least(0, "0 = all"), default=0,
                         help="validate on M scored agents spread over the val split (default all)")
+    parser.add_argument("--select-metric", default=t.select_metric, choices=SELECT_METRICS,
+                        help="validation metric that picks each stage's best.pt and that --patience watches "
+                             "(default %(default)s)")
+    parser.add_argument("--patience", type=int_at_least(0, "0 = never stop early"), default=t.patience, metavar="N",
+                        help="stop a stage when --select-metric has not improved for N validations (one per "
+                             "epoch; set --epoch-samples to validate more often), once --min-steps are done "
+                             "(default 0: train every epoch)")
+    parser.add_argument("--min-steps", type=int_at_least(0), default=t.min_steps,
+                        help="optimisation steps a stage trains before --patience may stop it (default 0)")
     parser.add_argument("--sampler", default=t.sampler, choices=SAMPLERS,
                         help="a training sample: windows = a scene window, every agent supervised, each window "
                              "once an epoch; crops = a 50 m crop around each scored agent of a window "
@@ -519,7 +545,8 @@ def main(args: argparse.Namespace) -> int:
                       trajectory_param=args.trajectory_param)
     tcfg = TrainConfig(lr=args.lr, weight_decay=args.weight_decay, batch_size=args.batch_size, epochs=args.epochs,
                        seed=args.seed, checkpoint_every_steps=args.checkpoint_every, max_steps=args.max_steps,
-                       epoch_samples=args.epoch_samples, sampler=args.sampler,
+                       epoch_samples=args.epoch_samples, sampler=args.sampler, select_metric=args.select_metric,
+                       patience=args.patience, min_steps=args.min_steps,
                        loss=LossConfig(cls_target=args.cls_target, cls_temperature=args.cls_temperature))
     run = Path(args.out)
     run_file = run / "run.json"

@@ -1,5 +1,6 @@
 """Training: loss decreases, stage reloading, resume after a kill, checkpoints and their errors."""
 import argparse
+import json
 
 import numpy as np
 import pytest
@@ -28,7 +29,8 @@ def _train_args(data, out, **over):
                 end_to_end=False, seed=0, max_steps=0, batch_size=6, lr=5e-4, weight_decay=1e-4, checkpoint_every=0,
                 val_samples=0, train_samples=0, epoch_samples=0, device="cpu", threads=0, no_progress=True,
                 stage1_from=None, stage2_from=None, dropout=0.1, trajectory_param="velocity-residual",
-                cls_target="soft", cls_temperature=1.0, sampler="windows")
+                cls_target="soft", cls_temperature=1.0, sampler="windows",
+                select_metric="minFDE6", patience=0, min_steps=0)
     args.update(over)
     return argparse.Namespace(**args)
 
@@ -163,3 +165,18 @@ def test_evaluate_cv_writes_tables(dataset, tmp_path, monkeypatch):
     assert evaluate.main(args) == 0
     strided = json.loads((tmp_path / "cv-stride2.json").read_text())
     assert strided["overall"]["count"] == 2 and strided["sample_stride"] == 2
+
+
+@pytest.mark.slow
+def test_patience_stops_a_stage_once_its_metric_stops_improving(dataset, tmp_path):
+    """lr 0: the validation metric never improves after the first epoch, so patience 2 stops the
+    stage after epoch 3; --min-steps beyond the run keeps every epoch."""
+    run = tmp_path / "patient"
+    args = dict(stage="1", lr=0.0, epochs=4, patience=2, select_metric="brier_minFDE6", dim=16)
+    assert train_mod.main(_train_args(dataset, run, **args)) == 0
+    history = [json.loads(line) for line in (run / "stage1" / "history.jsonl").read_text().splitlines()]
+    assert [h["stale_evaluations"] for h in history] == [0, 1, 2] and history[-1]["stopped_early"]
+    assert json.loads((run / "stage1" / "done.json").read_text())["best_brier_minFDE6"] == history[0]["val"]["brier_minFDE6"]
+    late = tmp_path / "late"
+    assert train_mod.main(_train_args(dataset, late, min_steps=100, **args)) == 0
+    assert len((late / "stage1" / "history.jsonl").read_text().splitlines()) == 4
