@@ -1,4 +1,6 @@
-"""Predictor latency (eval forward, CTN vs full Pioformer) and training-step time, as JSON."""
+"""Predictor latency (eval forward, CTN vs full Pioformer) and training-step time and throughput
+(windows/s, agents/s), as JSON. The training batch is synthetic scenes of TRAIN_SCENE_AGENTS agents,
+or with a dataset folder, windows spread over its training split."""
 from __future__ import annotations
 
 import argparse
@@ -34,8 +36,20 @@ def _timed_interleaved(fns: dict, repeats: int, warmup: int = WARMUP) -> dict[st
                 "min": round(min(v), 2)} for k, v in times.items()}
 
 
+def training_windows(data: str | None, count: int, seed: int = 1000) -> tuple[list[dict], str]:
+    """(`count` training samples, what they are): windows spread over the train split of `data`,
+    or synthetic scenes of TRAIN_SCENE_AGENTS agents when `data` is None."""
+    from predictor.data import load_split, spread_subset
+    from predictor.synthetic import synthetic_scene
+
+    if data is None:
+        return ([synthetic_scene(TRAIN_SCENE_AGENTS, seed=seed + i) for i in range(count)],
+                f"synthetic scenes of {TRAIN_SCENE_AGENTS} agents")
+    return spread_subset(load_split(data, "train"), count), f"windows spread over the train split of {data}"
+
+
 def bench(agents: list[int], repeats: int, threads: int, train_batch: int, train_repeats: int, dim: int,
-          compiled: bool = False) -> dict:
+          compiled: bool = False, data: str | None = None) -> dict:
     import torch  # heavy imports here: `pioformer bench --help` imports this module
 
     from predictor.config import LossConfig, ModelConfig
@@ -83,9 +97,8 @@ def bench(agents: list[int], repeats: int, threads: int, train_batch: int, train
             row.update({"ctn_compiled_ms": t["ctn_compiled"], "full_compiled_ms": t["full_compiled"],
                         "full_compiled_over_full": round(t["full_compiled"]["median"] / full["median"], 3)})
         out["inference"][str(n)] = row
-    scenes = [scene_tensors(synthetic_scene(TRAIN_SCENE_AGENTS, seed=1000 + i), model.cfg.local_radius)
-              for i in range(train_batch)]
-    batch = collate(scenes)
+    windows, source = training_windows(data, train_batch)
+    batch = collate([scene_tensors(w, model.cfg.local_radius) for w in windows])
     train = {}
     for label, stage in (("ctn", 1), ("full", 3)):
         model.train()
@@ -98,8 +111,12 @@ def bench(agents: list[int], repeats: int, threads: int, train_batch: int, train
             opt.step()
 
         t = _timed_interleaved({"step": step}, train_repeats, warmup=1)["step"]
-        train[label] = {"median_s": round(t["median"] / 1000, 3), "p90_s": round(t["p90"] / 1000, 3)}
-    out["train_step"] = {"batch_scenes": train_batch, "agents_per_scene": TRAIN_SCENE_AGENTS, **train}
+        seconds = t["median"] / 1000
+        train[label] = {"median_s": round(seconds, 3), "p90_s": round(t["p90"] / 1000, 3),
+                        "windows_per_s": round(batch.num_scenes / seconds, 2),
+                        "agents_per_s": round(batch.num_agents / seconds, 1)}
+    out["train_step"] = {"batch": source, "batch_windows": batch.num_scenes, "batch_agents": batch.num_agents,
+                         "supervised_agents": int(batch.y_valid.any(1).sum()), **train}
     return out
 
 
@@ -113,6 +130,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--compile", action="store_true",
                         help="also time the model compiled with torch.compile (predictor.inference.compile_for_inference; "
                              "the first call of each size compiles, tens of seconds)")
+    parser.add_argument("--data", default=None, metavar="DIR",
+                        help="time the training step on --train-batch windows of this dataset's train split "
+                             f"(default: synthetic scenes of {TRAIN_SCENE_AGENTS} agents)")
     parser.add_argument("--json", default=None, help="also write the JSON here")
 
 
@@ -124,7 +144,7 @@ def main(args: argparse.Namespace) -> int:
     if not agents or min(agents) < 1:
         raise PredictorInputError("--agents needs at least one positive scene size")
     result = bench(agents, args.repeats, args.threads, args.train_batch, args.train_repeats, args.dim,
-                   compiled=args.compile)
+                   compiled=args.compile, data=args.data)
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:
