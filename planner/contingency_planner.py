@@ -83,6 +83,20 @@ class ContingencyPlan:
     hard_braking_branches: tuple[int, ...] = ()
 
 
+@dataclass(frozen=True)
+class TreeSolve:
+    """One tree solve of a plan, as ContingencyPlanner.solve_log records it (benchmarks: the same
+    problem handed to another solver)."""
+
+    tree: "TreeFunctions"
+    solver: ProjectedLevenbergMarquardt
+    u0: np.ndarray  #: [n] the start
+    params: np.ndarray  #: [P] the problem's parameters at the start (before any CVaR re-weighting)
+    lower: np.ndarray  #: [n]
+    upper: np.ndarray  #: [n]
+    result: SolveResult  #: the solve's result (the last re-weighted solve with CVaR)
+
+
 @dataclass
 class TreeStep:
     """One step's tree problem: the robust instance it extends and what the branches share."""
@@ -301,6 +315,8 @@ class ContingencyPlanner:
         self._trees: dict[tuple[int, int], tuple[TreeFunctions, ProjectedLevenbergMarquardt]] = {}
         #: key -> (branched neighbours [C], assignments [S, C], probability [S], controls [S, T, 2])
         self._previous: dict[str, tuple] = {}
+        #: A list to append every tree solve to (TreeSolve), or None (the default: nothing kept).
+        self.solve_log: list[TreeSolve] | None = None
 
     def tree(self, slots: int, branches: int) -> tuple[TreeFunctions, ProjectedLevenbergMarquardt]:
         """The tree problem of `slots` neighbour slots and `branches` branches and its solver, built
@@ -312,6 +328,12 @@ class ContingencyPlanner:
             self._trees[slots, branches] = (tree, ProjectedLevenbergMarquardt(tree.functions, np.full(n, -np.inf),
                                                                                np.full(n, np.inf), cfg.solver))
         return self._trees[slots, branches]
+
+    def build_all_trees(self) -> None:
+        """Build the tree problem of every neighbour slot size and branch capacity now (benchmarks)."""
+        for slots in self.config.problem_sizes:
+            for branches in branch_capacities(self.config.contingency.scenarios):
+                self.tree(slots, branches)
 
     def reset(self, warm_start_key: str | None = None) -> None:
         if warm_start_key is None:
@@ -332,7 +354,11 @@ class ContingencyPlanner:
         for name, controls in self._starts(step, warm_start_key):
             weights = step.scenarios.probability.copy()
             u0, params, decisions = tree_problem(step, controls, weights)
+            start_params = params
             result, params, weights, costs, its, secs = solve_tree(step, u0, params, weights)
+            if self.solve_log is not None:
+                self.solve_log.append(TreeSolve(step.tree, step.solver, u0, start_params, step.lower, step.upper,
+                                                result))
             solved.append(name)
             iterations, seconds = iterations + its, seconds + secs
             check, states, why = check_tree(step, result, step.solver.cost(u0, params))

@@ -86,9 +86,18 @@ class Planner:
         return problem, solver
 
     def build_all_sizes(self) -> None:
-        """Build every problem size now (benchmarks: no timed call should include a build)."""
+        """Build every problem size now, in contingency mode every tree problem too (benchmarks: no
+        timed call should include a build; minutes for the trees)."""
         for slots in self.config.problem_sizes:
             self._sized_entry(slots)
+        if self.config.mode == MODE_CONTINGENCY:
+            self.contingency_planner().build_all_trees()
+
+    def contingency_planner(self) -> ContingencyPlanner:
+        """The contingency mode's step planner of this Planner (its tree problems), made on first use."""
+        if self._contingency is None:
+            self._contingency = ContingencyPlanner(self)
+        return self._contingency
 
     # ------------------------------------------------------------------ warm starts
     def reset(self, warm_start_key: str | None = None) -> None:
@@ -182,9 +191,7 @@ class Planner:
         branch, the whole tree on Plan.contingency (contingency_planner.py)."""
         t_start = time.perf_counter()
         if self.config.mode == MODE_CONTINGENCY:
-            if self._contingency is None:
-                self._contingency = ContingencyPlanner(self)
-            return self._contingency.plan(inp, warm_start_key, t_start)
+            return self.contingency_planner().plan(inp, warm_start_key, t_start)
         return self.plan_instance(self.build_instance(inp, warm_start_key), warm_start_key, t_start)
 
     def plan_instance(self, inst: ProblemInstance, warm_start_key: str, t_start: float) -> Plan:

@@ -7,6 +7,7 @@ import importlib
 #: Benchmark target -> module exposing `add_arguments(parser)` and `main(args) -> int`.
 TARGETS = {
     "planner": "planner.bench",
+    "planner-recorded": "sim.bench.planner_recorded",
     "predictor": "predictor.bench",
     "generate": "sim.bench.generate",
     "loop": "sim.bench.loop",

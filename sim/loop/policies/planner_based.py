@@ -13,6 +13,9 @@ the planner returns is logged as a "planner_fallback" event with its reason. In 
 contingency mode (PlannerConfig.mode = "contingency"), every step whose plan is a contingency tree
 or whose tree failed its check also logs a CONTINGENCY_EVENT (`contingency_event`): what the tree
 covered, or that it fell back (sim/evaluation/metrics.py counts both per episode).
+Given an `input_recording` (planner.bench_inputs.InputRecording), the policy records every plan()
+call's input and warm-start key into it, each reset starting a new episode (the planner benchmark
+on recorded inputs, sim/bench/planner_recorded.py); it plans the same with or without one.
 
 The forecaster is any TrajectoryPredictor (`predict(scene) -> Prediction`, rows = the scene's
 agents); privileged forecasters (the oracle) override `PlannerPolicy.forecast`, which gets the
@@ -161,6 +164,17 @@ class LinePlanner:
         return best, best_i
 
 
+class RecordingPlanner:
+    """A planner whose plan() calls are recorded (input and warm-start key) before they are planned."""
+
+    def __init__(self, planner, recording) -> None:
+        self.planner, self.recording = planner, recording
+
+    def plan(self, inp, warm_start_key: str):
+        self.recording.add(inp, warm_start_key)
+        return self.planner.plan(inp, warm_start_key=warm_start_key)
+
+
 class PlannerPolicy(Policy):
     """The planner on a forecaster's predictions (pioformer-, ctn-, cv-, static-planner, dipp, oracle)."""
 
@@ -184,11 +198,17 @@ class PlannerPolicy(Policy):
         self.context: PolicyContext | None = None
         self._lines: LinePlanner | None = None
         self.previous_plan: np.ndarray | None = None  #: [T, 2] controls of the last decision
+        #: Where every plan() call's input is recorded (planner.bench_inputs.InputRecording); None: nowhere.
+        self.input_recording: Any = None
 
     def reset(self, context: PolicyContext) -> None:
         self.context = context
         self.planner.reset()
-        self._lines = LinePlanner(self.planner, context.route, self.lane_choice)
+        planner = self.planner
+        if self.input_recording is not None:
+            self.input_recording.start_episode(getattr(context.scenario, "name", ""))
+            planner = RecordingPlanner(self.planner, self.input_recording)
+        self._lines = LinePlanner(planner, context.route, self.lane_choice)
         self.previous_plan = None
 
     def forecast(self, observation: Observation):
