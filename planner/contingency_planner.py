@@ -261,7 +261,7 @@ def solve_tree(step: TreeStep, u0: np.ndarray, params: np.ndarray, weights: np.n
 
 def branch_costs(step: TreeStep, u: np.ndarray, params: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """[S] J_s: each branch's own cost at u, unweighted."""
-    return np.array(step.tree.branch_costs(u, params)).ravel() / np.maximum(weights, 1e-300)
+    return step.tree.branch_cost_values(u, params) / np.maximum(weights, 1e-300)
 
 
 def guarantee(step: TreeStep, states: np.ndarray) -> Guarantee:
@@ -422,7 +422,7 @@ class ContingencyPlanner:
         self._previous[key] = (step.scenarios.neighbours.copy(), step.scenarios.assignments.copy(),
                                step.scenarios.probability.copy(), tree.controls.copy())
         self.planner.set_previous_plan(controls, key)
-        terms = np.array(step.tree.functions.term_costs(result.controls, params)).ravel()
+        terms = step.solver.term_costs(result.controls, params)
         converged = result.status in CONVERGED_STATUSES
         return Plan(
             controls=controls, states=states, costs={n: float(v) for n, v in zip(TERMS, terms)},

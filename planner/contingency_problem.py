@@ -96,6 +96,28 @@ class TreeLayout:
         return params[b * self.branch.size:(b + 1) * self.branch.size]
 
 
+class BufferedCall:
+    """A Function of (U [n], P [P]) -> one dense output, called through preallocated buffers: a plain
+    call converts the tree's tens of thousands of parameters to CasADi's matrices each time, which
+    costs several times the evaluation itself. The values are the Function's own."""
+
+    def __init__(self, function: ca.Function) -> None:
+        self._u = np.zeros(function.numel_in(0))
+        self._p = np.zeros(function.numel_in(1))
+        self._out = np.zeros(function.numel_out(0))
+        self._buffer, self._trigger = function.buffer()
+        self._buffer.set_arg(0, memoryview(self._u))
+        self._buffer.set_arg(1, memoryview(self._p))
+        self._buffer.set_res(0, memoryview(self._out))
+
+    def __call__(self, u: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """The output at (u, params), a copy."""
+        self._u[:] = u
+        self._p[:] = params
+        self._trigger()
+        return self._out.copy()
+
+
 @dataclass
 class TreeFunctions:
     """The tree problem's Functions: those the solver takes, and the cost of each branch."""
@@ -104,6 +126,11 @@ class TreeFunctions:
     functions: ProblemFunctions  #: of U [n], P [P]; term_costs summed over the branches
     #: (U, P) -> [S] 1/2 ||r_b||^2 of each branch's own rows, as weighted (the shared rows not included)
     branch_costs: ca.Function
+
+    @cached_property
+    def branch_cost_values(self) -> BufferedCall:
+        """branch_costs through preallocated buffers: (u [n], params [P]) -> [S]."""
+        return BufferedCall(self.branch_costs)
 
 
 def build_tree_problem(config: PlannerConfig, neighbours: int, branches: int) -> TreeFunctions:

@@ -1,0 +1,19 @@
+"""contingency_problem.BufferedCall: a Function called through preallocated buffers gives the plain
+call's values bitwise (a tiny Function; no problem build)."""
+import casadi as ca
+import numpy as np
+
+from planner.contingency_problem import BufferedCall
+
+
+def test_a_buffered_call_gives_the_plain_calls_values_bitwise():
+    U, P = ca.SX.sym("U", 3), ca.SX.sym("P", 4)
+    f = ca.Function("f", [U, P], [ca.vertcat(ca.sumsqr(U - P[:3]), ca.sin(U[0]) * P[3], ca.fmax(0, U[1] - P[0]))])
+    call = BufferedCall(f)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        u, p = rng.normal(size=3), rng.normal(size=4)
+        out = call(u, p)
+        np.testing.assert_array_equal(out, np.array(f(u, p)).ravel())
+        out[:] = 0.0  # a copy: the next call is not changed by it
+    assert call(u, p)[0] == float(f(u, p)[0])
