@@ -14,7 +14,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from predictor.sample import AGENT_KEYS, HISTORY_STEPS, LANE_KEYS, agent_levels
+from predictor.sample import AGENT_KEYS, LANE_KEYS, agent_levels, last_history_positions
 from predictor.scored_agents import scored_agents
 
 #: [m] radius of a crop around its focal agent, and of its lane segments around the crop's agents:
@@ -27,15 +27,6 @@ LANE_RADIUS_M = 50.0
 class CropConfig:
     radius_m: float = CROP_RADIUS_M
     lane_radius_m: float = LANE_RADIUS_M
-
-
-def last_history_positions(sample: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """([N, 2] float64 position at each agent's last observed history step, [N] whether it has one)."""
-    valid = np.asarray(sample["agent_valid"], bool)[:, :HISTORY_STEPS]
-    has = valid.any(1)
-    last = HISTORY_STEPS - 1 - np.argmax(valid[:, ::-1], axis=1)
-    pos = np.asarray(sample["agent_pos"], np.float64)[np.arange(valid.shape[0]), last]
-    return pos, has
 
 
 def crop_around(sample: Mapping[str, Any], row: int, config: CropConfig = CropConfig()) -> dict[str, Any]:

@@ -25,6 +25,7 @@ from predictor.calibration import (ENDPOINT_DENSITY, best_mode_by_fde, grouped_c
                                    write_reliability_diagram)
 from predictor.data import LEVEL_NAMES, load_split
 from predictor.errors import PredictorInputError
+from predictor.manifest import manifest_sha256
 from predictor.metrics import grouped_metrics, per_agent_metrics, summarise
 from predictor.sample import FUTURE_STEPS, HISTORY_STEPS, NUM_MODES, history_only
 from predictor.scored_agents import ScoredAgents, scored_agents
@@ -250,12 +251,13 @@ def main(args: argparse.Namespace) -> int:
         raise PredictorInputError("--output-stage does not apply to --predictor cv; drop it")
     result = evaluate_samples(samples, args.predictor, args.checkpoint, args.batch_size, args.output_stage,
                               args.sample_stride)
-    result.update({"data": str(args.data), "split": args.split, "samples_in_split": len(samples),
+    result.update({"data": str(args.data), "data_manifest_sha256": manifest_sha256(args.data),
+                   "split": args.split, "samples_in_split": len(samples),
                    "seconds": round(time.perf_counter() - t0, 2)})
     for group in [result["overall"], *result["by_level"].values(), *result["by_scene"].values()]:
         if group["count"] and any(v is None or not np.isfinite(v) for k, v in group.items() if k != "count"):
             raise ValueError(f"non-finite metric in {group}; the predictions contain NaN")
-    print(f"{args.predictor} on {args.data} [{args.split}]: {result['overall']['count']} focal agents")
+    print(f"{args.predictor} on {args.data} [{args.split}]: {result['overall']['count']} scored agents")
     print(format_table(result))
     if args.json:
         write_json_atomic(args.json, result)

@@ -109,6 +109,18 @@ def check_manifest(path: Path, manifest: Any, with_counts: bool = False) -> dict
     return manifest
 
 
+def manifest_sha256(folder: str | os.PathLike) -> str:
+    """The sha256 of a dataset folder's manifest: which dataset (shards, settings, seeds) a result
+    was measured on, so that results of two datasets are never compared as if of one."""
+    import hashlib
+
+    path = Path(folder) / MANIFEST
+    if not path.is_file():
+        raise FileNotFoundError(f"no {MANIFEST} in {folder}: not a dataset folder; make one with "
+                                f"`pioformer generate --out {folder}`")
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def read_manifest(folder: str | os.PathLike, with_counts: bool = False) -> dict[str, Any]:
     """The parsed, schema-checked manifest of dataset folder `folder` ("counts" required with `with_counts`).
 

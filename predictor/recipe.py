@@ -36,15 +36,16 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from atomic_io import copy_atomic, write_text_atomic
+from predictor.manifest import manifest_sha256
 
-#: The shipped recipe's optimisation settings (README "Predictor"): 200 steps of batch 32 an epoch.
+#: The study's optimisation settings (README "Predictor"): 200 steps of batch 32 an epoch, a sample
+#: the 50 m crop around one scored agent (the sampler its runs were measured with).
 COMMON_TRAIN_ARGS = ("--epoch-samples", "6400", "--val-samples", "800", "--checkpoint-every", "50",
-                     "--threads", "1", "--no-progress")
+                     "--sampler", "crops", "--threads", "1", "--no-progress")
 EPOCHS_PER_STAGE = 3  #: 600 steps
-#: Every evaluation scores every 4th scoreable test sample (`evaluate --sample-stride`): a test
-#: window holds about 12 focal agents of one scene, so all 2,600 test windows stay in, at a
-#: quarter of the forward passes (one Pioformer evaluation of all 32,434 ran 21 CPU-minutes beside two
-#: trainings and had not finished).
+#: Every evaluation scores the agents of every 4th test window (`evaluate --sample-stride`): a
+#: quarter of the forward passes, every scene and level still in (an evaluation of every agent ran
+#: 21 CPU-minutes beside two trainings and had not finished).
 EVAL_SAMPLE_STRIDE = 4
 CTN_EPOCHS = 3 * EPOCHS_PER_STAGE  #: 1,800 steps, the three stages' budget
 STAGE_FILES = ("best.pt", "done.json", "history.jsonl")
@@ -156,7 +157,7 @@ class Study:
         checkpoint = self.results / spec.name / f"stage{spec.stages[-1]}" / "best.pt"
         for ev in spec.evaluations:
             out = self.results / spec.name / f"eval-{ev.name}.json"
-            if _evaluated(out):
+            if _evaluated(out, manifest_sha256(self.data)):
                 continue
             argv = ["--data", str(self.data), "--split", self.split, "--predictor", ev.predictor,
                     "--checkpoint", str(checkpoint), "--json", str(out), "--threads", str(self.eval_threads),
@@ -169,7 +170,7 @@ class Study:
         from predictor import evaluate as eval_mod
 
         out = self.results / "eval-cv.json"
-        if not _evaluated(out):
+        if not _evaluated(out, manifest_sha256(self.data)):
             self._run_evaluate(eval_mod, ["--data", str(self.data), "--split", self.split, "--predictor", "cv",
                                           "--json", str(out), "--sample-stride", str(EVAL_SAMPLE_STRIDE)])
 
@@ -180,11 +181,14 @@ class Study:
         eval_mod.main(parser.parse_args(argv))
 
 
-def _evaluated(path: Path) -> bool:
-    """An evaluation JSON of the recipe's samples is there (one of another stride is redone)."""
+def _evaluated(path: Path, data_sha256: str | None = None) -> bool:
+    """An evaluation JSON of the recipe's samples is there (one of another stride, or with
+    `data_sha256`, of another dataset, is redone)."""
     if not path.is_file():
         return False
-    return json.loads(path.read_text()).get("sample_stride", 1) == EVAL_SAMPLE_STRIDE
+    result = json.loads(path.read_text())
+    return (result.get("sample_stride", 1) == EVAL_SAMPLE_STRIDE
+            and (data_sha256 is None or result.get("data_manifest_sha256") == data_sha256))
 
 
 def mean_interval(values: Sequence[float]) -> dict[str, Any]:
@@ -263,7 +267,9 @@ def compare(results: Path, comparison: Comparison, seeds: Sequence[int]) -> dict
     for k in seeds:
         a, b = _eval_path(results, *comparison.variant, k), _eval_path(results, *comparison.reference, k)
         if _evaluated(a) and _evaluated(b):
-            pairs.append((k, json.loads(a.read_text()), json.loads(b.read_text())))
+            va, vb = json.loads(a.read_text()), json.loads(b.read_text())
+            if va.get("data_manifest_sha256") == vb.get("data_manifest_sha256"):  # never two datasets
+                pairs.append((k, va, vb))
     groups = ["overall"] + (list(pairs[0][1]["by_level"]) if pairs else [])
     table = {g: {m: {"variant": mean_interval([_group(v, g)[m] for _, v, _ in pairs]),
                      "reference": mean_interval([_group(r, g)[m] for _, _, r in pairs]),

@@ -202,6 +202,21 @@ def validate_sample(sample: Mapping[str, Any], steps: int | None = None) -> None
     check_finite_at_valid(sample)
 
 
+def last_valid_index(valid: np.ndarray) -> np.ndarray:
+    """[N] index of each row's last True step of `valid` [N agents, T steps] (0 for a row with none)."""
+    valid = np.asarray(valid, bool)
+    return valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)
+
+
+def last_history_positions(sample: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """([N, 2] float64 position of each agent at its last valid history step, [N] bool whether it
+    has one): where a window's or a crop's agents are selected, scored and counted from."""
+    valid = np.asarray(sample["agent_valid"], bool)[:, :HISTORY_STEPS]
+    last = last_valid_index(valid)
+    pos = np.asarray(sample["agent_pos"], np.float64)[np.arange(valid.shape[0]), last]
+    return pos, valid.any(axis=1)
+
+
 def agent_levels(sample: Mapping[str, Any]) -> np.ndarray:
     """[N] int64 label of each agent: `agent_level`, or where a sample has none, `level` at the
     focal agent and NO_LEVEL elsewhere (a sample cut around one focal agent)."""

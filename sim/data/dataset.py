@@ -66,10 +66,11 @@ from atomic_io import DiskFullError, disk_full_cause, write_text_atomic
 from atomic_io.dir_lock import hold_directory
 from predictor.manifest import MANIFEST, read_manifest
 from sim.errors import ArgumentError
-from predictor.sample import AGENT_LEVEL_KEY, HISTORY_STEPS, NO_LEVEL, TOTAL_STEPS, agent_levels, scored_rows
+from predictor.sample import (AGENT_LEVEL_KEY, HISTORY_STEPS, NO_LEVEL, TOTAL_STEPS, agent_levels,
+                              last_history_positions, scored_rows)
 from predictor.shards import FORMAT_VERSION, ShardError, read_meta, read_shard, write_shard
 from scenarios import SCENARIOS, InteractionLevel, Scenario, get_scenario
-from sim.data.extract import LANE_RADIUS_M, LOCAL_RADIUS_M, SCORE_RADIUS_M, WINDOW_RADIUS_M, last_history_positions
+from sim.data.extract import LANE_RADIUS_M, LOCAL_RADIUS_M, SCORE_RADIUS_M, WINDOW_RADIUS_M
 from sim.scene.process import fix_threads
 from sim.scene.traffic_mode import DEFAULT_TRAFFIC, check_traffic_mode
 

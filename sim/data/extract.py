@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from predictor.config import ModelConfig
-from predictor.sample import AGENT_TYPES, FUTURE_STEPS, HISTORY_STEPS, TOTAL_STEPS
+from predictor.sample import AGENT_TYPES, FUTURE_STEPS, HISTORY_STEPS, TOTAL_STEPS, last_valid_index
 
 if TYPE_CHECKING:  # annotations only: the dataset's settings and statistics import this module without highway-env
     from sim.scene.env import HistoryBuffer
@@ -180,21 +180,6 @@ def scene_from_env(env, level: int | None = None, **kwargs) -> dict:
         env.history, env.lanes, env.ego_id, scene=env.scenario.name, seed=env.seed,
         level=int(env.scenario.level if level is None else level), **kwargs,
     )
-
-
-def last_valid_index(valid: np.ndarray) -> np.ndarray:
-    """[N] index of each row's last True step of `valid` [N agents, T steps] (0 for a row with none)."""
-    valid = np.asarray(valid, bool)
-    return valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)
-
-
-def last_history_positions(sample: dict) -> tuple[np.ndarray, np.ndarray]:
-    """([N, 2] float64 position of each agent of `sample` at its last valid history step, [N] bool
-    whether it has one): where a window's agents are selected, scored and counted from."""
-    valid = np.asarray(sample["agent_valid"], bool)[:, :HISTORY_STEPS]
-    last = last_valid_index(valid)
-    pos = np.asarray(sample["agent_pos"], np.float64)[np.arange(valid.shape[0]), last]
-    return pos, valid.any(axis=1)
 
 
 # --------------------------------------------------------------------------- frames
