@@ -9,8 +9,8 @@
 # Environment: RUNS (run directories, default runs/), WORKERS (episode processes, default 2),
 # PIOFORMER (the CLI, default `pioformer`), MAX_STEPS (a smoke test of the script, never the grid).
 #
-# - pdm-old: PDM-Closed as the port before the published method (commit 723cb67, run from a git
-#   worktree of it) on the five strong scenes x 50 seeds;
+# - pdm-old: PDM-Closed as the port before the published method (its package at commit 723cb67 in a
+#   worktree of the grid's own commit, made by old-port-tree.sh) on the five strong scenes x 50 seeds;
 # - default-50: idm, cv-planner, ctn-planner, pioformer-planner, oracle-planner, pdm-closed on the
 #   five strong scenes x 50 seeds, default traffic (its pdm-closed episodes are the new method's
 #   side of pdm-old's pairs);
@@ -28,7 +28,6 @@ WORKERS=${WORKERS:-2}
 PIOFORMER=${PIOFORMER:-pioformer}
 OUT=results/instrument-grid
 SEED=100000
-OLD_PDM_COMMIT=723cb67
 STRONG=roundabout,intersection,intersection-dense,roundabout-dense,highway-cutin
 POLICIES=idm,cv-planner,ctn-planner,pioformer-planner,oracle-planner,pdm-closed
 FROM=${1:-pdm-old}
@@ -48,7 +47,7 @@ start() {  # label: whether this pass runs
 
 if start pdm-old; then
   tree=$RUNS/pdm-old-tree
-  [ -d "$tree" ] || git worktree add --detach "$tree" $OLD_PDM_COMMIT || exit 1
+  [ -d "$tree" ] || results/instrument-grid/old-port-tree.sh "$tree" || exit 1
   (cd "$tree" && /usr/bin/time -f "wall %e s" python -m sim.cli compare --scenarios $STRONG --policies pdm-closed \
     --episodes 50 --seed $SEED --out "$RUNS/instrument-pdm-old" --workers "$WORKERS" \
     ${MAX_STEPS:+--max-steps $MAX_STEPS}) || exit 1
