@@ -268,6 +268,8 @@ class StageTrainer:
         if tcfg.max_steps:
             total_steps = min(total_steps, tcfg.max_steps)
         self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(self.optimizer, T_max=max(1, total_steps))
+        #: Set when a `pause_at_step` ended the run with its resume state saved, the stage unfinished.
+        self.paused = False
 
     def _load_previous_stage(self, run: Path, cfg: ModelConfig) -> None:
         """Start from the previous stage's best weights (Sec. 4.5); stage 2 also copies the
@@ -318,8 +320,9 @@ class StageTrainer:
         })
 
     def train_epoch(self, net: nn.Module, dataset: SampleDataset, epoch: int, first: int, progress: StageProgress,
-                    show_progress: bool) -> tuple[dict[str, float], int, bool]:
-        """Batches `first`.. of `epoch`: (summed loss parts, batches run, whether max_steps was reached)."""
+                    show_progress: bool, pause_at_step: int = 0) -> tuple[dict[str, float], int, bool]:
+        """Batches `first`.. of `epoch`: (summed loss parts, batches run, whether max_steps was reached).
+        At `pause_at_step` steps (0: never) the resume state is saved and `self.paused` set instead."""
         tcfg, dist = self.tcfg, self.dist
         batches = epoch_batches(len(dataset), tcfg.seed, self.stage, epoch, tcfg.epoch_samples, tcfg.batch_size,
                                 dist.world)
@@ -338,6 +341,11 @@ class StageTrainer:
         for b_idx in range(first, len(batches)):
             if tcfg.max_steps and progress.step >= tcfg.max_steps:  # resumed from the step that reached it
                 stop = True
+                break
+            if pause_at_step and progress.step >= pause_at_step:
+                progress.epoch, progress.step_in_epoch, progress.loss_sums = epoch, b_idx, dict(sums)
+                self.save_progress(progress)
+                self.paused = True
                 break
             t0 = time.perf_counter()
             batch = collate([dataset[i] for i in batches[b_idx][dist.rank::dist.world]]).to(dist.device)
@@ -432,8 +440,10 @@ def _drop_history_after(path: Path, epochs: int) -> None:
 
 
 def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig, train_samples: Sequence[dict],
-                val_agents: ScoredAgents, dist: Distributed, resume: bool, progress: bool) -> Path:
-    """Train one stage (or continue it with `resume`); returns the path of its best checkpoint."""
+                val_agents: ScoredAgents, dist: Distributed, resume: bool, progress: bool,
+                pause_at_step: int = 0) -> Path | None:
+    """Train one stage (or continue it with `resume`); returns the path of its best checkpoint, or
+    None when `pause_at_step` (> 0) paused it: its resume state saved, `--resume` continues exactly."""
     sdir = run / f"stage{stage}"
     if resume and (sdir / DONE_FILE).exists() and (sdir / BEST_FILE).exists():
         if dist.main:
@@ -452,13 +462,24 @@ def train_stage(run: Path, stage: int | str, cfg: ModelConfig, tcfg: TrainConfig
             break  # resumed after the epoch that reached --max-steps ended: nothing is left to train
         if tcfg.patience and state.step >= tcfg.min_steps and state.stale_evaluations >= tcfg.patience:
             break  # resumed after the validation that stopped the stage early
+        if pause_at_step and state.step >= pause_at_step:  # at an epoch's end: last.pt already holds it
+            trainer.paused = True
+            break
         t_epoch = time.perf_counter()
-        sums, count, stop = trainer.train_epoch(net, dataset, epoch, skip if epoch == start_epoch else 0, state, progress)
+        sums, count, stop = trainer.train_epoch(net, dataset, epoch, skip if epoch == start_epoch else 0, state, progress,
+                                                pause_at_step)
+        if trainer.paused:
+            break
         if dist.main:
             stop |= trainer.end_epoch(epoch, val_agents, sums, count, state, time.perf_counter() - t_epoch)
         stop = dist.any_process(stop)
         if stop:
             break
+    if trainer.paused:
+        if dist.main:
+            print(f"stage {stage}: paused at step {state.step}; the same command with --resume continues it",
+                  file=sys.stderr)
+        return None
     if dist.main:
         trainer.finish(state)
     dist.barrier()
@@ -509,6 +530,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default 0: train every epoch)")
     parser.add_argument("--min-steps", type=int_at_least(0), default=t.min_steps,
                         help="optimisation steps a stage trains before --patience may stop it (default 0)")
+    parser.add_argument("--pause-at-step", type=int_at_least(0, "0 = never"), default=0, metavar="N",
+                        help="save the resume state and stop once the stage has taken N steps in all (not a change "
+                             "of schedule: --resume continues exactly as if never paused); for keeping a long "
+                             "stage's progress elsewhere between chunks (default 0: never)")
     parser.add_argument("--sampler", default=t.sampler, choices=SAMPLERS,
                         help="a training sample: windows = a scene window, every agent supervised, each window "
                              "once an epoch; crops = a 50 m crop around each scored agent of a window "
@@ -600,7 +625,10 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     best = None
     for stage in stages:
-        best = train_stage(run, stage, cfg, tcfg, train_samples, val_agents, dist, args.resume, not args.no_progress)
+        best = train_stage(run, stage, cfg, tcfg, train_samples, val_agents, dist, args.resume, not args.no_progress,
+                           args.pause_at_step)
+        if best is None:  # paused: nothing after it runs, no final.json
+            return 0
     if dist.main and best is not None:
         final = {"checkpoint": str(best.relative_to(run)), "stages": [str(s) for s in stages],
                  "metrics": read_checkpoint(best).get("metrics", {}), "wall_s_this_invocation": round(time.perf_counter() - t0, 1)}

@@ -30,7 +30,7 @@ def _train_args(data, out, **over):
                 val_samples=0, train_samples=0, epoch_samples=0, device="cpu", threads=0, no_progress=True,
                 stage1_from=None, stage2_from=None, dropout=0.1, trajectory_param="velocity-residual",
                 cls_target="soft", cls_temperature=1.0, sampler="windows",
-                select_metric="minFDE6", patience=0, min_steps=0)
+                select_metric="minFDE6", patience=0, min_steps=0, pause_at_step=0)
     args.update(over)
     return argparse.Namespace(**args)
 
@@ -180,3 +180,20 @@ def test_patience_stops_a_stage_once_its_metric_stops_improving(dataset, tmp_pat
     late = tmp_path / "late"
     assert train_mod.main(_train_args(dataset, late, min_steps=100, **args)) == 0
     assert len((late / "stage1" / "history.jsonl").read_text().splitlines()) == 4
+
+
+@pytest.mark.slow
+def test_a_paused_stage_resumes_to_the_uninterrupted_weights(dataset, tmp_path):
+    """12 samples, batch 4: 3 steps an epoch; paused at step 4 (mid-epoch) and step 3 (an epoch's end)."""
+    args = dict(stage="1", variant="ctn", epochs=2, batch_size=4, dim=16)
+    assert train_mod.main(_train_args(dataset, tmp_path / "a", **args)) == 0
+    for pause in (4, 3):
+        run = tmp_path / f"paused-{pause}"
+        assert train_mod.main(_train_args(dataset, run, pause_at_step=pause, **args)) == 0
+        assert not (run / "stage1" / "done.json").exists() and not (run / "final.json").exists()
+        assert read_checkpoint(run / "stage1" / "last.pt")["step"] == pause
+        assert train_mod.main(_train_args(dataset, run, resume=True, **args)) == 0
+        a = read_checkpoint(tmp_path / "a" / "stage1" / "last.pt")["state_dict"]
+        b = read_checkpoint(run / "stage1" / "last.pt")["state_dict"]
+        assert all(torch.equal(a[key], b[key]) for key in a)
+        assert (run / "stage1" / "history.jsonl").read_text().count("\n") == 2
