@@ -37,6 +37,8 @@ COMMANDS: tuple[Command, ...] = (
     Command("train", "predictor.train", "train Pioformer (stage 1, 2, 3 or all) or the CTN baseline on a dataset"),
     Command("reproduce-predictor", "predictor.recipe",
             "the predictor study (Pioformer vs CTN over seeds, controls), resumable; keeps results/ to commit"),
+    Command("train-shipped", "predictor.shipped_training",
+            "train the shipped weights (Pioformer seed 0, then an equal-step CTN), calibrate and evaluate them; resumable"),
     Command("evaluate", "predictor.evaluate", "open-loop Argoverse metrics (minADE/minFDE/MR/brier) of a predictor on a split"),
     Command("calibrate", "predictor.calibrate",
             "fit a checkpoint's mode-probability temperature on a split (default val); stored in the checkpoint"),
