@@ -30,7 +30,7 @@ import numpy as np
 
 from .config import PROBABILITY_SUM_TOLERANCE, ContingencySettings, PlannerConfig
 from .conflicts import CorridorOccupancy, corridor_occupancy, mode_yield_limits, nearest_conflict_limit
-from .contingency_problem import TreeFunctions, build_tree_problem
+from .contingency_problem import TreeFunctions, build_tree_problem, pair_capacities, pair_params
 from .decisions import accept, braking_envelope, check_states, start_problem
 from .dynamics import rollout
 from .plan import Plan
@@ -169,42 +169,54 @@ def _subset(occ: CorridorOccupancy, rows: np.ndarray) -> CorridorOccupancy:
         "same_direction")))
 
 
-def branch_params(step: TreeStep, s: int, controls: np.ndarray, weight: float) -> tuple[np.ndarray, tuple]:
-    """(params [P_branch], yield decisions) of branch s started from controls [T, 2]: its own
-    scenario's conflicts and modes (the branched neighbours' assigned mode at weight 1), its
-    weights scaled by sqrt(weight)."""
-    inst, cfg = step.inst, step.config
-    occ = _subset(step.occupancy, scenario_rows(step, s, cfg.conflicts.mode_probability_threshold))
-    params, _, decisions, _ = start_problem(inst, occ, controls, step.braking, cfg)
-    layout = step.tree.layout.branch
-    sqrt_w = layout.block(params, "nbr_sqrt_weight")
+def branch_sqrt_weights(inst: ProblemInstance, scenarios: ScenarioSet, s: int, sqrt_w: np.ndarray) -> np.ndarray:
+    """[M, K] the slots' mode weights sqrt_w (the robust problem's, sqrt(p)) in branch s: each
+    branched neighbour's modes of its assigned group at 1 (certain in this branch), its others at 0."""
+    sqrt_w = np.array(sqrt_w)
     for slot, (j, _) in enumerate(inst.slots):
-        modes = step.scenarios.modes_of(s, j)
+        modes = scenarios.modes_of(s, j)
         if modes is not None:
             sqrt_w[slot] = 0.0
             sqrt_w[slot, modes] = 1.0
-    return layout.replace(params, nbr_sqrt_weight=sqrt_w, weights=np.sqrt(weight) * weight_vector(cfg)), decisions
+    return sqrt_w
 
 
-def shared_params(step: TreeStep, branch0: np.ndarray) -> np.ndarray:
-    """[P_shared] the shared segment's safety rows: branch 0's blocks over the first Ts steps, every
-    mode of p >= the probability floor at weight 1."""
+def shared_pairs(inst: ProblemInstance, floor: float) -> np.ndarray:
+    """[n, 2] (slot, mode) of every slotted neighbour's modes of p >= floor: the shared segment's pairs."""
+    return np.array([(slot, k) for slot, (j, _) in enumerate(inst.slots)
+                     for k in np.flatnonzero(inst.neighbours.probs[j] >= floor)], dtype=int).reshape(-1, 2)
+
+
+def tree_pairs_needed(inst: ProblemInstance, scenarios: ScenarioSet, floor: float) -> int:
+    """The most neighbour-mode pairs of weight > 0 of any branch or of the shared segment."""
+    robust = inst.problem.layout.block(inst.params, "nbr_sqrt_weight")
+    branches = [np.count_nonzero(branch_sqrt_weights(inst, scenarios, s, robust)) for s in range(scenarios.count)]
+    return max(branches + [len(shared_pairs(inst, floor))])
+
+
+def branch_params(step: TreeStep, s: int, controls: np.ndarray, weight: float) -> tuple[np.ndarray, tuple]:
+    """(params [P_branch], yield decisions) of branch s started from controls [T, 2]: its own
+    scenario's conflicts and modes (the branched neighbours' assigned mode at weight 1), its
+    weights scaled by sqrt(weight), its modes of weight > 0 as the tree's pairs."""
+    inst, cfg = step.inst, step.config
+    occ = _subset(step.occupancy, scenario_rows(step, s, cfg.conflicts.mode_probability_threshold))
+    params, _, decisions, _ = start_problem(inst, occ, controls, step.braking, cfg)
+    robust = inst.problem.layout
+    sqrt_w = branch_sqrt_weights(inst, step.scenarios, s, robust.block(params, "nbr_sqrt_weight"))
+    params = robust.replace(params, nbr_sqrt_weight=sqrt_w, weights=np.sqrt(weight) * weight_vector(cfg))
+    return pair_params(robust, params, step.tree.layout.branch, np.argwhere(sqrt_w > 0)), decisions
+
+
+def shared_params(step: TreeStep) -> np.ndarray:
+    """[P_shared] the shared segment's safety rows over the first Ts steps: every slotted mode of
+    p >= the probability floor as a pair at weight 1."""
     cfg, inst = step.config, step.inst
-    branch, shared = step.tree.layout.branch, step.tree.layout.shared
-    Ts = shared.steps
-    blocks = {}
-    for name, shape in shared.blocks:
-        value = branch.block(branch0, name)
-        if name in ("ref_xy", "ref_heading", "ref_curvature", "ref_speed", "ref_arclength"):
-            value = value[:Ts]
-        elif name in ("nbr_pos", "nbr_dir"):
-            value = value[:, :, :Ts]
-        blocks[name] = value
-    sqrt_w = np.zeros((shared.neighbours, shared.modes))
-    for slot, (j, _) in enumerate(inst.slots):
-        sqrt_w[slot] = inst.neighbours.probs[j] >= cfg.contingency.probability_floor
-    blocks.update(nbr_sqrt_weight=sqrt_w, yield_limit=np.full(Ts, NO_YIELD_LIMIT), weights=weight_vector(cfg))
-    return shared.pack(**blocks)
+    shared = step.tree.layout.shared
+    pairs = shared_pairs(inst, cfg.contingency.probability_floor)
+    sqrt_w = np.zeros((shared.neighbours, 1))
+    sqrt_w[:len(pairs)] = 1.0
+    return pair_params(inst.problem.layout, inst.params, shared, pairs, nbr_sqrt_weight=sqrt_w,
+                       yield_limit=np.full(shared.steps, NO_YIELD_LIMIT), weights=weight_vector(cfg))
 
 
 def tree_problem(step: TreeStep, controls: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
@@ -219,7 +231,7 @@ def tree_problem(step: TreeStep, controls: np.ndarray, weights: np.ndarray) -> t
         packed.append(params)
         decisions.append(dec)
     if step.shared_params is None:
-        step.shared_params = shared_params(step, packed[0])
+        step.shared_params = shared_params(step)
     return u0, layout.pack(packed, step.shared_params), decisions
 
 
@@ -312,28 +324,29 @@ class ContingencyPlanner:
     def __init__(self, planner) -> None:
         self.planner = planner
         self.config = planner.config
+        #: (neighbour-mode pairs, branches) -> the tree problem and its solver
         self._trees: dict[tuple[int, int], tuple[TreeFunctions, ProjectedLevenbergMarquardt]] = {}
         #: key -> (branched neighbours [C], assignments [S, C], probability [S], controls [S, T, 2])
         self._previous: dict[str, tuple] = {}
         #: A list to append every tree solve to (TreeSolve), or None (the default: nothing kept).
         self.solve_log: list[TreeSolve] | None = None
 
-    def tree(self, slots: int, branches: int) -> tuple[TreeFunctions, ProjectedLevenbergMarquardt]:
-        """The tree problem of `slots` neighbour slots and `branches` branches and its solver, built
-        on first use (seconds)."""
-        if (slots, branches) not in self._trees:
+    def tree(self, pairs: int, branches: int) -> tuple[TreeFunctions, ProjectedLevenbergMarquardt]:
+        """The tree problem of `pairs` neighbour-mode pairs (one of pair_capacities) and `branches`
+        branches and its solver, built on first use (seconds)."""
+        if (pairs, branches) not in self._trees:
             cfg = self.config
-            tree = build_tree_problem(cfg, slots, branches)
+            tree = build_tree_problem(cfg, pairs, branches)
             n = tree.layout.num_controls
-            self._trees[slots, branches] = (tree, ProjectedLevenbergMarquardt(tree.functions, np.full(n, -np.inf),
+            self._trees[pairs, branches] = (tree, ProjectedLevenbergMarquardt(tree.functions, np.full(n, -np.inf),
                                                                                np.full(n, np.inf), cfg.solver))
-        return self._trees[slots, branches]
+        return self._trees[pairs, branches]
 
     def build_all_trees(self) -> None:
-        """Build the tree problem of every neighbour slot size and branch capacity now (benchmarks)."""
-        for slots in self.config.problem_sizes:
+        """Build the tree problem of every pair capacity and branch capacity now (benchmarks)."""
+        for pairs in pair_capacities(self.config):
             for branches in branch_capacities(self.config.contingency.scenarios):
-                self.tree(slots, branches)
+                self.tree(pairs, branches)
 
     def reset(self, warm_start_key: str | None = None) -> None:
         if warm_start_key is None:
@@ -390,8 +403,9 @@ class ContingencyPlanner:
         scenarios = scenario_set(branched, nb.probs[branched], nb.traj[branched, :, -1], c.scenarios,
                                  c.mode_merge_distance)
         branches = next(b for b in branch_capacities(c.scenarios) if b >= scenarios.count)
-        tree, solver = self.tree(inst.problem.layout.neighbours, branches)
         scenarios = scenarios.padded(branches)
+        needed = tree_pairs_needed(inst, scenarios, c.probability_floor)
+        tree, solver = self.tree(next(q for q in pair_capacities(cfg) if q >= needed), branches)
         lower, upper = tree.layout.tree_bounds(inst.lower, inst.upper, c.branch_braking)
         return TreeStep(inst, occ, scenarios, tree, solver, lower, upper,
                         braking_envelope(inst, inst.previous_control, cfg), cfg)
