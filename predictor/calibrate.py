@@ -21,6 +21,7 @@ from cli_values import int_at_least
 from predictor.calibration import best_mode_by_fde, best_mode_nll, calibration_metrics, fit_temperature, log_softmax
 from predictor.checkpoint import TEMPERATURE_FIELD, atomic_torch_save, check_temperature, read_checkpoint, recorded_sha256
 from predictor.data import load_split
+from predictor.manifest import manifest_sha256
 from predictor.errors import PredictorInputError
 from predictor.evaluate import load_for_evaluation, model_agent_logits, scorable_agents
 
@@ -84,7 +85,8 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     samples = load_split(args.data, args.split)
     fit = fit_checkpoint_temperature(args.checkpoint, samples, args.predictor, args.batch_size, args.sample_stride)
-    fit.update({"data": str(args.data), "split": args.split, "checkpoint": str(args.checkpoint),
+    fit.update({"data": str(args.data), "data_manifest_sha256": manifest_sha256(args.data),
+                "split": args.split, "checkpoint": str(args.checkpoint),
                 "seconds": round(time.perf_counter() - t0, 2)})
     write_temperature(args.checkpoint, out, fit["temperature"], fit)
     print(f"temperature {fit['temperature']:.4f} on {fit['count']} agents of {args.split}: best-mode NLL "

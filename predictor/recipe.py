@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +36,8 @@ from typing import Any, Sequence
 
 from atomic_io import copy_atomic, write_text_atomic
 from predictor.manifest import manifest_sha256
+from predictor.study_runs import Evaluation, RecipeRun, mean_interval
+from predictor.target_study import summarise_targets, target_runs, targets_markdown
 
 #: The study's optimisation settings (README "Predictor"): 200 steps of batch 32 an epoch, a sample
 #: the 50 m crop around one scored agent (the sampler its runs were measured with).
@@ -49,25 +50,8 @@ EPOCHS_PER_STAGE = 3  #: 600 steps
 EVAL_SAMPLE_STRIDE = 4
 CTN_EPOCHS = 3 * EPOCHS_PER_STAGE  #: 1,800 steps, the three stages' budget
 STAGE_FILES = ("best.pt", "done.json", "history.jsonl")
-#: Two-sided 95 % Student t quantiles by degrees of freedom (mean over seeds).
-T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
-
-
-@dataclass(frozen=True)
-class Evaluation:
-    name: str  #: eval-<name>.json
-    predictor: str = "pioformer"  #: evaluate --predictor
-    output_stage: int | None = None  #: evaluate --output-stage
-
-
-@dataclass(frozen=True)
-class RecipeRun:
-    name: str
-    train_args: tuple[str, ...]  #: `pioformer train` options besides --data/--out/--stage/--resume
-    stages: tuple[int, ...]  #: trained one call each, in order
-    #: (train option, run, stage): a checkpoint of another run this one starts from.
-    starts_from: tuple[tuple[str, str, int], ...] = ()
-    evaluations: tuple[Evaluation, ...] = (Evaluation("full"),)
+#: A calibrated run's checkpoint and its temperature fit, in RESULTS/<run>/.
+CALIBRATED_FILE, TEMPERATURE_FILE = "calibrated.pt", "temperature.json"
 
 
 def recipe(seeds: Sequence[int], control_seeds: Sequence[int]) -> list[RecipeRun]:
@@ -92,7 +76,7 @@ def recipe(seeds: Sequence[int], control_seeds: Sequence[int]) -> list[RecipeRun
     runs.append(RecipeRun(f"ctn-position-64-s{control_seeds[0]}",
                           ("--variant", "ctn", "--trajectory-param", "position", "--epochs", str(CTN_EPOCHS),
                            "--seed", str(control_seeds[0])), (1,), evaluations=(Evaluation("full", predictor="ctn"),)))
-    return runs
+    return runs + target_runs(control_seeds, EPOCHS_PER_STAGE)
 
 
 @dataclass
@@ -155,16 +139,35 @@ class Study:
         from predictor import evaluate as eval_mod
 
         checkpoint = self.results / spec.name / f"stage{spec.stages[-1]}" / "best.pt"
+        if spec.calibrate:
+            self.calibrate(spec.name, checkpoint)
         for ev in spec.evaluations:
             out = self.results / spec.name / f"eval-{ev.name}.json"
             if _evaluated(out, manifest_sha256(self.data)):
                 continue
-            argv = ["--data", str(self.data), "--split", self.split, "--predictor", ev.predictor,
-                    "--checkpoint", str(checkpoint), "--json", str(out), "--threads", str(self.eval_threads),
+            scored = self.results / spec.name / CALIBRATED_FILE if ev.calibrated else checkpoint
+            argv = ["--data", str(self.data), "--split", ev.split, "--predictor", ev.predictor,
+                    "--checkpoint", str(scored), "--json", str(out), "--threads", str(self.eval_threads),
                     "--sample-stride", str(EVAL_SAMPLE_STRIDE)]
             if ev.output_stage is not None:
                 argv += ["--output-stage", str(ev.output_stage)]
             self._run_evaluate(eval_mod, argv)
+
+    def calibrate(self, run: str, checkpoint: Path) -> None:
+        """RESULTS/<run>/calibrated.pt: `checkpoint` with its temperature fitted on the val split
+        (fitted again when the file is missing or was fitted on another dataset)."""
+        from predictor import calibrate as cal_mod
+
+        fit = self.results / run / TEMPERATURE_FILE
+        if fit.is_file() and json.loads(fit.read_text()).get("data_manifest_sha256") == manifest_sha256(self.data):
+            return
+        argv = ["--data", str(self.data), "--split", "val", "--checkpoint", str(checkpoint),
+                "--out", str(self.results / run / CALIBRATED_FILE), "--json", str(fit),
+                "--threads", str(self.eval_threads)]
+        print(f"reproduce: pioformer calibrate {' '.join(argv)}", file=self.log)
+        parser = argparse.ArgumentParser()
+        cal_mod.add_arguments(parser)
+        cal_mod.main(parser.parse_args(argv))
 
     def evaluate_cv(self) -> None:
         from predictor import evaluate as eval_mod
@@ -189,17 +192,6 @@ def _evaluated(path: Path, data_sha256: str | None = None) -> bool:
     result = json.loads(path.read_text())
     return (result.get("sample_stride", 1) == EVAL_SAMPLE_STRIDE
             and (data_sha256 is None or result.get("data_manifest_sha256") == data_sha256))
-
-
-def mean_interval(values: Sequence[float]) -> dict[str, Any]:
-    """Mean over seeds with its two-sided 95 % t interval (None for a single seed)."""
-    n = len(values)
-    mean = sum(values) / n
-    if n < 2:
-        return {"mean": mean, "ci95": None, "values": list(values)}
-    sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
-    half = T95.get(n - 1, 1.96) * sd / math.sqrt(n)
-    return {"mean": mean, "ci95": [mean - half, mean + half], "values": list(values)}
 
 
 def relative_change(ours: dict, base: dict, metric: str) -> float | None:
@@ -415,8 +407,10 @@ def main(args: argparse.Namespace) -> int:
 
 def _write_summary(study: Study, seeds: Sequence[int], control_seeds: Sequence[int]) -> int:
     summary = summarise_study(study.results, seeds, control_seeds)
+    summary["classification_targets"] = summarise_targets(study.results, control_seeds)
     write_text_atomic(study.results / "summary.json", json.dumps(summary, indent=2) + "\n")
-    write_text_atomic(study.results / "summary.md", summary_markdown(summary))
+    write_text_atomic(study.results / "summary.md", summary_markdown(summary) + "\n"
+                      + targets_markdown(summary["classification_targets"]))
     pairs = summary["comparisons"]["pioformer_vs_ctn"]["seeds"]
     print(f"reproduce: {len(pairs)} Pioformer/CTN seed pair(s) evaluated; {study.results / 'summary.md'}")
     return 0

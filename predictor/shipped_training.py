@@ -25,7 +25,8 @@ from pathlib import Path
 from atomic_io import copy_atomic
 from cli_values import int_at_least, positive_float
 from predictor.config import CLS_TARGETS, DEFAULT_CLS_TEMPERATURE
-from predictor.recipe import RecipeRun, Study
+from predictor.recipe import Study
+from predictor.study_runs import RecipeRun
 
 #: What a chunk leaves in a stage folder that a resume on another machine needs.
 PROGRESS_FILES = ("last.pt", "previous.pt", "history.jsonl")
