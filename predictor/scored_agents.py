@@ -61,8 +61,13 @@ def scored_agents(samples: Sequence[Mapping[str, Any]]) -> ScoredAgents:
 
 
 def spread_agents(agents: ScoredAgents, count: int) -> ScoredAgents:
-    """`count` agents evenly spaced over the list (all scenes of a manifest-ordered split); all if
-    count <= 0 or count >= len."""
+    """About `count` agents: every scored agent of windows evenly spaced over the list (all scenes
+    of a manifest-ordered split), as many windows as hold `count` agents at the mean agents per
+    window; all if count <= 0 or count >= len. Whole windows, because a window runs whole: ten
+    agents of one window cost one forward pass, ten agents of ten windows cost ten."""
     if count <= 0 or count >= len(agents):
         return agents
-    return agents.subset(np.unique(np.linspace(0, len(agents) - 1, count).round().astype(np.int64)))
+    windows = np.unique(agents.refs[:, 0])
+    wanted = min(windows.size, max(1, int(np.ceil(count * windows.size / len(agents)))))
+    chosen = windows[np.unique(np.linspace(0, windows.size - 1, wanted).round().astype(np.int64))]
+    return agents.subset(np.isin(agents.refs[:, 0], chosen))

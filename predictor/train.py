@@ -520,7 +520,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weight-decay", type=float_in(0.0, math.inf), default=t.weight_decay)
     parser.add_argument("--checkpoint-every", type=int_at_least(0, "0 = only at epoch ends"), default=0, help="also save the resume state every M steps")
     parser.add_argument("--val-samples", type=int_at_least(0, "0 = all"), default=0,
-                        help="validate on M scored agents spread over the val split (default all)")
+                        help="validate on about M scored agents: every agent of windows spread evenly over the "
+                             "val split (default all)")
     parser.add_argument("--select-metric", default=t.select_metric, choices=SELECT_METRICS,
                         help="validation metric that picks each stage's best.pt and that --patience watches "
                              "(default %(default)s)")

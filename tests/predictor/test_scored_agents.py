@@ -35,7 +35,9 @@ def test_scored_agents_in_order_with_their_levels_scenes_and_spread():
     assert agents.levels().tolist() == [0, 1, 2, 1, 0, 2, 0]
     assert agents.scenes().tolist() == ["roundabout"] * 5 + ["merge"] * 2
     assert [(i, r.tolist()) for i, r in agents.by_sample()] == [(0, [0, 1, 3, 4, 5]), (2, [0, 2])]
-    assert spread_agents(agents, 3).refs.tolist() == [[0, 0], [0, 4], [2, 2]]
+    # 7 agents in 2 windows: 3 agents at 3.5 a window is 1 window, the first
+    assert spread_agents(agents, 3).refs.tolist() == agents.refs[:5].tolist()
+    assert spread_agents(agents, 4).refs.tolist() == agents.refs.tolist()
     assert spread_agents(agents, 0) is agents and len(scored_agents([b])) == 0
 
 
