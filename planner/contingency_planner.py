@@ -38,7 +38,7 @@ from .planning_input import check_probabilities
 from .problem import ProblemInstance
 from .residuals import NO_YIELD_LIMIT, TERMS, weight_vector
 from .scenario_tree import ScenarioSet, risk_weights, scenario_set
-from .solver import CONVERGED_STATUSES, ProjectedLevenbergMarquardt, SolveResult
+from .solver import CANDIDATE_REACH, CONVERGED_STATUSES, ProjectedLevenbergMarquardt, SolveResult
 from .starts import car_following_controls
 
 #: The occupancy the scenarios are read from holds every mode of p above this (not only the probable ones).
@@ -54,6 +54,8 @@ TREE_STARTS = ("warm", "initial", "car_following")
 WEIGHT_TOLERANCE = 1e-3
 #: [m/s^2] a branch acceleration this far below acceleration_range[0] counts as harder braking.
 BRAKING_SLACK = 1e-9
+#: [m] beyond the solver's candidate reach, the distance at which a pair counts as out of reach.
+OUT_OF_REACH_MARGIN = 1.0
 
 
 @dataclass(frozen=True)
@@ -110,7 +112,36 @@ class TreeStep:
     upper: np.ndarray  #: [n]
     braking: tuple[np.ndarray, np.ndarray]  #: decisions.braking_envelope
     config: PlannerConfig
+    #: [M, K] bool, (slot, mode) pairs whose safety rows no plan within the bounds brings into the
+    #: solver's reach (out_of_reach) over the horizon, and over the shared segment: left out of the pairs
+    out_of_reach: np.ndarray | None = None
+    out_of_reach_shared: np.ndarray | None = None
     shared_params: np.ndarray | None = None
+
+
+def out_of_reach(inst: ProblemInstance, max_acceleration: float, steps: int, config: PlannerConfig) -> np.ndarray:
+    """[M, K] bool: the slots' modes whose safety rows over the first `steps` steps stay, for every
+    control sequence whose accelerations lie within +-max_acceleration, farther from activation than the solver
+    ever looks (solver.CANDIDATE_REACH): such a row is 0 in the cost, in its gradient, in its
+    Hessian and in every step's model, at every iterate, so leaving it out changes nothing.
+
+    Bound: after t + 1 steps the ego centre lies within (t + 1) |v0| dt + A dt^2 (t + 1)(t + 2) / 2
+    of where it is (A = max_acceleration), a disc within its largest offset
+    o of the centre, and a row's distance to the mode's capsule axis of half length h at least
+    |x0 - p_t| minus those and h; its argument's gradient is at most w (1 + o) (the position's
+    unit part, the heading's o), so it is out of reach where that distance exceeds the clearance
+    target by (1 + o) CANDIDATE_REACH + OUT_OF_REACH_MARGIN at every step.
+    """
+    layout, cfg = inst.problem.layout, config
+    pos = layout.block(inst.params, "nbr_pos")[:, :, :steps]  # [M, K, t, 2]
+    margin = layout.block(inst.params, "nbr_margin")  # [M, 2] half segment, clearance target
+    offset = float(np.max(np.abs(layout.block(inst.params, "ego_disc_offset"))))
+    A, v0, dt = float(max_acceleration), abs(float(inst.state0[3])), cfg.step_s
+    t = np.arange(1, steps + 1)
+    travel = t * v0 * dt + A * dt ** 2 * t * (t + 1) / 2  # [t]
+    distance = np.linalg.norm(pos - inst.state0[:2], axis=-1) - travel - offset - margin[:, 0, None, None]
+    needed = margin[:, 1, None, None] + (1.0 + offset) * CANDIDATE_REACH + OUT_OF_REACH_MARGIN
+    return np.all(distance > needed, axis=2)
 
 
 def branch_capacities(scenarios: int) -> tuple[int, ...]:
@@ -181,17 +212,22 @@ def branch_sqrt_weights(inst: ProblemInstance, scenarios: ScenarioSet, s: int, s
     return sqrt_w
 
 
-def shared_pairs(inst: ProblemInstance, floor: float) -> np.ndarray:
-    """[n, 2] (slot, mode) of every slotted neighbour's modes of p >= floor: the shared segment's pairs."""
+def shared_pairs(inst: ProblemInstance, floor: float, far: np.ndarray) -> np.ndarray:
+    """[n, 2] (slot, mode) of every slotted neighbour's modes of p >= floor but those `far` [M, K]:
+    the shared segment's pairs."""
     return np.array([(slot, k) for slot, (j, _) in enumerate(inst.slots)
-                     for k in np.flatnonzero(inst.neighbours.probs[j] >= floor)], dtype=int).reshape(-1, 2)
+                     for k in np.flatnonzero((inst.neighbours.probs[j] >= floor) & ~far[slot])],
+                    dtype=int).reshape(-1, 2)
 
 
-def tree_pairs_needed(inst: ProblemInstance, scenarios: ScenarioSet, floor: float) -> int:
-    """The most neighbour-mode pairs of weight > 0 of any branch or of the shared segment."""
+def tree_pairs_needed(inst: ProblemInstance, scenarios: ScenarioSet, floor: float, far: np.ndarray,
+                      far_shared: np.ndarray) -> int:
+    """The most neighbour-mode pairs of weight > 0 (and not `far` [M, K]) of any branch or of the
+    shared segment (not `far_shared`)."""
     robust = inst.problem.layout.block(inst.params, "nbr_sqrt_weight")
-    branches = [np.count_nonzero(branch_sqrt_weights(inst, scenarios, s, robust)) for s in range(scenarios.count)]
-    return max(branches + [len(shared_pairs(inst, floor))])
+    branches = [np.count_nonzero((branch_sqrt_weights(inst, scenarios, s, robust) > 0) & ~far)
+                for s in range(scenarios.count)]
+    return max(branches + [len(shared_pairs(inst, floor, far_shared))])
 
 
 def branch_params(step: TreeStep, s: int, controls: np.ndarray, weight: float) -> tuple[np.ndarray, tuple]:
@@ -204,7 +240,8 @@ def branch_params(step: TreeStep, s: int, controls: np.ndarray, weight: float) -
     robust = inst.problem.layout
     sqrt_w = branch_sqrt_weights(inst, step.scenarios, s, robust.block(params, "nbr_sqrt_weight"))
     params = robust.replace(params, nbr_sqrt_weight=sqrt_w, weights=np.sqrt(weight) * weight_vector(cfg))
-    return pair_params(robust, params, step.tree.layout.branch, np.argwhere(sqrt_w > 0)), decisions
+    pairs = np.argwhere((sqrt_w > 0) & ~step.out_of_reach)
+    return pair_params(robust, params, step.tree.layout.branch, pairs), decisions
 
 
 def shared_params(step: TreeStep) -> np.ndarray:
@@ -212,7 +249,7 @@ def shared_params(step: TreeStep) -> np.ndarray:
     p >= the probability floor as a pair at weight 1."""
     cfg, inst = step.config, step.inst
     shared = step.tree.layout.shared
-    pairs = shared_pairs(inst, cfg.contingency.probability_floor)
+    pairs = shared_pairs(inst, cfg.contingency.probability_floor, step.out_of_reach_shared)
     sqrt_w = np.zeros((shared.neighbours, 1))
     sqrt_w[:len(pairs)] = 1.0
     return pair_params(inst.problem.layout, inst.params, shared, pairs, nbr_sqrt_weight=sqrt_w,
@@ -404,11 +441,15 @@ class ContingencyPlanner:
                                  c.mode_merge_distance)
         branches = next(b for b in branch_capacities(c.scenarios) if b >= scenarios.count)
         scenarios = scenarios.padded(branches)
-        needed = tree_pairs_needed(inst, scenarios, c.probability_floor)
+        # every acceleration the tree's bounds allow (tree_bounds: the branches brake to branch_braking)
+        reach = max(float(np.max(np.abs(inst.lower[0::2]))), float(np.max(np.abs(inst.upper[0::2]))),
+                    abs(c.branch_braking))
+        far, far_shared = (out_of_reach(inst, reach, steps, cfg) for steps in (cfg.horizon_steps, cfg.shared_steps))
+        needed = tree_pairs_needed(inst, scenarios, c.probability_floor, far, far_shared)
         tree, solver = self.tree(next(q for q in pair_capacities(cfg) if q >= needed), branches)
         lower, upper = tree.layout.tree_bounds(inst.lower, inst.upper, c.branch_braking)
         return TreeStep(inst, occ, scenarios, tree, solver, lower, upper,
-                        braking_envelope(inst, inst.previous_control, cfg), cfg)
+                        braking_envelope(inst, inst.previous_control, cfg), cfg, far, far_shared)
 
     def _starts(self, step: TreeStep, key: str):
         """(name, controls [S, T, 2]) of the tree's starts, in TREE_STARTS order."""
