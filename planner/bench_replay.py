@@ -43,6 +43,8 @@ TARGET_ROBUST_P95_MS = 40.0
 #: A mode's statistics are reported from this many plans up; fewer are reported as counts only.
 MIN_PLANS_FOR_STATISTICS = 1
 MODES = (MODE_ROBUST, MODE_CONTINGENCY)
+#: A load average above this fraction of the cores marks the run as loaded (its `machine_load`).
+LOADED_FRACTION = 0.5
 
 
 def planners(config: PlannerConfig) -> dict[str, Planner]:
@@ -192,15 +194,25 @@ def replay_benchmark(recording: InputRecording, config: PlannerConfig | None = N
     rows = replay.run(calls, timed=True)
     import casadi
 
+    load = [round(load_before[0], 2), round(os.getloadavg()[0], 2)]
     return {
         "benchmark": "planner-recorded", "recorded_policy": recording.policy, "calls": len(calls),
         "episodes": len({c.episode for c in calls}), "scenes": sorted({c.scene for c in calls}),
         "setup_s": round(setup_s, 1),
         **summarise(rows),
+        "machine_load": machine_load(load, os.cpu_count() or 1),
         "environment": {"python": platform.python_version(), "casadi": casadi.__version__, "numpy": np.__version__,
                         "cpus": os.cpu_count(), "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
-                        "load_average_1min_before_after": [round(load_before[0], 2), round(os.getloadavg()[0], 2)]},
+                        "load_average_1min_before_after": load},
     }
+
+
+def machine_load(load: list[float], cpus: int) -> str:
+    """What the load averages [before, after] say of the timings on `cpus` cores."""
+    if max(load) > LOADED_FRACTION * cpus:
+        return (f"loaded: 1-min load average {load[0]} -> {load[1]} on {cpus} cores; absolute times are inflated "
+                "and noisy, only the ratios measured in this run (both modes, both solvers in turns) compare")
+    return f"idle enough: 1-min load average {load[0]} -> {load[1]} on {cpus} cores"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -82,6 +82,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from planner.bench_replay import machine_load
     from sim.loop.provenance import code_version, package_versions
     from sim.loop.policies.registry import build_policy
     from sim.scene.process import fix_threads
@@ -89,11 +90,12 @@ def main(args: argparse.Namespace) -> int:
     if args.steps < 1:
         raise ArgumentError(f"--steps must be >= 1, got {args.steps}")
     fix_threads()
+    load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     policy = build_policy(args.policy)
     planner = getattr(policy, "planner", None)
     if planner is not None:  # every problem size now, so no timed step includes a build
-        planner.build_all_sizes()
+        planner.build_all_sizes()  # in contingency mode every tree problem too (minutes)
     build_s = time.perf_counter() - t0
     result = {
         "benchmark": "loop", "policy": policy.name, "steps_per_scene": args.steps,
@@ -103,6 +105,9 @@ def main(args: argparse.Namespace) -> int:
     }
     for name, scenario in bench_scenes().items():
         result["scenes"][name] = bench_scene(scenario, policy, args.steps, args.seed)
+    load = [round(load_before, 2), round(os.getloadavg()[0], 2)]
+    result["load_average_1min_before_after"] = load
+    result["machine_load"] = machine_load(load, os.cpu_count() or 1)
     text = json.dumps(result, indent=1)
     print(text)
     if args.json:
