@@ -1,9 +1,9 @@
 """The scene sample: the one contract between `sim` (which writes it) and `predictor`.
 
 A sample is a 5 s window (HISTORY_STEPS + FUTURE_STEPS at 10 Hz) of one scene around its
-centre vehicle (`focal`), world frame, float32 unless said. In a dataset the centre is the
-ego and the window holds every vehicle near it, each with its own interaction label
-(`agent_level`); a closed-loop scene is the ego's 2 s history alone:
+centre vehicle (`focal`), world frame, float32 unless said. In a dataset the window holds
+every vehicle near its centre, each with its own interaction label (`agent_level`); a
+closed-loop scene is the 2 s history around the ego alone:
 
 | key             | shape            | meaning                                              |
 |-----------------|------------------|------------------------------------------------------|

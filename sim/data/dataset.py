@@ -5,17 +5,22 @@ highway-env's own models (the ego an `IDMVehicle` along the scenario's route). S
 below 0 (`SpeedClamp`, sim/scene/env.py). Crashed background vehicles are towed away right
 after their crash (`SceneEnv.remove_crashed`, setting `tow_crashed`), so the rest of a busy
 scene stays usable. The episode is cut into 5 s windows (20 history + 30 future steps) every
-`stride` steps, and each window is one sample (sim/data/extract.py `extract_window`):
+`stride` steps. At each step the candidates (observed, on the road and never crashed at all 50
+steps) are covered by windows (`window_centres`), and each window is one sample
+(sim/data/extract.py `extract_window`):
 
-* centred on the ego (`focal` = `ego` = its row), holding every vehicle whose last valid
-  history position lies within `window_radius_m` of the ego's position at the last history
-  step (WINDOW_RADIUS_M = 100 m: the closed loop's 50 m crop around the ego plus the
+* centred on a candidate (`focal` = its row): the ego first when it is one, then, in turn, the
+  candidate nearest the ego that no earlier window scores; holding every vehicle whose last
+  valid history position lies within `window_radius_m` of the centre's position at the last
+  history step (WINDOW_RADIUS_M = 100 m: the closed loop's 50 m crop around the ego plus the
   predictor's 50 m local radius), and the lane segments within `lane_radius_m` of them;
-* each agent labelled on its own (`agent_level`, sim/data/labels.py `label_level`) when it is a
-  candidate (observed, on the road and never crashed at all 50 steps) within `score_radius_m`
-  of the ego (SCORE_RADIUS_M = 50 m = window radius less the local radius, so every scored agent
-  has its whole neighbourhood in the window); every other agent is NO_LEVEL (context only, still
-  supervised where observed). `level` is the ego's label.
+* scoring the candidates within `score_radius_m` of its centre that no earlier window of the
+  step scores (SCORE_RADIUS_M = 50 m = window radius less the local radius, so every scored agent
+  has its whole neighbourhood in the window), each labelled on its own (`agent_level`,
+  sim/data/labels.py `label_level`); every other agent is NO_LEVEL (context only, still
+  supervised where observed). `level` is the centre's label. Every candidate of a step is scored
+  by exactly one window: the episode's every vehicle, not only the ego's neighbours, and an
+  episode whose ego crashed still has its windows.
 * An agent that crashes keeps the track it drove before its crash, but its steps from its first
   crashed step on are invalid (`crash_masked`): nothing after a crash is supervised or scored.
   The window itself is kept: crashes happen where traffic is dense and interacting (most
@@ -23,8 +28,6 @@ scene stays usable. The episode is cut into 5 s windows (20 history + 30 future 
   dropping each window with a crash would drop the other agents' real, interacting motion and
   most strong windows with it. (Without `tow_crashed`, the windows that overlap or follow the
   first crash of any vehicle are dropped: the wrecks would stay on the road.)
-* A window without its centre (the ego absent or crashed at its last history step) has no
-  vehicle to cut around and is skipped (counted as `windows_without_ego`).
 
 Each shard's metadata counts the windows, the scored agents per level, the histograms of agents
 and of scored agents per window and of each scored agent's neighbours within the predictor's
@@ -84,8 +87,9 @@ SHARD_DIR = "shards"
 DATASET_LOCK_FILE = "generate.lock"
 #: Bumped when the simulation or the labels change what a shard holds, so old shards are
 #: regenerated on resume (2: no reversing, towed crashes, the labels that need 6 neighbours for strong;
-#: 3: a sample is a window around the ego with every nearby agent labelled).
-DATA_REVISION = 3
+#: 3: a sample is a window around the ego with every nearby agent labelled; 4: windows cover every
+#: candidate of a step, the ego's first).
+DATA_REVISION = 4
 
 
 @dataclass(frozen=True)
@@ -218,49 +222,72 @@ def window_candidates(history: HistoryBuffer, t0: int) -> np.ndarray:
     return history.valid[w, :nv].all(0) & history.on_road[w, :nv].all(0) & ~history.crashed[w, :nv].any(0)
 
 
-def window_levels(sample: Mapping[str, Any], history: HistoryBuffer, lanes: LaneMap, candidates: np.ndarray,
-                  score_radius: float) -> np.ndarray:
-    """[N agents] int64 label of each agent of window `sample`: `label_level` over the window for a
-    candidate (`candidates` [vehicles]) whose position at the last history step lies within
-    `score_radius` of the centre (focal) agent's; NO_LEVEL for every other agent."""
+def window_centres(history: HistoryBuffer, t0: int, ego_id: int, candidates: np.ndarray,
+                   score_radius: float) -> list[tuple[int, np.ndarray]]:
+    """[(centre vehicle id, ids of the candidates that window scores)]: a cover of the step's
+    candidates (`candidates` [vehicles]) by windows, each candidate scored by exactly one. The
+    centres are taken in turn: the ego first when it is a candidate, then the candidate nearest
+    the ego (at the last history step; ids break ties) not yet within `score_radius` of an
+    earlier centre; each centre scores the unassigned candidates within `score_radius` of it."""
+    t_last = t0 + HISTORY_STEPS - 1
+    ids = np.flatnonzero(candidates)
+    if ids.size == 0:
+        return []
+    pos = history.pos[t_last, ids].astype(np.float64)  # [C, 2]
+    ego_pos = history.pos[t_last, ego_id].astype(np.float64)
+    order = np.lexsort((ids, ((pos - ego_pos) ** 2).sum(-1), ids != ego_id))  # ego, then by distance, then id
+    assigned = np.zeros(ids.size, bool)
+    out: list[tuple[int, np.ndarray]] = []
+    for c in order:
+        if assigned[c]:
+            continue
+        mine = ~assigned & (((pos - pos[c]) ** 2).sum(-1) <= score_radius * score_radius)
+        assigned |= mine
+        out.append((int(ids[c]), ids[mine]))
+    return out
+
+
+def window_levels(sample: Mapping[str, Any], history: HistoryBuffer, lanes: LaneMap, scored_ids: np.ndarray
+                  ) -> np.ndarray:
+    """[N agents] int64 label of each agent of window `sample`: `label_level` over the window for
+    the vehicles of `scored_ids` (the window's share of window_centres' cover), NO_LEVEL for every
+    other agent."""
     from sim.data.labels import label_level
 
-    pos, has = last_history_positions(sample)
-    centre = pos[int(sample["focal"])]
     ids = np.asarray(sample["agent_id"])
-    near = has & (((pos - centre) ** 2).sum(-1) <= score_radius * score_radius)
     t0 = int(sample["t0"])
     out = np.full(ids.size, NO_LEVEL, np.int64)
-    for row in np.flatnonzero(near & candidates[ids]):
+    for row in np.flatnonzero(np.isin(ids, scored_ids)):
         out[row] = label_level(history, lanes, int(ids[row]), t0, t0 + TOTAL_STEPS)
     return out
 
 
 def episode_samples(scenario: Scenario, seed: int, settings: GenerationSettings) -> tuple[list[dict], dict]:
-    """Roll out one episode and cut it into windows, one sample each (the module docstring). Returns
-    (samples, info)."""
+    """Roll out one episode and cut it into windows (the module docstring). Returns (samples, info)."""
     from sim.data.extract import extract_window
 
     h, lanes, ego_id, info = _rollout(scenario, seed, settings)
     crash = h.first_crash_step()
     masked = crash_masked(h)
     samples: list[dict] = []
-    without_ego = crashed_agents = 0
+    steps_without_candidates = ego_centred = crashed_agents = 0
     for t0 in range(0, h.num_steps - TOTAL_STEPS + 1, settings.stride):
         if not settings.tow_crashed and crash is not None and t0 + TOTAL_STEPS > crash:
             break
-        if not masked.valid[t0 + HISTORY_STEPS - 1, ego_id]:  # no centre: the ego is gone or crashed
-            without_ego += 1
-            continue
-        sample = extract_window(masked, lanes, ego_id, t0, TOTAL_STEPS, scene=scenario.name, seed=seed,
-                                ego_id=ego_id, radius=settings.window_radius_m, lane_radius=settings.lane_radius_m)
-        levels = window_levels(sample, h, lanes, window_candidates(h, t0), settings.score_radius_m)
-        sample[AGENT_LEVEL_KEY] = levels
-        sample["level"] = np.int64(levels[int(sample["focal"])])
-        crashed_agents += int(h.crashed[t0:t0 + TOTAL_STEPS, sample["agent_id"]].any(0).sum())
-        samples.append(sample)
+        centres = window_centres(h, t0, ego_id, window_candidates(h, t0), settings.score_radius_m)
+        steps_without_candidates += not centres
+        for centre, scored_ids in centres:
+            sample = extract_window(masked, lanes, centre, t0, TOTAL_STEPS, scene=scenario.name, seed=seed,
+                                    ego_id=ego_id, radius=settings.window_radius_m, lane_radius=settings.lane_radius_m)
+            levels = window_levels(sample, h, lanes, scored_ids)
+            sample[AGENT_LEVEL_KEY] = levels
+            sample["level"] = np.int64(levels[int(sample["focal"])])
+            ego_centred += centre == ego_id
+            crashed_agents += int(h.crashed[t0:t0 + TOTAL_STEPS, sample["agent_id"]].any(0).sum())
+            samples.append(sample)
     info = {"steps": int(h.num_steps), "vehicles": int(h.num_vehicles), "first_crash_step": crash,
-            "windows": len(samples), "windows_without_ego": without_ego, "crashed_agents": crashed_agents, **info}
+            "windows": len(samples), "ego_centred_windows": ego_centred,
+            "steps_without_candidates": steps_without_candidates, "crashed_agents": crashed_agents, **info}
     return samples, info
 
 
@@ -388,7 +415,7 @@ def _new_scene() -> dict[str, Any]:
     """A scene's manifest counts before its first shard is added."""
     return {"episodes": 0, "samples": 0, "windows": 0, "scored_agents": 0, "levels": _level_counts(),
             "splits": {s: 0 for s in SPLITS}, "split_windows": {s: 0 for s in SPLITS}, "seeds": [],
-            "crashed_episodes": 0, "crashed_agents": 0, "windows_without_ego": 0, "speed_clamps": 0,
+            "crashed_episodes": 0, "crashed_agents": 0, "ego_centred_windows": 0, "speed_clamps": 0,
             "speed_clamped_vehicles": 0, "episodes_with_clamps": 0, "towed_vehicles": 0,
             "agents": [], "scored": [], "neighbours": {lv: [] for lv in _level_counts()}}
 
@@ -403,7 +430,7 @@ def _add_shard(scene: dict[str, Any], split: dict[str, int], m: Mapping[str, Any
     scene["splits"][m["split"]] += m["scored_agents"]
     scene["split_windows"][m["split"]] += m["windows"]
     scene["crashed_episodes"] += int(episode["first_crash_step"] is not None)
-    for key in ("speed_clamps", "speed_clamped_vehicles", "towed_vehicles", "crashed_agents", "windows_without_ego"):
+    for key in ("speed_clamps", "speed_clamped_vehicles", "towed_vehicles", "crashed_agents", "ego_centred_windows"):
         scene[key] += int(episode.get(key, 0))
     scene["episodes_with_clamps"] += int(episode["speed_clamps"] > 0)
     scene["agents"] = merge_histograms([scene["agents"], m["agents"]])

@@ -36,11 +36,11 @@ CROP_RADIUS_M = 50.0
 #: The predictor's local radius [m] (its agent-agent and lane-agent edges, predictor/config.py
 #: `ModelConfig.local_radius`): an agent's neighbourhood as the predictor sees it.
 LOCAL_RADIUS_M = float(ModelConfig.local_radius)
-#: A dataset window holds every vehicle within this distance of the ego [m]: the closed loop's crop
-#: plus the predictor's local radius, so every agent within CROP_RADIUS_M of the ego has its whole
-#: local neighbourhood in the window.
+#: A dataset window holds every vehicle within this distance of its centre [m]: the closed loop's
+#: crop plus the predictor's local radius, so every agent within CROP_RADIUS_M of the centre has its
+#: whole local neighbourhood in the window.
 WINDOW_RADIUS_M = CROP_RADIUS_M + LOCAL_RADIUS_M
-#: A dataset window scores (labels) its agents within this distance of the ego [m]: the window
+#: A dataset window scores (labels) its agents within this distance of its centre [m]: the window
 #: radius less the local radius (= CROP_RADIUS_M), the agents whose neighbourhood is complete.
 SCORE_RADIUS_M = WINDOW_RADIUS_M - LOCAL_RADIUS_M
 #: Lane segments within this distance of any included agent are in the sample [m].

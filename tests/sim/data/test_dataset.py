@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from predictor.sample import TOTAL_STEPS, scored_rows, validate_sample
+from predictor.sample import NO_LEVEL, TOTAL_STEPS, scored_rows, validate_sample
 from predictor.shards import read_shard
 from scenarios import get_scenario
 from atomic_io.dir_lock import acquire, release
@@ -64,13 +64,15 @@ def test_manifest_counts_and_samples(one_worker):
     for entry in m["shards"]:
         shard = read_shard(out / entry["path"])
         assert len(shard) == entry["samples"] == entry["windows"] and entry["split"] == DEFAULT_SPLITS.split_of(entry["seed"])
-        scored = 0
+        scored, scored_at = 0, {}
         for s in shard:
             validate_sample(s, TOTAL_STEPS)
-            assert s["agent_id"][s["focal"]] == s["agent_id"][s["ego"]] and s["ego"] >= 0  # centred on the ego
-            assert s["level"] == s["agent_level"][s["focal"]]
+            assert s["level"] == s["agent_level"][s["focal"]] != NO_LEVEL  # centred on a scored candidate
             assert s["scene"] == entry["scene"] and s["seed"] == entry["seed"]
             scored += len(scored_rows(s))
+            for vid in s["agent_id"][scored_rows(s)]:  # every vehicle of a step scored once
+                assert (int(s["t0"]), int(vid)) not in scored_at
+                scored_at[int(s["t0"]), int(vid)] = True
         assert scored == entry["scored_agents"] == sum(entry["levels"].values())
         assert shard.meta["settings"]["tow_crashed"]
         assert sum(shard.meta["agents"]) == sum(shard.meta["scored"]) == len(shard)

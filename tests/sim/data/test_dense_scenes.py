@@ -90,7 +90,7 @@ def test_windows_with_a_crash_are_kept_and_the_crashed_agents_futures_are_invali
     with_crash = 0
     for s in samples:
         ids, t0 = s["agent_id"], int(s["t0"])
-        assert ids[s["focal"]] == env.ego_id == ids[s["ego"]]
+        assert s["ego"] < 0 or ids[s["ego"]] == env.ego_id
         hit = crashed[t0: t0 + TOTAL_STEPS, ids]  # [T, N]
         for row in np.flatnonzero(hit.any(0)):
             first = int(np.argmax(hit[:, row]))

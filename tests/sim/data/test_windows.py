@@ -9,8 +9,8 @@ from predictor.manifest import MANIFEST
 from predictor.sample import HISTORY_STEPS, NO_LEVEL, TOTAL_STEPS, scored_rows
 from sim import cli
 from sim.data import dataset
-from sim.data.dataset import (GenerationSettings, Task, build_manifest, crash_masked, window_candidates, window_levels,
-                              window_statistics)
+from sim.data.dataset import (GenerationSettings, Task, build_manifest, crash_masked, window_candidates, window_centres,
+                              window_levels, window_statistics)
 from sim.data.extract import SCORE_RADIUS_M, WINDOW_RADIUS_M, extract_window
 from sim.errors import ArgumentError
 from sim.scene.env import HistoryBuffer
@@ -40,7 +40,7 @@ def test_the_radii_name_the_closed_loop_crop_and_the_local_radius():
     assert WINDOW_RADIUS_M == 100.0 and SCORE_RADIUS_M == 50.0
     s = GenerationSettings()
     assert (s.window_radius_m, s.score_radius_m) == (WINDOW_RADIUS_M, SCORE_RADIUS_M)
-    assert not hasattr(s, "focal_per_window") and dataset.DATA_REVISION == 3
+    assert not hasattr(s, "focal_per_window") and dataset.DATA_REVISION == 4
 
 
 def test_a_crashed_agent_is_invalid_from_its_first_crashed_step_on():
@@ -60,8 +60,25 @@ def test_a_window_holds_the_vehicles_within_its_radius_and_scores_those_within_t
     monkeypatch.setattr("sim.data.labels.label_level", lambda history, lanes, vid, t0, t1: 2)
     s = extract_window(h, NoLanes(), 0, 0, TOTAL_STEPS, scene="x", seed=0, ego_id=0, radius=WINDOW_RADIUS_M)
     assert s["agent_id"].tolist() == [0, 1, 2, 3, 4] and s["focal"] == s["ego"] == 0  # 101 m is outside
-    levels = window_levels(s, h, NoLanes(), window_candidates(h, 0), SCORE_RADIUS_M)
+    centres = window_centres(h, 0, 0, window_candidates(h, 0), SCORE_RADIUS_M)
+    assert [(c, ids.tolist()) for c, ids in centres] == [(0, [0, 2]), (3, [3, 4, 5])]  # 99 and 101 m: within 50 of 60
+    levels = window_levels(s, h, NoLanes(), centres[0][1])
     assert levels.tolist() == [2, NO_LEVEL, 2, NO_LEVEL, NO_LEVEL]
+
+
+def test_windows_cover_every_candidate_once_from_the_ego_outwards():
+    """Candidates at x = -70, -30, 0 (ego, id 2), 45, 52, 140 m: the ego scores -30..45; then the
+    nearest unscored (52) scores itself; then -70; then 140. Without the ego as a candidate the
+    cover starts at the candidate nearest the ego's position."""
+    h = _history([-70.0, -30.0, 0.0, 45.0, 52.0, 140.0])
+    cover = window_centres(h, 0, 2, window_candidates(h, 0), SCORE_RADIUS_M)
+    assert [(c, ids.tolist()) for c, ids in cover] == [(2, [1, 2, 3]), (4, [4]), (0, [0]), (5, [5])]
+    scored = np.concatenate([ids for _, ids in cover])
+    assert sorted(scored.tolist()) == list(range(6))  # each candidate exactly once
+    h.on_road[25, 2] = False  # the ego leaves the road: no longer a candidate, nor a centre
+    cover = window_centres(h, 0, 2, window_candidates(h, 0), SCORE_RADIUS_M)
+    assert [(c, ids.tolist()) for c, ids in cover] == [(1, [0, 1]), (3, [3, 4]), (5, [5])]
+    assert window_centres(h, 0, 2, np.zeros(6, bool), SCORE_RADIUS_M) == []
 
 
 def test_a_vehicle_crashing_in_the_history_keeps_its_history_as_context(monkeypatch):
@@ -71,7 +88,8 @@ def test_a_vehicle_crashing_in_the_history_keeps_its_history_as_context(monkeypa
     monkeypatch.setattr("sim.data.labels.label_level", lambda history, lanes, vid, t0, t1: 1)
     m = crash_masked(h)
     s = extract_window(m, NoLanes(), 0, 0, TOTAL_STEPS, scene="x", seed=0, ego_id=0, radius=WINDOW_RADIUS_M)
-    s["agent_level"] = window_levels(s, h, NoLanes(), window_candidates(h, 0), SCORE_RADIUS_M)
+    (centre, scored), = window_centres(h, 0, 0, window_candidates(h, 0), SCORE_RADIUS_M)
+    s["agent_level"] = window_levels(s, h, NoLanes(), scored)
     assert s["agent_id"].tolist() == [0, 1, 2]
     assert s["agent_valid"][2].sum() == HISTORY_STEPS - 5 and s["agent_level"].tolist() == [1, 1, NO_LEVEL]
     assert scored_rows(s).tolist() == [0, 1]
