@@ -330,12 +330,17 @@ def guarantee(step: TreeStep, states: np.ndarray) -> Guarantee:
         if not check.passed:
             reasons.append(f"branch {s} overlaps its neighbour {check.overlapping[0][0]} mode "
                            f"{check.overlapping[0][1]} at step {check.first_overlap_step + 1}")
+    # A mode is cleared by a branch unless it is among the branch's overlapping pairs: the check
+    # finds every overlapping row of those it is given exactly, each on its own (check_plan, and
+    # check_states' cars from behind), so one check a branch over all the modes says it for each.
+    candidates = probable & np.isin(occ.neighbour, sc.neighbours)
     uncovered = []
-    for c in np.flatnonzero(probable & np.isin(occ.neighbour, sc.neighbours)):
-        one = np.zeros(occ.size, bool)
-        one[c] = True
-        if not any(check_states(inst, states[s], occ, one, cfg).passed for s in range(sc.count)):
-            uncovered.append((int(occ.neighbour[c]), int(occ.mode[c])))
+    if candidates.any():
+        hits = [set(check_states(inst, states[s], occ, candidates, cfg).overlapping) for s in range(sc.count)]
+        for c in np.flatnonzero(candidates):
+            pair = (int(occ.neighbour[c]), int(occ.mode[c]))
+            if all(pair in hit for hit in hits):
+                uncovered.append(pair)
     if uncovered:
         reasons.append(f"no branch clears neighbour {uncovered[0][0]} mode {uncovered[0][1]}")
     return Guarantee(not reasons, "; ".join(reasons), shared.min_clearance, np.array(own), tuple(uncovered))

@@ -87,3 +87,28 @@ def test_summary_gives_medians_ratios_and_targets():
     assert out["targets"] == {"robust_median_le_12ms": True, "robust_p95_le_40ms": False,
                               "contingency_median_le_25ms": False, "tree_solve_le_half_sqp": True}
     assert out["controls_sha256"]["robust"] != out["controls_sha256"]["contingency"]
+
+
+@pytest.mark.slow
+def test_the_replay_times_both_modes_and_the_tree_solves_on_a_small_recording():
+    from planner.bench_modes import CLOSED_LOOP_MODE_THRESHOLD, two_futures
+    from planner.bench_replay import replay_benchmark
+    from planner.conflict_scenarios import scenarios
+    from planner.config import SolverSettings
+
+    config = replace(PlannerConfig(solver=SolverSettings(backend="interpreted")),
+                     conflicts=replace(PlannerConfig().conflicts, mode_probability_threshold=CLOSED_LOOP_MODE_THRESHOLD))
+    recording = InputRecording(policy="scripted", config=asdict(config))
+    for sc in scenarios(False)[:2]:  # a lead braking, a stopped car: one neighbour whose two futures split
+        recording.start_episode(sc.name)
+        state = sc.ego_state()
+        for step in range(2):
+            recording.add(two_futures(sc.planning_input(state, 0.1 * step)), "default")
+    out = replay_benchmark(recording)
+    assert out["calls"] == 4 and out["episodes"] == 2
+    assert out["robust_plan"]["plans"] == 4 and out["contingency_plan"]["plans"] == 4
+    assert set(out["targets"]) >= {"robust_median_le_12ms", "contingency_median_le_25ms"}
+    if out["plans_tree_solved_fraction"]:
+        assert out["tree_solve_sqp"]["plans"] == out["tree_solve_ours"]["plans"] > 0
+    again = replay_benchmark(recording, sqp=False)
+    assert again["controls_sha256"] == out["controls_sha256"]  # the same plans every replay
