@@ -40,9 +40,16 @@ def _names(text: str, what: str) -> tuple[str, ...]:
 def scene_of(name: str):
     """The scenario of a scene name: the loop benchmark's (highway-30, intersection) or a registered one."""
     from scenarios import get_scenario
+    from scenarios.catalog import ScenarioError
     from sim.bench.loop import bench_scenes
 
-    return bench_scenes().get(name) or get_scenario(name)
+    scenes = bench_scenes()
+    if name in scenes:
+        return scenes[name]
+    try:
+        return get_scenario(name)
+    except ScenarioError as exc:  # the registry's own message, with the bench's scenes added
+        raise ArgumentError(f"--record-from: {exc}; or one of the loop bench's: {', '.join(scenes)}") from None
 
 
 def record(scenes: tuple[str, ...], policies: tuple[str, ...], steps: int, episodes: int, seed: int, path: str):
