@@ -39,8 +39,7 @@ def _names(text: str, what: str) -> tuple[str, ...]:
 
 def scene_of(name: str):
     """The scenario of a scene name: the loop benchmark's (highway-30, intersection) or a registered one."""
-    from scenarios import get_scenario
-    from scenarios.catalog import ScenarioError
+    from scenarios import ScenarioError, get_scenario
     from sim.bench.loop import bench_scenes
 
     scenes = bench_scenes()
