@@ -155,14 +155,15 @@ class Study:
 
     def calibrate(self, run: str, checkpoint: Path) -> None:
         """RESULTS/<run>/calibrated.pt: `checkpoint` with its temperature fitted on the val split
-        (fitted again when the file is missing or was fitted on another dataset)."""
+        (fitted again when either file is missing or the fit was on another dataset). The
+        calibrated copy is derived, so it is not committed: temperature.json records the fit."""
         from predictor import calibrate as cal_mod
 
-        fit = self.results / run / TEMPERATURE_FILE
-        if fit.is_file() and json.loads(fit.read_text()).get("data_manifest_sha256") == manifest_sha256(self.data):
+        fit, calibrated = self.results / run / TEMPERATURE_FILE, self.results / run / CALIBRATED_FILE
+        if fit.is_file() and calibrated.is_file() and json.loads(fit.read_text()).get("data_manifest_sha256") == manifest_sha256(self.data):
             return
         argv = ["--data", str(self.data), "--split", "val", "--checkpoint", str(checkpoint),
-                "--out", str(self.results / run / CALIBRATED_FILE), "--json", str(fit),
+                "--out", str(calibrated), "--json", str(fit),
                 "--threads", str(self.eval_threads)]
         print(f"reproduce: pioformer calibrate {' '.join(argv)}", file=self.log)
         parser = argparse.ArgumentParser()
