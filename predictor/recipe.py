@@ -153,7 +153,7 @@ class Study:
                 argv += ["--output-stage", str(ev.output_stage)]
             self._run_evaluate(eval_mod, argv)
 
-    def calibrate(self, run: str, checkpoint: Path) -> None:
+    def calibrate(self, run: str, checkpoint: Path, predictor: str = "pioformer") -> None:
         """RESULTS/<run>/calibrated.pt: `checkpoint` with its temperature fitted on the val split
         (fitted again when either file is missing or the fit was on another dataset). The
         calibrated copy is derived, so it is not committed: temperature.json records the fit."""
@@ -162,7 +162,7 @@ class Study:
         fit, calibrated = self.results / run / TEMPERATURE_FILE, self.results / run / CALIBRATED_FILE
         if fit.is_file() and calibrated.is_file() and json.loads(fit.read_text()).get("data_manifest_sha256") == manifest_sha256(self.data):
             return
-        argv = ["--data", str(self.data), "--split", "val", "--checkpoint", str(checkpoint),
+        argv = ["--data", str(self.data), "--split", "val", "--predictor", predictor, "--checkpoint", str(checkpoint),
                 "--out", str(calibrated), "--json", str(fit),
                 "--threads", str(self.eval_threads)]
         print(f"reproduce: pioformer calibrate {' '.join(argv)}", file=self.log)

@@ -25,7 +25,7 @@ from pathlib import Path
 from atomic_io import copy_atomic
 from cli_values import int_at_least, positive_float
 from predictor.config import CLS_TARGETS, DEFAULT_CLS_TEMPERATURE
-from predictor.recipe import Study
+from predictor.recipe import CALIBRATED_FILE, Study
 from predictor.study_runs import RecipeRun
 
 #: What a chunk leaves in a stage folder that a resume on another machine needs.
@@ -117,16 +117,11 @@ class ChunkedStudy(Study):
                 self.keep_progress(spec.name, stage)
 
     def calibrate_and_evaluate(self, spec: RecipeRun, predictor: str) -> None:
-        """val-split temperature into RESULTS/<run>/calibrated.pt, then its test-split evaluation."""
-        from predictor import calibrate as cal_mod
-
-        best = self.results / spec.name / f"stage{spec.stages[-1]}" / "best.pt"
-        calibrated = self.results / spec.name / "calibrated.pt"
-        if not calibrated.is_file():
-            self._run(cal_mod, ["--data", str(self.data), "--split", "val", "--predictor", predictor,
-                                "--checkpoint", str(best), "--out", str(calibrated),
-                                "--json", str(self.results / spec.name / "temperature.json")])
-        self.evaluate_once(predictor, calibrated, self.results / spec.name / "eval-test.json")
+        """val-split temperature into RESULTS/<run>/calibrated.pt (Study.calibrate), then its
+        test-split evaluation."""
+        self.calibrate(spec.name, self.results / spec.name / f"stage{spec.stages[-1]}" / "best.pt", predictor)
+        self.evaluate_once(predictor, self.results / spec.name / CALIBRATED_FILE,
+                           self.results / spec.name / "eval-test.json")
 
     def evaluate_once(self, predictor: str, checkpoint: Path | None, out: Path) -> None:
         from predictor import evaluate as eval_mod
