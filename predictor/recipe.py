@@ -160,11 +160,11 @@ class Study:
         from predictor import calibrate as cal_mod
 
         fit, calibrated = self.results / run / TEMPERATURE_FILE, self.results / run / CALIBRATED_FILE
-        if fit.is_file() and calibrated.is_file() and json.loads(fit.read_text()).get("data_manifest_sha256") == manifest_sha256(self.data):
+        fitted_here = fit.is_file() and json.loads(fit.read_text()).get("data_manifest_sha256") == manifest_sha256(self.data)
+        if fitted_here and calibrated.is_file():
             return
         argv = ["--data", str(self.data), "--split", "val", "--predictor", predictor, "--checkpoint", str(checkpoint),
-                "--out", str(calibrated), "--json", str(fit),
-                "--threads", str(self.eval_threads)]
+                "--out", str(calibrated), "--json", str(fit), "--threads", str(self.eval_threads)]
         print(f"reproduce: pioformer calibrate {' '.join(argv)}", file=self.log)
         parser = argparse.ArgumentParser()
         cal_mod.add_arguments(parser)
