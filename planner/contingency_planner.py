@@ -30,15 +30,16 @@ import numpy as np
 
 from .config import PROBABILITY_SUM_TOLERANCE, ContingencySettings, PlannerConfig
 from .conflicts import CorridorOccupancy, corridor_occupancy, mode_yield_limits, nearest_conflict_limit
-from .contingency_problem import TreeFunctions, build_tree_problem, pair_capacities, pair_params
+from .contingency_problem import TreeFunctions, build_tree_problem
 from .decisions import accept, braking_envelope, check_states, start_problem
 from .dynamics import rollout
+from .neighbour_pairs import out_of_reach, pair_capacities, pair_capacity_for, pair_params
 from .plan import Plan
 from .planning_input import check_probabilities
 from .problem import ProblemInstance
 from .residuals import NO_YIELD_LIMIT, TERMS, weight_vector
 from .scenario_tree import ScenarioSet, risk_weights, scenario_set
-from .solver import CANDIDATE_REACH, CONVERGED_STATUSES, ProjectedLevenbergMarquardt, SolveResult
+from .solver import CONVERGED_STATUSES, ProjectedLevenbergMarquardt, SolveResult
 from .starts import car_following_controls
 
 #: The occupancy the scenarios are read from holds every mode of p above this (not only the probable ones).
@@ -54,8 +55,6 @@ TREE_STARTS = ("warm", "initial", "car_following")
 WEIGHT_TOLERANCE = 1e-3
 #: [m/s^2] a branch acceleration this far below acceleration_range[0] counts as harder braking.
 BRAKING_SLACK = 1e-9
-#: [m] beyond the solver's candidate reach, the distance at which a pair counts as out of reach.
-OUT_OF_REACH_MARGIN = 1.0
 
 
 @dataclass(frozen=True)
@@ -117,31 +116,6 @@ class TreeStep:
     out_of_reach: np.ndarray | None = None
     out_of_reach_shared: np.ndarray | None = None
     shared_params: np.ndarray | None = None
-
-
-def out_of_reach(inst: ProblemInstance, max_acceleration: float, steps: int, config: PlannerConfig) -> np.ndarray:
-    """[M, K] bool: the slots' modes whose safety rows over the first `steps` steps stay, for every
-    control sequence whose accelerations lie within +-max_acceleration, farther from activation than the solver
-    ever looks (solver.CANDIDATE_REACH): such a row is 0 in the cost, in its gradient, in its
-    Hessian and in every step's model, at every iterate, so leaving it out changes nothing.
-
-    Bound: after t + 1 steps the ego centre lies within (t + 1) |v0| dt + A dt^2 (t + 1)(t + 2) / 2
-    of where it is (A = max_acceleration), a disc within its largest offset
-    o of the centre, and a row's distance to the mode's capsule axis of half length h at least
-    |x0 - p_t| minus those and h; its argument's gradient is at most w (1 + o) (the position's
-    unit part, the heading's o), so it is out of reach where that distance exceeds the clearance
-    target by (1 + o) CANDIDATE_REACH + OUT_OF_REACH_MARGIN at every step.
-    """
-    layout, cfg = inst.problem.layout, config
-    pos = layout.block(inst.params, "nbr_pos")[:, :, :steps]  # [M, K, t, 2]
-    margin = layout.block(inst.params, "nbr_margin")  # [M, 2] half segment, clearance target
-    offset = float(np.max(np.abs(layout.block(inst.params, "ego_disc_offset"))))
-    A, v0, dt = float(max_acceleration), abs(float(inst.state0[3])), cfg.step_s
-    t = np.arange(1, steps + 1)
-    travel = t * v0 * dt + A * dt ** 2 * t * (t + 1) / 2  # [t]
-    distance = np.linalg.norm(pos - inst.state0[:2], axis=-1) - travel - offset - margin[:, 0, None, None]
-    needed = margin[:, 1, None, None] + (1.0 + offset) * CANDIDATE_REACH + OUT_OF_REACH_MARGIN
-    return np.all(distance > needed, axis=2)
 
 
 def branch_capacities(scenarios: int) -> tuple[int, ...]:
@@ -449,9 +423,12 @@ class ContingencyPlanner:
         # every acceleration the tree's bounds allow (tree_bounds: the branches brake to branch_braking)
         reach = max(float(np.max(np.abs(inst.lower[0::2]))), float(np.max(np.abs(inst.upper[0::2]))),
                     abs(c.branch_braking))
-        far, far_shared = (out_of_reach(inst, reach, steps, cfg) for steps in (cfg.horizon_steps, cfg.shared_steps))
+        pos, margin, offsets = (inst.problem.layout.block(inst.params, name)
+                                for name in ("nbr_pos", "nbr_margin", "ego_disc_offset"))
+        far, far_shared = (out_of_reach(pos[:, :, :steps], margin, offsets, inst.state0, reach, cfg.step_s)
+                           for steps in (cfg.horizon_steps, cfg.shared_steps))
         needed = tree_pairs_needed(inst, scenarios, c.probability_floor, far, far_shared)
-        tree, solver = self.tree(next(q for q in pair_capacities(cfg) if q >= needed), branches)
+        tree, solver = self.tree(pair_capacity_for(cfg, needed), branches)
         lower, upper = tree.layout.tree_bounds(inst.lower, inst.upper, c.branch_braking)
         return TreeStep(inst, occ, scenarios, tree, solver, lower, upper,
                         braking_envelope(inst, inst.previous_control, cfg), cfg, far, far_shared)

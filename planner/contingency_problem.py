@@ -15,10 +15,7 @@ side by side (branch b's step t is state step b T + t), so A^T A stays block-dia
 Only the neighbour modes a branch weighs are in it: the robust problem's safety rows are one per
 (slot, mode, step, disc), weight 0 for empty slots and modes of p = 0, and a branch would also
 carry its branched neighbours' unassigned modes at weight 0. The tree's layouts hold neighbour-mode
-pairs instead (a pair is a "neighbour" of one mode: its slot's size, that mode's path and weight;
-`pair_params` moves a robust parameter vector onto them), sized by `pair_capacities`; a row of
-weight 0 adds nothing to the cost, its gradient or its Hessian, so the optimum is the one with
-every row, at a fraction of the evaluation (the safety rows are most of it).
+pairs instead (neighbour_pairs.py), sized by its `pair_capacities`.
 """
 from __future__ import annotations
 
@@ -32,50 +29,6 @@ from .config import PlannerConfig
 from .dynamics import CONTROL_DIM, STATE_DIM, rollout_symbolic
 from .residuals import (HINGE_TERMS, TERMS, ProblemFunctions, ProblemLayout, assemble_problem, build_residual_blocks,
                         hinge_steps, residual_column)
-
-#: Tree problems are built for neighbour-mode pair counts in steps of this many (two neighbours' six modes).
-PAIR_CAPACITY_STEP = 12
-#: Parameter blocks whose first axis is the step (cut to the shared segment's steps there).
-STEP_BLOCKS = ("ref_xy", "ref_heading", "ref_curvature", "ref_speed", "ref_arclength", "yield_limit")
-
-
-def pair_capacities(config: PlannerConfig) -> tuple[int, ...]:
-    """The neighbour-mode pair counts a tree problem is built with, smallest first: multiples of
-    PAIR_CAPACITY_STEP and every mode of max_neighbours (the robust problem's largest)."""
-    full = config.max_neighbours * config.num_modes
-    return tuple(sorted(set(range(PAIR_CAPACITY_STEP, full, PAIR_CAPACITY_STEP)) | {full}))
-
-
-def pair_params(source: ProblemLayout, params: np.ndarray, target: ProblemLayout, pairs: np.ndarray,
-                **blocks: np.ndarray) -> np.ndarray:
-    """[P_target] the parameter vector `params` of the slot layout `source` [M slots, K modes] on the
-    pair layout `target` [Q pairs, 1 mode]: pair q is (slot, mode) pairs[q] (pairs [n, 2], n <= Q),
-    with its slot's margin; pairs n.. are empty (weight 0); step blocks are cut to target.steps;
-    `blocks` replace the named blocks (target shapes)."""
-    n, steps = len(pairs), target.steps
-    if n > target.neighbours:
-        raise ValueError(f"{n} neighbour-mode pairs do not fit a tree problem of {target.neighbours}")
-    slot, mode = pairs[:, 0], pairs[:, 1]
-    values = {}
-    for name, shape in target.blocks:
-        if name in blocks:
-            continue
-        value = source.block(params, name)
-        if name in STEP_BLOCKS:
-            value = value[:steps]
-        elif name in ("nbr_pos", "nbr_dir", "nbr_sqrt_weight", "nbr_margin"):
-            out = np.zeros(shape)
-            if name == "nbr_dir":
-                out[..., 0] = 1.0  # as an empty slot's
-            if name == "nbr_margin":
-                out[:n] = value[slot]
-            elif name == "nbr_sqrt_weight":
-                out[:n, 0] = value[slot, mode]
-            else:
-                out[:n, 0] = value[slot, mode, :steps]
-            value = out
-        values[name] = value
-    return target.pack(**values, **blocks)
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from .problem import ProblemInstance, pack_params
 from .reference import LaneReference, lane_reference
 from .residuals import NO_YIELD_LIMIT
 from .safety_check import CheckResult, check_plan, closes_from_behind, path_velocities
-from .solver import ProjectedLevenbergMarquardt, SolveResult
+from .solver import SolveResult
 from .starts import Start, car_following_controls
 
 #: A solution may exceed its start's cost by this relative amount (round-off) and still count as no worse.
@@ -65,8 +65,8 @@ def start_problem(inst: ProblemInstance, occupancy: CorridorOccupancy, controls:
     return pack_params(inst, ref, limit, cap, cfg), ref, tuple(decisions), cap
 
 
-def decided_starts(inst: ProblemInstance, start_controls: dict, solver: ProjectedLevenbergMarquardt,
-                   previous: np.ndarray | None, config: PlannerConfig) -> dict[str, Start]:
+def decided_starts(inst: ProblemInstance, start_controls: dict, previous: np.ndarray | None,
+                   config: PlannerConfig) -> dict[str, Start]:
     """name -> Start for every start of PlannerConfig.starts that has controls [T, 2], each with
     its own yield decisions and problem, cheapest first (stable: config order on ties)."""
     cfg = config
@@ -77,7 +77,7 @@ def decided_starts(inst: ProblemInstance, start_controls: dict, solver: Projecte
         if controls is None:
             continue
         params, ref, decisions, cap = start_problem(inst, inst.occupancy, controls, braking, cfg)
-        cost = solver.cost(controls.reshape(-1), params)
+        cost = inst.cost(controls.reshape(-1), params)
         starts.append((name, Start(controls, params, ref, decisions, cost, cap)))
     starts.sort(key=lambda item: item[1].cost if np.isfinite(item[1].cost) else np.inf)
     return dict(starts)

@@ -40,7 +40,9 @@ from .fallbacks import fallback
 from .plan import Plan
 from .planning_input import (PlanningInput, ego_size_of, ego_state_of, float_array, given_previous_control,
                              initial_trajectory, sanitise_neighbours)
-from .problem import ProblemInstance, motion_directions, reference_blocks, select_neighbours
+from .neighbour_pairs import PairedProblem, out_of_reach, pair_capacity_for
+from .problem import (ProblemInstance, ego_disc_offsets, motion_directions, reference_blocks, select_neighbours,
+                      slot_blocks)
 from .reference import CentreLine, LaneReference, clean_polyline, lane_reference, reference_speed, speed_limit_at
 from .residuals import TERMS, ProblemFunctions, build_problem
 from .safety_check import CheckResult
@@ -67,6 +69,8 @@ class Planner:
         #: The largest problem (max_neighbours slots), built now: its Functions, interpreted or
         #: compiled (compiled.py, SolverSettings.backend), and their solver.
         self.problem, self.solver, self.backend, self.library = self._sized_entry(cfg.max_neighbours)
+        #: neighbour-mode pairs -> (Functions, solver) of a pair layout, built on first use (paired_problem)
+        self._paired: dict[int, tuple[ProblemFunctions, ProjectedLevenbergMarquardt]] = {}
         self._warm: dict[str, np.ndarray] = {}  # key -> [T, 2] last returned controls
         self._contingency: ContingencyPlanner | None = None  # built on the first contingency plan
 
@@ -76,6 +80,15 @@ class Planner:
             solver = ProjectedLevenbergMarquardt(problem, self.lower, self.upper, self.config.solver)
             self._sized[slots] = (problem, solver, backend, library)
         return self._sized[slots]
+
+    def paired_problem(self, pairs: int) -> tuple[ProblemFunctions, ProjectedLevenbergMarquardt]:
+        """(Functions, solver) of the pair layout of `pairs` neighbour-mode pairs (one of
+        neighbour_pairs.pair_capacities), built on first use (seconds)."""
+        if pairs not in self._paired:
+            problem, _, _ = resolve_backend(build_problem(self.config, pairs, modes=1), self.config.solver)
+            self._paired[pairs] = (problem, ProjectedLevenbergMarquardt(problem, self.lower, self.upper,
+                                                                        self.config.solver))
+        return self._paired[pairs]
 
     def sized_problem(self, slots: int) -> tuple[ProblemFunctions, ProjectedLevenbergMarquardt]:
         """(Functions, solver) of the problem with `slots` neighbour slots (one of
@@ -172,6 +185,8 @@ class Planner:
             speed_limit=inp.speed_limit, previous_control=previous, ego_size=ego_size,
             neighbours=neighbours, slots=slots, notes=tuple(notes), directions=directions,
             occupancy=occupancy, ego_arclength=ego_s0)
+        instance.neighbour_blocks = slot_blocks(instance, cfg)
+        instance.paired = self._paired_of(instance)
         s_ahead = ego_s0 + np.maximum(state0[3], 0.0) * cfg.step_s * np.arange(1, T + 1)
         instance.following_speed = reference_speed(  # speed_limit_at validates speed_limit
             speed_limit_at(instance.raw_line, inp.speed_limit, s_ahead), np.zeros(T), cfg.max_lateral_acceleration)
@@ -180,10 +195,22 @@ class Planner:
         if START_CAR_FOLLOWING in cfg.starts:
             start_controls[START_CAR_FOLLOWING] = within_bounds(
                 car_following_controls(instance, following_limit, cfg), lower, upper)
-        instance.starts = decided_starts(instance, start_controls, solver, previous, cfg)
+        instance.starts = decided_starts(instance, start_controls, previous, cfg)
         first = list(instance.starts.values())[0]
         instance.params, instance.reference = first.params, first.reference
         return instance
+
+    def _paired_of(self, inst: ProblemInstance) -> PairedProblem:
+        """The instance's problem on its slotted modes of p > 0 that some plan within its control
+        bounds brings into the solver's reach (neighbour_pairs.out_of_reach)."""
+        blocks = inst.neighbour_blocks
+        reach = float(np.max(np.abs(np.concatenate([inst.lower[0::CONTROL_DIM], inst.upper[0::CONTROL_DIM]]))))
+        far = out_of_reach(blocks["nbr_pos"], blocks["nbr_margin"],
+                           ego_disc_offsets(inst.ego_size, inst.problem.layout.discs), inst.state0, reach,
+                           self.config.step_s)
+        pairs = np.argwhere((blocks["nbr_sqrt_weight"] > 0) & ~far)
+        problem, solver = self.paired_problem(pair_capacity_for(self.config, len(pairs)))
+        return PairedProblem(problem, solver, inst.problem.layout, pairs)
 
     def plan(self, inp: PlanningInput, warm_start_key: str = DEFAULT_WARM_START_KEY) -> Plan:
         """Plan T steps from inp.ego_state; warm-starts from this key's previous plan shifted. In
@@ -213,7 +240,7 @@ class Planner:
             iterations += its
             solver_time += secs
             # The start's cost on the problem solved last (re-projection may have changed it).
-            start_cost_final = start.cost if params is start.params else inst.solver.cost(u0.reshape(-1), params)
+            start_cost_final = start.cost if params is start.params else inst.cost(u0.reshape(-1), params)
             accepted, reason = accept(result, start_cost_final, state0, cfg)
             if not accepted:
                 reasons.append(f"{name}: {reason}")
@@ -245,7 +272,7 @@ class Planner:
             success = False
         status = result.status if result is not None else "no_start"
         states = rollout(state0, controls, cfg.step_s, cfg.wheelbase)
-        term_values = inst.solver.term_costs(controls.reshape(-1), params)
+        term_values = inst.solver.term_costs(controls.reshape(-1), params)  # any plan, fallbacks beyond the bounds too
         costs = {name: float(v) for name, v in zip(TERMS, term_values)}
         self._warm[warm_start_key] = controls.copy()
         return Plan(
@@ -263,7 +290,7 @@ class Planner:
         """Solve from u0; re-project on the centre line where the solution left the reference
         points (curve transitions) and re-solve warm. (result, params, ref, iterations, seconds)."""
         cfg = self.config
-        result = inst.solver.solve(u0, params, inst.lower, inst.upper)
+        result = inst.solve(u0, params)
         iterations, seconds = result.iterations, result.solve_time_s
         if (cfg.reproject and np.all(np.isfinite(result.controls))
                 and result.status in CONVERGED_STATUSES):
@@ -272,7 +299,7 @@ class Planner:
             if np.max(np.abs(new_ref.curvature - ref.curvature)) > cfg.reprojection_curvature_tolerance:
                 ref = new_ref
                 params = inst.problem.layout.replace(params, **reference_blocks(inst, ref, speed_cap, cfg))
-                result = inst.solver.solve(result.controls, params, inst.lower, inst.upper)
+                result = inst.solve(result.controls, params)
                 iterations += result.iterations
                 seconds += result.solve_time_s
         return result, params, ref, iterations, seconds

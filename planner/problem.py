@@ -14,10 +14,11 @@ import numpy as np
 from .config import SAFETY_DIPP_CLOSEST_AHEAD, PlannerConfig
 from .conflicts import CorridorOccupancy
 from .dynamics import CONTROL_DIM
+from .neighbour_pairs import PairedProblem
 from .planning_input import SanitisedNeighbours
 from .reference import CentreLine, LaneReference, lane_reference, reference_speed, speed_limit_at
 from .residuals import ProblemFunctions, weight_vector
-from .solver import ProjectedLevenbergMarquardt
+from .solver import ProjectedLevenbergMarquardt, SolveResult
 
 #: Floor of a step's displacement norm when it is made a unit direction (no division by zero).
 DIRECTION_NORM_FLOOR = 1e-300
@@ -58,6 +59,22 @@ class ProblemInstance:
     following_speed: np.ndarray | None = None
     #: Per start, cheapest first: name -> starts.Start (its controls, problem, reference, decisions, cost).
     starts: dict = field(default_factory=dict)
+    #: slot_blocks of this instance, computed once (None: pack_params computes them)
+    neighbour_blocks: dict | None = None
+    #: `problem` on the pairs that matter (neighbour_pairs.py): every cost and solve of the robust
+    #: plan; None: `problem` itself
+    paired: PairedProblem | None = None
+
+    def cost(self, u: np.ndarray, params: np.ndarray) -> float:
+        """1/2 ||r(u)||^2 of the slot layout's params [P] for u within lower / upper, on the paired
+        problem where there is one."""
+        return (self.solver if self.paired is None else self.paired).cost(u, params)
+
+    def solve(self, u0: np.ndarray, params: np.ndarray) -> SolveResult:
+        """The solver's solution from u0 of the slot layout's params [P], within lower / upper."""
+        if self.paired is None:
+            return self.solver.solve(u0, params, self.lower, self.upper)
+        return self.paired.solve(u0, params, self.lower, self.upper)
 
 
 def residual_vector(U: np.ndarray, instance: ProblemInstance) -> np.ndarray:
@@ -150,30 +167,37 @@ def reference_blocks(inst: ProblemInstance, ref: LaneReference, speed_cap: np.nd
                 ref_arclength=ref.arclength)
 
 
-def pack_params(inst: ProblemInstance, ref: LaneReference, yield_limit: np.ndarray, speed_cap: np.ndarray,
-                config: PlannerConfig) -> np.ndarray:
-    """[P] the parameter vector of one start's problem: its lane reference, yield limits [T] and
-    speed cap [T], the neighbours in their slots, the weights."""
-    previous, nb, slots, ego_size = inst.previous_control, inst.neighbours, inst.slots, inst.ego_size
-    layout = inst.problem.layout
+def slot_blocks(inst: ProblemInstance, config: PlannerConfig) -> dict[str, np.ndarray]:
+    """The neighbour blocks of the parameter vector, the same for every start: the neighbours'
+    paths nbr_pos and directions nbr_dir [M, K, T, 2] in their slots, sqrt(p) nbr_sqrt_weight
+    [M, K], capsule half segment and clearance target nbr_margin [M, 2]."""
+    nb, layout = inst.neighbours, inst.problem.layout
     T, M, K, D = layout.steps, layout.neighbours, layout.modes, layout.discs
     pos = np.zeros((M, K, T, 2))
     direction = np.zeros((M, K, T, 2))
     direction[..., 0] = 1.0
     sqrt_w = np.zeros((M, K))
     margin = np.zeros((M, 2))
-    disc_r = ego_disc_radius(ego_size, D)
-    for slot, (j, w) in enumerate(slots):
+    disc_r = ego_disc_radius(inst.ego_size, D)
+    for slot, (j, w) in enumerate(inst.slots):
         pos[slot] = nb.traj[j]
         direction[slot] = inst.directions[j]
         sqrt_w[slot] = np.sqrt(w)
         length, width = nb.size[j]
         margin[slot] = (0.5 * max(length - width, 0.0), disc_r + 0.5 * width + config.margins.footprint_buffer)
-    return layout.pack(
+    return dict(nbr_pos=pos, nbr_dir=direction, nbr_sqrt_weight=sqrt_w, nbr_margin=margin)
+
+
+def pack_params(inst: ProblemInstance, ref: LaneReference, yield_limit: np.ndarray, speed_cap: np.ndarray,
+                config: PlannerConfig) -> np.ndarray:
+    """[P] the parameter vector of one start's problem: its lane reference, yield limits [T] and
+    speed cap [T], the neighbours in their slots, the weights."""
+    previous = inst.previous_control
+    return inst.problem.layout.pack(
         state0=inst.state0,
         previous_control=np.zeros(CONTROL_DIM) if previous is None else previous,
         previous_valid=np.array([0.0 if previous is None else 1.0]),
         **reference_blocks(inst, ref, speed_cap, config),
-        ego_disc_offset=ego_disc_offsets(ego_size, D),
-        nbr_pos=pos, nbr_dir=direction, nbr_sqrt_weight=sqrt_w, nbr_margin=margin,
+        ego_disc_offset=ego_disc_offsets(inst.ego_size, inst.problem.layout.discs),
+        **(slot_blocks(inst, config) if inst.neighbour_blocks is None else inst.neighbour_blocks),
         yield_limit=yield_limit, weights=weight_vector(config))

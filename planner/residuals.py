@@ -380,11 +380,12 @@ def hinge_jacobian(gz: np.ndarray, js: np.ndarray, steps: np.ndarray, rows: np.n
     return np.matmul(gz[:, rows].T[:, None, :], js_t[steps[rows]])[:, 0, :]
 
 
-def build_problem(config: PlannerConfig, neighbours: int | None = None) -> ProblemFunctions:
-    """Build the symbolic problem and its Functions (seconds for 10 neighbours x 6 modes)."""
+def build_problem(config: PlannerConfig, neighbours: int | None = None, modes: int | None = None) -> ProblemFunctions:
+    """Build the symbolic problem and its Functions (seconds for 10 neighbours x 6 modes); modes=1
+    builds a pair layout (neighbour_pairs.py)."""
     layout = ProblemLayout(steps=config.horizon_steps,
                            neighbours=config.max_neighbours if neighbours is None else neighbours,
-                           modes=config.num_modes, discs=config.margins.ego_discs)
+                           modes=config.num_modes if modes is None else modes, discs=config.margins.ego_discs)
     T = layout.steps
     U = ca.SX.sym("U", layout.num_controls)
     P = ca.SX.sym("P", layout.size)

@@ -65,22 +65,25 @@ def _unpack(problem_type, packed: dict):
 
 
 class ProblemBuildCache:
-    """build(config, neighbours) through an in-process dict and, when `directory` is given, a file
-    per problem in it shared with the other processes of the test run; key_of(config, neighbours)
-    says which calls build the same problem."""
+    """build(config, neighbours[, modes=...]) through an in-process dict and, when `directory` is
+    given, a file per problem in it shared with the other processes of the test run;
+    key_of(config, neighbours) and `modes` say which calls build the same problem."""
 
     def __init__(self, build, key_of, directory: Path | None):
         self._build, self._key_of, self._directory = build, key_of, directory
         self._in_process: dict = {}
 
-    def __call__(self, config, neighbours=None):
-        key = self._key_of(config, neighbours)
+    def __call__(self, config, neighbours=None, modes=None):
+        key = self._key_of(config, neighbours) if modes is None else (self._key_of(config, neighbours), modes)
         if key not in self._in_process:
-            self._in_process[key] = (self._build(config, neighbours) if self._directory is None
-                                     else self._shared(key, config, neighbours))
+            self._in_process[key] = (self._build_one(config, neighbours, modes) if self._directory is None
+                                     else self._shared(key, config, neighbours, modes))
         return self._in_process[key]
 
-    def _shared(self, key, config, neighbours):
+    def _build_one(self, config, neighbours, modes):
+        return self._build(config, neighbours) if modes is None else self._build(config, neighbours, modes=modes)
+
+    def _shared(self, key, config, neighbours, modes):
         """Load the problem's file, or build and write it, holding its lock meanwhile."""
         self._directory.mkdir(parents=True, exist_ok=True)
         stem = problem_file_stem(key)
@@ -90,7 +93,7 @@ class ProblemBuildCache:
             if path.is_file():
                 problem_type, packed = pickle.loads(path.read_bytes())
                 return _unpack(problem_type, packed)
-            problem = self._build(config, neighbours)
+            problem = self._build_one(config, neighbours, modes)
             partial = path.with_suffix(".partial")
             partial.write_bytes(pickle.dumps((type(problem), _pack(problem)), protocol=pickle.HIGHEST_PROTOCOL))
             os.replace(partial, path)

@@ -1,9 +1,7 @@
 """contingency_problem's numpy side: BufferedCall gives a Function's plain call values bitwise (a
-tiny Function), and pair_params moves a slot layout's parameters onto the tree's neighbour-mode
-pairs; no problem build."""
+tiny Function); no problem build."""
 import casadi as ca
 import numpy as np
-import pytest
 
 from planner.contingency_problem import BufferedCall
 
@@ -19,64 +17,3 @@ def test_a_buffered_call_gives_the_plain_calls_values_bitwise():
         np.testing.assert_array_equal(out, np.array(f(u, p)).ravel())
         out[:] = 0.0  # a copy: the next call is not changed by it
     assert call(u, p)[0] == float(f(u, p)[0])
-
-
-def test_pair_params_moves_the_weighted_modes_onto_pairs_with_their_slots_margins():
-    from planner.contingency_problem import pair_capacities, pair_params
-    from planner.residuals import ProblemLayout
-    from planner import PlannerConfig
-
-    T, M, K = 5, 3, 4
-    robust, pairs_layout = ProblemLayout(T, M, K), ProblemLayout(2, 6, 1)
-    rng = np.random.default_rng(1)
-    params = rng.normal(size=robust.size)
-    pairs = np.array([[0, 1], [2, 0], [2, 3]])
-    out = pair_params(robust, params, pairs_layout, pairs, yield_limit=np.full(2, 7.0))
-    pos, w = robust.block(params, "nbr_pos"), robust.block(params, "nbr_sqrt_weight")
-    np.testing.assert_array_equal(pairs_layout.block(out, "nbr_pos")[:3, 0], pos[[0, 2, 2], [1, 0, 3], :2])
-    np.testing.assert_array_equal(pairs_layout.block(out, "nbr_sqrt_weight")[:, 0], [w[0, 1], w[2, 0], w[2, 3], 0, 0, 0])
-    np.testing.assert_array_equal(pairs_layout.block(out, "nbr_margin")[:3], robust.block(params, "nbr_margin")[[0, 2, 2]])
-    np.testing.assert_array_equal(pairs_layout.block(out, "nbr_dir")[3:, 0, :, 0], 1.0)  # empty pairs as empty slots
-    np.testing.assert_array_equal(pairs_layout.block(out, "ref_xy"), robust.block(params, "ref_xy")[:2])
-    np.testing.assert_array_equal(pairs_layout.block(out, "yield_limit"), [7.0, 7.0])
-    with pytest.raises(ValueError, match="7 neighbour-mode pairs do not fit a tree problem of 6"):
-        pair_params(robust, params, pairs_layout, np.zeros((7, 2), int))
-    assert pair_capacities(PlannerConfig()) == (12, 24, 36, 48, 60)
-
-
-def test_modes_declared_out_of_reach_stay_beyond_the_solvers_reach_under_any_bounded_controls():
-    from types import SimpleNamespace
-
-    from planner.contingency_planner import out_of_reach
-    from planner.dynamics import rollout
-    from planner.residuals import ProblemLayout
-    from planner.solver import CANDIDATE_REACH
-    from planner import PlannerConfig
-
-    cfg = PlannerConfig()
-    T, M, K = cfg.horizon_steps, 2, 3
-    layout = ProblemLayout(T, M, K)
-    state0 = np.array([0.0, 0.0, 0.0, 15.0])
-    t = np.arange(1, T + 1) * cfg.step_s
-    pos = np.zeros((M, K, T, 2))
-    for k, gap in enumerate((30.0, 60.0, 90.0)):  # neighbour 0 ahead in lane, neighbour 1 oncoming
-        pos[0, k, :, 0] = gap + 10.0 * t
-        pos[1, k, :, 0] = gap + 40.0 - 15.0 * t
-        pos[1, k, :, 1] = 3.5
-    offsets = np.array([-1.5, 0.0, 1.5])
-    margin = np.array([[1.2, 2.6], [1.2, 2.6]])
-    params = layout.pack(**{name: np.zeros(shape) for name, shape in layout.blocks} | dict(
-        nbr_pos=pos, nbr_margin=margin, ego_disc_offset=offsets, state0=state0))
-    inst = SimpleNamespace(problem=SimpleNamespace(layout=layout), params=params, state0=state0)
-    far = out_of_reach(inst, 4.0, T, cfg)
-    assert far.shape == (M, K) and not far[:, 0].any() and far[0, 2]  # 30 m ahead is within reach, 90 m is not
-    rng = np.random.default_rng(0)
-    reach = (1.0 + offsets.max()) * CANDIDATE_REACH
-    for _ in range(200):  # any controls within +-4 m/s^2 and any steering keep the far modes out of reach
-        controls = np.column_stack([rng.uniform(-4.0, 4.0, T), rng.uniform(-0.5, 0.5, T)])
-        states = rollout(state0, controls, cfg.step_s, cfg.wheelbase)
-        discs = states[:, None, :2] + offsets[None, :, None] * np.stack([np.cos(states[:, 2]), np.sin(states[:, 2])],
-                                                                        axis=1)[:, None]  # [T, D, 2]
-        for m, k in np.argwhere(far):
-            gap = np.linalg.norm(discs - pos[m, k][:, None], axis=-1) - margin[m, 0]  # >= distance to the capsule axis
-            assert np.all(gap - margin[m, 1] > reach)

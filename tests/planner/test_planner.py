@@ -14,7 +14,8 @@ from planner.fallbacks import (FALLBACK_BRAKE, FALLBACK_CAR_FOLLOWING, FALLBACK_
 from planner.problem import residual_jacobian, residual_vector, total_cost
 from planner.random_inputs import Lane, next_cycle, random_input
 from planner.residuals import TERMS
-from planner.solver import CONVERGED_STATUSES, NON_FINITE, SolveResult, projected_gradient, stationarity
+from planner.solver import (CONVERGED_STATUSES, NON_FINITE, ProjectedLevenbergMarquardt, SolveResult, projected_gradient,
+                            stationarity)
 
 T, K = 30, 6
 #: Smaller neighbour count than the default 10 keeps the scipy reference fast; same code paths.
@@ -257,11 +258,11 @@ def test_failed_solve_falls_back_and_is_not_a_success(monkeypatch):
     fallible = Planner(PlannerConfig(max_neighbours=2))
     inp = _input([0, 0.0, 0, 12.0], neighbours=[(25.0, 0.0, 3.0)], speed_limit=12.0)
 
-    def broken_solve(u0, params, lower=None, upper=None):
+    def broken_solve(self, u0, params, lower=None, upper=None):
         return SolveResult(controls=np.full_like(u0, np.nan), cost=np.nan, start_cost=np.nan, iterations=0,
                            status=NON_FINITE, projected_gradient=np.nan, solve_time_s=0.0)
 
-    monkeypatch.setattr(fallible.solver, "solve", broken_solve)
+    monkeypatch.setattr(ProjectedLevenbergMarquardt, "solve", broken_solve)  # every problem's solver
     plan = fallible.plan(inp)
     _check_plan(plan)
     assert not plan.success and plan.fallback == FALLBACK_CAR_FOLLOWING and "non-finite" in plan.fallback_reason
