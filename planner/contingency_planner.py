@@ -425,7 +425,7 @@ class ContingencyPlanner:
                     abs(c.branch_braking))
         pos, margin, offsets = (inst.problem.layout.block(inst.params, name)
                                 for name in ("nbr_pos", "nbr_margin", "ego_disc_offset"))
-        far, far_shared = (out_of_reach(pos[:, :, :steps], margin, offsets, inst.state0, reach, cfg.step_s)
+        far, far_shared = (out_of_reach(pos[:, :, :steps], margin, offsets, inst.state0, -reach, reach, cfg.step_s)
                            for steps in (cfg.horizon_steps, cfg.shared_steps))
         needed = tree_pairs_needed(inst, scenarios, c.probability_floor, far, far_shared)
         tree, solver = self.tree(pair_capacity_for(cfg, needed), branches)

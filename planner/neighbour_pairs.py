@@ -43,24 +43,29 @@ def pair_capacity_for(config: PlannerConfig, pairs: int) -> int:
 
 
 def out_of_reach(pos: np.ndarray, margin: np.ndarray, disc_offset: np.ndarray, state0: np.ndarray,
-                 max_acceleration: float, step_s: float) -> np.ndarray:
+                 accel_lower: np.ndarray | float, accel_upper: np.ndarray | float, step_s: float) -> np.ndarray:
     """[M, K] bool: the modes of neighbour paths pos [M, K, t, 2] (capsule half segment and
     clearance target margin [M, 2]) whose safety rows over those t steps stay, for every control
-    sequence whose accelerations lie within +-max_acceleration, farther from activation than the
-    solver ever looks (solver.CANDIDATE_REACH), for an ego of disc offsets disc_offset [D] starting
-    at state0 [4]: leaving such a row out changes nothing.
+    sequence whose accelerations lie within accel_lower..accel_upper (scalars or [t], per step),
+    farther from activation than the solver ever looks (solver.CANDIDATE_REACH), for an ego of
+    disc offsets disc_offset [D] starting at state0 [4]: leaving such a row out changes nothing.
 
-    Bound: after t + 1 steps the ego centre lies within (t + 1) |v0| dt + A dt^2 (t + 1)(t + 2) / 2
-    of where it is (A = max_acceleration), a disc within its largest offset o of the centre, and a
-    row's distance to the mode's capsule axis of half length h at least |x0 - p_t| minus those and
-    h; its argument's gradient is at most w (1 + o) (the position's unit part, the heading's o), so
-    it is out of reach where that distance exceeds the clearance target by
-    (1 + o) CANDIDATE_REACH + OUT_OF_REACH_MARGIN at every step.
+    Bound: the solver's model is explicit Euler without a speed clamp (dynamics.rollout_symbolic),
+    so the speed v_i after i steps lies between v0 + dt (a_lo,1 + ... + a_lo,i) and the same sum of
+    the upper bounds, |v_i| <= s_i, the larger of the two ends' magnitudes, and the ego centre
+    after t steps lies within dt (s_0 + ... + s_{t-1}) of where it is; a disc lies within its
+    largest offset o of the centre, and a row's distance to the mode's capsule axis of half length
+    h is at least |x0 - p_t| minus those and h. Its argument's gradient is at most w (1 + o) (the
+    position's unit part, the heading's o), so it is out of reach where that distance exceeds the
+    clearance target by (1 + o) CANDIDATE_REACH + OUT_OF_REACH_MARGIN at every step.
     """
+    steps = pos.shape[2]
     offset = float(np.max(np.abs(disc_offset))) if len(disc_offset) else 0.0
-    A, v0, dt = float(max_acceleration), abs(float(state0[3])), float(step_s)
-    t = np.arange(1, pos.shape[2] + 1)
-    travel = t * v0 * dt + A * dt ** 2 * t * (t + 1) / 2  # [t]
+    v0, dt = float(state0[3]), float(step_s)
+    lower, upper = (np.broadcast_to(np.asarray(a, float), (steps,)) for a in (accel_lower, accel_upper))
+    speed = np.maximum(np.abs(v0 + dt * np.concatenate([[0.0], np.cumsum(lower)[:-1]])),
+                       np.abs(v0 + dt * np.concatenate([[0.0], np.cumsum(upper)[:-1]])))  # [t] s_0 .. s_{t-1}
+    travel = dt * np.cumsum(speed)  # [t] after steps 1..t
     distance = np.linalg.norm(pos - state0[:2], axis=-1) - travel - offset - margin[:, 0, None, None]
     needed = margin[:, 1, None, None] + (1.0 + offset) * CANDIDATE_REACH + OUT_OF_REACH_MARGIN
     return np.all(distance > needed, axis=2)

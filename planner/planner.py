@@ -204,10 +204,9 @@ class Planner:
         """The instance's problem on its slotted modes of p > 0 that some plan within its control
         bounds brings into the solver's reach (neighbour_pairs.out_of_reach)."""
         blocks = inst.neighbour_blocks
-        reach = float(np.max(np.abs(np.concatenate([inst.lower[0::CONTROL_DIM], inst.upper[0::CONTROL_DIM]]))))
         far = out_of_reach(blocks["nbr_pos"], blocks["nbr_margin"],
-                           ego_disc_offsets(inst.ego_size, inst.problem.layout.discs), inst.state0, reach,
-                           self.config.step_s)
+                           ego_disc_offsets(inst.ego_size, inst.problem.layout.discs), inst.state0,
+                           inst.lower[0::CONTROL_DIM], inst.upper[0::CONTROL_DIM], self.config.step_s)
         pairs = np.argwhere((blocks["nbr_sqrt_weight"] > 0) & ~far)
         problem, solver = self.paired_problem(pair_capacity_for(self.config, len(pairs)))
         return PairedProblem(problem, solver, inst.problem.layout, pairs)

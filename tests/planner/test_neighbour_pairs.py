@@ -27,30 +27,47 @@ def test_pair_params_moves_the_weighted_modes_onto_pairs_with_their_slots_margin
     assert pair_capacities(PlannerConfig()) == (12, 24, 36, 48, 60)
 
 
-def test_modes_declared_out_of_reach_stay_beyond_the_solvers_reach_under_any_bounded_controls():
-    from planner.dynamics import rollout
+def _unclamped_rollout(state0, controls, dt, wheelbase):
+    """[T, 4] states of the solver's model: explicit Euler, the speed not clamped (it may reverse)."""
+    from motion.bicycle import euler_update, slip_angle
+
+    x, y, psi, v = state0
+    out = []
+    for a, delta in controls:
+        x, y, psi, v = euler_update(x, y, psi, v, a, slip_angle(delta), dt, wheelbase)
+        out.append((x, y, psi, v))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("lower, upper", [(-4.0, 4.0), (-4.0, 2.0)])
+def test_modes_declared_out_of_reach_stay_beyond_the_solvers_reach_under_any_bounded_controls(lower, upper):
     from planner.neighbour_pairs import out_of_reach
     from planner.solver import CANDIDATE_REACH
     from planner import PlannerConfig
 
     cfg = PlannerConfig()
-    T, M, K = cfg.horizon_steps, 2, 3
+    T, M, K = cfg.horizon_steps, 3, 3
     state0 = np.array([0.0, 0.0, 0.0, 15.0])
     t = np.arange(1, T + 1) * cfg.step_s
     pos = np.zeros((M, K, T, 2))
-    for k, gap in enumerate((30.0, 60.0, 90.0)):  # neighbour 0 ahead in lane, neighbour 1 oncoming
+    for k, gap in enumerate((30.0, 60.0, 90.0)):  # ahead in lane, oncoming, and behind
         pos[0, k, :, 0] = gap + 10.0 * t
         pos[1, k, :, 0] = gap + 40.0 - 15.0 * t
         pos[1, k, :, 1] = 3.5
+        pos[2, k, :, 0] = -gap - 5.0 * t
     offsets = np.array([-1.5, 0.0, 1.5])
-    margin = np.array([[1.2, 2.6], [1.2, 2.6]])
-    far = out_of_reach(pos, margin, offsets, state0, 4.0, cfg.step_s)
+    margin = np.array([[1.2, 2.6], [1.2, 2.6], [1.2, 2.6]])
+    far = out_of_reach(pos, margin, offsets, state0, lower, upper, cfg.step_s)
     assert far.shape == (M, K) and not far[:, 0].any() and far[0, 2]  # 30 m ahead is within reach, 90 m is not
+    if upper < -lower:  # the ego cannot catch up with the car 60 m ahead at +2 m/s^2, it can at +4
+        assert far[0, 1]
     rng = np.random.default_rng(0)
     reach = (1.0 + offsets.max()) * CANDIDATE_REACH
-    for _ in range(200):  # any controls within +-4 m/s^2 and any steering keep the far modes out of reach
-        controls = np.column_stack([rng.uniform(-4.0, 4.0, T), rng.uniform(-0.5, 0.5, T)])
-        states = rollout(state0, controls, cfg.step_s, cfg.wheelbase)
+    extremes = [np.full(T, upper), np.full(T, lower)]  # full throttle ahead, full braking into reverse
+    for i in range(202):  # any accelerations within the bounds and any steering keep the far modes out of reach
+        accel = extremes[i] if i < 2 else rng.uniform(lower, upper, T)
+        controls = np.column_stack([accel, np.zeros(T) if i < 2 else rng.uniform(-0.5, 0.5, T)])
+        states = _unclamped_rollout(state0, controls, cfg.step_s, cfg.wheelbase)
         discs = states[:, None, :2] + offsets[None, :, None] * np.stack([np.cos(states[:, 2]), np.sin(states[:, 2])],
                                                                         axis=1)[:, None]  # [T, D, 2]
         for m, k in np.argwhere(far):
