@@ -17,7 +17,8 @@ dynamics.py from controls inside its mode's bounds.
 One Planner builds its CasADi Functions once per problem size (12-30 s for 10 neighbours x 6
 modes x 3 ego discs on 2 shared cores, by load; the smaller sizes of
 PlannerConfig.neighbour_capacities on first use, 3-10 s each) and is then called every step;
-a step is solved on the smallest size that holds its neighbours. Warm starts are kept per
+a step's neighbours fill the smallest size that holds them, and its costs and solves run on the
+pair layout of their modes that matter (neighbour_pairs.py: 12 to 60 pairs, built on first use). Warm starts are kept per
 `warm_start_key`, so one planner can plan against several reference lines in one step (the ego's lane and its neighbours)
 without one line's solution warm-starting another's: call
 `plan(inp, warm_start_key="left")` etc. and `reset()` at a new episode.
