@@ -32,7 +32,7 @@ from .config import PROBABILITY_SUM_TOLERANCE, ContingencySettings, PlannerConfi
 from .conflicts import CorridorOccupancy, corridor_occupancy, mode_yield_limits, nearest_conflict_limit
 from .contingency_problem import TreeFunctions, build_tree_problem
 from .decisions import accept, braking_envelope, check_states, start_problem
-from .dynamics import rollout
+from .dynamics import CONTROL_DIM, rollout
 from .neighbour_pairs import out_of_reach, pair_capacities, pair_capacity_for, pair_params
 from .plan import Plan
 from .planning_input import check_probabilities
@@ -420,12 +420,14 @@ class ContingencyPlanner:
                                  c.mode_merge_distance)
         branches = next(b for b in branch_capacities(c.scenarios) if b >= scenarios.count)
         scenarios = scenarios.padded(branches)
-        # every acceleration the tree's bounds allow (tree_bounds: the branches brake to branch_braking)
-        reach = max(float(np.max(np.abs(inst.lower[0::2]))), float(np.max(np.abs(inst.upper[0::2]))),
-                    abs(c.branch_braking))
+        # every branch's acceleration bounds per step (TreeLayout.tree_bounds: the shared steps keep the
+        # plan's, the branch steps brake down to branch_braking)
+        accel_lower, accel_upper = inst.lower[0::CONTROL_DIM].copy(), inst.upper[0::CONTROL_DIM]
+        accel_lower[cfg.shared_steps:] = c.branch_braking
         pos, margin, offsets = (inst.problem.layout.block(inst.params, name)
                                 for name in ("nbr_pos", "nbr_margin", "ego_disc_offset"))
-        far, far_shared = (out_of_reach(pos[:, :, :steps], margin, offsets, inst.state0, -reach, reach, cfg.step_s)
+        far, far_shared = (out_of_reach(pos[:, :, :steps], margin, offsets, inst.state0, accel_lower[:steps],
+                                        accel_upper[:steps], cfg.step_s)
                            for steps in (cfg.horizon_steps, cfg.shared_steps))
         needed = tree_pairs_needed(inst, scenarios, c.probability_floor, far, far_shared)
         tree, solver = self.tree(pair_capacity_for(cfg, needed), branches)
