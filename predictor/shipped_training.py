@@ -28,8 +28,10 @@ from predictor.config import CLS_TARGETS, DEFAULT_CLS_TEMPERATURE
 from predictor.recipe import CALIBRATED_FILE, Study
 from predictor.study_runs import RecipeRun
 
-#: What a chunk leaves in a stage folder that a resume on another machine needs.
-PROGRESS_FILES = ("last.pt", "previous.pt", "history.jsonl")
+#: What a chunk leaves in a stage folder that a resume on another machine needs: the resume state
+#: (copied whole, atomically, so previous.pt, its local fallback, is not kept: it would double what
+#: every committed chunk adds) and the history.
+PROGRESS_FILES = ("last.pt", "history.jsonl")
 
 
 @dataclass(frozen=True)
