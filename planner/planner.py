@@ -41,7 +41,7 @@ from .fallbacks import fallback
 from .plan import Plan
 from .planning_input import (PlanningInput, ego_size_of, ego_state_of, float_array, given_previous_control,
                              initial_trajectory, sanitise_neighbours)
-from .neighbour_pairs import PairedProblem, out_of_reach, pair_capacity_for
+from .neighbour_pairs import PairedProblem, out_of_reach, pair_capacities, pair_capacity_for
 from .problem import (ProblemInstance, ego_disc_offsets, motion_directions, reference_blocks, select_neighbours,
                       slot_blocks)
 from .reference import CentreLine, LaneReference, clean_polyline, lane_reference, reference_speed, speed_limit_at
@@ -100,10 +100,13 @@ class Planner:
         return problem, solver
 
     def build_all_sizes(self) -> None:
-        """Build every problem size now, in contingency mode every tree problem too (benchmarks: no
-        timed call should include a build; minutes for the trees)."""
+        """Build every problem size now: each slot layout, each pair layout, and in contingency
+        mode every tree problem too (benchmarks: no timed call should include a build; minutes for
+        the trees)."""
         for slots in self.config.problem_sizes:
             self._sized_entry(slots)
+        for pairs in pair_capacities(self.config):
+            self.paired_problem(pairs)
         if self.config.mode == MODE_CONTINGENCY:
             self.contingency_planner().build_all_trees()
 
