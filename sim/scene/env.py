@@ -61,6 +61,7 @@ from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 from scenarios.types import FREQUENCY_HZ, Scenario  # noqa: E402
 
 from motion.angles import wrap_angle  # noqa: E402
+from sim.scene.closest_lane import install_closest_lane_lookup  # noqa: E402
 from sim.scene.lanes import LaneMap, LaneIndex, assign_speed_limits, sample_lane  # noqa: E402
 from sim.scene.route import EgoRoute, lane_speed_limit  # noqa: E402
 from sim.scene.reactive_traffic import ReactiveTraffic, make_reactive  # noqa: E402
@@ -450,6 +451,7 @@ class SceneEnv:
         finally:
             ClassConstantGuard.apply(PRISTINE_CONSTANTS)
         self.env.observation_type.observe = lambda: _EMPTY_OBS  # we read road.vehicles directly
+        install_closest_lane_lookup(self.road.network)  # highway-env's answers, fewer lanes measured
         self.reactive_traffic = ReactiveTraffic(self.road) if self.traffic == REACTIVE_TRAFFIC else None
         self._next_id = 0
         self.history = HistoryBuffer(steps=max(self.scenario.steps + 2, 16))
