@@ -62,6 +62,8 @@ from scenarios.types import FREQUENCY_HZ, Scenario  # noqa: E402
 
 from motion.angles import wrap_angle  # noqa: E402
 from sim.scene.closest_lane import install_closest_lane_lookup  # noqa: E402
+from sim.scene.constant_speed_prediction import install_constant_speed_prediction  # noqa: E402
+from sim.scene.neighbour_vehicles import install_neighbour_search  # noqa: E402
 from sim.scene.lanes import LaneMap, LaneIndex, assign_speed_limits, sample_lane  # noqa: E402
 from sim.scene.route import EgoRoute, lane_speed_limit  # noqa: E402
 from sim.scene.reactive_traffic import ReactiveTraffic, make_reactive  # noqa: E402
@@ -452,6 +454,7 @@ class SceneEnv:
             ClassConstantGuard.apply(PRISTINE_CONSTANTS)
         self.env.observation_type.observe = lambda: _EMPTY_OBS  # we read road.vehicles directly
         install_closest_lane_lookup(self.road.network)  # highway-env's answers, fewer lanes measured
+        install_neighbour_search(self.road)  # highway-env's answers, fewer vehicles projected
         self.reactive_traffic = ReactiveTraffic(self.road) if self.traffic == REACTIVE_TRAFFIC else None
         self._next_id = 0
         self.history = HistoryBuffer(steps=max(self.scenario.steps + 2, 16))
@@ -539,6 +542,7 @@ class SceneEnv:
         old = self.ego
         new = self.env.action_type.vehicle_class(self.road, np.array(old.position, dtype=float),
                                                  heading=old.heading, speed=old.speed)
+        install_constant_speed_prediction(new)  # highway-env's prediction, the road not copied
         self._replace_ego(new)
         self.ego_is_idm = False
 

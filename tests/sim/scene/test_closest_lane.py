@@ -9,19 +9,16 @@ from sim.scene.closest_lane import LOOKUP_ATTR, ClosestLaneLookup, lane_box
 from sim.scene.env import SceneEnv
 from sim.loop.policies.oracle import fork_env
 
-
 def _network(name, seed=3):
     env = SceneEnv(get_scenario(name), seed)
     env.reset()
     return env, env.road.network
-
 
 def _probe_positions(network, rng):
     """Positions around every lane: before, along and past it, at and across its edges, jittered."""
     points = [lane.position(s, r) for lane in network.lanes_list()
               for s in np.linspace(-15.0, lane.length + 15.0, 13) for r in (-5.0, -2.0, 0.0, 2.0, 5.0)]
     return np.asarray(points) + rng.normal(0.0, 0.3, (len(points), 2))
-
 
 @pytest.mark.parametrize("name", ["roundabout", "intersection", "merge"])
 def test_lookup_returns_highway_envs_lane_everywhere(name):
@@ -32,7 +29,6 @@ def test_lookup_returns_highway_envs_lane_everywhere(name):
     for position in _probe_positions(network, rng):
         for heading in (None, float(rng.uniform(-np.pi, np.pi))):
             assert lookup.closest(position, heading) == original(network, position, heading)
-
 
 @pytest.mark.parametrize("name", ["roundabout", "intersection"])
 def test_box_bounds_the_lane_distance_from_below(name):
@@ -46,14 +42,12 @@ def test_box_bounds_the_lane_distance_from_below(name):
         distances = [lane.distance(position) for lane in lookup.lanes]
         assert np.all(bounds <= np.asarray(distances))
 
-
 def test_arc_box_holds_the_arc():
     _, network = _network("roundabout")
     for lane in network.lanes_list():
         x0, y0, x1, y1 = lane_box(lane)
         curve = np.asarray([lane.position(s, 0.0) for s in np.linspace(0.0, lane.length, 50)])
         assert np.all(curve >= np.array([x0, y0]) - 1e-9) and np.all(curve <= np.array([x1, y1]) + 1e-9)
-
 
 def test_scene_networks_use_the_lookup_and_copies_carry_their_own():
     env, network = _network("roundabout")
@@ -64,7 +58,6 @@ def test_scene_networks_use_the_lookup_and_copies_carry_their_own():
     assert getattr(twin, LOOKUP_ATTR).network is twin
     assert twin.get_closest_lane_index(position, 0.3) == network.get_closest_lane_index(position, 0.3)
     assert fork_env(env).road.network is network  # the oracle's fork shares the network and its lookup
-
 
 def test_non_finite_input_goes_to_highway_env():
     _, network = _network("roundabout")
