@@ -48,7 +48,7 @@ COMMANDS: tuple[Command, ...] = (
     Command("report", "sim.cli.report", "rebuild a run's HTML/Markdown report (tables, plots, GIFs) from its logs"),
     Command("evaluate-planning", "sim.cli.evaluate_planning", "open-loop planning check on dataset samples (paper Sec. 5.4.3)"),
     Command("planner-compile", "planner.compiled", "compile the planner's CasADi Functions to C once (minutes); planners then use them"),
-    Command("bench", "sim.cli.bench", "benchmarks printing JSON: planner, predictor, generate, loop"),
+    Command("bench", "sim.cli.bench", "benchmarks printing JSON: planner, predictor, generate, loop, highway-queries"),
 )
 
 

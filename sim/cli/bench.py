@@ -11,6 +11,7 @@ TARGETS = {
     "predictor": "predictor.bench",
     "generate": "sim.bench.generate",
     "loop": "sim.bench.loop",
+    "highway-queries": "sim.bench.highway_queries",
 }
 
 

@@ -74,6 +74,9 @@ class EpisodeConfig:
     #: Background traffic: highway-env's behaviour models ("default") or reactive traffic
     #: ("reactive", sim/scene/reactive_traffic.py); the log's meta["traffic"] says which ran.
     traffic: str = "default"
+    #: highway-env's hot queries through the scene's exact pruned versions (SceneEnv
+    #: pruned_queries); False runs highway-env's own, the same episode slower (benchmarks).
+    pruned_queries: bool = True
 
 
 def _log_geometry(env, route: EgoRoute, s0: float,
@@ -171,7 +174,7 @@ def run_episode(
     """Simulate one episode of `policy` (reset here at takeover) and return its log (sim/loop/episode_log.py)."""
     from sim.scene.env import SceneEnv
 
-    env = SceneEnv(scenario, seed, traffic=config.traffic)
+    env = SceneEnv(scenario, seed, traffic=config.traffic, pruned_queries=config.pruned_queries)
     env.reset()
     env.make_ego_idm()
     route = env.ego_route()

@@ -327,9 +327,13 @@ class SceneEnv:
     """One highway-env scene for a scenario and an episode seed (see the module docstring)."""
 
     def __init__(self, scenario: Scenario, seed: int, render_mode: str | None = None,
-                 traffic: str = DEFAULT_TRAFFIC) -> None:
+                 traffic: str = DEFAULT_TRAFFIC, pruned_queries: bool = True) -> None:
         self.scenario = scenario
         self.seed = int(seed)
+        #: Whether highway-env's closest-lane, neighbour and ego-prediction queries go through
+        #: the exact pruned versions (closest_lane.py, neighbour_vehicles.py,
+        #: constant_speed_prediction.py); False: highway-env's own (the same answers, slower).
+        self.pruned_queries = bool(pruned_queries)
         #: The traffic mode (sim/scene/traffic_mode.py TRAFFIC_MODES).
         self.traffic = check_traffic_mode(traffic, "traffic")
         self.reactive_traffic: ReactiveTraffic | None = None  # installed on each reset's road
@@ -453,8 +457,9 @@ class SceneEnv:
         finally:
             ClassConstantGuard.apply(PRISTINE_CONSTANTS)
         self.env.observation_type.observe = lambda: _EMPTY_OBS  # we read road.vehicles directly
-        install_closest_lane_lookup(self.road.network)  # highway-env's answers, fewer lanes measured
-        install_neighbour_search(self.road)  # highway-env's answers, fewer vehicles projected
+        if self.pruned_queries:
+            install_closest_lane_lookup(self.road.network)  # highway-env's answers, fewer lanes measured
+            install_neighbour_search(self.road)  # highway-env's answers, fewer vehicles projected
         self.reactive_traffic = ReactiveTraffic(self.road) if self.traffic == REACTIVE_TRAFFIC else None
         self._next_id = 0
         self.history = HistoryBuffer(steps=max(self.scenario.steps + 2, 16))
@@ -542,7 +547,8 @@ class SceneEnv:
         old = self.ego
         new = self.env.action_type.vehicle_class(self.road, np.array(old.position, dtype=float),
                                                  heading=old.heading, speed=old.speed)
-        install_constant_speed_prediction(new)  # highway-env's prediction, the road not copied
+        if self.pruned_queries:
+            install_constant_speed_prediction(new)  # highway-env's prediction, the road not copied
         self._replace_ego(new)
         self.ego_is_idm = False
 
