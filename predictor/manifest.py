@@ -109,16 +109,30 @@ def check_manifest(path: Path, manifest: Any, with_counts: bool = False) -> dict
     return manifest
 
 
+#: The manifest's record of how the dataset was produced (command, workers, episodes resumed):
+#: not part of what the dataset is, so not of its fingerprint.
+GENERATION_BLOCK = "generation"
+
+
 def manifest_sha256(folder: str | os.PathLike) -> str:
-    """The sha256 of a dataset folder's manifest: which dataset (shards, settings, seeds) a result
-    was measured on, so that results of two datasets are never compared as if of one."""
+    """The sha256 of what a dataset folder's manifest says the dataset is (shards, settings,
+    seeds, counts: canonical JSON of every block but GENERATION_BLOCK): which dataset a result
+    was measured on, so that results of two datasets are never compared as if of one, and the
+    same for every regeneration of one dataset however its generation was split or resumed."""
     import hashlib
 
     path = Path(folder) / MANIFEST
     if not path.is_file():
         raise FileNotFoundError(f"no {MANIFEST} in {folder}: not a dataset folder; make one with "
                                 f"`pioformer generate --out {folder}`")
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ManifestError(f"{path}: not JSON ({exc}); {REGENERATE}") from exc
+    if not isinstance(manifest, dict):
+        raise ManifestError(f"{path}: holds {type(manifest).__name__}; expected a JSON object; {REGENERATE}")
+    content = {key: value for key, value in manifest.items() if key != GENERATION_BLOCK}
+    return hashlib.sha256(json.dumps(content, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
 def read_manifest(folder: str | os.PathLike, with_counts: bool = False) -> dict[str, Any]:

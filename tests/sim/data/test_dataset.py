@@ -13,7 +13,7 @@ from predictor.shards import read_shard
 from scenarios import get_scenario
 from atomic_io.dir_lock import acquire, release
 from sim import cli
-from predictor.manifest import MANIFEST, read_manifest as load_manifest
+from predictor.manifest import MANIFEST, manifest_sha256, read_manifest as load_manifest
 from sim.data.dataset import DATASET_LOCK_FILE, DEFAULT_SPLITS, generate, plan_tasks, shard_paths
 
 SCENES = ["roundabout", "intersection"]
@@ -93,6 +93,9 @@ def test_resume_skips_valid_shards_and_redoes_broken_ones(one_worker, tmp_path):
     m = generate(d, _tasks(), workers=1, progress=False)
     assert m["generation"]["episodes_generated_now"] == 0
     assert {p.name: p.stat().st_mtime_ns for p in (d / "shards").glob("*.npz")} == before
+    # the same dataset, however its generation went: the same fingerprint
+    assert load_manifest(d)["generation"] != load_manifest(out)["generation"]
+    assert manifest_sha256(d) == manifest_sha256(out)
     broken = d / "shards" / "intersection-0000012.npz"
     data = broken.read_bytes()
     broken.write_bytes(data[:100])
@@ -101,6 +104,7 @@ def test_resume_skips_valid_shards_and_redoes_broken_ones(one_worker, tmp_path):
     # other settings: regenerated
     m = generate(d, _tasks(stride=25), workers=1, progress=False)
     assert m["generation"]["episodes_generated_now"] == 4
+    assert manifest_sha256(d) != manifest_sha256(out)
 
 
 def _cli(args, capsys):
