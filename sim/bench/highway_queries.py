@@ -12,16 +12,14 @@ episode).
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import time
 
 import numpy as np
 
-from atomic_io import write_text_atomic
 from cli_values import int_at_least
 from scenarios import get_scenario
+from sim.bench.machine_record import emit, machine_fields
 from sim.errors import ArgumentError
 
 DEFAULT_SCENES = "roundabout,intersection-dense"
@@ -72,9 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from planner.bench_replay import machine_load
     from sim.loop.policies.registry import build_policy
-    from sim.loop.provenance import code_version, package_versions
     from sim.scene.process import fix_threads
 
     names = [s.strip() for s in args.scenes.split(",") if s.strip()]
@@ -88,15 +84,8 @@ def main(args: argparse.Namespace) -> int:
     if planner is not None:
         planner.build_all_sizes()  # no timed episode includes a problem build
     result = {"benchmark": "highway-queries", "policy": policy.name, "steps": args.steps, "repeats": args.repeats,
-              "threads": 1, "cpu": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(),
-              "code_version": code_version(), "packages": package_versions(), "scenes": {}}
+              **machine_fields(), "scenes": {}}
     for name, scenario in scenarios.items():
         result["scenes"][name] = bench_scene(scenario, policy, args.steps, args.repeats, args.seed)
-    load = [round(load_before, 2), round(os.getloadavg()[0], 2)]
-    result["load_average_1min_before_after"] = load
-    result["machine_load"] = machine_load(load, os.cpu_count() or 1)
-    text = json.dumps(result, indent=1)
-    print(text)
-    if args.json:
-        write_text_atomic(args.json, text + "\n")
+    emit(result, load_before, args.json)
     return 0

@@ -9,17 +9,15 @@ verdicts (median step <= 100 ms required, <= 50 ms targeted).
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import time
 from dataclasses import replace
 
 import numpy as np
 
-from atomic_io import write_text_atomic
 from cli_values import int_at_least
 from scenarios import get_scenario
+from sim.bench.machine_record import emit, machine_fields
 from sim.errors import ArgumentError
 
 #: Vehicles on the benchmark motorway: a highway with about 30 vehicles.
@@ -82,8 +80,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from planner.bench_replay import machine_load
-    from sim.loop.provenance import code_version, package_versions
     from sim.loop.policies.registry import build_policy
     from sim.scene.process import fix_threads
 
@@ -99,17 +95,10 @@ def main(args: argparse.Namespace) -> int:
     build_s = time.perf_counter() - t0
     result = {
         "benchmark": "loop", "policy": policy.name, "steps_per_scene": args.steps,
-        "setup_s": build_s, "threads": 1, "cpu": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(), "code_version": code_version(), "packages": package_versions(),
+        "setup_s": build_s, **machine_fields(),
         "required_median_ms": REQUIRED_MEDIAN_MS, "target_median_ms": TARGET_MEDIAN_MS, "scenes": {},
     }
     for name, scenario in bench_scenes().items():
         result["scenes"][name] = bench_scene(scenario, policy, args.steps, args.seed)
-    load = [round(load_before, 2), round(os.getloadavg()[0], 2)]
-    result["load_average_1min_before_after"] = load
-    result["machine_load"] = machine_load(load, os.cpu_count() or 1)
-    text = json.dumps(result, indent=1)
-    print(text)
-    if args.json:
-        write_text_atomic(args.json, text + "\n")
+    emit(result, load_before, args.json)
     return 0
