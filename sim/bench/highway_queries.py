@@ -1,13 +1,12 @@
-"""Whole episodes with highway-env's own hot queries against the scene's exact pruned ones.
+"""Whole episodes with highway-env's own hot queries against the scene's exact cheaper ones.
 
 `pioformer bench highway-queries [--scenes A,B] [--policy P] [--steps N] [--repeats R]` runs
 the same episode (scene, policy, seed) alternately with highway-env's own closest-lane,
-neighbour and ego-prediction queries and with the scene's pruned versions
+neighbour, ego-prediction and priority-rule queries and with the scene's cheaper versions
 (`EpisodeConfig.pruned_queries`), R times each, interleaved in one process (one thread) after
-an untimed run, and
-prints per scene the median episode wall time of each, their ratio, and whether every logged
-array other than the timings is the same in all runs (the pruned queries must not change an
-episode).
+an untimed run, and prints per scene the median episode wall time of each, their ratio, and
+whether every logged array other than the timings is the same in all runs (the cheaper queries
+must not change an episode).
 """
 from __future__ import annotations
 

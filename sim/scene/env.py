@@ -64,6 +64,7 @@ from motion.angles import wrap_angle  # noqa: E402
 from sim.scene.closest_lane import install_closest_lane_lookup  # noqa: E402
 from sim.scene.constant_speed_prediction import install_constant_speed_prediction  # noqa: E402
 from sim.scene.neighbour_vehicles import install_neighbour_search  # noqa: E402
+from sim.scene.priority_rule import install_priority_rule  # noqa: E402
 from sim.scene.lanes import LaneMap, LaneIndex, assign_speed_limits, sample_lane  # noqa: E402
 from sim.scene.route import EgoRoute, lane_speed_limit  # noqa: E402
 from sim.scene.reactive_traffic import ReactiveTraffic, make_reactive  # noqa: E402
@@ -460,6 +461,7 @@ class SceneEnv:
         if self.pruned_queries:
             install_closest_lane_lookup(self.road.network)  # highway-env's answers, fewer lanes measured
             install_neighbour_search(self.road)  # highway-env's answers, fewer vehicles projected
+            install_priority_rule(self.road)  # highway-env's yielding, each vehicle predicted once a check
         self.reactive_traffic = ReactiveTraffic(self.road) if self.traffic == REACTIVE_TRAFFIC else None
         self._next_id = 0
         self.history = HistoryBuffer(steps=max(self.scenario.steps + 2, 16))
