@@ -24,7 +24,8 @@ minimum among them is returned. A lane left out has bound > d0 >= the minimum, s
 is above the minimum, and the first minimum over all lanes is among the measured ones: the
 answer is highway-env's, bit for bit (the distances are highway-env's own calls). Lane types
 without a box (poly lanes) get a bound of 0 and are always measured. A position or heading that
-is not finite, and a network of few lanes (MIN_LANES_TO_PRUNE), go to highway-env's own method.
+is not finite, a distance that is not, and a network of few lanes (MIN_LANES_TO_PRUNE) go to
+highway-env's own method.
 """
 from __future__ import annotations
 
@@ -96,11 +97,14 @@ class ClosestLaneLookup:
         if self._lanes_now() != self._lane_count:
             self._build()
         position = np.asarray(position)
-        if self._lane_count < MIN_LANES_TO_PRUNE or not (np.all(np.isfinite(position)) and (heading is None or math.isfinite(heading))):
+        finite = np.all(np.isfinite(position)) and (heading is None or math.isfinite(heading))
+        if self._lane_count < MIN_LANES_TO_PRUNE or not finite:
             return None  # the caller uses highway-env's own method
         bounds = self.lower_bounds(position)
         first = int(np.argmin(bounds))
         d0 = self.lanes[first].distance_with_heading(position, heading)
+        if not math.isfinite(d0):
+            return None  # a degenerate lane: highway-env's own argmin decides
         candidates = np.flatnonzero(bounds <= d0)  # in highway-env's order; holds `first`
         distances = [d0 if i == first else self.lanes[i].distance_with_heading(position, heading)
                      for i in candidates]
