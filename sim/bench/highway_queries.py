@@ -78,12 +78,13 @@ def main(args: argparse.Namespace) -> int:
     scenarios = {name: get_scenario(name) for name in names}
     fix_threads()
     load_before = os.getloadavg()[0]
+    machine = machine_fields()  # the code as this process loaded it, before minutes of builds
     policy = build_policy(args.policy)
     planner = getattr(policy, "planner", None)
     if planner is not None:
         planner.build_all_sizes()  # no timed episode includes a problem build
     result = {"benchmark": "highway-queries", "policy": policy.name, "steps": args.steps, "repeats": args.repeats,
-              **machine_fields(), "scenes": {}}
+              **machine, "scenes": {}}
     for name, scenario in scenarios.items():
         result["scenes"][name] = bench_scene(scenario, policy, args.steps, args.repeats, args.seed)
     emit(result, load_before, args.json)

@@ -87,6 +87,7 @@ def main(args: argparse.Namespace) -> int:
         raise ArgumentError(f"--steps must be >= 1, got {args.steps}")
     fix_threads()
     load_before = os.getloadavg()[0]
+    machine = machine_fields()  # the code as this process loaded it, before minutes of builds
     t0 = time.perf_counter()
     policy = build_policy(args.policy)
     planner = getattr(policy, "planner", None)
@@ -95,7 +96,7 @@ def main(args: argparse.Namespace) -> int:
     build_s = time.perf_counter() - t0
     result = {
         "benchmark": "loop", "policy": policy.name, "steps_per_scene": args.steps,
-        "setup_s": build_s, **machine_fields(),
+        "setup_s": build_s, **machine,
         "required_median_ms": REQUIRED_MEDIAN_MS, "target_median_ms": TARGET_MEDIAN_MS, "scenes": {},
     }
     for name, scenario in bench_scenes().items():
