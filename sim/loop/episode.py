@@ -74,7 +74,7 @@ class EpisodeConfig:
     #: Background traffic: highway-env's behaviour models ("default") or reactive traffic
     #: ("reactive", sim/scene/reactive_traffic.py); the log's meta["traffic"] says which ran.
     traffic: str = "default"
-    #: highway-env's hot queries through the scene's exact pruned versions (SceneEnv
+    #: highway-env's hot queries through the scene's exact cheaper versions (SceneEnv
     #: pruned_queries); False runs highway-env's own, the same episode slower (benchmarks).
     pruned_queries: bool = True
 

@@ -331,9 +331,10 @@ class SceneEnv:
                  traffic: str = DEFAULT_TRAFFIC, pruned_queries: bool = True) -> None:
         self.scenario = scenario
         self.seed = int(seed)
-        #: Whether highway-env's closest-lane, neighbour and ego-prediction queries go through
-        #: the exact pruned versions (closest_lane.py, neighbour_vehicles.py,
-        #: constant_speed_prediction.py); False: highway-env's own (the same answers, slower).
+        #: Whether highway-env's closest-lane, neighbour, ego-prediction and priority-rule
+        #: queries go through the exact cheaper versions (closest_lane.py, neighbour_vehicles.py,
+        #: constant_speed_prediction.py, priority_rule.py); False: highway-env's own (the same
+        #: answers, slower).
         self.pruned_queries = bool(pruned_queries)
         #: The traffic mode (sim/scene/traffic_mode.py TRAFFIC_MODES).
         self.traffic = check_traffic_mode(traffic, "traffic")
