@@ -44,7 +44,9 @@ class ShippedRecipe:
     val_agents: int = 800
     chunk_steps: int = 400
     seed: int = 0
-    cls_target: str = "soft"
+    #: The target study's pick (results/predictor, "Classification targets"): none met its ECE
+    #: bar, mixture-nll came nearest at wta's accuracy.
+    cls_target: str = "mixture-nll"
     cls_temperature: float = DEFAULT_CLS_TEMPERATURE
 
     def common_args(self) -> tuple[str, ...]:
