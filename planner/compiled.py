@@ -156,14 +156,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from .config import PlannerConfig
+    from .neighbour_pairs import pair_capacities
     from .residuals import build_problem
 
     cfg = PlannerConfig() if args.max_neighbours is None else PlannerConfig(max_neighbours=args.max_neighbours)
     cache = None if args.cache_dir is None else Path(args.cache_dir)
-    for slots in cfg.problem_sizes:  # the planner solves each step on the smallest size holding its neighbours
-        print(f"building the problem ({slots} neighbours x {cfg.num_modes} modes, {cfg.horizon_steps} steps) "
-              "and compiling; this takes minutes once", flush=True)
-        library, seconds = compile_functions(build_problem(cfg, slots), cache)
-        print(json.dumps({"neighbours": slots, "library": str(library), "compile_s": round(seconds, 1),
-                          "cached": seconds == 0.0}), flush=True)
+    # The slot layouts (a step's neighbours, each with every mode) and the pair layouts the robust
+    # plan is solved on (neighbour-mode pairs, neighbour_pairs.py), each the smallest that holds the step's.
+    layouts = [({"neighbours": slots}, f"{slots} neighbours x {cfg.num_modes} modes", slots, cfg.num_modes)
+               for slots in cfg.problem_sizes]
+    layouts += [({"pairs": pairs}, f"{pairs} neighbour-mode pairs", pairs, 1) for pairs in pair_capacities(cfg)]
+    for key, label, slots, modes in layouts:
+        print(f"building the problem ({label}, {cfg.horizon_steps} steps) and compiling; this takes minutes once",
+              flush=True)
+        library, seconds = compile_functions(build_problem(cfg, slots, modes=modes), cache)
+        print(json.dumps({**key, "library": str(library), "compile_s": round(seconds, 1), "cached": seconds == 0.0}),
+              flush=True)
     return 0

@@ -55,3 +55,20 @@ def test_compiled_functions_equal_interpreted_and_plan_the_same(tmp_path):
         p_auto, p_plain = auto.plan(inp), plain.plan(inp)
         np.testing.assert_allclose(p_auto.controls, p_plain.controls, atol=1e-9)
         assert p_auto.status == p_plain.status
+
+
+def test_planner_compile_builds_every_layout_the_planner_solves_on(monkeypatch, capsys):
+    """Each slot layout and each pair layout (the robust plan's), without compiling here."""
+    import argparse
+
+    import planner.compiled as compiled
+    from planner.neighbour_pairs import pair_capacities
+
+    built = []
+    monkeypatch.setattr(compiled, "compile_functions",
+                        lambda problem, cache: (built.append(problem.layout), ("lib.so", 0.0))[1])
+    assert compiled.main(argparse.Namespace(cache_dir=None, max_neighbours=2)) == 0
+    cfg = PlannerConfig(max_neighbours=2)
+    assert [(lay.neighbours, lay.modes) for lay in built] == (
+        [(slots, cfg.num_modes) for slots in cfg.problem_sizes] + [(pairs, 1) for pairs in pair_capacities(cfg)])
+    assert '"pairs"' in capsys.readouterr().out
