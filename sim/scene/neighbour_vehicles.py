@@ -21,7 +21,6 @@ from __future__ import annotations
 import types
 
 import numpy as np
-from highway_env.road.lane import AbstractLane
 from highway_env.vehicle.objects import Landmark
 
 from sim.scene.closest_lane import BOUND_SLACK_M, lane_box
@@ -39,7 +38,7 @@ def reach_box(lane) -> np.ndarray | None:
     if box is False:
         box = lane_box(lane)
         if box is not None:
-            grow = float(lane.width) / 2 + ON_LANE_MARGIN_M + AbstractLane.VEHICLE_LENGTH + BOUND_SLACK_M
+            grow = float(lane.width) / 2 + ON_LANE_MARGIN_M + float(lane.VEHICLE_LENGTH) + BOUND_SLACK_M
             box = np.asarray(box, np.float64) + np.array([-grow, -grow, grow, grow])
         setattr(lane, REACH_BOX_ATTR, box)
     return box
