@@ -121,16 +121,7 @@ def manifest_sha256(folder: str | os.PathLike) -> str:
     same for every regeneration of one dataset however its generation was split or resumed."""
     import hashlib
 
-    path = Path(folder) / MANIFEST
-    if not path.is_file():
-        raise FileNotFoundError(f"no {MANIFEST} in {folder}: not a dataset folder; make one with "
-                                f"`pioformer generate --out {folder}`")
-    try:
-        manifest = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ManifestError(f"{path}: not JSON ({exc}); {REGENERATE}") from exc
-    if not isinstance(manifest, dict):
-        raise ManifestError(f"{path}: holds {type(manifest).__name__}; expected a JSON object; {REGENERATE}")
+    manifest = read_manifest(folder)  # the one reader: a missing or malformed manifest says so and how to fix it
     content = {key: value for key, value in manifest.items() if key != GENERATION_BLOCK}
     return hashlib.sha256(json.dumps(content, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
