@@ -1,6 +1,6 @@
 """Optional compiled CasADi Functions: C code generation + the system C compiler, cached.
 
-The solver calls two Functions every iteration, `gauss_newton_pieces` and `cost`.
+The solver calls two Functions every iteration, `gauss_newton_pieces` and `casadi_cost`.
 `compile_functions` writes them as C (CasADi's CodeGenerator), compiles a shared library
 with the system C compiler and stores it under the cache folder, named by a hash of the C
 source and the compiler command, so a library is reused exactly when it was built from the
@@ -32,7 +32,7 @@ from .config import BACKEND_AUTO, BACKEND_COMPILED, BACKEND_INTERPRETED, SolverS
 from .residuals import ProblemFunctions
 
 #: The Functions the solver calls per iteration, compiled together into one library.
-COMPILED_FUNCTIONS = ("gauss_newton_pieces", "cost")
+COMPILED_FUNCTIONS = ("gauss_newton_pieces", "casadi_cost")
 #: Where libraries are cached unless SolverSettings.cache_dir or this variable says otherwise.
 CACHE_ENV = "PIOFORMER_SIM_CACHE"
 #: Compiler flags. gcc's time and memory grow steeply with the optimisation level on one huge

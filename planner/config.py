@@ -37,6 +37,10 @@ SAFETY_SELECTIONS = (SAFETY_ALL_MODES, SAFETY_DIPP_CLOSEST_AHEAD)
 #: a shared first segment, then one branch per scenario of the branched neighbours' modes
 #: (contingency_problem.py).
 MODE_ROBUST, MODE_CONTINGENCY = "robust", "contingency"
+#: Where the safety rows are evaluated (PlannerConfig.safety_rows): in numpy beside the CasADi
+#: Functions (safety_rows.py), or inside them as CasADi instructions (the same rows; the reference).
+SAFETY_ROWS_NUMPY, SAFETY_ROWS_CASADI = "numpy", "casadi"
+SAFETY_ROWS = (SAFETY_ROWS_NUMPY, SAFETY_ROWS_CASADI)
 PLANNER_MODES = (MODE_ROBUST, MODE_CONTINGENCY)
 #: How far the neighbour probabilities of one neighbour may be from summing to 1 in contingency
 #: mode (they weigh its branches, so they must mean what they say).
@@ -243,6 +247,10 @@ class PlannerConfig:
     #: as a box bound (control_bounds.py); False: only the jerk residuals price the step.
     bound_first_acceleration: bool = True
     mode: str = MODE_ROBUST  #: PLANNER_MODES
+    #: SAFETY_ROWS: "numpy" evaluates the safety rows, most of a problem's rows, as array operations
+    #: beside the CasADi Functions (safety_rows.py); "casadi" inside them, as instructions of
+    #: CasADi's virtual machine (the same rows and optimum, several times slower an evaluation).
+    safety_rows: str = SAFETY_ROWS_NUMPY
     contingency: ContingencySettings = field(default_factory=ContingencySettings)
 
     def __post_init__(self) -> None:
@@ -263,6 +271,9 @@ class PlannerConfig:
             raise PlannerConfigError(
                 f"PlannerConfig.safety_selection={self.safety_selection!r} is unknown; "
                 f"choose one of {SAFETY_SELECTIONS}")
+        if self.safety_rows not in SAFETY_ROWS:
+            raise PlannerConfigError(
+                f"PlannerConfig.safety_rows={self.safety_rows!r} is unknown; choose one of {SAFETY_ROWS}")
         if not (math.isfinite(self.min_plan_speed) and self.min_plan_speed <= 0):
             raise PlannerConfigError(f"PlannerConfig.min_plan_speed={self.min_plan_speed} must be <= 0")
         if not (math.isfinite(self.reprojection_curvature_tolerance)

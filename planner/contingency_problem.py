@@ -28,7 +28,8 @@ import numpy as np
 from .config import PlannerConfig
 from .dynamics import CONTROL_DIM, STATE_DIM, rollout_symbolic
 from .residuals import (HINGE_TERMS, TERMS, ProblemFunctions, ProblemLayout, assemble_problem, build_residual_blocks,
-                        hinge_steps, residual_column)
+                        casadi_hinge_terms, hinge_steps, residual_column, safety_rows_of)
+from .safety_rows import SafetyBlock
 
 
 @dataclass(frozen=True)
@@ -102,25 +103,30 @@ class TreeLayout:
 
 
 class BufferedCall:
-    """A Function of (U [n], P [P]) -> one dense output, called through preallocated buffers: a plain
+    """A Function of (U [n], P [P]) -> dense outputs, called through preallocated buffers: a plain
     call converts the tree's tens of thousands of parameters to CasADi's matrices each time, which
     costs several times the evaluation itself. The values are the Function's own."""
 
     def __init__(self, function: ca.Function) -> None:
         self._u = np.zeros(function.numel_in(0))
         self._p = np.zeros(function.numel_in(1))
-        self._out = np.zeros(function.numel_out(0))
+        self._out = tuple(np.zeros(function.numel_out(i)) for i in range(function.n_out()))
         self._buffer, self._trigger = function.buffer()
         self._buffer.set_arg(0, memoryview(self._u))
         self._buffer.set_arg(1, memoryview(self._p))
-        self._buffer.set_res(0, memoryview(self._out))
+        for i, out in enumerate(self._out):
+            self._buffer.set_res(i, memoryview(out))
 
     def __call__(self, u: np.ndarray, params: np.ndarray) -> np.ndarray:
-        """The output at (u, params), a copy."""
+        """The first output at (u, params), a copy."""
+        return self.outputs(u, params)[0]
+
+    def outputs(self, u: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Every output at (u, params), copies."""
         self._u[:] = u
         self._p[:] = params
         self._trigger()
-        return self._out.copy()
+        return tuple(out.copy() for out in self._out)
 
 
 @dataclass
@@ -129,13 +135,32 @@ class TreeFunctions:
 
     layout: TreeLayout
     functions: ProblemFunctions  #: of U [n], P [P]; term_costs summed over the branches
-    #: (U, P) -> [S] 1/2 ||r_b||^2 of each branch's own rows, as weighted (the shared rows not included)
+    #: (U, P) -> [S] 1/2 ||r_b||^2 of each branch's own rows, as weighted (the shared rows not
+    #: included), every row (a reference: `branch_cost_values` is the solver's)
     branch_costs: ca.Function
+    #: (U, P) -> [S] the same of the CasADi rows (every row but functions.safety_rows), S [4N]
+    casadi_branch_costs: ca.Function
 
     @cached_property
-    def branch_cost_values(self) -> BufferedCall:
-        """branch_costs through preallocated buffers: (u [n], params [P]) -> [S]."""
-        return BufferedCall(self.branch_costs)
+    def branch_cost_values(self) -> "BranchCosts":
+        """(u [n], params [P]) -> [S] each branch's cost, through preallocated buffers."""
+        return BranchCosts(self)
+
+
+class BranchCosts:
+    """Each branch's own cost: the CasADi rows through preallocated buffers, plus the numpy safety
+    rows of the branch (group b of functions.safety_rows; the shared segment's group is S)."""
+
+    def __init__(self, tree: TreeFunctions) -> None:
+        self._call = BufferedCall(tree.casadi_branch_costs)
+        self._rows, self._branches = tree.functions.safety_rows, tree.layout.branches
+
+    def __call__(self, u: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """[S] each branch's cost at (u [n], params [P])."""
+        costs, states = self._call.outputs(u, params)
+        if self._rows is not None:
+            costs += self._rows.bind(params).group_costs(states, self._branches + 1)[:self._branches]
+        return costs
 
 
 def build_tree_problem(config: PlannerConfig, pairs: int, branches: int) -> TreeFunctions:
@@ -148,8 +173,11 @@ def build_tree_problem(config: PlannerConfig, pairs: int, branches: int) -> Tree
     U = ca.SX.sym("U", layout.num_controls)
     P = ca.SX.sym("P", layout.size)
     S = ca.SX.sym("S", STATE_DIM * layout.steps)
+    hinges = casadi_hinge_terms(config)
+    numpy_safety = "safety" not in hinges
     smooth_rows, hinge_rows, full_rows, rollouts = [], [], [], []
     signs, steps, term_rows, branch_rows = [], [], {name: [] for name in TERMS}, []
+    safety_blocks = []
     at = 0
     for b in range(branches):
         states = S[b * STATE_DIM * T:(b + 1) * STATE_DIM * T]
@@ -157,9 +185,10 @@ def build_tree_problem(config: PlannerConfig, pairs: int, branches: int) -> Tree
         params = P[b * branch.size:(b + 1) * branch.size]
         smooth, hinge_args = build_residual_blocks(config, branch, states, controls, params)
         smooth_rows += [smooth[name] for name in TERMS if name not in HINGE_TERMS]
-        hinge_rows += [hinge_args[name] for name in HINGE_TERMS]
-        signs += [np.full(branch.term_sizes[name], sign) for name, sign in HINGE_TERMS.items()]
-        steps.append(b * T + hinge_steps(branch))
+        hinge_rows += [hinge_args[name] for name in hinges]
+        signs += [np.full(branch.term_sizes[name], HINGE_TERMS[name]) for name in hinges]
+        steps.append(b * T + hinge_steps(branch, hinges))
+        safety_blocks.append(SafetyBlock(branch, param_offset=b * branch.size, state_offset=b * T, group=b))
         full_rows.append(residual_column(smooth, hinge_args))
         for name in TERMS:
             term_rows[name].append(at + np.arange(branch.term_sizes[name]))
@@ -171,15 +200,28 @@ def build_tree_problem(config: PlannerConfig, pairs: int, branches: int) -> Tree
     shared_params = P[branches * branch.size:]
     _, shared_hinges = build_residual_blocks(config, shared, S[:STATE_DIM * Ts], U[:CONTROL_DIM * Ts], shared_params)
     z_shared = shared_hinges["safety"]
-    hinge_rows.append(z_shared)
-    signs.append(np.ones(shared.term_sizes["safety"]))
-    steps.append(np.tile(np.repeat(np.arange(Ts), shared.discs), shared.neighbours * shared.modes))
+    if not numpy_safety:
+        hinge_rows.append(z_shared)
+        signs.append(np.ones(shared.term_sizes["safety"]))
+        steps.append(np.tile(np.repeat(np.arange(Ts), shared.discs), shared.neighbours * shared.modes))
+    safety_blocks.append(SafetyBlock(shared, param_offset=branches * branch.size, state_offset=0, group=branches))
     full_rows.append(ca.fmax(0, z_shared))
     term_rows["safety"].append(at + np.arange(shared.term_sizes["safety"]))
+    term_rows = [np.concatenate(term_rows[name]) for name in TERMS]
+    numpy_rows = term_rows[TERMS.index("safety")] if numpy_safety else None
     functions = assemble_problem(layout, U, P, S, ca.vertcat(*smooth_rows), ca.vertcat(*hinge_rows),
                                  np.concatenate(signs), np.concatenate(steps), ca.vertcat(*full_rows),
-                                 ca.vertcat(*rollouts), [np.concatenate(term_rows[name]) for name in TERMS])
-    r_u = functions._symbols[2]
-    branch_costs = ca.Function("branch_costs", [U, P], [ca.vertcat(*(0.5 * ca.sumsqr(r_u[rows.tolist()])
-                                                                     for rows in branch_rows))])
-    return TreeFunctions(layout, functions, branch_costs)
+                                 ca.vertcat(*rollouts), term_rows, numpy_rows,
+                                 safety_rows_of(config, safety_blocks) if numpy_safety else None)
+    r_u, S_of_u = functions._symbols[2], functions._symbols[5]
+    casadi_rows = np.ones(r_u.shape[0], bool)
+    if numpy_rows is not None:
+        casadi_rows[numpy_rows] = False
+
+    def costs(rows_of_branches: list[np.ndarray]) -> ca.SX:
+        return ca.vertcat(*(0.5 * ca.sumsqr(r_u[rows.tolist()]) if len(rows) else ca.SX(0)
+                            for rows in rows_of_branches))
+
+    return TreeFunctions(layout, functions, ca.Function("branch_costs", [U, P], [costs(branch_rows)]),
+                         ca.Function("casadi_branch_costs", [U, P],
+                                     [costs([rows[casadi_rows[rows]] for rows in branch_rows]), S_of_u]))

@@ -48,8 +48,9 @@ import numpy as np
 
 from motion.bicycle import slip_angle
 
-from .config import PlannerConfig
+from .config import SAFETY_ROWS_NUMPY, PlannerConfig
 from .dynamics import CONTROL_DIM, STATE_DIM, rollout_symbolic
+from .safety_rows import SafetyBlock, SafetyRows
 
 TERMS = (
     "acceleration", "jerk", "jerk_limit", "steering", "steering_rate", "lateral_acceleration",
@@ -286,14 +287,19 @@ def _softplus(x, softness: float):
     return ca.fmax(x, 0) + softness * ca.log1p(ca.exp(-ca.fabs(x) / softness))
 
 
-def hinge_steps(layout: ProblemLayout) -> np.ndarray:
-    """[Nh] the step whose state each hinge row (HINGE_TERMS order) depends on."""
+def hinge_steps(layout: ProblemLayout, terms: tuple[str, ...] = tuple(HINGE_TERMS)) -> np.ndarray:
+    """[Nh] the step whose state each hinge row of `terms` (in HINGE_TERMS order) depends on."""
     T = layout.steps
-    steps = [np.arange(T)]  # nonnegative_speed
-    # safety, (j, k, t, disc) order
-    steps.append(np.tile(np.repeat(np.arange(T), layout.discs), layout.neighbours * layout.modes))
-    steps.append(np.arange(T))  # yield
-    return np.concatenate(steps)
+    steps = {"nonnegative_speed": np.arange(T), "yield_gap": np.arange(T),
+             # (j, k, t, disc) order
+             "safety": np.tile(np.repeat(np.arange(T), layout.discs), layout.neighbours * layout.modes)}
+    return np.concatenate([steps[name] for name in HINGE_TERMS if name in terms])
+
+
+def casadi_hinge_terms(config: PlannerConfig) -> tuple[str, ...]:
+    """The hinge terms (HINGE_TERMS order) whose rows the CasADi Functions evaluate; the safety
+    rows go to numpy (safety_rows.py) unless PlannerConfig.safety_rows says "casadi"."""
+    return tuple(name for name in HINGE_TERMS if not (name == "safety" and config.safety_rows == SAFETY_ROWS_NUMPY))
 
 
 @dataclass
@@ -301,16 +307,23 @@ class ProblemFunctions:
     """CasADi Functions of (U [2T], P) built once per planner."""
 
     layout: ProblemLayout
-    residual: ca.Function  #: (U, P) -> r [R]
-    #: (U, P) -> cost [1], then the condensed Gauss-Newton pieces of the smooth rows:
-    #: g [2T], A^T A blocks [4, 4T], Js^T A^T B [2T, 2T], B^T B [2T, 2T], Js [4T, 2T];
-    #: then the hinge rows: z [Nh] and dz/dS_t [4, Nh] (each row's own step t = hinge_steps)
+    residual: ca.Function  #: (U, P) -> r [R], every row
+    #: (U, P) -> cost [1] of the CasADi rows (every row but `safety_rows`), then the condensed
+    #: Gauss-Newton pieces of the smooth rows: g [2T], A^T A blocks [4, 4T], Js^T A^T B [2T, 2T],
+    #: B^T B [2T, 2T], Js [4T, 2T]; then the CasADi hinge rows: z [Nh] and dz/dS_t [4, Nh] (each
+    #: row's own step t = hinge_steps); then the states S [4T]
     gauss_newton_pieces: ca.Function
     hinge_steps: np.ndarray  #: [Nh]
     hinge_signs: np.ndarray  #: [Nh] residual = sign * max(0, z)
-    cost: ca.Function  #: (U, P) -> cost [1]
-    term_costs: ca.Function  #: (U, P) -> [len(TERMS)] 1/2 ||r_i||^2 per term
+    cost: ca.Function  #: (U, P) -> cost [1], every row (a reference: the solver's is `casadi_cost`)
+    term_costs: ca.Function  #: (U, P) -> [len(TERMS)] 1/2 ||r_i||^2 per term, every row (a reference)
     states: ca.Function  #: (U, P) -> S [4T]
+    #: (U, P) -> cost [1] of the CasADi rows, S [4T]
+    casadi_cost: ca.Function
+    #: (U, P) -> [len(TERMS)] 1/2 ||r_i||^2 per term of the CasADi rows, S [4T]
+    casadi_term_costs: ca.Function
+    #: the rows evaluated in numpy (PlannerConfig.safety_rows), None where CasADi holds every row
+    safety_rows: SafetyRows | None = None
     _symbols: tuple = ()  #: (U, P, r(U), S, r(S, U), S(U)), for the Functions built on first use
     _jacobian: ca.Function | None = None
     _gauss_newton: ca.Function | None = None
@@ -392,28 +405,40 @@ def build_problem(config: PlannerConfig, neighbours: int | None = None, modes: i
     S = ca.SX.sym("S", STATE_DIM * T)
     smooth, hinge_args = build_residual_blocks(config, layout, S, U, P)
     r_smooth = ca.vertcat(*(smooth[name] for name in TERMS if name not in HINGE_TERMS))
-    z = ca.vertcat(*(hinge_args[name] for name in HINGE_TERMS))
-    signs = np.concatenate([np.full(layout.term_sizes[name], sign) for name, sign in HINGE_TERMS.items()])
+    hinges = casadi_hinge_terms(config)
+    z = ca.vertcat(*(hinge_args[name] for name in hinges))
+    signs = np.concatenate([np.full(layout.term_sizes[name], HINGE_TERMS[name]) for name in hinges])
     state0 = P[layout.slices["state0"][0]]
     U_rows = ca.reshape(U, CONTROL_DIM, T).T
     S_of_u = ca.vertcat(*rollout_symbolic(state0, U_rows, config.step_s, config.wheelbase))
     sizes = layout.term_sizes
     ends = np.cumsum([sizes[name] for name in TERMS])
     term_rows = [np.arange(end - sizes[name], end) for name, end in zip(TERMS, ends)]
-    return assemble_problem(layout, U, P, S, r_smooth, z, signs, hinge_steps(layout),
-                            build_residuals(config, layout, S, U, P), S_of_u, term_rows)
+    numpy_rows = np.zeros(0, dtype=int) if "safety" in hinges else term_rows[TERMS.index("safety")]
+    safety = None if "safety" in hinges else safety_rows_of(config, [SafetyBlock(layout)])
+    return assemble_problem(layout, U, P, S, r_smooth, z, signs, hinge_steps(layout, hinges),
+                            build_residuals(config, layout, S, U, P), S_of_u, term_rows, numpy_rows, safety)
+
+
+def safety_rows_of(config: PlannerConfig, blocks: list[SafetyBlock]) -> SafetyRows:
+    """The numpy safety rows of `blocks` with this configuration's smoothing."""
+    return SafetyRows.of(blocks, config.margins.smoothing, TERMS.index("safety"))
 
 
 def assemble_problem(layout, U: ca.SX, P: ca.SX, S: ca.SX, r_smooth: ca.SX, z: ca.SX, signs: np.ndarray,
-                     steps: np.ndarray, r_full: ca.SX, S_of_u: ca.SX, term_rows: list[np.ndarray]
+                     steps: np.ndarray, r_full: ca.SX, S_of_u: ca.SX, term_rows: list[np.ndarray],
+                     numpy_rows: np.ndarray | None = None, safety_rows: SafetyRows | None = None
                      ) -> ProblemFunctions:
     """The Functions of a problem given as expressions of states S [4N], controls U, parameters P:
-    the smooth rows r_smooth, the hinge arguments z (residual signs * max(0, z), each a function of
-    the state at its step of `steps` [Nh], N state steps), the residual column r_full, the rollout
-    S_of_u (S as a function of U and P) and the rows of r_full that make each entry of term_costs.
-    `layout` needs `steps` (N), `num_controls` and `size` (a ProblemLayout, or contingency_problem's
-    TreeLayout, whose N steps are the branches' steps side by side)."""
+    the smooth rows r_smooth, the hinge arguments z of the CasADi hinge rows (residual signs *
+    max(0, z), each a function of the state at its step of `steps` [Nh], N state steps), the
+    residual column r_full (every row), the rollout S_of_u (S as a function of U and P), the rows
+    of r_full that make each entry of term_costs, and the rows of r_full evaluated in numpy instead
+    (`numpy_rows`, the rows of `safety_rows`; none by default). `layout` needs `steps` (N),
+    `num_controls` and `size` (a ProblemLayout, or contingency_problem's TreeLayout, whose N steps
+    are the branches' steps side by side)."""
     N = layout.steps
+    numpy_rows = np.zeros(0, dtype=int) if numpy_rows is None else np.asarray(numpy_rows, dtype=int)
     # dz/dS_t per hinge row, [4, Nh], grouped by step to keep the Jacobians small.
     gz_cols: list = [None] * len(steps)
     for t in range(N):
@@ -441,20 +466,32 @@ def assemble_problem(layout, U: ca.SX, P: ca.SX, S: ca.SX, r_smooth: ca.SX, z: c
     r_u, Atr, Btr, ata_blocks, AtB, BtB, z_u, gz_u = pieces(S_of_u, U, P)
     g_smooth = ca.mtimes(Js.T, Atr) + Btr  # sparse products: cheap in CasADi
     cross = ca.mtimes(Js.T, AtB)
-    cost = 0.5 * ca.sumsqr(r_u)
-    term_list = [0.5 * ca.sumsqr(r_u[rows.tolist()]) if len(rows) else ca.SX(0) for rows in term_rows]
+    # The CasADi rows: every row but numpy_rows; an SX Function holds only the instructions its
+    # outputs need, so the numpy rows cost the Functions below nothing.
+    casadi_rows = np.setdiff1d(np.arange(r_u.shape[0]), numpy_rows)
+    position = np.full(r_u.shape[0], -1)
+    position[casadi_rows] = np.arange(len(casadi_rows))
+    r_casadi = r_u[casadi_rows.tolist()]
+
+    def term_values(r: ca.SX, rows_of_terms: list[np.ndarray]) -> ca.SX:
+        return ca.vertcat(*(0.5 * ca.sumsqr(r[rows.tolist()]) if len(rows) else ca.SX(0) for rows in rows_of_terms))
+
+    casadi_term_rows = [position[rows][position[rows] >= 0] for rows in term_rows]
     opts = {"cse": True}
     return ProblemFunctions(
         layout=layout,
         residual=ca.Function("residual", [U, P], [r_u]),
         gauss_newton_pieces=ca.Function(
             "gauss_newton_pieces", [U, P],
-            [cost, g_smooth, ca.densify(ata_blocks), ca.densify(cross), ca.densify(BtB), ca.densify(Js),
-             z_u, ca.densify(gz_u)], opts),
+            [0.5 * ca.sumsqr(r_casadi), g_smooth, ca.densify(ata_blocks), ca.densify(cross), ca.densify(BtB),
+             ca.densify(Js), z_u, ca.densify(gz_u), S_of_u], opts),
         hinge_steps=steps,
         hinge_signs=signs,
-        cost=ca.Function("cost", [U, P], [cost], opts),
-        term_costs=ca.Function("term_costs", [U, P], [ca.vertcat(*term_list)]),
+        cost=ca.Function("cost", [U, P], [0.5 * ca.sumsqr(r_u)]),
+        term_costs=ca.Function("term_costs", [U, P], [term_values(r_u, term_rows)]),
         states=ca.Function("states", [U, P], [S_of_u]),
+        casadi_cost=ca.Function("casadi_cost", [U, P], [0.5 * ca.sumsqr(r_casadi), S_of_u], opts),
+        casadi_term_costs=ca.Function("casadi_term_costs", [U, P], [term_values(r_casadi, casadi_term_rows), S_of_u]),
+        safety_rows=safety_rows,
         _symbols=(U, P, r_u, S, r_full, S_of_u),
     )

@@ -17,7 +17,7 @@ from scipy.linalg.lapack import dposv
 
 from .config import SolverSettings
 from .dynamics import STATE_DIM
-from .residuals import ProblemFunctions, assemble_smooth_gauss_newton, hinge_jacobian
+from .residuals import TERMS, ProblemFunctions, assemble_smooth_gauss_newton, hinge_jacobian
 
 #: Statuses of `ProjectedLevenbergMarquardt.solve`; only the first counts as converged.
 CONVERGED_GRADIENT = "converged_gradient"  #: scaled projected gradient below tolerance (`stationarity`)
@@ -104,7 +104,6 @@ class ProjectedLevenbergMarquardt:
     def __init__(self, problem: ProblemFunctions, lower: np.ndarray, upper: np.ndarray,
                  settings: SolverSettings) -> None:
         self.problem = problem
-        self._steps = problem.hinge_steps
         self.settings = settings
         self.lower = self.default_lower = np.asarray(lower, dtype=float)
         self.upper = self.default_upper = np.asarray(upper, dtype=float)
@@ -112,55 +111,81 @@ class ProjectedLevenbergMarquardt:
         n, ns = layout.num_controls, STATE_DIM * layout.steps
         self._u = np.zeros(n)
         self._p = np.zeros(layout.size)
+        self._buffers = []  # CasADi's buffers, kept alive with the arrays they write
         # Outputs of gauss_newton_pieces, column-major as CasADi writes them.
         nh = len(problem.hinge_steps)
         self._outputs = (np.zeros(1), np.zeros(n), np.zeros((STATE_DIM, ns), order="F"),
                          np.zeros((n, n), order="F"), np.zeros((n, n), order="F"), np.zeros((ns, n), order="F"),
-                         np.zeros(nh), np.zeros((STATE_DIM, nh), order="F"))
-        self._buffer, self._trigger = problem.gauss_newton_pieces.buffer()
-        self._buffer.set_arg(0, memoryview(self._u))
-        self._buffer.set_arg(1, memoryview(self._p))
-        for i, out in enumerate(self._outputs):
-            self._buffer.set_res(i, memoryview(out.reshape(-1, order="F")))
-        self._cost_out = np.zeros(1)
-        self._cost_buffer, self._cost_trigger = problem.cost.buffer()
-        self._cost_buffer.set_arg(0, memoryview(self._u))
-        self._cost_buffer.set_arg(1, memoryview(self._p))
-        self._cost_buffer.set_res(0, memoryview(self._cost_out))
-        self._terms_out = np.zeros(problem.term_costs.numel_out(0))
-        self._terms_buffer, self._terms_trigger = problem.term_costs.buffer()
-        self._terms_buffer.set_arg(0, memoryview(self._u))
-        self._terms_buffer.set_arg(1, memoryview(self._p))
-        self._terms_buffer.set_res(0, memoryview(self._terms_out))
+                         np.zeros(nh), np.zeros((STATE_DIM, nh), order="F"), np.zeros(ns))
+        self._trigger = self._buffered(problem.gauss_newton_pieces, self._outputs)
+        self._cost_out = (np.zeros(1), np.zeros(ns))
+        self._cost_trigger = self._buffered(problem.casadi_cost, self._cost_out)
+        self._terms_out = (np.zeros(problem.casadi_term_costs.numel_out(0)), np.zeros(ns))
+        self._terms_trigger = self._buffered(problem.casadi_term_costs, self._terms_out)
+        self._safety_term = TERMS.index("safety")
+        #: The numpy safety rows bound to the parameter vector last given (`_bind`; None where
+        #: CasADi holds every row), and the hinge rows' steps: the CasADi rows' (hinge_steps),
+        #: then the bound numpy rows'.
+        self._bound, self._bound_params = None, None
+        self._steps = problem.hinge_steps
         self.evaluations = 0  #: Gauss-Newton evaluations since construction
         #: [S, m] the controls each block of state steps depends on (a tree's branches), or None
         self._column_blocks = getattr(layout, "branch_control_index", None)
 
+    def _buffered(self, function: ca.Function, outputs: tuple[np.ndarray, ...]):
+        """The trigger of `function` called on (self._u, self._p), writing into `outputs`."""
+        buffer, trigger = function.buffer()
+        buffer.set_arg(0, memoryview(self._u))
+        buffer.set_arg(1, memoryview(self._p))
+        for i, out in enumerate(outputs):
+            buffer.set_res(i, memoryview(out.reshape(-1, order="F")))
+        self._buffers.append(buffer)
+        return trigger
+
+    def _bind(self, params: np.ndarray) -> None:
+        """Take the parameter vector; gather the numpy safety rows for it (once per vector)."""
+        self._p[:] = params
+        rows = self.problem.safety_rows
+        if rows is None or (self._bound_params is not None and np.array_equal(self._bound_params, self._p)):
+            return
+        self._bound, self._bound_params = rows.bind(self._p), self._p.copy()
+        self._steps = np.concatenate([self.problem.hinge_steps, self._bound.step])
+
     def evaluate(self, u: np.ndarray, params: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """(cost, gradient [2T], Gauss-Newton Hessian J^T J [2T, 2T]) at u."""
-        self._p[:] = params
+        self._bind(params)
         point = self._evaluate(u)
         return point.cost, point.g, point.H
 
     def cost(self, u: np.ndarray, params: np.ndarray) -> float:
-        """1/2 ||r(u)||^2 through a preallocated buffer."""
-        self._p[:] = params
+        """1/2 ||r(u)||^2: the CasADi rows through preallocated buffers, plus the numpy rows."""
+        self._bind(params)
         self._u[:] = u
         self._cost_trigger()
-        return float(self._cost_out[0])
+        cost = float(self._cost_out[0][0])
+        return cost if self._bound is None else cost + self._bound.cost(self._cost_out[1])
 
     def term_costs(self, u: np.ndarray, params: np.ndarray) -> np.ndarray:
-        """[len(TERMS)] 1/2 ||r_i(u)||^2 per term, through a preallocated buffer (a copy)."""
-        self._p[:] = params
+        """[len(TERMS)] 1/2 ||r_i(u)||^2 per term (a copy), the numpy rows in "safety"."""
+        self._bind(params)
         self._u[:] = u
         self._terms_trigger()
-        return self._terms_out.copy()
+        terms = self._terms_out[0].copy()
+        if self._bound is not None:
+            terms[self._safety_term] += self._bound.cost(self._terms_out[1])
+        return terms
 
     def _evaluate(self, u: np.ndarray) -> "_Point":
         self._u[:] = u
         self._trigger()
         self.evaluations += 1
-        cost, g_out, ata, cross, btb, js_out, z, gz = self._outputs
+        cost, g_out, ata, cross, btb, js_out, z, gz, states = self._outputs
+        cost, z, gz = float(cost[0]), z.copy(), gz.copy()
+        if self._bound is not None:  # the numpy rows after the CasADi ones (self._steps)
+            z_safety, gz_safety = self._bound.arguments(states)
+            active_safety = np.maximum(z_safety, 0.0)
+            cost += 0.5 * float(active_safety @ active_safety)
+            z, gz = np.concatenate([z, z_safety]), np.hstack([gz, gz_safety])
         js = js_out.copy()
         g_s = g_out.copy()
         H_s = assemble_smooth_gauss_newton(g_s, ata, cross, btb, js, self._column_blocks)
@@ -168,7 +193,7 @@ class ProjectedLevenbergMarquardt:
         jz = hinge_jacobian(gz, js, self._steps, active)
         g = g_s + jz.T @ z[active]
         H = H_s + jz.T @ jz
-        return _Point(cost=float(cost[0]), g=g, H=H, g_smooth=g_s, H_smooth=H_s, z=z.copy(), gz=gz.copy(),
+        return _Point(cost=cost, g=g, H=H, g_smooth=g_s, H_smooth=H_s, z=z, gz=gz,
                       js=js, active=active, jz_active=jz)
 
     def solve(self, u0: np.ndarray, params: np.ndarray, lower: np.ndarray | None = None,
@@ -179,7 +204,7 @@ class ProjectedLevenbergMarquardt:
         s = self.settings
         self.lower = self.default_lower if lower is None else np.asarray(lower, dtype=float)
         self.upper = self.default_upper if upper is None else np.asarray(upper, dtype=float)
-        self._p[:] = params
+        self._bind(params)
         u = np.clip(np.asarray(u0, dtype=float), self.lower, self.upper)
         point = self._evaluate(u)
         cost = start_cost = point.cost

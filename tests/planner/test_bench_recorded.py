@@ -112,3 +112,22 @@ def test_the_replay_times_both_modes_and_the_tree_solves_on_a_small_recording():
         assert out["tree_solve_sqp"]["plans"] == out["tree_solve_ours"]["plans"] > 0
     again = replay_benchmark(recording, sqp=False)
     assert again["controls_sha256"] == out["controls_sha256"]  # the same plans every replay
+
+
+def test_the_ab_benchmark_reads_its_overrides_and_measures_how_far_plans_lie_apart():
+    from planner.bench_ab import parse_overrides, plan_differences, summary
+
+    assert parse_overrides(["safety_rows=casadi", "max_neighbours=4", "reproject=False"]) == {
+        "safety_rows": "casadi", "max_neighbours": 4, "reproject": False}
+    with pytest.raises(ValueError, match="'safety=casadi'.*PlannerConfig field"):
+        parse_overrides(["safety=casadi"])
+    with pytest.raises(ValueError, match="FIELD=VALUE"):
+        parse_overrides(["safety_rows"])
+    a = [np.zeros((3, 2)), np.ones((3, 2))]
+    b = [np.zeros((3, 2)), np.ones((3, 2)) + np.array([[0.0, 0.0], [0.0, 2e-7], [0.0, 0.0]])]
+    d = plan_differences(a, b)
+    assert d["fraction_bitwise_same"] == 0.5 and d["fraction_within_1e-6"] == 1.0
+    assert d["max_control_difference_max"] == pytest.approx(2e-7)
+    assert summary([0.001, 0.003], a)["controls_sha256"] == summary([0.002, 0.002], a)["controls_sha256"]
+    assert summary([0.001, 0.003], a)["controls_sha256"] != summary([0.001, 0.003], b)["controls_sha256"]
+    assert summary([0.001, 0.003], a)["median_ms"] == pytest.approx(2.0)
