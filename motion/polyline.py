@@ -9,6 +9,8 @@ import numpy as np
 
 #: Squared segment lengths are floored at this before dividing (repeated vertices) [m^2].
 MIN_SEGMENT_LENGTH2_M2 = 1e-12
+#: Points `nearest_segment` measures at a time (its buffers [NEAREST_CHUNK, segments] stay in cache).
+NEAREST_CHUNK = 64
 
 
 def polyline_arclength(line: np.ndarray) -> np.ndarray:
@@ -42,19 +44,39 @@ def nearest_segment(line: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, n
     """(index [n], fraction t in [0, 1] [n]) of the segment of the polyline `line` [m, 2] nearest to
     each of points [n, 2], for a line without repeated vertices.
 
-    The same foot as `project_on_segments`, with x and y held as separate [n, S] arrays: a third of
-    the time of [n, S, 2] arrays reduced over their last axis, for the planner, which projects
-    every step of every plan it considers.
+    The same foot as `project_on_segments`, with x and y held as separate [c, S] arrays, NEAREST_CHUNK
+    points at a time into reused buffers: a planner step projects thousands of neighbour points on
+    its route, and [n, S, 2] arrays reduced over their last axis, or [n, S] temporaries that outgrow
+    the cache, take two to three times as long for the same values.
     """
     dx, dy = np.diff(line[:, 0]), np.diff(line[:, 1])  # [S] segment vectors
     seg_len2 = dx * dx + dy * dy
-    rx = points[:, :1] - line[None, :-1, 0]  # [n, S] points relative to each segment's start
-    ry = points[:, 1:2] - line[None, :-1, 1]
-    frac = np.clip((rx * dx + ry * dy) / seg_len2, 0.0, 1.0)  # [n, S]
-    ex, ey = rx - frac * dx, ry - frac * dy  # [n, S] from the nearest point of each segment
-    idx = np.argmin(ex * ex + ey * ey, axis=1)
-    return idx, frac[np.arange(len(points)), idx]
-
+    x0, y0 = line[:-1, 0], line[:-1, 1]
+    n, segments = len(points), len(dx)
+    index, fraction = np.empty(n, dtype=np.intp), np.empty(n)
+    c = max(1, min(NEAREST_CHUNK, n))
+    rx, ry, frac, tmp, e2 = (np.empty((c, segments)) for _ in range(5))
+    for a in range(0, n, c):
+        b = min(a + c, n)
+        rx_, ry_, f, t, e = rx[:b - a], ry[:b - a], frac[:b - a], tmp[:b - a], e2[:b - a]
+        np.subtract(points[a:b, :1], x0, out=rx_)  # points relative to each segment's start
+        np.subtract(points[a:b, 1:2], y0, out=ry_)
+        np.multiply(rx_, dx, out=f)  # t = clip((r . d) / |d|^2, 0, 1)
+        np.multiply(ry_, dy, out=t)
+        np.add(f, t, out=f)
+        np.divide(f, seg_len2, out=f)
+        np.maximum(f, 0.0, out=f)
+        np.minimum(f, 1.0, out=f)
+        np.multiply(f, dx, out=t)  # |r - t d|^2
+        np.subtract(rx_, t, out=t)
+        np.multiply(t, t, out=e)
+        np.multiply(f, dy, out=t)
+        np.subtract(ry_, t, out=t)
+        np.multiply(t, t, out=t)
+        np.add(e, t, out=e)
+        i = np.argmin(e, axis=1)
+        index[a:b], fraction[a:b] = i, f[np.arange(b - a), i]
+    return index, fraction
 
 
 def nearest_segment_among(line: np.ndarray, points: np.ndarray, seg: np.ndarray,

@@ -49,6 +49,24 @@ def test_nearest_segment_finds_the_foot_project_on_polyline_finds():
     np.testing.assert_allclose(s, project_on_polyline(points, line)[0], atol=1e-9)
 
 
+def test_nearest_segment_in_chunks_is_the_whole_arrays_computation_bitwise():
+    from motion.polyline import NEAREST_CHUNK
+
+    rng = np.random.default_rng(1)
+    line = np.cumsum(rng.uniform(0.5, 2.0, (40, 2)) * [1.0, 0.4], axis=0)
+    points = rng.uniform(line.min(0) - 5.0, line.max(0) + 5.0, (2 * NEAREST_CHUNK + 7, 2))
+    dx, dy = np.diff(line[:, 0]), np.diff(line[:, 1])  # the formula over whole [n, S] arrays
+    rx, ry = points[:, :1] - line[None, :-1, 0], points[:, 1:2] - line[None, :-1, 1]
+    frac = np.clip((rx * dx + ry * dy) / (dx * dx + dy * dy), 0.0, 1.0)
+    ex, ey = rx - frac * dx, ry - frac * dy
+    want = np.argmin(ex * ex + ey * ey, axis=1)
+    idx, got = nearest_segment(line, points)
+    np.testing.assert_array_equal(idx, want)
+    np.testing.assert_array_equal(got, frac[np.arange(len(points)), want])
+    empty_idx, empty_frac = nearest_segment(line, np.zeros((0, 2)))
+    assert empty_idx.shape == empty_frac.shape == (0,)
+
+
 def test_a_line_of_one_point_is_refused():
     with pytest.raises(ValueError, match="at least 2 points"):
         project_on_polyline(np.zeros((1, 2)), np.zeros((1, 2)))
