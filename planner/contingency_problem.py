@@ -20,7 +20,7 @@ pairs instead (neighbour_pairs.py), sized by its `pair_capacities`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, partial
 
 import casadi as ca
 import numpy as np
@@ -28,7 +28,8 @@ import numpy as np
 from .config import PlannerConfig
 from .dynamics import CONTROL_DIM, STATE_DIM, rollout_symbolic
 from .residuals import (HINGE_TERMS, TERMS, ProblemFunctions, ProblemLayout, assemble_problem, build_residual_blocks,
-                        casadi_hinge_terms, hinge_steps, residual_column, safety_rows_of)
+                        casadi_hinge_terms, column_term_rows, every_row_symbols, hinge_steps, residual_column,
+                        safety_rows_of, term_cost_column)
 from .safety_rows import SafetyBlock
 
 
@@ -135,11 +136,19 @@ class TreeFunctions:
 
     layout: TreeLayout
     functions: ProblemFunctions  #: of U [n], P [P]; term_costs summed over the branches
-    #: (U, P) -> [S] 1/2 ||r_b||^2 of each branch's own rows, as weighted (the shared rows not
-    #: included), every row (a reference: `branch_cost_values` is the solver's)
-    branch_costs: ca.Function
-    #: (U, P) -> [S] the same of the CasADi rows (every row but functions.safety_rows), S [4N]
+    #: (U, P) -> [S] 1/2 ||r_b||^2 of each branch's CasADi rows (every row but functions.safety_rows),
+    #: as weighted (the shared rows not included), S [4N]
     casadi_branch_costs: ca.Function
+    #: [S] each branch's rows in the every-row residual column
+    branch_rows: tuple = ()
+
+    @property
+    def branch_costs(self) -> ca.Function:
+        """(U, P) -> [S] 1/2 ||r_b||^2 of each branch's own rows, every row (a reference:
+        `branch_cost_values` is the solver's); built on first use."""
+        U, P, r_u = self.functions.symbols[:3]
+        return self.functions._once("branch_costs", lambda: ca.Function(
+            "branch_costs", [U, P], [term_cost_column(r_u, self.branch_rows)]))
 
     @cached_property
     def branch_cost_values(self) -> "BranchCosts":
@@ -163,6 +172,82 @@ class BranchCosts:
         return costs
 
 
+@dataclass
+class _TreeRows:
+    """A tree problem's rows on one set of symbols (`_tree_rows`)."""
+
+    U: ca.SX
+    P: ca.SX
+    S: ca.SX
+    smooth: list  #: every branch's smooth blocks (TERMS order less HINGE_TERMS), branch after branch
+    hinges: list  #: the CasADi hinge arguments, branch after branch, then the shared segment's
+    signs: list
+    steps: list
+    column: list  #: the residual column's pieces: each branch's rows, then the shared segment's safety rows
+    rollouts: list
+    safety_blocks: list  #: the numpy safety rows' blocks, each branch's, then the shared segment's
+
+
+def _tree_rows(config: PlannerConfig, layout: TreeLayout, hinge_terms: tuple[str, ...]) -> _TreeRows:
+    """The rows of the tree of `layout` on fresh symbols: the hinge terms `hinge_terms` in CasADi,
+    the safety rows left to numpy where "safety" is not among them."""
+    branch, shared, T, Ts = layout.branch, layout.shared, layout.horizon, layout.shared_steps
+    with_safety = "safety" in hinge_terms
+    U = ca.SX.sym("U", layout.num_controls)
+    P = ca.SX.sym("P", layout.size)
+    S = ca.SX.sym("S", STATE_DIM * layout.steps)
+    out = _TreeRows(U, P, S, [], [], [], [], [], [], [])
+    for b in range(layout.branches):
+        states = S[b * STATE_DIM * T:(b + 1) * STATE_DIM * T]
+        controls = U[layout.branch_control_index[b].tolist()]
+        params = P[b * branch.size:(b + 1) * branch.size]
+        smooth, hinge_args = build_residual_blocks(config, branch, states, controls, params, with_safety=with_safety)
+        out.smooth += [smooth[name] for name in TERMS if name not in HINGE_TERMS]
+        out.hinges += [hinge_args[name] for name in hinge_terms]
+        out.signs += [np.full(branch.term_sizes[name], HINGE_TERMS[name]) for name in hinge_terms]
+        out.steps.append(b * T + hinge_steps(branch, hinge_terms))
+        out.safety_blocks.append(SafetyBlock(branch, param_offset=b * branch.size, state_offset=b * T, group=b))
+        out.column.append(residual_column(smooth, hinge_args))
+        state0 = params[branch.slices["state0"][0]]
+        out.rollouts += rollout_symbolic(state0, ca.reshape(controls, CONTROL_DIM, T).T, config.step_s,
+                                         config.wheelbase)
+    # The shared segment against every mode above the floor, on branch 0's states (all branches' are equal there).
+    out.safety_blocks.append(SafetyBlock(shared, param_offset=layout.branches * branch.size, state_offset=0,
+                                         group=layout.branches))
+    if with_safety:
+        _, shared_hinges = build_residual_blocks(config, shared, S[:STATE_DIM * Ts], U[:CONTROL_DIM * Ts],
+                                                 P[layout.branches * branch.size:])
+        z_shared = shared_hinges["safety"]
+        out.hinges.append(z_shared)
+        out.signs.append(np.ones(shared.term_sizes["safety"]))
+        out.steps.append(np.tile(np.repeat(np.arange(Ts), shared.discs), shared.neighbours * shared.modes))
+        out.column.append(ca.fmax(0, z_shared))
+    return out
+
+
+def _column_rows(layout: TreeLayout, hinge_terms: tuple[str, ...]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """(per term of TERMS its rows, per branch its rows) in the tree's residual column of `_tree_rows`
+    with the hinge terms `hinge_terms`: each branch's rows, then the shared segment's safety rows."""
+    terms = tuple(name for name in TERMS if name not in HINGE_TERMS or name in hinge_terms)
+    term_rows, branch_rows, at = {name: [] for name in TERMS}, [], 0
+    for _ in range(layout.branches):
+        rows = column_term_rows(layout.branch, terms, at)
+        for name, r in zip(TERMS, rows):
+            term_rows[name].append(r)
+        size = sum(len(r) for r in rows)
+        branch_rows.append(np.arange(at, at + size))
+        at += size
+    if "safety" in hinge_terms:
+        term_rows["safety"].append(at + np.arange(layout.shared.term_sizes["safety"]))
+    return [np.concatenate(term_rows[name]) for name in TERMS], branch_rows
+
+
+def _tree_symbols(config: PlannerConfig, layout: TreeLayout) -> tuple:
+    """(U, P, r(U), S, r(S, U), S(U)) of every row of the tree of `layout`."""
+    rows = _tree_rows(config, layout, tuple(HINGE_TERMS))
+    return every_row_symbols(rows.U, rows.P, rows.S, ca.vertcat(*rows.column), ca.vertcat(*rows.rollouts))
+
+
 def build_tree_problem(config: PlannerConfig, pairs: int, branches: int) -> TreeFunctions:
     """Build the tree problem of `branches` branches, each (and the shared segment) against up to
     `pairs` neighbour-mode pairs (seconds: S times a robust problem of pairs / K slots)."""
@@ -170,58 +255,18 @@ def build_tree_problem(config: PlannerConfig, pairs: int, branches: int) -> Tree
     branch = ProblemLayout(steps=T, neighbours=pairs, modes=1, discs=config.margins.ego_discs)
     shared = ProblemLayout(steps=Ts, neighbours=pairs, modes=1, discs=config.margins.ego_discs)
     layout = TreeLayout(branch, shared, branches)
-    U = ca.SX.sym("U", layout.num_controls)
-    P = ca.SX.sym("P", layout.size)
-    S = ca.SX.sym("S", STATE_DIM * layout.steps)
     hinges = casadi_hinge_terms(config)
     numpy_safety = "safety" not in hinges
-    smooth_rows, hinge_rows, full_rows, rollouts = [], [], [], []
-    signs, steps, term_rows, branch_rows = [], [], {name: [] for name in TERMS}, []
-    safety_blocks = []
-    at = 0
-    for b in range(branches):
-        states = S[b * STATE_DIM * T:(b + 1) * STATE_DIM * T]
-        controls = U[layout.branch_control_index[b].tolist()]
-        params = P[b * branch.size:(b + 1) * branch.size]
-        smooth, hinge_args = build_residual_blocks(config, branch, states, controls, params)
-        smooth_rows += [smooth[name] for name in TERMS if name not in HINGE_TERMS]
-        hinge_rows += [hinge_args[name] for name in hinges]
-        signs += [np.full(branch.term_sizes[name], HINGE_TERMS[name]) for name in hinges]
-        steps.append(b * T + hinge_steps(branch, hinges))
-        safety_blocks.append(SafetyBlock(branch, param_offset=b * branch.size, state_offset=b * T, group=b))
-        full_rows.append(residual_column(smooth, hinge_args))
-        for name in TERMS:
-            term_rows[name].append(at + np.arange(branch.term_sizes[name]))
-            at += branch.term_sizes[name]
-        branch_rows.append(np.arange(at - branch.num_residuals, at))
-        state0 = params[branch.slices["state0"][0]]
-        rollouts += rollout_symbolic(state0, ca.reshape(controls, CONTROL_DIM, T).T, config.step_s, config.wheelbase)
-    # The shared segment against every mode above the floor, on branch 0's states (all branches' are equal there).
-    shared_params = P[branches * branch.size:]
-    _, shared_hinges = build_residual_blocks(config, shared, S[:STATE_DIM * Ts], U[:CONTROL_DIM * Ts], shared_params)
-    z_shared = shared_hinges["safety"]
-    if not numpy_safety:
-        hinge_rows.append(z_shared)
-        signs.append(np.ones(shared.term_sizes["safety"]))
-        steps.append(np.tile(np.repeat(np.arange(Ts), shared.discs), shared.neighbours * shared.modes))
-    safety_blocks.append(SafetyBlock(shared, param_offset=branches * branch.size, state_offset=0, group=branches))
-    full_rows.append(ca.fmax(0, z_shared))
-    term_rows["safety"].append(at + np.arange(shared.term_sizes["safety"]))
-    term_rows = [np.concatenate(term_rows[name]) for name in TERMS]
-    numpy_rows = term_rows[TERMS.index("safety")] if numpy_safety else None
-    functions = assemble_problem(layout, U, P, S, ca.vertcat(*smooth_rows), ca.vertcat(*hinge_rows),
-                                 np.concatenate(signs), np.concatenate(steps), ca.vertcat(*full_rows),
-                                 ca.vertcat(*rollouts), term_rows, numpy_rows,
-                                 safety_rows_of(config, safety_blocks) if numpy_safety else None)
-    r_u, S_of_u = functions._symbols[2], functions._symbols[5]
-    casadi_rows = np.ones(r_u.shape[0], bool)
-    if numpy_rows is not None:
-        casadi_rows[numpy_rows] = False
-
-    def costs(rows_of_branches: list[np.ndarray]) -> ca.SX:
-        return ca.vertcat(*(0.5 * ca.sumsqr(r_u[rows.tolist()]) if len(rows) else ca.SX(0)
-                            for rows in rows_of_branches))
-
-    return TreeFunctions(layout, functions, ca.Function("branch_costs", [U, P], [costs(branch_rows)]),
-                         ca.Function("casadi_branch_costs", [U, P],
-                                     [costs([rows[casadi_rows[rows]] for rows in branch_rows]), S_of_u]))
+    rows = _tree_rows(config, layout, hinges)
+    column, rollouts = ca.vertcat(*rows.column), ca.vertcat(*rows.rollouts)
+    casadi_term_rows, casadi_branch_rows = _column_rows(layout, hinges)
+    term_rows, branch_rows = _column_rows(layout, tuple(HINGE_TERMS))  # of the every-row column
+    functions = assemble_problem(layout, rows.U, rows.P, rows.S, ca.vertcat(*rows.smooth), ca.vertcat(*rows.hinges),
+                                 np.concatenate(rows.signs), np.concatenate(rows.steps), column, rollouts,
+                                 casadi_term_rows, term_rows,
+                                 safety_rows_of(config, rows.safety_blocks) if numpy_safety else None,
+                                 partial(_tree_symbols, config, layout) if numpy_safety else None)
+    casadi_branch_costs = ca.Function("casadi_branch_costs", [rows.U, rows.P], [
+        term_cost_column(ca.Function("r_of_s", [rows.S, rows.U, rows.P], [column])(rollouts, rows.U, rows.P),
+                         casadi_branch_rows), rollouts])
+    return TreeFunctions(layout, functions, casadi_branch_costs, tuple(branch_rows))

@@ -39,9 +39,10 @@ arguments z and dz/dS_t, and the solver models them piecewise (solver.py).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from functools import cached_property
+from dataclasses import dataclass, field
+from functools import cached_property, partial
 from types import SimpleNamespace
+from typing import Callable
 
 import casadi as ca
 import numpy as np
@@ -170,16 +171,30 @@ def build_residuals(config: PlannerConfig, layout: ProblemLayout, states: ca.SX,
 
 
 def residual_column(smooth: dict[str, ca.SX], hinge_args: dict[str, ca.SX]) -> ca.SX:
-    """Residual column [R] (TERMS order) of the smooth blocks and the hinge arguments of build_residual_blocks."""
+    """Residual column (TERMS order) of the smooth blocks and the hinge arguments of
+    build_residual_blocks; a hinge term missing from hinge_args (numpy safety rows) is left out."""
     blocks = dict(smooth)
     for name, sign in HINGE_TERMS.items():
-        blocks[name] = sign * ca.fmax(0, hinge_args[name])
-    return ca.vertcat(*(blocks[name] for name in TERMS))
+        if name in hinge_args:
+            blocks[name] = sign * ca.fmax(0, hinge_args[name])
+    return ca.vertcat(*(blocks[name] for name in TERMS if name in blocks))
+
+
+def column_term_rows(layout: ProblemLayout, terms: tuple[str, ...] = TERMS, at: int = 0) -> list[np.ndarray]:
+    """Per term of TERMS, its rows in a residual column of `layout` holding `terms` (TERMS order)
+    from row `at` on; a term left out of the column has none."""
+    rows, end = [], at
+    for name in TERMS:
+        size = layout.term_sizes[name] if name in terms else 0
+        rows.append(np.arange(end, end + size))
+        end += size
+    return rows
 
 
 def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: ca.SX, controls_flat: ca.SX,
-                          params: ca.SX) -> tuple[dict[str, ca.SX], dict[str, ca.SX]]:
-    """The smooth residual blocks, and the hinge arguments z of HINGE_TERMS (residual sign * max(0, z)).
+                          params: ca.SX, with_safety: bool = True) -> tuple[dict[str, ca.SX], dict[str, ca.SX]]:
+    """The smooth residual blocks, and the hinge arguments z of HINGE_TERMS (residual sign * max(0, z));
+    without the safety rows' (most of a build) where not `with_safety`.
 
     Every hinge argument depends on one step's state only: z_nonneg,t = -w_0 v_t,
     z_safety,jkti = w_s sqrt(p_jk) (c*_j - c_jkti), z_yield,t = w_y (s_t + g0 + tau v_t - lim_t).
@@ -233,7 +248,8 @@ def build_residual_blocks(config: PlannerConfig, layout: ProblemLayout, states: 
     gaps = config.conflicts
     hinge_args["yield_gap"] = w.yield_gap * (ref_s + s_loc + gaps.standstill_gap + gaps.time_gap * v - yield_limit)
 
-    hinge_args["safety"] = _safety_clearances(config, layout, w.safety, params, x, y, psi)
+    if with_safety:
+        hinge_args["safety"] = _safety_clearances(config, layout, w.safety, params, x, y, psi)
     return blocks, hinge_args
 
 
@@ -304,10 +320,11 @@ def casadi_hinge_terms(config: PlannerConfig) -> tuple[str, ...]:
 
 @dataclass
 class ProblemFunctions:
-    """CasADi Functions of (U [2T], P) built once per planner."""
+    """CasADi Functions of (U [2T], P) built once per planner: those the solver calls, and the
+    reference Functions of every row (`residual`, `cost`, `term_costs`, `jacobian`,
+    `gauss_newton`), built on first use."""
 
     layout: ProblemLayout
-    residual: ca.Function  #: (U, P) -> r [R], every row
     #: (U, P) -> cost [1] of the CasADi rows (every row but `safety_rows`), then the condensed
     #: Gauss-Newton pieces of the smooth rows: g [2T], A^T A blocks [4, 4T], Js^T A^T B [2T, 2T],
     #: B^T B [2T, 2T], Js [4T, 2T]; then the CasADi hinge rows: z [Nh] and dz/dS_t [4, Nh] (each
@@ -315,26 +332,55 @@ class ProblemFunctions:
     gauss_newton_pieces: ca.Function
     hinge_steps: np.ndarray  #: [Nh]
     hinge_signs: np.ndarray  #: [Nh] residual = sign * max(0, z)
-    cost: ca.Function  #: (U, P) -> cost [1], every row (a reference: the solver's is `casadi_cost`)
-    term_costs: ca.Function  #: (U, P) -> [len(TERMS)] 1/2 ||r_i||^2 per term, every row (a reference)
     states: ca.Function  #: (U, P) -> S [4T]
-    #: (U, P) -> cost [1] of the CasADi rows, S [4T]
-    casadi_cost: ca.Function
+    casadi_cost: ca.Function  #: (U, P) -> cost [1] of the CasADi rows, S [4T]
     #: (U, P) -> [len(TERMS)] 1/2 ||r_i||^2 per term of the CasADi rows, S [4T]
     casadi_term_costs: ca.Function
     #: the rows evaluated in numpy (PlannerConfig.safety_rows), None where CasADi holds every row
     safety_rows: SafetyRows | None = None
-    _symbols: tuple = ()  #: (U, P, r(U), S, r(S, U), S(U)), for the Functions built on first use
-    _jacobian: ca.Function | None = None
-    _gauss_newton: ca.Function | None = None
+    #: the rows of the every-row residual column r that make each term (TERMS order)
+    term_rows: tuple = ()
+    #: () -> (U, P, r(U), S, r(S, U), S(U)) of every row; where the safety rows are numpy ones,
+    #: their expressions are most of a build, so they are built only when a reference needs them
+    build_symbols: Callable[[], tuple] | None = field(default=None, repr=False, compare=False)
+    _symbols: tuple = ()  #: what build_symbols built
+    _built: dict = field(default_factory=dict, repr=False, compare=False)  #: the reference Functions built
+
+    @property
+    def symbols(self) -> tuple:
+        """(U, P, r(U), S, r(S, U), S(U)) of every row, built on first use."""
+        if not self._symbols:
+            self._symbols = self.build_symbols()
+        return self._symbols
+
+    def _once(self, name: str, build: Callable[[], ca.Function]) -> ca.Function:
+        if name not in self._built:
+            self._built[name] = build()
+        return self._built[name]
+
+    @property
+    def residual(self) -> ca.Function:
+        """(U, P) -> r [R], every row."""
+        return self._once("residual", lambda: ca.Function("residual", self.symbols[:2], [self.symbols[2]]))
+
+    @property
+    def cost(self) -> ca.Function:
+        """(U, P) -> 1/2 ||r||^2 [1], every row (the solver's is `casadi_cost` plus `safety_rows`)."""
+        return self._once("cost", lambda: ca.Function("cost", self.symbols[:2], [0.5 * ca.sumsqr(self.symbols[2])]))
+
+    @property
+    def term_costs(self) -> ca.Function:
+        """(U, P) -> [len(TERMS)] 1/2 ||r_i||^2 per term, every row."""
+        return self._once("term_costs", lambda: ca.Function(
+            "term_costs", self.symbols[:2], [term_cost_column(self.symbols[2], self.term_rows)]))
 
     @property
     def jacobian(self) -> ca.Function:
         """(U, P) -> J [R, 2T] dense, for the scipy reference; built on first use (seconds)."""
-        if self._jacobian is None:
-            U, P, r = self._symbols[:3]
-            self._jacobian = ca.Function("jacobian", [U, P], [ca.densify(ca.jacobian(r, U))])
-        return self._jacobian
+        def build():
+            U, P, r = self.symbols[:3]
+            return ca.Function("jacobian", [U, P], [ca.densify(ca.jacobian(r, U))])
+        return self._once("jacobian", build)
 
     @property
     def gauss_newton(self) -> ca.Function:
@@ -343,8 +389,8 @@ class ProblemFunctions:
         The planner's own solver assembles H in numpy from `gauss_newton_pieces` instead
         (solver.py), which costs a third of the CasADi instructions.
         """
-        if self._gauss_newton is None:
-            U, P, r_u, S, r_of_s, S_of_u = self._symbols
+        def build():
+            U, P, r_u, S, r_of_s, S_of_u = self.symbols
             # Condensed through the rollout: sqpmethod's fastest Hessian on this problem.
             A, B = ca.jacobian(r_of_s, S), ca.jacobian(r_of_s, U)
             pieces = ca.Function("pieces", [S, U, P], [ca.mtimes(A.T, A), ca.mtimes(A.T, B), ca.mtimes(B.T, B),
@@ -354,9 +400,13 @@ class ProblemFunctions:
             cross = ca.mtimes(Js.T, AtB)
             H = ca.mtimes(ca.mtimes(Js.T, AtA), Js) + cross + cross.T + BtB
             g = ca.mtimes(Js.T, Atr) + Btr
-            self._gauss_newton = ca.Function("gauss_newton", [U, P], [0.5 * ca.sumsqr(r_u), g, ca.densify(H)],
-                                             {"cse": True})
-        return self._gauss_newton
+            return ca.Function("gauss_newton", [U, P], [0.5 * ca.sumsqr(r_u), g, ca.densify(H)], {"cse": True})
+        return self._once("gauss_newton", build)
+
+
+def term_cost_column(r: ca.SX, term_rows) -> ca.SX:
+    """[len(term_rows)] 1/2 ||r[rows]||^2 of each term's rows of the residual column r."""
+    return ca.vertcat(*(0.5 * ca.sumsqr(r[rows.tolist()]) if len(rows) else ca.SX(0) for rows in term_rows))
 
 
 def assemble_smooth_gauss_newton(g_smooth: np.ndarray, ata_blocks: np.ndarray, cross: np.ndarray,
@@ -394,30 +444,46 @@ def hinge_jacobian(gz: np.ndarray, js: np.ndarray, steps: np.ndarray, rows: np.n
 
 
 def build_problem(config: PlannerConfig, neighbours: int | None = None, modes: int | None = None) -> ProblemFunctions:
-    """Build the symbolic problem and its Functions (seconds for 10 neighbours x 6 modes); modes=1
-    builds a pair layout (neighbour_pairs.py)."""
+    """Build the symbolic problem and its Functions (about a second for 10 neighbours x 6 modes
+    with numpy safety rows); modes=1 builds a pair layout (neighbour_pairs.py)."""
     layout = ProblemLayout(steps=config.horizon_steps,
                            neighbours=config.max_neighbours if neighbours is None else neighbours,
                            modes=config.num_modes if modes is None else modes, discs=config.margins.ego_discs)
-    T = layout.steps
-    U = ca.SX.sym("U", layout.num_controls)
-    P = ca.SX.sym("P", layout.size)
-    S = ca.SX.sym("S", STATE_DIM * T)
-    smooth, hinge_args = build_residual_blocks(config, layout, S, U, P)
-    r_smooth = ca.vertcat(*(smooth[name] for name in TERMS if name not in HINGE_TERMS))
     hinges = casadi_hinge_terms(config)
+    numpy_safety = "safety" not in hinges
+    U, P, S, smooth, hinge_args, S_of_u = _robust_rows(config, layout, with_safety=not numpy_safety)
+    r_smooth = ca.vertcat(*(smooth[name] for name in TERMS if name not in HINGE_TERMS))
     z = ca.vertcat(*(hinge_args[name] for name in hinges))
     signs = np.concatenate([np.full(layout.term_sizes[name], HINGE_TERMS[name]) for name in hinges])
+    casadi_terms = tuple(name for name in TERMS if name in smooth or name in hinge_args)
+    return assemble_problem(
+        layout, U, P, S, r_smooth, z, signs, hinge_steps(layout, hinges), residual_column(smooth, hinge_args), S_of_u,
+        column_term_rows(layout, casadi_terms), column_term_rows(layout),
+        safety_rows_of(config, [SafetyBlock(layout)]) if numpy_safety else None,
+        partial(robust_symbols, config, layout) if numpy_safety else None)
+
+
+def _robust_rows(config: PlannerConfig, layout: ProblemLayout, with_safety: bool) -> tuple:
+    """(U, P, S, smooth blocks, hinge arguments, S(U)) of a robust problem on fresh symbols."""
+    U = ca.SX.sym("U", layout.num_controls)
+    P = ca.SX.sym("P", layout.size)
+    S = ca.SX.sym("S", STATE_DIM * layout.steps)
+    smooth, hinge_args = build_residual_blocks(config, layout, S, U, P, with_safety=with_safety)
     state0 = P[layout.slices["state0"][0]]
-    U_rows = ca.reshape(U, CONTROL_DIM, T).T
+    U_rows = ca.reshape(U, CONTROL_DIM, layout.steps).T
     S_of_u = ca.vertcat(*rollout_symbolic(state0, U_rows, config.step_s, config.wheelbase))
-    sizes = layout.term_sizes
-    ends = np.cumsum([sizes[name] for name in TERMS])
-    term_rows = [np.arange(end - sizes[name], end) for name, end in zip(TERMS, ends)]
-    numpy_rows = np.zeros(0, dtype=int) if "safety" in hinges else term_rows[TERMS.index("safety")]
-    safety = None if "safety" in hinges else safety_rows_of(config, [SafetyBlock(layout)])
-    return assemble_problem(layout, U, P, S, r_smooth, z, signs, hinge_steps(layout, hinges),
-                            build_residuals(config, layout, S, U, P), S_of_u, term_rows, numpy_rows, safety)
+    return U, P, S, smooth, hinge_args, S_of_u
+
+
+def robust_symbols(config: PlannerConfig, layout: ProblemLayout) -> tuple:
+    """(U, P, r(U), S, r(S, U), S(U)) of every row of the robust problem of `layout`."""
+    U, P, S, smooth, hinge_args, S_of_u = _robust_rows(config, layout, with_safety=True)
+    return every_row_symbols(U, P, S, residual_column(smooth, hinge_args), S_of_u)
+
+
+def every_row_symbols(U: ca.SX, P: ca.SX, S: ca.SX, r_of_s: ca.SX, S_of_u: ca.SX) -> tuple:
+    """(U, P, r(U), S, r(S, U), S(U)) of a residual column r(S, U) [R] and its rollout S(U)."""
+    return U, P, ca.Function("r_of_s", [S, U, P], [r_of_s])(S_of_u, U, P), S, r_of_s, S_of_u
 
 
 def safety_rows_of(config: PlannerConfig, blocks: list[SafetyBlock]) -> SafetyRows:
@@ -426,19 +492,20 @@ def safety_rows_of(config: PlannerConfig, blocks: list[SafetyBlock]) -> SafetyRo
 
 
 def assemble_problem(layout, U: ca.SX, P: ca.SX, S: ca.SX, r_smooth: ca.SX, z: ca.SX, signs: np.ndarray,
-                     steps: np.ndarray, r_full: ca.SX, S_of_u: ca.SX, term_rows: list[np.ndarray],
-                     numpy_rows: np.ndarray | None = None, safety_rows: SafetyRows | None = None
-                     ) -> ProblemFunctions:
+                     steps: np.ndarray, r_casadi: ca.SX, S_of_u: ca.SX, casadi_term_rows: list[np.ndarray],
+                     term_rows: list[np.ndarray], safety_rows: SafetyRows | None = None,
+                     build_symbols: Callable[[], tuple] | None = None) -> ProblemFunctions:
     """The Functions of a problem given as expressions of states S [4N], controls U, parameters P:
     the smooth rows r_smooth, the hinge arguments z of the CasADi hinge rows (residual signs *
     max(0, z), each a function of the state at its step of `steps` [Nh], N state steps), the
-    residual column r_full (every row), the rollout S_of_u (S as a function of U and P), the rows
-    of r_full that make each entry of term_costs, and the rows of r_full evaluated in numpy instead
-    (`numpy_rows`, the rows of `safety_rows`; none by default). `layout` needs `steps` (N),
-    `num_controls` and `size` (a ProblemLayout, or contingency_problem's TreeLayout, whose N steps
-    are the branches' steps side by side)."""
+    column r_casadi of every row CasADi evaluates with the rows of each term in it
+    (`casadi_term_rows`), the rollout S_of_u (S as a function of U and P), the rows of each term
+    in the every-row column (`term_rows`), and, where CasADi does not hold every row, the rows
+    evaluated in numpy (`safety_rows`) and what builds the every-row symbols (`build_symbols`,
+    ProblemFunctions; None: r_casadi is every row). `layout` needs `steps` (N), `num_controls` and
+    `size` (a ProblemLayout, or contingency_problem's TreeLayout, whose N steps are the branches'
+    steps side by side)."""
     N = layout.steps
-    numpy_rows = np.zeros(0, dtype=int) if numpy_rows is None else np.asarray(numpy_rows, dtype=int)
     # dz/dS_t per hinge row, [4, Nh], grouped by step to keep the Jacobians small.
     gz_cols: list = [None] * len(steps)
     for t in range(N):
@@ -460,38 +527,27 @@ def assemble_problem(layout, U: ca.SX, P: ca.SX, S: ca.SX, r_smooth: ca.SX, z: c
     if AtA.nnz() != blocks.nnz():
         raise RuntimeError("A^T A is not block-diagonal: a residual touches two steps' states")
     pieces = ca.Function("gn_pieces", [S, U, P],
-                         [r_full, ca.mtimes(At, r_smooth), ca.mtimes(B.T, r_smooth), blocks,
+                         [r_casadi, ca.mtimes(At, r_smooth), ca.mtimes(B.T, r_smooth), blocks,
                           ca.mtimes(At, B), ca.mtimes(B.T, B), z, gz])
     Js = ca.jacobian(S_of_u, U)
     r_u, Atr, Btr, ata_blocks, AtB, BtB, z_u, gz_u = pieces(S_of_u, U, P)
     g_smooth = ca.mtimes(Js.T, Atr) + Btr  # sparse products: cheap in CasADi
     cross = ca.mtimes(Js.T, AtB)
-    # The CasADi rows: every row but numpy_rows; an SX Function holds only the instructions its
-    # outputs need, so the numpy rows cost the Functions below nothing.
-    casadi_rows = np.setdiff1d(np.arange(r_u.shape[0]), numpy_rows)
-    position = np.full(r_u.shape[0], -1)
-    position[casadi_rows] = np.arange(len(casadi_rows))
-    r_casadi = r_u[casadi_rows.tolist()]
-
-    def term_values(r: ca.SX, rows_of_terms: list[np.ndarray]) -> ca.SX:
-        return ca.vertcat(*(0.5 * ca.sumsqr(r[rows.tolist()]) if len(rows) else ca.SX(0) for rows in rows_of_terms))
-
-    casadi_term_rows = [position[rows][position[rows] >= 0] for rows in term_rows]
+    cost = 0.5 * ca.sumsqr(r_u)
     opts = {"cse": True}
     return ProblemFunctions(
         layout=layout,
-        residual=ca.Function("residual", [U, P], [r_u]),
         gauss_newton_pieces=ca.Function(
             "gauss_newton_pieces", [U, P],
-            [0.5 * ca.sumsqr(r_casadi), g_smooth, ca.densify(ata_blocks), ca.densify(cross), ca.densify(BtB),
-             ca.densify(Js), z_u, ca.densify(gz_u), S_of_u], opts),
+            [cost, g_smooth, ca.densify(ata_blocks), ca.densify(cross), ca.densify(BtB), ca.densify(Js),
+             z_u, ca.densify(gz_u), S_of_u], opts),
         hinge_steps=steps,
         hinge_signs=signs,
-        cost=ca.Function("cost", [U, P], [0.5 * ca.sumsqr(r_u)]),
-        term_costs=ca.Function("term_costs", [U, P], [term_values(r_u, term_rows)]),
         states=ca.Function("states", [U, P], [S_of_u]),
-        casadi_cost=ca.Function("casadi_cost", [U, P], [0.5 * ca.sumsqr(r_casadi), S_of_u], opts),
-        casadi_term_costs=ca.Function("casadi_term_costs", [U, P], [term_values(r_casadi, casadi_term_rows), S_of_u]),
+        casadi_cost=ca.Function("casadi_cost", [U, P], [cost, S_of_u], opts),
+        casadi_term_costs=ca.Function("casadi_term_costs", [U, P], [term_cost_column(r_u, casadi_term_rows), S_of_u]),
         safety_rows=safety_rows,
-        _symbols=(U, P, r_u, S, r_full, S_of_u),
+        term_rows=tuple(term_rows),
+        build_symbols=build_symbols,
+        _symbols=(U, P, r_u, S, r_casadi, S_of_u) if build_symbols is None else (),
     )

@@ -7,8 +7,10 @@ for it (a lock per problem) and load the file, which takes a tenth of the build.
 each problem is held in memory after its first use.
 
 A loaded ProblemFunctions is the built one Function for Function (CasADi's own serialisation);
-the symbols its lazily built Functions (`jacobian`, `gauss_newton`) differentiate are rebuilt by
-calling the loaded Functions on fresh symbols, the same expressions up to common subexpressions.
+the symbols its lazily built reference Functions (`residual`, `cost`, `term_costs`, `jacobian`,
+`gauss_newton`) work on are rebuilt by calling the loaded Functions on fresh symbols, the same
+expressions up to common subexpressions, or, where the problem builds them on first use (numpy
+safety rows), built by its own builder when a test needs them.
 """
 from __future__ import annotations
 
@@ -21,8 +23,10 @@ from pathlib import Path
 
 import casadi as ca
 
-#: The field of ProblemFunctions holding its symbols, (U, P, r(U), S, r(S, U), S(U)).
+#: The field of ProblemFunctions holding its symbols, (U, P, r(U), S, r(S, U), S(U)), and the one
+#: holding the reference Functions it built (rebuilt on use in the loading process).
 SYMBOLS_FIELD = "_symbols"
+BUILT_FIELD = "_built"
 #: The extra Function saved beside the problem's own: r(S, U, P), the residuals of the states.
 RESIDUAL_OF_STATES = "residual_of_states"
 
@@ -33,13 +37,17 @@ def problem_file_stem(key) -> str:
 
 
 def _pack(problem) -> dict:
-    """The problem's fields, every Function serialised, the symbols replaced by r(S, U, P)."""
+    """The problem's fields, every Function serialised; its every-row symbols, where it holds them
+    (CasADi evaluates every row), replaced by r(S, U, P), else left to its picklable builder."""
     packed = {}
     for field in dataclasses.fields(problem):
         value = getattr(problem, field.name)
+        if field.name == BUILT_FIELD:
+            continue
         if field.name == SYMBOLS_FIELD:
-            U, P, _, S, r_of_s, _ = value
-            packed[RESIDUAL_OF_STATES] = ca.Function(RESIDUAL_OF_STATES, [S, U, P], [r_of_s]).serialize()
+            if value:
+                U, P, _, S, r_of_s, _ = value
+                packed[RESIDUAL_OF_STATES] = ca.Function(RESIDUAL_OF_STATES, [S, U, P], [r_of_s]).serialize()
         elif isinstance(value, ca.Function):
             packed[field.name] = ("function", value.serialize())
         else:
@@ -57,10 +65,12 @@ def _unpack(problem_type, packed: dict):
         fields[name] = ca.Function.deserialize(value) if kind == "function" else value
     if RESIDUAL_OF_STATES in packed:
         r_of_s_fn = ca.Function.deserialize(packed[RESIDUAL_OF_STATES])
-        U = ca.SX.sym("U", fields["residual"].size1_in(0))
-        P = ca.SX.sym("P", fields["residual"].size1_in(1))
+        states = fields["states"]
+        U = ca.SX.sym("U", states.size1_in(0))
+        P = ca.SX.sym("P", states.size1_in(1))
         S = ca.SX.sym("S", r_of_s_fn.size1_in(0))
-        fields[SYMBOLS_FIELD] = (U, P, fields["residual"](U, P), S, r_of_s_fn(S, U, P), fields["states"](U, P))
+        S_of_u = states(U, P)
+        fields[SYMBOLS_FIELD] = (U, P, r_of_s_fn(S_of_u, U, P), S, r_of_s_fn(S, U, P), S_of_u)
     return problem_type(**fields)
 
 

@@ -4,8 +4,10 @@ Functions included, and a problem is built once per directory."""
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from planner import PlannerConfig
+from planner.config import SAFETY_ROWS
 from planner.residuals import build_problem
 from tests.problem_build_cache import ProblemBuildCache
 
@@ -18,19 +20,22 @@ def _outputs(function, *args):
     return [np.array(o) for o in (out if isinstance(out, (list, tuple)) else [out])]
 
 
-def test_a_loaded_problem_computes_what_the_built_one_does(tmp_path):
+@pytest.mark.parametrize("safety_rows", SAFETY_ROWS)
+def test_a_loaded_problem_computes_what_the_built_one_does(tmp_path, safety_rows):
     builds = []
 
     def counting_build(config, neighbours=None):
         builds.append(neighbours)
         return build_problem(config, neighbours)
 
-    built = ProblemBuildCache(counting_build, lambda c, n: (c, n), tmp_path)(SMALL, 1)
-    loaded = ProblemBuildCache(counting_build, lambda c, n: (c, n), tmp_path)(SMALL, 1)  # another process's view
+    config = replace(SMALL, safety_rows=safety_rows)
+    built = ProblemBuildCache(counting_build, lambda c, n: (c, n), tmp_path)(config, 1)
+    loaded = ProblemBuildCache(counting_build, lambda c, n: (c, n), tmp_path)(config, 1)  # another process's view
     assert builds == [1] and loaded is not built
     rng = np.random.default_rng(0)
     U, P = rng.normal(size=built.layout.num_controls), rng.normal(size=built.layout.size)
-    for name in ("residual", "gauss_newton_pieces", "cost", "term_costs", "states", "jacobian", "gauss_newton"):
+    for name in ("residual", "gauss_newton_pieces", "cost", "term_costs", "states", "casadi_cost",
+                 "casadi_term_costs", "jacobian", "gauss_newton"):
         for a, b in zip(_outputs(getattr(built, name), U, P), _outputs(getattr(loaded, name), U, P)):
             np.testing.assert_array_equal(a, b, err_msg=name)
     np.testing.assert_array_equal(built.hinge_steps, loaded.hinge_steps)
@@ -57,5 +62,5 @@ def test_the_fields_left_out_of_the_key_do_not_change_the_problem():
     assert {f for f in NOT_IN_THE_PROBLEM if getattr(other, f) != getattr(SMALL, f)} == set(NOT_IN_THE_PROBLEM) - {
         "contingency"}
     a, b = build_problem(SMALL, 1), build_problem(other, 1)
-    for name in ("residual", "gauss_newton_pieces", "cost", "term_costs", "states"):
+    for name in ("residual", "gauss_newton_pieces", "cost", "term_costs", "states", "casadi_cost", "casadi_term_costs"):
         assert getattr(a, name).serialize() == getattr(b, name).serialize(), name
