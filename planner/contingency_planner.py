@@ -161,10 +161,12 @@ def scenario_rows(step: TreeStep, s: int, threshold: float) -> np.ndarray:
     """[C'] bool: the occupancy rows of scenario s's world: the branched neighbours' assigned modes,
     the other neighbours' modes of p >= threshold."""
     occ, sc = step.occupancy, step.scenarios
-    rows = np.zeros(occ.size, bool)
-    for c in range(occ.size):
-        modes = sc.modes_of(s, int(occ.neighbour[c]))
-        rows[c] = occ.probability[c] >= threshold if modes is None else int(occ.mode[c]) in modes
+    rows = occ.probability >= threshold
+    for j in np.unique(occ.neighbour):
+        modes = sc.modes_of(s, int(j))
+        if modes is not None:
+            mine = occ.neighbour == j
+            rows[mine] = np.isin(occ.mode[mine], modes)
     return rows
 
 
