@@ -77,25 +77,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int_at_least(1), default=DEFAULT_STEPS, help="policy steps timed per scene")
     parser.add_argument("--seed", type=int_at_least(0), default=1000, help="first episode seed (away from the reported seeds)")
     parser.add_argument("--json", default=None, help="also write the JSON to this file")
+    parser.add_argument("--planner-config", default=None,
+                        help="planner overrides: a JSON object of PlannerConfig fields, inline or in a file "
+                             "(e.g. '{\"safety_rows\": \"casadi\"}' for the baseline of a planner change)")
 
 
 def main(args: argparse.Namespace) -> int:
-    from sim.loop.policies.registry import build_policy
+    from sim.loop.runner import build_policy_with_overrides, read_planner_overrides
     from sim.scene.process import fix_threads
 
     if args.steps < 1:
         raise ArgumentError(f"--steps must be >= 1, got {args.steps}")
+    overrides = read_planner_overrides(args.planner_config)  # checked before minutes of builds
     fix_threads()
     load_before = os.getloadavg()[0]
     machine = machine_fields()  # the code as this process loaded it, before minutes of builds
     t0 = time.perf_counter()
-    policy = build_policy(args.policy)
+    policy = build_policy_with_overrides(args.policy, overrides)
     planner = getattr(policy, "planner", None)
     if planner is not None:  # every problem size now, so no timed step includes a build
         planner.build_all_sizes()  # in contingency mode every tree problem too (minutes)
     build_s = time.perf_counter() - t0
     result = {
-        "benchmark": "loop", "policy": policy.name, "steps_per_scene": args.steps,
+        "benchmark": "loop", "policy": policy.name, "planner_overrides": overrides, "steps_per_scene": args.steps,
         "setup_s": build_s, **machine,
         "required_median_ms": REQUIRED_MEDIAN_MS, "target_median_ms": TARGET_MEDIAN_MS, "scenes": {},
     }

@@ -120,14 +120,19 @@ def read_planner_overrides(spec: str | None) -> str:
 # --------------------------------------------------------------------------------- one task
 
 
-@functools.lru_cache(maxsize=None)
-def _policy(policy: str, planner_overrides: str = ""):
-    """This process's policy (sim.loop.policies.registry), built once (a planner build takes seconds) and
-    reset by each episode."""
+def build_policy_with_overrides(policy: str, planner_overrides: str = ""):
+    """The registered policy (sim.loop.policies.registry) with the planner overrides of
+    read_planner_overrides ("" none) on the closed loop's PlannerConfig."""
     from sim.loop.policies.closed_loop_config import planner_config
     from sim.loop.policies.registry import build_policy
 
     return build_policy(policy, planner_config(json.loads(planner_overrides)) if planner_overrides else None)
+
+
+@functools.lru_cache(maxsize=None)
+def _policy(policy: str, planner_overrides: str = ""):
+    """This process's policy, built once (a planner build takes seconds) and reset by each episode."""
+    return build_policy_with_overrides(policy, planner_overrides)
 
 
 def simulate_task(task: EpisodeTask, scenario: Scenario) -> EpisodeLog:
