@@ -20,6 +20,8 @@ def test_a_bad_override_fails_naming_the_field_before_any_build():
 
 
 def test_the_overrides_reach_the_policys_planner():
-    policy = build_policy_with_overrides("cv-planner", read_planner_overrides('{"safety_rows": "casadi"}'))
-    assert policy.planner.config.safety_rows == "casadi"
-    assert build_policy_with_overrides("cv-planner").planner.config.safety_rows == "numpy"
+    small = '"max_neighbours": 2, "neighbour_capacities": [1, 1, 2]'  # a planner built in a second
+    policy = build_policy_with_overrides("cv-planner", read_planner_overrides('{"safety_rows": "casadi", %s}' % small))
+    assert policy.planner.config.safety_rows == "casadi" and policy.planner.config.max_neighbours == 2
+    default = build_policy_with_overrides("cv-planner", read_planner_overrides("{%s}" % small))
+    assert default.planner.config.safety_rows == "numpy"
