@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import ast
 import hashlib
-import json
 import os
 import sys
 import time
@@ -26,9 +25,8 @@ from dataclasses import fields, replace
 
 import numpy as np
 
-from atomic_io import write_text_atomic
-
 from .bench_inputs import InputRecording
+from .bench_replay import emit_json
 from .config import MODE_ROBUST, PLANNER_MODES, PlannerConfig
 from .planner import Planner
 
@@ -128,12 +126,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     if args.limit is not None and args.limit < 1:
         raise ValueError(f"--limit={args.limit} must be at least 1")
-    result = ab_benchmark(InputRecording.load(args.inputs), args.mode, parse_overrides(args.set),
-                          parse_overrides(args.baseline), args.limit)
-    text = json.dumps(result, indent=1)
-    if args.json:
-        write_text_atomic(args.json, text + "\n")
-    print(text)
+    emit_json(ab_benchmark(InputRecording.load(args.inputs), args.mode, parse_overrides(args.set),
+                           parse_overrides(args.baseline), args.limit), args.json)
     return 0
 
 

@@ -225,12 +225,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     if args.limit is not None and args.limit < 1:
         raise ValueError(f"--limit={args.limit} must be at least 1")
-    result = replay_benchmark(InputRecording.load(args.inputs), sqp=not args.no_sqp, limit=args.limit)
-    text = json.dumps(result, indent=1)
-    if args.json:
-        write_text_atomic(args.json, text + "\n")
-    print(text)
+    emit_json(replay_benchmark(InputRecording.load(args.inputs), sqp=not args.no_sqp, limit=args.limit), args.json)
     return 0
+
+
+def emit_json(result: dict, path: str | None) -> None:
+    """Print the result JSON, and write it to `path` (atomically) where given."""
+    text = json.dumps(result, indent=1)
+    if path:
+        write_text_atomic(path, text + "\n")
+    print(text)
 
 
 if __name__ == "__main__":  # pragma: no cover

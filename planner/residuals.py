@@ -35,7 +35,10 @@ B = dr/dU, Js = dS/dU through the rollout,
 where A^T A is block-diagonal (every residual touches one step's state), so H costs
 far fewer operations than forming J = A Js + B and J^T J. The hinge rows (v >= 0 and
 safety: sign * max(0, z)) are kept out of these pieces: the Function returns their
-arguments z and dz/dS_t, and the solver models them piecewise (solver.py).
+arguments z and dz/dS_t, and the solver models them piecewise (solver.py). By default
+(PlannerConfig.safety_rows) the safety rows are not CasADi expressions at all: numpy
+evaluates them on the states the Function returns (safety_rows.py), and only the reference
+Functions of every row build their expressions, on first use.
 """
 from __future__ import annotations
 
@@ -162,12 +165,6 @@ HINGE_TERMS = {"nonnegative_speed": -1.0, "safety": 1.0, "yield_gap": 1.0}
 def weight_vector(config: PlannerConfig) -> np.ndarray:
     """[len(TERMS)] the "weights" parameter block of config.weights."""
     return np.array([getattr(config.weights, name) for name in TERMS], dtype=float)
-
-
-def build_residuals(config: PlannerConfig, layout: ProblemLayout, states: ca.SX, controls_flat: ca.SX,
-                    params: ca.SX) -> ca.SX:
-    """Residual column [R] (TERMS order) as an expression of states [4T], controls [2T], parameters [P]."""
-    return residual_column(*build_residual_blocks(config, layout, states, controls_flat, params))
 
 
 def residual_column(smooth: dict[str, ca.SX], hinge_args: dict[str, ca.SX]) -> ca.SX:

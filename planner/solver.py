@@ -98,7 +98,9 @@ class ProjectedLevenbergMarquardt:
     (or below v = 0) and get rejected, and the damping it then needs slows every later step.
 
     Holds preallocated input/output buffers of the Gauss-Newton Function: build one per
-    planner and call `solve` each step.
+    planner and call `solve` each step. The problem's numpy safety rows (problem.safety_rows,
+    safety_rows.py) are evaluated beside the Function, on the states it returns, and join its
+    hinge rows after CasADi's own.
     """
 
     def __init__(self, problem: ProblemFunctions, lower: np.ndarray, upper: np.ndarray,
