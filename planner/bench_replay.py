@@ -211,7 +211,7 @@ def machine_load(load: list[float], cpus: int) -> str:
     """What the load averages [before, after] say of the timings on `cpus` cores."""
     if max(load) > LOADED_FRACTION * cpus:
         return (f"loaded: 1-min load average {load[0]} -> {load[1]} on {cpus} cores; absolute times are inflated "
-                "and noisy, only the ratios measured in this run (both modes, both solvers in turns) compare")
+                "and noisy, only ratios measured side by side in one run compare")
     return f"idle enough: 1-min load average {load[0]} -> {load[1]} on {cpus} cores"
 
 

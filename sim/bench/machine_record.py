@@ -1,11 +1,8 @@
 """What every closed-loop benchmark's JSON says of the machine, and how it is printed and written."""
 from __future__ import annotations
 
-import json
 import os
 import platform
-
-from atomic_io import write_text_atomic
 
 
 def machine_fields() -> dict:
@@ -19,12 +16,9 @@ def machine_fields() -> dict:
 def emit(result: dict, load_before: float, json_path: str | None) -> None:
     """Add the load average before and after (and what it means for the figures), print the JSON
     and write it atomically to `json_path` when given."""
-    from planner.bench_replay import machine_load
+    from planner.bench_replay import emit_json, machine_load
 
     load = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     result["load_average_1min_before_after"] = load
     result["machine_load"] = machine_load(load, os.cpu_count() or 1)
-    text = json.dumps(result, indent=1)
-    print(text)
-    if json_path:
-        write_text_atomic(json_path, text + "\n")
+    emit_json(result, json_path)
