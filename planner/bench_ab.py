@@ -5,7 +5,8 @@
 
 INPUTS is a recording of plan() calls from closed-loop episodes (planner/bench_inputs.py). Two
 planners of the recording's configuration in one mode, the candidate (with the `--set` fields) and
-the baseline (with the `--baseline` fields), replay every recorded call in order, each reset at
+the baseline (with the `--baseline` fields; SECTION.FIELD sets a nested one, e.g.
+solver.backend=compiled), replay every recorded call in order, each reset at
 every recorded episode's start and warm-started from its own plans as in the closed loop; the two
 take turns on every call (which goes first alternates), so the machine's load weighs on both alike,
 after an untimed pass that builds every problem either needs. The JSON: per variant the median, p95
@@ -21,7 +22,7 @@ import hashlib
 import os
 import sys
 import time
-from dataclasses import fields, replace
+from dataclasses import fields, is_dataclass, replace
 
 import numpy as np
 
@@ -75,20 +76,34 @@ def plan_differences(a: list[np.ndarray], b: list[np.ndarray]) -> dict:
 
 
 def parse_overrides(items: list[str]) -> dict:
-    """{field: value} of FIELD=VALUE items naming top-level PlannerConfig fields (VALUE a Python
+    """{field: value} of FIELD=VALUE items naming PlannerConfig fields, a nested one as
+    SECTION.FIELD (solver.backend=compiled) given as {section: {field: value}} (VALUE a Python
     literal, or a bare word taken as a string)."""
-    names = {f.name for f in fields(PlannerConfig)}
-    out = {}
+    sections = {f.name: f for f in fields(PlannerConfig)}
+    out: dict = {}
     for item in items:
         name, sep, text = item.partition("=")
-        if not sep or name not in names:
-            raise ValueError(f"{item!r}: expected FIELD=VALUE with FIELD a PlannerConfig field, e.g. "
-                             "safety_rows=casadi")
+        section, _, inner = name.partition(".")
+        default = getattr(PlannerConfig(), section, None) if section in sections else None
+        if not sep or section not in sections or (inner and not (is_dataclass(default) and inner in {
+                f.name for f in fields(default)})):
+            raise ValueError(f"{item!r}: expected FIELD=VALUE with FIELD a PlannerConfig field or SECTION.FIELD "
+                             "of a nested one, e.g. safety_rows=casadi or solver.backend=compiled")
         try:
-            out[name] = ast.literal_eval(text)
+            value = ast.literal_eval(text)
         except (ValueError, SyntaxError):
-            out[name] = text
+            value = text
+        if inner:
+            out.setdefault(section, {})[inner] = value
+        else:
+            out[name] = value
     return out
+
+
+def with_overrides(config: PlannerConfig, overrides: dict) -> PlannerConfig:
+    """`config` with parse_overrides' fields, the nested ones replaced inside their section."""
+    return replace(config, **{name: replace(getattr(config, name), **value) if isinstance(value, dict) else value
+                              for name, value in overrides.items()})
 
 
 def ab_benchmark(recording: InputRecording, mode: str, candidate: dict, baseline: dict,
@@ -96,7 +111,7 @@ def ab_benchmark(recording: InputRecording, mode: str, candidate: dict, baseline
     """The benchmark's JSON: the recording's configuration in `mode` with the `candidate` fields
     against the same with the `baseline` fields."""
     config = replace(recording.planner_config(), mode=mode)
-    planners = {CANDIDATE: Planner(replace(config, **candidate)), BASELINE: Planner(replace(config, **baseline))}
+    planners = {CANDIDATE: Planner(with_overrides(config, candidate)), BASELINE: Planner(with_overrides(config, baseline))}
     t0 = time.perf_counter()
     replay(planners, recording, limit)  # builds every problem and tree either needs
     setup_s = time.perf_counter() - t0
@@ -116,7 +131,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("inputs", help="the recording of plan() inputs (.npz, planner/bench_inputs.py)")
     parser.add_argument("--mode", choices=PLANNER_MODES, default=MODE_ROBUST, help="planner mode (default robust)")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                        help="a PlannerConfig field of the candidate (repeatable)")
+                        help="a PlannerConfig field of the candidate, SECTION.FIELD for a nested one (repeatable)")
     parser.add_argument("--baseline", action="append", default=[], metavar="FIELD=VALUE",
                         help="a PlannerConfig field of the baseline (repeatable), e.g. safety_rows=casadi")
     parser.add_argument("--limit", type=int, default=None, help="replay only the first N recorded calls")

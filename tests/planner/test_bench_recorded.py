@@ -115,12 +115,19 @@ def test_the_replay_times_both_modes_and_the_tree_solves_on_a_small_recording():
 
 
 def test_the_ab_benchmark_reads_its_overrides_and_measures_how_far_plans_lie_apart():
-    from planner.bench_ab import parse_overrides, plan_differences, summary
+    from planner.bench_ab import parse_overrides, plan_differences, summary, with_overrides
 
     assert parse_overrides(["safety_rows=casadi", "max_neighbours=4", "reproject=False"]) == {
         "safety_rows": "casadi", "max_neighbours": 4, "reproject": False}
+    nested = parse_overrides(["solver.backend=compiled", "solver.max_iterations=5"])
+    assert nested == {"solver": {"backend": "compiled", "max_iterations": 5}}
+    config = with_overrides(PlannerConfig(), nested)
+    assert config.solver.backend == "compiled" and config.solver.max_iterations == 5
+    assert config.solver.hinge_model == PlannerConfig().solver.hinge_model
     with pytest.raises(ValueError, match="'safety=casadi'.*PlannerConfig field"):
         parse_overrides(["safety=casadi"])
+    with pytest.raises(ValueError, match="SECTION.FIELD"):
+        parse_overrides(["solver.speed=3"])
     with pytest.raises(ValueError, match="FIELD=VALUE"):
         parse_overrides(["safety_rows"])
     a = [np.zeros((3, 2)), np.ones((3, 2))]
