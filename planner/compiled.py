@@ -8,10 +8,10 @@ same problem graph (horizon, step, wheelbase, neighbour slots, modes, ego discs,
 smoothing, the yield gap's standstill_gap and time_gap, max_jerk,
 max_yaw_acceleration; the cost weights are
 parameters, so every weighting shares one library) with the same compiler.
-Building takes minutes; it is never done implicitly: `SolverSettings.backend` "auto" uses a
-cached library when there is one and the interpreted Functions otherwise, and `pioformer
-planner-compile` builds it. Measured (README "Planner"): the compiled Functions evaluate 2.3x
-faster, but the solver's numpy work dominates an iteration, so a whole solve gains about 4 %.
+Building takes about a minute a layout; it is never done implicitly: `SolverSettings.backend`
+"auto" uses a cached library when there is one and the interpreted Functions otherwise, and
+`pioformer planner-compile` builds it. Measured (docs/planner.md, "Compiled backend"): a
+Gauss-Newton evaluation 5.6x faster, a whole robust plan() 0.87x the time, the same plans bitwise.
 """
 from __future__ import annotations
 
