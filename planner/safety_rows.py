@@ -4,7 +4,7 @@ A safety row (residuals.py, `_safety_clearances`) is one ego disc against one ne
 capsule at one step: z = w_s sqrt(p) (c* - sqrt(|e|^2 + eps^2)), e the disc centre's offset from
 the nearest point of the capsule's axis, residual max(0, z). Every row depends on one step's
 state and on parameters only, and a problem holds thousands of them (a 36-pair robust problem:
-3,240 rows, three quarters of the CasADi instructions of an evaluation). CasADi's virtual machine
+3,240 rows, 86 % of its Gauss-Newton Function's CasADi instructions). CasADi's virtual machine
 evaluates each row and its gradient as a few dozen scalar instructions; numpy evaluates them all
 as a few dozen array operations, and the parameters (positions, directions, weights, margins) are
 gathered once per parameter vector (`bind`), not once per evaluation. The gradient is closed
