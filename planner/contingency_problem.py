@@ -30,7 +30,7 @@ from .dynamics import CONTROL_DIM, STATE_DIM, rollout_symbolic
 from .residuals import (HINGE_TERMS, TERMS, ProblemFunctions, ProblemLayout, assemble_problem, build_residual_blocks,
                         casadi_hinge_terms, column_term_rows, every_row_symbols, hinge_steps, residual_column,
                         safety_rows_of, term_cost_column)
-from .safety_rows import SafetyBlock
+from .safety_rows import LastBinding, SafetyBlock
 
 
 @dataclass(frozen=True)
@@ -118,10 +118,6 @@ class BufferedCall:
         for i, out in enumerate(self._out):
             self._buffer.set_res(i, memoryview(out))
 
-    def __call__(self, u: np.ndarray, params: np.ndarray) -> np.ndarray:
-        """The first output at (u, params), a copy."""
-        return self.outputs(u, params)[0]
-
     def outputs(self, u: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, ...]:
         """Every output at (u, params), copies."""
         self._u[:] = u
@@ -147,7 +143,7 @@ class TreeFunctions:
         """(U, P) -> [S] 1/2 ||r_b||^2 of each branch's own rows, every row (a reference:
         `branch_cost_values` is the solver's); built on first use."""
         U, P, r_u = self.functions.symbols[:3]
-        return self.functions._once("branch_costs", lambda: ca.Function(
+        return self.functions.reference_function("branch_costs", lambda: ca.Function(
             "branch_costs", [U, P], [term_cost_column(r_u, self.branch_rows)]))
 
     @cached_property
@@ -162,13 +158,15 @@ class BranchCosts:
 
     def __init__(self, tree: TreeFunctions) -> None:
         self._call = BufferedCall(tree.casadi_branch_costs)
-        self._rows, self._branches = tree.functions.safety_rows, tree.layout.branches
+        rows = tree.functions.safety_rows
+        self._binding = None if rows is None else LastBinding(rows)
+        self._branches = tree.layout.branches
 
     def __call__(self, u: np.ndarray, params: np.ndarray) -> np.ndarray:
         """[S] each branch's cost at (u [n], params [P])."""
         costs, states = self._call.outputs(u, params)
-        if self._rows is not None:
-            costs += self._rows.bind(params).group_costs(states, self._branches + 1)[:self._branches]
+        if self._binding is not None:
+            costs += self._binding(params).group_costs(states, self._branches + 1)[:self._branches]
         return costs
 
 

@@ -350,7 +350,8 @@ class ProblemFunctions:
             self._symbols = self.build_symbols()
         return self._symbols
 
-    def _once(self, name: str, build: Callable[[], ca.Function]) -> ca.Function:
+    def reference_function(self, name: str, build: Callable[[], ca.Function]) -> ca.Function:
+        """The reference Function `name`, made by `build` on first use and kept."""
         if name not in self._built:
             self._built[name] = build()
         return self._built[name]
@@ -358,17 +359,19 @@ class ProblemFunctions:
     @property
     def residual(self) -> ca.Function:
         """(U, P) -> r [R], every row."""
-        return self._once("residual", lambda: ca.Function("residual", self.symbols[:2], [self.symbols[2]]))
+        return self.reference_function("residual", lambda: ca.Function(
+            "residual", self.symbols[:2], [self.symbols[2]]))
 
     @property
     def cost(self) -> ca.Function:
         """(U, P) -> 1/2 ||r||^2 [1], every row (the solver's is `casadi_cost` plus `safety_rows`)."""
-        return self._once("cost", lambda: ca.Function("cost", self.symbols[:2], [0.5 * ca.sumsqr(self.symbols[2])]))
+        return self.reference_function("cost", lambda: ca.Function(
+            "cost", self.symbols[:2], [0.5 * ca.sumsqr(self.symbols[2])]))
 
     @property
     def term_costs(self) -> ca.Function:
         """(U, P) -> [len(TERMS)] 1/2 ||r_i||^2 per term, every row."""
-        return self._once("term_costs", lambda: ca.Function(
+        return self.reference_function("term_costs", lambda: ca.Function(
             "term_costs", self.symbols[:2], [term_cost_column(self.symbols[2], self.term_rows)]))
 
     @property
@@ -377,7 +380,7 @@ class ProblemFunctions:
         def build():
             U, P, r = self.symbols[:3]
             return ca.Function("jacobian", [U, P], [ca.densify(ca.jacobian(r, U))])
-        return self._once("jacobian", build)
+        return self.reference_function("jacobian", build)
 
     @property
     def gauss_newton(self) -> ca.Function:
@@ -398,7 +401,7 @@ class ProblemFunctions:
             H = ca.mtimes(ca.mtimes(Js.T, AtA), Js) + cross + cross.T + BtB
             g = ca.mtimes(Js.T, Atr) + Btr
             return ca.Function("gauss_newton", [U, P], [0.5 * ca.sumsqr(r_u), g, ca.densify(H)], {"cse": True})
-        return self._once("gauss_newton", build)
+        return self.reference_function("gauss_newton", build)
 
 
 def term_cost_column(r: ca.SX, term_rows) -> ca.SX:

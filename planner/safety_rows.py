@@ -93,6 +93,22 @@ class SafetyRows:
             smoothing2=self.smoothing2)
 
 
+class LastBinding:
+    """`SafetyRows.bind` of the parameter vector last given, gathered again only when the vector
+    changes: a solve, and the branch costs of a tree's re-weighting rounds, ask for the rows of
+    one vector many times."""
+
+    def __init__(self, rows: SafetyRows) -> None:
+        self._rows = rows
+        self._params: np.ndarray | None = None
+        self.bound: BoundSafetyRows | None = None
+
+    def __call__(self, params: np.ndarray) -> "BoundSafetyRows":
+        if self._params is None or not np.array_equal(self._params, params):
+            self.bound, self._params = self._rows.bind(params), np.array(params, dtype=float)
+        return self.bound
+
+
 @dataclass(frozen=True)
 class BoundSafetyRows:
     """The safety rows of weight > 0 of one parameter vector, their parameters gathered (each [R'])."""

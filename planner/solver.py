@@ -18,6 +18,7 @@ from scipy.linalg.lapack import dposv
 from .config import SolverSettings
 from .dynamics import STATE_DIM
 from .residuals import TERMS, ProblemFunctions, assemble_smooth_gauss_newton, hinge_jacobian
+from .safety_rows import LastBinding
 
 #: Statuses of `ProjectedLevenbergMarquardt.solve`; only the first counts as converged.
 CONVERGED_GRADIENT = "converged_gradient"  #: scaled projected gradient below tolerance (`stationarity`)
@@ -128,7 +129,8 @@ class ProjectedLevenbergMarquardt:
         #: The numpy safety rows bound to the parameter vector last given (`_bind`; None where
         #: CasADi holds every row), and the hinge rows' steps: the CasADi rows' (hinge_steps),
         #: then the bound numpy rows'.
-        self._bound, self._bound_params = None, None
+        self._binding = None if problem.safety_rows is None else LastBinding(problem.safety_rows)
+        self._bound = None
         self._steps = problem.hinge_steps
         self.evaluations = 0  #: Gauss-Newton evaluations since construction
         #: [S, m] the controls each block of state steps depends on (a tree's branches), or None
@@ -147,11 +149,12 @@ class ProjectedLevenbergMarquardt:
     def _bind(self, params: np.ndarray) -> None:
         """Take the parameter vector; gather the numpy safety rows for it (once per vector)."""
         self._p[:] = params
-        rows = self.problem.safety_rows
-        if rows is None or (self._bound_params is not None and np.array_equal(self._bound_params, self._p)):
+        if self._binding is None:
             return
-        self._bound, self._bound_params = rows.bind(self._p), self._p.copy()
-        self._steps = np.concatenate([self.problem.hinge_steps, self._bound.step])
+        bound = self._binding(self._p)
+        if bound is not self._bound:
+            self._bound = bound
+            self._steps = np.concatenate([self.problem.hinge_steps, bound.step])
 
     def evaluate(self, u: np.ndarray, params: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """(cost, gradient [2T], Gauss-Newton Hessian J^T J [2T, 2T]) at u."""

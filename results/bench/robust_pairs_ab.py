@@ -8,15 +8,12 @@ p95 / mean plan() time [ms], the ratio of the medians, the 1-min load before and
 
     OMP_NUM_THREADS=1 python3 results/bench/robust_pairs_ab.py runs/bench/planner-inputs.npz
 """
-import hashlib
 import json
 import os
 import sys
-import time
 from dataclasses import replace
 
-import numpy as np
-
+from planner.bench_ab import replay, summary
 from planner.bench_inputs import InputRecording
 from planner.config import MODE_ROBUST
 from planner.planner import Planner
@@ -29,39 +26,16 @@ class SlotPlanner(Planner):
         return None
 
 
-def replay(planners: dict, recording: InputRecording, timed: bool) -> dict:
-    digests = {name: hashlib.sha256() for name in planners}
-    times = {name: [] for name in planners}
-    episode = None
-    for i, call in enumerate(recording.calls):
-        if call.episode != episode:
-            for planner in planners.values():
-                planner.reset()
-            episode = call.episode
-        order = list(planners) if i % 2 == 0 else list(planners)[::-1]
-        for name in order:
-            t0 = time.perf_counter()
-            plan = planners[name].plan(call.inp, warm_start_key=call.key)
-            times[name].append(time.perf_counter() - t0)
-            digests[name].update(np.ascontiguousarray(plan.controls, dtype=np.float64).tobytes())
-    return {name: {"digest": digests[name].hexdigest(), **_ms(times[name])} for name in planners} if timed else {}
-
-
-def _ms(seconds: list) -> dict:
-    ms = np.array(seconds) * 1e3
-    return {"plans": len(ms), "median_ms": round(float(np.median(ms)), 3),
-            "p95_ms": round(float(np.percentile(ms, 95)), 3), "mean_ms": round(float(ms.mean()), 3)}
-
-
 def main() -> None:
     recording = InputRecording.load(sys.argv[1])
     config = replace(recording.planner_config(), mode=MODE_ROBUST)
     planners = {"pairs": Planner(config), "slots": SlotPlanner(config)}
-    replay(planners, recording, timed=False)
+    replay(planners, recording)
     load_before = os.getloadavg()[0]
-    out = replay(planners, recording, timed=True)
+    times, controls = replay(planners, recording)
+    out = {name: summary(times[name], controls[name]) for name in planners}
     out["pairs_over_slots_median"] = round(out["pairs"]["median_ms"] / out["slots"]["median_ms"], 4)
-    out["same_plans"] = out["pairs"]["digest"] == out["slots"]["digest"]
+    out["same_plans"] = out["pairs"]["controls_sha256"] == out["slots"]["controls_sha256"]
     out["load_average_1min_before_after"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     print(json.dumps(out, indent=1))
 

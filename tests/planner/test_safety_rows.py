@@ -10,6 +10,7 @@ from planner import PlannerConfig
 from planner.config import SAFETY_ROWS_CASADI, SAFETY_ROWS_NUMPY, SolverSettings
 from planner.contingency_problem import build_tree_problem
 from planner.residuals import HINGE_TERMS, TERMS, build_problem
+from planner.safety_rows import LastBinding
 from planner.solver import ProjectedLevenbergMarquardt
 
 #: 12 steps, 2 neighbours, 2 modes: built in about a second each way.
@@ -103,6 +104,26 @@ def test_the_solver_sees_the_same_problem_either_way_and_drops_rows_of_weight_ze
     results = [solvers[rows].solve(np.zeros(2 * T), params) for rows in (SAFETY_ROWS_NUMPY, SAFETY_ROWS_CASADI)]
     assert results[0].status == results[1].status
     np.testing.assert_allclose(results[0].controls, results[1].controls, atol=1e-8)
+
+
+def test_the_rows_are_gathered_again_when_and_only_when_the_parameters_change(problems):
+    problem = problems[SAFETY_ROWS_NUMPY]
+    layout = problem.layout
+    T = layout.steps
+    rng = np.random.default_rng(4)
+    first, second = _params(layout, rng), _params(layout, rng, zero_weight_slot=0)
+    binding = LastBinding(problem.safety_rows)
+    bound = binding(first)
+    assert binding(first.copy()) is bound
+    assert binding(second) is not bound and len(binding(second)) < len(bound)
+    # A solver asked about one vector, then another, answers as a fresh solver of each.
+    lower, upper = np.tile([-5.0, -0.7], T), np.tile([5.0, 0.7], T)
+    shared = ProjectedLevenbergMarquardt(problem, lower, upper, SolverSettings())
+    u = rng.normal(0, [1.0, 0.05] * T)
+    for params in (first, second, first):
+        fresh = ProjectedLevenbergMarquardt(problem, lower, upper, SolverSettings())
+        for got, want in zip(shared.evaluate(u, params), fresh.evaluate(u, params)):
+            np.testing.assert_array_equal(got, want)
 
 
 def test_a_trees_branch_and_term_costs_are_the_same_either_way():
