@@ -135,6 +135,13 @@ class SolverSettings:
     stationarity_tolerance: float = 1e-8
     #: Stop when a step reduces the cost by less than this fraction.
     relative_cost_tolerance: float = 1e-12
+    #: Converged (solver.CONVERGED_COST) when the last `cost_convergence_window` accepted steps
+    #: together reduced the cost by no more than this fraction of it, a millionth a step: Ceres'
+    #: function_tolerance and scipy's ftol, over a window of steps so that one short step does
+    #: not end a solve. It ends solves that crawl along a hinge or a bound, which would otherwise
+    #: run to max_iterations for a plan no different. 0 turns it off.
+    cost_convergence_tolerance: float = 1e-5
+    cost_convergence_window: int = 10
     initial_damping: float = 1e-3  #: mu_0, relative to max(diag(H))
     max_damping: float = 1e12  #: give up above this (no descent step found)
     #: Model the hinge rows (v >= 0, safety) piecewise in each step (solver.py); False: plain
@@ -323,6 +330,13 @@ class PlannerConfig:
             value = getattr(s, name)
             if not (math.isfinite(value) and value > 0):
                 raise PlannerConfigError(f"PlannerConfig.solver.{name}={value} must be > 0")
+        tol = s.cost_convergence_tolerance
+        if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol >= 0):
+            raise PlannerConfigError(f"PlannerConfig.solver.cost_convergence_tolerance={tol!r} must be a number >= 0 "
+                                     "(0 turns the test off)")
+        if not (isinstance(s.cost_convergence_window, int) and s.cost_convergence_window >= 1):
+            raise PlannerConfigError(f"PlannerConfig.solver.cost_convergence_window={s.cost_convergence_window!r} "
+                                     "must be an int >= 1")
         if s.backend not in BACKENDS:
             raise PlannerConfigError(f"PlannerConfig.solver.backend={s.backend!r} is unknown; choose one of {BACKENDS}")
         if self.mode not in PLANNER_MODES:

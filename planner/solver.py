@@ -20,13 +20,15 @@ from .dynamics import STATE_DIM
 from .residuals import TERMS, ProblemFunctions, assemble_smooth_gauss_newton, hinge_jacobian
 from .safety_rows import LastBinding
 
-#: Statuses of `ProjectedLevenbergMarquardt.solve`; only the first counts as converged.
+#: Statuses of `ProjectedLevenbergMarquardt.solve`; CONVERGED_STATUSES count as converged.
 CONVERGED_GRADIENT = "converged_gradient"  #: scaled projected gradient below tolerance (`stationarity`)
+#: the last accepted steps stopped lowering the cost (SolverSettings.cost_convergence_tolerance)
+CONVERGED_COST = "converged_cost"
 STALLED = "stalled"  #: accepted steps stopped changing the cost, gradient not below tolerance
 MAX_ITERATIONS = "max_iterations"
 NO_DESCENT = "no_descent"  #: damping exceeded max_damping without a descent step
 NON_FINITE = "non_finite"  #: cost, gradient or Hessian not finite at the start
-CONVERGED_STATUSES = (CONVERGED_GRADIENT,)
+CONVERGED_STATUSES = (CONVERGED_GRADIENT, CONVERGED_COST)
 
 #: Nielsen's damping update: shrink by at most this factor after a good step.
 MIN_DAMPING_SHRINK = 1.0 / 3.0
@@ -58,7 +60,7 @@ class SolveResult:
     status: str
     projected_gradient: float  #: infinity norm of the projected gradient at the returned point
     solve_time_s: float
-    stationarity: float = float("nan")  #: `stationarity` at the returned point (converged: below tolerance)
+    stationarity: float = float("nan")  #: `stationarity` at the returned point (converged_gradient: below tolerance)
 
     @property
     def converged(self) -> bool:
@@ -220,9 +222,11 @@ class ProjectedLevenbergMarquardt:
         status = MAX_ITERATIONS
         iterations = 0
         pg = projected_gradient(u, point.g, self.lower, self.upper)
+        costs = [cost]  # after each accepted step, for the cost convergence test
         for iterations in range(1, s.max_iterations + 1):
-            if stationarity(pg, point.H, cost) <= s.stationarity_tolerance:
-                status = CONVERGED_GRADIENT
+            converged = self._convergence(pg, point, costs)
+            if converged is not None:
+                status = converged
                 iterations -= 1
                 break
             g = point.g
@@ -260,13 +264,25 @@ class ProjectedLevenbergMarquardt:
             if actual <= s.relative_cost_tolerance * max(cost, 1e-300):
                 status = STALLED
                 break
+            costs.append(cost)
         else:
-            if stationarity(pg, point.H, cost) <= s.stationarity_tolerance:
-                status = CONVERGED_GRADIENT
+            status = self._convergence(pg, point, costs) or MAX_ITERATIONS
         return SolveResult(
             controls=u, cost=cost, start_cost=start_cost, iterations=iterations, status=status,
             projected_gradient=float(np.max(np.abs(pg))), solve_time_s=time.perf_counter() - t_start,
             stationarity=stationarity(pg, point.H, cost))
+
+    def _convergence(self, pg: np.ndarray, point: "_Point", costs: list[float]) -> str | None:
+        """CONVERGED_GRADIENT at a stationary point, CONVERGED_COST where the last
+        cost_convergence_window accepted steps (costs: the cost after each) stopped lowering the
+        cost, None otherwise."""
+        s, cost = self.settings, costs[-1]
+        if stationarity(pg, point.H, cost) <= s.stationarity_tolerance:
+            return CONVERGED_GRADIENT
+        window = s.cost_convergence_window
+        if len(costs) > window and costs[-1 - window] - cost <= s.cost_convergence_tolerance * cost:
+            return CONVERGED_COST
+        return None
 
     def _bounded_newton(self, Hm: np.ndarray, gm: np.ndarray, mu: float, u: np.ndarray, free: np.ndarray,
                         move: np.ndarray, near_bound: np.ndarray) -> np.ndarray:

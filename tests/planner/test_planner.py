@@ -14,7 +14,7 @@ from planner.fallbacks import (FALLBACK_BRAKE, FALLBACK_CAR_FOLLOWING, FALLBACK_
 from planner.problem import residual_jacobian, residual_vector, total_cost
 from planner.random_inputs import Lane, next_cycle, random_input
 from planner.residuals import TERMS
-from planner.solver import (CONVERGED_STATUSES, NON_FINITE, ProjectedLevenbergMarquardt, SolveResult, projected_gradient,
+from planner.solver import (CONVERGED_COST, CONVERGED_GRADIENT, CONVERGED_STATUSES, NON_FINITE, ProjectedLevenbergMarquardt, SolveResult, projected_gradient,
                             stationarity)
 
 T, K = 30, 6
@@ -85,10 +85,29 @@ def test_solver_matches_scipy_least_squares_on_the_same_residuals(planner, n):
         pg = projected_gradient(ours.controls, g, inst.lower, inst.upper)
         assert np.max(np.abs(pg)) == pytest.approx(ours.projected_gradient)
         same = ours.cost <= ref_cost * (1 + 1e-3)
-        stationary = ours.converged and stationarity(pg, H, cost) <= tol
+        # converged: at a stationary point, or where the cost stopped falling (cost_convergence_tolerance)
+        stationary = ours.status == CONVERGED_COST or (ours.converged and stationarity(pg, H, cost) <= tol)
         ok += bool(same and stationary)
     assert valid >= 0.8 * n
-    assert ok >= 0.95 * valid, f"only {ok}/{valid} within 1e-3 of scipy at a stationary point"
+    assert ok >= 0.95 * valid, f"only {ok}/{valid} within 1e-3 of scipy where converged"
+
+
+def test_a_solve_whose_cost_stopped_falling_ends_converged_near_the_stationary_point(default_planner):
+    """The third random input's solve crawls: 35 iterations to the gradient test, the last ten
+    lowering the cost by less than a millionth each. The cost test ends it sooner, at a cost within
+    1e-6 of the stationary one; switched off, the solve runs on to the gradient test."""
+    rng = np.random.default_rng(0)
+    inst = [default_planner.build_instance(random_input(rng, curved=i % 2 == 1)) for i in range(3)][-1]
+    u0 = inst.initial.reshape(-1)
+    settings = default_planner.config.solver
+    results = {tol: ProjectedLevenbergMarquardt(inst.problem, inst.lower, inst.upper,
+                                                replace(settings, cost_convergence_tolerance=tol)).solve(u0, inst.params)
+               for tol in (settings.cost_convergence_tolerance, 0.0)}
+    by_cost, by_gradient = results[settings.cost_convergence_tolerance], results[0.0]
+    assert by_cost.status == CONVERGED_COST and by_cost.converged
+    assert by_gradient.status == CONVERGED_GRADIENT
+    assert settings.cost_convergence_window <= by_cost.iterations < by_gradient.iterations
+    assert by_gradient.cost <= by_cost.cost <= by_gradient.cost * (1 + 1e-6)
 
 
 def test_condensed_gauss_newton_equals_jacobian_products(planner):
