@@ -180,6 +180,11 @@ class ContingencySettings:
     #: [m] a neighbour's modes whose endpoints lie closer than this to a more probable one's are one
     #: mode to the scenarios (scenario_tree.mode_groups): under half a car length, the same future.
     mode_merge_distance: float = 2.0
+    #: The kept scenario's branch also clears the modes of p >= probability_floor of the assignments
+    #: merged into it (scenario_tree.ScenarioSet.merged_modes), so every probable mode is some
+    #: branch's to clear; False plans each branch against its own assignment alone, and a probable
+    #: mode in no kept assignment then fails the guarantee.
+    plan_merged_modes: bool = True
     #: [m] two probable modes of a neighbour that both conflict demand the same of the ego when
     #: their yield limits (conflicts.nearest_conflict_limit) differ by less than this at every
     #: step; a neighbour is branched on only when its probable modes demand different things.
@@ -400,6 +405,9 @@ def _check_contingency(cfg: PlannerConfig) -> None:
     _number(c, "contingency.probability_floor", 0.0, True)
     _number(c, "contingency.mode_merge_distance", 0.0, False)
     _number(c, "contingency.demand_tolerance", 0.0, True)
+    if not isinstance(c.plan_merged_modes, bool):
+        raise PlannerConfigError(
+            f"PlannerConfig.contingency.plan_merged_modes={c.plan_merged_modes!r}; expected true or false")
     if c.probability_floor >= 1:
         raise PlannerConfigError(
             f"PlannerConfig.contingency.probability_floor={c.probability_floor}; expected in (0, 1)")

@@ -14,7 +14,8 @@ conflicts, the shared segment the most probable scenario's). Each branch decides
 
 The guarantee (`guarantee`), with the robust mode's exact box check (decisions.check_states):
 the shared segment clears every mode of p >= the floor; every branch clears its own scenario
-(its modes of the branched neighbours, every mode of p >= mode_probability_threshold of the
+(its assigned modes of the branched neighbours and those of the assignments merged into it,
+scenario_tree.ScenarioSet.merged_modes; every mode of p >= mode_probability_threshold of the
 others), braking no harder than ContingencySettings.branch_braking (a box bound of the branch
 controls); and every mode of p >= the floor of a branched neighbour is cleared by some branch.
 A tree that fails it, or whose solution is not finite, is worse than its start or reverses, is
@@ -419,7 +420,7 @@ class ContingencyPlanner:
         if len(branched) == 0:
             return None
         scenarios = scenario_set(branched, nb.probs[branched], nb.traj[branched, :, -1], c.scenarios,
-                                 c.mode_merge_distance)
+                                 c.mode_merge_distance, c.probability_floor if c.plan_merged_modes else None)
         branches = next(b for b in branch_capacities(c.scenarios) if b >= scenarios.count)
         scenarios = scenarios.padded(branches)
         # every branch's acceleration bounds per step (TreeLayout.tree_bounds: the shared steps keep the

@@ -10,7 +10,10 @@ the assigned groups' probabilities. The `count` most probable joint assignments 
 other one is merged into the kept one nearest to it (the sum over the branched neighbours of the
 distance between the endpoints of the two assigned modes), adding its probability, so the kept
 scenarios' probabilities sum to 1 and a merged assignment is represented by the kept one whose future looks most like it.
-`covered` records the probability the kept assignments held themselves.
+`covered` records the probability the kept assignments held themselves. The kept scenario's branch
+also takes the merged assignments' modes of p >= the floor (`merged_modes`): a future merged into
+a branch is one that branch must clear, or no branch plans for it, and a probable mode that no
+branch plans against is one the guarantee cannot find cleared (contingency_planner.py).
 
 The branch weights: the scenario probabilities (expected cost), or CVaR_alpha's by
 Rockafellar and Uryasev: CVaR_alpha(J) = min_eta eta + E[max(0, J - eta)] / alpha, whose
@@ -43,6 +46,9 @@ class ScenarioSet:
     #: [C, K] each mode's group: the representative mode it is merged into (itself for a
     #: representative), -1 for a mode of p = 0; None: every mode its own group
     groups: np.ndarray | None = None
+    #: [S, C, K] the modes of p >= the floor of the assignments merged into each scenario, which its
+    #: branch clears beside its own assignment's group; None: none
+    merged_modes: np.ndarray | None = None
 
     @property
     def count(self) -> int:
@@ -54,13 +60,17 @@ class ScenarioSet:
         return int(self.assignments[scenario, where[0]]) if len(where) else None
 
     def modes_of(self, scenario: int, neighbour: int) -> np.ndarray | None:
-        """[k] every mode of scenario `scenario`'s group of sanitised neighbour `neighbour` (its
-        representative and the modes merged into it), None where the neighbour is not branched."""
+        """[k] ascending, every mode scenario `scenario`'s branch plans against of sanitised neighbour
+        `neighbour`: its assigned group (the representative and the modes grouped with it) and the
+        merged assignments' modes (`merged_modes`); None where the neighbour is not branched."""
         where = np.flatnonzero(self.neighbours == neighbour)
         if not len(where):
             return None
-        mode = int(self.assignments[scenario, where[0]])
-        return np.array([mode]) if self.groups is None else np.flatnonzero(self.groups[where[0]] == mode)
+        c, mode = where[0], int(self.assignments[scenario, where[0]])
+        own = np.array([mode]) if self.groups is None else np.flatnonzero(self.groups[c] == mode)
+        if self.merged_modes is None:
+            return own
+        return np.union1d(own, np.flatnonzero(self.merged_modes[scenario, c]))
 
     def padded(self, count: int) -> "ScenarioSet":
         """The set with `count` scenarios: the most probable one repeated, its probability split among
@@ -71,8 +81,11 @@ class ScenarioSet:
         probability = self.probability.copy()
         top = 0  # the most probable assignment
         probability[top] /= extra + 1
+        merged = None if self.merged_modes is None else np.concatenate(
+            [self.merged_modes] + [self.merged_modes[top:top + 1]] * extra)
         return ScenarioSet(self.neighbours, np.vstack([self.assignments] + [self.assignments[top:top + 1]] * extra),
-                           np.concatenate([probability, np.full(extra, probability[top])]), self.covered, self.groups)
+                           np.concatenate([probability, np.full(extra, probability[top])]), self.covered, self.groups,
+                           merged)
 
 
 def mode_groups(probs: np.ndarray, endpoints: np.ndarray, merge_distance: float) -> np.ndarray:
@@ -90,16 +103,18 @@ def mode_groups(probs: np.ndarray, endpoints: np.ndarray, merge_distance: float)
 
 
 def scenario_set(neighbours: np.ndarray, probs: np.ndarray, endpoints: np.ndarray, count: int,
-                 merge_distance: float = 0.0) -> ScenarioSet:
+                 merge_distance: float = 0.0, floor: float | None = 0.0) -> ScenarioSet:
     """The `count` most probable joint assignments of the neighbours' mode groups, the others merged.
 
     neighbours [C] their indices; probs [C, K] each neighbour's mode probabilities (summing to 1,
     0 for no mode); endpoints [C, K, 2] each mode's last predicted position; merge_distance [m]
-    (mode_groups; 0: every mode its own group).
+    (mode_groups; 0: every mode its own group); floor: a merged assignment's modes of p >= floor
+    (and > 0) join the kept scenario's `merged_modes` (None: no merged_modes).
     """
     C = len(neighbours)
     if C == 0:
         return ScenarioSet(np.zeros(0, int), np.zeros((1, 0), int), np.ones(1), 1.0)
+    mode_probs = np.asarray(probs, dtype=float)  # [C, K] each mode's own probability
     groups = np.stack([mode_groups(probs[c], endpoints[c], merge_distance) for c in range(C)])  # [C, K]
     # each group's probability, on its representative mode
     probs = np.stack([np.bincount(groups[c][groups[c] >= 0], weights=probs[c][groups[c] >= 0],
@@ -118,8 +133,16 @@ def scenario_set(neighbours: np.ndarray, probs: np.ndarray, endpoints: np.ndarra
     nearest[kept] = np.arange(len(kept))
     merged = np.bincount(nearest, weights=p, minlength=len(kept))
     total = float(p.sum())
+    merged_modes = None
+    if floor is not None:
+        # [S, C, K] each kept scenario's merged assignments' modes (every mode of the assigned group) of p >= floor
+        merged_modes = np.zeros((len(kept), C, probs.shape[1]), bool)
+        probable = (mode_probs >= floor) & (mode_probs > 0)  # [C, K]
+        for n in np.setdiff1d(np.arange(len(joint)), kept):
+            for c in range(C):
+                merged_modes[nearest[n], c] |= (groups[c] == joint[n, c]) & probable[c]
     return ScenarioSet(np.asarray(neighbours, int), joint[kept], merged / total, float(p[kept].sum() / total),
-                       groups)
+                       groups, merged_modes)
 
 
 def risk_weights(costs: np.ndarray, probability: np.ndarray, alpha: float) -> np.ndarray:

@@ -50,6 +50,25 @@ def test_scenarios_keep_the_most_probable_and_merge_the_rest_into_the_nearest():
     np.testing.assert_array_equal(padded.assignments[2:], [[0, 0], [0, 0]])
 
 
+def test_a_kept_scenario_plans_against_the_probable_modes_merged_into_it():
+    # The first test's set: (0, 0) takes (1, 0) and (2, 0); (0, 1) takes (0, 2), (1, 1), (1, 2),
+    # (2, 1), (2, 2). A branch must clear its merged futures' modes too, or none plans for them.
+    probs = np.array([[0.6, 0.3, 0.1], [0.5, 0.4, 0.1]])
+    endpoints = np.array([[[0, 0], [10, 0], [11, 0]], [[0, 5], [20, 5], [21, 5]]], float)
+    sc = scenario_set(np.array([3, 7]), probs, endpoints, count=2)
+    assert [sc.modes_of(0, 3).tolist(), sc.modes_of(0, 7).tolist()] == [[0, 1, 2], [0]]
+    assert [sc.modes_of(1, 3).tolist(), sc.modes_of(1, 7).tolist()] == [[0, 1, 2], [1, 2]]
+    # Only modes of p >= the floor join: the modes of p = 0.1 stay out unless assigned.
+    assert scenario_set(np.array([3, 7]), probs, endpoints, count=2, floor=None).modes_of(1, 7).tolist() == [1]
+    floored = scenario_set(np.array([3, 7]), probs, endpoints, count=2, floor=0.2)
+    assert [floored.modes_of(0, 3).tolist(), floored.modes_of(1, 7).tolist()] == [[0, 1], [1]]
+    np.testing.assert_array_equal(floored.padded(3).modes_of(2, 3), floored.modes_of(0, 3))
+    # every mode of p >= the floor is some branch's to clear
+    for j, c in ((3, 0), (7, 1)):
+        planned = set().union(*(floored.modes_of(s, j).tolist() for s in range(floored.count)))
+        assert planned == set(np.flatnonzero(probs[c] >= 0.2).tolist())
+
+
 def test_no_conflicting_neighbour_is_one_certain_scenario():
     sc = scenario_set(np.zeros(0, int), np.zeros((0, 6)), np.zeros((0, 6, 2)), count=4)
     assert sc.count == 1 and sc.covered == 1.0
@@ -159,6 +178,7 @@ def test_cvar_weights_are_rockafellar_uryasev_s():
     ("shared_s", dict(shared_s=3.5)),
     ("cvar_alpha", dict(cvar_alpha=0.0)),
     ("cvar_alpha", dict(cvar_alpha=1.5)),
+    ("plan_merged_modes", dict(plan_merged_modes="yes")),
 ])
 def test_bad_contingency_settings_name_the_field(field, settings):
     with pytest.raises(PlannerConfigError, match=f"contingency.{field}"):
