@@ -328,22 +328,7 @@ class PlannerConfig:
                 or any(name not in START_NAMES for name in self.starts)):
             raise PlannerConfigError(
                 f"PlannerConfig.starts={self.starts!r}; expected a non-empty tuple of distinct names from {START_NAMES}")
-        s = self.solver
-        if not (isinstance(s.max_iterations, int) and s.max_iterations >= 1):
-            raise PlannerConfigError(f"PlannerConfig.solver.max_iterations={s.max_iterations!r} must be an int >= 1")
-        for name in ("stationarity_tolerance", "relative_cost_tolerance", "initial_damping", "max_damping"):
-            value = getattr(s, name)
-            if not (math.isfinite(value) and value > 0):
-                raise PlannerConfigError(f"PlannerConfig.solver.{name}={value} must be > 0")
-        tol = s.cost_convergence_tolerance
-        if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol >= 0):
-            raise PlannerConfigError(f"PlannerConfig.solver.cost_convergence_tolerance={tol!r} must be a number >= 0 "
-                                     "(0 turns the test off)")
-        if not (isinstance(s.cost_convergence_window, int) and s.cost_convergence_window >= 1):
-            raise PlannerConfigError(f"PlannerConfig.solver.cost_convergence_window={s.cost_convergence_window!r} "
-                                     "must be an int >= 1")
-        if s.backend not in BACKENDS:
-            raise PlannerConfigError(f"PlannerConfig.solver.backend={s.backend!r} is unknown; choose one of {BACKENDS}")
+        _check_solver(self.solver)
         if self.mode not in PLANNER_MODES:
             raise PlannerConfigError(f"PlannerConfig.mode={self.mode!r} is unknown; choose one of {PLANNER_MODES}")
         _check_contingency(self)
@@ -380,6 +365,25 @@ class PlannerConfig:
 START_NAMES = ("initial", "warm", "car_following")
 #: More ego discs than this only grow the problem (3 cover a 5 m x 2 m car within 0.3 m).
 MAX_EGO_DISCS = 6
+
+
+def _check_solver(s: SolverSettings) -> None:
+    """PlannerConfig.solver's fields, each with a message naming it."""
+    if not (isinstance(s.max_iterations, int) and s.max_iterations >= 1):
+        raise PlannerConfigError(f"PlannerConfig.solver.max_iterations={s.max_iterations!r} must be an int >= 1")
+    for name in ("stationarity_tolerance", "relative_cost_tolerance", "initial_damping", "max_damping"):
+        value = getattr(s, name)
+        if not (math.isfinite(value) and value > 0):
+            raise PlannerConfigError(f"PlannerConfig.solver.{name}={value} must be > 0")
+    tol = s.cost_convergence_tolerance
+    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol >= 0):
+        raise PlannerConfigError(f"PlannerConfig.solver.cost_convergence_tolerance={tol!r} must be a number >= 0 "
+                                 "(0 turns the test off)")
+    if not (isinstance(s.cost_convergence_window, int) and s.cost_convergence_window >= 1):
+        raise PlannerConfigError(f"PlannerConfig.solver.cost_convergence_window={s.cost_convergence_window!r} "
+                                 "must be an int >= 1")
+    if s.backend not in BACKENDS:
+        raise PlannerConfigError(f"PlannerConfig.solver.backend={s.backend!r} is unknown; choose one of {BACKENDS}")
 
 
 def _check_contingency(cfg: PlannerConfig) -> None:

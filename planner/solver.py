@@ -91,6 +91,48 @@ def stationarity(pg: np.ndarray, H: np.ndarray, cost: float) -> float:
     return float(np.max(pg * pg / (2.0 * curvature)) / (1.0 + cost))
 
 
+def convergence_status(pg: np.ndarray, H: np.ndarray, costs: list[float], settings: SolverSettings) -> str | None:
+    """CONVERGED_GRADIENT at a stationary point (projected gradient pg, Hessian H), CONVERGED_COST
+    where the last cost_convergence_window accepted steps (costs: the start's cost, then the cost
+    after each) stopped lowering the cost, None otherwise."""
+    s, cost = settings, costs[-1]
+    if stationarity(pg, H, cost) <= s.stationarity_tolerance:
+        return CONVERGED_GRADIENT
+    window = s.cost_convergence_window
+    if len(costs) > window and costs[-1 - window] - cost <= s.cost_convergence_tolerance * cost:
+        return CONVERGED_COST
+    return None
+
+def bounded_newton(Hm: np.ndarray, gm: np.ndarray, mu: float, u: np.ndarray, free: np.ndarray, move: np.ndarray,
+                   near_bound: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Newton step of the damped quadratic (Hm + mu I, gm) over the free variables, the
+    others moved by `move`; a free variable near a bound (`near_bound`) that the step
+    carries past it joins the fixed ones on that bound and the rest are solved again (up
+    to MAX_BOUND_ADDITIONS times); lower <= u <= upper are the box bounds.
+
+    Clipping such a step instead bends it off the model's minimiser, often so far that
+    only a tiny fraction of it decreases the model, and the solver then crawls along the
+    bound (a plan steering at full lock). Variables far from their bounds are left to the
+    clipping and backtracking: fixing them on a bound would take a long step on a model
+    that is only trusted nearby, into another basin (brake -> accelerate through a car).
+    """
+    n = len(u)
+    for _ in range(MAX_BOUND_ADDITIONS + 1):
+        if free.all():
+            step = _solve_spd(Hm + mu * np.eye(n), -gm)
+        else:
+            # the fixed variables' rows and columns become identity rows fixing their move
+            Hf = Hm * np.outer(free, free)
+            Hf[np.diag_indices(n)] += np.where(free, mu, 1.0)
+            step = _solve_spd(Hf, np.where(free, -(gm + Hm @ move), move))
+        over = free & near_bound & (u + step > upper)
+        under = free & near_bound & (u + step < lower)
+        if not (over.any() or under.any()):
+            break
+        move = np.where(over, upper - u, np.where(under, lower - u, move))
+        free = free & ~(over | under)
+    return step
+
 class ProjectedLevenbergMarquardt:
     """Box-bounded Levenberg-Marquardt over the flat control vector, with Nielsen's damping.
 
@@ -224,7 +266,7 @@ class ProjectedLevenbergMarquardt:
         pg = projected_gradient(u, point.g, self.lower, self.upper)
         costs = [cost]  # after each accepted step, for the cost convergence test
         for iterations in range(1, s.max_iterations + 1):
-            converged = self._convergence(pg, point, costs)
+            converged = convergence_status(pg, point.H, costs, s)
             if converged is not None:
                 status = converged
                 iterations -= 1
@@ -266,53 +308,11 @@ class ProjectedLevenbergMarquardt:
                 break
             costs.append(cost)
         else:
-            status = self._convergence(pg, point, costs) or MAX_ITERATIONS
+            status = convergence_status(pg, point.H, costs, s) or MAX_ITERATIONS
         return SolveResult(
             controls=u, cost=cost, start_cost=start_cost, iterations=iterations, status=status,
             projected_gradient=float(np.max(np.abs(pg))), solve_time_s=time.perf_counter() - t_start,
             stationarity=stationarity(pg, point.H, cost))
-
-    def _convergence(self, pg: np.ndarray, point: "_Point", costs: list[float]) -> str | None:
-        """CONVERGED_GRADIENT at a stationary point, CONVERGED_COST where the last
-        cost_convergence_window accepted steps (costs: the cost after each) stopped lowering the
-        cost, None otherwise."""
-        s, cost = self.settings, costs[-1]
-        if stationarity(pg, point.H, cost) <= s.stationarity_tolerance:
-            return CONVERGED_GRADIENT
-        window = s.cost_convergence_window
-        if len(costs) > window and costs[-1 - window] - cost <= s.cost_convergence_tolerance * cost:
-            return CONVERGED_COST
-        return None
-
-    def _bounded_newton(self, Hm: np.ndarray, gm: np.ndarray, mu: float, u: np.ndarray, free: np.ndarray,
-                        move: np.ndarray, near_bound: np.ndarray) -> np.ndarray:
-        """Newton step of the damped quadratic (Hm + mu I, gm) over the free variables, the
-        others moved by `move`; a free variable near a bound (`near_bound`) that the step
-        carries past it joins the fixed ones on that bound and the rest are solved again (up
-        to MAX_BOUND_ADDITIONS times).
-
-        Clipping such a step instead bends it off the model's minimiser, often so far that
-        only a tiny fraction of it decreases the model, and the solver then crawls along the
-        bound (a plan steering at full lock). Variables far from their bounds are left to the
-        clipping and backtracking: fixing them on a bound would take a long step on a model
-        that is only trusted nearby, into another basin (brake -> accelerate through a car).
-        """
-        n = len(u)
-        for _ in range(MAX_BOUND_ADDITIONS + 1):
-            if free.all():
-                step = _solve_spd(Hm + mu * np.eye(n), -gm)
-            else:
-                # the fixed variables' rows and columns become identity rows fixing their move
-                Hf = Hm * np.outer(free, free)
-                Hf[np.diag_indices(n)] += np.where(free, mu, 1.0)
-                step = _solve_spd(Hf, np.where(free, -(gm + Hm @ move), move))
-            over = free & near_bound & (u + step > self.upper)
-            under = free & near_bound & (u + step < self.lower)
-            if not (over.any() or under.any()):
-                break
-            move = np.where(over, self.upper - u, np.where(under, self.lower - u, move))
-            free = free & ~(over | under)
-        return step
 
     def _step(self, u: np.ndarray, free: np.ndarray, bound_step: np.ndarray, near_bound: np.ndarray,
               point: "_Point", mu: float) -> tuple[np.ndarray, float]:
@@ -321,7 +321,7 @@ class ProjectedLevenbergMarquardt:
         Model (convex, piecewise quadratic):
             m(d) = g_s d + 1/2 d^T (H_s + mu I) d + 1/2 sum_i (max(0, z_i + Jz_i d)^2 - max(0, z_i)^2),
         smooth rows Gauss-Newton, hinge rows linearised. Minimised by a semismooth Newton
-        iteration: solve with the rows active at the current d (`_bounded_newton`), keep the
+        iteration: solve with the rows active at the current d (`bounded_newton`), keep the
         first point of the projection arc clip(u + d + alpha (step - d)) that lowers the
         model, stop when the active set repeats.
         """
@@ -354,7 +354,7 @@ class ProjectedLevenbergMarquardt:
                 Hm = H_s + jz.T @ jz
                 gm = g_s + jz.T @ z[active]  # the piece of the active rows, linearised at d = 0
                 try:
-                    step = self._bounded_newton(Hm, gm, mu, u, free, bound, near_bound)
+                    step = bounded_newton(Hm, gm, mu, u, free, bound, near_bound, self.lower, self.upper)
                 except np.linalg.LinAlgError:
                     break
                 if not self.settings.hinge_model:  # plain Gauss-Newton model: rows active at u only
