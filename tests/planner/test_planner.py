@@ -14,8 +14,8 @@ from planner.fallbacks import (FALLBACK_BRAKE, FALLBACK_CAR_FOLLOWING, FALLBACK_
 from planner.problem import residual_jacobian, residual_vector, total_cost
 from planner.random_inputs import Lane, next_cycle, random_input
 from planner.residuals import TERMS
-from planner.solver import (CONVERGED_COST, CONVERGED_GRADIENT, CONVERGED_STATUSES, NON_FINITE, ProjectedLevenbergMarquardt, SolveResult, projected_gradient,
-                            stationarity)
+from planner.solver import (CONVERGED_COST, CONVERGED_GRADIENT, CONVERGED_STATUSES, NON_FINITE,
+                            ProjectedLevenbergMarquardt, SolveResult, projected_gradient, stationarity)
 
 T, K = 30, 6
 #: Smaller neighbour count than the default 10 keeps the scipy reference fast; same code paths.
@@ -93,9 +93,10 @@ def test_solver_matches_scipy_least_squares_on_the_same_residuals(planner, n):
 
 
 def test_a_solve_whose_cost_stopped_falling_ends_converged_near_the_stationary_point(default_planner):
-    """The third random input's solve crawls: 35 iterations to the gradient test, the last ten
-    lowering the cost by less than a millionth each. The cost test ends it sooner, at a cost within
-    1e-6 of the stationary one; switched off, the solve runs on to the gradient test."""
+    """The third random input's solve takes 35 iterations to the gradient test, but its cost stops
+    falling (by at most 1e-5 of it over ten steps) well before: the cost test ends it sooner (24
+    iterations), at a cost within 1e-6 of the stationary one; switched off, the solve runs on to
+    the gradient test."""
     rng = np.random.default_rng(0)
     inst = [default_planner.build_instance(random_input(rng, curved=i % 2 == 1)) for i in range(3)][-1]
     u0 = inst.initial.reshape(-1)
