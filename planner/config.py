@@ -375,10 +375,7 @@ def _check_solver(s: SolverSettings) -> None:
         value = getattr(s, name)
         if not (math.isfinite(value) and value > 0):
             raise PlannerConfigError(f"PlannerConfig.solver.{name}={value} must be > 0")
-    tol = s.cost_convergence_tolerance
-    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol >= 0):
-        raise PlannerConfigError(f"PlannerConfig.solver.cost_convergence_tolerance={tol!r} must be a number >= 0 "
-                                 "(0 turns the test off)")
+    _number(s, "solver.cost_convergence_tolerance", 0.0, False)  # 0 turns the test off
     if not (isinstance(s.cost_convergence_window, int) and s.cost_convergence_window >= 1):
         raise PlannerConfigError(f"PlannerConfig.solver.cost_convergence_window={s.cost_convergence_window!r} "
                                  "must be an int >= 1")

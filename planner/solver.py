@@ -103,6 +103,7 @@ def convergence_status(pg: np.ndarray, H: np.ndarray, costs: list[float], settin
         return CONVERGED_COST
     return None
 
+
 def bounded_newton(Hm: np.ndarray, gm: np.ndarray, mu: float, u: np.ndarray, free: np.ndarray, move: np.ndarray,
                    near_bound: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     """Newton step of the damped quadratic (Hm + mu I, gm) over the free variables, the
@@ -132,6 +133,7 @@ def bounded_newton(Hm: np.ndarray, gm: np.ndarray, mu: float, u: np.ndarray, fre
         move = np.where(over, upper - u, np.where(under, lower - u, move))
         free = free & ~(over | under)
     return step
+
 
 class ProjectedLevenbergMarquardt:
     """Box-bounded Levenberg-Marquardt over the flat control vector, with Nielsen's damping.
