@@ -138,9 +138,10 @@ def scenario_set(neighbours: np.ndarray, probs: np.ndarray, endpoints: np.ndarra
         # [S, C, K] each kept scenario's merged assignments' modes (every mode of the assigned group) of p >= floor
         merged_modes = np.zeros((len(kept), C, probs.shape[1]), bool)
         probable = (mode_probs >= floor) & (mode_probs > 0)  # [C, K]
-        for n in np.setdiff1d(np.arange(len(joint)), kept):
-            for c in range(C):
-                merged_modes[nearest[n], c] |= (groups[c] == joint[n, c]) & probable[c]
+        rest = np.setdiff1d(np.arange(len(joint)), kept)  # the merged assignments
+        for c in range(C):
+            hit = (groups[c][None, :] == joint[rest, c][:, None]) & probable[c]  # [merged, K]
+            np.logical_or.at(merged_modes[:, c], nearest[rest], hit)
     return ScenarioSet(np.asarray(neighbours, int), joint[kept], merged / total, float(p[kept].sum() / total),
                        groups, merged_modes)
 
